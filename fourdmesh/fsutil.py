@@ -1,0 +1,69 @@
+"""Files on disk: atomic writes and the user folders fourdmesh keeps its data in."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Iterator
+
+
+@contextlib.contextmanager
+def atomic_writer(path: str | os.PathLike, mode: str = "w", *, fsync: bool = True) -> Iterator[IO]:
+    """Open a temporary file beside ``path``; on success rename it over ``path``.
+
+    On an exception the temporary file is removed and ``path`` keeps its old content,
+    so a reader never sees a half-written output.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": "\n"}
+        with os.fdopen(fd, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            if fsync:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str, *, fsync: bool = True) -> None:
+    with atomic_writer(path, "w", fsync=fsync) as fh:
+        fh.write(text)
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, fsync: bool = True) -> None:
+    with atomic_writer(path, "wb", fsync=fsync) as fh:
+        fh.write(data)
+
+
+def _xdg(env: str, default: str) -> Path:
+    value = os.environ.get(env)
+    return Path(value) if value else Path.home() / default
+
+
+def config_dir() -> Path:
+    """User profiles live in ``$FOURDMESH_CONFIG_DIR`` or ``$XDG_CONFIG_HOME/fourdmesh``."""
+    if os.environ.get("FOURDMESH_CONFIG_DIR"):
+        return Path(os.environ["FOURDMESH_CONFIG_DIR"])
+    return _xdg("XDG_CONFIG_HOME", ".config") / "fourdmesh"
+
+
+def data_dir() -> Path:
+    """Calibrations live in ``$FOURDMESH_DATA_DIR`` or ``$XDG_DATA_HOME/fourdmesh``."""
+    if os.environ.get("FOURDMESH_DATA_DIR"):
+        return Path(os.environ["FOURDMESH_DATA_DIR"])
+    return _xdg("XDG_DATA_HOME", ".local/share") / "fourdmesh"
+
+
+def state_dir() -> Path:
+    """Job journals live in ``$FOURDMESH_STATE_DIR`` or ``$XDG_STATE_HOME/fourdmesh``."""
+    if os.environ.get("FOURDMESH_STATE_DIR"):
+        return Path(os.environ["FOURDMESH_STATE_DIR"])
+    return _xdg("XDG_STATE_HOME", ".local/state") / "fourdmesh"
