@@ -296,6 +296,8 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         raise ProfileError(f"{path}: YAML syntax error{where}: {problem}") from None
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read ({exc.strerror})") from None
+    if data is None:
+        raise ProfileError(f"{path}: the file is empty; a profile needs at least name and inherits")
     if not isinstance(data, dict):
         raise ProfileError(f"{path}: a profile is a YAML mapping of fields, not {type(data).__name__}")
     return data
@@ -321,7 +323,11 @@ def _resolve(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
         return data
     if not isinstance(parent, str):
         raise ProfileError(f"{path}: field 'inherits': must be a profile name")
-    parent_path = _locate(parent) if not (path.parent / f"{parent}.yaml").is_file() else path.parent / f"{parent}.yaml"
+    sibling = path.parent / f"{parent}.yaml"
+    try:
+        parent_path = sibling if sibling.is_file() else _locate(parent)
+    except ProfileError as exc:
+        raise ProfileError(f"{path}: field 'inherits': {exc}") from None
     base = _resolve(parent_path, seen + (path.resolve(),))
     base.pop("name", None)
     return _merge(base, data)
@@ -329,16 +335,18 @@ def _resolve(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
 
 def _describe(exc: ValidationError) -> str:
     err = exc.errors()[0]
-    field = ".".join(str(p) for p in err["loc"]) or "(profile)"
+    field = ".".join(str(p) for p in err["loc"])
     msg = err["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
-    if err["type"] == "extra_forbidden":
+    elif err["type"] == "extra_forbidden":
         msg = "unknown field (check the spelling; see `fourdmesh profiles show generic_marlin`)"
     elif err["type"] == "missing":
         msg = "required field is missing"
-    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
-    return f"field '{field}': {msg}{more}"
+    elif not isinstance(err.get("input"), dict):
+        msg = f"{msg} (got {err.get('input')!r})"
+    more = f" (and {len(exc.errors()) - 1} more problems)" if len(exc.errors()) > 1 else ""
+    return (f"field '{field}': {msg}" if field else msg) + more
 
 
 def load_profile(name_or_path: str | Path = "stacker_s4") -> PrinterProfile:

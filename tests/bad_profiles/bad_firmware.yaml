@@ -1,0 +1,3 @@
+name: Klipper
+inherits: generic_marlin
+firmware: klipper

@@ -1,0 +1,4 @@
+name: Bed too hot
+inherits: generic_marlin
+temperatures:
+  bed_c: 130

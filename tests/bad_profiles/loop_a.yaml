@@ -1,0 +1,2 @@
+name: Loop A
+inherits: loop_b

@@ -1,0 +1,2 @@
+name: Loop B
+inherits: loop_a

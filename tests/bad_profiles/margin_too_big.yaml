@@ -1,0 +1,3 @@
+name: No room
+inherits: generic_marlin
+bed_margin_mm: 200

@@ -1,0 +1,4 @@
+name: Negative speed
+inherits: generic_marlin
+process:
+  print_feed_mm_min: -5000

@@ -1,0 +1,2 @@
+name: Orphan
+inherits: no_such_printer

@@ -1,0 +1,3 @@
+name: Wrong type
+inherits: generic_marlin
+nozzle_diameter_mm: wide

@@ -1,0 +1,4 @@
+name: Zero baud
+inherits: generic_marlin
+connection:
+  baud: 0

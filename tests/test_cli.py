@@ -1,0 +1,93 @@
+"""The command line: help for every verb, one-line errors, exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from fourdmesh import cli
+from fourdmesh.cli import profiles as profiles_verb
+
+
+def _verbs() -> dict[str, argparse.ArgumentParser]:
+    parser = cli.build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fourdmesh", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_core_verbs_present():
+    assert {"profiles", "ports"} <= set(_verbs())
+
+
+@pytest.mark.parametrize("verb", sorted(_verbs()))
+def test_every_verb_has_help(verb, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main([verb, "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: fourdmesh {verb}")
+    # Nested verbs (e.g. `calibrate record`) have help too.
+    parser = _verbs()[verb]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name in action.choices:
+                with pytest.raises(SystemExit) as nested:
+                    cli.main([verb, name, "--help"])
+                assert nested.value.code == 0
+
+
+def test_top_level_help_lists_every_verb():
+    r = _run("--help")
+    assert r.returncode == 0
+    for verb in _verbs():
+        assert verb in r.stdout
+
+
+def test_unknown_verb_is_one_line_exit_2():
+    r = _run("frobnicate")
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "frobnicate" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_bad_option_is_one_line_exit_2():
+    r = _run("profiles", "--no-such-flag")
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "--no-such-flag" in r.stderr
+
+
+def test_no_verb_prints_help_exit_2(capsys):
+    assert cli.main([]) == 2
+    assert "usage: fourdmesh" in capsys.readouterr().out
+
+
+def test_internal_error_exit_1_traceback_only_with_debug(monkeypatch, capsys):
+    def boom(args):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(profiles_verb, "run", boom)
+    assert cli.main(["profiles"]) == 1
+    err = capsys.readouterr().err
+    assert "internal error: RuntimeError: disk on fire" in err and "Traceback" not in err
+    assert cli.main(["--debug", "profiles"]) == 1
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_user_error_exit_2(capsys):
+    assert cli.main(["profiles", "show", "no_such_profile"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fourdmesh: unknown profile 'no_such_profile'; known: generic_marlin, stacker_s4")
+    assert err.count("\n") == 1
+
+
+def test_ports_lists_without_error():
+    r = _run("ports", "--all")
+    assert r.returncode == 0
+    assert r.stdout.strip()
