@@ -1,0 +1,250 @@
+"""Actuator segmentation on hand-built flat meshes: lengths, block order, joints, feasibility."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fourdmesh import actuate, defaults
+from fourdmesh.pattern import BlockKind, FlatMesh
+from fourdmesh.profile import load_profile
+
+W = 7.3
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("stacker_s4")
+
+
+def flat_mesh(vertices, edges, target, bend=None, method="shrinkage"):
+    edges = np.asarray(edges, dtype=np.int64)
+    return FlatMesh(method=method, vertices=np.asarray(vertices, dtype=float), edges=edges,
+                    target_length_mm=np.asarray(target, dtype=float),
+                    bend_angle_rad=np.zeros(len(edges)) if bend is None else np.asarray(bend, dtype=float))
+
+
+def star(n_arms, length_mm, targets):
+    """A centre vertex 0 with n arms of the given length at equal angles."""
+    ang = np.arange(n_arms) * 2 * math.pi / n_arms
+    verts = np.vstack([[0.0, 0.0], length_mm * np.c_[np.cos(ang), np.sin(ang)]])
+    edges = [(0, i + 1) for i in range(n_arms)]
+    return flat_mesh(verts, edges, targets)
+
+
+def axial_span(block, p0, u):
+    t = (block.outline - p0) @ u
+    return float(t.min()), float(t.max())
+
+
+def signed_area(poly):
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def shrink(flat, profile, alpha=0.8, layer=0.2):
+    return actuate.actuate_shrinkage(flat, alpha=alpha, layer_height_mm=layer, beam_width_mm=W,
+                                     beam_height_mm=4.0, profile=profile)
+
+
+def test_actuator_length_is_the_papers_formula_and_shrinks_to_target(profile):
+    flat = star(4, 100.0, [95.0, 97.0, 100.0, 90.0])
+    alpha = 0.78
+    pat = shrink(flat, profile, alpha=alpha)
+    l0 = flat.flat_length_mm
+    expected = (l0 - flat.target_length_mm) / (1 - alpha)
+    np.testing.assert_allclose(pat.actuator_length_mm, expected, rtol=1e-12)
+    np.testing.assert_allclose(l0 - (1 - alpha) * pat.actuator_length_mm, flat.target_length_mm, rtol=1e-12)
+    # The printed actuator block is exactly that long.
+    for e in range(4):
+        acts = [b for b in pat.blocks if b.edge == e and b.kind is BlockKind.ACTUATOR]
+        if expected[e] == 0:
+            assert acts == []
+            continue
+        (blk,) = acts
+        p0 = flat.vertices[0]
+        u = flat.vertices[e + 1] / 100.0
+        lo, hi = axial_span(blk, p0, u)
+        assert hi - lo == pytest.approx(expected[e], rel=1e-9)
+
+
+def test_blocks_run_passive_actuator_passive_centred_in_the_free_span(profile):
+    flat = star(3, 80.0, [76.0, 78.0, 75.0])
+    pat = shrink(flat, profile)
+    clear = actuate.joint_clearance_mm(flat, W)
+    for e in range(3):
+        p0, u = flat.vertices[0], flat.vertices[e + 1] / 80.0
+        beam = [b for b in pat.blocks if b.edge == e]
+        assert [b.kind for b in beam] == [BlockKind.PASSIVE, BlockKind.ACTUATOR, BlockKind.PASSIVE]
+        spans = [axial_span(b, p0, u) for b in beam]
+        # Contiguous from the joint's edge to the free end, no gaps or overlaps.
+        assert spans[0][0] == pytest.approx(clear[e, 0])
+        assert spans[0][1] == pytest.approx(spans[1][0])
+        assert spans[1][1] == pytest.approx(spans[2][0])
+        assert spans[2][1] == pytest.approx(80.0 - clear[e, 1])
+        assert spans[0][1] - spans[0][0] == pytest.approx(spans[2][1] - spans[2][0])
+        for b in beam:
+            assert signed_area(b.outline) > 0  # CCW
+            assert b.layers == (0, 20)
+            width = np.linalg.norm(b.outline[3] - b.outline[0])
+            assert width == pytest.approx(W)
+        ang = math.atan2(u[1], u[0])
+        assert beam[1].raster_angle_rad == pytest.approx(ang)  # actuator: along the axis
+        assert math.cos(beam[0].raster_angle_rad - ang) == pytest.approx(0.0, abs=1e-12)  # passive: across
+
+
+def test_joints_only_where_more_than_two_beams_meet(profile):
+    # A path 0-1-2 (valence 1, 2, 1) plus a T at vertex 3 (valence 3).
+    verts = [[0, 0], [60, 0], [60, 60], [200, 0], [260, 0], [140, 0], [200, 60]]
+    edges = [(0, 1), (1, 2), (3, 4), (3, 5), (3, 6)]
+    flat = flat_mesh(verts, edges, [58.0] * 5)
+    pat = shrink(flat, profile)
+    joints = [b for b in pat.blocks if b.kind is BlockKind.JOINT]
+    assert [j.vertex for j in joints] == [3]
+    (j,) = joints
+    assert j.density == profile.process.joint_density
+    assert signed_area(j.outline) > 0
+    # The T's beams meet at 90 degrees: each clears its neighbour at (W/2)/tan(45) = W/2 from the
+    # vertex, and the straight-through pair at 180 degrees needs nothing more.
+    clear = actuate.joint_clearance_mm(flat, W)
+    np.testing.assert_allclose(clear[2:, 0], W / 2)
+    np.testing.assert_allclose(clear[:2], 0.0)  # valence <= 2: beams run to the vertex
+    from shapely.geometry import Point, Polygon
+
+    assert Polygon(j.outline).contains(Point(200, 0))
+
+
+def test_joint_clearance_follows_the_angle_between_beams():
+    # Three beams at 0, 40 and 200 degrees: the 40-degree pair needs (W/2)/tan(20 deg).
+    ang = np.radians([0.0, 40.0, 200.0])
+    verts = np.vstack([[0, 0], 50 * np.c_[np.cos(ang), np.sin(ang)]])
+    flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3)], [50, 50, 50])
+    clear = actuate.joint_clearance_mm(flat, W)
+    tight = (W / 2) / math.tan(math.radians(20))
+    np.testing.assert_allclose(clear[:, 0], [tight, tight, (W / 2) / math.tan(math.radians(80))])
+    blocks = actuate.joint_blocks(flat, clear, W, 10, 0.5)
+    from shapely.geometry import Polygon
+
+    poly = Polygon(blocks[0].outline)
+    assert poly.is_valid and poly.area > 0
+    # The joint does not reach into any beam beyond the beam's start.
+    for e, a in enumerate(ang):
+        u = np.array([math.cos(a), math.sin(a)])
+        beam = Polygon(actuate.beam_rect(np.zeros(2), u, clear[e, 0] + 1e-6, 50.0, W))
+        assert poly.intersection(beam).area < 1e-6
+
+
+def test_infeasible_edge_reports_required_and_available_shrink(profile):
+    alpha = 0.8
+    flat = star(4, 40.0, [39.0, 39.0, 39.0, 30.0])  # the last edge must lose 10 mm of 40
+    pat = shrink(flat, profile, alpha=alpha)
+    clear = actuate.joint_clearance_mm(flat, W)
+    free = 40.0 - clear.sum(axis=1) - 2 * actuate.min_passive_mm(profile)
+    np.testing.assert_allclose(pat.required_mm, 40.0 - flat.target_length_mm)
+    np.testing.assert_allclose(pat.available_mm, (1 - alpha) * free)
+    assert list(pat.infeasible_edges) == [3]
+    assert pat.required_mm[3] == pytest.approx(10.0)
+    assert pat.available_mm[3] < 10.0
+    # Best effort: the printed actuator fills what is free between the minimum passive ends.
+    (blk,) = [b for b in pat.blocks if b.edge == 3 and b.kind is BlockKind.ACTUATOR]
+    lo, hi = axial_span(blk, np.zeros(2), np.array([0.0, -1.0]))
+    assert hi - lo == pytest.approx(free[3], rel=1e-9)
+    assert pat.actuator_length_mm[3] == pytest.approx(10.0 / (1 - alpha))  # what it would need
+
+
+def test_layers_cover_the_beam_height(profile):
+    flat = star(3, 80.0, [78.0] * 3)
+    pat = actuate.actuate_shrinkage(flat, alpha=0.78, layer_height_mm=0.1, beam_width_mm=W,
+                                    beam_height_mm=4.0, profile=profile)
+    assert pat.n_layers == 40
+    assert all(b.layers == (0, 40) for b in pat.blocks)
+
+
+def test_alpha_outside_unit_interval_is_refused(profile):
+    from fourdmesh.errors import UserError
+
+    with pytest.raises(UserError, match="alpha"):
+        shrink(star(3, 80.0, [78.0] * 3), profile, alpha=1.0)
+
+
+# -- bending -------------------------------------------------------------------------
+
+CURVE = [(2, math.radians(0.20)), (4, math.radians(0.45)), (6, math.radians(0.75)),
+         (8, math.radians(1.00)), (10, 0.022)]
+
+
+def bend(flat, profile, curve=CURVE):
+    return actuate.actuate_bending(flat, curve=curve, layer_height_mm=0.2, beam_width_mm=W,
+                                   beam_height_mm=4.0, profile=profile)
+
+
+def bent_star(bends, length_mm=100.0):
+    flat = star(len(bends), length_mm, [length_mm] * len(bends))
+    flat.bend_angle_rad = np.asarray(bends, dtype=float)
+    flat.method = "bending"
+    return flat
+
+
+def test_convex_bend_puts_the_constraint_on_top_concave_at_the_bottom(profile):
+    flat = bent_star([0.3, -0.3, 0.0, 0.1])
+    pat = bend(flat, profile)
+    k, n = pat.params["actuator_layers"], pat.n_layers
+    assert n == 20 and 0 < k < n
+
+    def kinds(e):
+        return {b.kind: b for b in pat.blocks if b.edge == e}
+
+    convex, concave = kinds(0), kinds(1)
+    assert convex[BlockKind.ACTUATOR].layers == (0, k)
+    assert convex[BlockKind.CONSTRAINT].layers == (k, n)
+    assert concave[BlockKind.ACTUATOR].layers == (n - k, n)
+    assert concave[BlockKind.CONSTRAINT].layers == (0, n - k)
+    for blocks in (convex, concave):
+        np.testing.assert_allclose(blocks[BlockKind.ACTUATOR].outline, blocks[BlockKind.CONSTRAINT].outline)
+        assert blocks[BlockKind.PASSIVE].layers == (0, n)
+    # No bend: one porous beam, no actuator.
+    straight = [b for b in pat.blocks if b.edge == 2]
+    assert [b.kind for b in straight] == [BlockKind.POROUS]
+    assert straight[0].density == profile.process.joint_density
+    theta = pat.params["theta_rad_per_mm"]
+    np.testing.assert_allclose(pat.actuator_length_mm, np.abs(flat.bend_angle_rad) / theta)
+    assert pat.actuator_length_mm[2] == 0.0
+
+
+def test_layer_count_is_the_smallest_that_covers_the_largest_bend(profile):
+    flat = bent_star([0.3, 0.2, -0.1])
+    clear = actuate.joint_clearance_mm(flat, W)
+    free = 100.0 - clear.sum(axis=1) - 2 * actuate.min_passive_mm(profile)
+    need = float(np.max(np.abs(flat.bend_angle_rad) / free))
+    expected = min(k for k, t in CURVE if t >= need)
+    pat = bend(flat, profile)
+    assert pat.params["actuator_layers"] == expected
+    assert all(pat.feasible)
+    # One count for the whole mesh: a smaller bend does not get fewer layers.
+    acts = [b for b in pat.blocks if b.kind is BlockKind.ACTUATOR]
+    assert {b.layers[1] - b.layers[0] for b in acts} == {expected}
+    # A larger bend moves to a stronger count.
+    stronger = bend(bent_star([0.6, 0.2, -0.1]), profile)
+    assert stronger.params["actuator_layers"] > expected
+
+
+def test_bends_beyond_the_curvature_limit_or_the_free_length_are_flagged(profile):
+    # 100 mm arcs: 2.5 rad is 0.025/mm, beyond the paper's 0.022/mm.
+    flat = bent_star([2.5, 0.5, 0.3])
+    pat = bend(flat, profile)
+    assert 0 in pat.params["too_curved_edges"]
+    assert not pat.feasible[0]
+    assert pat.required_mm[0] == pytest.approx(2.5)
+    assert pat.available_mm[0] < 2.5
+    assert pat.feasible[1] and pat.feasible[2]
+    assert 2.5 / 100 > defaults.MAX_BENDING_CURVATURE_PER_MM
+
+
+def test_no_calibration_point_leaves_a_constraint_layer(profile):
+    from fourdmesh.errors import UserError
+
+    with pytest.raises(UserError, match="constraint layer"):
+        actuate.actuate_bending(bent_star([0.3, 0.2, 0.1]), curve=[(20, 0.02)], layer_height_mm=0.2,
+                                beam_width_mm=W, beam_height_mm=4.0, profile=profile)
