@@ -1,0 +1,106 @@
+"""`fourdmesh design`: a surface in, G-code, pattern.json, preview.svg and a report out.
+
+Exit status 2 for bad input (nothing written) and for a pattern with infeasible edges
+unless ``--allow-infeasible``: then the report, pattern.json and the preview are written so
+that the user can see which edges fail and by how much, but not the G-code.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+ORDER = 20
+
+BAR_WIDTH = 24
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "design", help="turn a surface into a printable flat pattern (G-code + preview + report)",
+        description="Flatten a target surface into a 4DMesh pattern (shrinkage or bending method) and write "
+                    "pattern.gcode, pattern.json, preview.svg, report.txt and report.json into OUTDIR.")
+    p.add_argument("surface", metavar="SURFACE",
+                   help="mesh file (STL, OBJ, PLY, OFF, GLB) or a built-in sample such as sample:leaf")
+    p.add_argument("--method", choices=["shrinkage", "bending"], default="shrinkage")
+    p.add_argument("--profile", default="stacker_s4", help="printer profile name or .yaml path")
+    p.add_argument("--calibration", metavar="FILE", help="calibration file (default: the profile's, if any)")
+    p.add_argument("--material", help="material of the calibration (default: the profile's)")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--edge-length", type=float, metavar="MM", help="shrinkage: target beam length")
+    size.add_argument("--faces", type=int, metavar="N", help="shrinkage: target triangle count")
+    p.add_argument("--net-spacing", type=float, metavar="MM", help="bending: Chebyshev net spacing")
+    p.add_argument("--beam-width", type=float, default=7.3, metavar="MM")
+    p.add_argument("--beam-height", type=float, default=4.0, metavar="MM")
+    p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm", help="units of the mesh file")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="write the G-code even when some edges cannot reach their target")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="use calibration curves beyond their measured range")
+    p.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    p.add_argument("-o", "--outdir", required=True, metavar="OUTDIR")
+    p.set_defaults(func=run)
+
+
+class ProgressBar:
+    """One line on stderr redrawn per stage; silent when stderr is not a terminal."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.live = self.stream.isatty()
+
+    def __call__(self, stage: str, index: int, total: int) -> None:
+        if not self.live:
+            return
+        filled = round(BAR_WIDTH * index / max(total, 1))
+        label = "done" if stage == "done" else f"{stage}..."
+        self.stream.write(f"\r[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {index}/{total} {label:<16}")
+        if stage == "done":
+            self.stream.write("\r" + " " * (BAR_WIDTH + 30) + "\r")
+        self.stream.flush()
+
+
+def run(args) -> int:
+    from ..design import DesignOptions, run_design, write_outputs
+    from ..errors import UserError
+    from ..profile import load_profile
+
+    profile = load_profile(args.profile)
+    options = DesignOptions(method=args.method, edge_length_mm=args.edge_length, faces=args.faces,
+                            net_spacing_mm=args.net_spacing, beam_width_mm=args.beam_width,
+                            beam_height_mm=args.beam_height, units=args.units,
+                            allow_infeasible=args.allow_infeasible, calibration=args.calibration,
+                            material=args.material, allow_extrapolation=args.allow_extrapolation)
+    bar = ProgressBar()
+    try:
+        result = run_design(args.surface, options, profile, progress=bar)
+    finally:
+        if bar.live:
+            bar.stream.write("\n")
+    written = write_outputs(result, args.outdir)
+    report = result.report()
+    if args.json:
+        print(json.dumps({"report": report, "outputs": {k: str(v) for k, v in written.items()}}, indent=2))
+    else:
+        print_summary(report, written)
+    if not result.feasible and not options.allow_infeasible:
+        n = report["feasibility"]["infeasible_count"]
+        raise UserError(f"{n} of {report['counts']['edges']} edges cannot reach their target (see "
+                        f"{written['report.txt']} and preview.svg); no G-code written -- use a shorter "
+                        "--edge-length / --net-spacing, a narrower --beam-width, or --allow-infeasible")
+    return 0
+
+
+def print_summary(report: dict, written: dict) -> None:
+    c, s, e, par = report["counts"], report["size_mm"], report["estimate"], report["parameters"]
+    what = (f"alpha {par['alpha']:.3f}" if report["method"] == "shrinkage"
+            else f"theta {par['theta_deg_per_mm']:.3f} deg/mm, {par['actuator_layers']} actuator layers")
+    cal = "calibrated" if par["calibrated"] else "NOT calibrated: documented defaults"
+    print(f"{report['title']}: {c['edges']} beams, {c['joints']} joints, "
+          f"{s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm")
+    print(f"print time {e['time']}, filament {e['filament_mm'] / 1000:.2f} m ({e['filament_g']:.1f} g)")
+    print(f"{what} at {par['layer_height_mm']:g} mm layers ({cal})")
+    bad = report["feasibility"]["infeasible_count"]
+    print("all edges feasible" if not bad else f"{bad} INFEASIBLE edges (listed in report.txt)")
+    for name, path in written.items():
+        print(f"wrote {path}")

@@ -1,0 +1,382 @@
+"""The ``design`` pipeline: a surface in, a printable pattern and its report out.
+
+::
+
+    surface -> (shrinkage) decimate -> flatten_shrinkage ----\\
+            -> (bending)  flatten_bending (Chebyshev net) ---+-> actuate -> plan_toolpaths
+            -> place_on_bed -> gcode_lines -> estimate_lines
+
+:func:`run_design` strings the stages together and times each one; it does not write
+anything. :func:`write_outputs` writes every output into a staging folder beside OUTDIR and
+then moves each file into place, so a failure leaves OUTDIR as it was.
+
+An infeasible pattern (an edge whose actuator does not fit) is still designed to the end:
+the report and the preview show what is wrong. Its G-code is written only when the user
+allows infeasible edges (``DesignOptions.allow_infeasible``); otherwise OUTDIR gets the
+report, ``pattern.json`` and ``preview.svg``, and no ``pattern.gcode`` (a stale one from an
+earlier run is removed, so the folder never pairs a report with G-code it does not describe).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import defaults
+from .errors import UserError
+from .pattern import FlatMesh, Pattern, Toolpaths
+
+METHODS = ("shrinkage", "bending")
+OUTPUT_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json")
+
+Progress = Callable[[str, int, int], None]  # (stage name, stage index, number of stages)
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    method: str = "shrinkage"
+    edge_length_mm: float | None = None  # shrinkage: decimation target (or faces)
+    faces: int | None = None
+    net_spacing_mm: float | None = None  # bending: Chebyshev net spacing
+    beam_width_mm: float = defaults.BEAM_WIDTH_MM
+    beam_height_mm: float = defaults.BEAM_HEIGHT_MM
+    units: str = "mm"
+    allow_infeasible: bool = False
+    calibration: str | os.PathLike | None = None
+    material: str | None = None
+    allow_extrapolation: bool = False
+    title: str | None = None
+
+    def check(self, profile) -> None:
+        """Refuse options no stage could use, before any work is done."""
+        if self.method not in METHODS:
+            raise UserError(f"unknown method {self.method!r}; use one of: {', '.join(METHODS)}")
+        if self.edge_length_mm is not None and self.faces is not None:
+            raise UserError("give --edge-length or --faces, not both")
+        for name in ("edge_length_mm", "net_spacing_mm", "beam_width_mm", "beam_height_mm"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise UserError(f"--{name[:-3].replace('_', '-')} must be a positive number of mm (got {value})")
+        if self.faces is not None and self.faces < 2:
+            raise UserError(f"--faces must be at least 2 (got {self.faces})")
+        if self.beam_width_mm < 2 * profile.process.line_width_mm:
+            raise UserError(f"--beam-width {self.beam_width_mm:g} mm is under two line widths "
+                            f"({2 * profile.process.line_width_mm:g} mm for {profile.name}); a beam needs at least two")
+        if self.beam_height_mm > profile.build_volume.z_mm:
+            raise UserError(f"--beam-height {self.beam_height_mm:g} mm is taller than the build volume "
+                            f"({profile.build_volume.z_mm:g} mm)")
+
+
+@dataclass
+class DesignResult:
+    options: DesignOptions
+    profile: object
+    title: str
+    surface_source: str
+    flat: FlatMesh
+    pattern: Pattern
+    toolpaths: Toolpaths  # on the bed
+    gcode: list[str]
+    estimate: object  # fourdmesh.estimate.Estimate
+    calibration: object  # ShrinkageChoice | BendingCurve
+    timings: dict[str, float] = field(default_factory=dict)
+    stage_info: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def feasible(self) -> bool:
+        return bool(self.pattern.feasible.all())
+
+    def report(self) -> dict:
+        from .report import build_report
+
+        return build_report(self)
+
+
+# -- surfaces -----------------------------------------------------------------------
+
+def _samples() -> dict[str, Callable]:
+    from . import samples
+
+    return {
+        "leaf": samples.leaf_lampshade,
+        "cap": lambda: samples.spherical_cap(n=40),
+        "dome": lambda: samples.dome(n=40),
+        "saddle": lambda: samples.saddle(n=40),
+        "plane": lambda: samples.plane(n=30),
+        "cylinder": lambda: samples.cylinder_patch(n=40),
+    }
+
+
+def resolve_surface(surface_or_path, units: str = "mm"):
+    """A Surface, a mesh file path, or ``sample:NAME`` for a built-in sample."""
+    from .surface import Surface, load_surface
+
+    if isinstance(surface_or_path, Surface):
+        return surface_or_path
+    text = str(surface_or_path)
+    if text.startswith("sample:"):
+        name = text.split(":", 1)[1]
+        makers = _samples()
+        if name not in makers:
+            raise UserError(f"unknown sample {name!r}; built-in samples: {', '.join('sample:' + k for k in makers)}")
+        return makers[name]()
+    return load_surface(text, units=units)
+
+
+# -- calibration ----------------------------------------------------------------------
+
+def shrinkage_parameters(profile, options: DesignOptions):
+    from . import calibrate
+
+    if hasattr(calibrate, "shrinkage_choice"):
+        return calibrate.shrinkage_choice(profile, path=options.calibration, material=options.material,
+                                          allow_extrapolation=options.allow_extrapolation)
+    return _defaults_adapter("shrinkage", options)  # ADAPTER (remove when calibrate lands)
+
+
+def bending_parameters(profile, options: DesignOptions):
+    from . import calibrate
+
+    if hasattr(calibrate, "bending_curve"):
+        return calibrate.bending_curve(profile, path=options.calibration, material=options.material)
+    return _defaults_adapter("bending", options)  # ADAPTER (remove when calibrate lands)
+
+
+def _defaults_adapter(kind: str, options: DesignOptions):
+    """TEMPORARY ADAPTER until fourdmesh.calibrate provides shrinkage_choice / bending_curve."""
+    from types import SimpleNamespace
+
+    if options.calibration is not None:
+        raise UserError("--calibration: this build cannot read calibration files yet")
+    source = "fourdmesh.defaults (paper, Figures 5 and 13)"
+    if kind == "shrinkage":
+        layer = min(defaults.DEFAULT_SHRINKAGE_RATIO, key=defaults.DEFAULT_SHRINKAGE_RATIO.get)
+        return SimpleNamespace(layer_height_mm=layer, alpha=defaults.DEFAULT_SHRINKAGE_RATIO[layer],
+                               source=source, calibrated=False)
+    return SimpleNamespace(points=tuple(sorted(defaults.DEFAULT_BENDING_RAD_PER_MM.items())),
+                           layer_height_mm=defaults.DEFAULT_BENDING_LAYER_HEIGHT_MM, source=source, calibrated=False)
+
+
+# -- the pipeline -----------------------------------------------------------------------
+
+class _Stages:
+    """Runs named stages in order, timing each and reporting progress."""
+
+    def __init__(self, names: list[str], progress: Progress | None):
+        self.names, self.progress, self.timings = names, progress, {}
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        if self.progress:
+            self.progress(name, self.names.index(name), len(self.names))
+        t0 = time.perf_counter()
+        yield
+        self.timings[name] = time.perf_counter() - t0
+
+    def done(self):
+        if self.progress:
+            self.progress("done", len(self.names), len(self.names))
+
+
+def stage_names(method: str) -> list[str]:
+    middle = ["decimate", "flatten"] if method == "shrinkage" else ["chebyshev net"]
+    return ["load", *middle, "calibration", "actuate", "toolpaths", "place", "gcode", "estimate"]
+
+
+def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
+    """Design the flat pattern for a surface and its G-code; nothing is written to disk."""
+    from .surface import check_open_disk
+
+    options.check(profile)
+    st = _Stages(stage_names(options.method), progress)
+    info: dict = {}
+    with st.stage("load"):
+        surface = resolve_surface(surface_or_path, options.units)
+        check_open_disk(surface)
+        info["surface"] = {"vertices": int(len(surface.vertices)), "faces": int(len(surface.faces))}
+    if options.method == "shrinkage":
+        flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)
+    else:
+        flat, cal, pattern = _bending_front(surface, options, profile, st, info)
+    toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface))
+    st.done()
+    return DesignResult(options=options, profile=profile, title=_title(options, surface),
+                        surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
+                        toolpaths=toolpaths, gcode=lines, estimate=est, calibration=cal,
+                        timings=st.timings, stage_info=info)
+
+
+def _title(options: DesignOptions, surface) -> str:
+    if options.title:
+        return options.title
+    name = Path(surface.source).stem if surface.source and os.sep in surface.source else surface.source
+    return f"{name or 'surface'} ({options.method})"
+
+
+def _shrinkage_front(surface, options, profile, st, info):
+    from .flatten.shrinkage import flatten_shrinkage
+    from .surface import decimate
+
+    with st.stage("decimate"):
+        mesh, info["decimate"] = decimate(surface, edge_length_mm=options.edge_length_mm, faces=options.faces)
+    with st.stage("flatten"):
+        flat = flatten_shrinkage(mesh)
+        info["flatten"] = dict(flat.info)
+    with st.stage("calibration"):
+        cal = shrinkage_parameters(profile, options)
+    with st.stage("actuate"):
+        pattern = _actuate_shrinkage(flat, cal, options, profile)
+    return flat, cal, pattern
+
+
+def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
+    from .actuate import actuate_shrinkage
+
+    pattern = actuate_shrinkage(flat, alpha=cal.alpha, layer_height_mm=cal.layer_height_mm,
+                                beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
+                                profile=profile)
+    pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+    return pattern
+
+
+def _bending_front(surface, options, profile, st, info):
+    from .actuate import actuate_bending
+    from .flatten.chebyshev import flatten_bending
+    from .surface import default_edge_length_mm
+
+    with st.stage("chebyshev net"):
+        spacing = options.net_spacing_mm or default_edge_length_mm(surface)
+        flat = flatten_bending(surface, spacing_mm=spacing)
+        info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
+    with st.stage("calibration"):
+        cal = bending_parameters(profile, options)
+    with st.stage("actuate"):
+        pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
+                                  beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
+                                  profile=profile)
+        pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+    return flat, cal, pattern
+
+
+def _back_end(pattern: Pattern, profile, st: _Stages, title: str):
+    from .estimate import estimate_lines
+    from .gcode import gcode_lines, place_on_bed
+    from .toolpath import plan_toolpaths
+
+    with st.stage("toolpaths"):
+        local = plan_toolpaths(pattern, profile)
+    with st.stage("place"):
+        placed = place_on_bed(local, profile)
+    with st.stage("gcode"):
+        meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
+                "infeasible_edges": int((~pattern.feasible).sum())}
+        lines = gcode_lines(placed, profile, title=title, meta=meta)
+    with st.stage("estimate"):
+        est = estimate_lines(lines, profile)
+    return placed, lines, est
+
+
+# -- outputs ------------------------------------------------------------------------------
+
+def pattern_json(result: DesignResult) -> dict:
+    """The flat pattern for other tools (pattern frame, before placement on the bed)."""
+    p, flat = result.pattern, result.pattern.flat
+    by_edge: dict[int, list] = {}
+    joints = []
+    for b in p.blocks:
+        entry = {"kind": b.kind.value, "outline": np.round(b.outline, 4).tolist(), "layers": list(b.layers),
+                 "raster_angle_rad": round(float(b.raster_angle_rad), 6), "density": b.density}
+        if b.edge >= 0:
+            by_edge.setdefault(b.edge, []).append(entry)
+        else:
+            joints.append({"vertex": int(b.vertex), **entry})
+    l0 = flat.flat_length_mm
+    edges = []
+    for e, (a, b) in enumerate(flat.edges):
+        row = {"index": e, "vertices": [int(a), int(b)], "l0_mm": round(float(l0[e]), 5),
+               "l1_mm": round(float(flat.target_length_mm[e]), 5),
+               "actuator_length_mm": round(float(p.actuator_length_mm[e]), 5),
+               "required": float(p.required_mm[e]), "available": float(p.available_mm[e]),
+               "feasible": bool(p.feasible[e]), "blocks": by_edge.get(e, [])}
+        if flat.method == "bending":
+            row["bend_angle_rad"] = float(flat.bend_angle_rad[e])
+        edges.append(row)
+    return {
+        "format": 1, "method": flat.method, "units": "mm", "frame": "pattern (flat mesh) coordinates",
+        "beam_width_mm": p.beam_width_mm, "beam_height_mm": p.beam_height_mm,
+        "layer_height_mm": p.layer_height_mm, "layers": p.n_layers,
+        "required_unit": "rad" if flat.method == "bending" else "mm of shrink",
+        "params": _plain(p.params),
+        "vertices": np.round(flat.vertices, 5).tolist(),
+        "vertices_3d": None if flat.vertices_3d is None else np.round(flat.vertices_3d, 5).tolist(),
+        "edges": edges, "joints": joints,
+    }
+
+
+def _plain(value):
+    from .report import _jsonable
+
+    return _jsonable(value)
+
+
+def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) -> dict[str, Path]:
+    """Write the outputs into OUTDIR; returns name -> path of what was written.
+
+    ``gcode`` defaults to: the pattern is feasible, or infeasible edges are allowed.
+    """
+    from .preview import svg_text
+    from .report import format_report
+
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise UserError(f"{outdir}: exists and is not a folder; give -o a folder for the outputs")
+    with_gcode = (result.feasible or result.options.allow_infeasible) if gcode is None else gcode
+    rep = result.report()
+    contents = {
+        "pattern.json": json.dumps(pattern_json(result), separators=(",", ":")) + "\n",
+        "preview.svg": svg_text(result.pattern, title=result.title),
+        "report.txt": format_report(rep),
+        "report.json": json.dumps(rep, indent=2) + "\n",
+    }
+    if with_gcode:
+        contents["pattern.gcode"] = "\n".join(result.gcode) + "\n"
+    return _publish(outdir, contents, remove=() if with_gcode else ("pattern.gcode",))
+
+
+def _publish(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Path]:
+    parent = outdir.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", suffix=".tmp", dir=parent))
+    except OSError as exc:
+        raise UserError(f"{outdir}: cannot write outputs there ({exc.strerror})") from None
+    try:
+        for name, text in contents.items():
+            with open(stage / name, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+        outdir.mkdir(parents=True, exist_ok=True)
+        written = {}
+        for name in contents:
+            os.replace(stage / name, outdir / name)
+            written[name] = outdir / name
+        for name in remove:
+            with contextlib.suppress(FileNotFoundError):
+                (outdir / name).unlink()
+        return written
+    except OSError as exc:
+        raise UserError(f"{outdir}: cannot write outputs ({exc.strerror or exc})") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

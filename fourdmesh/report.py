@@ -1,0 +1,194 @@
+"""The design report: what was made, how long it prints, what cannot work, and how to trigger it.
+
+:func:`build_report` turns a finished design into a plain dict (``report.json`` and
+``--json``); :func:`format_report` renders it as ``report.txt``. Neither computes anything
+the stages did not already compute, except unit conversions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from .pattern import BlockKind
+
+# Listed in this many lines at most in report.txt; report.json keeps them all.
+MAX_LISTED_EDGES = 30
+
+
+def c_to_f(temp_c: float) -> float:
+    return temp_c * 9.0 / 5.0 + 32.0
+
+
+def filament_grams(filament_mm: float, profile) -> float:
+    area_mm2 = math.pi * (profile.filament_diameter_mm / 2) ** 2
+    return filament_mm * area_mm2 * profile.material.density_g_cm3 / 1000.0
+
+
+def hms(time_s: float) -> str:
+    total = int(round(time_s))
+    h, rem = divmod(total, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h {m:02d}min {s:02d}s" if h else f"{m}min {s:02d}s"
+
+
+def trigger_recipe(profile) -> dict:
+    t = profile.trigger
+    return {
+        "water_temp_c": t.water_temp_c,
+        "water_temp_f": round(c_to_f(t.water_temp_c), 1),
+        "time_min": t.time_min,
+        "resolidify_temp_c": t.resolidify_temp_c,
+        "resolidify_temp_f": round(c_to_f(t.resolidify_temp_c), 1),
+        "sugar_density_g_cm3": t.sugar_density_g_cm3,
+        "glass_transition_c": profile.material.glass_transition_c,
+    }
+
+
+def infeasible_list(pattern) -> list[dict]:
+    unit = "rad" if pattern.flat.method == "bending" else "mm"
+    too_curved = set(pattern.params.get("too_curved_edges", []))
+    rows = []
+    for e in pattern.infeasible_edges:
+        a, b = (int(x) for x in pattern.flat.edges[e])
+        rows.append({
+            "edge": int(e), "vertices": [a, b],
+            "required": float(pattern.required_mm[e]), "available": float(pattern.available_mm[e]),
+            "unit": unit,
+            "reason": "curvature beyond the material's limit" if e in too_curved else "actuator does not fit",
+        })
+    return rows
+
+
+def build_report(result) -> dict:
+    """``result`` is a :class:`fourdmesh.design.DesignResult`."""
+    pattern, profile, est = result.pattern, result.profile, result.estimate
+    flat = pattern.flat
+    kinds = Counter(b.kind.value for b in pattern.blocks)
+    x0, y0, x1, y1 = result.toolpaths.bounds()
+    return {
+        "title": result.title,
+        "method": flat.method,
+        "surface": result.surface_source,
+        "profile": profile.name,
+        "counts": {
+            "vertices": int(len(flat.vertices)),
+            "edges": int(len(flat.edges)),
+            "faces": int(len(flat.faces)) if flat.faces is not None else None,
+            "joints": int(kinds.get(BlockKind.JOINT.value, 0)),
+            "blocks": {k.value: int(kinds.get(k.value, 0)) for k in BlockKind},
+        },
+        "size_mm": {"x": round(x1 - x0, 2), "y": round(y1 - y0, 2),
+                    "z": round(pattern.n_layers * pattern.layer_height_mm, 3)},
+        "estimate": {
+            "time_s": round(est.time_s, 1), "time": hms(est.time_s),
+            "filament_mm": round(est.filament_mm, 1),
+            "filament_g": round(filament_grams(est.filament_mm, profile), 1),
+            "layers": est.layers, "moves": est.moves, "gcode_lines": len(result.gcode),
+        },
+        "parameters": _parameters(result),
+        "feasibility": {
+            "feasible": bool(pattern.feasible.all()),
+            "infeasible_count": int((~pattern.feasible).sum()),
+            "infeasible_edges": infeasible_list(pattern),
+        },
+        "trigger": trigger_recipe(profile),
+        "stages_s": {k: round(v, 4) for k, v in result.timings.items()},
+        "stage_info": _jsonable(result.stage_info),
+        "notes": list(pattern.notes) + list(result.notes),
+    }
+
+
+def _parameters(result) -> dict:
+    p, cal = result.pattern, result.calibration
+    out = {
+        "beam_width_mm": p.beam_width_mm, "beam_height_mm": p.beam_height_mm,
+        "layer_height_mm": p.layer_height_mm, "layers": p.n_layers,
+        "actuator_layers": p.params.get("actuator_layers"),
+        "min_passive_mm": p.params.get("min_passive_mm"),
+        "source": cal.source, "calibrated": cal.calibrated,
+    }
+    if p.flat.method == "bending":
+        out["theta_rad_per_mm"] = p.params["theta_rad_per_mm"]
+        out["theta_deg_per_mm"] = math.degrees(p.params["theta_rad_per_mm"])
+        out["constraint_layers"] = p.params.get("constraint_layers")
+        out["porous_edges"] = p.params.get("porous_edges")
+    else:
+        out["alpha"] = p.params["alpha"]
+    return out
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist() if value.size <= 64 else f"array{value.shape}"
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)
+
+
+def format_report(rep: dict) -> str:
+    c, s, e, par, f, t = (rep[k] for k in ("counts", "size_mm", "estimate", "parameters", "feasibility", "trigger"))
+    blocks = ", ".join(f"{n} {k}" for k, n in c["blocks"].items() if n)
+    lines = [
+        f"fourdmesh design report: {rep['title']}",
+        f"surface: {rep['surface']}",
+        f"method: {rep['method']}    printer profile: {rep['profile']}",
+        "",
+        f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams), {c['joints']} joints",
+        f"blocks: {blocks}",
+        f"size: {s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm (L x W x H)",
+        f"estimated print time: {e['time']} ({e['layers']} layers, {e['gcode_lines']} G-code lines)",
+        f"filament: {e['filament_mm'] / 1000:.2f} m, {e['filament_g']:.1f} g",
+        "",
+        "method parameters:",
+    ]
+    if rep["method"] == "bending":
+        lines.append(f"  theta = {par['theta_deg_per_mm']:.4f} deg/mm ({par['theta_rad_per_mm']:.5f} rad/mm) "
+                     f"with {par['actuator_layers']} actuator layers + {par['constraint_layers']} constraint layers; "
+                     f"{par['porous_edges']} porous passive beams")
+    else:
+        lines.append(f"  shrinkage ratio alpha = {par['alpha']:.3f}")
+    lines += [
+        f"  layer height {par['layer_height_mm']:g} mm, {par['layers']} layers; "
+        f"beam {par['beam_width_mm']:g} x {par['beam_height_mm']:g} mm; min passive end {par['min_passive_mm']:g} mm",
+        f"  from: {par['source']}" if par["calibrated"]
+        else f"  from: {par['source']} -- documented defaults: not calibrated -- run `fourdmesh calibrate`",
+        "",
+    ]
+    lines += _feasibility_lines(f)
+    lines += [
+        "",
+        "triggering (paper, 'Triggering method'):",
+        f"  submerge in water at {t['water_temp_c']:g} C ({t['water_temp_f']:g} F), above PLA's glass transition "
+        f"({t['glass_transition_c']:g} C), for about {t['time_min']:g} min;",
+        f"  keep it still until the water cools to {t['resolidify_temp_c']:g} C ({t['resolidify_temp_f']:g} F), "
+        "where it re-solidifies.",
+    ]
+    if t["sugar_density_g_cm3"]:
+        lines.append(f"  add sugar to bring the water to {t['sugar_density_g_cm3']:g} g/cm3 (PLA's density) "
+                     "so gravity does not sag large pieces.")
+    lines += ["", "stages: " + ", ".join(f"{k} {v:.3f} s" for k, v in rep["stages_s"].items())]
+    if rep["notes"]:
+        lines += ["", "notes:"] + [f"  - {n}" for n in rep["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def _feasibility_lines(f: dict) -> list[str]:
+    if f["feasible"]:
+        return ["feasibility: every edge can reach its target"]
+    rows = f["infeasible_edges"]
+    out = [f"feasibility: {f['infeasible_count']} INFEASIBLE edges (required vs available):"]
+    for r in rows[:MAX_LISTED_EDGES]:
+        out.append(f"  edge {r['edge']} ({r['vertices'][0]}-{r['vertices'][1]}): needs {r['required']:.3f} "
+                   f"{r['unit']}, has {r['available']:.3f} {r['unit']} ({r['reason']})")
+    if len(rows) > MAX_LISTED_EDGES:
+        out.append(f"  ... and {len(rows) - MAX_LISTED_EDGES} more (all in report.json)")
+    return out
