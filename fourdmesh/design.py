@@ -137,35 +137,16 @@ def resolve_surface(surface_or_path, units: str = "mm"):
 # -- calibration ----------------------------------------------------------------------
 
 def shrinkage_parameters(profile, options: DesignOptions):
-    from . import calibrate
+    from .calibrate import shrinkage_choice
 
-    if hasattr(calibrate, "shrinkage_choice"):
-        return calibrate.shrinkage_choice(profile, path=options.calibration, material=options.material,
-                                          allow_extrapolation=options.allow_extrapolation)
-    return _defaults_adapter("shrinkage", options)  # ADAPTER (remove when calibrate lands)
+    return shrinkage_choice(profile, path=options.calibration, material=options.material,
+                            allow_extrapolation=options.allow_extrapolation)
 
 
 def bending_parameters(profile, options: DesignOptions):
-    from . import calibrate
+    from .calibrate import bending_curve
 
-    if hasattr(calibrate, "bending_curve"):
-        return calibrate.bending_curve(profile, path=options.calibration, material=options.material)
-    return _defaults_adapter("bending", options)  # ADAPTER (remove when calibrate lands)
-
-
-def _defaults_adapter(kind: str, options: DesignOptions):
-    """TEMPORARY ADAPTER until fourdmesh.calibrate provides shrinkage_choice / bending_curve."""
-    from types import SimpleNamespace
-
-    if options.calibration is not None:
-        raise UserError("--calibration: this build cannot read calibration files yet")
-    source = "fourdmesh.defaults (paper, Figures 5 and 13)"
-    if kind == "shrinkage":
-        layer = min(defaults.DEFAULT_SHRINKAGE_RATIO, key=defaults.DEFAULT_SHRINKAGE_RATIO.get)
-        return SimpleNamespace(layer_height_mm=layer, alpha=defaults.DEFAULT_SHRINKAGE_RATIO[layer],
-                               source=source, calibrated=False)
-    return SimpleNamespace(points=tuple(sorted(defaults.DEFAULT_BENDING_RAD_PER_MM.items())),
-                           layer_height_mm=defaults.DEFAULT_BENDING_LAYER_HEIGHT_MM, source=source, calibrated=False)
+    return bending_curve(profile, path=options.calibration, material=options.material)
 
 
 # -- the pipeline -----------------------------------------------------------------------
@@ -247,6 +228,7 @@ def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
                                 beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
                                 profile=profile)
     pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+    pattern.notes.extend(getattr(cal, "warnings", ()))
     return pattern
 
 
@@ -266,6 +248,7 @@ def _bending_front(surface, options, profile, st, info):
                                   beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
                                   profile=profile)
         pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+        pattern.notes.extend(getattr(cal, "warnings", ()))
     return flat, cal, pattern
 
 

@@ -117,6 +117,7 @@ def _parameters(result) -> dict:
         out["porous_edges"] = p.params.get("porous_edges")
     else:
         out["alpha"] = p.params["alpha"]
+        out["alpha_sigma"] = getattr(cal, "alpha_sigma", None)
     return out
 
 
@@ -160,7 +161,7 @@ def format_report(rep: dict) -> str:
         f"  layer height {par['layer_height_mm']:g} mm, {par['layers']} layers; "
         f"beam {par['beam_width_mm']:g} x {par['beam_height_mm']:g} mm; min passive end {par['min_passive_mm']:g} mm",
         f"  from: {par['source']}" if par["calibrated"]
-        else f"  from: {par['source']} -- documented defaults: not calibrated -- run `fourdmesh calibrate`",
+        else f"  from: documented defaults: not calibrated -- run `fourdmesh calibrate` ({par['source']})",
         "",
     ]
     lines += _feasibility_lines(f)
