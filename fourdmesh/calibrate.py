@@ -277,7 +277,7 @@ def calibration_to_yaml(cal: CalibrationFile) -> str:
     head = (f"# fourdmesh calibration of {cal.profile} with {cal.material}: every measurement session,\n"
             f"# oldest first. Written by `fourdmesh calibrate`; `fourdmesh calibrate show` reads it.\n")
     # Flow style for the leaves: one line per coupon and per measurement.
-    return head + yaml.safe_dump(data, sort_keys=False, width=120, default_flow_style=None)
+    return head + yaml.safe_dump(data, sort_keys=False, width=200, default_flow_style=None)
 
 
 def save_calibration(path, cal: CalibrationFile) -> Path:
@@ -1091,3 +1091,116 @@ def coupon_toolpaths(patterns: list[Pattern], profile) -> Toolpaths:
     layers.sort(key=lambda item: (item[0], item[1]))
     return Toolpaths(layers=[Layer(index=i, z_mm=layer.z_mm, height_mm=layer.height_mm, paths=layer.paths)
                              for i, (_, _, layer) in enumerate(layers)])
+
+
+def write_coupons(path, patterns: list[Pattern], coupon_set: CouponSet, profile):
+    """Coupon G-code for one print, centred on the bed (atomic); returns the G-code summary."""
+    from .gcode import place_on_bed, write_gcode
+
+    toolpaths = place_on_bed(coupon_toolpaths(patterns, profile), profile)
+    heights = sorted({c.layer_height_mm for c in coupon_set.coupons.values()})
+    meta = {"calibration": coupon_set.kind, "coupons": len(coupon_set.coupons),
+            "layer_heights_mm": ",".join(f"{h:g}" for h in heights)}
+    if coupon_set.kind == "bending":
+        counts = sorted({c.actuator_layers for c in coupon_set.coupons.values()})
+        meta["actuator_layers"] = ",".join(str(k) for k in counts)
+    return write_gcode(path, toolpaths, profile, title=f"fourdmesh {coupon_set.kind} calibration coupons",
+                       meta=meta)
+
+
+# -- the report ----------------------------------------------------------------------------
+
+
+def _measurement_text(coupon: Coupon, m: Measurement) -> str:
+    if coupon.kind == "shrinkage":
+        return f"{m.final_length_mm:g} mm -> alpha {alpha_of(coupon, m.final_length_mm):.3f}"
+    given = f"{m.angle_deg:g} deg" if m.angle_deg is not None else f"chord {m.chord_mm:g}, height {m.height_mm:g} mm"
+    return f"{given} -> {bend_angle_deg(m):.1f} deg, theta {theta_of(coupon, m):.5f} rad/mm"
+
+
+def sessions_text(cal: CalibrationFile) -> list[str]:
+    lines = []
+    for index, s in enumerate(cal.sessions):
+        printed = s.printed.isoformat() if s.printed else "-"
+        measured = s.measured.isoformat() if s.measured else "not yet measured"
+        lines.append(f"session {index + 1}: {s.kind}, coupons made {printed}, measured {measured}, "
+                     f"{len(s.measurements)}/{len(s.coupon_set.coupons)} coupons")
+        for coupon in s.coupon_set.ordered():
+            if coupon.id in s.measurements:
+                lines.append(f"  {coupon.describe()}: {_measurement_text(coupon, s.measurements[coupon.id])}")
+    return lines
+
+
+def fit_text(fit: CurveFit, unit: str, scale: float = 1.0) -> list[str]:
+    lines = [f"  fit: {fit.quality()}"]
+    for p in fit.points:
+        spread = f" +- {p.std * scale:.4g} (n={p.n})" if p.n else ""
+        lines.append(f"    {x_label(fit.x_name, p.x):>20s}: mean {p.mean * scale:.4g}{spread}, "
+                     f"fitted {p.fitted * scale:.4g} +- {p.sigma * scale:.2g}{' ' + unit if unit else ''}")
+    lines += [f"  WARNING: {w}" for w in fit.warnings]
+    return lines
+
+
+def calibration_report(profile, *, path=None, material=None) -> str:
+    """What `calibrate show` prints: sessions, fits with their quality, the parameters in use."""
+    cal_path, cal = _read_if_any(profile, material, path)
+    lines = [f"calibration file: {cal_path}" + ("" if cal else " (none yet)")]
+    if cal:
+        lines += sessions_text(cal)
+    shrink = shrinkage_fit(cal, path=cal_path)
+    lines.append("shrinkage ratio alpha vs layer thickness" + ("" if shrink else " (documented defaults)"))
+    lines += fit_text(shrink or default_shrinkage_fit(), "")
+    bend = bending_fit(cal, path=cal_path)
+    lines.append("bending theta vs actuator layers" + (f" at {bend[1]:g} mm layers" if bend else " (documented defaults)"))
+    lines += fit_text(bend[0] if bend else default_bending_fit(), "deg/mm", math.degrees(1))
+    choice = shrinkage_choice(profile, path=path, material=material)
+    curve = bending_curve(profile, path=path, material=material)
+    lines.append(f"shrinkage method uses: {choice.layer_height_mm:g} mm layers, alpha {choice.alpha:.3f}"
+                 f" +- {choice.alpha_sigma:.3f} [{choice.source}]")
+    pts = ", ".join(f"{k}: {math.degrees(t):.3f}" for k, t in curve.points)
+    lines.append(f"bending method uses: {curve.layer_height_mm:g} mm layers, deg/mm by actuator layers {pts}; "
+                 f"it picks the fewest layers that reach the mesh's largest bend [{curve.source}]")
+    return "\n".join(lines)
+
+
+def plot_calibration(png_path, profile, *, path=None, material=None) -> Path:
+    """Both curves as the paper's Figures 5 and 13: points with their spread, the fit, its band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cal_path, cal = _read_if_any(profile, material, path)
+    shrink = shrinkage_fit(cal, path=cal_path) or default_shrinkage_fit()
+    bend = bending_fit(cal, path=cal_path)
+    bend_fit = bend[0] if bend else default_bending_fit()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
+    _plot_fit(axes[0], shrink, 1.0, "actuator layer thickness (mm)", "shrinkage ratio (final / initial)",
+              "shrinkage vs layer thickness (cf. paper Fig. 5)")
+    _plot_fit(axes[1], bend_fit, math.degrees(1), "actuator layers", "bending (deg / mm)",
+              "bending vs actuator layers (cf. paper Fig. 13)")
+    fig.suptitle(f"{profile.name}, {cal.material if cal else material_key(profile, material)}")
+    fig.tight_layout()
+    png_path = Path(png_path)
+    with atomic_writer(png_path, "wb") as fh:
+        fig.savefig(fh, format="png")
+    plt.close(fig)
+    return png_path
+
+
+def _plot_fit(ax, fit: CurveFit, scale: float, xlabel: str, ylabel: str, title: str) -> None:
+    xs = np.array([p.x for p in fit.points])
+    measured = any(p.n for p in fit.points)
+    ax.errorbar(xs, [p.mean * scale for p in fit.points], yerr=[p.std * scale for p in fit.points],
+                fmt="o", capsize=3, label="measured (mean, spread)" if measured else "documented default")
+    if len(xs) > 1:
+        grid = np.linspace(xs[0], xs[-1], 100)
+        ys = np.array([fit.value(x) for x in grid]) * scale
+        band = np.array([fit.sigma_at(x) for x in grid]) * scale
+        ax.plot(grid, ys, "-", label="monotone fit")
+        ax.fill_between(grid, ys - band, ys + band, alpha=0.25, label="fit uncertainty")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title + ("" if measured else "\nuncalibrated: documented defaults"), fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)

@@ -1,0 +1,195 @@
+"""`fourdmesh calibrate`: print coupons, record their measurements, show the fitted curves."""
+
+from __future__ import annotations
+
+import sys
+
+from .. import calibrate as cal
+from ..errors import UserError
+from ..profile import load_profile
+
+ORDER = 40
+
+
+def _common(p) -> None:
+    p.add_argument("--profile", default="stacker_s4", help="printer profile name or .yaml path (default stacker_s4)")
+    p.add_argument("--material", default=None, help="material name (default: the profile's, e.g. pla)")
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help=f"calibration file (default: ${cal.ENV_CALIBRATION}, else the user data folder's "
+                        f"<profile>-<material>.yaml)")
+
+
+def _output(p) -> None:
+    p.add_argument("--copies", type=int, default=3, help="copies of each coupon (default 3, as the paper)")
+    p.add_argument("--length", type=float, default=60.0, dest="length_mm", help="coupon length, mm (default 60)")
+    p.add_argument("--width", type=float, default=7.3, dest="width_mm", help="coupon width, mm (default 7.3)")
+    p.add_argument("--height", type=float, default=4.0, dest="height_mm", help="coupon height, mm (default 4)")
+    p.add_argument("--passive-end", type=float, default=12.0, dest="passive_end_mm",
+                   help="length of each passive end block, mm (default 12)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("-o", "--output", metavar="FILE", help="write the coupon G-code here")
+    where.add_argument("--port", help="print the coupons straight away on this serial port")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="print calibration coupons, record measurements, show the curves",
+                       description="Calibrate the shrinkage and bending curves of your printer and material "
+                                   "(4DMesh paper, Figures 5 and 13): print coupons, measure them after "
+                                   "triggering, record the values; every later design uses the fits.")
+    verbs = p.add_subparsers(dest="calibrate_verb", metavar="ACTION", parser_class=type(p))
+    verbs.required = True
+
+    s = verbs.add_parser("shrinkage", help="coupons for shrinkage ratio vs layer thickness",
+                         description="Shrinkage coupons: passive ends, an actuator of parallel lines, one row "
+                                     "per layer thickness, all in one print.")
+    _common(s)
+    s.add_argument("--layer-heights", default="0.1,0.15,0.2,0.25,0.3", type=_floats,
+                   help="actuator layer thicknesses to test, mm (default 0.1,0.15,0.2,0.25,0.3)")
+    _output(s)
+    s.set_defaults(func=run_coupons, kind="shrinkage")
+
+    b = verbs.add_parser("bending", help="coupons for bending per mm vs actuator layers",
+                         description="Bending coupons: constraint layers over N actuator layers, one row per N.")
+    _common(b)
+    b.add_argument("--actuator-layers", default="2,4,6,8,10", type=_ints,
+                   help="actuator layer counts to test (default 2,4,6,8,10)")
+    b.add_argument("--layer-height", type=float, default=None, dest="layer_height_mm",
+                   help="layer height of the coupons, mm (default: the profile's)")
+    _output(b)
+    b.set_defaults(func=run_coupons, kind="bending")
+
+    r = verbs.add_parser("record", help="type in the measured coupons (asks for each one)",
+                         description="Record measurements of the latest coupon set: asks for each coupon in "
+                                     "turn, or takes C1=46.8 C2=... as arguments. Shrinkage: final length in mm; "
+                                     "bending: angle in degrees, or chord,height in mm.")
+    r.add_argument("kind", choices=cal.KINDS)
+    _common(r)
+    r.add_argument("values", nargs="*", metavar="C1=VALUE", help="measurements for scripts (else asked for)")
+    r.set_defaults(func=run_record)
+
+    w = verbs.add_parser("show", help="measurements, fitted curves and the parameters designs use",
+                         description="Print every measurement session, the fitted curves with their quality "
+                                     "and the parameters each method will use; optionally plot them.")
+    _common(w)
+    w.add_argument("--plot", metavar="PNG", default=None, help="also draw both curves into this PNG")
+    w.set_defaults(func=run_show)
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UserError(f"{text!r}: give comma-separated numbers, e.g. 0.1,0.15,0.2") from None
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UserError(f"{text!r}: give comma-separated whole numbers, e.g. 2,4,6") from None
+
+
+def run_coupons(args) -> int:
+    profile = load_profile(args.profile)
+    geometry = dict(copies=args.copies, length_mm=args.length_mm, width_mm=args.width_mm,
+                    height_mm=args.height_mm, passive_end_mm=args.passive_end_mm)
+    if args.kind == "shrinkage":
+        patterns, coupon_set = cal.shrinkage_coupons(profile, layer_heights=args.layer_heights, **geometry)
+    else:
+        patterns, coupon_set = cal.bending_coupons(profile, actuator_layers=args.actuator_layers,
+                                                   layer_height_mm=args.layer_height_mm, **geometry)
+    if args.port:
+        from ..fsutil import state_dir
+
+        gcode_path = state_dir() / f"calibration-{args.kind}-coupons.gcode"
+    else:
+        gcode_path = args.output
+    summary = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
+    cal_path = cal.add_coupon_session(profile, coupon_set, path=args.calibration, material=args.material)
+    print(cal.coupon_map_text(coupon_set))
+    print(f"wrote {gcode_path}" + (f" ({summary})" if summary is not None else ""))
+    print(f"coupon set recorded in {cal_path}; after triggering, run "
+          f"`fourdmesh calibrate record {args.kind}` and type in the measurements")
+    if args.port:
+        return _print_now(gcode_path, profile, args.port)
+    return 0
+
+
+def _print_now(gcode_path, profile, port: str) -> int:
+    try:
+        from ..printer import job
+    except ImportError:
+        raise UserError(f"--port: this build cannot print yet; the coupons are in {gcode_path}") from None
+    return job.print_file_cli(gcode_path, profile, port) if hasattr(job, "print_file_cli") else _run_job(
+        job, gcode_path, profile, port)
+
+
+def _run_job(job, gcode_path, profile, port: str) -> int:
+    manager = job.JobManager(port=port, profile=profile)
+    manager.run(gcode_path)
+    return 0
+
+
+def run_record(args) -> int:
+    profile = load_profile(args.profile)
+    coupon_set, where = cal.coupon_set_to_record(profile, args.kind, path=args.calibration, material=args.material)
+    if args.values:
+        measurements = cal.parse_assignments(coupon_set, args.values)
+    else:
+        print(f"recording {args.kind} measurements of {where}")
+        measurements = _ask(coupon_set)
+    path = cal.record_measurements(profile, args.kind, measurements, coupon_set=coupon_set,
+                                   path=args.calibration, material=args.material)
+    print(f"stored {len(measurements)} measurements in {path}")
+    if args.kind == "shrinkage":
+        choice = cal.shrinkage_choice(profile, path=args.calibration, material=args.material)
+        print(f"shrinkage method now uses {choice.layer_height_mm:g} mm layers, alpha {choice.alpha:.3f} "
+              f"+- {choice.alpha_sigma:.3f}")
+        warnings = choice.warnings
+    else:
+        curve = cal.bending_curve(profile, path=args.calibration, material=args.material)
+        import math
+
+        print("bending method now uses (actuator layers: deg/mm) "
+              + ", ".join(f"{k}: {math.degrees(t):.3f}" for k, t in curve.points))
+        warnings = curve.warnings
+    for warning in warnings:
+        print(f"WARNING: {warning}")
+    return 0
+
+
+def _ask(coupon_set) -> dict:
+    """Ask for each coupon in turn; a bad value is explained and asked again, never stored."""
+    print("Enter skips a coupon (lost or broken); q stores what you typed so far and stops.")
+    echo = not sys.stdin.isatty()  # piped answers: show them so the transcript reads as a dialogue
+    measurements = {}
+    for coupon in coupon_set.ordered():
+        while True:
+            sys.stdout.write(cal.prompt_for(coupon))
+            sys.stdout.flush()
+            line = sys.stdin.readline()
+            if not line:
+                print()
+                raise UserError(f"input ended at {coupon.id}; nothing stored (type q to store what you "
+                                f"typed, then run `calibrate record` again)")
+            if echo:
+                print(line.strip())
+            if line.strip().lower() in ("q", "quit"):
+                return measurements
+            if not line.strip():
+                break
+            try:
+                measurements[coupon.id] = cal.parse_measurement(coupon, line)
+                break
+            except UserError as exc:
+                print(f"  not stored: {exc}; try again")
+    return measurements
+
+
+def run_show(args) -> int:
+    profile = load_profile(args.profile)
+    print(cal.calibration_report(profile, path=args.calibration, material=args.material))
+    if args.plot:
+        png = cal.plot_calibration(args.plot, profile, path=args.calibration, material=args.material)
+        print(f"wrote {png}")
+    return 0
