@@ -171,8 +171,9 @@ class _Stages:
 
 
 def stage_names(method: str) -> list[str]:
+    # Calibration right after loading: a bad calibration file is refused before the slow stages.
     middle = ["decimate", "flatten"] if method == "shrinkage" else ["chebyshev net"]
-    return ["load", *middle, "calibration", "actuate", "toolpaths", "place", "gcode", "estimate"]
+    return ["load", "calibration", *middle, "actuate", "toolpaths", "place", "gcode", "estimate"]
 
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
@@ -209,13 +210,13 @@ def _shrinkage_front(surface, options, profile, st, info):
     from .flatten.shrinkage import flatten_shrinkage
     from .surface import decimate
 
+    with st.stage("calibration"):
+        cal = shrinkage_parameters(profile, options)
     with st.stage("decimate"):
         mesh, info["decimate"] = decimate(surface, edge_length_mm=options.edge_length_mm, faces=options.faces)
     with st.stage("flatten"):
         flat = flatten_shrinkage(mesh)
         info["flatten"] = dict(flat.info)
-    with st.stage("calibration"):
-        cal = shrinkage_parameters(profile, options)
     with st.stage("actuate"):
         pattern = _actuate_shrinkage(flat, cal, options, profile)
     return flat, cal, pattern
@@ -237,12 +238,12 @@ def _bending_front(surface, options, profile, st, info):
     from .flatten.chebyshev import flatten_bending
     from .surface import default_edge_length_mm
 
+    with st.stage("calibration"):
+        cal = bending_parameters(profile, options)
     with st.stage("chebyshev net"):
         spacing = options.net_spacing_mm or default_edge_length_mm(surface)
         flat = flatten_bending(surface, spacing_mm=spacing)
         info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
-    with st.stage("calibration"):
-        cal = bending_parameters(profile, options)
     with st.stage("actuate"):
         pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
                                   beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,

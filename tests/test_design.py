@@ -1,0 +1,280 @@
+"""`design` end to end: generated and real surfaces -> G-code, pattern.json, preview, report.
+
+The G-code is checked from its own text: every move inside the bed, one layer per layer of
+the pattern, extrusion per mm equal to the bead's cross-section, and the shrinkage pattern's
+predicted lengths after triggering equal to the surface's edge lengths.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fourdmesh import samples
+from fourdmesh.cli import main
+from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outputs
+from fourdmesh.gcodeparse import parse_line
+from fourdmesh.pattern import BlockKind
+from fourdmesh.profile import load_profile
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(autouse=True)
+def no_user_calibration(tmp_path_factory, monkeypatch):
+    # Designs must not pick up a calibration from the user's data folder.
+    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
+    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("stacker_s4")
+
+
+_CACHE: dict = {}
+
+
+def design(name, surface, profile, **opts):
+    """One design per case for the whole module (the stages are the slow part)."""
+    if name not in _CACHE:
+        _CACHE[name] = run_design(surface, DesignOptions(**opts), profile)
+    return _CACHE[name]
+
+
+SHRINK_CASES = {
+    "cap": (lambda: samples.spherical_cap(radius_mm=150.0, half_angle_rad=0.5, n=30), {"edge_length_mm": 40.0}),
+    "dome": (lambda: samples.dome(radius_mm=90.0, height_mm=20.0, n=30), {"edge_length_mm": 40.0}),
+    "saddle": (lambda: samples.saddle(size_mm=160.0, height_mm=15.0, n=30), {"edge_length_mm": 40.0}),
+    "cow": (lambda: str(DATA / "cow_back.obj"), {}),
+}
+
+
+def gcode_moves(lines):
+    """(x, y, z, e_delta, is_print_move) per G0/G1 move, absolute XYZ, relative E."""
+    x = y = z = 0.0
+    relative_e = False
+    out = []
+    for line in lines:
+        cmd = parse_line(line)
+        if cmd is None:
+            continue
+        if cmd.code == "M83":
+            relative_e = True
+        elif cmd.code == "M82":
+            relative_e = False
+        elif cmd.code in ("G0", "G1"):
+            x0, y0 = x, y
+            x, y, z = cmd.get("X", x), cmd.get("Y", y), cmd.get("Z", z)
+            e = cmd.get("E", 0.0)
+            moved = math.hypot(x - x0, y - y0)
+            out.append((x, y, z, e, moved, x0, y0))
+    assert relative_e, "G-code must extrude in relative E (M83)"
+    return np.array(out)
+
+
+@pytest.mark.parametrize("case", list(SHRINK_CASES))
+def test_shrinkage_gcode_stays_on_the_bed_with_the_right_layers(case, profile):
+    make, opts = SHRINK_CASES[case]
+    res = design(case, make(), profile, **opts)
+    moves = gcode_moves(res.gcode)
+    xmin, ymin, xmax, ymax = profile.printable_xy_mm
+    printing = (moves[:, 3] > 0) & (moves[:, 4] > 0)
+    p = moves[printing]
+    assert len(p) > 100
+    assert p[:, 0].min() >= xmin - 1e-6 and p[:, 0].max() <= xmax + 1e-6
+    assert p[:, 1].min() >= ymin - 1e-6 and p[:, 1].max() <= ymax + 1e-6
+    assert moves[:, 0].min() >= 0 and moves[:, 0].max() <= profile.build_volume.x_mm
+    assert moves[:, 1].min() >= 0 and moves[:, 1].max() <= profile.build_volume.y_mm
+    # One printing height per layer, the top one at the beam height.
+    heights = np.unique(np.round(p[:, 2], 4))
+    pat = res.pattern
+    assert len(heights) == pat.n_layers == round(4.0 / pat.layer_height_mm)
+    assert heights.max() == pytest.approx(pat.n_layers * pat.layer_height_mm, abs=1e-3)
+    assert sum(1 for line in res.gcode if line.startswith(";LAYER:")) == pat.n_layers
+
+
+@pytest.mark.parametrize("case", ["cap", "saddle"])
+def test_extrusion_per_mm_matches_the_bead_cross_section(case, profile):
+    make, opts = SHRINK_CASES[case]
+    res = design(case, make(), profile, **opts)
+    moves = gcode_moves(res.gcode)
+    h = res.pattern.layer_height_mm
+    upper = (moves[:, 2] > 1.5 * h) & (moves[:, 3] > 0) & (moves[:, 4] > 1.0)
+    e_per_mm = moves[upper, 3] / moves[upper, 4]
+    pr = profile.process
+    bead_mm2 = pr.line_width_mm * h * pr.extrusion_multiplier
+    # A rectangle with semicircular ends (the Slic3r bead model) or a plain rectangle: within 25 %.
+    filament_mm2 = math.pi * (profile.filament_diameter_mm / 2) ** 2
+    expected = bead_mm2 / filament_mm2
+    median = float(np.median(e_per_mm))
+    assert expected * 0.75 <= median <= expected * 1.01
+    # Every line of a layer is the same bead: the spread is round-off, not a different section.
+    assert np.percentile(e_per_mm, 95) / np.percentile(e_per_mm, 5) < 1.02
+
+
+@pytest.mark.parametrize("case", list(SHRINK_CASES))
+def test_predicted_lengths_after_shrink_equal_the_surface(case, profile):
+    make, opts = SHRINK_CASES[case]
+    res = design(case, make(), profile, **opts)
+    pat, flat = res.pattern, res.flat
+    alpha = pat.params["alpha"]
+    # The 3D lengths come from where each flat vertex goes on the surface, not from target_length.
+    v3 = flat.vertices_3d
+    l3d = np.linalg.norm(v3[flat.edges[:, 1]] - v3[flat.edges[:, 0]], axis=1)
+    ok = pat.feasible
+    assert ok.mean() > 0.5, f"{case}: only {ok.sum()} of {len(ok)} edges feasible"
+    # What is printed: the actuator block's real length along the beam.
+    printed = np.zeros(len(flat.edges))
+    for b in pat.blocks:
+        if b.kind is BlockKind.ACTUATOR:
+            a, c = flat.vertices[flat.edges[b.edge]]
+            u = (c - a) / np.linalg.norm(c - a)
+            t = (b.outline - a) @ u
+            printed[b.edge] = t.max() - t.min()
+    predicted = flat.flat_length_mm - (1 - alpha) * printed
+    rel = np.abs(predicted[ok] - l3d[ok]) / l3d[ok]
+    assert rel.max() < 0.005
+    # Infeasible edges print their best effort and fall short by what the report says.
+    bad = ~ok
+    if bad.any():
+        short = flat.flat_length_mm[bad] - (1 - alpha) * printed[bad] - l3d[bad]
+        np.testing.assert_allclose(short, pat.required_mm[bad] - pat.available_mm[bad], rtol=1e-6, atol=1e-6)
+
+
+def test_write_outputs_writes_a_consistent_set(profile, tmp_path):
+    make, opts = SHRINK_CASES["cap"]
+    res = design("cap", make(), profile, **opts)
+    out = tmp_path / "out"
+    written = write_outputs(res, out, gcode=True)
+    assert sorted(p.name for p in out.iterdir()) == sorted(written) == sorted(
+        ["pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json"])
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no staging folder left behind
+    pj = json.loads((out / "pattern.json").read_text())
+    assert len(pj["vertices"]) == len(res.flat.vertices)
+    assert len(pj["edges"]) == len(res.flat.edges)
+    e0 = pj["edges"][0]
+    assert set(e0) >= {"vertices", "l0_mm", "l1_mm", "actuator_length_mm", "required", "available", "feasible",
+                       "blocks"}
+    kinds = {b["kind"] for e in pj["edges"] for b in e["blocks"]}
+    assert kinds == {"passive", "actuator"}
+    assert all(j["kind"] == "joint" for j in pj["joints"])
+    n_blocks = sum(len(e["blocks"]) for e in pj["edges"]) + len(pj["joints"])
+    assert n_blocks == len(res.pattern.blocks)
+    svg = ET.fromstring((out / "preview.svg").read_text())
+    ids = {el.get("id") for el in svg.iter() if el.get("id")}
+    assert {"distortion", "blocks", "legend-values", "legend-kinds", "scale-bar"} <= ids
+    text = (out / "report.txt").read_text()
+    assert "not calibrated" in text and "fourdmesh calibrate" in text
+    assert "79.4 C (174.9 F)" in text  # the triggering recipe from the profile
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["counts"]["edges"] == len(res.flat.edges)
+    assert rep["estimate"]["time_s"] == pytest.approx(res.estimate.time_s, abs=0.1)
+    gcode = (out / "pattern.gcode").read_text().splitlines()
+    assert gcode == res.gcode
+
+
+def test_a_failure_while_writing_leaves_outdir_as_it_was(profile, tmp_path, monkeypatch):
+    make, opts = SHRINK_CASES["cap"]
+    res = design("cap", make(), profile, **opts)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.txt").write_text("old report\n")
+    import fourdmesh.preview
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fourdmesh.preview, "svg_text", broken)
+    with pytest.raises(OSError):
+        write_outputs(res, out)
+    assert [p.name for p in out.iterdir()] == ["report.txt"]
+    assert (out / "report.txt").read_text() == "old report\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_pattern_json_blocks_match_the_pattern(profile):
+    make, opts = SHRINK_CASES["dome"]
+    res = design("dome", make(), profile, **opts)
+    pj = pattern_json(res)
+    for row in pj["edges"][:20]:
+        e = row["index"]
+        assert row["l0_mm"] == pytest.approx(res.flat.flat_length_mm[e], abs=1e-4)
+        assert row["feasible"] == bool(res.pattern.feasible[e])
+        for b in row["blocks"]:
+            assert b["layers"] == [0, res.pattern.n_layers]
+
+
+# -- the CLI ---------------------------------------------------------------------------------
+
+def run_cli(args, capsys):
+    rc = main(args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+BAD_FILES = ["closed.stl", "holed.obj", "band.stl", "pieces.ply", "empty.stl", "garbage.stl", "nan.obj",
+             "nonmanifold.obj"]
+
+
+@pytest.mark.parametrize("name", BAD_FILES)
+def test_bad_surfaces_exit_2_with_one_line_and_write_nothing(name, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli(["design", str(DATA / "bad" / name), "-o", str(out)], capsys)
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("fourdmesh: ")
+    assert name in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args, words", [
+    (["sample:teapot"], "unknown sample"),
+    (["sample:cap", "--beam-width", "1"], "beam-width"),
+    (["sample:cap", "--edge-length", "-3"], "edge-length"),
+    (["sample:cap", "--profile", "no_such_printer"], "unknown profile"),
+    (["missing.stl"], "no such file"),
+    (["sample:cap", "--calibration", "/nonexistent/cal.yaml"], "cal.yaml"),
+])
+def test_bad_options_exit_2_with_one_line(args, words, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, _, err = run_cli(["design", *args, "-o", str(out)], capsys)
+    assert rc == 2, err
+    assert len(err.strip().splitlines()) == 1 and words in err
+    assert not out.exists()
+
+
+def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_path, capsys):
+    # Short beams: the joints leave no room for the actuators the cap needs.
+    args = ["design", "sample:cap", "--edge-length", "22", "-o"]
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli([*args, str(out)], capsys)
+    assert rc == 2
+    assert "cannot reach their target" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["pattern.json", "preview.svg", "report.json", "report.txt"]
+    assert "INFEASIBLE" in (out / "report.txt").read_text()
+    rep = json.loads((out / "report.json").read_text())
+    row = rep["feasibility"]["infeasible_edges"][0]
+    assert row["required"] > row["available"]
+    assert 'id="infeasible"' in (out / "preview.svg").read_text()
+    rc, stdout, err = run_cli([*args, str(out), "--allow-infeasible", "--json"], capsys)
+    assert rc == 0, err
+    assert (out / "pattern.gcode").is_file()
+    parsed = json.loads(stdout)
+    assert parsed["report"]["feasibility"]["infeasible_count"] > 0
+    # A rerun that is refused again removes the G-code it no longer describes.
+    rc, _, _ = run_cli([*args, str(out)], capsys)
+    assert rc == 2 and not (out / "pattern.gcode").exists()
+
+
+def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
+    out = tmp_path / "leaf"
+    rc, stdout, err = run_cli(["design", "sample:leaf", "--allow-infeasible", "-o", str(out)], capsys)
+    assert rc == 0, err
+    assert "print time" in stdout and "wrote" in stdout
+    assert (out / "pattern.gcode").stat().st_size > 1000
