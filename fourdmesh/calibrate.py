@@ -233,7 +233,8 @@ def _explicit(path) -> bool:
 
 
 def _describe(exc: ValidationError) -> str:
-    err = exc.errors()[0]
+    # A misspelt field is both unknown and (under its right name) missing: name the spelling.
+    err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
     where = ".".join(str(p) for p in err["loc"])
     msg = err["msg"].removeprefix("Value error, ")
     inner = re.match(r"^([\w.]+): (.*)$", msg) if err["type"] == "value_error" else None
@@ -1089,8 +1090,8 @@ def coupon_toolpaths(patterns: list[Pattern], profile) -> Toolpaths:
         for layer in plan_toolpaths(pattern, profile).layers:
             layers.append((round(layer.z_mm, 6), group, layer))
     layers.sort(key=lambda item: (item[0], item[1]))
-    return Toolpaths(layers=[Layer(index=i, z_mm=layer.z_mm, height_mm=layer.height_mm, paths=layer.paths)
-                             for i, (_, _, layer) in enumerate(layers)])
+    return Toolpaths(layers=[Layer(index=i, z_mm=z, height_mm=layer.height_mm, paths=layer.paths)
+                             for i, (z, _, layer) in enumerate(layers)])
 
 
 def write_coupons(path, patterns: list[Pattern], coupon_set: CouponSet, profile):
