@@ -1,0 +1,75 @@
+"""`python -m fake_printer --pty | --tcp PORT [options]`: serve a simulated Marlin 2 printer.
+
+The first stdout line is the address to open (the pty path, or socket://127.0.0.1:PORT).
+SIGTERM / SIGINT stop it cleanly, writing --stats; SIGUSR1 writes --stats at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from .config import PrinterConfig
+from .server import FakePrinter
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m fake_printer", description=__doc__.splitlines()[0])
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
+    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0 = any free port)")
+    p.add_argument("--baud", type=int, default=0, help="emulated byte rate, 10 bits per byte (0 = unlimited)")
+    p.add_argument("--time-scale", type=float, default=0.0, help="real s per simulated s (0 = instant, 1 = real time)")
+    p.add_argument("--rx-buffer", type=int, default=128, help="RX_BUFFER_SIZE in bytes (one slot stays empty)")
+    p.add_argument("--bufsize", type=int, default=4, help="command queue length (BUFSIZE)")
+    p.add_argument("--planner", type=int, default=16, help="planner blocks (BLOCK_BUFFER_SIZE; N-1 usable)")
+    p.add_argument("--advanced-ok", action="store_true", help="answer ok N<n> P<planner free> B<queue free>")
+    p.add_argument("--accel", type=float, default=1000.0, help="acceleration for move times, mm/s^2")
+    p.add_argument("--heat-rate", type=float, default=None, metavar="C_PER_S",
+                   help="heating rate in C per real second (default: instant at time-scale 0)")
+    p.add_argument("--no-banner-on-connect", action="store_true",
+                   help="do not reboot and print the banner when a host connects (native-USB board)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--corrupt-rate", type=float, default=0.0, help="fraction of checksummed lines to corrupt")
+    p.add_argument("--drop-ok-rate", type=float, default=0.0, help="fraction of oks to lose")
+    p.add_argument("--busy-rate", type=float, default=0.0, help="fraction of commands answered with a busy first")
+    p.add_argument("--reset-at-line", type=int, default=None, metavar="N", help="reboot when line N arrives")
+    p.add_argument("--disconnect-at-line", type=int, default=None, metavar="N", help="drop the link when line N arrives")
+    p.add_argument("--hang-at-line", type=int, default=None, metavar="N", help="never answer again once line N arrives")
+    p.add_argument("--log", default=None, metavar="FILE", help="one JSON line per executed command")
+    p.add_argument("--stats", default=None, metavar="FILE", help="JSON counters, written every second and on exit")
+    return p
+
+
+def config_from_args(args) -> PrinterConfig:
+    return PrinterConfig(
+        baud=args.baud, time_scale=args.time_scale, rx_buffer=args.rx_buffer, bufsize=args.bufsize,
+        planner=args.planner, advanced_ok=args.advanced_ok, accel_mm_s2=args.accel,
+        heat_rate_c_per_s=args.heat_rate, banner_on_connect=not args.no_banner_on_connect,
+        seed=args.seed, corrupt_rate=args.corrupt_rate, drop_ok_rate=args.drop_ok_rate,
+        busy_rate=args.busy_rate, reset_at_line=args.reset_at_line,
+        disconnect_at_line=args.disconnect_at_line, hang_at_line=args.hang_at_line,
+        log_path=args.log, stats_path=args.stats,
+    )
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        printer = FakePrinter(config_from_args(args))
+        address = printer.open_pty() if args.pty else printer.open_tcp(args.tcp)
+    except (ValueError, OSError) as exc:
+        print(f"fake_printer: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: printer.request_stop())
+    signal.signal(signal.SIGINT, lambda *_: printer.request_stop())
+    signal.signal(signal.SIGUSR1, lambda *_: printer.request_stats())
+    print(address, flush=True)
+    printer.serve_forever()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

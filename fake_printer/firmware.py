@@ -1,0 +1,483 @@
+"""The simulated Marlin 2 firmware: RX buffer, line checking, command queue, event timeline.
+
+Nothing here touches a file descriptor or the clock: the link layer pushes received bytes with
+their real time (`receive`), asks when something will next happen (`next_wakeup`), advances the
+firmware to a time (`advance`) and sends what it produced (`take_output`). That keeps every
+behaviour testable without sleeping and keeps the event loop free of polling.
+
+Marlin facts reproduced (Marlin 2.1 queue.cpp, gcode.cpp, temperature.cpp, emergency_parser.cpp):
+- lines are read from the RX buffer only between commands and only while the queue has room;
+  a blocking command (planner full, M400, G28, M109...) stops reading, so the RX buffer fills
+  and bytes that do not fit are lost;
+- the line number is checked before the checksum; a line numbered last_N or last_N - 1 is a
+  duplicate of a resend already in flight and is dropped without an answer; any line error
+  empties the RX buffer and answers `Error:...`, `Resend: last_N + 1`, `ok`;
+- M112, M108 and M410 act when their line end arrives, even if the bytes are then lost;
+- `busy: processing` every keepalive interval while a command blocks.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+from collections import deque
+from dataclasses import dataclass, field
+
+from .commands import CommandsMixin
+from .config import PrinterConfig
+from .marlin_text import banner_lines
+from .motion import Motion, Planner
+from .thermal import Heater
+from .wire import Wire
+
+MAX_CMD_SIZE = 96  # Marlin's line buffer; the rest of a longer line is skipped
+_INT_RE = re.compile(rb"\s*([+-]?\d+)")
+_EMERGENCY_RE = re.compile(rb"^[ ]*(?:N[0-9 -]*)?M(108|112|410)(?![0-9])")
+
+ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
+ERR_CHECKSUM = "checksum mismatch, Last Line: "
+ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
+ERR_KILLED = "Printer halted. kill() called!"
+BUSY = "echo:busy: processing"
+
+
+def _strtol(data: bytes) -> int:
+    """C strtol(): leading integer, 0 when there is none."""
+    m = _INT_RE.match(data)
+    return int(m.group(1)) if m else 0
+
+
+def checksum(data: bytes) -> int:
+    cs = 0
+    for byte in data:
+        cs ^= byte
+    return cs
+
+
+@dataclass
+class Command:
+    n: int | None  # line number, None for an unnumbered line
+    text: str  # without N<n> and *<checksum>
+
+
+@dataclass
+class Block:
+    """The command at the head of the queue is waiting; `until(t)` says till when (real s)."""
+
+    kind: str  # "slot", "drain", "heat"
+    started: float
+    until: object  # callable(t) -> real time
+    finish: object  # callable(t), runs when the wait is over
+    next_keepalive: float = 0.0
+    next_report: float = float("inf")
+    heater: Heater | None = None
+
+
+@dataclass
+class Stats:
+    connections: int = 0
+    rx_bytes: int = 0
+    rx_overruns: int = 0
+    rx_discarded_booting: int = 0
+    rx_flushed_on_error: int = 0
+    max_rx_used: int = 0
+    lines_received: int = 0
+    checksum_errors: int = 0
+    line_number_errors: int = 0
+    missing_checksum_errors: int = 0
+    duplicates_ignored: int = 0
+    resends_requested: int = 0
+    executed: int = 0
+    moves: int = 0
+    planner_underruns: int = 0
+    oks_sent: int = 0
+    oks_dropped: int = 0
+    busy_sent: int = 0
+    unknown_commands: int = 0
+    corrupted_lines: int = 0
+    resets: int = 0
+    disconnects: int = 0
+    hung: bool = False
+    halted: bool = False
+    last_line: int = 0
+    sim_time_s: float = 0.0
+    position: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+
+class Firmware(CommandsMixin):
+    def __init__(self, cfg: PrinterConfig, t0: float, log=None):
+        cfg.validate()
+        self.cfg = cfg
+        self.log = log
+        self.stats = Stats()
+        self._rng = {k: random.Random(f"{cfg.seed}:{k}") for k in ("corrupt", "ok", "busy")}
+        self._faults_done: set[str] = set()
+        self.wire = Wire(cfg.baud)
+        self.rx_capacity = cfg.rx_buffer - 1
+        self._out: list[str] = []
+        self.want_disconnect = False
+        self.t0 = t0
+        self.planner = Planner(cfg.planner, cfg.time_scale, t0)
+        self.motion = Motion(cfg)
+        # Targets are capped below MAXTEMP by HOTEND_OVERSHOOT (15) / BED_OVERSHOOT (10).
+        self.hotend = Heater(cfg.ambient_c, cfg.heat_rate(), cfg.max_hotend_c - 15)
+        self.bed = Heater(cfg.ambient_c, cfg.heat_rate() / 2, cfg.max_bed_c - 10)
+        self.state = "running" if not cfg.banner_on_connect else "off"
+        self._power_on(t0)
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def _power_on(self, t: float) -> None:
+        """Forget everything a reset forgets."""
+        self.rx = bytearray()
+        self.line = bytearray()
+        self._line_overflow = False
+        self._in_comment = False
+        self._ep_line = bytearray()
+        self.queue: deque[Command] = deque()
+        self.block: Block | None = None
+        self.last_n = 0
+        self.autoreport_s = 0.0
+        self.next_autoreport = float("inf")
+        self.boot_at = float("inf")
+        self.planner.clear(t)
+        self.motion.reset()
+        self.hotend.reset(t)
+        self.bed.reset(t)
+
+    def connect(self, t: float) -> None:
+        """A host opened the port: with banner_on_connect the board reboots (DTR reset)."""
+        self.stats.connections += 1
+        self.want_disconnect = False
+        self.wire.clear()
+        if self.cfg.banner_on_connect:
+            self.reboot(t)
+        elif self.state == "off":
+            self.state = "running"
+
+    def disconnect(self) -> None:
+        self.wire.clear()
+        if self.cfg.banner_on_connect and self.state in ("running", "booting"):
+            self.state = "off"
+
+    def reboot(self, t: float) -> None:
+        self._power_on(t)
+        self.state = "booting"
+        self.boot_at = t + self.cfg.boot_delay_s
+
+    def _boot_done(self, t: float) -> None:
+        self.state = "running"
+        self.boot_at = float("inf")
+        self._out.extend(banner_lines(self.cfg))
+        self._pump(t)
+
+    # ---- link-facing API -------------------------------------------------------------------
+    def receive(self, data: bytes, t: float) -> None:
+        self.wire.push(data, t)
+
+    def take_output(self) -> bytes:
+        if not self._out:
+            return b""
+        data = "".join(line + "\n" for line in self._out).encode("latin-1", "replace")
+        self._out.clear()
+        return data
+
+    def next_wakeup(self, t: float) -> float:
+        """Earliest real time at which the firmware may produce output or change state."""
+        t_timed, _ = self._next_timed(t)
+        return min(t_timed, self.wire.next_eol_time())
+
+    def advance(self, t: float) -> None:
+        while not self.want_disconnect:
+            t_timed, handler = self._next_timed(t)
+            t_byte = self.wire.next_time()
+            if t_byte <= t and t_byte < t_timed:
+                data, t_last = self.wire.take_until(min(t, t_timed))
+                for byte in data:
+                    self._arrive(byte, t_last)
+                continue
+            if t_timed <= t:
+                handler(t_timed)
+                continue
+            break
+        self.stats.sim_time_s = round(self.planner.sim_now(t), 6)
+        self.stats.position = self.motion.logical()
+        self.stats.last_line = self.last_n
+
+    def _next_timed(self, t: float):
+        """(time, handler) of the next scheduled event, or (inf, None)."""
+        if self.state in ("halted", "hung", "off"):
+            return float("inf"), None
+        if self.state == "booting":
+            return self.boot_at, self._boot_done
+        events = []
+        if self.block is not None:
+            events.append((self.block.until(t), self._unblock))
+            events.append((self.block.next_keepalive, self._keepalive))
+            events.append((self.block.next_report, self._wait_report))
+        if self.autoreport_s > 0:
+            events.append((self.next_autoreport, self._autoreport))
+        if not events:
+            return float("inf"), None
+        return min(events, key=lambda e: e[0])
+
+    # ---- bytes in --------------------------------------------------------------------------
+    def _arrive(self, byte: int, t: float) -> None:
+        self.stats.rx_bytes += 1
+        if self._emergency(byte, t):
+            return
+        if self.state == "booting":
+            self.stats.rx_discarded_booting += 1
+            return
+        if self.state != "running":
+            return
+        if self.block is None and len(self.queue) < self.cfg.bufsize and not self.rx:
+            # The firmware is idle in its main loop: the byte goes straight through.
+            self._assemble(byte, t)
+            if self.queue:
+                self._pump(t)
+            return
+        if len(self.rx) >= self.rx_capacity:
+            self.stats.rx_overruns += 1
+            return
+        self.rx.append(byte)
+        self.stats.max_rx_used = max(self.stats.max_rx_used, len(self.rx))
+
+    def _emergency(self, byte: int, t: float) -> bool:
+        """Marlin's EMERGENCY_PARSER runs in the RX interrupt on every byte, stored or not."""
+        if byte not in (10, 13):
+            if len(self._ep_line) < 24:
+                self._ep_line.append(byte)
+            return False
+        m = _EMERGENCY_RE.match(bytes(self._ep_line))
+        self._ep_line.clear()
+        if not m or self.state != "running":
+            return False
+        if m.group(1) == b"112":
+            self._kill()
+            return True
+        if m.group(1) == b"108" and self.block is not None and self.block.kind == "heat":
+            self.block.until = lambda _t, at=t: at
+        if m.group(1) == b"410":
+            self.planner.clear(t)
+        return False
+
+    def _kill(self) -> None:
+        self._out.append("Error:" + ERR_KILLED)
+        self.state = "halted"
+        self.stats.halted = True
+        self.block = None
+        self.queue.clear()
+
+    def _assemble(self, byte: int, t: float) -> None:
+        """process_stream_char(): comments dropped, long lines truncated."""
+        if byte in (10, 13):
+            line = bytes(self.line)
+            self.line.clear()
+            self._in_comment = self._line_overflow = False
+            if line:
+                self._line_complete(line, t)
+            return
+        if self._in_comment or self._line_overflow:
+            return
+        if byte == ord(";"):
+            self._in_comment = True
+            return
+        self.line.append(byte)
+        if len(self.line) >= MAX_CMD_SIZE - 1:
+            self._line_overflow = True
+
+    def _line_complete(self, line: bytes, t: float) -> None:
+        line = line.lstrip(b" ")
+        if not line:
+            return
+        self.stats.lines_received += 1
+        number = None
+        if line.startswith(b"N"):
+            line = self._maybe_corrupt(line)
+            number = self._check_numbered(line)
+            if number is None:
+                return
+            if self._line_faults(number, t):
+                return
+        self.queue.append(Command(number, _command_text(line)))
+
+    def _check_numbered(self, line: bytes) -> int | None:
+        """Marlin's N/checksum rules; None when the line is refused (or a silent duplicate)."""
+        is_m110 = b"M110" in line
+        npos = 0
+        if is_m110:
+            n2 = line.find(b"N", 4)
+            npos = n2 if n2 >= 0 else 0
+        number = _strtol(line[npos + 1 :])
+        if number != self.last_n + 1 and not is_m110:
+            if self.last_n - 1 <= number <= self.last_n:
+                self.stats.duplicates_ignored += 1
+                return None
+            self.stats.line_number_errors += 1
+            return self._line_error(ERR_LINE_NO)
+        star = line.rfind(b"*")
+        if star < 0:
+            self.stats.missing_checksum_errors += 1
+            return self._line_error(ERR_NO_CHECKSUM)
+        if _strtol(line[star + 1 :]) != checksum(line[:star]):
+            self.stats.checksum_errors += 1
+            return self._line_error(ERR_CHECKSUM)
+        self.last_n = number
+        return number
+
+    def _line_error(self, message: str) -> None:
+        self._out.append(f"Error:{message}{self.last_n}")
+        self.stats.rx_flushed_on_error += len(self.rx)
+        self.rx.clear()
+        self.line.clear()
+        self._out.append(f"Resend: {self.last_n + 1}")
+        self._out.append("ok")
+        self.stats.resends_requested += 1
+        return None
+
+    # ---- faults ----------------------------------------------------------------------------
+    def _maybe_corrupt(self, line: bytes) -> bytes:
+        """Flip one bit of a checksummed line's body: what line noise does to a byte."""
+        rate = self.cfg.corrupt_rate
+        star = line.rfind(b"*")
+        if rate <= 0 or star < 0 or self._rng["corrupt"].random() >= rate:
+            return line
+        m = re.match(rb"N[+-]?\d+ ?", line)
+        lo = m.end() if m else 0
+        if lo >= star:
+            return line
+        index = self._rng["corrupt"].randrange(lo, star)
+        for bit in (1, 2, 4, 8, 16):
+            flipped = line[index] ^ bit
+            if flipped not in b"*;\n\r N":
+                break
+        self.stats.corrupted_lines += 1
+        return line[:index] + bytes([flipped]) + line[index + 1 :]
+
+    def _line_faults(self, number: int, t: float) -> bool:
+        """Reset / disconnect / hang when line `number` arrives; True if the line is lost."""
+        cfg = self.cfg
+        if cfg.reset_at_line == number and "reset" not in self._faults_done:
+            self._faults_done.add("reset")
+            self.stats.resets += 1
+            self.reboot(t)
+            return True
+        if cfg.disconnect_at_line == number and "disconnect" not in self._faults_done:
+            self._faults_done.add("disconnect")
+            self.stats.disconnects += 1
+            self.want_disconnect = True
+            self.state = "off"
+            return True
+        if cfg.hang_at_line == number and "hang" not in self._faults_done:
+            self._faults_done.add("hang")
+            self.stats.hung = True
+            self.state = "hung"
+            return True
+        return False
+
+    # ---- the main loop ---------------------------------------------------------------------
+    def _pump(self, t: float) -> None:
+        """Marlin's loop(): read lines while the queue has room, run the head, repeat."""
+        while self.state == "running" and self.block is None:
+            while self.rx and len(self.queue) < self.cfg.bufsize and self.state == "running":
+                byte = self.rx[0]
+                del self.rx[0]
+                self._assemble(byte, t)
+                if self.block is not None:
+                    return
+            if not self.queue or self.state != "running":
+                return
+            self._run_head(t)
+
+    def _run_head(self, t: float) -> None:
+        cmd = self.queue[0]
+        result = self.execute(cmd, t)
+        if isinstance(result, Block):
+            result.next_keepalive = t + self.cfg.keepalive_s
+            self.block = result
+            return
+        self._complete(cmd, t, send_ok=result is not False)
+
+    def _complete(self, cmd: Command, t: float, send_ok: bool = True) -> None:
+        if self.state != "running":
+            return
+        self.stats.executed += 1
+        if send_ok:
+            self._send_ok(cmd, t)
+        if self.queue and self.queue[0] is cmd:
+            self.queue.popleft()
+        if self.log is not None:
+            sim_s = round(self.planner.sim_now(t), 6)
+            self.log({"n": cmd.n, "cmd": cmd.text, "pos": self.motion.logical(), "t": sim_s})
+
+    def _send_ok(self, cmd: Command, t: float, suffix: str | None = None) -> None:
+        if self.cfg.busy_rate > 0 and self._rng["busy"].random() < self.cfg.busy_rate:
+            self._out.append(BUSY)
+            self.stats.busy_sent += 1
+        if self.cfg.drop_ok_rate > 0 and self._rng["ok"].random() < self.cfg.drop_ok_rate:
+            self.stats.oks_dropped += 1
+            return
+        self.stats.oks_sent += 1
+        if suffix is not None:
+            self._out.append("ok" + suffix)  # M105 prints its own ok, without ADVANCED_OK fields
+            return
+        if not self.cfg.advanced_ok:
+            self._out.append("ok")
+            return
+        n_part = f" N{cmd.n}" if cmd.n is not None else ""
+        free_b = self.cfg.bufsize - len(self.queue)
+        self._out.append(f"ok{n_part} P{self.planner.free(t)} B{free_b}")
+
+    # ---- timed events ----------------------------------------------------------------------
+    def _unblock(self, t: float) -> None:
+        block, self.block = self.block, None
+        block.finish(t)
+        if self.block is None:
+            self._pump(t)
+
+    def _keepalive(self, t: float) -> None:
+        self._out.append(BUSY)
+        self.stats.busy_sent += 1
+        self.block.next_keepalive = t + self.cfg.keepalive_s
+
+    def _wait_report(self, t: float) -> None:
+        heater = self.block.heater
+        window = "0" if heater is not None and abs(heater.temp_at(t) - heater.target_c) <= 1.0 else "?"
+        self._out.append(self.temperature_report(t) + f" W:{window}")
+        self.block.next_report = t + self.cfg.wait_report_s
+
+    def _autoreport(self, t: float) -> None:
+        self._out.append(self.temperature_report(t))
+        self.next_autoreport = t + self.autoreport_s
+
+    def temperature_report(self, t: float) -> str:
+        """print_heater_states(): each field starts with a space, as in Marlin."""
+        h, b = self.hotend, self.bed
+        return (
+            f" T:{h.temp_at(t):.2f} /{h.target_c:.2f} B:{b.temp_at(t):.2f} /{b.target_c:.2f}"
+            f" @:{h.power(t)} B@:{b.power(t)}"
+        )
+
+    def stats_dict(self) -> dict:
+        data = dict(self.stats.__dict__)
+        data.pop("extra")
+        data["state"] = self.state
+        data["planner_underruns"] = self.planner.underruns
+        data["temps"] = {
+            "hotend_target_c": self.hotend.target_c,
+            "bed_target_c": self.bed.target_c,
+        }
+        return data
+
+
+def _command_text(line: bytes) -> str:
+    """The command without its N<n> prefix and *<checksum> suffix (GCodeParser::parse)."""
+    text = line.decode("latin-1")
+    if text.startswith("N"):
+        m = re.match(r"N[+-]?\d*\s*", text)
+        text = text[m.end() :]
+    star = text.rfind("*")
+    if star >= 0:
+        text = text[:star]
+    return text.strip()

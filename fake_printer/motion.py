@@ -1,0 +1,170 @@
+"""Position bookkeeping and a planner that drains in simulated time.
+
+Simulated time runs `1 / time_scale` times faster than real time. With time_scale 0 motion
+takes no real time at all: the simulated clock then only advances by the work done, so the
+planner is always empty by the time anything looks at it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+AXES = ("x", "y", "z", "e")
+XYZ = ("x", "y", "z")
+
+
+def move_time_s(length_mm: float, feed_mm_s: float, accel_mm_s2: float) -> float:
+    """Rest-to-rest trapezoid (or triangle when the move is too short to reach feed)."""
+    if length_mm <= 0 or feed_mm_s <= 0:
+        return 0.0
+    if length_mm >= feed_mm_s * feed_mm_s / accel_mm_s2:
+        return length_mm / feed_mm_s + feed_mm_s / accel_mm_s2
+    return 2.0 * math.sqrt(length_mm / accel_mm_s2)
+
+
+class Planner:
+    """Moves as a queue of simulated end times.
+
+    `slots` is BLOCK_BUFFER_SIZE; Marlin's ring keeps one entry free, so slots - 1 moves fit.
+    """
+
+    def __init__(self, slots: int, time_scale: float, real0: float):
+        self.capacity = slots - 1
+        self.time_scale = time_scale
+        self.real0 = real0
+        self._ends_s: deque[float] = deque()
+        self.tail_s = 0.0
+        self.underruns = 0
+        self._moved = False
+        self._excused = True
+
+    def sim_now(self, t: float) -> float:
+        if self.time_scale <= 0:
+            return self.tail_s
+        return (t - self.real0) / self.time_scale
+
+    def real_at(self, sim_s: float) -> float:
+        return self.real0 + sim_s * self.time_scale
+
+    def occupancy(self, t: float) -> int:
+        now_s = self.sim_now(t)
+        while self._ends_s and self._ends_s[0] <= now_s + 1e-9:
+            self._ends_s.popleft()
+        return len(self._ends_s)
+
+    def free(self, t: float) -> int:
+        return self.capacity - self.occupancy(t)
+
+    def next_slot_real(self, t: float) -> float:
+        """Real time at which the oldest planned move finishes."""
+        self.occupancy(t)
+        return self.real_at(self._ends_s[0]) if self._ends_s else t
+
+    def drained_real(self, t: float) -> float:
+        return max(t, self.real_at(self.tail_s)) if self.time_scale > 0 else t
+
+    def add(self, duration_s: float, t: float, *, is_move: bool = True) -> float:
+        """Plan a block; returns its simulated end time. The caller checks free() first."""
+        now_s = self.sim_now(t)
+        idle = now_s > self.tail_s + 1e-9
+        if is_move:
+            # An underrun: the planner ran dry while the host still had moves to send. Before
+            # the first move and after a deliberate drain (M400, G28, heating) it is expected.
+            if idle and self._moved and not self._excused and self.time_scale > 0:
+                self.underruns += 1
+            self._moved = True
+            self._excused = False
+        start_s = max(now_s, self.tail_s)
+        self.tail_s = start_s + duration_s
+        self._ends_s.append(self.tail_s)
+        return self.tail_s
+
+    def excuse_drain(self) -> None:
+        self._excused = True
+
+    def clear(self, t: float) -> None:
+        now_s = self.sim_now(t)
+        self._ends_s.clear()
+        self.tail_s = now_s
+        self._excused = True
+
+
+class Motion:
+    """Marlin's current_position (native) plus the G92 workspace shift (logical = native + shift)."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.native = {a: 0.0 for a in AXES}
+        self.shift = {a: 0.0 for a in XYZ}
+        self.relative_xyz = False
+        self.relative_e = False
+        self.feed_mm_s = 25.0  # Marlin's power-on feedrate (1500 mm/min)
+        self.feed_percent = 100.0
+
+    def logical(self) -> dict:
+        pos = {a: self.native[a] + self.shift[a] for a in XYZ}
+        pos["e"] = self.native["e"]
+        return {a: round(v, 5) for a, v in pos.items()}
+
+    def counts(self) -> dict:
+        return {a: round(self.native[a] * self.cfg.steps_per_mm[a]) for a in XYZ}
+
+    def linear_move(self, words: dict) -> float:
+        """Apply a G0/G1; returns its simulated duration in s."""
+        if "F" in words and words["F"] > 0:
+            self.feed_mm_s = words["F"] / 60.0
+        old = dict(self.native)
+        for axis in AXES:
+            key = axis.upper()
+            if key not in words:
+                continue
+            relative = self.relative_e if axis == "e" else self.relative_xyz
+            if relative:
+                self.native[axis] += words[key]
+            else:
+                self.native[axis] = words[key] - (self.shift[axis] if axis != "e" else 0.0)
+        delta = {a: self.native[a] - old[a] for a in AXES}
+        return self._duration_s(delta)
+
+    def _duration_s(self, delta: dict) -> float:
+        xyz_mm = math.sqrt(sum(delta[a] ** 2 for a in XYZ))
+        length_mm = xyz_mm if xyz_mm > 1e-9 else abs(delta["e"])
+        if length_mm <= 1e-9:
+            return 0.0
+        feed = self.feed_mm_s * self.feed_percent / 100.0
+        # Limit the feed so that no axis exceeds its own maximum (Marlin scales the whole block).
+        for axis in AXES:
+            axis_speed = feed * abs(delta[axis]) / length_mm
+            limit = self.cfg.max_feedrate_mm_s[axis]
+            if axis_speed > limit > 0:
+                feed *= limit / axis_speed
+        return move_time_s(length_mm, feed, self.cfg.accel_mm_s2)
+
+    def set_position(self, words: dict) -> None:
+        """G92: XYZ move the workspace shift (native unchanged), E sets the extruder position."""
+        for axis in XYZ:
+            key = axis.upper()
+            if key in words:
+                self.shift[axis] = words[key] - self.native[axis]
+        if "E" in words:
+            self.native["e"] = words["E"]
+        if not any(a.upper() in words for a in AXES):
+            for axis in XYZ:
+                self.shift[axis] = -self.native[axis]
+            self.native["e"] = 0.0
+
+    def home(self, words: dict) -> float:
+        """G28 [X] [Y] [Z]; returns the homing time in simulated s."""
+        axes = [a for a in XYZ if a.upper() in words] or list(XYZ)
+        time_s = 0.0
+        for axis in axes:
+            time_s += abs(self.native[axis]) / self.cfg.homing_feedrate_mm_s[axis]
+            # Marlin re-bumps each endstop at reduced speed; about 5 mm at half speed.
+            time_s += 10.0 / self.cfg.homing_feedrate_mm_s[axis]
+            self.native[axis] = 0.0
+            self.shift[axis] = 0.0
+        return time_s

@@ -1,0 +1,347 @@
+"""Serving the simulated firmware on a pseudo-terminal or a TCP socket.
+
+One thread, one poll() loop: it sleeps until the firmware's next event, a byte from the host
+or the next stats write, so an idle printer costs no CPU. A pty gives no "opened" event, so
+while nobody holds the slave end (the master reports POLLHUP) the loop checks every 50 ms.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import socket
+import threading
+import time
+import tty
+
+from .config import PrinterConfig
+from .firmware import Firmware
+
+_IDLE_CHECK_S = 0.05
+_STATS_EVERY_S = 1.0
+_TX_LIMIT_BYTES = 1 << 20  # a host that never reads loses output, as a UART would
+
+
+class FakePrinter:
+    """In-process simulated printer: start_pty() or start_tcp(), then stop()."""
+
+    def __init__(self, config: PrinterConfig | None = None, **overrides):
+        cfg = config or PrinterConfig()
+        for key, value in overrides.items():
+            if not hasattr(cfg, key):
+                raise TypeError(f"unknown fake printer option {key!r}")
+            setattr(cfg, key, value)
+        cfg.validate()
+        self.config = cfg
+        self._lock = threading.RLock()
+        self._log_file = open(cfg.log_path, "a", buffering=1) if cfg.log_path else None
+        self.firmware = Firmware(cfg, time.monotonic(), log=self._write_log)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self._stop = False
+        self._stats_requested = False
+        self._stats_seq = 0
+        self._thread: threading.Thread | None = None
+        self._link: _Link | None = None
+        self.address: str | None = None
+        self.tx_bytes = 0
+        self.tx_dropped = 0
+        self.finished = threading.Event()
+
+    # ---- public API ------------------------------------------------------------------------
+    def open_pty(self) -> str:
+        self._link = _PtyLink()
+        self.address = self._link.path
+        return self.address
+
+    def open_tcp(self, port: int = 0) -> str:
+        self._link = _TcpLink(port)
+        self.address = f"socket://127.0.0.1:{self._link.port}"
+        return self.address
+
+    def start_pty(self) -> str:
+        path = self.open_pty()
+        self._start_thread()
+        return path
+
+    def start_tcp(self, port: int = 0) -> str:
+        url = self.open_tcp(port)
+        self._start_thread()
+        return url
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self.request_stop()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def request_stop(self) -> None:
+        """Safe from a signal handler: sets a flag and wakes the loop."""
+        self._stop = True
+        self._wake()
+
+    def request_stats(self) -> None:
+        """Safe from a signal handler: write the stats file at the next loop turn."""
+        self._stats_requested = True
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
+    @property
+    def stats(self) -> dict:
+        with self._lock:
+            data = self.firmware.stats_dict()
+        link = self._link
+        data["tx_bytes"] = link.tx_bytes if link is not None else self.tx_bytes
+        data["tx_dropped"] = link.tx_dropped if link is not None else self.tx_dropped
+        data["address"] = self.address
+        data["config"] = {
+            "baud": self.config.baud, "time_scale": self.config.time_scale,
+            "rx_buffer": self.config.rx_buffer, "bufsize": self.config.bufsize,
+            "planner": self.config.planner, "advanced_ok": self.config.advanced_ok,
+            "seed": self.config.seed,
+        }
+        return data
+
+    def write_stats(self) -> None:
+        path = self.config.stats_path
+        if not path:
+            return
+        self._stats_seq += 1
+        data = self.stats
+        data["seq"] = self._stats_seq
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=1, sort_keys=True)
+        os.replace(tmp, path)
+
+    def serve_forever(self) -> None:
+        """Run the loop in the calling thread until stop/disconnect."""
+        try:
+            self._loop()
+        finally:
+            self._close()
+
+    # ---- loop ------------------------------------------------------------------------------
+    def _start_thread(self) -> None:
+        self._thread = threading.Thread(target=self.serve_forever, name="fake_printer", daemon=True)
+        self._thread.start()
+
+    def _write_log(self, entry: dict) -> None:
+        if self._log_file is not None:
+            self._log_file.write(json.dumps(entry) + "\n")
+
+    def _loop(self) -> None:
+        link, fw = self._link, self.firmware
+        poller = select.poll()
+        poller.register(self._wake_r, select.POLLIN)
+        next_stats = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            with self._lock:
+                self._service_link(link, now)
+                fw.advance(now)
+                link.queue_output(fw.take_output())
+                link.flush()
+                if fw.want_disconnect:
+                    fw.want_disconnect = False
+                    if not link.drop_client():
+                        return  # a pty cannot be reopened: the printer is gone
+                    fw.disconnect()
+            if now >= next_stats or self._stats_requested:
+                self._stats_requested = False
+                self.write_stats()
+                next_stats = now + _STATS_EVERY_S
+            self._sleep(poller, link, min(fw.next_wakeup(now), next_stats) - time.monotonic())
+
+    def _service_link(self, link, now: float) -> None:
+        event = link.check_connection()
+        if event == "connected":
+            self.firmware.connect(now)
+        elif event == "disconnected":
+            self.firmware.disconnect()
+        data = link.read()
+        if data:
+            self.firmware.receive(data, now)
+
+    def _sleep(self, poller, link, timeout_s: float) -> None:
+        fds = link.poll_fds()
+        for fd, mask in fds:
+            poller.register(fd, mask)
+        if not link.connected():
+            timeout_s = min(timeout_s, _IDLE_CHECK_S)
+        timeout_ms = max(0, math.ceil(timeout_s * 1000)) if timeout_s < 1e6 else None
+        try:
+            poller.poll(timeout_ms)
+        finally:
+            for fd, _mask in fds:
+                poller.unregister(fd)
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+
+    def _close(self) -> None:
+        if self._link is not None:
+            self.tx_bytes, self.tx_dropped = self._link.tx_bytes, self._link.tx_dropped
+            self._link.close()
+        self.write_stats()
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+        self.finished.set()
+
+
+class _Link:
+    """Bytes to and from one host. Subclasses say how a host connects."""
+
+    def __init__(self):
+        self.fd: int | None = None
+        self._tx = bytearray()
+        self.tx_bytes = 0
+        self.tx_dropped = 0
+
+    def connected(self) -> bool:
+        return self.fd is not None
+
+    def poll_fds(self) -> list[tuple[int, int]]:
+        if self.fd is None:
+            return []
+        mask = select.POLLIN | (select.POLLOUT if self._tx else 0)
+        return [(self.fd, mask)]
+
+    def queue_output(self, data: bytes) -> None:
+        if not data or self.fd is None:
+            return
+        self._tx += data
+        if len(self._tx) > _TX_LIMIT_BYTES:
+            excess = len(self._tx) - _TX_LIMIT_BYTES
+            del self._tx[:excess]
+            self.tx_dropped += excess
+
+    def flush(self) -> None:
+        while self._tx and self.fd is not None:
+            try:
+                sent = os.write(self.fd, self._tx)
+            except BlockingIOError:
+                return
+            except OSError:
+                self._lost()
+                return
+            self.tx_bytes += sent
+            del self._tx[:sent]
+
+    def read(self) -> bytes:
+        if self.fd is None:
+            return b""
+        chunks = []
+        while True:
+            try:
+                data = os.read(self.fd, 65536)
+            except BlockingIOError:
+                break
+            except OSError:
+                self._lost()
+                break
+            if not data:
+                self._lost()
+                break
+            chunks.append(data)
+        return b"".join(chunks)
+
+    def _lost(self) -> None:
+        """The host went away (EIO on a pty master, EOF on a socket)."""
+        self._tx.clear()
+        self._pending_event = "disconnected"
+
+
+class _PtyLink(_Link):
+    def __init__(self):
+        super().__init__()
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        # Closing our slave end lets the master report POLLHUP until a host opens the path.
+        os.close(slave)
+        os.set_blocking(self.master, False)
+        self._pending_event = None
+
+    def check_connection(self) -> str | None:
+        event, self._pending_event = self._pending_event, None
+        if event == "disconnected":
+            self.fd = None
+            return event
+        if self.fd is None and self.master is not None:
+            poller = select.poll()
+            poller.register(self.master, select.POLLIN)
+            revents = poller.poll(0)
+            if not revents or not revents[0][1] & select.POLLHUP:
+                self.fd = self.master
+                return "connected"
+        return None
+
+    def drop_client(self) -> bool:
+        self.close()
+        return False
+
+    def close(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
+            self.fd = None
+
+
+class _TcpLink(_Link):
+    def __init__(self, port: int):
+        super().__init__()
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", port))
+        self.server.listen(1)
+        self.server.setblocking(False)
+        self.port = self.server.getsockname()[1]
+        self.client: socket.socket | None = None
+        self._pending_event = None
+
+    def poll_fds(self) -> list[tuple[int, int]]:
+        if self.client is None:
+            return [(self.server.fileno(), select.POLLIN)]
+        return super().poll_fds()
+
+    def connected(self) -> bool:
+        return True  # accept() wakes the loop; no periodic check needed
+
+    def check_connection(self) -> str | None:
+        event, self._pending_event = self._pending_event, None
+        if event == "disconnected":
+            self.drop_client()
+            return event
+        if self.client is None:
+            try:
+                self.client, _addr = self.server.accept()
+            except (BlockingIOError, InterruptedError):
+                return None
+            self.client.setblocking(False)
+            self.client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.fd = self.client.fileno()
+            return "connected"
+        return None
+
+    def drop_client(self) -> bool:
+        if self.client is not None:
+            self.client.close()
+        self.client = None
+        self.fd = None
+        self._tx.clear()
+        return True
+
+    def close(self) -> None:
+        self.drop_client()
+        self.server.close()
