@@ -1,0 +1,346 @@
+"""Toolpaths -> G-code text (paper, "Printing path and G-code generation").
+
+Absolute XYZ (G90) and relative E (M83). Extrusion per mm of path is the bead's cross
+section -- a rectangle with rounded ends, ``(w - h) h + pi (h/2)^2`` (Slic3r's flow
+model), times the profile's extrusion multiplier -- over the filament's cross-section.
+
+Only what changes is written: an axis that does not move is left out, and F appears only
+when the feedrate changes. Travels longer than ``retract_min_travel_mm`` retract (and hop
+by ``z_hop_mm`` when set). Comments follow what slicer G-code viewers read: PrusaSlicer's
+``;LAYER_CHANGE`` / ``;Z:`` / ``;HEIGHT:`` / ``;WIDTH:`` and Cura's ``;LAYER:n``,
+``;LAYER_COUNT:``, ``;TIME:``, ``;Filament used:``; ``;TYPE:`` carries the block kind
+(passive, actuator, constraint, joint, porous).
+
+The header's time, the ``M73 P<percent> R<minutes>`` progress at each layer and the
+summary come from :mod:`fourdmesh.estimate` run on the program itself. Every program is
+passed through :func:`fourdmesh.gcodeparse.scan_safety` before it is returned: a bug here
+must never produce a file that leaves the build volume or overheats.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import GcodeError, UserError
+from .estimate import Estimate, estimate_lines
+from .fsutil import atomic_writer
+from .gcodeparse import limits_from_profile, scan_safety
+from .pattern import Layer, ToolPath, Toolpaths
+
+
+@dataclass
+class GcodeSummary:
+    """What a written program holds, for the report."""
+
+    time_s: float  # motion + dwell, as estimated
+    heat_up_s: float
+    filament_mm: float
+    weight_g: float
+    size_mm: tuple[float, float, float]  # L (x) x W (y) x H (z) of the printed part
+    layers: int
+    lines: int
+    moves: int
+    path: Path | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "time_s": round(self.time_s, 1), "heat_up_s": round(self.heat_up_s, 1),
+            "filament_mm": round(self.filament_mm, 1), "weight_g": round(self.weight_g, 2),
+            "size_mm": [round(v, 2) for v in self.size_mm], "layers": self.layers,
+            "lines": self.lines, "moves": self.moves, "path": str(self.path) if self.path else None,
+        }
+
+
+def extrusion_per_mm(profile, layer_height_mm: float, width_mm: float) -> float:
+    """Filament mm per mm of bead (relative E)."""
+    h, w = float(layer_height_mm), float(width_mm)
+    bead_mm2 = (max(w - h, 0.0) * h + math.pi * (h / 2) ** 2) * profile.process.extrusion_multiplier
+    filament_mm2 = math.pi * profile.filament_diameter_mm ** 2 / 4
+    return bead_mm2 / filament_mm2
+
+
+def weight_g(profile, filament_mm: float) -> float:
+    volume_cm3 = filament_mm * math.pi * profile.filament_diameter_mm ** 2 / 4 / 1000
+    return volume_cm3 * profile.material.density_g_cm3
+
+
+# -- placing ------------------------------------------------------------------------
+
+def part_extent(toolpaths: Toolpaths) -> tuple[float, float, float, float, float]:
+    """(xmin, ymin, xmax, ymax, top z) of the printed material (bead edges, not centres)."""
+    lo = np.array([np.inf, np.inf])
+    hi = -lo
+    half = 0.0
+    top = 0.0
+    for layer in toolpaths.layers:
+        for path in layer.paths:
+            if path.extrude and len(path.points):
+                lo = np.minimum(lo, path.points.min(axis=0))
+                hi = np.maximum(hi, path.points.max(axis=0))
+                half = max(half, path.width_mm / 2)
+                top = max(top, layer.z_mm)
+    if not np.isfinite(lo).all():
+        raise UserError("the pattern has nothing to print (no extrusion paths)")
+    return lo[0] - half, lo[1] - half, hi[0] + half, hi[1] + half, top
+
+
+def place_on_bed(toolpaths: Toolpaths, profile) -> Toolpaths:
+    """Centre the part inside the bed margin; refuse a part larger than the printable area."""
+    x0, y0, x1, y1, top = part_extent(toolpaths)
+    px0, py0, px1, py1 = profile.printable_xy_mm
+    size_x, size_y = x1 - x0, y1 - y0
+    if size_x > px1 - px0 + 1e-9 or size_y > py1 - py0 + 1e-9:
+        raise UserError(
+            f"the pattern is {size_x:.1f} x {size_y:.1f} mm but {profile.name} prints at most "
+            f"{px1 - px0:g} x {py1 - py0:g} mm (bed {profile.build_volume.x_mm:g} x {profile.build_volume.y_mm:g} mm "
+            f"less a {profile.bed_margin_mm:g} mm margin); splitting comes later: design a smaller surface "
+            f"or use a larger printer"
+        )
+    top_needed = top + profile.process.z_hop_mm
+    if top_needed > profile.build_volume.z_mm:
+        raise UserError(
+            f"the pattern is {top:.2f} mm high but {profile.name} reaches only {profile.build_volume.z_mm:g} mm"
+        )
+    shift = np.array([(px0 + px1) / 2 - (x0 + x1) / 2, (py0 + py1) / 2 - (y0 + y1) / 2])
+    moved: dict[int, ToolPath] = {}  # layers share ToolPath objects; move each once
+
+    def move(path: ToolPath) -> ToolPath:
+        if id(path) not in moved:
+            moved[id(path)] = ToolPath(path.points + shift, path.kind, path.width_mm, path.extrude)
+        return moved[id(path)]
+
+    return Toolpaths([Layer(l.index, l.z_mm, l.height_mm, [move(p) for p in l.paths]) for l in toolpaths.layers])
+
+
+# -- writing ------------------------------------------------------------------------
+
+def _num(value: float, digits: int = 3) -> str:
+    text = f"{value:.{digits}f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+class _Emitter:
+    """Turns layers into G-code lines, tracking position, feed and retraction."""
+
+    def __init__(self, profile):
+        self.profile = profile
+        pr = profile.process
+        self.print_feed = pr.print_feed_mm_min
+        self.first_feed = pr.first_layer_feed_mm_min or pr.print_feed_mm_min
+        self.lines: list[str] = []
+        self.layer_lines: list[int] = []  # index of each ";LAYER:n" line
+        self.x = self.y = self.z = None
+        self.f: float | None = None
+        self.retracted = False
+        self.kind = None
+        self.width = None
+        self.filament_mm = 0.0
+
+    def _feed(self, feed: float) -> str:
+        if self.f == feed:
+            return ""
+        self.f = feed
+        return f" F{_num(feed, 1)}"
+
+    def retract(self) -> None:
+        pr = self.profile.process
+        if pr.retract_mm > 0 and not self.retracted:
+            self.lines.append(f"G1 E-{_num(pr.retract_mm, 5)}{self._feed(pr.retract_feed_mm_min)}")
+            self.filament_mm -= pr.retract_mm
+            self.retracted = True
+
+    def unretract(self) -> None:
+        pr = self.profile.process
+        if self.retracted:
+            self.lines.append(f"G1 E{_num(pr.retract_mm, 5)}{self._feed(pr.retract_feed_mm_min)}")
+            self.filament_mm += pr.retract_mm
+            self.retracted = False
+
+    def z_to(self, z: float) -> None:
+        z = round(z, 3)
+        if self.z != z:
+            self.lines.append(f"G1 Z{_num(z)}{self._feed(self.profile.process.z_feed_mm_min)}")
+            self.z = z
+
+    def travel_to(self, x: float, y: float, layer_z: float) -> None:
+        pr = self.profile.process
+        x, y = round(x, 3), round(y, 3)
+        if self.x == x and self.y == y:
+            return
+        far = self.x is None or math.hypot(x - self.x, y - self.y) > pr.retract_min_travel_mm
+        hop = far and pr.z_hop_mm > 0
+        if far:
+            self.retract()
+        if hop:
+            self.z_to(layer_z + pr.z_hop_mm)
+        words = (f" X{_num(x)}" if x != self.x else "") + (f" Y{_num(y)}" if y != self.y else "")
+        self.lines.append(f"G0{words}{self._feed(pr.travel_feed_mm_min)}")
+        self.x, self.y = x, y
+        if hop:
+            self.z_to(layer_z)
+
+    def layer(self, layer: Layer, first: bool) -> None:
+        z = layer.z_mm
+        self.lines += [";LAYER_CHANGE", f";Z:{_num(z)}", f";HEIGHT:{_num(layer.height_mm)}"]
+        self.layer_lines.append(len(self.lines))
+        self.lines.append(f";LAYER:{layer.index}")
+        feed = self.first_feed if first else self.print_feed
+        prints = [p for p in layer.paths if p.extrude]
+        if not prints:
+            return
+        x, y = prints[0].points[0]
+        if self.x is not None and math.hypot(x - self.x, y - self.y) > self.profile.process.retract_min_travel_mm:
+            self.retract()
+        self.z_to(z)  # up first, then across: the nozzle never drags over the layer below
+        widths: dict[float, float] = {}
+        for path in layer.paths:
+            if path.extrude:
+                if path.width_mm not in widths:
+                    widths[path.width_mm] = extrusion_per_mm(self.profile, layer.height_mm, path.width_mm)
+                self.extrude(path, widths[path.width_mm], feed, z)
+            elif len(path.points):
+                self.travel_to(path.points[-1][0], path.points[-1][1], z)
+
+    def extrude(self, path: ToolPath, e_per_mm: float, feed: float, z: float) -> None:
+        pts = np.round(np.asarray(path.points, dtype=float), 3)
+        self.travel_to(pts[0, 0], pts[0, 1], z)
+        if path.kind != self.kind:
+            self.lines.append(f";TYPE:{path.kind.value}")
+            self.kind = path.kind
+        if path.width_mm != self.width:
+            self.lines.append(f";WIDTH:{_num(path.width_mm)}")
+            self.width = path.width_mm
+        self.unretract()
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        e = np.round(seg * e_per_mm, 5)
+        out = self.lines
+        x, y = self.x, self.y
+        for (px, py), de in zip(pts[1:].tolist(), e.tolist()):
+            if px == x and py == y:
+                continue
+            words = (f" X{_num(px)}" if px != x else "") + (f" Y{_num(py)}" if py != y else "")
+            out.append(f"G1{words} E{_num(de, 5)}{self._feed(feed)}")
+            self.filament_mm += de
+            x, y = px, py
+        self.x, self.y = x, y
+
+
+def _duration(seconds: float) -> str:
+    """PrusaSlicer's style: 1d 2h 3m 4s, leading zero units left out."""
+    s = int(round(seconds))
+    d, s = divmod(s, 86400)
+    h, s = divmod(s, 3600)
+    m, s = divmod(s, 60)
+    parts = [f"{d}d"] if d else []
+    if d or h:
+        parts.append(f"{h}h")
+    if d or h or m:
+        parts.append(f"{m}m")
+    parts.append(f"{s}s")
+    return " ".join(parts)
+
+
+def _header(profile, title: str, meta: dict, est: Estimate, extent, layers: int, height_mm: float) -> list[str]:
+    x0, y0, x1, y1, top = extent
+    filament_mm = est.filament_mm
+    grams = weight_g(profile, filament_mm)
+    clean = lambda v: " ".join(str(v).split())  # noqa: E731 - one line per value
+    lines = [
+        f"; fourdmesh {__version__}: {clean(title)}",
+        f"; printer: {clean(profile.name)}" + (f" ({Path(profile.source).name})" if profile.source else ""),
+        ";FLAVOR:Marlin",
+        f";TIME:{int(round(est.time_s))}",
+        f";Filament used: {filament_mm / 1000:.4f}m",
+        f";Layer height: {_num(height_mm)}",
+        f";LAYER_COUNT:{layers}",
+        f";MINX:{_num(x0)}", f";MINY:{_num(y0)}", ";MINZ:0",
+        f";MAXX:{_num(x1)}", f";MAXY:{_num(y1)}", f";MAXZ:{_num(top)}",
+        f"; estimated printing time (normal mode) = {_duration(est.time_s)}",
+        f"; estimated heat-up time = {_duration(est.heat_up_s)}",
+        f"; filament used [mm] = {filament_mm:.2f}",
+        f"; filament used [cm3] = {filament_mm * math.pi * profile.filament_diameter_mm ** 2 / 4 / 1000:.3f}",
+        f"; filament used [g] = {grams:.2f}",
+        f"; size: L {x1 - x0:.2f} x W {y1 - y0:.2f} x H {top:.2f} mm",
+        f"; material: {clean(profile.material.name)}, {_num(profile.temperatures.hotend_c, 1)} C hotend, "
+        f"{_num(profile.temperatures.bed_c, 1)} C bed",
+    ]
+    lines += [f"; {clean(k)}: {clean(v)}" for k, v in (meta or {}).items()]
+    return lines
+
+
+def _build(toolpaths: Toolpaths, profile, title: str, meta: dict | None) -> tuple[list[str], GcodeSummary]:
+    extent = part_extent(toolpaths)
+    v = profile.build_volume
+    if extent[0] < 0 or extent[1] < 0 or extent[2] > v.x_mm or extent[3] > v.y_mm:
+        raise UserError(
+            f"the toolpaths lie at x {extent[0]:.1f}..{extent[2]:.1f}, y {extent[1]:.1f}..{extent[3]:.1f} mm, "
+            f"not on the {v.x_mm:g} x {v.y_mm:g} mm bed; place them with gcode.place_on_bed first"
+        )
+    emitter = _Emitter(profile)
+    for i, layer in enumerate(toolpaths.layers):
+        emitter.layer(layer, i == 0)
+    emitter.retract()
+    body = emitter.lines
+    start = profile.render("start") + ["G90", "M83"]
+    end = profile.render("end")
+    program = start + body + end
+    est = estimate_lines(program, profile, checkpoint_every=0, source=title)
+    at = dict(est.checkpoints)
+    total = est.time_s
+    progress = []
+    for idx in emitter.layer_lines:
+        t = at.get(len(start) + idx, 0.0)
+        progress.append(_m73(t, total))
+    out_body: list[str] = []
+    prev = 0
+    for idx, m73 in zip(emitter.layer_lines, progress):
+        out_body.extend(body[prev:idx + 1])
+        out_body.append(m73)
+        prev = idx + 1
+    out_body.extend(body[prev:])
+    layers = len(toolpaths.layers)
+    height = toolpaths.layers[0].height_mm if layers else 0.0
+    header = _header(profile, title, meta or {}, est, extent, layers, height)
+    lines = header + start + [_m73(0.0, total)] + out_body + ["M73 P100 R0"] + end
+    _check_safe(lines, profile, title)
+    summary = GcodeSummary(
+        time_s=total, heat_up_s=est.heat_up_s, filament_mm=est.filament_mm,
+        weight_g=weight_g(profile, est.filament_mm),
+        size_mm=(float(extent[2] - extent[0]), float(extent[3] - extent[1]), float(extent[4])),
+        layers=layers, lines=len(lines), moves=est.moves,
+    )
+    return lines, summary
+
+
+def _m73(t: float, total: float) -> str:
+    percent = int(100 * t / total) if total > 0 else 0
+    remaining_min = int(math.ceil(max(total - t, 0.0) / 60))
+    return f"M73 P{min(percent, 99)} R{remaining_min}"
+
+
+def _check_safe(lines: list[str], profile, title: str) -> None:
+    for violation in scan_safety(lines, limits_from_profile(profile), max_violations=1):
+        raise GcodeError(
+            f"{title}: refusing to write G-code for '{profile.name}': {violation} "
+            "(a bug in fourdmesh or in the profile's start/end G-code)"
+        )
+
+
+def gcode_lines(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None = None) -> list[str]:
+    """The whole program (header, start template, layers, end template), one string a line."""
+    return _build(toolpaths, profile, title, meta)[0]
+
+
+def write_gcode(path, toolpaths: Toolpaths, profile, *, title: str, meta: dict | None = None) -> GcodeSummary:
+    """Write the program atomically (no half-written file on failure); return its summary."""
+    lines, summary = _build(toolpaths, profile, title, meta)
+    with atomic_writer(path) as fh:
+        fh.write("\n".join(lines))
+        fh.write("\n")
+    summary.path = Path(path)
+    return summary

@@ -1,0 +1,391 @@
+"""Blocks -> per-layer raster paths (paper, "Printing path and G-code generation").
+
+Each :class:`~fourdmesh.pattern.Block` is filled with straight raster lines in its own
+direction (``raster_angle_rad``) at a spacing of ``line_width / density``: solid blocks
+touch line to line, joints and porous beams leave a gap as wide as a line (50 % infill)
+and turn their raster by 90 degrees every other layer so the layers form a grid.
+
+Line centres stay half a line width inside the pattern's outer edge, so the printed bead
+ends on the outline; across an interface with a neighbouring block they run on so that
+the two blocks' beads overlap by ``process.block_overlap_mm`` and fuse (the paper's
+"slightly overlapping toolpaths at the interface").
+
+Inside a block the lines are joined boustrophedon-wise by short links along the edge;
+blocks are visited nearest-neighbour first (a KD-tree keeps that O(n log n)). A block is
+rastered once per distinct (neighbour set, raster angle) and the result reused on every
+layer it spans; layers with the same blocks reuse the same visiting order, reversed on
+every other layer so a layer starts where the previous one ended.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+
+from .errors import UserError
+from .pattern import Block, Layer, Pattern, ToolPath, Toolpaths
+
+# Touching blocks are found and fused with this tolerance (mm): outlines built from the
+# same floats share edges up to round-off, and a hairline crack left in the union would
+# open into a line-wide gap once the union is inset.
+_TOUCH_MM = 1e-3
+# Raster segments shorter than this are dropped: they are the tips of lines that graze a
+# corner and would print a blob, not a line.
+_MIN_SEGMENT_MM = 0.05
+
+
+@dataclass(frozen=True)
+class _Raster:
+    """One block's fill on one kind of layer, in the pattern frame."""
+
+    polylines: tuple[np.ndarray, ...]  # each (k, 2), printed without lifting the nozzle
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.polylines[0][0]
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.polylines[-1][-1]
+
+
+def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
+    """Raster every block of ``pattern`` and stack the layers (pattern frame, mm)."""
+    n_layers = int(pattern.n_layers)
+    h = float(pattern.layer_height_mm)
+    if n_layers < 1 or not h > 0:
+        raise UserError(f"pattern has {n_layers} layers of {h:g} mm; need at least one layer of positive height")
+    _check_blocks(pattern.blocks, n_layers)
+    width = float(profile.process.line_width_mm)
+    planner = _BlockRasterizer(pattern.blocks, width, float(profile.process.block_overlap_mm))
+    layers: list[Layer] = []
+    orders: dict[tuple, list[tuple[int, bool]]] = {}
+    built: dict[tuple, list[ToolPath]] = {}
+    uses: dict[tuple, int] = {}
+    here = np.zeros(2)
+    for k in range(n_layers):
+        keys = planner.layer_keys(k)
+        sig = tuple(keys)
+        if sig not in orders:
+            orders[sig] = _nearest_neighbour_order([planner.raster(key) for key in keys], here)
+            uses[sig] = 0
+        flip = uses[sig] % 2 == 1
+        uses[sig] += 1
+        if (sig, flip) not in built:
+            order = orders[sig] if not flip else [(i, not rev) for i, rev in reversed(orders[sig])]
+            built[(sig, flip)] = _layer_paths(planner, keys, order, width)
+        paths = list(built[(sig, flip)])  # ToolPath objects are shared between layers: read-only
+        if paths:
+            here = paths[-1].points[-1]
+        layers.append(Layer(index=k, z_mm=(k + 1) * h, height_mm=h, paths=paths))
+    return Toolpaths(layers=layers)
+
+
+def _check_blocks(blocks: list[Block], n_layers: int) -> None:
+    for i, block in enumerate(blocks):
+        first, stop = block.layers
+        if not 0 <= first < stop <= n_layers:
+            raise UserError(
+                f"block {i} ({block.kind.value}) spans layers {first}..{stop} outside the pattern's 0..{n_layers}; "
+                "the pattern is inconsistent (rebuild it)"
+            )
+        if not 0 < block.density <= 1:
+            raise UserError(f"block {i} ({block.kind.value}) has density {block.density:g}; it must be in (0, 1]")
+        outline = np.asarray(block.outline, dtype=float)
+        if outline.ndim != 2 or outline.shape[0] < 3 or outline.shape[1] != 2 or not np.isfinite(outline).all():
+            raise UserError(f"block {i} ({block.kind.value}) has no valid outline (need >= 3 finite xy points)")
+
+
+def _layer_paths(planner, keys, order, width) -> list[ToolPath]:
+    paths: list[ToolPath] = []
+    pos = None
+    for i, rev in order:
+        key = keys[i]
+        kind = planner.blocks[key[0]].kind
+        lines = planner.raster(key).polylines
+        if rev:
+            lines = tuple(p[::-1] for p in reversed(lines))
+        for pts in lines:
+            start = pts[0]
+            # The G-code stage travels to a layer's first point itself (with the Z move).
+            if pos is not None and math.hypot(start[0] - pos[0], start[1] - pos[1]) > 1e-9:
+                paths.append(ToolPath(np.array([pos, start]), kind, width, extrude=False))
+            paths.append(ToolPath(pts, kind, width))
+            pos = pts[-1]
+    return paths
+
+
+class _BlockRasterizer:
+    """Rasters blocks on demand and remembers them: key = (block, neighbours, angle parity)."""
+
+    def __init__(self, blocks: list[Block], width_mm: float, overlap_mm: float):
+        self.blocks = blocks
+        self.width = width_mm
+        self.grow = overlap_mm / 2  # each side of an interface runs half the overlap into the other
+        self.rings = [_ccw(np.asarray(b.outline, dtype=float)) for b in blocks]
+        sizes = np.array([len(r) for r in self.rings])
+        self.polys = shapely.polygons(shapely.linearrings(np.vstack(self.rings), indices=np.repeat(np.arange(len(sizes)), sizes)))
+        self.polys = np.where(shapely.is_valid(self.polys), self.polys, shapely.make_valid(self.polys))
+        self.fused = shapely.buffer(self.polys, _TOUCH_MM, join_style="mitre")
+        self.convex = np.array([_is_convex(r) for r in self.rings])
+        self.neighbours = self._find_neighbours()
+        self.cache: dict[tuple, _Raster | None] = {}
+
+    def _find_neighbours(self) -> list[list[int]]:
+        tree = shapely.STRtree(self.polys)
+        pairs = tree.query(self.polys, predicate="dwithin", distance=_TOUCH_MM)
+        out: list[list[int]] = [[] for _ in self.blocks]
+        for a, b in pairs.T:
+            if a != b and _layers_meet(self.blocks[a], self.blocks[b]):
+                out[a].append(int(b))
+        return out
+
+    def layer_keys(self, k: int) -> list[tuple]:
+        """Keys of the rasters printed on layer k, in pattern order; empty blocks skipped."""
+        keys = []
+        for i, block in enumerate(self.blocks):
+            if not block.layers[0] <= k < block.layers[1]:
+                continue
+            nbrs = tuple(j for j in self.neighbours[i] if self.blocks[j].layers[0] <= k < self.blocks[j].layers[1])
+            parity = k % 2 if block.density < 1 else 0
+            key = (i, nbrs, parity)
+            if self.raster(key) is not None:
+                keys.append(key)
+        return keys
+
+    def raster(self, key: tuple) -> _Raster | None:
+        if key not in self.cache:
+            self.cache[key] = self._make(*key)
+        return self.cache[key]
+
+    def _make(self, i: int, nbrs: tuple[int, ...], parity: int) -> _Raster | None:
+        block = self.blocks[i]
+        angle = block.raster_angle_rad + parity * math.pi / 2
+        spacing = self.width / block.density
+        inset = self._convex_region(i, nbrs) if self.convex[i] else None
+        if inset is not None:
+            rings, region = [inset], None  # convex: every link between rows stays inside
+        else:
+            region = self._fill_region(i, nbrs)
+            rings = _rings(region)
+        if not rings:
+            # Narrower than a line: one line down the middle, clipped to the block itself.
+            rings, region, spacing = [self.rings[i]], self.polys[i], math.inf
+        polylines = _serpentine(rings, region, angle, spacing)
+        return _Raster(tuple(polylines)) if polylines else None
+
+    def _interface_edges(self, i: int, nbrs: tuple[int, ...], ring, d, length) -> np.ndarray:
+        """Which edges of block i lie against a neighbour (tested a hair outside their midpoints)."""
+        shared = np.zeros(len(ring), dtype=bool)
+        if not nbrs:
+            return shared
+        normal_out = np.c_[d[:, 1], -d[:, 0]] / length[:, None]
+        probe = (ring + d / 2) + normal_out * (_TOUCH_MM / 2)
+        for j in nbrs:
+            shared |= shapely.contains_xy(self.fused[j], probe[:, 0], probe[:, 1])
+        return shared
+
+    def _convex_region(self, i: int, nbrs: tuple[int, ...]) -> np.ndarray | None:
+        """The convex block's edges moved in by half a line, interfaces out by half the overlap.
+
+        Exact (no buffering) as long as no edge vanishes; None when one does, and the
+        general shapely path takes over.
+        """
+        ring = self.rings[i]
+        nxt = _NEXT(len(ring))
+        d = ring[nxt] - ring
+        length = np.hypot(d[:, 0], d[:, 1])
+        if np.any(length < 1e-9):
+            return None
+        offset = np.where(self._interface_edges(i, nbrs, ring, d, length), self.width / 2 - self.grow,
+                          self.width / 2)
+        n_in = np.c_[-d[:, 1], d[:, 0]] / length[:, None]  # CCW ring: interior on the left
+        c = np.einsum("ij,ij->i", n_in, ring) + offset  # edge k: n_in[k] . p = c[k]
+        prev = _PREV(len(ring))
+        # Vertex k joins edge k-1 and edge k: Cramer's rule on the two offset lines.
+        a1, b1, c1 = n_in[prev, 0], n_in[prev, 1], c[prev]
+        a2, b2, c2 = n_in[:, 0], n_in[:, 1], c
+        det = a1 * b2 - a2 * b1
+        if np.any(np.abs(det) < 1e-9):
+            return None
+        pts = np.c_[(c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det]
+        nd = pts[nxt] - pts
+        if np.any(np.einsum("ij,ij->i", nd, d) <= 1e-9 * length):
+            return None  # an edge flipped: the inset lost a side (or vanished)
+        return pts
+
+    def _fill_region(self, i: int, nbrs: tuple[int, ...]):
+        """Where line centres may go: the block grown into its neighbours, inset by half a line."""
+        union = shapely.union_all([self.fused[i], *(self.fused[j] for j in nbrs)])
+        grown = shapely.buffer(self.polys[i], self.grow, join_style="mitre") if self.grow > 0 else self.polys[i]
+        material = shapely.intersection(grown, union)
+        return shapely.buffer(material, -(self.width / 2 + _TOUCH_MM), join_style="mitre")
+
+
+@functools.lru_cache(maxsize=64)
+def _NEXT(n: int) -> np.ndarray:
+    return (np.arange(n) + 1) % n
+
+
+@functools.lru_cache(maxsize=64)
+def _PREV(n: int) -> np.ndarray:
+    return (np.arange(n) - 1) % n
+
+
+def _ccw(ring: np.ndarray) -> np.ndarray:
+    if len(ring) > 3 and np.all(ring[0] == ring[-1]):
+        ring = ring[:-1]
+    x, y = ring[:, 0], ring[:, 1]
+    nxt = _NEXT(len(ring))
+    area2 = float(x @ y[nxt] - x[nxt] @ y)
+    return ring[::-1].copy() if area2 < 0 else ring
+
+
+def _is_convex(ring: np.ndarray) -> bool:
+    nxt = _NEXT(len(ring))
+    d = ring[nxt] - ring
+    dn = d[nxt]
+    cross = d[:, 0] * dn[:, 1] - d[:, 1] * dn[:, 0]
+    return bool(np.all(cross >= -1e-9 * float(np.max(np.abs(d))) ** 2))
+
+
+def _layers_meet(a: Block, b: Block) -> bool:
+    return a.layers[0] < b.layers[1] and b.layers[0] < a.layers[1]
+
+
+# -- rastering one region ----------------------------------------------------------------
+
+def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: float) -> list[np.ndarray]:
+    """Raster lines across the rings' area joined boustrophedon-wise.
+
+    Consecutive lines are linked when the link stays inside: always for a convex region
+    (``region`` None), otherwise checked against ``region``.
+    """
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    to_frame = np.array([[c, s], [-s, c]])  # rows: the raster direction and its normal
+    segs = _scan_segments(rings, to_frame, spacing_mm)  # (m, 2, 2), row by row, left to right
+    if not len(segs):
+        return []
+    ordered = (segs.reshape(-1, 2) @ to_frame).reshape(-1, 2, 2)  # back to the pattern frame
+    if region is None or len(ordered) == 1:
+        return [ordered.reshape(-1, 2)]
+    links = shapely.linestrings(np.stack([ordered[:-1, 1], ordered[1:, 0]], axis=1))
+    joined = shapely.covers(shapely.buffer(region, _TOUCH_MM), links)
+    cuts = np.flatnonzero(~joined) + 1
+    return [part.reshape(-1, 2) for part in np.split(ordered, cuts)]
+
+
+def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: float) -> np.ndarray:
+    """(m, 2, 2) raster segments [start, end] in the raster frame, in serpentine order.
+
+    An even-odd scanline over every ring's edges, all rows at once: exact for any polygon
+    with holes, and a few numpy operations per block instead of a clip per line. Rows go
+    bottom to top; every other row runs right to left.
+    """
+    frame = [ring @ to_frame.T for ring in rings]
+    edges = np.vstack([np.concatenate([f, np.concatenate([f[1:], f[:1]])], axis=1) for f in frame])
+    x1, y1, x2, y2 = edges.T
+    ys = _row_positions(float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max())), spacing_mm)
+    lo, hi = np.minimum(y1, y2), np.maximum(y1, y2)
+    hit = (lo[None, :] <= ys[:, None]) & (ys[:, None] < hi[None, :])
+    dy = np.where(y2 != y1, y2 - y1, 1.0)  # level edges never hit (half-open test above)
+    t = (ys[:, None] - y1[None, :]) / dy[None, :]
+    xs = np.sort(np.where(hit, x1[None, :] + t * (x2 - x1)[None, :], np.inf), axis=1)
+    counts = hit.sum(axis=1)
+    n_pairs = int(counts.max(initial=0)) // 2
+    if n_pairs == 0:
+        return np.empty((0, 2, 2))
+    xa, xb = xs[:, 0:2 * n_pairs:2], xs[:, 1:2 * n_pairs:2]  # (rows, pairs)
+    with np.errstate(invalid="ignore"):  # inf - inf where a row has fewer crossings
+        valid = (np.arange(n_pairs)[None, :] * 2 + 1 < counts[:, None]) & (xb - xa >= _MIN_SEGMENT_MM)
+    row_has = valid.any(axis=1)
+    rank = np.cumsum(row_has) - 1  # serpentine parity counts only rows that print
+    segs = []
+    for r in np.flatnonzero(row_has):
+        y = ys[r]
+        row = [(xa[r, j], xb[r, j]) for j in np.flatnonzero(valid[r])]
+        if rank[r] % 2:
+            segs.extend(((b, y), (a, y)) for a, b in reversed(row))
+        else:
+            segs.extend(((a, y), (b, y)) for a, b in row)
+    return np.array(segs, dtype=float)
+
+
+def _row_positions(y_lo: float, y_hi: float, spacing_mm: float) -> np.ndarray:
+    """Rows spread evenly from edge to edge, as close to ``spacing_mm`` apart as fits.
+
+    The first and last rows sit a hair inside the extremes so that a row never runs along
+    an edge (where the even-odd rule is ambiguous).
+    """
+    eps = 1e-6
+    span = y_hi - y_lo - 2 * eps
+    if span <= 0 or not math.isfinite(spacing_mm):
+        return np.array([(y_lo + y_hi) / 2])
+    n = max(1, int(round(span / spacing_mm)) + 1)
+    if n == 1:
+        return np.array([(y_lo + y_hi) / 2])
+    return np.linspace(y_lo + eps, y_hi - eps, n)
+
+
+def _rings(geom) -> list[np.ndarray]:
+    polys = getattr(geom, "geoms", [geom])
+    rings = []
+    for poly in polys:
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        rings.append(np.asarray(poly.exterior.coords)[:-1])
+        rings.extend(np.asarray(r.coords)[:-1] for r in poly.interiors)
+    return rings
+
+
+# -- visiting order ------------------------------------------------------------------------
+
+def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list[tuple[int, bool]]:
+    """Greedy nearest-neighbour tour over the rasters; (index, reversed) in print order.
+
+    Each raster may be entered at either end. Visited ends are dropped from the KD-tree by
+    rebuilding it whenever half of it is dead, so a query rarely scans dead points.
+    """
+    n = len(rasters)
+    if n == 0:
+        return []
+    ends = np.array([[r.start, r.end] for r in rasters])  # (n, 2, 2)
+    pts = np.vstack([ends[:, 0], ends[:, 1]])  # point p: raster p % n, entered at its end if p >= n
+    alive = np.ones(n, dtype=bool)
+    ids = np.arange(2 * n)
+    tree = cKDTree(pts)
+    dead = 0
+    cur = np.asarray(origin, dtype=float)
+    order: list[tuple[int, bool]] = []
+    for step in range(n):
+        pick = _nearest_alive(tree, ids, alive, cur, n)
+        b, rev = int(pick % n), bool(pick >= n)
+        alive[b] = False
+        order.append((b, rev))
+        cur = ends[b, 0] if rev else ends[b, 1]
+        dead += 2
+        remaining = 2 * (n - step - 1)
+        if remaining and dead > len(ids) // 2:
+            ids = ids[alive[ids % n]]
+            tree = cKDTree(pts[ids])
+            dead = 0
+    return order
+
+
+def _nearest_alive(tree: cKDTree, ids: np.ndarray, alive: np.ndarray, cur: np.ndarray, n: int) -> int:
+    k = 8
+    while True:
+        kk = min(k, len(ids))
+        _, j = tree.query(cur, k=kk)
+        cand = ids[np.atleast_1d(j)]
+        ok = alive[cand % n]
+        if ok.any():
+            return int(cand[np.argmax(ok)])
+        if kk == len(ids):
+            raise RuntimeError("nearest-neighbour tour ran out of blocks")  # cannot happen: n steps, n blocks
+        k *= 4
