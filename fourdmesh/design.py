@@ -185,7 +185,8 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
     info: dict = {}
     with st.stage("load"):
         surface = resolve_surface(surface_or_path, options.units)
-        check_open_disk(surface)
+        if options.method == "bending":
+            check_open_disk(surface)  # decimate() checks it for the shrinkage method
         info["surface"] = {"vertices": int(len(surface.vertices)), "faces": int(len(surface.faces))}
     if options.method == "shrinkage":
         flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)

@@ -67,7 +67,9 @@ def build_report(result) -> dict:
     pattern, profile, est = result.pattern, result.profile, result.estimate
     flat = pattern.flat
     kinds = Counter(b.kind.value for b in pattern.blocks)
-    x0, y0, x1, y1 = result.toolpaths.bounds()
+    from .gcode import part_extent
+
+    x0, y0, x1, y1, _ = part_extent(result.toolpaths)  # bead edges, as the G-code header says
     return {
         "title": result.title,
         "method": flat.method,

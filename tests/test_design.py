@@ -108,12 +108,12 @@ def test_extrusion_per_mm_matches_the_bead_cross_section(case, profile):
     upper = (moves[:, 2] > 1.5 * h) & (moves[:, 3] > 0) & (moves[:, 4] > 1.0)
     e_per_mm = moves[upper, 3] / moves[upper, 4]
     pr = profile.process
-    bead_mm2 = pr.line_width_mm * h * pr.extrusion_multiplier
-    # A rectangle with semicircular ends (the Slic3r bead model) or a plain rectangle: within 25 %.
-    filament_mm2 = math.pi * (profile.filament_diameter_mm / 2) ** 2
-    expected = bead_mm2 / filament_mm2
+    w = pr.line_width_mm
+    # The bead is a rectangle with semicircular sides (Slic3r's flow model), w wide and h high.
+    bead_mm2 = ((w - h) * h + math.pi * (h / 2) ** 2) * pr.extrusion_multiplier
+    expected = bead_mm2 / (math.pi * (profile.filament_diameter_mm / 2) ** 2)
     median = float(np.median(e_per_mm))
-    assert expected * 0.75 <= median <= expected * 1.01
+    assert median == pytest.approx(expected, rel=0.01)
     # Every line of a layer is the same bead: the spread is round-off, not a different section.
     assert np.percentile(e_per_mm, 95) / np.percentile(e_per_mm, 5) < 1.02
 
@@ -278,3 +278,47 @@ def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
     assert rc == 0, err
     assert "print time" in stdout and "wrote" in stdout
     assert (out / "pattern.gcode").stat().st_size > 1000
+
+
+# -- bending ---------------------------------------------------------------------------------
+
+def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profile):
+    res = design("bending saddle", samples.saddle(n=40), profile, method="bending", net_spacing_mm=25.0)
+    pat = res.pattern
+    n, k = pat.n_layers, pat.params["actuator_layers"]
+    assert n == round(4.0 / pat.layer_height_mm) and 0 < k < n
+    acts = [b for b in pat.blocks if b.kind is BlockKind.ACTUATOR]
+    theta = res.flat.bend_angle_rad
+    below = {b.edge for b in acts if b.layers == (0, k)}
+    above = {b.edge for b in acts if b.layers == (n - k, n)}
+    assert below and above and not below & above
+    assert all(theta[e] > 0 for e in below) and all(theta[e] < 0 for e in above)
+    # Actuator lengths are theta_b / theta for the one layer count of the whole mesh.
+    t = pat.params["theta_rad_per_mm"]
+    for b in acts:
+        a, c = res.flat.vertices[res.flat.edges[b.edge]]
+        u = (c - a) / np.linalg.norm(c - a)
+        s = (b.outline - a) @ u
+        if pat.feasible[b.edge]:
+            assert s.max() - s.min() == pytest.approx(abs(theta[b.edge]) / t, rel=1e-9)
+    # Bottom and top layers both carry actuator lines (convex below, concave above) and
+    # constraint lines (concave below, convex above).
+    for layer in (res.toolpaths.layers[0], res.toolpaths.layers[-1]):
+        kinds = {p.kind for p in layer.paths if p.extrude}
+        assert {BlockKind.ACTUATOR, BlockKind.CONSTRAINT} <= kinds
+    moves = gcode_moves(res.gcode)
+    printing = (moves[:, 3] > 0) & (moves[:, 4] > 0)
+    assert len(np.unique(np.round(moves[printing, 2], 4))) == n
+    xmin, ymin, xmax, ymax = profile.printable_xy_mm
+    assert moves[printing, 0].min() >= xmin and moves[printing, 0].max() <= xmax
+    assert moves[printing, 1].min() >= ymin and moves[printing, 1].max() <= ymax
+
+
+def test_bending_plane_needs_no_actuators(profile):
+    res = design("bending plane", samples.plane(size_mm=120.0, n=20), profile, method="bending",
+                 net_spacing_mm=30.0)
+    kinds = {b.kind for b in res.pattern.blocks}
+    assert BlockKind.ACTUATOR not in kinds and BlockKind.CONSTRAINT not in kinds
+    assert BlockKind.POROUS in kinds
+    assert res.feasible
+    assert res.pattern.params["porous_edges"] == len(res.flat.edges)

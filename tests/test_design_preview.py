@@ -108,7 +108,7 @@ def test_report_counts_sizes_and_recipe(profile):
     assert rep["counts"]["vertices"] == 16 and rep["counts"]["edges"] == 24
     assert rep["counts"]["joints"] == int((flat.valence > 2).sum()) == 12
     assert rep["counts"]["blocks"]["joint"] == 12
-    assert rep["size_mm"] == {"x": 120.0, "y": 75.0, "z": 4.0}
+    assert rep["size_mm"] == {"x": 120.9, "y": 75.9, "z": 4.0}  # bead edges: + a line width
     assert rep["estimate"]["time"] == "1h 02min 05s"
     grams = 12345.0 * math.pi * (1.75 / 2) ** 2 * 1.24 / 1000
     assert rep["estimate"]["filament_g"] == pytest.approx(grams, abs=0.05)
