@@ -1,0 +1,324 @@
+"""Bending-method geometry (fourdmesh.flatten.chebyshev): each stage alone, then end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fourdmesh import samples
+from fourdmesh.errors import SurfaceError, UserError
+from fourdmesh.flatten import chebyshev as ch
+from fourdmesh.surface import Surface
+
+
+def _plane_query(size_mm=200.0, n=4):
+    s = samples.plane(size_mm, n)
+    return s, ch.MeshQuery(s.vertices, s.faces)
+
+
+def _surface_distance(surface: Surface, points: np.ndarray) -> np.ndarray:
+    return ch.MeshQuery(surface.vertices, surface.faces).closest(points)[0]
+
+
+# ---------------------------------------------------------------- small pieces
+
+
+def test_circle_circle_picks_the_side_away_from_d():
+    A, B = np.array([[0.0, 0.0]]), np.array([[6.0, 0.0]])
+    D = np.array([[3.0, -4.0]])
+    p, ok = ch.circle_circle(A, B, np.array([5.0]), np.array([5.0]), D)
+    assert ok[0]
+    np.testing.assert_allclose(p[0], [3.0, 4.0], atol=1e-12)
+    p, ok = ch.circle_circle(A, B, np.array([5.0]), np.array([5.0]), -D)
+    np.testing.assert_allclose(p[0], [3.0, -4.0], atol=1e-12)
+
+
+def test_circle_circle_reports_circles_that_do_not_meet():
+    A, B, D = np.zeros((2, 2)), np.array([[10.0, 0.0], [1.0, 0.0]]), np.array([[5.0, -1.0], [0.5, -1.0]])
+    _, ok = ch.circle_circle(A, B, np.array([4.0, 5.0]), np.array([4.0, 1.0]), D)  # apart; one inside
+    assert not ok.any()
+
+
+def test_flat_net_edges_have_their_lengths_for_every_edge():
+    rng = np.random.default_rng(3)
+    n = 15
+    li = rng.uniform(9.0, 11.0, (n - 1, n))
+    lj = rng.uniform(9.0, 11.0, (n, n - 1))
+    xy, placed = ch.flat_net(li, lj, (7, 7), 0.5 * np.pi)
+    assert placed.all()
+    got_i = np.linalg.norm(xy[1:] - xy[:-1], axis=-1)
+    got_j = np.linalg.norm(xy[:, 1:] - xy[:, :-1], axis=-1)
+    assert np.max(np.abs(got_i / li - 1)) < 1e-9
+    assert np.max(np.abs(got_j / lj - 1)) < 1e-9
+
+
+def test_flat_net_equal_lengths_give_the_square_grid():
+    n = 9
+    xy, placed = ch.flat_net(np.full((n - 1, n), 2.0), np.full((n, n - 1), 2.0), (4, 4))
+    i, j = np.meshgrid(np.arange(n) - 4, np.arange(n) - 4, indexing="ij")
+    np.testing.assert_allclose(xy, 2.0 * np.stack([i, j], axis=-1), atol=1e-9)
+
+
+def test_flat_net_marks_unplaceable_nodes_instead_of_failing():
+    n = 7
+    li = np.full((n - 1, n), 10.0)
+    lj = np.full((n, n - 1), 10.0)
+    li[4, 5] = 40.0  # edge (4,5)-(5,5): node (5,5) cannot reach both neighbours
+    xy, placed = ch.flat_net(li, lj, (3, 3))
+    assert not placed[5, 5] and not placed[6, 6]  # and what depends on it
+    assert placed[5, 4] and placed[4, 5]
+    assert np.isnan(xy[5, 5]).all()
+
+
+def test_compass_step_on_a_plane_lands_at_spacing_from_both_and_away_from_d():
+    _, q = _plane_query()
+    A, B, D = np.array([[10.0, 0, 0]]), np.array([[0.0, 10, 0]]), np.zeros((1, 3))
+    x, ok = ch.compass_step(q, A, B, D, 10.0, tol_mm=1e-9)
+    assert ok[0]
+    np.testing.assert_allclose(x[0], [10.0, 10.0, 0.0], atol=1e-9)
+
+
+def test_compass_step_stops_where_no_intersection_exists():
+    _, q = _plane_query(size_mm=40.0)
+    A, B, D = np.array([[15.0, -5, 0]]), np.array([[15.0, 5, 0]]), np.array([[5.0, 0, 0]])
+    x, ok = ch.compass_step(q, A, B, D, np.sqrt(125.0), tol_mm=1e-9)
+    assert not ok[0] and np.isnan(x[0]).all()  # the node would be at (25, 0): off the 40 mm plane
+    x, ok = ch.compass_step(q, A, B, np.array([[25.0, 0, 0]]), np.sqrt(125.0), tol_mm=1e-9)
+    assert ok[0]  # with the diagonal neighbour on the other side it lands, away from it
+    np.testing.assert_allclose(x[0], [5.0, 0, 0], atol=1e-9)
+    _, ok = ch.compass_step(q, A, B, D, 4.0, tol_mm=1e-9)  # A and B farther apart than 2 spacings
+    assert not ok[0]
+
+
+def test_seed_curve_on_a_cylinder_follows_the_circumference_and_the_ruling():
+    R = 60.0
+    s = samples.cylinder_patch(R, 2.0, 100.0, n=40)
+    q = ch.MeshQuery(s.vertices, s.faces)
+    seeds = ch.seed_curves(q, np.zeros(3), np.array([[1.0, 0, 0], [0, 1.0, 0]]), 5.0, 30, tol_mm=1e-9)
+    around, along = seeds[0], seeds[1]
+    around = around[np.isfinite(around[:, 0])]
+    along = along[np.isfinite(along[:, 0])]
+    assert len(around) > 10 and len(along) > 8
+    assert np.abs(around[:, 1]).max() < 1e-6  # a geodesic around a cylinder stays in its plane
+    assert np.abs(along[:, [0, 2]]).max() < 1e-6  # and one along it stays on the ruling
+    steps = np.linalg.norm(np.diff(around, axis=0), axis=1)
+    np.testing.assert_allclose(steps, 5.0, rtol=1e-9)
+
+
+def test_extend_surface_keeps_the_original_and_continues_a_plane_flat():
+    s = samples.plane(100.0, 10)
+    ext = ch.extend_surface(s, 30.0)
+    V = ext.surface.vertices
+    np.testing.assert_array_equal(ext.surface.faces[: len(s.faces)], s.faces)
+    np.testing.assert_array_equal(V[: len(s.vertices)], s.vertices)
+    assert np.abs(V[:, 2]).max() < 1e-9
+    assert V[:, 0].max() == pytest.approx(80.0) and V[:, 1].min() == pytest.approx(-80.0)
+    assert len(ext.outline) == 40
+
+
+def test_extend_surface_continues_a_sphere_on_the_sphere():
+    R = 100.0
+    s = samples.spherical_cap(R, 0.5, n=24)
+    ext = ch.extend_surface(s, 30.0)
+    r = np.linalg.norm(ext.surface.vertices + [0, 0, R], axis=1)
+    assert np.abs(r - R).max() < 0.05  # the curvature is continued, not the tangent plane
+    reach = np.linalg.norm(ext.surface.vertices[:, :2], axis=1).max() - np.linalg.norm(s.vertices[:, :2], axis=1).max()
+    assert reach > 20.0
+
+
+def test_extend_surface_winding_matches_the_original():
+    s = samples.saddle(120.0, 20.0, n=20)
+    ext = ch.extend_surface(s, 20.0)
+    q = ch.MeshQuery(ext.surface.vertices, ext.surface.faces)
+    assert (q.face_normals[:, 2] > 0).all()
+
+
+def test_chebyshev_net_on_a_plane_is_the_square_lattice():
+    s = samples.plane(100.0, 10)
+    ext = ch.extend_surface(s, 20.0)
+    net = ch.chebyshev_net(ext, 10.0, np.zeros(3), (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))
+    P = net.points[net.placed]
+    assert np.abs(P[:, 2]).max() < 1e-9
+    np.testing.assert_allclose(P[:, :2] / 10.0, np.round(P[:, :2] / 10.0), atol=1e-9)
+    assert net.placed.sum() == 15 * 15  # 70 mm each way from the centre: 7 steps, no further
+    e = net.edges
+    np.testing.assert_allclose(np.linalg.norm(net.nodes[e[:, 1]] - net.nodes[e[:, 0]], axis=1), 10.0, rtol=1e-9)
+
+
+def test_chebyshev_net_on_a_saddle_has_equal_edges_on_the_surface():
+    s = samples.saddle(160.0, 25.0, n=30)
+    ext = ch.extend_surface(s, 24.0)
+    q = ch.MeshQuery.of(ext)
+    c, d1, d2 = ch.net_frame(s, q)
+    net = ch.chebyshev_net(ext, 8.0, c, (d1, d2), query=q)
+    e = net.edges
+    np.testing.assert_allclose(np.linalg.norm(net.nodes[e[:, 1]] - net.nodes[e[:, 0]], axis=1), 8.0, rtol=1e-9)
+    assert q.closest(net.points[net.placed])[0].max() < 1e-6 * q.size_mm
+    # It covers the original: every original vertex within one cell of a node.
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(net.points[net.placed]).query(s.vertices)
+    assert d.max() < 8.0
+
+
+def test_trim_net_keeps_moves_and_deletes_by_the_rules():
+    s = samples.plane(100.0, 10)
+    ext = ch.extend_surface(s, 36.0)
+    net = ch.chebyshev_net(ext, 12.0, np.zeros(3), (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))
+    t = ch.trim_net(net, ext)
+    L = np.linalg.norm(t.nodes[t.edges[:, 1]] - t.nodes[t.edges[:, 0]], axis=1)
+    moved = t.grid_id[t.edges[:, 1]] < 0
+    np.testing.assert_allclose(L[~moved], 12.0, rtol=1e-9)  # equal edges inside
+    assert (L[moved] < 12.0).all() and (L[moved] > 0).all()  # shorter at the outline
+    np.testing.assert_allclose(L[moved], 50.0 - 48.0)  # nodes at +-48 mm, outline at +-50 mm
+    assert np.abs(t.nodes[:, :2]).max() <= 50.0 + 1e-9  # nothing outside survives
+    outline_pts = t.nodes[t.on_outline]
+    assert np.isclose(np.abs(outline_pts[:, :2]).max(axis=1), 50.0).all()
+    assert len(t.faces) == 8 * 8
+    assert t.info["trimmed_edges"] == 4 * 9 and t.info["open_edges"] == 0
+
+
+def test_edge_arcs_on_a_sphere_have_central_angle_chord_over_r():
+    R = 120.0
+    s = samples.spherical_cap(R, 0.5, n=30)
+    q = ch.MeshQuery(s.vertices, s.faces)
+    c, d1, d2 = ch.net_frame(s, q)
+    net = ch.chebyshev_net(s, 9.0, c, (d1, d2), query=q)
+    arcs = ch.edge_arcs(net_like(net), s)
+    assert (arcs.bend_angle_rad > 0).all()  # convex: centre below
+    np.testing.assert_allclose(arcs.bend_angle_rad, arcs.chord_mm / R, rtol=0.02)
+    np.testing.assert_allclose(arcs.length_mm, R * arcs.bend_angle_rad, rtol=0.02)
+
+
+def net_like(net):
+    class _Net:
+        nodes = net.nodes
+        edges = net.edges
+
+    return _Net
+
+
+def test_arc_of_a_straight_edge_is_its_chord():
+    s, q = _plane_query()
+    arcs = ch.arcs_between(q, np.array([[0.0, 0, 0]]), np.array([[7.0, 3, 0]]))
+    assert arcs.bend_angle_rad[0] == 0.0
+    assert arcs.length_mm[0] == pytest.approx(np.hypot(7, 3), rel=1e-12)
+
+
+# ---------------------------------------------------------------- end to end
+
+
+@pytest.fixture(scope="module")
+def flats():
+    return {
+        "plane": (samples.plane(100.0, 20), ch.flatten_bending(samples.plane(100.0, 20), spacing_mm=12.0)),
+        "cylinder": (s := samples.cylinder_patch(80.0, 1.4, 110.0, n=36), ch.flatten_bending(s, spacing_mm=9.0)),
+        "cap": (c := samples.spherical_cap(100.0, 0.6, n=30), ch.flatten_bending(c, spacing_mm=10.0)),
+        "saddle": (d := samples.saddle(200.0, 30.0, n=40), ch.flatten_bending(d, spacing_mm=12.0)),
+    }
+
+
+def test_plane_gives_a_square_grid_with_no_bending(flats):
+    s, f = flats["plane"]
+    assert f.method == "bending" and f.faces.shape[1] == 4
+    assert (f.bend_angle_rad == 0).all()
+    np.testing.assert_allclose(f.vertices, f.vertices_3d[:, :2], atol=1e-9)  # flat == the plane itself
+    inner = f.target_length_mm > 11.0
+    np.testing.assert_allclose(f.target_length_mm[inner], 12.0, rtol=1e-9)
+    grid = f.vertices[np.abs(f.vertices).max(axis=1) < 49.0]
+    np.testing.assert_allclose(grid / 12.0, np.round(grid / 12.0), atol=1e-9)
+    assert len(f.faces) == 64 and f.info["unplaced_nodes"] == 0
+
+
+def test_cylinder_bends_one_way_along_its_curve_only(flats):
+    s, f = flats["cylinder"]
+    d = f.vertices_3d[f.edges[:, 1]] - f.vertices_3d[f.edges[:, 0]]
+    along_axis = np.abs(d[:, 1]) > np.hypot(d[:, 0], d[:, 2])
+    curved = f.bend_angle_rad[~along_axis]
+    assert (curved > 0).all()  # around the cylinder, centre below: convex
+    cut = f.valence[f.edges].min(axis=1) == 1  # edges cut at the outline: their arc reaches the extension
+    assert np.abs(f.bend_angle_rad[along_axis & ~cut]).max() < 0.01 * curved.max()
+    assert np.abs(f.bend_angle_rad[along_axis]).max() < 0.03 * curved.max()
+    full = ~along_axis & (f.target_length_mm > 8.9)
+    np.testing.assert_allclose(f.bend_angle_rad[full], f.target_length_mm[full] / 80.0, rtol=0.03)
+
+
+def test_sphere_cap_bends_all_one_way(flats):
+    _, f = flats["cap"]
+    assert (f.bend_angle_rad > 0).all()
+    assert f.info["concave_edges"] == 0 and f.info["convex_edges"] == len(f.edges)
+    k = f.bend_angle_rad / f.target_length_mm
+    np.testing.assert_allclose(k, 1 / 100.0, rtol=0.05)
+    assert not f.info["exceeds_curvature_limit"]
+
+
+def test_saddle_has_convex_and_concave_edges_by_direction(flats):
+    _, f = flats["saddle"]
+    d = f.vertices_3d[f.edges[:, 1]] - f.vertices_3d[f.edges[:, 0]]
+    along_x = np.abs(d[:, 0]) > np.abs(d[:, 1])
+    # z = h (x^2 - y^2): along x it curves up (concave, -), along y down (convex, +).
+    assert (f.bend_angle_rad[along_x] < 0).all()
+    assert (f.bend_angle_rad[~along_x] > 0).all()
+    assert f.info["convex_edges"] > 0 and f.info["concave_edges"] > 0
+
+
+@pytest.mark.parametrize("name", ["plane", "cylinder", "cap", "saddle"])
+def test_flat_edge_lengths_equal_arc_lengths(flats, name):
+    _, f = flats[name]
+    assert f.info["unplaced_nodes"] == 0
+    rel = np.abs(f.flat_length_mm - f.target_length_mm) / f.target_length_mm
+    assert rel.max() < 1e-6
+    assert (f.target_length_mm >= np.linalg.norm(
+        f.vertices_3d[f.edges[:, 1]] - f.vertices_3d[f.edges[:, 0]], axis=1) - 1e-9).all()  # arc >= chord
+
+
+@pytest.mark.parametrize("name", ["plane", "cylinder", "cap", "saddle"])
+def test_every_node_lies_on_the_surface_and_trimmed_nodes_on_the_outline(flats, name):
+    s, f = flats[name]
+    size = np.linalg.norm(np.ptp(s.vertices, axis=0))
+    assert _surface_distance(s, f.vertices_3d).max() < 1e-6 * size
+    ext = ch.extend_surface(s, 1.0)  # only for its outline polyline
+    moved_ends = f.valence == 1
+    assert moved_ends.sum() > 0
+    d_outline = ch._outline_distance(ext, f.vertices_3d[moved_ends])[0]
+    assert d_outline.max() < 1e-6 * size
+    assert f.info["outline_nodes"] >= moved_ends.sum()
+
+
+def test_flatten_bending_reports_its_figures(flats):
+    _, f = flats["saddle"]
+    for key in ("nodes", "net_nodes", "trimmed_edges", "unplaced_nodes", "max_principal_curvature_per_mm",
+                "curvature_limit_per_mm", "timings_s", "flat_length_max_rel_error"):
+        assert key in f.info
+    assert f.info["max_principal_curvature_per_mm"] == pytest.approx(2 * 30.0 / 100.0**2, rel=0.1)
+    assert set(f.info["timings_s"]) >= {"extend_s", "net_s", "trim_s", "arcs_s", "flat_s"}
+
+
+def test_tight_sphere_is_flagged_beyond_the_curvature_limit():
+    f = ch.flatten_bending(samples.spherical_cap(35.0, 0.8, n=20), spacing_mm=5.0)
+    assert f.info["exceeds_curvature_limit"]
+    assert f.info["max_arc_curvature_per_mm"] > 0.022
+
+
+@pytest.mark.parametrize("spacing", [0.0, -3.0, float("nan"), float("inf"), "10"])
+def test_bad_spacing_is_refused_in_one_line(spacing):
+    with pytest.raises(UserError) as e:
+        ch.flatten_bending(samples.plane(100.0, 4), spacing_mm=spacing)
+    assert "\n" not in str(e.value) and "spacing" in str(e.value)
+
+
+def test_spacing_larger_than_the_surface_is_refused():
+    with pytest.raises(UserError, match="too large"):
+        ch.flatten_bending(samples.plane(100.0, 4), spacing_mm=60.0)
+
+
+def test_closed_surface_is_refused():
+    tet = Surface(np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10.0]]),
+                  np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]), "tet.stl")
+    with pytest.raises(SurfaceError, match="tet.stl"):
+        ch.flatten_bending(tet, spacing_mm=2.0)
+
+
+def test_bad_extension_cells_is_refused():
+    with pytest.raises(UserError, match="extension_cells"):
+        ch.flatten_bending(samples.plane(100.0, 4), spacing_mm=10.0, extension_cells=0)
