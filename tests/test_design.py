@@ -322,3 +322,32 @@ def test_bending_plane_needs_no_actuators(profile):
     assert BlockKind.POROUS in kinds
     assert res.feasible
     assert res.pattern.params["porous_edges"] == len(res.flat.edges)
+
+
+def test_progress_reports_every_stage_in_order_and_times_it(profile):
+    from fourdmesh.design import stage_names
+
+    seen = []
+    res = run_design(samples.plane(size_mm=100.0, n=10), DesignOptions(method="bending", net_spacing_mm=30.0),
+                     profile, progress=lambda stage, i, n: seen.append((stage, i, n)))
+    names = stage_names("bending")
+    assert seen == [(s, i, len(names)) for i, s in enumerate(names)] + [("done", len(names), len(names))]
+    assert list(res.timings) == names and all(t >= 0 for t in res.timings.values())
+
+
+def test_progress_bar_draws_on_a_terminal_only():
+    import io
+
+    from fourdmesh.cli.design import ProgressBar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        bar = ProgressBar(stream)
+        bar("decimate", 1, 4)
+        bar.close()  # an error mid-way ends the bar's line before the message
+    assert "[######" in tty.getvalue() and "1/4 decimate" in tty.getvalue() and tty.getvalue().endswith("\n")
+    assert pipe.getvalue() == ""

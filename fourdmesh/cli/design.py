@@ -48,6 +48,7 @@ class ProgressBar:
     def __init__(self, stream=None):
         self.stream = stream or sys.stderr
         self.live = self.stream.isatty()
+        self.drawn = False  # a bar is on the line (end it before an error message)
 
     def __call__(self, stage: str, index: int, total: int) -> None:
         if not self.live:
@@ -55,9 +56,15 @@ class ProgressBar:
         filled = round(BAR_WIDTH * index / max(total, 1))
         label = "done" if stage == "done" else f"{stage}..."
         self.stream.write(f"\r[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {index}/{total} {label:<16}")
+        self.drawn = stage != "done"
         if stage == "done":
             self.stream.write("\r" + " " * (BAR_WIDTH + 30) + "\r")
         self.stream.flush()
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.drawn = False
 
 
 def run(args) -> int:
@@ -75,8 +82,7 @@ def run(args) -> int:
     try:
         result = run_design(args.surface, options, profile, progress=bar)
     finally:
-        if bar.live:
-            bar.stream.write("\n")
+        bar.close()
     written = write_outputs(result, args.outdir)
     report = result.report()
     if args.json:
