@@ -710,7 +710,7 @@ def bending_coupons(profile, *, actuator_layers=(2, 4, 6, 8, 10), copies: int = 
     return coupon_patterns(profile, coupon_set), coupon_set
 
 
-def coupon_map_text(coupon_set: CouponSet) -> str:
+def coupon_map_text(coupon_set: CouponSet, shift=None) -> str:
     """The numbered position map (seen from the front of the printer) and the coupon list."""
     specs = coupon_set.coupons
     rows = max(s.row for s in specs.values())
@@ -727,7 +727,11 @@ def coupon_map_text(coupon_set: CouponSet) -> str:
         lines[-1] = f"{lines[-1]:7s} " + " ".join(f"[{c or '':^5s}]" for c in grid[r])
     lines.append("coupon number N = the count of dots on its two passive ends (left + right)")
     for coupon in coupon_set.ordered():
-        lines.append(f"  {coupon.describe()}")
+        at = ""
+        if shift is not None:
+            x0, y0, x1, y1 = coupon_bed_rect(coupon_set, coupon.id, shift)
+            at = f" at x {x0:.1f}-{x1:.1f}, y {y0:.1f}-{y1:.1f} mm"
+        lines.append(f"  {coupon.describe()}{at}")
     return "\n".join(lines)
 
 
@@ -1095,18 +1099,34 @@ def coupon_toolpaths(patterns: list[Pattern], profile) -> Toolpaths:
 
 
 def write_coupons(path, patterns: list[Pattern], coupon_set: CouponSet, profile):
-    """Coupon G-code for one print, centred on the bed (atomic); returns the G-code summary."""
-    from .gcode import place_on_bed, write_gcode
+    """Coupon G-code for one print, centred on the bed (atomic).
 
-    toolpaths = place_on_bed(coupon_toolpaths(patterns, profile), profile)
+    Returns (G-code summary, (dx, dy)): the shift from the pattern frame to the bed, which
+    :func:`coupon_map_text` turns into bed positions.
+    """
+    from .gcode import part_extent, place_on_bed, write_gcode
+
+    planned = coupon_toolpaths(patterns, profile)
+    toolpaths = place_on_bed(planned, profile)
+    before, after = part_extent(planned), part_extent(toolpaths)
+    shift = (after[0] - before[0], after[1] - before[1])
     heights = sorted({c.layer_height_mm for c in coupon_set.coupons.values()})
     meta = {"calibration": coupon_set.kind, "coupons": len(coupon_set.coupons),
             "layer_heights_mm": ",".join(f"{h:g}" for h in heights)}
     if coupon_set.kind == "bending":
         counts = sorted({c.actuator_layers for c in coupon_set.coupons.values()})
         meta["actuator_layers"] = ",".join(str(k) for k in counts)
-    return write_gcode(path, toolpaths, profile, title=f"fourdmesh {coupon_set.kind} calibration coupons",
-                       meta=meta)
+    summary = write_gcode(path, toolpaths, profile, title=f"fourdmesh {coupon_set.kind} calibration coupons",
+                          meta=meta)
+    return summary, shift
+
+
+def coupon_bed_rect(coupon_set: CouponSet, cid: str, shift=(0.0, 0.0)) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of a coupon's body on the bed, given the placement shift."""
+    spec = coupon_set.coupons[cid]
+    x0 = (spec.column - 1) * (coupon_set.length_mm + GAP_X_MM) + shift[0]
+    y0 = (spec.row - 1) * (coupon_set.width_mm + GAP_Y_MM) + shift[1]
+    return x0, y0, x0 + coupon_set.length_mm, y0 + coupon_set.width_mm
 
 
 # -- the report ----------------------------------------------------------------------------

@@ -377,14 +377,17 @@ def test_record_input_ending_early_stores_nothing(tmp_path):
     assert not (tmp_path / "calibration" / "stacker_s4-pla.yaml").exists()
 
 
-def test_record_bad_argument_is_one_line_exit_2(tmp_path):
-    ok = _cli("calibrate", "record", "shrinkage", "C1=50", "C2=50.5", env_dir=tmp_path)
-    assert ok.returncode == 0, ok.stderr
-    path = tmp_path / "calibration" / "stacker_s4-pla.yaml"
+def test_record_bad_argument_is_one_line_exit_2(data_dir, capsys):
+    from fourdmesh import cli
+
+    assert cli.main(["calibrate", "record", "shrinkage", "C1=50", "C2=50.5"]) == 0
+    path = data_dir / "calibration" / "stacker_s4-pla.yaml"
     before = path.read_text()
-    for bad in ("C1=fifty", "C1=70", "C1=10", "C99=50", "C1"):
-        r = _cli("calibrate", "record", "shrinkage", "C2=50", bad, env_dir=tmp_path)
-        assert r.returncode == 2 and r.stderr.count("\n") == 1, (bad, r.stderr)
+    capsys.readouterr()
+    for bad in ("C1=fifty", "C1=70", "C1=10", "C99=50", "C1", "C2=51"):
+        assert cli.main(["calibrate", "record", "shrinkage", "C2=50", bad]) == 2, bad
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("fourdmesh: ") and bad.split("=")[0] in err, (bad, err)
     assert path.read_text() == before
 
 
@@ -457,3 +460,124 @@ def test_bending_design_follows_the_new_theta(s4):
     np.testing.assert_allclose(before.actuator_length_mm, bend / before_curve[k_before])
     np.testing.assert_allclose(after.actuator_length_mm, bend / after_curve[k_after])
     assert after_curve[k_after] == pytest.approx(math.radians(angles[k_after]) / 36)
+
+
+# -- the coupon G-code, read back ---------------------------------------------------------------
+
+
+def _extrusions(path) -> list[dict]:
+    """Every extruding move of a G-code file: ends, z, layer height and ;TYPE."""
+    from fourdmesh.gcodeparse import parse_line
+
+    out, x, y, z, height, kind = [], None, None, 0.0, None, None
+    for line in path.read_text().splitlines():
+        if line.startswith(";HEIGHT:"):
+            height = float(line[8:])
+        elif line.startswith(";TYPE:"):
+            kind = line[6:]
+        cmd = parse_line(line)
+        if cmd is None or cmd.code not in ("G0", "G1"):
+            continue
+        nx, ny, z = cmd.params.get("X", x), cmd.params.get("Y", y), cmd.params.get("Z", z)
+        if cmd.code == "G1" and cmd.params.get("E", 0) > 0 and ("X" in cmd.params or "Y" in cmd.params):
+            out.append({"a": (x, y), "b": (nx, ny), "z": round(z, 4), "h": height, "kind": kind})
+        x, y = nx, ny
+    return out
+
+
+def _in_rect(move, rect, margin=1.0) -> bool:
+    x0, y0, x1, y1 = rect
+    return all(x0 - margin <= px <= x1 + margin and y0 - margin <= py <= y1 + margin
+               for px, py in (move["a"], move["b"]))
+
+
+def _count_dots(moves) -> int:
+    from scipy.cluster.hierarchy import fclusterdata
+
+    mids = np.array([[(m["a"][0] + m["b"][0]) / 2, (m["a"][1] + m["b"][1]) / 2] for m in moves])
+    if len(mids) < 2:
+        return len(mids)
+    return int(fclusterdata(mids, t=1.2, criterion="distance", method="single").max())
+
+
+@pytest.fixture(scope="module")
+def shrinkage_gcode(s4, tmp_path_factory):
+    patterns, coupon_set = cal.shrinkage_coupons(s4, layer_heights=(0.15, 0.3), copies=2)
+    path = tmp_path_factory.mktemp("coupons") / "shrinkage.gcode"
+    _, shift = cal.write_coupons(path, patterns, coupon_set, s4)
+    return path, coupon_set, shift
+
+
+def test_shrinkage_gcode_dimensions_layers_and_rasters(s4, shrinkage_gcode):
+    from fourdmesh.gcodeparse import check_gcode_file
+
+    path, coupon_set, shift = shrinkage_gcode
+    check_gcode_file(path, s4)  # inside the build volume, temperatures within limits
+    moves = _extrusions(path)
+    half = s4.process.line_width_mm / 2
+    for coupon in coupon_set.ordered():
+        rect = cal.coupon_bed_rect(coupon_set, coupon.id, shift)
+        mine = [m for m in moves if _in_rect(m, rect)]
+        h, n = coupon.spec.layer_height_mm, coupon.spec.n_layers
+        assert {m["h"] for m in mine} == {h}
+        zs = sorted({m["z"] for m in mine})
+        assert zs == pytest.approx([h * (i + 1) for i in range(n + 1)])  # n body layers + the dots
+        body = [m for m in mine if m["z"] <= n * h + 1e-6]
+        pts = np.array([m["a"] for m in body] + [m["b"] for m in body])
+        assert pts[:, 0].min() - half == pytest.approx(rect[0], abs=0.01)
+        assert pts[:, 0].max() + half == pytest.approx(rect[2], abs=0.01)
+        assert pts[:, 1].min() - half == pytest.approx(rect[1], abs=0.01)
+        assert pts[:, 1].max() + half == pytest.approx(rect[3], abs=0.01)
+        _check_rasters(body, rect, coupon_set.passive_end_mm, {"actuator": "x", "passive": "y"})
+        dots = [m for m in mine if m["z"] > n * h + 1e-6]
+        assert _count_dots(dots) == coupon.spec.number
+        assert all(m["kind"] == "passive" for m in dots)
+
+
+def _check_rasters(moves, rect, passive_mm, direction: dict) -> None:
+    """Raster lines (the long moves) of each kind run along their axis, in their block."""
+    seen = set()
+    for m in moves:
+        dx, dy = m["b"][0] - m["a"][0], m["b"][1] - m["a"][1]
+        if math.hypot(dx, dy) < 2.0:
+            continue  # links between raster lines
+        seen.add(m["kind"])
+        axis = direction[m["kind"]]
+        assert abs(dy if axis == "x" else dx) < 1e-6, m
+        mid_x = (m["a"][0] + m["b"][0]) / 2
+        in_middle = rect[0] + passive_mm < mid_x < rect[2] - passive_mm
+        assert in_middle == (m["kind"] in ("actuator", "constraint")), m
+    assert seen == set(direction)
+
+
+def test_bending_gcode_puts_constraint_layers_on_top(s4, tmp_path):
+    patterns, coupon_set = cal.bending_coupons(s4, actuator_layers=(3, 8), copies=1)
+    path = tmp_path / "bending.gcode"
+    _, shift = cal.write_coupons(path, patterns, coupon_set, s4)
+    moves = _extrusions(path)
+    for coupon in coupon_set.ordered():
+        rect = cal.coupon_bed_rect(coupon_set, coupon.id, shift)
+        k, n, h = coupon.spec.actuator_layers, coupon.spec.n_layers, coupon.spec.layer_height_mm
+        mine = [m for m in moves if _in_rect(m, rect) and m["z"] <= n * h + 1e-6]
+        act_z = {m["z"] for m in mine if m["kind"] == "actuator"}
+        con_z = {m["z"] for m in mine if m["kind"] == "constraint"}
+        assert sorted(act_z) == pytest.approx([h * (i + 1) for i in range(k)])
+        assert sorted(con_z) == pytest.approx([h * (i + 1) for i in range(k, n)])
+        _check_rasters(mine, rect, coupon_set.passive_end_mm, {"actuator": "x", "passive": "y", "constraint": "y"})
+
+
+def test_coupon_verb_writes_gcode_and_remembers_the_set(tmp_path):
+    out = tmp_path / "c.gcode"
+    r = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,0.3", "--copies", "1", "-o", str(out),
+             env_dir=tmp_path / "data")
+    assert r.returncode == 0, r.stderr
+    assert "front [ C1  ]" in r.stdout and "C2 (0.3 mm layers, copy 1; 1+1 dots" in r.stdout
+    assert out.read_text().count(";LAYER_CHANGE") == 21 + 14
+    stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
+    assert [s.measured for s in stored.sessions] == [None]
+    rec = _cli("calibrate", "record", "shrinkage", "C1=52", "C2=54", env_dir=tmp_path / "data")
+    assert rec.returncode == 0, rec.stderr and "printed, not yet measured" in rec.stdout
+    stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
+    assert len(stored.sessions) == 1 and stored.sessions[0].measurements["C2"].final_length_mm == 54
+    bad = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,x", "-o", str(out), env_dir=tmp_path / "data")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1

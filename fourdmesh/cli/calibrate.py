@@ -104,10 +104,12 @@ def run_coupons(args) -> int:
         gcode_path = state_dir() / f"calibration-{args.kind}-coupons.gcode"
     else:
         gcode_path = args.output
-    summary = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
+    summary, shift = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
     cal_path = cal.add_coupon_session(profile, coupon_set, path=args.calibration, material=args.material)
-    print(cal.coupon_map_text(coupon_set))
-    print(f"wrote {gcode_path}" + (f" ({summary})" if summary is not None else ""))
+    print(cal.coupon_map_text(coupon_set, shift))
+    size = " x ".join(f"{v:.1f}" for v in summary.size_mm)
+    print(f"wrote {gcode_path}: {len(coupon_set.coupons)} coupons in one print, {size} mm, "
+          f"{summary.layers} layers, about {summary.time_s / 60:.0f} min, {summary.weight_g:.1f} g")
     print(f"coupon set recorded in {cal_path}; after triggering, run "
           f"`fourdmesh calibrate record {args.kind}` and type in the measurements")
     if args.port:
