@@ -62,7 +62,8 @@ def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
 
     At a vertex of valence > 2, a beam of width W meeting its angular neighbour at angle
     ``a`` overlaps it up to ``(W/2) / tan(a/2)`` from the vertex; a beam stops at the larger
-    clearance of its two neighbours. Ends at vertices of valence <= 2 run to the vertex.
+    clearance of its two neighbours, at most half the beam. Ends at vertices of valence <= 2
+    run to the vertex.
     """
     edges = flat.edges
     m = len(edges)
@@ -88,7 +89,10 @@ def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
     out[order] = r
     clear[:, 0] = out[:m]
     clear[:, 1] = out[m:]
-    return clear
+    # Two nearly parallel beams would push the joint past the beam's far end: stop it half way
+    # (that edge is then infeasible, and its joint stays local).
+    half = 0.5 * flat.flat_length_mm
+    return np.minimum(clear, half[:, None])
 
 
 def _half_edges(flat: FlatMesh) -> tuple[np.ndarray, np.ndarray]:

@@ -248,3 +248,15 @@ def test_no_calibration_point_leaves_a_constraint_layer(profile):
     with pytest.raises(UserError, match="constraint layer"):
         actuate.actuate_bending(bent_star([0.3, 0.2, 0.1]), curve=[(20, 0.02)], layer_height_mm=0.2,
                                 beam_width_mm=W, beam_height_mm=4.0, profile=profile)
+
+
+def test_nearly_parallel_beams_keep_their_joint_local_and_are_infeasible(profile):
+    ang = np.radians([0.0, 3.0, 120.0, 240.0])
+    verts = np.vstack([[0, 0], 40 * np.c_[np.cos(ang), np.sin(ang)]])
+    flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3), (0, 4)], [35.0, 35.0, 39.0, 39.0])
+    clear = actuate.joint_clearance_mm(flat, W)
+    assert clear[0, 0] == clear[1, 0] == pytest.approx(20.0)  # (W/2)/tan(1.5 deg) is 139 mm
+    pat = shrink(flat, profile)
+    assert set(pat.infeasible_edges) == {0, 1}
+    (joint,) = [b for b in pat.blocks if b.kind is BlockKind.JOINT]
+    assert np.linalg.norm(joint.outline, axis=1).max() < 40.0
