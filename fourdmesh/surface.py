@@ -128,15 +128,16 @@ class _Topology:
         self.faces = faces
         self.n_vertices = n_vertices
         he = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # half-edges
-        key = np.sort(he, axis=1)
-        self.edges, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        inv = inv.ravel()
+        # 1D integer keys: np.unique on int64 is far faster than on rows (axis=0).
+        lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
+        keys, inv, counts = np.unique(lo * n_vertices + hi, return_inverse=True, return_counts=True)
+        self.edges = np.column_stack([keys // n_vertices, keys % n_vertices])
         self.edge_face_count = counts
-        self.half_edges, self.half_edge_to_edge = he, inv
+        self.half_edges, self.half_edge_to_edge = he, inv.ravel()
         self.non_manifold_edges = int((counts > 2).sum())
         # Two faces sharing an edge agree when they run it in opposite directions.
-        directed, dcount = np.unique(he, axis=0, return_counts=True)
-        self.consistent = bool((dcount == 1).all())
+        directed = np.sort(he[:, 0] * n_vertices + he[:, 1])
+        self.consistent = bool((directed[1:] != directed[:-1]).all())
         self.boundary_edges = self.edges[counts == 1]
 
     @property
@@ -181,7 +182,8 @@ class _Topology:
         cols = np.concatenate([a, b])
         g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * f, 3 * f))
         _, labels = connected_components(g, directed=False)
-        fans = np.unique(np.column_stack([corner_vertex, labels]), axis=0)[:, 0]
+        fan_keys = np.unique(corner_vertex * (labels.max() + 1) + labels)
+        fans = fan_keys // (labels.max() + 1)
         return np.flatnonzero(np.bincount(fans, minlength=self.n_vertices) > 1)
 
     def boundary_loop_labels(self) -> np.ndarray:
@@ -397,7 +399,7 @@ def _target_faces(surface: Surface, edge_length_mm, faces) -> int:
 # Boundary weight: how much more the outline's quadrics count than the interior's. Large
 # enough that the outline is kept within a fraction of an edge, small enough that boundary
 # vertices still collapse along it (preserveboundary=True would freeze them all: slivers).
-_BOUNDARY_WEIGHT = 8.0
+_BOUNDARY_WEIGHT = 30.0
 
 
 def _qecd(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,340 @@
+"""Method one: flatten a disk conformally, then scale it so that every beam only has to shrink.
+
+The flat map is the Spectral Conformal Parameterization (Mullen, Tong, Alliez, Desbrun 2008):
+free-boundary LSCM written as the generalized eigenproblem
+
+    L_C u = lambda B u,   L_C = L_D - A,
+
+on the 2n real unknowns u = (x_1..x_n, y_1..y_n). L_D = diag(L, L) with L the cotangent
+Laplacian (so 1/2 u^T L_D u is the Dirichlet energy), A the signed-area form of the boundary
+(1/2 u^T A u is the area enclosed by the flat boundary), so 1/2 u^T L_C u = E_D - Area >= 0 is
+the conformal energy, zero exactly for conformal maps. B = diag(Bb, Bb), Bb the lumped
+boundary mass (half the adjacent boundary edge lengths on boundary vertices, zero inside).
+
+Three things make the eigenproblem awkward, each handled here (see the tests):
+
+* B is singular (zero on every interior vertex), so the pencil has infinite eigenvalues and
+  B cannot be inverted: solve with M = L_C + eps B (a small negative shift sigma = -eps),
+  which is positive definite because the only null vectors of L_C, the constants, are not
+  B-null. Under M^-1 B the infinite eigenvalues become 0 and cannot win the iteration.
+* The constant maps (translations) have eigenvalue 0, and on a developable mesh the wanted
+  map has eigenvalue 0 too; the wanted eigenvalue also shrinks with mesh size. So a
+  threshold on lambda cannot tell them apart: the constants are removed by B-orthogonal
+  projection (subtracting the B-weighted mean), and a vector is trivial when nothing of its
+  B-norm survives that projection.
+* The wanted eigenvalue is a degenerate pair: (x, y) and (-y, x) are the same map rotated
+  by 90 degrees, so any vector of that 2D eigenspace will do; the map is rotated afterwards.
+
+The solver works on the equivalent complex Hermitian problem (n unknowns instead of 2n, see
+conformal_energy_hermitian), factors M once and runs block inverse iteration with
+Rayleigh-Ritz on it, starting from the projection on the best-fit plane.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from fourdmesh.errors import SurfaceError
+from fourdmesh.pattern import FlatMesh
+from fourdmesh.surface import Surface, _Topology, check_open_disk
+
+
+def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """Positive semi-definite cotangent Laplacian: L_ij = -(cot a + cot b) / 2, rows sum to 0."""
+    n = len(V)
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j, o = F[:, (k + 1) % 3], F[:, (k + 2) % 3], F[:, k]
+        a, b = V[i] - V[o], V[j] - V[o]
+        cross = np.linalg.norm(np.cross(a, b), axis=1)
+        cot = (a * b).sum(axis=1) / np.maximum(cross, 1e-300)
+        w = 0.5 * cot
+        rows += [i, j, i, j]
+        cols += [j, i, i, j]
+        vals += [-w, -w, w, w]
+    L = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    return L.tocsr()
+
+
+def boundary_half_edges(F: np.ndarray, n: int) -> np.ndarray:
+    """Boundary edges (i, j) in the direction the faces run them: the boundary is CCW for CCW faces."""
+    topo = _Topology(F, n)
+    he = topo.half_edges
+    on_boundary = topo.edge_face_count[topo.half_edge_to_edge] == 1
+    return he[on_boundary]
+
+
+def conformal_energy_matrix(V: np.ndarray, F: np.ndarray, bedges: np.ndarray) -> sp.csr_matrix:
+    """L_C = diag(L, L) - A on (x, y) stacked unknowns; 1/2 u^T L_C u is the conformal energy."""
+    n = len(V)
+    L = cotangent_laplacian(V, F)
+    i, j = bedges[:, 0], bedges[:, 1]
+    # u^T A u = sum over boundary edges i->j of (x_i y_j - x_j y_i) = twice the enclosed area.
+    half = np.full(len(i), 0.5)
+    rows = np.concatenate([i, n + j, j, n + i])
+    cols = np.concatenate([n + j, i, n + i, j])
+    vals = np.concatenate([half, half, -half, -half])
+    A = sp.coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n))
+    return (sp.block_diag([L, L]) - A).tocsr()
+
+
+def boundary_mass(V: np.ndarray, bedges: np.ndarray) -> np.ndarray:
+    """Lumped boundary mass per vertex: half of each adjacent boundary edge's length (0 inside)."""
+    length = np.linalg.norm(V[bedges[:, 1]] - V[bedges[:, 0]], axis=1)
+    return 0.5 * (np.bincount(bedges[:, 0], length, len(V)) + np.bincount(bedges[:, 1], length, len(V)))
+
+
+def conformal_energy_hermitian(V: np.ndarray, F: np.ndarray, bedges: np.ndarray) -> sp.csr_matrix:
+    """The same energy on complex unknowns z = x + i y: H = L + i K, z^H H z = u^T L_C u.
+
+    K is real antisymmetric with K_ij = 1/2 on each boundary edge i->j, so x^T K y is half
+    the enclosed area. H is n x n Hermitian with the sparsity of L: half the unknowns of L_C,
+    and the degenerate real pair (x, y), (-y, x) becomes one complex eigenvector (z, i z).
+    """
+    n = len(V)
+    i, j = bedges[:, 0], bedges[:, 1]
+    half = np.full(len(i), 0.5)
+    K = sp.coo_matrix((np.concatenate([half, -half]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                      shape=(n, n))
+    return (cotangent_laplacian(V, F) + 1j * K).tocsr()
+
+
+def remove_b_mean(Z: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Project the constant maps (translations) out of each column of Z (n, k), B-orthogonally."""
+    return Z - np.outer(np.ones(len(b)), (b @ Z) / b.sum())
+
+
+def surviving_b_norm(Z: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Fraction of each column's B-norm left after removing the constants: ~0 for a translation.
+
+    This, not the eigenvalue, tells the trivial eigenvectors apart: the wanted eigenvalue
+    shrinks with mesh size (and is 0 on a developable mesh, like the constants').
+    """
+    def bnorm(X):
+        return np.sqrt(np.einsum("ik,i,ik->k", X.conj(), b, X).real)
+
+    return bnorm(remove_b_mean(Z, b)) / np.maximum(bnorm(Z), 1e-300)
+
+
+def spectral_conformal_map(V, F, *, tol: float = 1e-12, max_iter: int = 100, info: dict | None = None) -> np.ndarray:
+    """Free-boundary conformal flat map (n, 2) of a disk mesh, up to a similarity.
+
+    ``info`` (optional dict) receives the eigenvalue, iteration count and residual.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    bedges = boundary_half_edges(F, n)
+    if len(bedges) == 0:
+        raise SurfaceError("the surface has no boundary; a conformal flat map needs an open disk")
+    H = conformal_energy_hermitian(V, F, bedges)
+    b = boundary_mass(V, bedges)
+    eps = shift_for(H, b)
+    solve = _factor((H + sp.diags(eps * b)).tocsc())
+    z, lam, its, res = _inverse_iteration(H, solve, b, _start_block(V, b), tol, max_iter)
+    if info is not None:
+        info.update(eigenvalue=float(lam[0]), next_eigenvalue=float(lam[1]), iterations=its,
+                    residual=res, shift=float(eps))
+    return np.column_stack([z.real, z.imag])
+
+
+def shift_for(H, b: np.ndarray) -> float:
+    """eps of the shift sigma = -eps: tiny next to H's entries per unit of boundary mass.
+
+    It only has to make H + eps B definite (it is, for any eps > 0, since the constants carry
+    B-norm); small keeps the wanted eigenvalue well separated from the rest under inversion.
+    """
+    return 1e-8 * float(H.diagonal().real.mean()) / float(b[b > 0].mean())
+
+
+def _factor(M: sp.csc_matrix):
+    """One factorization, reused by every inverse iteration."""
+    # M is Hermitian positive definite: no pivoting needed, and a symmetric ordering
+    # (minimum degree on A^T + A) fills in far less than the default COLAMD.
+    with single_blas_thread():
+        lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+    def solve(rhs):
+        with single_blas_thread():
+            return lu.solve(rhs)
+
+    return solve
+
+
+def _openblas_thread_controls():
+    """(get, set) of every OpenBLAS loaded in this process (scipy's and numpy's copies)."""
+    found = []
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {line.split()[-1] for line in fh if "openblas" in line.lower() and line.split()[-1].startswith("/")}
+    except OSError:
+        return found
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                                   ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                                   ("openblas_get_num_threads", "openblas_set_num_threads")):
+            if hasattr(lib, get_name) and hasattr(lib, set_name):
+                found.append((getattr(lib, get_name), getattr(lib, set_name)))
+                break
+    return found
+
+
+_BLAS_CONTROLS = None
+
+
+@contextlib.contextmanager
+def single_blas_thread():
+    """Run SuperLU's dense kernels on one OpenBLAS thread.
+
+    Its supernodes are small blocks that threading does not speed up; on a busy 2-core
+    machine the idle threads' spin-waiting made the factorization 5-10x slower and erratic
+    (measured: 0.6 s to 9.6 s for the same 100k-face disk). What threadpoolctl does, in a few lines.
+    """
+    global _BLAS_CONTROLS
+    if _BLAS_CONTROLS is None:
+        _BLAS_CONTROLS = _openblas_thread_controls()
+    saved = [get() for get, _ in _BLAS_CONTROLS]
+    for _, set_threads in _BLAS_CONTROLS:
+        set_threads(1)
+    try:
+        yield
+    finally:
+        for (_, set_threads), n in zip(_BLAS_CONTROLS, saved):
+            set_threads(n)
+
+
+def _start_block(V: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The projection on the best-fit plane (close to the answer for gentle surfaces), its square
+    (the next conformal mode of a disk) and a random column, constants removed."""
+    c = V - V.mean(axis=0)
+    _, _, vt = np.linalg.svd(c[b > 0] if (b > 0).sum() >= 3 else c, full_matrices=False)
+    z = c @ vt[0] + 1j * (c @ vt[1])
+    z /= np.abs(z).max()
+    rng = np.random.default_rng(0)
+    rand = rng.standard_normal(len(V)) + 1j * rng.standard_normal(len(V))
+    return remove_b_mean(np.column_stack([z, z * z, rand]), b)
+
+
+def _inverse_iteration(H, solve, b: np.ndarray, Z: np.ndarray, tol: float, max_iter: int):
+    """Block inverse iteration on the B-mean-free space, Rayleigh-Ritz each step."""
+    prev = None
+    for it in range(1, max_iter + 1):
+        Z = remove_b_mean(solve(b[:, None] * Z), b)
+        Z, lam = _rayleigh_ritz(H, Z, b)
+        z = Z[:, 0]
+        if prev is not None:
+            # Converged when the lowest Ritz vector stops turning (B-angle, phase-free).
+            cos = abs(np.vdot(prev, b * z))
+            if 1.0 - cos <= tol:
+                break
+        prev = z
+    r = H @ z - lam[0] * b * z
+    # Relative to the operator's scale: H z itself is ~0 on developable meshes.
+    res = float(np.linalg.norm(r) / (abs(H.diagonal()).max() * np.linalg.norm(z)))
+    return z, lam, it, res
+
+
+def _rayleigh_ritz(H, Z: np.ndarray, b: np.ndarray):
+    """B-orthonormalise the block and turn it into Ritz vectors, lowest eigenvalue first."""
+    G = Z.conj().T @ (b[:, None] * Z)
+    w, Q = np.linalg.eigh(G)
+    keep = w > 1e-12 * w.max()  # directions without B-norm: constants, or a collapsed block
+    T = Q[:, keep] / np.sqrt(w[keep])
+    lam, Y = np.linalg.eigh(T.conj().T @ (Z.conj().T @ (H @ Z)) @ T)
+    return Z @ (T @ Y), lam
+
+
+def flatten_shrinkage(surface: Surface) -> FlatMesh:
+    """Conformal flat map of the disk, scaled so that the smallest l0 / l1 over edges is 1.
+
+    The material only shrinks (paper, "all edges in M_f should be longer than their
+    counterparts in M"), so the flat pattern is scaled up until its relatively shortest edge
+    matches its 3D length: that edge needs no shrink, every other one shrinks by l0 - l1 >= 0.
+    (Scaling by the global max ratio instead would make every edge shorter than its target.)
+    The map is oriented so that the flat faces are counter-clockwise (no reflection),
+    centred on the origin, and rotated so that its longest extent runs along x.
+    """
+    check_open_disk(surface)
+    V, F = surface.vertices, surface.faces
+    solver: dict = {}
+    uv = spectral_conformal_map(V, F, info=solver)
+    uv = _orient_ccw(uv, F)
+    uv = _principal_frame(uv)
+    edges = _Topology(F, len(V)).edges
+    l1 = np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1)
+    # Area-matched first, so that `scale` says how much the pattern grows over the surface.
+    uv *= np.sqrt(_area(V, F) / _flat_area(uv, F).sum())
+    scale = _min_ratio_scale(uv, edges, l1)
+    uv *= scale
+    flat = FlatMesh(method="shrinkage", vertices=uv, edges=edges, target_length_mm=l1,
+                    bend_angle_rad=np.zeros(len(edges)), vertices_3d=V.copy(), faces=F.copy(), scale=scale)
+    flat.info = _figures(flat, V, F, solver)
+    return flat
+
+
+def _orient_ccw(uv: np.ndarray, F: np.ndarray) -> np.ndarray:
+    if _flat_area(uv, F).sum() < 0:
+        uv = uv * np.array([-1.0, 1.0])
+    return uv
+
+
+def _principal_frame(uv: np.ndarray) -> np.ndarray:
+    c = uv - uv.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    R = vecs[:, ::-1]  # columns: major then minor axis
+    if np.linalg.det(R) < 0:  # a rotation, never a reflection
+        R[:, 1] *= -1
+    return c @ R
+
+
+def _min_ratio_scale(uv: np.ndarray, edges: np.ndarray, l1: np.ndarray) -> float:
+    """Factor that makes min(l0 / l1) == 1, nudged so that rounding never leaves it below 1."""
+    l0 = np.linalg.norm(uv[edges[:, 1]] - uv[edges[:, 0]], axis=1)
+    scale = 1.0 / float((l0 / l1).min())
+    while float((l0 * scale / l1).min()) < 1.0:
+        scale = np.nextafter(scale, np.inf)
+    return scale
+
+
+def _flat_area(uv: np.ndarray, F: np.ndarray) -> np.ndarray:
+    a, b, c = uv[F[:, 0]], uv[F[:, 1]], uv[F[:, 2]]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def _area(V: np.ndarray, F: np.ndarray) -> float:
+    return float(_face_areas(V, F).sum())
+
+
+def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
+def _figures(flat: FlatMesh, V: np.ndarray, F: np.ndarray, solver: dict) -> dict:
+    ratio = flat.flat_length_mm / flat.target_length_mm
+    area_ratio = _flat_area(flat.vertices, F) / _face_areas(V, F)
+    lo, hi = flat.vertices.min(axis=0), flat.vertices.max(axis=0)
+    return {
+        "edges": int(len(flat.edges)),
+        "min_length_ratio": float(ratio.min()),
+        "max_length_ratio": float(ratio.max()),
+        # The largest shrink an edge needs, as a fraction of its flat length: 1 - l1/l0.
+        "max_shrink_fraction": float(1.0 - 1.0 / ratio.max()),
+        "scale": float(flat.scale),
+        "min_area_ratio": float(area_ratio.min()),
+        "max_area_ratio": float(area_ratio.max()),
+        "flat_area_over_3d": float(area_ratio @ _face_areas(V, F) / _face_areas(V, F).sum()),
+        "flat_size_mm": (float(hi[0] - lo[0]), float(hi[1] - lo[1])),
+        "flipped_faces": int((area_ratio <= 0).sum()),
+        "eigenvalue": solver.get("eigenvalue"),
+        "solver_iterations": solver.get("iterations"),
+        "solver_residual": solver.get("residual"),
+    }
