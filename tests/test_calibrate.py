@@ -576,7 +576,8 @@ def test_coupon_verb_writes_gcode_and_remembers_the_set(tmp_path):
     stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
     assert [s.measured for s in stored.sessions] == [None]
     rec = _cli("calibrate", "record", "shrinkage", "C1=52", "C2=54", env_dir=tmp_path / "data")
-    assert rec.returncode == 0, rec.stderr and "printed, not yet measured" in rec.stdout
+    assert rec.returncode == 0, rec.stderr
+    assert "printed, not yet measured" in rec.stdout
     stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
     assert len(stored.sessions) == 1 and stored.sessions[0].measurements["C2"].final_length_mm == 54
     bad = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,x", "-o", str(out), env_dir=tmp_path / "data")

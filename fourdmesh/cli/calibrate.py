@@ -137,6 +137,7 @@ def run_record(args) -> int:
     coupon_set, where = cal.coupon_set_to_record(profile, args.kind, path=args.calibration, material=args.material)
     if args.values:
         measurements = cal.parse_assignments(coupon_set, args.values)
+        print(f"recording {args.kind} measurements of {where}")
     else:
         print(f"recording {args.kind} measurements of {where}")
         measurements = _ask(coupon_set)
