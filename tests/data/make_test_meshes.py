@@ -35,7 +35,7 @@ def real_surfaces(sample_dir: Path) -> None:
     bunny = trimesh.load(sample_dir / "bunny10k_textured.obj", force="mesh")
     _patch(bunny, 2, 0.3, 200.0).export(HERE / "bunny_patch.stl")
     cow = trimesh.load(sample_dir / "cow.obj", force="mesh")
-    _patch(cow, 1, 0.45, 250.0).export(HERE / "cow_back.obj")
+    _patch(cow, 0, 0.22, 250.0).export(HERE / "cow_flank.obj")
 
 
 def _grid(n: int, size: float = 100.0):
