@@ -133,7 +133,9 @@ class Planner:
         self.time_s = 0.0
         self.executed = 0  # blocks executed so far
         self.added = 0
-        self.v_exec_exit = 0.0  # exit speed of the last executed block
+        # Exit speed of the last executed block; inf after a stop, so that a block may start at
+        # its own junction speed (0 with junction deviation, the jerk-safe speed with jerk).
+        self.v_exec_exit = math.inf
         self.prev: _Block | None = None  # last block added (for the junction)
         self.prev_safe = 0.0
         self.pending: deque[tuple[int, int]] = deque()  # (line index, blocks added before it)
@@ -258,7 +260,7 @@ class Planner:
         """Run everything queued and come to a stop (dwell, M400, heating, end of file)."""
         while self.queue:
             self._execute_one()
-        self.v_exec_exit = 0.0
+        self.v_exec_exit = math.inf
         self.prev = None
         self.prev_safe = 0.0
 
@@ -502,7 +504,8 @@ def estimate_lines(lines: Iterable[str], profile, *, checkpoint_every: int = 100
         if cmd is None:
             continue
         if not cmd.code:
-            if any(k in cmd.params for k in "XYZE"):  # a bare modal move
+            # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
+            if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in cmd.params.values()):
                 reader.command("G1", cmd.params, n + 1, cmd.text)
             continue
         reader.command(cmd.code, cmd.params, n + 1, cmd.text)

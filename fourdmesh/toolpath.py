@@ -41,17 +41,26 @@ _MIN_SEGMENT_MM = 0.05
 
 @dataclass(frozen=True)
 class _Raster:
-    """One block's fill on one kind of layer, in the pattern frame."""
+    """One block's fill on one kind of layer, in the pattern frame.
 
-    polylines: tuple[np.ndarray, ...]  # each (k, 2), printed without lifting the nozzle
+    ``variants`` are equivalent ways to print it; each may also be run backwards, so a
+    raster can be entered at up to four corners. A convex block's serpentine has a mirror
+    image (every row run the other way, links on the other side).
+    """
 
-    @property
-    def start(self) -> np.ndarray:
-        return self.polylines[0][0]
+    variants: tuple[tuple[np.ndarray, ...], ...]  # each: polylines (k, 2) printed without lifting
 
-    @property
-    def end(self) -> np.ndarray:
-        return self.polylines[-1][-1]
+    def ends(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(v[0][0], v[-1][-1]) for v in self.variants]
+
+    def lines(self, variant: int, rev: bool) -> tuple[np.ndarray, ...]:
+        lines = self.variants[variant]
+        return tuple(p[::-1] for p in reversed(lines)) if rev else lines
+
+
+def _mirrored(polyline: np.ndarray) -> np.ndarray:
+    """The serpentine with every row run the other way: swap each row's two ends."""
+    return polyline.reshape(-1, 2, 2)[:, ::-1].reshape(-1, 2)
 
 
 def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
@@ -64,7 +73,7 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
     width = float(profile.process.line_width_mm)
     planner = _BlockRasterizer(pattern.blocks, width, float(profile.process.block_overlap_mm))
     layers: list[Layer] = []
-    orders: dict[tuple, list[tuple[int, bool]]] = {}
+    orders: dict[tuple, list[tuple[int, int, bool]]] = {}
     built: dict[tuple, list[ToolPath]] = {}
     uses: dict[tuple, int] = {}
     here = np.zeros(2)
@@ -77,7 +86,7 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
         flip = uses[sig] % 2 == 1
         uses[sig] += 1
         if (sig, flip) not in built:
-            order = orders[sig] if not flip else [(i, not rev) for i, rev in reversed(orders[sig])]
+            order = orders[sig] if not flip else [(i, var, not rev) for i, var, rev in reversed(orders[sig])]
             built[(sig, flip)] = _layer_paths(planner, keys, order, width)
         paths = list(built[(sig, flip)])  # ToolPath objects are shared between layers: read-only
         if paths:
@@ -104,13 +113,10 @@ def _check_blocks(blocks: list[Block], n_layers: int) -> None:
 def _layer_paths(planner, keys, order, width) -> list[ToolPath]:
     paths: list[ToolPath] = []
     pos = None
-    for i, rev in order:
+    for i, variant, rev in order:
         key = keys[i]
         kind = planner.blocks[key[0]].kind
-        lines = planner.raster(key).polylines
-        if rev:
-            lines = tuple(p[::-1] for p in reversed(lines))
-        for pts in lines:
+        for pts in planner.raster(key).lines(variant, rev):
             start = pts[0]
             # The G-code stage travels to a layer's first point itself (with the Z move).
             if pos is not None and math.hypot(start[0] - pos[0], start[1] - pos[1]) > 1e-9:
@@ -177,7 +183,11 @@ class _BlockRasterizer:
             # Narrower than a line: one line down the middle, clipped to the block itself.
             rings, region, spacing = [self.rings[i]], self.polys[i], math.inf
         polylines = _serpentine(rings, region, angle, spacing)
-        return _Raster(tuple(polylines)) if polylines else None
+        if not polylines:
+            return None
+        if region is None and len(polylines) == 1:
+            return _Raster(((polylines[0],), (_mirrored(polylines[0]),)))
+        return _Raster((tuple(polylines),))
 
     def _interface_edges(self, i: int, nbrs: tuple[int, ...], ring, d, length) -> np.ndarray:
         """Which edges of block i lie against a neighbour (tested a hair outside their midpoints)."""
@@ -345,45 +355,50 @@ def _rings(geom) -> list[np.ndarray]:
 
 # -- visiting order ------------------------------------------------------------------------
 
-def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list[tuple[int, bool]]:
-    """Greedy nearest-neighbour tour over the rasters; (index, reversed) in print order.
+def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list[tuple[int, int, bool]]:
+    """Greedy nearest-neighbour tour over the rasters; (index, variant, reversed) in print order.
 
-    Each raster may be entered at either end. Visited ends are dropped from the KD-tree by
-    rebuilding it whenever half of it is dead, so a query rarely scans dead points.
+    Every variant of a raster may be entered at either end. Visited rasters' points are
+    dropped from the KD-tree by rebuilding it whenever half of it is dead, so a query
+    rarely scans dead points and the tour stays O(n log n).
     """
     n = len(rasters)
     if n == 0:
         return []
-    ends = np.array([[r.start, r.end] for r in rasters])  # (n, 2, 2)
-    pts = np.vstack([ends[:, 0], ends[:, 1]])  # point p: raster p % n, entered at its end if p >= n
+    owner, variant, reverse, entry, exit_ = [], [], [], [], []
+    for i, r in enumerate(rasters):
+        for v, (start, end) in enumerate(r.ends()):
+            for rev, (a, b) in ((False, (start, end)), (True, (end, start))):
+                owner.append(i), variant.append(v), reverse.append(rev), entry.append(a), exit_.append(b)
+    owner = np.array(owner)
+    pts, exits = np.array(entry), np.array(exit_)
     alive = np.ones(n, dtype=bool)
-    ids = np.arange(2 * n)
+    ids = np.arange(len(pts))
     tree = cKDTree(pts)
     dead = 0
     cur = np.asarray(origin, dtype=float)
-    order: list[tuple[int, bool]] = []
-    for step in range(n):
-        pick = _nearest_alive(tree, ids, alive, cur, n)
-        b, rev = int(pick % n), bool(pick >= n)
+    order: list[tuple[int, int, bool]] = []
+    for _ in range(n):
+        pick = _nearest_alive(tree, ids, alive, owner, cur)
+        b = int(owner[pick])
         alive[b] = False
-        order.append((b, rev))
-        cur = ends[b, 0] if rev else ends[b, 1]
-        dead += 2
-        remaining = 2 * (n - step - 1)
-        if remaining and dead > len(ids) // 2:
-            ids = ids[alive[ids % n]]
+        order.append((b, variant[pick], reverse[pick]))
+        cur = exits[pick]
+        dead += int(np.count_nonzero(owner[ids] == b)) if len(ids) < 64 else 4
+        if alive.any() and dead > len(ids) // 2:
+            ids = ids[alive[owner[ids]]]
             tree = cKDTree(pts[ids])
             dead = 0
     return order
 
 
-def _nearest_alive(tree: cKDTree, ids: np.ndarray, alive: np.ndarray, cur: np.ndarray, n: int) -> int:
+def _nearest_alive(tree: cKDTree, ids: np.ndarray, alive: np.ndarray, owner: np.ndarray, cur: np.ndarray) -> int:
     k = 8
     while True:
         kk = min(k, len(ids))
         _, j = tree.query(cur, k=kk)
         cand = ids[np.atleast_1d(j)]
-        ok = alive[cand % n]
+        ok = alive[owner[cand]]
         if ok.any():
             return int(cand[np.argmax(ok)])
         if kk == len(ids):

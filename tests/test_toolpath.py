@@ -1,0 +1,266 @@
+"""Toolpaths on hand-built patterns: raster directions, spacing, overlap, layers, order.
+
+The pattern builders here are shared with tests/test_gcode.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fourdmesh.errors import UserError
+from fourdmesh.pattern import Block, BlockKind, FlatMesh, Pattern
+from fourdmesh.profile import load_profile
+from fourdmesh.toolpath import plan_toolpaths
+
+W = 7.3  # beam width, mm
+H = 4.0  # beam height, mm
+LAYER = 0.2
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("stacker_s4")
+
+
+def rect(x0, x1, width=W, angle=0.0, origin=(0.0, 0.0)):
+    """CCW rectangle from x0 to x1 along a beam axis at ``angle`` through ``origin``."""
+    u = np.array([math.cos(angle), math.sin(angle)])
+    n = np.array([-u[1], u[0]]) * width / 2
+    o = np.asarray(origin, dtype=float)
+    a, b = o + x0 * u, o + x1 * u
+    return np.array([a - n, b - n, b + n, a + n])
+
+
+def make_pattern(blocks, n_layers=int(round(H / LAYER))):
+    flat = FlatMesh("shrinkage", np.zeros((2, 2)), np.array([[0, 1]]), np.ones(1), np.zeros(1))
+    one = np.zeros(1)
+    return Pattern(flat=flat, blocks=blocks, beam_width_mm=W, beam_height_mm=n_layers * LAYER,
+                   layer_height_mm=LAYER, n_layers=n_layers, actuator_length_mm=one, required_mm=one,
+                   available_mm=one, feasible=np.ones(1, dtype=bool))
+
+
+def beam_blocks(angle=0.0, origin=(0.0, 0.0), ends=(0.0, 10.0, 50.0, 60.0), layers=(0, 20), edge=0):
+    """passive | actuator | passive along one beam: perpendicular, parallel, perpendicular rasters."""
+    a, b, c, d = ends
+    return [
+        Block(BlockKind.PASSIVE, rect(a, b, angle=angle, origin=origin), layers, angle + math.pi / 2, 1.0, edge),
+        Block(BlockKind.ACTUATOR, rect(b, c, angle=angle, origin=origin), layers, angle, 1.0, edge),
+        Block(BlockKind.PASSIVE, rect(c, d, angle=angle, origin=origin), layers, angle + math.pi / 2, 1.0, edge),
+    ]
+
+
+def beam_pattern(angle=0.0):
+    return make_pattern(beam_blocks(angle))
+
+
+def segments(paths, kind=None):
+    """(k, 2, 2) straight pieces of the extrusion paths (optionally of one kind)."""
+    out = []
+    for p in paths:
+        if p.extrude and (kind is None or p.kind is kind):
+            out.extend(np.stack([p.points[:-1], p.points[1:]], axis=1))
+    return np.array(out)
+
+
+def long_lines(paths, kind, min_mm=2.0):
+    seg = segments(paths, kind)
+    length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    return seg[length >= min_mm]
+
+
+def directions_deg(seg):
+    d = seg[:, 1] - seg[:, 0]
+    return np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 180
+
+
+# -- directions, spacing -----------------------------------------------------------
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 90.0, 137.0])
+def test_actuator_lines_run_along_the_beam_and_passive_lines_across(profile, angle_deg):
+    angle = math.radians(angle_deg)
+    tp = plan_toolpaths(beam_pattern(angle), profile)
+    paths = tp.layers[3].paths
+    act = directions_deg(long_lines(paths, BlockKind.ACTUATOR))
+    pas = directions_deg(long_lines(paths, BlockKind.PASSIVE))
+    assert len(act) >= 6 and len(pas) >= 6
+    along, across = angle_deg % 180, (angle_deg + 90) % 180
+    circ = lambda a, b: np.minimum(np.abs(a - b), 180 - np.abs(a - b))  # noqa: E731
+    assert circ(act, along).max() < 1e-6
+    assert circ(pas, across).max() < 1e-6
+
+
+def test_solid_spacing_is_one_line_width_edge_to_edge(profile):
+    w = profile.process.line_width_mm
+    tp = plan_toolpaths(beam_pattern(), profile)
+    lines = long_lines(tp.layers[0].paths, BlockKind.ACTUATOR)
+    ys = np.unique(np.round(lines[:, 0, 1], 6))
+    gaps = np.diff(ys)
+    assert np.ptp(gaps) < 1e-5  # even
+    assert 0.9 * w <= gaps[0] <= 1.1 * w
+    # The outer lines sit half a line inside the beam's sides: the bead ends on the outline.
+    assert ys[0] == pytest.approx(-W / 2 + w / 2, abs=1e-3)
+    assert ys[-1] == pytest.approx(W / 2 - w / 2, abs=1e-3)
+    # Passive ends: first line half a line in from the beam's end.
+    pas = long_lines(tp.layers[0].paths, BlockKind.PASSIVE)
+    assert pas[:, :, 0].min() == pytest.approx(w / 2, abs=1e-3)
+    assert pas[:, :, 0].max() == pytest.approx(60 - w / 2, abs=1e-3)
+
+
+def test_adjacent_blocks_overlap_by_the_profiles_overlap(profile):
+    w, o = profile.process.line_width_mm, profile.process.block_overlap_mm
+    tp = plan_toolpaths(beam_pattern(), profile)
+    paths = tp.layers[0].paths
+    act = long_lines(paths, BlockKind.ACTUATOR)
+    pas = long_lines(paths, BlockKind.PASSIVE)
+    left_pas = pas[pas[:, 0, 0] < 30]
+    right_pas = pas[pas[:, 0, 0] > 30]
+    # Bead edges: a line's material reaches half a width beyond its centre / end point.
+    act_lo, act_hi = act[:, :, 0].min() - w / 2, act[:, :, 0].max() + w / 2
+    pas_left_hi = left_pas[:, :, 0].max() + w / 2
+    pas_right_lo = right_pas[:, :, 0].min() - w / 2
+    assert pas_left_hi - act_lo == pytest.approx(o, abs=1e-3)
+    assert act_hi - pas_right_lo == pytest.approx(o, abs=1e-3)
+    # ...and the interface sits in the middle of the overlap.
+    assert (pas_left_hi + act_lo) / 2 == pytest.approx(10.0, abs=1e-3)
+
+
+def test_no_overlap_setting_makes_blocks_just_touch(profile):
+    prof = profile.model_copy(update={"process": profile.process.model_copy(update={"block_overlap_mm": 0.0})})
+    w = prof.process.line_width_mm
+    tp = plan_toolpaths(beam_pattern(), prof)
+    act = long_lines(tp.layers[0].paths, BlockKind.ACTUATOR)
+    assert act[:, :, 0].min() == pytest.approx(10 + w / 2, abs=1e-3)
+
+
+def test_porous_joint_is_half_density_and_turns_every_layer(profile):
+    w = profile.process.line_width_mm
+    square = np.array([[0, 0], [20, 0], [20, 20], [0, 20]], dtype=float)
+    pat = make_pattern([Block(BlockKind.JOINT, square, (0, 4), math.pi / 4, 0.5, -1, 0)], n_layers=4)
+    tp = plan_toolpaths(pat, profile)
+    dirs = [directions_deg(long_lines(tp.layers[k].paths, BlockKind.JOINT, min_mm=4)) for k in range(4)]
+    assert np.allclose(dirs[0], 45) and np.allclose(dirs[2], 45)
+    assert np.allclose(dirs[1], 135) and np.allclose(dirs[3], 135)
+    # Spacing between neighbouring parallel lines: two line widths (one line, one gap).
+    lines = long_lines(tp.layers[0].paths, BlockKind.JOINT, min_mm=4)
+    normal = np.array([-1, 1]) / math.sqrt(2)
+    offsets = np.unique(np.round(lines[:, 0] @ normal, 6))
+    gaps = np.diff(offsets)
+    assert np.ptp(gaps) < 1e-5
+    assert 1.8 * w <= gaps[0] <= 2.2 * w
+    # Half the ink of a solid fill of the same square (within the edge effects).
+    solid = make_pattern([Block(BlockKind.PASSIVE, square, (0, 1), math.pi / 4, 1.0)], n_layers=1)
+    ink = lambda t: sum(np.linalg.norm(np.diff(p.points, axis=0), axis=1).sum()  # noqa: E731
+                        for p in t.layers[0].paths if p.extrude)
+    assert ink(tp) / ink(plan_toolpaths(solid, profile)) == pytest.approx(0.5, abs=0.06)
+
+
+def test_porous_beam_block_is_rastered_across_at_half_density(profile):
+    w = profile.process.line_width_mm
+    pat = make_pattern([Block(BlockKind.POROUS, rect(0, 40), (0, 2), math.pi / 2, 0.5, 0)], n_layers=2)
+    tp = plan_toolpaths(pat, profile)
+    lines = long_lines(tp.layers[0].paths, BlockKind.POROUS)
+    assert np.allclose(directions_deg(lines), 90)
+    xs = np.unique(np.round(lines[:, 0, 0], 6))
+    assert np.diff(xs).mean() == pytest.approx(2 * w, rel=0.1)
+
+
+# -- serpentine, layers ---------------------------------------------------------------
+
+def test_each_block_is_one_serpentine_stroke(profile):
+    w = profile.process.line_width_mm
+    tp = plan_toolpaths(beam_pattern(), profile)
+    layer = tp.layers[0]
+    prints = [p for p in layer.paths if p.extrude]
+    assert len(prints) == 3  # one continuous extrusion per (convex) block
+    act = next(p for p in prints if p.kind is BlockKind.ACTUATOR).points
+    d = np.diff(act, axis=0)
+    rows, links = d[0::2], d[1::2]
+    assert np.all(np.sign(rows[:-1, 0]) == -np.sign(rows[1:, 0]))  # alternating direction
+    assert np.all(np.linalg.norm(links, axis=1) <= 1.2 * w)  # short links between rows
+    # An even number of rows leaves the actuator on the side it entered: one travel back
+    # across it is the only long one.
+    hops = sorted(np.linalg.norm(p.points[-1] - p.points[0]) for p in layer.paths if not p.extrude)
+    assert len(hops) == 2 and hops[0] < w and hops[1] < 40 + w
+
+
+def test_layers_stack_to_the_beam_height(profile):
+    pat = beam_pattern()
+    tp = plan_toolpaths(pat, profile)
+    assert len(tp.layers) == pat.n_layers == 20
+    np.testing.assert_allclose([l.z_mm for l in tp.layers], LAYER * np.arange(1, 21))
+    assert tp.layers[-1].z_mm == pytest.approx(H)
+    for layer in tp.layers:
+        assert {p.kind for p in layer.paths if p.extrude} == {BlockKind.PASSIVE, BlockKind.ACTUATOR}
+        assert layer.height_mm == LAYER
+
+
+def test_consecutive_layers_start_where_the_previous_ended(profile):
+    tp = plan_toolpaths(beam_pattern(), profile)
+    for below, above in zip(tp.layers[:-1], tp.layers[1:]):
+        end = [p for p in below.paths if p.extrude][-1].points[-1]
+        start = [p for p in above.paths if p.extrude][0].points[0]
+        assert np.linalg.norm(end - start) < 1e-9
+
+
+def test_blocks_print_only_on_their_own_layers(profile):
+    # A bending actuator: the actuator on the bottom 12 layers, a constraint above it.
+    act_rect = rect(10, 50)
+    blocks = beam_blocks()[:1] + beam_blocks()[2:] + [
+        Block(BlockKind.ACTUATOR, act_rect, (0, 12), 0.0, 1.0, 0),
+        Block(BlockKind.CONSTRAINT, act_rect, (12, 20), math.pi / 2, 1.0, 0),
+    ]
+    tp = plan_toolpaths(make_pattern(blocks), profile)
+    kinds = [{p.kind for p in l.paths if p.extrude} for l in tp.layers]
+    assert all(BlockKind.ACTUATOR in k and BlockKind.CONSTRAINT not in k for k in kinds[:12])
+    assert all(BlockKind.CONSTRAINT in k and BlockKind.ACTUATOR not in k for k in kinds[12:])
+    con = long_lines(tp.layers[15].paths, BlockKind.CONSTRAINT)
+    assert np.allclose(directions_deg(con), 90)
+
+
+def test_block_narrower_than_a_line_still_prints_one_line(profile):
+    w = profile.process.line_width_mm
+    sliver = rect(0, 30, width=0.6 * w)
+    tp = plan_toolpaths(make_pattern([Block(BlockKind.PASSIVE, sliver, (0, 1), 0.0, 1.0)], n_layers=1), profile)
+    prints = [p for p in tp.layers[0].paths if p.extrude]
+    assert len(prints) == 1
+    assert np.allclose(prints[0].points[:, 1], 0.0, atol=1e-6)
+    assert np.ptp(prints[0].points[:, 0]) == pytest.approx(30, abs=1e-3)
+
+
+def test_concave_block_keeps_lines_inside(profile):
+    w = profile.process.line_width_mm
+    ell = np.array([[0, 0], [30, 0], [30, 10], [10, 10], [10, 30], [0, 30]], dtype=float)
+    tp = plan_toolpaths(make_pattern([Block(BlockKind.PASSIVE, ell, (0, 1), 0.0, 1.0)], n_layers=1), profile)
+    from shapely.geometry import LineString, Polygon
+
+    inner = Polygon(ell).buffer(-w / 2 + 1e-3)
+    for p in tp.layers[0].paths:
+        if p.extrude:
+            assert inner.covers(LineString(p.points))
+
+
+def test_block_order_keeps_travel_short(profile):
+    # 30 x 30 small separate squares listed in a scrambled order.
+    rng = np.random.default_rng(3)
+    cells = [(i, j) for i in range(30) for j in range(30)]
+    rng.shuffle(cells)
+    blocks = [Block(BlockKind.PASSIVE, rect(0, 5, width=5, origin=(12.0 * i, 12.0 * j + 2.5)), (0, 1), 0.0, 1.0)
+              for i, j in cells]
+    tp = plan_toolpaths(make_pattern(blocks, n_layers=1), profile)
+    travel = sum(np.linalg.norm(p.points[-1] - p.points[0]) for p in tp.layers[0].paths if not p.extrude)
+    listed = sum(np.linalg.norm(blocks[k + 1].outline[0] - blocks[k].outline[0]) for k in range(len(blocks) - 1))
+    assert travel < 0.15 * listed
+    # Close to the 7 mm gap between neighbouring squares for most hops.
+    assert travel / (len(blocks) - 1) < 12.0
+
+
+def test_inconsistent_patterns_are_refused(profile):
+    bad = make_pattern(beam_blocks(layers=(0, 25)))
+    with pytest.raises(UserError, match="layers 0..25 outside"):
+        plan_toolpaths(bad, profile)
+    nan = make_pattern([Block(BlockKind.PASSIVE, np.full((4, 2), np.nan), (0, 20), 0.0)])
+    with pytest.raises(UserError, match="no valid outline"):
+        plan_toolpaths(nan, profile)
