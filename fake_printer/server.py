@@ -7,11 +7,13 @@ while nobody holds the slave end (the master reports POLLHUP) the loop checks ev
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
 import select
 import socket
+import struct
 import threading
 import time
 import tty
@@ -263,39 +265,96 @@ class _Link:
 
 
 class _PtyLink(_Link):
+    """A pty has no "opened" event of its own: inotify on the slave path reports each open
+    (so a quick close-and-reopen still reboots the board, as DTR would); without inotify the
+    master's POLLHUP is checked every 50 ms while nobody holds the slave."""
+
     def __init__(self):
         super().__init__()
         self.master, slave = os.openpty()
         tty.setraw(slave)
         self.path = os.ttyname(slave)
-        # Closing our slave end lets the master report POLLHUP until a host opens the path.
+        # Closing our slave end makes the master report POLLHUP until a host opens the path.
         os.close(slave)
         os.set_blocking(self.master, False)
         self._pending_event = None
+        self._inotify = _open_inotify(self.path)
+
+    def poll_fds(self) -> list[tuple[int, int]]:
+        fds = super().poll_fds()
+        if self._inotify is not None:
+            fds.append((self._inotify, select.POLLIN))
+        return fds
+
+    def connected(self) -> bool:
+        return self.fd is not None or self._inotify is not None
 
     def check_connection(self) -> str | None:
         event, self._pending_event = self._pending_event, None
         if event == "disconnected":
             self.fd = None
+        if self.master is None:
             return event
-        if self.fd is None and self.master is not None:
-            poller = select.poll()
-            poller.register(self.master, select.POLLIN)
-            revents = poller.poll(0)
-            if not revents or not revents[0][1] & select.POLLHUP:
+        if self._inotify is not None:
+            if _inotify_opens(self._inotify):
                 self.fd = self.master
                 return "connected"
-        return None
+            return event
+        if self.fd is None and not _hung_up(self.master):
+            self.fd = self.master
+            return "connected"
+        return event
 
     def drop_client(self) -> bool:
         self.close()
         return False
 
     def close(self) -> None:
+        if self._inotify is not None:
+            os.close(self._inotify)
+            self._inotify = None
         if self.master is not None:
             os.close(self.master)
             self.master = None
             self.fd = None
+
+
+_IN_OPEN = 0x20
+
+
+def _open_inotify(path: str) -> int | None:
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fd = libc.inotify_init1(os.O_NONBLOCK | os.O_CLOEXEC)
+        if fd < 0:
+            return None
+        if libc.inotify_add_watch(fd, path.encode(), _IN_OPEN) < 0:
+            os.close(fd)
+            return None
+        return fd
+    except (OSError, AttributeError):
+        return None
+
+
+def _inotify_opens(fd: int) -> int:
+    opens = 0
+    while True:
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return opens
+        offset = 0
+        while offset + 16 <= len(data):
+            _wd, mask, _cookie, name_len = struct.unpack_from("iIII", data, offset)
+            opens += bool(mask & _IN_OPEN)
+            offset += 16 + name_len
+
+
+def _hung_up(fd: int) -> bool:
+    poller = select.poll()
+    poller.register(fd, select.POLLIN)
+    revents = poller.poll(0)
+    return bool(revents and revents[0][1] & select.POLLHUP)
 
 
 class _TcpLink(_Link):
