@@ -370,7 +370,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
     if target >= len(surface.faces):
         out = surface
     else:
-        out = Surface(*_qecd(surface.vertices, surface.faces, target), surface.source)
+        out = Surface(*_qecd(surface.vertices, surface.faces, target, surface_area_mm2(surface)), surface.source)
         try:
             check_open_disk(out)
         except SurfaceError as exc:
@@ -400,9 +400,11 @@ def _target_faces(surface: Surface, edge_length_mm, faces) -> int:
 # enough that the outline is kept within a fraction of an edge, small enough that boundary
 # vertices still collapse along it (preserveboundary=True would freeze them all: slivers).
 _BOUNDARY_WEIGHT = 30.0
+_RELAX_ITERATIONS = 8
 
 
-def _qecd(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
+          relax_iterations: int = _RELAX_ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -411,8 +413,24 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.nda
         targetfacenum=int(target), qualitythr=0.6, preserveboundary=False, boundaryweight=_BOUNDARY_WEIGHT,
         preservenormal=True, preservetopology=True, optimalplacement=True, planarquadric=True,
         planarweight=0.002, qualityweight=False, autoclean=True)
+    qecd = ms.current_mesh()
+    out = (np.asarray(qecd.vertex_matrix(), dtype=np.float64), np.asarray(qecd.face_matrix(), dtype=np.int64))
+    if relax_iterations <= 0:
+        return out
+    # QECD leaves some short edges and thin triangles (unprintable beams); a few isotropic
+    # remeshing passes at the same density even them out, projected back onto the input and
+    # kept within a tenth of an edge of it. Boundary corners sharper than 60 degrees stay.
+    length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=int(relax_iterations), adaptive=False, targetlen=pymeshlab.PureValue(length),
+        featuredeg=60.0, checksurfdist=True, maxsurfdist=pymeshlab.PureValue(0.1 * length), reprojectflag=True)
     m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+    relaxed = (np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
+    try:
+        check_open_disk(Surface(*relaxed))
+    except SurfaceError:
+        return out  # the tidy pass must never cost the disk: keep the plain QECD result
+    return relaxed
 
 
 def _boundary_polyline(surface: Surface) -> np.ndarray:
