@@ -284,7 +284,6 @@ def _build(toolpaths: Toolpaths, profile, title: str, meta: dict | None) -> tupl
     emitter = _Emitter(profile)
     for i, layer in enumerate(toolpaths.layers):
         emitter.layer(layer, i == 0)
-    emitter.retract()
     body = emitter.lines
     start = profile.render("start") + ["G90", "M83"]
     end = profile.render("end")
