@@ -1039,41 +1039,78 @@ def add_coupon_session(profile, coupon_set: CouponSet, *, path=None, material=No
     return save_calibration(cal_path, cal.model_copy(update={"sessions": [*cal.sessions, session]}))
 
 
-def coupon_set_to_record(profile, kind: str, *, path=None, material=None) -> tuple[CouponSet, str]:
-    """The coupon set a new measurement is of, and where it came from (for the user)."""
+@dataclass(frozen=True)
+class RecordTarget:
+    """What `calibrate record` measures: a coupon set, and what of it is already measured."""
+
+    coupon_set: CouponSet
+    description: str
+    measured: frozenset[str] = frozenset()  # coupons a partly measured session already has
+
+    def to_ask(self) -> list[Coupon]:
+        return [c for c in self.coupon_set.ordered() if c.id not in self.measured]
+
+
+def record_target(profile, kind: str, *, path=None, material=None) -> RecordTarget:
+    """The latest coupon set of ``kind`` (made by `calibrate shrinkage|bending`), else the default set."""
     if kind not in KINDS:
         raise UserError(f"calibrate record: {kind!r} is not one of {', '.join(KINDS)}")
     cal_path = calibration_path(profile, material=material, path=path)
     cal = load_calibration(cal_path) if cal_path.exists() else None
     sessions = [s for s in (cal.sessions if cal else []) if s.kind == kind]
-    if sessions:
-        latest = sessions[-1]
-        state = "printed, not yet measured" if not latest.measurements else "measured before; measuring again"
-        return latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})"
-    make = shrinkage_coupons if kind == "shrinkage" else bending_coupons
-    return make(profile)[1], f"the default {kind} coupon set (no coupons recorded in {cal_path})"
+    if not sessions:
+        make = shrinkage_coupons if kind == "shrinkage" else bending_coupons
+        return RecordTarget(make(profile)[1], f"the default {kind} coupon set (none made yet in {cal_path})")
+    latest = sessions[-1]
+    done, total = len(latest.measurements), len(latest.coupon_set.coupons)
+    if done == 0:
+        state = "printed, not yet measured"
+    elif done < total:
+        state = f"{done} of {total} coupons measured; asking for the rest"
+        return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})",
+                            frozenset(latest.measurements))
+    else:
+        state = "all measured before; measuring again makes a new session"
+    return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})")
+
+
+@dataclass(frozen=True)
+class Recorded:
+    path: Path
+    session_number: int  # 1-based, as `calibrate show` numbers them
+    added_to_existing: bool
 
 
 def record_measurements(profile, kind: str, measurements: dict[str, Measurement], *, coupon_set: CouponSet,
-                        path=None, material=None, now: dt.datetime | None = None) -> Path:
-    """Store a measurement session; the latest unmeasured session of that set is filled in.
+                        path=None, material=None, now: dt.datetime | None = None) -> Recorded:
+    """Store measurements of ``coupon_set``; nothing already stored is ever replaced.
 
-    Anything already measured is kept: measuring again appends a new session.
+    They complete the latest session of that set when it lacks exactly those coupons
+    (coupons just made, or a measurement stopped half-way); otherwise -- measuring coupons
+    again -- they start a new session, and the fits follow the newest session.
     """
     if not measurements:
         raise UserError("no measurements given; nothing stored")
     cal_path, cal = _open_for_update(profile, material, path)
     sessions = list(cal.sessions)
-    pending = next((i for i in range(len(sessions) - 1, -1, -1) if sessions[i].kind == kind), None)
-    fields = {"measurements": dict(measurements), "measured": now or _now()}
+    latest = next((i for i in range(len(sessions) - 1, -1, -1) if sessions[i].kind == kind), None)
+    stamp = now or _now()
     try:
-        if pending is not None and not sessions[pending].measurements and sessions[pending].coupon_set == coupon_set:
-            sessions[pending] = Session.model_validate({**sessions[pending].model_dump(), **fields})
+        if (latest is not None and sessions[latest].coupon_set == coupon_set
+                and not set(sessions[latest].measurements) & set(measurements)):
+            old = sessions[latest]
+            merged = {**old.measurements, **measurements}
+            sessions[latest] = Session.model_validate({**old.model_dump(), "measurements": merged,
+                                                       "measured": stamp})
+            index, added = latest, True
         else:
-            sessions.append(Session(kind=kind, coupon_set=coupon_set, **fields))
+            sessions.append(Session(kind=kind, coupon_set=coupon_set, measurements=dict(measurements),
+                                    measured=stamp))
+            index, added = len(sessions) - 1, False
     except ValidationError as exc:
         raise UserError(f"measurements: {_describe(exc)}; nothing stored") from None
-    return save_calibration(cal_path, cal.model_copy(update={"sessions": sessions}))
+    saved = save_calibration(cal_path, cal.model_copy(update={"sessions": sessions}))
+    return Recorded(saved, index + 1, added)
 
 
 # -- one print for several layer heights ---------------------------------------------------

@@ -9,6 +9,8 @@ import sys
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fourdmesh import calibrate as cal
 from fourdmesh import defaults
@@ -165,6 +167,9 @@ def test_bend_angle_from_chord_and_height():
     # A quarter circle of radius 10: chord 10*sqrt(2), height 10*(1 - cos 45deg).
     assert cal.arc_angle_deg(10 * math.sqrt(2), 10 * (1 - math.cos(math.pi / 4))) == pytest.approx(90.0)
     assert cal.arc_length_mm(20.0, 10.0) == pytest.approx(math.pi * 10)
+    # Beyond a half circle the height exceeds half the chord: 270 degrees of a 10 mm circle.
+    chord, height = 10 * math.sqrt(2), 10 + 10 * math.cos(math.pi / 4)
+    assert cal.arc_angle_deg(chord, height) == pytest.approx(270.0)
 
 
 @pytest.mark.parametrize("text, problem", [
@@ -210,7 +215,7 @@ def test_good_bending_values(s4):
 def test_recorded_values_are_stored_and_fitted(s4, data_dir):
     _, coupon_set = cal.shrinkage_coupons(s4)
     measurements = cal.parse_assignments(coupon_set, _shrinkage_values(coupon_set))
-    path = cal.record_measurements(s4, "shrinkage", measurements, coupon_set=coupon_set)
+    path = cal.record_measurements(s4, "shrinkage", measurements, coupon_set=coupon_set).path
     assert path == data_dir / "calibration" / "stacker_s4-pla.yaml"
     stored = yaml.safe_load(path.read_text())["sessions"][0]["measurements"]
     assert stored["C1"]["final_length_mm"] == pytest.approx(_final_length(coupon_set.coupon("C1"), 0.736), abs=1e-4)
@@ -229,11 +234,12 @@ def test_recorded_values_are_stored_and_fitted(s4, data_dir):
 def test_second_session_keeps_the_first(s4):
     _, coupon_set = cal.shrinkage_coupons(s4, layer_heights=(0.1, 0.2, 0.3), copies=1)
     first = cal.parse_assignments(coupon_set, ["C1=50", "C2=52", "C3=54"])
-    path = cal.record_measurements(s4, "shrinkage", first, coupon_set=coupon_set)
+    path = cal.record_measurements(s4, "shrinkage", first, coupon_set=coupon_set).path
     second = cal.parse_assignments(coupon_set, ["C1=51", "C2=53", "C3=55"])
     cal.record_measurements(s4, "shrinkage", second, coupon_set=coupon_set)
     sessions = cal.load_calibration(path).sessions
     assert [s.measurements["C1"].final_length_mm for s in sessions] == [50, 51]
+    assert [s.measurements["C3"].final_length_mm for s in sessions] == [54, 55]
     # The fit follows the latest session.
     assert cal.shrinkage_choice(s4).alpha == pytest.approx((51 - 24) / 36)
 
@@ -241,15 +247,50 @@ def test_second_session_keeps_the_first(s4):
 def test_coupons_made_then_measured_fill_one_session(s4):
     _, coupon_set = cal.bending_coupons(s4, actuator_layers=(2, 6, 10), copies=1)
     path = cal.add_coupon_session(s4, coupon_set)
-    found, _ = cal.coupon_set_to_record(s4, "bending")
-    assert found == coupon_set
-    cal.record_measurements(s4, "bending", cal.parse_assignments(found, ["C1=10", "C2=30", "C3=45"]),
-                            coupon_set=found)
+    target = cal.record_target(s4, "bending")
+    assert target.coupon_set == coupon_set and "printed, not yet measured" in target.description
+    found = target.coupon_set
+    done = cal.record_measurements(s4, "bending", cal.parse_assignments(found, ["C1=10", "C2=30", "C3=45"]),
+                                   coupon_set=found)
+    assert done.added_to_existing and done.session_number == 1
     sessions = cal.load_calibration(path).sessions
     assert len(sessions) == 1 and sessions[0].printed and sessions[0].measured
     curve = cal.bending_curve(s4)
     assert curve.calibrated and [k for k, _ in curve.points] == [2, 6, 10]
     assert [t for _, t in curve.points] == pytest.approx([math.radians(a) / 36 for a in (10, 30, 45)])
+
+
+def test_a_measurement_stopped_half_way_is_completed_not_replaced(s4):
+    _, coupon_set = cal.shrinkage_coupons(s4, layer_heights=(0.1, 0.2, 0.3), copies=1)
+    cal.add_coupon_session(s4, coupon_set)
+    cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C1=50"]), coupon_set=coupon_set)
+    target = cal.record_target(s4, "shrinkage")
+    assert [c.id for c in target.to_ask()] == ["C2", "C3"] and "1 of 3" in target.description
+    rest = cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C2=52", "C3=54"]),
+                                   coupon_set=coupon_set)
+    assert rest.added_to_existing
+    again = cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C1=51"]),
+                                    coupon_set=coupon_set)
+    assert not again.added_to_existing and again.session_number == 2
+    sessions = cal.load_calibration(again.path).sessions
+    assert {k: m.final_length_mm for k, m in sessions[0].measurements.items()} == {"C1": 50, "C2": 52, "C3": 54}
+    assert set(sessions[1].measurements) == {"C1"}
+
+
+def test_a_failed_write_keeps_the_old_file(s4, monkeypatch):
+    _, coupon_set = cal.shrinkage_coupons(s4, layer_heights=(0.1, 0.2), copies=1)
+    done = cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C1=50"]),
+                                   coupon_set=coupon_set)
+    before = done.path.read_text()
+
+    def broken(_cal):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(cal, "calibration_to_yaml", broken)
+    with pytest.raises(OSError):
+        cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C2=52"]), coupon_set=coupon_set)
+    assert done.path.read_text() == before
+    assert [p.name for p in done.path.parent.iterdir()] == [done.path.name]
 
 
 def test_non_monotone_points_warn_and_too_few_warn(s4):
@@ -273,6 +314,20 @@ def test_isotonic_fit_pools_violators():
                         expect_increasing=True, resolution=0.01)
     assert [p.fitted for p in fit.points] == pytest.approx([1.0, 2.5, 2.5, 4.0])
     assert fit.residual_rms == pytest.approx(math.sqrt(0.5 / 4))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-10, 10), st.integers(1, 5)), min_size=1, max_size=12))
+def test_isotonic_fit_is_monotone_and_keeps_the_weighted_mean(samples):
+    y = np.array([v for v, _ in samples])
+    w = np.array([n for _, n in samples], dtype=float)
+    fitted = cal._pava(y, w)
+    assert np.all(np.diff(fitted) >= -1e-9)
+    assert np.sum(w * fitted) == pytest.approx(np.sum(w * y), abs=1e-6)
+    # No monotone sequence does better than the fit: try the sorted data and the constant mean.
+    sse = np.sum(w * (y - fitted) ** 2)
+    for other in (np.sort(y), np.full_like(y, np.sum(w * y) / np.sum(w))):
+        assert sse <= np.sum(w * (y - other) ** 2) + 1e-9
 
 
 def test_extrapolation_refused_unless_forced(s4):

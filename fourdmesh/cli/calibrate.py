@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 from .. import calibrate as cal
@@ -134,39 +135,41 @@ def _run_job(job, gcode_path, profile, port: str) -> int:
 
 def run_record(args) -> int:
     profile = load_profile(args.profile)
-    coupon_set, where = cal.coupon_set_to_record(profile, args.kind, path=args.calibration, material=args.material)
+    target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
+    print(f"recording {args.kind} measurements of {target.description}")
     if args.values:
-        measurements = cal.parse_assignments(coupon_set, args.values)
-        print(f"recording {args.kind} measurements of {where}")
+        measurements = cal.parse_assignments(target.coupon_set, args.values)
     else:
-        print(f"recording {args.kind} measurements of {where}")
-        measurements = _ask(coupon_set)
-    path = cal.record_measurements(profile, args.kind, measurements, coupon_set=coupon_set,
+        measurements = _ask(target.to_ask())
+    done = cal.record_measurements(profile, args.kind, measurements, coupon_set=target.coupon_set,
                                    path=args.calibration, material=args.material)
-    print(f"stored {len(measurements)} measurements in {path}")
-    if args.kind == "shrinkage":
-        choice = cal.shrinkage_choice(profile, path=args.calibration, material=args.material)
-        print(f"shrinkage method now uses {choice.layer_height_mm:g} mm layers, alpha {choice.alpha:.3f} "
-              f"+- {choice.alpha_sigma:.3f}")
-        warnings = choice.warnings
-    else:
-        curve = cal.bending_curve(profile, path=args.calibration, material=args.material)
-        import math
-
-        print("bending method now uses (actuator layers: deg/mm) "
-              + ", ".join(f"{k}: {math.degrees(t):.3f}" for k, t in curve.points))
-        warnings = curve.warnings
-    for warning in warnings:
-        print(f"WARNING: {warning}")
+    how = "added to" if done.added_to_existing else "stored as"
+    print(f"{len(measurements)} measurements {how} session {done.session_number} of {done.path}")
+    for line in _in_use(profile, args):
+        print(line)
     return 0
 
 
-def _ask(coupon_set) -> dict:
+def _in_use(profile, args) -> list[str]:
+    if args.kind == "shrinkage":
+        choice = cal.shrinkage_choice(profile, path=args.calibration, material=args.material)
+        lines = [f"shrinkage method now uses {choice.layer_height_mm:g} mm layers, alpha {choice.alpha:.3f} "
+                 f"+- {choice.alpha_sigma:.3f}"]
+        warnings = choice.warnings
+    else:
+        curve = cal.bending_curve(profile, path=args.calibration, material=args.material)
+        lines = ["bending method now uses (actuator layers: deg/mm) "
+                 + ", ".join(f"{k}: {math.degrees(t):.3f}" for k, t in curve.points)]
+        warnings = curve.warnings
+    return lines + [f"WARNING: {w}" for w in warnings]
+
+
+def _ask(coupons) -> dict:
     """Ask for each coupon in turn; a bad value is explained and asked again, never stored."""
     print("Enter skips a coupon (lost or broken); q stores what you typed so far and stops.")
     echo = not sys.stdin.isatty()  # piped answers: show them so the transcript reads as a dialogue
     measurements = {}
-    for coupon in coupon_set.ordered():
+    for coupon in coupons:
         while True:
             sys.stdout.write(cal.prompt_for(coupon))
             sys.stdout.flush()
