@@ -186,8 +186,8 @@ def test_edge_arcs_on_a_sphere_have_central_angle_chord_over_r():
     net = ch.chebyshev_net(s, 9.0, c, (d1, d2), query=q)
     arcs = ch.edge_arcs(net_like(net), s)
     assert (arcs.bend_angle_rad > 0).all()  # convex: centre below
-    np.testing.assert_allclose(arcs.bend_angle_rad, arcs.chord_mm / R, rtol=0.02)
-    np.testing.assert_allclose(arcs.length_mm, R * arcs.bend_angle_rad, rtol=0.02)
+    np.testing.assert_allclose(arcs.bend_angle_rad, arcs.chord_mm / R, rtol=0.005)
+    np.testing.assert_allclose(arcs.length_mm, R * arcs.bend_angle_rad, rtol=0.005)
 
 
 def net_like(net):
@@ -236,11 +236,11 @@ def test_cylinder_bends_one_way_along_its_curve_only(flats):
     along_axis = np.abs(d[:, 1]) > np.hypot(d[:, 0], d[:, 2])
     curved = f.bend_angle_rad[~along_axis]
     assert (curved > 0).all()  # around the cylinder, centre below: convex
-    cut = f.valence[f.edges].min(axis=1) == 1  # edges cut at the outline: their arc reaches the extension
-    assert np.abs(f.bend_angle_rad[along_axis & ~cut]).max() < 0.01 * curved.max()
-    assert np.abs(f.bend_angle_rad[along_axis]).max() < 0.03 * curved.max()
-    full = ~along_axis & (f.target_length_mm > 8.9)
-    np.testing.assert_allclose(f.bend_angle_rad[full], f.target_length_mm[full] / 80.0, rtol=0.03)
+    assert np.abs(f.bend_angle_rad[along_axis]).max() < 0.01 * curved.max()
+    curved = ~along_axis
+    stub = f.target_length_mm < 0.25 * 9.0  # a stub cut at the outline's corner sees the facets most
+    np.testing.assert_allclose(f.bend_angle_rad[curved & ~stub], f.target_length_mm[curved & ~stub] / 80.0, rtol=0.01)
+    np.testing.assert_allclose(f.bend_angle_rad[curved], f.target_length_mm[curved] / 80.0, rtol=0.08)
 
 
 def test_sphere_cap_bends_all_one_way(flats):
@@ -248,7 +248,7 @@ def test_sphere_cap_bends_all_one_way(flats):
     assert (f.bend_angle_rad > 0).all()
     assert f.info["concave_edges"] == 0 and f.info["convex_edges"] == len(f.edges)
     k = f.bend_angle_rad / f.target_length_mm
-    np.testing.assert_allclose(k, 1 / 100.0, rtol=0.05)
+    np.testing.assert_allclose(k, 1 / 100.0, rtol=0.01)  # short edges at the outline too
     assert not f.info["exceeds_curvature_limit"]
 
 

@@ -42,6 +42,8 @@ MAX_GRID_NODES = 4_000_000
 ON_SURFACE_REL_TOL = 1e-9
 # Vertices in the quadratic fit at each boundary vertex (extension), at least.
 MIN_FIT_POINTS = 20
+# Nearest vertices in the quadric fit behind each vertex normal.
+FIT_NEIGHBOURS = 16
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -63,14 +65,53 @@ def _size_mm(vertices: np.ndarray) -> float:
 # --------------------------------------------------------------------------------------
 
 
+def quadric_fit(vertices: np.ndarray, origin: np.ndarray, t1: np.ndarray, t2: np.ndarray, normal: np.ndarray,
+                idx: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Weighted least-squares height fields h = a u^2 + b uv + c v^2 + d u + e v + g, one per
+    row: (u, v, h) are the coordinates of ``vertices[idx[r]]`` in the frame (t1, t2, normal)
+    at ``origin[r]``. Returns (m, 6) coefficients (a, b, c, d, e, g); NaN rows where singular."""
+    d = vertices[idx] - origin[:, None, :]
+    u, v, h = _dot(d, t1[:, None]), _dot(d, t2[:, None]), _dot(d, normal[:, None])
+    A = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
+    AtA = np.einsum("nki,nk,nkj->nij", A, weight, A)
+    Atb = np.einsum("nki,nk,nk->ni", A, weight, h)
+    scale = np.einsum("nii->n", AtA)[:, None, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.linalg.solve(AtA + 1e-12 * scale * np.eye(6), Atb[..., None])[..., 0]
+
+
+def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, k: int = FIT_NEIGHBOURS) -> np.ndarray:
+    """Vertex normals from a quadratic height field fitted to each vertex's k nearest vertices.
+
+    Angle-weighted face normals are off by a degree or two on irregular CAD triangulations,
+    which is the whole bending signal of a 10 mm edge on a gentle surface; a quadric fit is
+    exact to second order. Where a fit is degenerate or disagrees wildly with the face-based
+    normal (a crease, a sliver neighbourhood) the face-based normal is kept.
+    """
+    n = len(vertices)
+    if n < 6:
+        return normals
+    dist, idx = cKDTree(vertices).query(vertices, k=min(k, n))
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t1 = _unit(np.cross(normals, helper))
+    t2 = np.cross(normals, t1)
+    w = 1.0 / (1.0 + (dist / (dist[:, -1:] + 1e-300)) ** 2)  # nearer vertices count more
+    coef = quadric_fit(vertices, vertices, t1, t2, normals, idx, w)
+    fitted = _unit(normals - coef[:, 3:4] * t1 - coef[:, 4:5] * t2)
+    ok = np.isfinite(fitted).all(axis=1) & (_dot(fitted, normals) > math.cos(math.radians(30)))
+    return np.where(ok[:, None], fitted, normals)
+
+
 class MeshQuery:
     """Closest-point queries, oriented normals and ray casts on one triangle mesh (igl AABB).
 
     Normals are oriented so that the surface's "up" (area-weighted mean normal) has z >= 0;
-    the bending sign convention (+ convex seen from above) is relative to that side.
+    the bending sign convention (+ convex seen from above) is relative to that side. Vertex
+    normals come from local quadric fits (:func:`fitted_vertex_normals`) unless
+    ``fit_normals`` is False.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, fit_normals: bool = True):
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
         self.tree = igl.AABB()
@@ -79,8 +120,8 @@ class MeshQuery:
         cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.up_sign = -1.0 if cross.sum(axis=0)[2] < 0 else 1.0
         self.face_normals = self.up_sign * _unit(cross)
-        vn = igl.per_vertex_normals(self.V, self.F)
-        self.vertex_normals = self.up_sign * np.nan_to_num(vn)
+        vn = self.up_sign * np.nan_to_num(igl.per_vertex_normals(self.V, self.F))
+        self.vertex_normals = fitted_vertex_normals(self.V, vn) if fit_normals else vn
         self.size_mm = _size_mm(self.V)
 
     @classmethod
@@ -212,33 +253,27 @@ def _boundary_third_vertices(faces: np.ndarray, loop: np.ndarray) -> np.ndarray:
 def boundary_fit(surface: Surface, loop: np.ndarray, tangent: np.ndarray, conormal: np.ndarray,
                  normal: np.ndarray, radius_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fit a quadratic height field h(u, v) around each boundary vertex (u along the outline,
-    v outward) and return the fitted conormal, normal and normal curvature across the
-    outline (1/mm, + bending towards the normal): a one-sided vertex normal is off by a few
-    degrees at a boundary, which the extension would turn into a crease."""
-    tree = cKDTree(surface.vertices)
-    c_out, n_out = conormal.copy(), normal.copy()
-    kappa = np.zeros(len(loop))
-    for k, vi in enumerate(loop):
-        # At least a k-nearest neighbourhood: a coarse CAD mesh may hold few vertices within
-        # the radius on the one side a boundary vertex has.
-        _, near = tree.query(surface.vertices[vi], k=min(MIN_FIT_POINTS, len(surface.vertices)))
-        idx = np.union1d(tree.query_ball_point(surface.vertices[vi], radius_mm), near)
-        if len(idx) < 6:
-            continue
-        d = surface.vertices[idx] - surface.vertices[vi]
-        u, v, h = d @ tangent[k], d @ conormal[k], d @ normal[k]
-        A = np.column_stack([u * u, u * v, v * v, u, v, np.ones_like(u)])
-        coef, *_ = np.linalg.lstsq(A, h, rcond=None)
-        slope_u, slope_v = coef[3], coef[4]
-        t_u = tangent[k] + slope_u * normal[k]
-        t_v = conormal[k] + slope_v * normal[k]
-        n_out[k] = _unit(np.cross(t_u, t_v)) * np.sign(np.cross(t_u, t_v) @ normal[k])
-        c_out[k] = _unit(t_v - (t_v @ n_out[k]) * n_out[k])
-        kappa[k] = 2.0 * coef[2] / (1.0 + slope_v**2) ** 1.5
+    v outward) over ``radius_mm`` (and at least its MIN_FIT_POINTS nearest vertices: a coarse
+    mesh holds few on a boundary vertex's one side). Returns the fitted conormal, normal and
+    normal curvature across the outline (1/mm, + bending towards the normal)."""
+    V = surface.vertices
+    k = min(3 * MIN_FIT_POINTS, len(V))
+    dist, idx = cKDTree(V).query(V[loop], k=k)
+    w = ((dist <= radius_mm) | (np.arange(k) < MIN_FIT_POINTS)).astype(np.float64)
+    coef = quadric_fit(V, V[loop], tangent, conormal, normal, idx, w)
+    good = np.isfinite(coef).all(axis=1)
+    coef[~good] = 0.0
+    slope_u, slope_v = coef[:, 3:4], coef[:, 4:5]
+    t_u = tangent + slope_u * normal
+    t_v = conormal + slope_v * normal
+    n_fit = _unit(np.cross(t_u, t_v))
+    n_fit *= np.sign(_dot(n_fit, normal))[:, None]
+    c_fit = _unit(t_v - _dot(t_v, n_fit)[:, None] * n_fit)
+    kappa = 2.0 * coef[:, 2] / (1.0 + slope_v[:, 0] ** 2) ** 1.5
     # Light smoothing along the loop: one-sided fits are noisy at mesh scale.
     for _ in range(3):
         kappa = 0.5 * kappa + 0.25 * (np.roll(kappa, 1) + np.roll(kappa, -1))
-    return c_out, n_out, kappa
+    return c_fit, n_fit, kappa
 
 
 def extend_surface(surface: Surface, distance_mm: float, *, step_mm: float | None = None,
@@ -692,28 +727,6 @@ def arcs_between(query: MeshQuery, a: np.ndarray, b: np.ndarray, *, smooth: bool
     return EdgeArcs(length, sign * theta, chord, sp, hit)
 
 
-def trimmed_arcs(trimmed: TrimmedNet, grid_edge_ids: np.ndarray, grid_arcs: EdgeArcs) -> EdgeArcs:
-    """Arcs of the trimmed net from the arcs of the full net's edges.
-
-    A kept edge is a grid edge. An edge cut at the outline is part of its grid edge's arc, so
-    it takes that arc's curvature over its own chord: on a mesh, an arc fitted to a stub a
-    fraction of a facet long would measure the facets, not the surface.
-    """
-    lo, hi = np.sort(grid_edge_ids, axis=1).T
-    key = lo * (hi.max(initial=0) + 1) + hi
-    order = np.argsort(key)
-    t_lo, t_hi = np.sort(trimmed.edge_grid, axis=1).T
-    where = order[np.searchsorted(key, t_lo * (hi.max(initial=0) + 1) + t_hi, sorter=order)]
-    kappa = grid_arcs.bend_angle_rad[where] / grid_arcs.length_mm[where]  # signed 1/mm
-    chord = np.linalg.norm(trimmed.nodes[trimmed.edges[:, 1]] - trimmed.nodes[trimmed.edges[:, 0]], axis=1)
-    theta = 2.0 * np.arcsin(np.clip(0.5 * chord * kappa, -1.0, 1.0))
-    length = chord / np.sinc(theta / (2 * np.pi))
-    cut = trimmed.grid_id[trimmed.edges[:, 1]] < 0
-    return EdgeArcs(np.where(cut, length, grid_arcs.length_mm[where]),
-                    np.where(cut, theta, grid_arcs.bend_angle_rad[where]), chord,
-                    grid_arcs.midpoint[where], grid_arcs.ray_hit[where])
-
-
 # --------------------------------------------------------------------------------------
 # Stage 5: the net on the plane with each edge's own length
 # --------------------------------------------------------------------------------------
@@ -844,7 +857,7 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     t = time.perf_counter()
     grid_e = net.edges
     grid_arcs = arcs_between(query, net.nodes[grid_e[:, 0]], net.nodes[grid_e[:, 1]])
-    arcs = trimmed_arcs(trimmed, grid_e, grid_arcs)
+    arcs = edge_arcs(trimmed, query)
     timings["arcs_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
