@@ -1,0 +1,237 @@
+"""The job journal: enough on disk to continue a print whose host died.
+
+One small JSON file per job, rewritten atomically (``fsutil.atomic_writer``: write, fsync,
+rename), so a reader sees the previous or the next version, never half of one. It holds the
+G-code file (path, size, SHA-256), the last line the printer acknowledged (its job line
+number and the byte offset just after it) and the modal state after that line (position,
+absolute/relative modes, feedrate, temperatures, fan, layer).
+
+:class:`ModalState` follows G-code the way the printer does, so the journal -- and a pause --
+knows what to restore.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Iterator
+
+from ..errors import UserError
+from ..fsutil import atomic_writer, state_dir
+from ..gcodeparse import parse_line, strip_comment
+
+FORMAT = "fourdmesh-journal/1"
+RESUMABLE_STATES = ("printing", "paused", "failed", "stopped", "interrupted")
+
+
+@dataclass
+class ModalState:
+    """Printer state a G-code stream sets and a resume must restore (logical coordinates)."""
+
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+    z_mm: float = 0.0
+    e_mm: float = 0.0
+    absolute_xyz: bool = True
+    absolute_e: bool = True
+    feed_mm_min: float | None = None
+    hotend_target_c: float = 0.0
+    bed_target_c: float = 0.0
+    fan_pwm: int = 0
+    layer: int = 0
+    layer_z_mm: float = -math.inf
+
+    def apply(self, text: str) -> bool:
+        """Follow one command; True when it started a new layer (first extrusion at a higher Z)."""
+        cmd = parse_line(text)
+        if cmd is None:
+            return False
+        code, p = cmd.code, cmd.params
+        if code in ("G0", "G1", "G2", "G3"):
+            return self._move(p, extruding=code != "G0")
+        if code == "G90":
+            self.absolute_xyz = self.absolute_e = True
+        elif code == "G91":
+            self.absolute_xyz = self.absolute_e = False
+        elif code == "M82":
+            self.absolute_e = True
+        elif code == "M83":
+            self.absolute_e = False
+        elif code == "G92":
+            for axis in ("X", "Y", "Z", "E"):
+                if axis in p and not math.isnan(p[axis]):
+                    setattr(self, f"{axis.lower()}_mm", p[axis])
+        elif code == "G28":
+            for axis in [a for a in ("X", "Y", "Z") if a in p] or ["X", "Y", "Z"]:
+                setattr(self, f"{axis.lower()}_mm", 0.0)
+        elif code in ("M104", "M109") and _num(p.get("S", p.get("R"))):
+            self.hotend_target_c = p.get("S", p.get("R"))
+        elif code in ("M140", "M190") and _num(p.get("S", p.get("R"))):
+            self.bed_target_c = p.get("S", p.get("R"))
+        elif code == "M106":
+            self.fan_pwm = int(p["S"]) if _num(p.get("S")) else 255
+        elif code == "M107":
+            self.fan_pwm = 0
+        return False
+
+    def _move(self, p: dict[str, float], *, extruding: bool) -> bool:
+        if _num(p.get("F")):
+            self.feed_mm_min = p["F"]
+        for axis in ("X", "Y", "Z"):
+            if _num(p.get(axis)):
+                name = f"{axis.lower()}_mm"
+                setattr(self, name, p[axis] if self.absolute_xyz else getattr(self, name) + p[axis])
+        extruded = False
+        if _num(p.get("E")):
+            de = p["E"] - self.e_mm if self.absolute_e else p["E"]
+            self.e_mm = p["E"] if self.absolute_e else self.e_mm + p["E"]
+            extruded = extruding and de > 0 and ("X" in p or "Y" in p)
+        if extruded and self.z_mm > self.layer_z_mm + 1e-6:
+            self.layer += 1
+            self.layer_z_mm = self.z_mm
+            return True
+        return False
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["layer_z_mm"] = None if math.isinf(self.layer_z_mm) else self.layer_z_mm
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModalState":
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        if values.get("layer_z_mm") is None:
+            values["layer_z_mm"] = -math.inf
+        return cls(**values)
+
+
+def _num(value) -> bool:
+    return value is not None and not math.isnan(value) and not math.isinf(value)
+
+
+# -- reading the job file -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JobLine:
+    """One command of the job: ``index`` is its 1-based number among commands (= line number N)."""
+
+    index: int
+    text: str
+    file_line: int
+    end_offset: int  # byte offset just after this line in the file
+
+
+def clean_command(raw: str) -> str:
+    """The command to send: comments, an old ``N123`` prefix and ``*cs`` suffix removed."""
+    text = strip_comment(raw)
+    if text[:1] in ("N", "n") and len(text) > 1 and text[1].isdigit():
+        text = text.split(None, 1)[1] if " " in text else ""
+    if "*" in text:
+        text = text.split("*", 1)[0].rstrip()
+    return text
+
+
+def read_job_lines(path, *, start_index: int = 1, start_offset: int = 0,
+                   start_file_line: int = 1) -> Iterator[JobLine]:
+    """Yield the commands of a G-code file lazily (constant memory), from a byte offset on."""
+    index, file_line = start_index, start_file_line
+    with open(path, "rb") as fh:
+        fh.seek(start_offset)
+        offset = start_offset
+        for raw in fh:
+            offset += len(raw)
+            text = clean_command(raw.decode("utf-8", "replace"))
+            if text:
+                yield JobLine(index, text, file_line, offset)
+                index += 1
+            file_line += 1
+
+
+def file_sha256(path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+# -- the journal file -----------------------------------------------------------------------
+
+
+@dataclass
+class Journal:
+    """The record of one job. ``acked_line`` 0 means nothing acknowledged yet."""
+
+    path: Path
+    gcode_path: str
+    gcode_sha256: str
+    gcode_bytes: int
+    profile: str = ""
+    port: str = ""
+    baud: int = 0
+    state: str = "printing"
+    message: str = ""
+    acked_line: int = 0
+    acked_offset: int = 0
+    acked_file_line: int = 0
+    modal: ModalState = field(default_factory=ModalState)
+    updated_unix_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        data = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("path", "modal")}
+        data["format"] = FORMAT
+        data["modal"] = self.modal.to_dict()
+        return data
+
+    def write(self) -> None:
+        self.updated_unix_s = time.time()
+        with atomic_writer(self.path) as fh:
+            json.dump(self.to_dict(), fh, indent=1)
+            fh.write("\n")
+
+    @property
+    def resumable(self) -> bool:
+        return self.state in RESUMABLE_STATES
+
+
+def default_journal_path(gcode_path, sha256: str) -> Path:
+    return state_dir() / "journals" / f"{Path(gcode_path).stem}.{sha256[:12]}.journal.json"
+
+
+def new_journal(gcode_path, *, path=None, profile: str = "", port: str = "", baud: int = 0) -> Journal:
+    gcode_path = Path(gcode_path).resolve()
+    sha = file_sha256(gcode_path)
+    jpath = Path(path) if path else default_journal_path(gcode_path, sha)
+    return Journal(jpath, str(gcode_path), sha, gcode_path.stat().st_size, profile, port, baud)
+
+
+def load_journal(path) -> Journal:
+    """Read a journal and check it still matches its G-code file; raises UserError."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such journal (fourdmesh print says where it writes one)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path}: not a readable fourdmesh journal ({type(exc).__name__})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise UserError(f"{path}: not a fourdmesh journal (expected format {FORMAT})")
+    try:
+        journal = Journal(
+            path=path, modal=ModalState.from_dict(data.get("modal") or {}),
+            **{f.name: data[f.name] for f in fields(Journal) if f.name not in ("path", "modal") and f.name in data},
+        )
+    except TypeError as exc:
+        raise UserError(f"{path}: journal is missing fields ({exc})") from None
+    gcode = Path(journal.gcode_path)
+    if not gcode.is_file():
+        raise UserError(f"{path}: its G-code file {gcode} is gone; put it back to resume")
+    if gcode.stat().st_size != journal.gcode_bytes or file_sha256(gcode) != journal.gcode_sha256:
+        raise UserError(f"{path}: {gcode} changed since the job started; resuming would print the wrong lines")
+    return journal
