@@ -1,0 +1,287 @@
+"""Stage 1-2: samples, loading, the open-disk check and decimation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from fourdmesh import samples
+from fourdmesh.errors import SurfaceError, UserError
+from fourdmesh.surface import (
+    Surface,
+    _Topology,
+    check_open_disk,
+    decimate,
+    default_edge_length_mm,
+    load_surface,
+    mesh_quality,
+    outline_deviation_mm,
+)
+
+DATA = Path(__file__).parent / "data"
+BAD = DATA / "bad"
+
+ALL_SAMPLES = {
+    "cap": lambda: samples.spherical_cap(100.0, 0.8, 10),
+    "dome": lambda: samples.dome(80.0, 25.0, 10),
+    "saddle": lambda: samples.saddle(120.0, 20.0, 10),
+    "plane": lambda: samples.plane(100.0, 8),
+    "cylinder": lambda: samples.cylinder_patch(80.0, 1.5, 120.0, 8),
+    "leaf": samples.leaf_lampshade,
+}
+
+
+def _boundary_vertex_count(s: Surface) -> int:
+    return len(np.unique(_Topology(s.faces, len(s.vertices)).boundary_edges))
+
+
+def _signed_area_z(s: Surface) -> np.ndarray:
+    v, f = s.vertices, s.faces
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+
+
+# -- samples ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", sorted(ALL_SAMPLES))
+def test_samples_are_open_disks_facing_up(name):
+    s = ALL_SAMPLES[name]()
+    check_open_disk(s)
+    assert s.vertices.dtype == np.float64 and s.faces.dtype == np.int64
+    assert (_signed_area_z(s) > 0).all(), "faces must be counter-clockwise seen from +z"
+    assert len(s.vertices) < 2000, "defaults stay small"
+
+
+def test_spherical_cap_lies_on_its_sphere_up_to_its_half_angle():
+    s = samples.spherical_cap(100.0, 0.7, 8)
+    centre = np.array([0.0, 0.0, -100.0])
+    np.testing.assert_allclose(np.linalg.norm(s.vertices - centre, axis=1), 100.0, rtol=1e-12)
+    polar = np.arccos(np.clip((s.vertices - centre)[:, 2] / 100.0, -1, 1))
+    assert polar.max() == pytest.approx(0.7)
+    assert len(s.faces) == 6 * 8**2
+
+
+def test_saddle_has_negative_curvature_and_the_requested_height():
+    s = samples.saddle(120.0, 20.0, 12)
+    assert np.ptp(s.vertices[:, 0]) == pytest.approx(120.0)
+    assert s.vertices[:, 2].max() == pytest.approx(20.0)
+    assert s.vertices[:, 2].min() == pytest.approx(-20.0)
+
+
+def test_leaf_lampshade_is_about_300_by_150_mm_and_irregular():
+    s = samples.leaf_lampshade()
+    ext = np.ptp(s.vertices, axis=0)
+    assert ext[0] == pytest.approx(300.0, rel=0.02)
+    assert ext[1] == pytest.approx(150.0, rel=0.05)
+    assert 10.0 < ext[2] < 60.0  # gently curved
+    q = mesh_quality(s)
+    lengths = np.ptp(s.vertices, axis=0)
+    assert q["max_edge_length_mm"] > 2.5 * q["min_edge_length_mm"], "CAD-like irregular triangles"
+    assert q["min_angle_deg"] > 5.0 and lengths.size == 3
+
+
+# -- loading ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["bunny_patch.stl", "cow_flank.obj"])
+def test_real_open_surfaces_load_as_one_disk(name):
+    s = load_surface(DATA / name)
+    check_open_disk(s)
+    assert s.source.endswith(name)
+    assert (DATA / name).stat().st_size < 500_000
+
+
+def test_stl_soup_vertices_are_merged():
+    raw = trimesh.load(DATA / "bunny_patch.stl", process=False)
+    assert len(raw.vertices) == 3 * len(raw.faces)  # an STL stores every corner
+    s = load_surface(DATA / "bunny_patch.stl")
+    topo = _Topology(s.faces, len(s.vertices))
+    assert len(s.vertices) < len(raw.vertices) / 2
+    assert topo.euler_characteristic == 1
+
+
+@pytest.mark.parametrize("units, factor", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0), ("in", 25.4)])
+def test_units_convert_to_mm(units, factor):
+    s = load_surface(DATA / "cow_flank.obj", units)
+    ref = load_surface(DATA / "cow_flank.obj")
+    np.testing.assert_allclose(s.vertices, ref.vertices * factor)
+
+
+def test_unknown_units_are_refused():
+    with pytest.raises(SurfaceError, match="unknown units 'ft'"):
+        load_surface(DATA / "cow_flank.obj", "ft")
+
+
+@pytest.mark.parametrize("ext", ["stl", "obj", "ply", "off", "glb"])
+def test_every_format_round_trips(tmp_path, ext):
+    s = samples.dome(60.0, 15.0, 6)
+    path = tmp_path / f"dome.{ext}"
+    trimesh.Trimesh(s.vertices, s.faces, process=False).export(path)
+    back = load_surface(path)
+    check_open_disk(back)
+    assert len(back.vertices) == len(s.vertices) and len(back.faces) == len(s.faces)
+    np.testing.assert_allclose(np.sort(back.vertices, axis=0), np.sort(s.vertices, axis=0), atol=1e-4)
+
+
+def test_missing_file_and_unknown_extension(tmp_path):
+    with pytest.raises(SurfaceError, match="no such file"):
+        load_surface(tmp_path / "nope.stl")
+    (tmp_path / "x.step").write_text("ISO-10303-21;")
+    with pytest.raises(SurfaceError, match="unsupported format '.step'"):
+        load_surface(tmp_path / "x.step")
+
+
+# -- the bad-input corpus --------------------------------------------------------------------
+
+BAD_CASES = {
+    "closed.stl": "forms an enclosure",
+    "holed.obj": "1 interior hole(s)",
+    "band.stl": "periodic frame: it is a band",
+    "pieces.ply": "2 separate pieces",
+    "empty.stl": "the file is empty",
+    "garbage.stl": "no triangle mesh could be read",
+    "garbage.obj": "no triangle mesh could be read",
+    "nan.obj": "NaN or infinite coordinates",
+    "nonmanifold.obj": "non-manifold edges",
+    "bowtie.off": "non-manifold vertices",
+    "degenerate.stl": "degenerate (zero-area) triangles",
+    "pointcloud.ply": "point cloud",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_CASES))
+def test_bad_input_is_refused_with_one_line(name):
+    with pytest.raises(SurfaceError) as err:
+        check_open_disk(load_surface(BAD / name))
+    msg = str(err.value)
+    assert BAD_CASES[name] in msg
+    assert "\n" not in msg and msg.startswith(str(BAD / name))
+    assert isinstance(err.value, UserError) and err.value.exit_code == 2
+
+
+def test_the_corpus_is_complete():
+    assert sorted(p.name for p in BAD.iterdir()) == sorted(BAD_CASES)
+
+
+def test_band_and_holed_plate_are_told_apart():
+    # Both are annuli (two loops, Euler characteristic 0); only geometry separates them.
+    band = samples.cylinder_patch(40.0, 2 * np.pi, 80.0, 12)  # seam not welded: weld it
+    v, f = band.vertices, band.faces
+    n = 13
+    idx = np.arange(len(v)).reshape(n, n)
+    remap = np.arange(len(v))
+    remap[idx[-1]] = idx[0]
+    welded = Surface(v, remap[f], "welded")
+    used = np.unique(welded.faces)
+    lut = np.full(len(v), -1)
+    lut[used] = np.arange(len(used))
+    welded = Surface(v[used], lut[welded.faces], "welded")
+    with pytest.raises(SurfaceError, match="Euler characteristic 0"):
+        check_open_disk(welded)
+    with pytest.raises(SurfaceError, match="interior hole"):
+        check_open_disk(load_surface(BAD / "holed.obj"))
+
+
+def test_arrays_are_checked_too():
+    s = samples.plane(50.0, 3)
+    v = s.vertices.copy()
+    v[2, 1] = np.inf
+    with pytest.raises(SurfaceError, match="NaN or infinite"):
+        check_open_disk(Surface(v, s.faces, "inf"))
+    with pytest.raises(SurfaceError, match="do not exist"):
+        check_open_disk(Surface(s.vertices, s.faces + 1, "shifted"))
+    with pytest.raises(SurfaceError, match="belong to no triangle"):
+        check_open_disk(Surface(np.vstack([s.vertices, [0, 0, 9]]), s.faces, "extra"))
+    with pytest.raises(SurfaceError, match="empty"):
+        check_open_disk(Surface(np.zeros((0, 3)), np.zeros((0, 3), int), "nothing"))
+
+
+def test_inconsistent_winding_is_refused_by_the_check_but_repaired_on_load(tmp_path):
+    s = samples.plane(50.0, 3)
+    f = s.faces.copy()
+    f[::3] = f[::3, ::-1]
+    with pytest.raises(SurfaceError, match="oriented consistently"):
+        check_open_disk(Surface(s.vertices, f, "mixed"))
+    path = tmp_path / "mixed.obj"
+    trimesh.Trimesh(s.vertices, f, process=False).export(path)
+    check_open_disk(load_surface(path))
+
+
+def test_moebius_strip_is_refused():
+    n, w = 24, 10.0
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    rows = []
+    for s_ in (-1.0, 1.0):
+        r = 40.0 + s_ * w * np.cos(t / 2)
+        rows.append(np.column_stack([r * np.cos(t), r * np.sin(t), s_ * w * np.sin(t / 2)]))
+    v = np.vstack(rows)
+    faces = []
+    for i in range(n):
+        j = (i + 1) % n
+        a, b = i, n + i
+        c, d = (j, n + j) if j else (n + 0, 0)  # the half twist swaps the sides at the seam
+        faces += [(a, c, b), (b, c, d)]
+    with pytest.raises(SurfaceError, match="Moebius|oriented"):
+        check_open_disk(Surface(v, np.array(faces), "moebius"))
+
+
+# -- decimation ------------------------------------------------------------------------------
+
+
+def test_default_edge_length_is_a_few_centimetres_for_the_lampshade():
+    assert 20.0 < default_edge_length_mm(samples.leaf_lampshade()) < 40.0
+    assert default_edge_length_mm(samples.plane(30.0, 3)) == 25.0  # never unprintably short
+
+
+def test_decimate_to_edge_length_keeps_one_disk_and_its_outline():
+    cap = samples.spherical_cap(100.0, 0.8, 30)
+    out, info = decimate(cap, edge_length_mm=20.0)
+    check_open_disk(out)
+    assert info["faces_before"] == len(cap.faces) == 5400
+    assert info["faces_after"] == len(out.faces)
+    assert 0.75 * info["target_faces"] < info["faces_after"] < 1.3 * info["target_faces"]
+    assert info["mean_edge_length_mm"] == pytest.approx(20.0, rel=0.2)
+    assert info["min_angle_deg"] > 20.0
+    assert info["outline_deviation_mm"] < 0.15 * 20.0
+    # Not frozen: boundary vertices were collapsed too (preserveboundary would keep all 180).
+    assert _boundary_vertex_count(out) < 0.3 * _boundary_vertex_count(cap)
+
+
+def test_decimate_to_a_face_count():
+    out, info = decimate(samples.saddle(120.0, 20.0, 30), faces=200)
+    check_open_disk(out)
+    assert 150 <= info["faces_after"] <= 260
+    assert info["edge_length_target_mm"] is None
+
+
+def test_decimate_the_real_meshes_and_the_demo():
+    for s in (load_surface(DATA / "bunny_patch.stl"), load_surface(DATA / "cow_flank.obj"),
+              samples.leaf_lampshade()):
+        out, info = decimate(s)
+        check_open_disk(out)
+        assert info["faces_after"] < info["faces_before"]
+        assert info["min_edge_length_mm"] > 3.0
+        assert info["outline_deviation_mm"] < 0.5 * default_edge_length_mm(s)
+
+
+def test_decimate_never_refines_and_refuses_bad_targets():
+    s = samples.plane(100.0, 2)
+    out, info = decimate(s, edge_length_mm=5.0)
+    assert out is s and info["faces_after"] == info["faces_before"] == 8
+    assert info["outline_deviation_mm"] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(SurfaceError, match="--faces"):
+        decimate(s, faces=1)
+    with pytest.raises(SurfaceError, match="--edge-length"):
+        decimate(s, edge_length_mm=-3.0)
+    with pytest.raises(SurfaceError, match="enclosure"):
+        decimate(load_surface(BAD / "closed.stl"))
+
+
+def test_outline_deviation_measures_a_known_offset():
+    a = samples.plane(100.0, 4)
+    b = Surface(a.vertices * np.array([1.02, 1.0, 1.0]), a.faces)  # outline moved 1 mm at x = +-50
+    assert outline_deviation_mm(a, a) == pytest.approx(0.0, abs=1e-12)
+    assert outline_deviation_mm(a, b) == pytest.approx(1.0, rel=1e-9)
