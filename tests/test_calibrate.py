@@ -637,3 +637,28 @@ def test_coupon_verb_writes_gcode_and_remembers_the_set(tmp_path):
     assert len(stored.sessions) == 1 and stored.sessions[0].measurements["C2"].final_length_mm == 54
     bad = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,x", "-o", str(out), env_dir=tmp_path / "data")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
+    printer = fake_printer_factory()
+    env_dir = tmp_path / "data"
+    import os
+
+    env = dict(os.environ, FOURDMESH_DATA_DIR=str(env_dir), FOURDMESH_STATE_DIR=str(tmp_path / "state"))
+    r = subprocess.run([sys.executable, "-m", "fourdmesh", "calibrate", "bending", "--actuator-layers", "4,8",
+                        "--copies", "1", "--port", printer.port], capture_output=True, text=True, timeout=120,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    assert "done" in r.stdout and f"coupons printed on {printer.port}" in r.stdout
+    gcode = tmp_path / "state" / "calibration-bending-coupons.gcode"
+    from fourdmesh.gcodeparse import strip_comment
+
+    sent = [strip_comment(line) for line in gcode.read_text().splitlines() if strip_comment(line)]
+    ran = [entry for entry in printer.log() if entry["n"] is not None]
+    # Every line of the coupon program ran exactly once, in order, and the nozzle reached the top.
+    assert [entry["n"] for entry in ran] == list(range(1, len(sent) + 1))
+    assert [entry["cmd"] for entry in ran] == sent
+    layer_tops = [entry["pos"]["z"] for entry in ran if entry["cmd"].startswith("G1") and " E" in entry["cmd"]]
+    assert max(layer_tops) == pytest.approx(21 * 0.2)
+    assert cal.record_target(load_profile("stacker_s4"), "bending", path=env_dir / "calibration" /
+                             "stacker_s4-pla.yaml").description.endswith("(printed, not yet measured)")

@@ -119,18 +119,52 @@ def run_coupons(args) -> int:
 
 
 def _print_now(gcode_path, profile, port: str) -> int:
+    """Stream the coupons through the job manager; Ctrl-C cancels (heaters off, park)."""
+    from ..gcodeparse import check_gcode_file
+    from ..printer import job as jobs
+    from ..printer.journal import new_journal
+    from ..printer.link import connect
+
+    check_gcode_file(gcode_path, profile)
+    lines_total, layers_total = jobs.count_job(gcode_path)
+    link, info = connect(port, profile)
+    journal = new_journal(gcode_path, profile=profile_label(profile), port=port, baud=profile.connection.baud)
+    manager = jobs.JobManager(link, info, profile, gcode_path, journal=journal, lines_total=lines_total,
+                              layers_total=layers_total)
+    manager.subscribe(_ProgressPrinter())
     try:
-        from ..printer import job
-    except ImportError:
-        raise UserError(f"--port: this build cannot print yet; the coupons are in {gcode_path}") from None
-    return job.print_file_cli(gcode_path, profile, port) if hasattr(job, "print_file_cli") else _run_job(
-        job, gcode_path, profile, port)
-
-
-def _run_job(job, gcode_path, profile, port: str) -> int:
-    manager = job.JobManager(port=port, profile=profile)
-    manager.run(gcode_path)
+        manager.start()
+        while not manager.wait(0.2).final:
+            pass
+    except KeyboardInterrupt:
+        print("cancelling the coupon print...", file=sys.stderr)
+        manager.cancel()
+        manager.wait()
+    finally:
+        link.close()
+    if manager.state is not jobs.JobState.DONE:
+        raise UserError(f"the coupon print ended {manager.state.value}: {manager.status.message or 'see above'}")
+    print(f"coupons printed on {port}")
     return 0
+
+
+def profile_label(profile) -> str:
+    return profile.source or profile.name
+
+
+class _ProgressPrinter:
+    """One line per state change and per tenth of the job: enough for a terminal or a log."""
+
+    def __init__(self):
+        self.tenth = -1
+
+    def __call__(self, event) -> None:
+        if event.kind == "state":
+            print(f"  [{event.elapsed_s:7.1f} s] {event.state.value}" + (f": {event.message}" if event.message else ""))
+        elif event.kind == "progress" and int(event.fraction * 10) > self.tenth:
+            self.tenth = int(event.fraction * 10)
+            print(f"  [{event.elapsed_s:7.1f} s] {event.fraction:4.0%}, layer {event.layer}/{event.layers_total}")
+        sys.stdout.flush()
 
 
 def run_record(args) -> int:
