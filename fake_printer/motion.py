@@ -57,9 +57,10 @@ class Planner:
         return self.capacity - self.occupancy(t)
 
     def next_slot_real(self, t: float) -> float:
-        """Real time at which the oldest planned move finishes."""
-        self.occupancy(t)
-        return self.real_at(self._ends_s[0]) if self._ends_s else t
+        """Real time at which a planner slot is free (t if one is free now)."""
+        if self.free(t) > 0:
+            return t
+        return self.real_at(self._ends_s[0])
 
     def drained_real(self, t: float) -> float:
         return max(t, self.real_at(self.tail_s)) if self.time_scale > 0 else t

@@ -259,8 +259,9 @@ def test_planner_full_withholds_ok_and_advanced_ok_counts(host_for):
     replies = [host.ask(f"G1 X{10 * (i + 1)} F600", i + 1)[-1] for i in range(3)]
     assert replies == ["ok N1 P2 B3", "ok N2 P1 B3", "ok N3 P0 B3"]
     start = time.monotonic()
-    host.ask("G1 X40 F600", 4)  # waits for the first 1 s move to finish
-    assert time.monotonic() - start >= 0.7
+    # The 4th move waits for the first 1.01 s move to finish, not for the planner to drain.
+    assert host.ask("G1 X40 F600", 4)[-1] == "ok N4 P0 B3"
+    assert 0.8 <= time.monotonic() - start <= 1.6
 
 
 def test_planner_underruns_counted_but_not_after_drain(host_for):
@@ -427,3 +428,29 @@ def test_sigterm_exits_cleanly_and_writes_stats(fake_printer_factory):
     assert stats["executed"] == 1 and stats["state"] == "running"
     assert printer.log()[0]["cmd"] == "G1 X1"
     host.close()
+
+
+def test_in_process_api_over_tcp(tmp_path):
+    from fake_printer import FakePrinter
+
+    printer = FakePrinter(log_path=str(tmp_path / "log.jsonl"), stats_path=str(tmp_path / "stats.json"))
+    url = printer.start_tcp(0)
+    try:
+        host = Host(url)
+        assert host.ask("G1 X7 Y3") == ["ok"]
+        assert printer.stats["position"] == {"x": 7.0, "y": 3.0, "z": 0.0, "e": 0.0}
+        host.close()
+    finally:
+        printer.stop()
+    assert printer.finished.is_set()
+    assert '"cmd": "G1 X7 Y3"' in (tmp_path / "log.jsonl").read_text()
+
+
+def test_cli_refuses_bad_options():
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "fake_printer", "--pty", "--corrupt-rate", "2"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "corrupt_rate must be within 0..1" in result.stderr and "Traceback" not in result.stderr
