@@ -298,10 +298,14 @@ def _principal_frame(uv: np.ndarray) -> np.ndarray:
 
 def _min_ratio_scale(uv: np.ndarray, edges: np.ndarray, l1: np.ndarray) -> float:
     """Factor that makes min(l0 / l1) == 1, nudged so that rounding never leaves it below 1."""
-    l0 = np.linalg.norm(uv[edges[:, 1]] - uv[edges[:, 0]], axis=1)
-    scale = 1.0 / float((l0 / l1).min())
-    while float((l0 * scale / l1).min()) < 1.0:
-        scale = np.nextafter(scale, np.inf)
+
+    def min_ratio(scale: float) -> float:
+        d = uv[edges[:, 1]] * scale - uv[edges[:, 0]] * scale  # as FlatMesh.flat_length_mm sees it
+        return float((np.hypot(d[:, 0], d[:, 1]) / l1).min())
+
+    scale = 1.0 / min_ratio(1.0)
+    while min_ratio(scale) < 1.0:
+        scale = float(np.nextafter(scale, np.inf))
     return scale
 
 
