@@ -446,16 +446,19 @@ def test_record_bad_argument_is_one_line_exit_2(data_dir, capsys):
     assert path.read_text() == before
 
 
-def test_show_prints_table_fit_and_plot(tmp_path):
+def test_show_prints_table_fit_and_plot(tmp_path, capsys):
+    from fourdmesh import cli
+
     values = ["C1=50", "C2=50.2", "C3=49.9", "C4=52", "C7=53.5", "C10=55", "C13=56"]
-    assert _cli("calibrate", "record", "shrinkage", *values, env_dir=tmp_path).returncode == 0
+    assert cli.main(["calibrate", "record", "shrinkage", *values]) == 0
     png = tmp_path / "curves.png"
-    r = _cli("calibrate", "show", "--plot", str(png), env_dir=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert "C1 (0.1 mm layers, copy 1" in r.stdout and "alpha 0.722" in r.stdout
-    assert "fit: 5 points from 7 coupons" in r.stdout
-    assert "shrinkage method uses: 0.1 mm layers" in r.stdout
-    assert "bending method uses" in r.stdout and "uncalibrated" in r.stdout
+    capsys.readouterr()
+    assert cli.main(["calibrate", "show", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "C1 (0.1 mm layers, copy 1" in out and "alpha 0.722" in out
+    assert "fit: 5 points from 7 coupons" in out
+    assert "shrinkage method uses: 0.1 mm layers" in out
+    assert "bending method uses" in out and "uncalibrated" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -621,22 +624,22 @@ def test_bending_gcode_puts_constraint_layers_on_top(s4, tmp_path):
         _check_rasters(mine, rect, coupon_set.passive_end_mm, {"actuator": "x", "passive": "y", "constraint": "y"})
 
 
-def test_coupon_verb_writes_gcode_and_remembers_the_set(tmp_path):
+def test_coupon_verb_writes_gcode_and_remembers_the_set(tmp_path, data_dir, capsys):
+    from fourdmesh import cli
+
     out = tmp_path / "c.gcode"
-    r = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,0.3", "--copies", "1", "-o", str(out),
-             env_dir=tmp_path / "data")
-    assert r.returncode == 0, r.stderr
-    assert "front [ C1  ]" in r.stdout and "C2 (0.3 mm layers, copy 1; 1+1 dots" in r.stdout
+    assert cli.main(["calibrate", "shrinkage", "--layer-heights", "0.2,0.3", "--copies", "1", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "front [ C1  ]" in text and "C2 (0.3 mm layers, copy 1; 1+1 dots" in text
     assert out.read_text().count(";LAYER_CHANGE") == 21 + 14
-    stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
+    stored = cal.load_calibration(data_dir / "calibration" / "stacker_s4-pla.yaml")
     assert [s.measured for s in stored.sessions] == [None]
-    rec = _cli("calibrate", "record", "shrinkage", "C1=52", "C2=54", env_dir=tmp_path / "data")
-    assert rec.returncode == 0, rec.stderr
-    assert "printed, not yet measured" in rec.stdout
-    stored = cal.load_calibration(tmp_path / "data" / "calibration" / "stacker_s4-pla.yaml")
+    assert cli.main(["calibrate", "record", "shrinkage", "C1=52", "C2=54"]) == 0
+    assert "printed, not yet measured" in capsys.readouterr().out
+    stored = cal.load_calibration(data_dir / "calibration" / "stacker_s4-pla.yaml")
     assert len(stored.sessions) == 1 and stored.sessions[0].measurements["C2"].final_length_mm == 54
-    bad = _cli("calibrate", "shrinkage", "--layer-heights", "0.2,x", "-o", str(out), env_dir=tmp_path / "data")
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert cli.main(["calibrate", "shrinkage", "--layer-heights", "0.2,x", "-o", str(out)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
 
 
 def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
