@@ -408,7 +408,9 @@ class Firmware(CommandsMixin):
         if self.queue and self.queue[0] is cmd:
             self.queue.popleft()
         if self.log is not None:
-            sim_s = round(self.planner.sim_now(t), 6)
+            # When the machine will have done everything up to this command: monotonic, and at
+            # time scale 0 the running total of simulated motion, dwell and homing time.
+            sim_s = round(max(self.planner.sim_now(t), self.planner.tail_s), 6)
             self.log({"n": cmd.n, "cmd": cmd.text, "pos": self.motion.logical(), "t": sim_s})
 
     def _send_ok(self, cmd: Command, t: float, suffix: str | None = None) -> None:

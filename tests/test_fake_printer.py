@@ -245,13 +245,16 @@ def test_baud_rate_limits_throughput(host_for):
 def test_move_takes_trapezoid_time_scaled(host_for):
     # 100 mm at 100 mm/s, 1000 mm/s^2: 1.0 + 0.1 s simulated; at time scale 0.3 -> 0.33 s real.
     printer, host = host_for(time_scale=0.3)
+    host.ask("M400")
     host.ask("G1 X100 F6000")
     start = time.monotonic()
     host.ask("M400")
     elapsed_s = time.monotonic() - start
     assert 0.28 <= elapsed_s <= 0.8
-    move, drained = printer.log()
-    assert drained["t"] - move["t"] == pytest.approx(1.1, abs=0.1)  # simulated seconds
+    before, move, drained = printer.log()
+    # Log times are simulated seconds at which the machine has done the command.
+    assert move["t"] - before["t"] == pytest.approx(1.1, abs=0.1)
+    assert drained["t"] == pytest.approx(move["t"], abs=0.1)
 
 
 def test_planner_full_withholds_ok_and_advanced_ok_counts(host_for):

@@ -140,3 +140,10 @@ def test_reset_at_line_reboots():
     lines = run(fw, b"", 1.0, until=2.0)
     assert lines[0] == "start"
     assert fw.last_n == 0 and fw.motion.logical()["x"] == 0.0 and len(log) == 1
+
+
+def test_log_times_add_up_motion_at_time_scale_zero():
+    fw, log = firmware()
+    run(fw, b"G1 X100 F6000\nM105\nG1 X0\nG4 P500\n", 0.0)
+    assert [e["t"] for e in log] == pytest.approx([1.1, 1.1, 2.2, 2.7])
+    assert [e["pos"]["x"] for e in log] == [100.0, 100.0, 0.0, 0.0]
