@@ -230,26 +230,33 @@ class Planner:
         return v_junction
 
     def _push(self, block: _Block) -> None:
-        self.queue.append(block)
+        queue = self.queue
+        queue.append(block)
         self.prev = block
         self.added += 1
         # Backward pass: the newest block must be able to stop; walk back until nothing changes.
-        v_next = 0.0
-        for b in reversed(self.queue):
-            v_back = min(b.v_junction, math.sqrt(v_next * v_next + 2 * b.accel * b.length))
-            if b is not block and v_back == b.v_back:
+        v_next2 = 0.0
+        for b in reversed(queue):
+            v_back = math.sqrt(v_next2 + 2.0 * b.accel * b.length)
+            if v_back > b.v_junction:
+                v_back = b.v_junction
+            if v_back == b.v_back and b is not block:
                 break
             b.v_back = v_back
-            v_next = v_back
-        if len(self.queue) > self.window:
+            v_next2 = v_back * v_back
+        if len(queue) > self.window:
             self._execute_one()
 
     # -- executing ------------------------------------------------------------------
     def _execute_one(self) -> None:
         b = self.queue.popleft()
-        v_entry = min(self.v_exec_exit, b.v_back)
+        v_entry = self.v_exec_exit if self.v_exec_exit < b.v_back else b.v_back
         v_exit = self.queue[0].v_back if self.queue else 0.0
-        v_exit = min(v_exit, math.sqrt(v_entry * v_entry + 2 * b.accel * b.length), b.v_nom)
+        reach = math.sqrt(v_entry * v_entry + 2.0 * b.accel * b.length)
+        if reach < v_exit:
+            v_exit = reach
+        if b.v_nom < v_exit:
+            v_exit = b.v_nom
         self.time_s += trapezoid_time_s(b.length, v_entry, v_exit, b.v_nom, b.accel)
         self.v_exec_exit = v_exit
         self.executed += 1

@@ -56,6 +56,15 @@ class GcodeSummary:
         }
 
 
+@dataclass
+class GcodeProgram:
+    """A built program: its lines, the summary, and the estimate the header was made from."""
+
+    lines: list[str]
+    summary: GcodeSummary
+    estimate: Estimate
+
+
 def extrusion_per_mm(profile, layer_height_mm: float, width_mm: float) -> float:
     """Filament mm per mm of bead (relative E)."""
     h, w = float(layer_height_mm), float(width_mm)
@@ -140,6 +149,8 @@ class _Emitter:
         self.kind = None
         self.width = None
         self.filament_mm = 0.0
+        self.fmt3: dict[float, str] = {}
+        self.fmt5: dict[float, str] = {}
 
     def _feed(self, feed: float) -> str:
         if self.f == feed:
@@ -220,13 +231,24 @@ class _Emitter:
         e = np.round(seg * e_per_mm, 5)
         out = self.lines
         x, y = self.x, self.y
+        f3, f5 = self.fmt3, self.fmt5
+        feed_word = None  # set on the first line actually written
         for (px, py), de in zip(pts[1:].tolist(), e.tolist()):
             if px == x and py == y:
                 continue
-            words = (f" X{_num(px)}" if px != x else "") + (f" Y{_num(py)}" if py != y else "")
-            out.append(f"G1{words} E{_num(de, 5)}{self._feed(feed)}")
-            self.filament_mm += de
+            # Raster rows repeat the same few coordinates and lengths: memoised formatting.
+            sx = f3.get(px) or f3.setdefault(px, _num(px))
+            sy = f3.get(py) or f3.setdefault(py, _num(py))
+            se = f5.get(de) or f5.setdefault(de, _num(de, 5))
+            feed_word = self._feed(feed) if feed_word is None else ""
+            if px == x:
+                out.append(f"G1 Y{sy} E{se}{feed_word}")
+            elif py == y:
+                out.append(f"G1 X{sx} E{se}{feed_word}")
+            else:
+                out.append(f"G1 X{sx} Y{sy} E{se}{feed_word}")
             x, y = px, py
+        self.filament_mm += float(e.sum())
         self.x, self.y = x, y
 
 
@@ -273,7 +295,12 @@ def _header(profile, title: str, meta: dict, est: Estimate, extent, layers: int,
     return lines
 
 
-def _build(toolpaths: Toolpaths, profile, title: str, meta: dict | None) -> tuple[list[str], GcodeSummary]:
+def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None = None) -> GcodeProgram:
+    """The program with its summary and estimate (what gcode_lines / write_gcode use).
+
+    The estimate's checkpoints index the returned lines (header and M73 lines included),
+    so a job manager can use them for its ETA as they are.
+    """
     extent = part_extent(toolpaths)
     v = profile.build_volume
     if extent[0] < 0 or extent[1] < 0 or extent[2] > v.x_mm or extent[3] > v.y_mm:
@@ -284,36 +311,49 @@ def _build(toolpaths: Toolpaths, profile, title: str, meta: dict | None) -> tupl
     emitter = _Emitter(profile)
     for i, layer in enumerate(toolpaths.layers):
         emitter.layer(layer, i == 0)
-    body = emitter.lines
+    body, marks = emitter.lines, emitter.layer_lines
     start = profile.render("start") + ["G90", "M83"]
     end = profile.render("end")
-    program = start + body + end
-    est = estimate_lines(program, profile, checkpoint_every=0, source=title)
+    est = estimate_lines(start + body + end, profile, source=title)
     at = dict(est.checkpoints)
     total = est.time_s
-    progress = []
-    for idx in emitter.layer_lines:
-        t = at.get(len(start) + idx, 0.0)
-        progress.append(_m73(t, total))
+    # M73 goes right after each ";LAYER:n" line, with the time at which that layer starts.
     out_body: list[str] = []
     prev = 0
-    for idx, m73 in zip(emitter.layer_lines, progress):
+    for idx in marks:
         out_body.extend(body[prev:idx + 1])
-        out_body.append(m73)
+        out_body.append(_m73(at.get(len(start) + idx, 0.0), total))
         prev = idx + 1
     out_body.extend(body[prev:])
     layers = len(toolpaths.layers)
-    height = toolpaths.layers[0].height_mm if layers else 0.0
-    header = _header(profile, title, meta or {}, est, extent, layers, height)
+    header = _header(profile, title, meta or {}, est, extent, layers, toolpaths.layers[0].height_mm)
     lines = header + start + [_m73(0.0, total)] + out_body + ["M73 P100 R0"] + end
     _check_safe(lines, profile, title)
+    est.checkpoints = _shift_checkpoints(est.checkpoints, len(header), len(start), len(body), marks)
+    est.lines = len(lines)
     summary = GcodeSummary(
         time_s=total, heat_up_s=est.heat_up_s, filament_mm=est.filament_mm,
         weight_g=weight_g(profile, est.filament_mm),
         size_mm=(float(extent[2] - extent[0]), float(extent[3] - extent[1]), float(extent[4])),
         layers=layers, lines=len(lines), moves=est.moves,
     )
-    return lines, summary
+    return GcodeProgram(lines, summary, est)
+
+
+def _shift_checkpoints(points, n_header: int, n_start: int, n_body: int, marks: list[int]):
+    """Map line indices of start + body + end to the final file (header and M73s added)."""
+    marks_arr = np.asarray(marks, dtype=int)
+    out = []
+    for i, t in points:
+        if i < n_start:
+            j = n_header + i
+        elif i < n_start + n_body:
+            k = i - n_start
+            j = n_header + n_start + 1 + k + int(np.searchsorted(marks_arr, k, side="left"))
+        else:
+            j = n_header + n_start + 1 + n_body + len(marks) + 1 + (i - n_start - n_body)
+        out.append((j, t))
+    return out
 
 
 def _m73(t: float, total: float) -> str:
@@ -332,14 +372,14 @@ def _check_safe(lines: list[str], profile, title: str) -> None:
 
 def gcode_lines(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None = None) -> list[str]:
     """The whole program (header, start template, layers, end template), one string a line."""
-    return _build(toolpaths, profile, title, meta)[0]
+    return build_gcode(toolpaths, profile, title=title, meta=meta).lines
 
 
 def write_gcode(path, toolpaths: Toolpaths, profile, *, title: str, meta: dict | None = None) -> GcodeSummary:
     """Write the program atomically (no half-written file on failure); return its summary."""
-    lines, summary = _build(toolpaths, profile, title, meta)
+    program = build_gcode(toolpaths, profile, title=title, meta=meta)
     with atomic_writer(path) as fh:
-        fh.write("\n".join(lines))
+        fh.write("\n".join(program.lines))
         fh.write("\n")
-    summary.path = Path(path)
-    return summary
+    program.summary.path = Path(path)
+    return program.summary

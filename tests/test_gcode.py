@@ -290,3 +290,17 @@ def test_joint_and_porous_blocks_print_at_half_density(profile):
     turned = [r for r in read.extrusions if r[1] == "joint" and r[0] == 1 and abs(r[5] - r[3]) > 5]
     assert turned and all(abs(r[4] - r[2]) < 1e-6 for r in turned)  # layer 1 runs the other way
     assert any(r[1] == "porous" for r in read.extrusions)
+
+
+def test_build_gcode_estimate_indexes_the_final_lines(profile):
+    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
+    prog = gcode.build_gcode(tp, profile, title="t")
+    again = estimate_lines(prog.lines, profile)
+    assert prog.estimate.time_s == pytest.approx(again.time_s, rel=1e-12)
+    assert prog.estimate.lines == len(prog.lines)
+    layer_at = {i for i, l in enumerate(prog.lines) if l.startswith(";LAYER")}
+    ours = {i: t for i, t in prog.estimate.checkpoints if i in layer_at}
+    theirs = {i: t for i, t in again.checkpoints if i in layer_at}
+    assert len(ours) == 40 and ours.keys() == theirs.keys()
+    for i in ours:
+        assert ours[i] == pytest.approx(theirs[i], rel=1e-9, abs=1e-9)
