@@ -322,3 +322,72 @@ def test_closed_surface_is_refused():
 def test_bad_extension_cells_is_refused():
     with pytest.raises(UserError, match="extension_cells"):
         ch.flatten_bending(samples.plane(100.0, 4), spacing_mm=10.0, extension_cells=0)
+
+
+def _rigid_residual_mm(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance between point sets a and b after the best rotation + translation (Kabsch)."""
+    a0, b0 = a - a.mean(axis=0), b - b.mean(axis=0)
+    u, _, vt = np.linalg.svd(a0.T @ b0)
+    rot = u @ vt
+    if np.linalg.det(rot) < 0:  # a mirror image is not the same pattern
+        return float("inf")
+    return float(np.linalg.norm(a0 @ rot - b0, axis=1).max())
+
+
+def _l_shape(size_mm=100.0, n=20) -> Surface:
+    """A plane with one quadrant cut away: an outline with a concave corner."""
+    s = samples.plane(size_mm, n)
+    cen = s.vertices[s.faces].mean(axis=1)
+    faces = s.faces[~((cen[:, 0] > 0) & (cen[:, 1] > 0))]
+    used, inverse = np.unique(faces, return_inverse=True)
+    return Surface(s.vertices[used], inverse.reshape(-1, 3), "l_shape")
+
+
+def test_concave_outline_is_trimmed_to_the_notch():
+    s = _l_shape()
+    f = ch.flatten_bending(s, spacing_mm=7.0)
+    P = f.vertices_3d
+    assert not ((P[:, 0] > 1e-9) & (P[:, 1] > 1e-9)).any()  # nothing left in the cut-away quadrant
+    assert _rigid_residual_mm(f.vertices, P[:, :2]) < 1e-8  # the flat net is the plane's net, moved
+    assert (f.bend_angle_rad == 0).all() and f.info["unplaced_nodes"] == 0
+    ends = P[f.valence == 1]
+    on_notch = (np.isclose(ends[:, 0], 0) & (ends[:, 1] > 0)) | (np.isclose(ends[:, 1], 0) & (ends[:, 0] > 0))
+    on_square = np.isclose(np.abs(ends).max(axis=1), 50.0)
+    assert (on_notch | on_square).all() and on_notch.sum() > 0
+    assert (f.flat_length_mm <= 7.0 + 1e-9).all()
+
+
+def test_flat_quads_run_counter_clockwise(flats):
+    for name in ("plane", "saddle", "cap"):
+        _, f = flats[name]
+        q = f.vertices[f.faces]
+        x, y = q[..., 0], q[..., 1]
+        area = 0.5 * (x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1)
+        assert (area > 0).all(), name
+
+
+def test_leaf_lampshade_bends_as_its_analytic_surface():
+    # The demo sample is an irregular, coarse (about 9 mm) Delaunay mesh of a known quadric:
+    # the arcs must measure the surface, not the facets.
+    s = samples.leaf_lampshade()
+    f = ch.flatten_bending(s, spacing_mm=10.0)
+    P, e = f.vertices_3d, f.edges
+    mid = 0.5 * (P[e[:, 0]] + P[e[:, 1]])
+    t = (P[e[:, 1]] - P[e[:, 0]]) / np.linalg.norm(P[e[:, 1]] - P[e[:, 0]], axis=1)[:, None]
+    fxx, fyy, fxy = -2 / 840.0, -2 / 460.0, 2e-4  # z = -x^2/840 - y^2/460 + 2e-4 x y (samples.py)
+    fx = fxx * mid[:, 0] + fxy * mid[:, 1]
+    fy = fyy * mid[:, 1] + fxy * mid[:, 0]
+    k_true = -(fxx * t[:, 0] ** 2 + 2 * fxy * t[:, 0] * t[:, 1] + fyy * t[:, 1] ** 2) / np.sqrt(1 + fx**2 + fy**2)
+    k = f.bend_angle_rad / f.target_length_mm
+    full = f.target_length_mm > 5.0
+    np.testing.assert_allclose(k[full], k_true[full], rtol=0.05)
+    assert np.abs(k - k_true).max() < 0.25 * k_true.max()
+    assert f.info["concave_edges"] == 0
+
+
+def test_extension_of_a_coarse_irregular_mesh_does_not_fold():
+    s = samples.leaf_lampshade()
+    ext = ch.extend_surface(s, 30.0)
+    q = ch.MeshQuery(ext.surface.vertices, ext.surface.faces)
+    band = q.face_normals[ext.n_original_faces:]
+    assert (band[:, 2] > 0.5).all()  # a gentle dome continued: every band face still faces up

@@ -80,7 +80,8 @@ def quadric_fit(vertices: np.ndarray, origin: np.ndarray, t1: np.ndarray, t2: np
         return np.linalg.solve(AtA + 1e-12 * scale * np.eye(6), Atb[..., None])[..., 0]
 
 
-def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, k: int = FIT_NEIGHBOURS) -> np.ndarray:
+def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray | None = None,
+                          k: int = FIT_NEIGHBOURS) -> np.ndarray:
     """Vertex normals from a quadratic height field fitted to each vertex's k nearest vertices.
 
     Angle-weighted face normals are off by a degree or two on irregular CAD triangulations,
@@ -88,18 +89,21 @@ def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, k: int = FI
     exact to second order. Where a fit is degenerate or disagrees wildly with the face-based
     normal (a crease, a sliver neighbourhood) the face-based normal is kept.
     """
-    n = len(vertices)
-    if n < 6:
+    used = np.unique(faces) if faces is not None else np.arange(len(vertices))
+    if len(used) < 6:
         return normals
-    dist, idx = cKDTree(vertices).query(vertices, k=min(k, n))
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    t1 = _unit(np.cross(normals, helper))
-    t2 = np.cross(normals, t1)
+    P, N = vertices[used], normals[used]  # vertices no face uses must not bend the fits
+    dist, idx = cKDTree(P).query(P, k=min(k, len(P)))
+    helper = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t1 = _unit(np.cross(N, helper))
+    t2 = np.cross(N, t1)
     w = 1.0 / (1.0 + (dist / (dist[:, -1:] + 1e-300)) ** 2)  # nearer vertices count more
-    coef = quadric_fit(vertices, vertices, t1, t2, normals, idx, w)
-    fitted = _unit(normals - coef[:, 3:4] * t1 - coef[:, 4:5] * t2)
-    ok = np.isfinite(fitted).all(axis=1) & (_dot(fitted, normals) > math.cos(math.radians(30)))
-    return np.where(ok[:, None], fitted, normals)
+    coef = quadric_fit(P, P, t1, t2, N, idx, w)
+    fitted = _unit(N - coef[:, 3:4] * t1 - coef[:, 4:5] * t2)
+    ok = np.isfinite(fitted).all(axis=1) & (_dot(fitted, N) > math.cos(math.radians(30)))
+    out = normals.copy()
+    out[used] = np.where(ok[:, None], fitted, N)
+    return out
 
 
 class MeshQuery:
@@ -121,7 +125,7 @@ class MeshQuery:
         self.up_sign = -1.0 if cross.sum(axis=0)[2] < 0 else 1.0
         self.face_normals = self.up_sign * _unit(cross)
         vn = self.up_sign * np.nan_to_num(igl.per_vertex_normals(self.V, self.F))
-        self.vertex_normals = fitted_vertex_normals(self.V, vn) if fit_normals else vn
+        self.vertex_normals = fitted_vertex_normals(self.V, vn, self.F) if fit_normals else vn
         self.size_mm = _size_mm(self.V)
 
     @classmethod
@@ -241,13 +245,18 @@ def _boundary_frames(surface: Surface, query: MeshQuery) -> tuple[np.ndarray, ..
 
 
 def _boundary_third_vertices(faces: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """For each boundary edge (loop[i], loop[i + 1]), the third vertex of its one face."""
+    a = faces.ravel()
+    b = np.roll(faces, -1, axis=1).ravel()
+    c = np.roll(faces, -2, axis=1).ravel()
+    n = int(faces.max()) + 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
     nxt = np.roll(loop, -1)
-    key = {}
-    for f in faces:
-        for a, b, c in ((f[0], f[1], f[2]), (f[1], f[2], f[0]), (f[2], f[0], f[1])):
-            key[(a, b)] = c
-            key[(b, a)] = c
-    return np.array([key.get((a, b), a) for a, b in zip(loop, nxt)], dtype=np.int64)
+    want = np.minimum(loop, nxt) * n + np.maximum(loop, nxt)
+    pos = np.clip(np.searchsorted(key[order], want), 0, len(key) - 1)
+    found = key[order][pos] == want
+    return np.where(found, c[order[pos]], loop)
 
 
 def boundary_fit(surface: Surface, loop: np.ndarray, tangent: np.ndarray, conormal: np.ndarray,
@@ -295,10 +304,24 @@ def extend_surface(surface: Surface, distance_mm: float, *, step_mm: float | Non
     step = distance_mm / n_rings
     radius = fit_radius_mm or max(3 * edge_mm, distance_mm / 3)
     c, n, kappa = boundary_fit(surface, loop, tangent, c, n, radius_mm=radius)
-    rings = [loop]
-    verts = [surface.vertices]
-    next_index = len(surface.vertices)
-    pos = p.copy()
+    ring_pos, ring_normal = _march_rings(p, c, n, kappa, mitre, step, n_rings)
+    V = np.vstack([surface.vertices, *ring_pos])
+    k0 = len(surface.vertices)
+    rings = [loop] + [k0 + r * len(loop) + np.arange(len(loop)) for r in range(n_rings)]
+    band = _orient_like(V, _band_faces(rings), surface, loop)
+    frame_n = np.zeros_like(V)
+    frame_n[loop] = n
+    frame_n[k0:] = np.vstack(ring_normal)
+    band = _drop_folds(V, band, frame_n)
+    ext = Surface(V, np.vstack([surface.faces, band]), (surface.source or "surface") + " (extended)")
+    return ExtendedSurface(ext, len(surface.faces), p.copy(), float(distance_mm))
+
+
+def _march_rings(p, c, n, kappa, mitre, step, n_rings):
+    """Walk each boundary vertex outward on its circle of curvature, one ring per step."""
+    pos, c, n, kappa, mitre = p.copy(), c.copy(), n.copy(), kappa.copy(), mitre.copy()
+    ref = np.roll(p, -1, axis=0) - p
+    ring_pos, ring_normal = [], []
     for _ in range(n_rings):
         s = step * mitre
         half = 0.5 * kappa * s
@@ -306,14 +329,40 @@ def extend_surface(surface: Surface, distance_mm: float, *, step_mm: float | Non
         pos = pos + chord[:, None] * (np.cos(half)[:, None] * c + np.sin(half)[:, None] * n)
         turn = (kappa * s)[:, None]
         c, n = np.cos(turn) * c + np.sin(turn) * n, -np.sin(turn) * c + np.cos(turn) * n
-        verts.append(pos.copy())
-        rings.append(np.arange(next_index, next_index + len(loop)))
-        next_index += len(loop)
-    band = _band_faces(rings)
-    V = np.vstack(verts)
-    band = _orient_like(V, band, surface, loop)
-    ext = Surface(V, np.vstack([surface.faces, band]), (surface.source or "surface") + " (extended)")
-    return ExtendedSurface(ext, len(surface.faces), p.copy(), float(distance_mm))
+        pos, c, n, kappa, mitre = _merge_crossings(pos, c, n, kappa, mitre, ref)
+        ring_pos.append(pos.copy())
+        ring_normal.append(n.copy())
+    return ring_pos, ring_normal
+
+
+def _drop_folds(V: np.ndarray, band: np.ndarray, frame_n: np.ndarray) -> np.ndarray:
+    """Drop band triangles that collapsed or turned over (where a concave stretch of outline
+    made the front cross itself): a fold would give the net a second sheet to land on."""
+    tri = V[band]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    facing = _dot(cross, frame_n[band].sum(axis=1))
+    side = np.sign(np.median(facing))  # the winding's side, set by _orient_like
+    return band[(area > 1e-12 * _size_mm(V) ** 2) & (side * facing > 0.5 * 2 * area)]
+
+
+def _merge_crossings(pos, c, n, kappa, mitre, ref):
+    """Collapse ring neighbours whose offsets crossed (a concave corner or notch consumes that
+    part of the front, as in a polygon offset); merged vertices then move as one."""
+    k = len(pos)
+    for _ in range(k):
+        j = (np.arange(k) + 1) % k
+        crossed = np.flatnonzero(_dot(pos[j] - pos, ref) < 0)
+        if len(crossed) == 0:
+            break
+        a, b = crossed, (crossed + 1) % k
+        for arr in (pos, c, n):
+            arr[a] = arr[b] = 0.5 * (arr[a] + arr[b])
+        for arr in (kappa, mitre):
+            arr[a] = arr[b] = 0.5 * (arr[a] + arr[b])
+        c[a] = c[b] = _unit(c[a])
+        n[a] = n[b] = _unit(n[a])
+    return pos, c, n, kappa, mitre
 
 
 def _band_faces(rings: list[np.ndarray]) -> np.ndarray:
@@ -604,7 +653,9 @@ def outline_crossing(ext: ExtendedSurface, query: MeshQuery, p_in: np.ndarray, p
     hi = np.ones(len(p_in))
     for _ in range(iterations):
         t = 0.5 * (lo + hi)
-        inside = inside_outline(ext, query, p_in + t[:, None] * (p_out - p_in))
+        # Faces only, no outline tolerance: the tolerance band would stop the bisection short
+        # of the crossing and the snap below would then slide the node sideways off the edge.
+        inside = ext.is_original_face(query.closest(p_in + t[:, None] * (p_out - p_in))[1])
         lo = np.where(inside, t, lo)
         hi = np.where(inside, hi, t)
     _, _, q = query.closest(p_in + (0.5 * (lo + hi))[:, None] * (p_out - p_in))
