@@ -854,3 +854,42 @@ def count_job(path) -> tuple[int, int]:
         count += 1
         modal.apply(line.text)
     return count, modal.layer
+
+
+@dataclass
+class ResumePlan:
+    """Where a resumed job starts and why (``note`` is shown to the user)."""
+
+    start: ResumePoint
+    note: str
+
+
+def plan_resume(journal: Journal, profile, *, printer_last_line: int | None, reset_seen: bool) -> ResumePlan:
+    """Pick the first line to print after a host crash, and the lines that get the printer there.
+
+    A printer that kept its numbering (no reboot on connect) knows the last line it took --
+    lines the dead host sent after its last journal write included -- and that is the truth.
+    A printer that rebooted forgot: the journal's last acknowledged line is then the best
+    there is, and the lines that were in flight may run twice (``note`` says so).
+    """
+    acked = journal.acked_line
+    if not reset_seen and printer_last_line is not None and printer_last_line >= acked:
+        last, note = printer_last_line, f"the printer reports line {printer_last_line} as its last"
+    else:
+        last = acked
+        note = (f"the printer restarted and forgot its last line; continuing after line {acked}, the "
+                f"last one it acknowledged (a few lines sent after it may print twice)")
+    modal = dataclasses.replace(journal.modal)
+    index, offset, file_line = acked + 1, journal.acked_offset, journal.acked_file_line + 1
+    for line in read_job_lines(journal.gcode_path, start_index=index, start_offset=offset,
+                               start_file_line=file_line):
+        if line.index > last:
+            break
+        modal.apply(line.text)
+        index, offset, file_line = line.index + 1, line.end_offset, line.file_line + 1
+    if index <= last:
+        raise PrinterError(f"{journal.path}: the printer says it has line {last}, but the file has only "
+                           f"{index - 1} commands; this journal is not the job the printer ran")
+    preamble = restore_lines(profile, modal, x_mm=modal.x_mm, y_mm=modal.y_mm, z_mm=modal.z_mm,
+                             e_mm=modal.e_mm, home_xy=True)
+    return ResumePlan(ResumePoint(index, offset, file_line, modal, preamble), note)

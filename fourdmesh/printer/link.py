@@ -220,10 +220,11 @@ class _Collector:
             return None
 
 
-def greet(link: Link, *, reset_on_open: bool, timeout_s: float) -> PrinterInfo:
+def greet(link: Link, *, reset_on_open: bool, timeout_s: float, restart_numbering: bool = True) -> PrinterInfo:
     """Wait out a DTR reboot, then ``M110 N0`` and ``M115``; raises PrinterError if no printer answers.
 
-    Numbering restarts at 0, so the first numbered line after this is ``N1``.
+    Numbering restarts at 0, so the first numbered line after this is ``N1``. A resume keeps
+    the printer's numbering (``restart_numbering=False``) to ask it which line it has.
     """
     col = _Collector()
     link.start(col.on_line, col.on_closed)
@@ -231,8 +232,15 @@ def greet(link: Link, *, reset_on_open: bool, timeout_s: float) -> PrinterInfo:
     deadline = time.monotonic() + timeout_s
     if reset_on_open:
         _wait_boot(link, col, info, min(deadline, time.monotonic() + BOOT_WAIT_S))
-    _ask(link, col, info, protocol.plain("M110 N0"), deadline, timeout_s, probe_every_s=1.0)
-    _ask(link, col, info, protocol.plain("M115"), deadline, timeout_s, probe_every_s=None)
+    if not restart_numbering and not info.reset_seen:
+        # A host that died mid-write may have left half a line in the printer: end it, and
+        # let its refusal pass before asking anything.
+        link.write(b"\n")
+        _wait_boot(link, col, info, time.monotonic() + 0.3)
+    if restart_numbering:
+        _ask(link, col, info, protocol.plain("M110 N0"), deadline, timeout_s, probe_every_s=1.0)
+    _ask(link, col, info, protocol.plain("M115"), deadline, timeout_s,
+         probe_every_s=None if restart_numbering else 1.0)
     link.set_handlers(lambda *_: None, lambda *_: None)
     return info
 
@@ -275,6 +283,7 @@ def _ask(link, col, info, data: bytes, deadline: float, timeout_s: float, probe_
         if isinstance(reply, protocol.Ok):
             return
         if isinstance(reply, protocol.Start):
+            link.write(data)  # a reboot ate what was sent before it
             info.reset_seen = True
         elif isinstance(reply, protocol.FirmwareInfo):
             info.firmware_name, info.firmware_fields = reply.name, reply.fields
@@ -289,14 +298,41 @@ def _ask(link, col, info, data: bytes, deadline: float, timeout_s: float, probe_
             info.banner.append(text)
 
 
-def connect(port: str, profile, *, baud: int | None = None,
-            fake_args: list[str] | str | None = None) -> tuple[Link, PrinterInfo]:
+def connect(port: str, profile, *, baud: int | None = None, fake_args: list[str] | str | None = None,
+            restart_numbering: bool = True) -> tuple[Link, PrinterInfo]:
     """Open ``port`` and greet the printer with the profile's baud and timeouts."""
     conn = profile.connection
     link = open_link(port, baud or conn.baud, fake_args=fake_args)
     try:
-        info = greet(link, reset_on_open=conn.reset_on_open or port == "fake", timeout_s=conn.connect_timeout_s)
+        info = greet(link, reset_on_open=conn.reset_on_open or port == "fake", timeout_s=conn.connect_timeout_s,
+                     restart_numbering=restart_numbering)
     except BaseException:
         link.close()
         raise
     return link, info
+
+
+def ask_last_line(link: Link, timeout_s: float) -> int | None:
+    """The printer's last accepted line number (Marlin's ``Last Line``), or None if it does not say.
+
+    A line numbered far past anything sent is refused with ``Error:Line Number is not Last Line
+    Number+1, Last Line: k``; the printer's numbering is left as it was.
+    """
+    col = _Collector()
+    link.set_handlers(col.on_line, col.on_closed)
+    try:
+        link.write(f"N{2**31 - 9} M105\n".encode())
+        deadline = time.monotonic() + timeout_s
+        while True:
+            item = col.next(deadline)
+            if item is None or item[0] is None:
+                return None
+            reply = item[1]
+            if isinstance(reply, protocol.PrinterErrorReply) and reply.last_line is not None:
+                last = reply.last_line
+                # Its "Resend" and "ok" follow; take them before a job starts counting.
+                col.next(time.monotonic() + 0.3)
+                col.next(time.monotonic() + 0.3)
+                return last
+    finally:
+        link.set_handlers(lambda *_: None, lambda *_: None)
