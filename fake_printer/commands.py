@@ -168,7 +168,7 @@ class CommandsMixin:
         return False
 
     def _gc_M155(self, words, t):
-        self.autoreport_s = max(0.0, words.get("S", 0.0))
+        self.autoreport_s = float(max(0, int(words.get("S", 0.0))))  # whole seconds, as Marlin
         self.next_autoreport = t + self.autoreport_s if self.autoreport_s > 0 else float("inf")
 
     # ---- host protocol ---------------------------------------------------------------------

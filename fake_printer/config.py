@@ -67,6 +67,8 @@ class PrinterConfig:
             (self.planner >= 2, "planner must be >= 2"),
             (self.time_scale >= 0, "time_scale must be >= 0"),
             (self.accel_mm_s2 > 0, "accel must be > 0"),
+            (self.keepalive_s > 0 and self.wait_report_s > 0, "report intervals must be > 0"),
+            (self.boot_delay_s >= 0, "boot_delay_s must be >= 0"),
         ]
         for rate_name in ("corrupt_rate", "drop_ok_rate", "busy_rate"):
             rate = getattr(self, rate_name)

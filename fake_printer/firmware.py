@@ -193,6 +193,8 @@ class Firmware(CommandsMixin):
             t_byte = self.wire.next_time()
             if t_byte <= t and t_byte < t_timed:
                 data, t_last = self.wire.take_until(min(t, t_timed))
+                if not data:
+                    break  # rounding at a byte boundary: it is taken on the next call
                 for byte in data:
                     self._arrive(byte, t_last)
                 continue

@@ -103,12 +103,7 @@ class FakePrinter:
         data["tx_bytes"] = link.tx_bytes if link is not None else self.tx_bytes
         data["tx_dropped"] = link.tx_dropped if link is not None else self.tx_dropped
         data["address"] = self.address
-        data["config"] = {
-            "baud": self.config.baud, "time_scale": self.config.time_scale,
-            "rx_buffer": self.config.rx_buffer, "bufsize": self.config.bufsize,
-            "planner": self.config.planner, "advanced_ok": self.config.advanced_ok,
-            "seed": self.config.seed,
-        }
+        data["config"] = {k: v for k, v in vars(self.config).items() if not isinstance(v, dict)}
         return data
 
     def write_stats(self) -> None:
