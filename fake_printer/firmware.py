@@ -102,7 +102,6 @@ class Stats:
     last_line: int = 0
     sim_time_s: float = 0.0
     position: dict = field(default_factory=dict)
-    extra: dict = field(default_factory=dict)
 
 
 class Firmware(CommandsMixin):
@@ -465,7 +464,6 @@ class Firmware(CommandsMixin):
 
     def stats_dict(self) -> dict:
         data = dict(self.stats.__dict__)
-        data.pop("extra")
         data["state"] = self.state
         data["planner_underruns"] = self.planner.underruns
         data["temps"] = {
