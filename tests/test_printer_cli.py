@@ -1,0 +1,157 @@
+"""`fourdmesh print / resume / send` end to end: refusals before a byte is sent, JSON events,
+and a host killed with SIGKILL mid-job that `fourdmesh resume` finishes without a gap or a repeat."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fourdmesh.cli import main
+from fourdmesh.printer.journal import load_journal
+from test_printer_job import file_commands, numbered, write_gcode, write_profile
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def state_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("FOURDMESH_STATE_DIR", str(tmp_path / "state"))
+
+
+def one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    return err
+
+
+# -- refusals: one line, exit 2, nothing sent ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "content, expected",
+    [
+        (None, "no such file"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00", "looks binary"),
+        (b"G28\nG1 X10 Y10\nG1 X400 Y10 E1\n", "leaves the build volume"),
+        (b"G28\nM104 S400\n", "above the profile's limit"),
+    ],
+)
+def test_bad_files_are_refused_before_a_byte_is_sent(fake_printer_factory, tmp_path, capsys, content, expected):
+    printer = fake_printer_factory()
+    path = tmp_path / "job.gcode"
+    if content is not None:
+        path.write_bytes(content)
+    code = main(["print", str(path), "--port", printer.port, "--profile", str(write_profile(tmp_path))])
+    assert code == 2
+    assert expected in one_line_error(capsys)
+    assert printer.stats()["rx_bytes"] == 0
+
+
+def test_force_sends_an_unsafe_file(fake_printer_factory, tmp_path, capsys):
+    printer = fake_printer_factory()
+    path = tmp_path / "job.gcode"
+    path.write_text("G28\nG1 X230 Y10 F3000\n")
+    profile = write_profile(tmp_path, reset_on_open=True)
+    assert main(["print", str(path), "--port", printer.port, "--profile", str(profile), "--force"]) == 0
+    assert numbered(printer.log()) == ["G28", "G1 X230 Y10 F3000"]
+
+
+def test_nonexistent_port(tmp_path, capsys):
+    path = write_gcode(tmp_path / "job.gcode", 10)
+    assert main(["print", str(path), "--port", "/dev/ttyDOESNOTEXIST", "--profile", str(write_profile(tmp_path))]) == 2
+    assert "no such port" in one_line_error(capsys)
+
+
+def test_a_port_that_is_not_a_printer(tmp_path, capsys):
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)  # accepts the connection, never says a word
+    try:
+        path = write_gcode(tmp_path / "job.gcode", 10)
+        profile = write_profile(tmp_path, connect_timeout_s=1, reset_on_open=False)
+        port = f"socket://127.0.0.1:{server.getsockname()[1]}"
+        assert main(["print", str(path), "--port", port, "--profile", str(profile)]) == 2
+        assert "no answer from a printer" in one_line_error(capsys)
+    finally:
+        server.close()
+
+
+def test_send_prints_answers_and_refuses_unsafe_moves(fake_printer_factory, tmp_path, capsys):
+    printer = fake_printer_factory()
+    profile = str(write_profile(tmp_path))
+    assert main(["send", "--port", printer.port, "--profile", profile, "G28", "G1 X12.5 Y3", "M114"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "X:12.50 Y:3.00 Z:0.00 E:0.00 Count X:1000 Y:240 Z:0" in out and out.count("ok") == 3
+    assert main(["send", "--port", printer.port, "--profile", profile, "G1 Z900"]) == 2
+    assert "leaves the build volume" in one_line_error(capsys)
+
+
+# -- printing --------------------------------------------------------------------------------------
+
+
+def test_print_json_events_to_a_fake_started_for_the_purpose(tmp_path, capsys):
+    path = write_gcode(tmp_path / "job.gcode", 300)
+    profile = str(write_profile(tmp_path))
+    assert main(["print", str(path), "--port", "fake", "--fake-args", "--baud 0", "--profile", profile,
+                 "--json"]) == 0
+    events = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    kinds = {e["event"] for e in events}
+    assert {"state", "progress", "temperatures"} <= kinds
+    assert events[-1] == {**events[-1], "event": "state", "state": "done"}
+    last = [e for e in events if e["event"] == "progress"][-1]
+    assert last["lines_acked"] == last["lines_total"] == len(file_commands(path))
+    assert last["layers_total"] == 2 and last["fraction"] == 1.0
+    journal = load_journal(events[-1]["journal"])
+    assert journal.state == "done" and journal.acked_line == len(file_commands(path))
+
+
+def _fourdmesh(*args) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen([sys.executable, "-m", "fourdmesh", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+
+
+def test_host_killed_mid_job_then_resume_prints_every_line_once(fake_printer_factory, tmp_path):
+    path = write_gcode(tmp_path / "job.gcode", 4000)
+    # A board that does not reboot when the port opens (native USB): it remembers its line number.
+    profile = str(write_profile(tmp_path, reset_on_open=False))
+    printer = fake_printer_factory(no_banner_on_connect=True, baud=250000)
+    journal = tmp_path / "job.journal.json"
+    host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", profile, "--journal", str(journal),
+                      "--json")
+    acked = 0
+    deadline = time.monotonic() + 60
+    while acked < 1500 and time.monotonic() < deadline:  # wait till it is well into the job
+        event = json.loads(host.stdout.readline())
+        acked = event.get("lines_acked", acked)
+    host.send_signal(signal.SIGKILL)
+    host.wait()
+    host.stdout.close()
+    host.stderr.close()
+    ran_before = len(numbered(printer.log()))
+    assert 1500 <= ran_before < len(file_commands(path))
+    assert load_journal(journal).acked_line <= ran_before
+
+    resume = _fourdmesh("resume", str(journal), "--json")
+    out, err = resume.communicate(timeout=120)
+    assert resume.returncode == 0, err
+    log = printer.log()
+    assert numbered(log) == file_commands(path)          # nothing skipped, nothing repeated
+    assert [e["n"] for e in log if e["n"] is not None] == list(range(1, len(file_commands(path)) + 1))
+    host_cmds = [e["cmd"] for e in log if e["n"] is None]
+    assert "G28 X Y" in host_cmds and any(c.startswith("G92 Z") for c in host_cmds)
+    # Back at the crash point before the first resumed line.
+    first_resumed = next(i for i, e in enumerate(log) if e["n"] == ran_before + 1)
+    before_crash = next(e for e in log if e["n"] == ran_before)
+    for axis in "xyz":
+        assert log[first_resumed - 1]["pos"][axis] == pytest.approx(before_crash["pos"][axis], abs=1e-6)
+    assert load_journal(journal).state == "done"
+    assert printer.stats()["rx_overruns"] == 0
