@@ -121,7 +121,7 @@ def surviving_b_norm(Z: np.ndarray, b: np.ndarray) -> np.ndarray:
     return bnorm(remove_b_mean(Z, b)) / np.maximum(bnorm(Z), 1e-300)
 
 
-def spectral_conformal_map(V, F, *, tol: float = 1e-12, max_iter: int = 100, info: dict | None = None) -> np.ndarray:
+def spectral_conformal_map(V, F, *, tol: float = 1e-10, max_iter: int = 100, info: dict | None = None) -> np.ndarray:
     """Free-boundary conformal flat map (n, 2) of a disk mesh, up to a similarity.
 
     ``info`` (optional dict) receives the eigenvalue, iteration count and residual.
@@ -149,7 +149,7 @@ def shift_for(H, b: np.ndarray) -> float:
     It only has to make H + eps B definite (it is, for any eps > 0, since the constants carry
     B-norm); small keeps the wanted eigenvalue well separated from the rest under inversion.
     """
-    return 1e-8 * float(H.diagonal().real.mean()) / float(b[b > 0].mean())
+    return 1e-12 * float(H.diagonal().real.mean()) / float(b[b > 0].mean())
 
 
 def _factor(M: sp.csc_matrix):
@@ -213,15 +213,19 @@ def single_blas_thread():
 
 
 def _start_block(V: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The projection on the best-fit plane (close to the answer for gentle surfaces), its square
-    (the next conformal mode of a disk) and a random column, constants removed."""
+    """The projection on the best-fit plane (close to the answer for gentle surfaces) and its
+    square (the next conformal mode of a disk), constants removed.
+
+    A block of two converges at the rate lambda_1 / lambda_3 (complex eigenvalues, the real
+    pair folded into one), and each extra column costs a full triangular solve.
+    """
     c = V - V.mean(axis=0)
     _, _, vt = np.linalg.svd(c[b > 0] if (b > 0).sum() >= 3 else c, full_matrices=False)
     z = c @ vt[0] + 1j * (c @ vt[1])
     z /= np.abs(z).max()
-    rng = np.random.default_rng(0)
-    rand = rng.standard_normal(len(V)) + 1j * rng.standard_normal(len(V))
-    return remove_b_mean(np.column_stack([z, z * z, rand]), b)
+    # A fixed small perturbation keeps the block off any special subspace of a symmetric mesh.
+    wobble = 1e-3 * np.random.default_rng(0).standard_normal(len(V))
+    return remove_b_mean(np.column_stack([z, z * z + wobble]), b)
 
 
 def _inverse_iteration(H, solve, b: np.ndarray, Z: np.ndarray, tol: float, max_iter: int):
