@@ -184,18 +184,10 @@ def test_edge_arcs_on_a_sphere_have_central_angle_chord_over_r():
     q = ch.MeshQuery(s.vertices, s.faces)
     c, d1, d2 = ch.net_frame(s, q)
     net = ch.chebyshev_net(s, 9.0, c, (d1, d2), query=q)
-    arcs = ch.edge_arcs(net_like(net), s)
+    arcs = ch.edge_arcs(net, s)
     assert (arcs.bend_angle_rad > 0).all()  # convex: centre below
     np.testing.assert_allclose(arcs.bend_angle_rad, arcs.chord_mm / R, rtol=0.005)
     np.testing.assert_allclose(arcs.length_mm, R * arcs.bend_angle_rad, rtol=0.005)
-
-
-def net_like(net):
-    class _Net:
-        nodes = net.nodes
-        edges = net.edges
-
-    return _Net
 
 
 def test_arc_of_a_straight_edge_is_its_chord():
@@ -300,7 +292,7 @@ def test_tight_sphere_is_flagged_beyond_the_curvature_limit():
     assert f.info["max_arc_curvature_per_mm"] > 0.022
 
 
-@pytest.mark.parametrize("spacing", [0.0, -3.0, float("nan"), float("inf"), "10"])
+@pytest.mark.parametrize("spacing", [0.0, -3.0, float("nan"), float("inf"), "10", True])
 def test_bad_spacing_is_refused_in_one_line(spacing):
     with pytest.raises(UserError) as e:
         ch.flatten_bending(samples.plane(100.0, 4), spacing_mm=spacing)
@@ -391,3 +383,23 @@ def test_extension_of_a_coarse_irregular_mesh_does_not_fold():
     q = ch.MeshQuery(ext.surface.vertices, ext.surface.faces)
     band = q.face_normals[ext.n_original_faces:]
     assert (band[:, 2] > 0.5).all()  # a gentle dome continued: every band face still faces up
+
+
+def test_surface_with_a_hole_is_refused():
+    s = samples.plane(100.0, 10)
+    cen = s.vertices[s.faces].mean(axis=1)
+    holed = Surface(s.vertices, s.faces[np.abs(cen).max(axis=1) > 12.0], "holed.stl")
+    with pytest.raises(SurfaceError, match="holed.stl: it has 2 boundary loops"):
+        ch.flatten_bending(holed, spacing_mm=10.0)
+
+
+def test_flat_targets_are_the_per_edge_arcs_of_the_trimmed_net(flats):
+    s, f = flats["saddle"]
+
+    class Net:  # the FlatMesh's own 3D net, edge by edge
+        nodes, edges = f.vertices_3d, f.edges
+
+    arcs = ch.edge_arcs(Net, ch.extend_surface(s, 36.0))
+    np.testing.assert_allclose(f.target_length_mm, arcs.length_mm, rtol=1e-9)
+    np.testing.assert_allclose(f.bend_angle_rad, arcs.bend_angle_rad, rtol=1e-6, atol=1e-9)
+    assert 60.0 < f.info["net"]["min_net_angle_deg"] <= 90.0  # a gentle saddle barely shears the net

@@ -23,6 +23,7 @@ every edge is a constructing edge of exactly one node: its end farther from the 
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -112,17 +113,21 @@ class MeshQuery:
     Normals are oriented so that the surface's "up" (area-weighted mean normal) has z >= 0;
     the bending sign convention (+ convex seen from above) is relative to that side. Vertex
     normals come from local quadric fits (:func:`fitted_vertex_normals`) unless
-    ``fit_normals`` is False.
+    ``fit_normals`` is False. ``up_sign`` (+1 / -1 on the winding's normals) fixes "up"
+    explicitly, so that an extended surface keeps the side its original chose.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, fit_normals: bool = True):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, fit_normals: bool = True,
+                 up_sign: float | None = None):
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
         self.tree = igl.AABB()
         self.tree.init(self.V, self.F)
         tri = self.V[self.F]
         cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self.up_sign = -1.0 if cross.sum(axis=0)[2] < 0 else 1.0
+        if up_sign is None:
+            up_sign = -1.0 if cross.sum(axis=0)[2] < 0 else 1.0
+        self.up_sign = float(up_sign)
         self.face_normals = self.up_sign * _unit(cross)
         vn = self.up_sign * np.nan_to_num(igl.per_vertex_normals(self.V, self.F))
         self.vertex_normals = fitted_vertex_normals(self.V, vn, self.F) if fit_normals else vn
@@ -134,7 +139,7 @@ class MeshQuery:
         if isinstance(surface, MeshQuery):
             return surface
         if isinstance(surface, ExtendedSurface):
-            surface = surface.surface
+            return cls(surface.surface.vertices, surface.surface.faces, up_sign=surface.up_sign)
         return cls(surface.vertices, surface.faces)
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,6 +217,7 @@ class ExtendedSurface:
     n_original_faces: int
     outline: np.ndarray  # (k, 3) the original boundary loop (closed: last joins first)
     distance_mm: float
+    up_sign: float = 1.0  # the original's "up" on its winding normals (see MeshQuery)
 
     def is_original_face(self, face: np.ndarray) -> np.ndarray:
         return np.asarray(face) < self.n_original_faces
@@ -224,10 +230,15 @@ class ExtendedSurface:
 
 def _boundary_frames(surface: Surface, query: MeshQuery) -> tuple[np.ndarray, ...]:
     """Boundary loop with, per vertex, tangent, outward conormal, normal and mitre factor."""
-    loop = igl.boundary_loop(surface.faces)
-    if len(loop) < 3:
-        raise SurfaceError(f"{surface.source or 'surface'}: it has no boundary (a closed surface); "
-                           "the bending method needs an open surface")
+    name = surface.source or "surface"
+    loops = igl.boundary_loop_all(surface.faces)
+    if not loops or max(len(lp) for lp in loops) < 3:
+        raise SurfaceError(f"{name}: it has no boundary (a closed surface); "
+                           "the bending method needs an open surface with one outline")
+    if len(loops) > 1:
+        raise SurfaceError(f"{name}: it has {len(loops)} boundary loops (holes or several pieces); "
+                           "the bending method needs one outline: fill the holes or split the part")
+    loop = np.asarray(loops[0], dtype=np.int64)
     p = surface.vertices[loop]
     n = query.vertex_normals[loop]
     edge = _unit(np.roll(p, -1, axis=0) - p)  # edge i runs from vertex i to i + 1
@@ -286,18 +297,19 @@ def boundary_fit(surface: Surface, loop: np.ndarray, tangent: np.ndarray, conorm
 
 
 def extend_surface(surface: Surface, distance_mm: float, *, step_mm: float | None = None,
-                   fit_radius_mm: float | None = None) -> ExtendedSurface:
+                   fit_radius_mm: float | None = None, query: MeshQuery | None = None) -> ExtendedSurface:
     """Continue ``surface`` by about ``distance_mm`` past its outline.
 
     Each boundary vertex walks outward along its conormal on a circle of the surface's normal
     curvature there (so slope and curvature continue: both come from a quadratic fit over
     ``fit_radius_mm``), in rings ``step_mm`` apart; the band between rings is triangulated.
-    The original vertices and faces keep their indices.
-    Outlines with concave notches narrower than twice ``distance_mm`` can fold the band.
+    The original vertices and faces keep their indices. Where a concave stretch of outline
+    makes the front cross itself, the crossing vertices merge and folded triangles are dropped.
+    ``query`` is the original surface's MeshQuery, if one exists already.
     """
     if not distance_mm > 0:
         raise UserError(f"extension distance must be positive, got {distance_mm!r} mm")
-    query = MeshQuery(surface.vertices, surface.faces)
+    query = query or MeshQuery(surface.vertices, surface.faces)
     loop, p, tangent, c, n, mitre = _boundary_frames(surface, query)
     edge_mm = float(np.median(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)))
     n_rings = max(1, min(40, math.ceil(distance_mm / (step_mm or edge_mm))))
@@ -314,7 +326,7 @@ def extend_surface(surface: Surface, distance_mm: float, *, step_mm: float | Non
     frame_n[k0:] = np.vstack(ring_normal)
     band = _drop_folds(V, band, frame_n)
     ext = Surface(V, np.vstack([surface.faces, band]), (surface.source or "surface") + " (extended)")
-    return ExtendedSurface(ext, len(surface.faces), p.copy(), float(distance_mm))
+    return ExtendedSurface(ext, len(surface.faces), p.copy(), float(distance_mm), query.up_sign)
 
 
 def _march_rings(p, c, n, kappa, mitre, step, n_rings):
@@ -411,10 +423,11 @@ def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray
         ph = phi[active]
         X = centre[active] + radius[active, None] * (np.cos(ph)[:, None] * e1[active] + np.sin(ph)[:, None] * e2[active])
         d, face, cp = query.closest(X)
-        hit = (d < tol_mm) & (np.abs(ph) < 0.5 * np.pi)
+        landed = d < tol_mm
+        hit = landed & (np.abs(ph) < 0.5 * np.pi)  # beyond pi/2 is the back side: the node behind
         out[active[hit]] = X[hit]
         ok[active[hit]] = True
-        keep = ~hit
+        keep = ~landed
         active, face, cp, ph = active[keep], face[keep], cp[keep], ph[keep]
         nf = query.face_normals[face]
         a = radius[active] * _dot(nf, e1[active])
@@ -427,10 +440,29 @@ def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray
         r1 = _wrap(beta + delta)
         r2 = _wrap(beta - delta)
         new = np.where(np.abs(r1) <= np.abs(r2), r1, r2)
-        stuck = ~np.isfinite(new) | (rho < 1e-12)
+        # The same angle again without landing: either the crossing lies past the mesh's edge,
+        # or the point sits over a ridge whose edge the AABB attributed to the face it left.
+        # A Newton step on the smooth signed distance tells them apart: it moves only off a ridge.
+        again = np.isfinite(new) & (np.abs(new - ph) < 1e-14)
+        if again.any():
+            new[again] = _smooth_newton(query, centre[active[again]], radius[active[again]],
+                                        e1[active[again]], e2[active[again]], ph[again], face[again], cp[again])
+        stuck = ~np.isfinite(new) | (rho < 1e-12) | (np.abs(new - ph) < 1e-14)
         phi[active] = np.where(stuck, ph, new)
         active = active[~stuck]
     return out, ok
+
+
+def _smooth_newton(query: MeshQuery, centre, radius, e1, e2, phi, face, cp) -> np.ndarray:
+    """One Newton step on phi for the signed distance along the interpolated normal at cp."""
+    x = centre + radius[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    dx = radius[:, None] * (-np.sin(phi)[:, None] * e1 + np.cos(phi)[:, None] * e2)
+    n = query.normals_at(cp, face)
+    f = _dot(x - cp, n)
+    slope = _dot(dx, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        step = np.where(np.abs(slope) > 1e-12 * radius, -f / slope, 0.0)
+    return phi + np.clip(step, -0.25, 0.25)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -566,10 +598,22 @@ def chebyshev_net(ext_surface, spacing_mm: float, centre: np.ndarray, directions
     pts[c:, c], pts[c::-1, c], pts[c, c:], pts[c, c::-1] = seeds
     t_seed = time.perf_counter() - t0
     placed_interior = _grow_quadrants(query, pts, c, spacing, tol)
+    # The centre starts all four seeds: count it once.
     info = {"seed_nodes": int(np.isfinite(seeds[..., 0]).sum() - 3), "interior_nodes": placed_interior,
             "grid_shape": (n, n), "seed_time_s": t_seed, "grow_time_s": time.perf_counter() - t0 - t_seed}
     info["nodes"] = int(np.isfinite(pts[..., 0]).sum())
+    info["min_net_angle_deg"] = _min_quad_angle_deg(pts)
     return ChebyshevNet(pts, (c, c), spacing, np.array([d1, d2]), info)
+
+
+def _min_quad_angle_deg(pts: np.ndarray) -> float:
+    """Smallest corner angle of the net's quads: how far the net had to shear to fit."""
+    a, b, d = pts[:-1, :-1], pts[1:, :-1], pts[:-1, 1:]
+    u, v = b - a, d - a
+    with np.errstate(invalid="ignore"):
+        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), _dot(u, v)))
+    ang = ang[np.isfinite(ang)]
+    return float(np.minimum(ang, 180.0 - ang).min()) if len(ang) else float("nan")
 
 
 def _reach_mm(vertices: np.ndarray, centre: np.ndarray) -> float:
@@ -629,7 +673,13 @@ class TrimmedNet:
     grid_id: np.ndarray  # (n,) flat grid id of the net node, -1 for nodes moved to the outline
     edge_grid: np.ndarray  # (m, 2) grid ids of the untrimmed edge (inner end first for trimmed edges)
     on_outline: np.ndarray  # (n,) bool
+    source_edge: np.ndarray  # (m,) index of the untrimmed edge in ``ChebyshevNet.edges``
     info: dict = field(default_factory=dict)
+
+    @property
+    def cut(self) -> np.ndarray:
+        """(m,) True for the edges that were shortened to end on the outline."""
+        return self.grid_id[self.edges[:, 1]] < 0
 
 
 def inside_outline(ext: ExtendedSurface, query: MeshQuery, points: np.ndarray) -> np.ndarray:
@@ -670,17 +720,18 @@ def trim_net(net: ChebyshevNet, ext: ExtendedSurface, query: MeshQuery | None = 
     placed = net.placed.ravel()
     inside = np.zeros(len(flat_pts), dtype=bool)
     inside[placed] = inside_outline(ext, query, flat_pts[placed])
-    ei, ej = grid_edges(net.placed)
-    edges = np.vstack([ei, ej])
+    edges = net.edges
     n_in = inside[edges].sum(axis=1)
-    keep = edges[n_in == 2]
-    cross = edges[n_in == 1]
+    keep_at = np.flatnonzero(n_in == 2)
+    cross_at = np.flatnonzero(n_in == 1)
+    keep = edges[keep_at]
+    cross = edges[cross_at]
     cross = np.where(inside[cross[:, :1]], cross, cross[:, ::-1])  # inner end first
     q = outline_crossing(ext, query, flat_pts[cross[:, 0]], flat_pts[cross[:, 1]])
     length = np.linalg.norm(q - flat_pts[cross[:, 0]], axis=1)
     # An inner end already on the outline gives a zero-length stub: no beam there.
     stub = length <= 1e-6 * net.spacing_mm
-    cross, q = cross[~stub], q[~stub]
+    cross, q, cross_at = cross[~stub], q[~stub], cross_at[~stub]
 
     used = np.unique(np.concatenate([keep.ravel(), cross[:, 0]]))
     new_of = np.full(len(flat_pts), -1, dtype=np.int64)
@@ -698,7 +749,8 @@ def trim_net(net: ChebyshevNet, ext: ExtendedSurface, query: MeshQuery | None = 
             "inside_nodes": int(inside.sum())}
     faces = _full_quads(net.placed.shape, inside, new_of)
     return TrimmedNet(nodes, np.vstack([e_keep, e_cross]).astype(np.int64), faces, grid_id,
-                      np.vstack([keep, cross]).astype(np.int64), on_outline, info)
+                      np.vstack([keep, cross]).astype(np.int64), on_outline,
+                      np.concatenate([keep_at, cross_at]).astype(np.int64), info)
 
 
 def _open_edges(placed: np.ndarray, inside: np.ndarray) -> int:
@@ -871,9 +923,11 @@ def max_principal_curvature_per_mm(surface: Surface) -> float:
 
 def _check_inputs(surface: Surface, spacing_mm: float, extension_cells: int) -> None:
     name = surface.source or "surface"
-    if not (isinstance(spacing_mm, (int, float)) and math.isfinite(spacing_mm) and spacing_mm > 0):
+    if isinstance(spacing_mm, bool) or not isinstance(spacing_mm, numbers.Real) \
+            or not math.isfinite(spacing_mm) or spacing_mm <= 0:
         raise UserError(f"net spacing must be a positive number of mm, got {spacing_mm!r}")
-    if not isinstance(extension_cells, int) or extension_cells < 1:
+    if isinstance(extension_cells, bool) or not isinstance(extension_cells, numbers.Integral) \
+            or extension_cells < 1:
         raise UserError(f"extension_cells must be a whole number >= 1, got {extension_cells!r}")
     if len(surface.faces) == 0 or not np.isfinite(surface.vertices).all():
         raise SurfaceError(f"{name}: no faces or non-finite vertex coordinates; export the mesh again")
@@ -888,13 +942,19 @@ def _check_spacing_fits(surface: Surface, centre, d1, d2, spacing_mm: float) -> 
 
 
 def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int = 3) -> FlatMesh:
-    """Chebyshev net on the surface, trimmed to its outline, laid flat with arc lengths."""
+    """Chebyshev net on the surface, trimmed to its outline, laid flat with arc lengths.
+
+    Returns a FlatMesh (method "bending") whose edges' flat lengths equal their arc lengths;
+    ``info`` holds the stage figures (node and edge counts, trimmed / unplaced, curvature
+    against the bending method's limit, timings).
+    """
     _check_inputs(surface, spacing_mm, extension_cells)
     timings = {}
     t = time.perf_counter()
-    centre, d1, d2 = net_frame(surface)
+    original = MeshQuery(surface.vertices, surface.faces)
+    centre, d1, d2 = net_frame(surface, original)
     _check_spacing_fits(surface, centre, d1, d2, spacing_mm)
-    ext = extend_surface(surface, extension_cells * spacing_mm)
+    ext = extend_surface(surface, extension_cells * spacing_mm, query=original)
     query = MeshQuery.of(ext)
     timings["extend_s"] = time.perf_counter() - t
 
@@ -908,17 +968,31 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     t = time.perf_counter()
     grid_e = net.edges
     grid_arcs = arcs_between(query, net.nodes[grid_e[:, 0]], net.nodes[grid_e[:, 1]])
-    arcs = edge_arcs(trimmed, query)
+    arcs = _trimmed_net_arcs(trimmed, grid_arcs, query)
     timings["arcs_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    # The whole grid is laid out, outside nodes included: a node inside a concave outline can
+    # be built from neighbours outside it. Only the trimmed net's edges are kept.
     li, lj = grid_lengths(net.placed.shape, grid_e, grid_arcs.length_mm)
-    xy_grid, flat_placed = flat_net(li, lj, net.centre_index, net.seed_angle_rad)
+    xy_grid, _ = flat_net(li, lj, net.centre_index, net.seed_angle_rad)
     xy = _trimmed_flat_positions(trimmed, xy_grid.reshape(-1, 2), arcs.length_mm)
     timings["flat_s"] = time.perf_counter() - t
     flat = _assemble(surface, trimmed, arcs, xy, net, spacing_mm, ext)
     flat.info["timings_s"] = timings
     return flat
+
+
+def _trimmed_net_arcs(trimmed: TrimmedNet, grid_arcs: EdgeArcs, query: MeshQuery) -> EdgeArcs:
+    """Kept edges are grid edges (same arcs); only the edges cut at the outline get new ones."""
+    src = trimmed.source_edge
+    out = EdgeArcs(grid_arcs.length_mm[src].copy(), grid_arcs.bend_angle_rad[src].copy(),
+                   grid_arcs.chord_mm[src].copy(), grid_arcs.midpoint[src].copy(), grid_arcs.ray_hit[src].copy())
+    cut = np.flatnonzero(trimmed.cut)
+    new = arcs_between(query, trimmed.nodes[trimmed.edges[cut, 0]], trimmed.nodes[trimmed.edges[cut, 1]])
+    for name in ("length_mm", "bend_angle_rad", "chord_mm", "midpoint", "ray_hit"):
+        getattr(out, name)[cut] = getattr(new, name)
+    return out
 
 
 def _trimmed_flat_positions(trimmed: TrimmedNet, xy_grid: np.ndarray, arc_length: np.ndarray) -> np.ndarray:
@@ -927,7 +1001,7 @@ def _trimmed_flat_positions(trimmed: TrimmedNet, xy_grid: np.ndarray, arc_length
     xy = np.full((len(trimmed.nodes), 2), np.nan)
     grid = trimmed.grid_id >= 0
     xy[grid] = xy_grid[trimmed.grid_id[grid]]
-    moved = np.flatnonzero(trimmed.grid_id[trimmed.edges[:, 1]] < 0)
+    moved = np.flatnonzero(trimmed.cut)
     inner = xy[trimmed.edges[moved, 0]]
     outer_grid = xy_grid[trimmed.edge_grid[moved, 1]]
     xy[trimmed.edges[moved, 1]] = inner + arc_length[moved, None] * _unit(outer_grid - inner)
