@@ -1,0 +1,132 @@
+"""`fourdmesh tui`: the job screen (pick a file and a port), and the `--tui` of other verbs.
+
+``fourdmesh print FILE --port PORT --tui`` and ``fourdmesh calibrate record KIND --tui`` call
+:func:`run_print_tui` and :func:`run_record_tui`; the jobs are built by the same function as
+``fourdmesh print`` (:func:`fourdmesh.cli.printing.prepare_print`), so the screen can do
+nothing the plain command cannot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import PrinterError, UserError
+
+ORDER = 45
+
+# What `fourdmesh print` accepts besides the file and the port, with its defaults.
+PRINT_DEFAULTS = dict(profile=None, baud=None, json=False, fake_args="", force=False, resume=False,
+                      journal=None, ping_pong=False)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("tui", help="print with a full-screen job view (choose the file and port there)",
+                       description="Open the job screen: progress, layer, ETA, temperatures, printer messages; "
+                                   "p pause, r resume, c cancel, e emergency stop, q quit (asks what to do "
+                                   "with a running job). Without FILE or --port it asks for them.")
+    p.add_argument("file", nargs="?", help="G-code file")
+    p.add_argument("--port", help="device (/dev/ttyUSB0), pyserial URL (socket://host:port) or 'fake'")
+    p.add_argument("--profile", help="printer profile name or .yaml path (default: stacker_s4)")
+    p.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
+    p.add_argument("--force", action="store_true", help="send even if the file leaves the build volume "
+                                                        "or exceeds the temperature limits")
+    p.add_argument("--journal", help="journal file (default: in the user state folder)")
+    p.add_argument("--fake-args", default="", help="options for 'python -m fake_printer' with --port fake")
+    p.set_defaults(func=run_tui)
+
+
+def require_terminal(what: str) -> None:
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise UserError(f"{what}: the full-screen view needs a terminal; run it without --tui "
+                        f"for plain progress")
+
+
+def print_args(args, file: str, port: str) -> argparse.Namespace:
+    """The arguments `fourdmesh print FILE --port PORT` would have, taken from ``args``."""
+    values = {key: getattr(args, key, default) for key, default in PRINT_DEFAULTS.items()}
+    return argparse.Namespace(file=file, port=port, **values)
+
+
+def open_job_function(args):
+    """``(file, port) -> PreparedJob``, exactly as `fourdmesh print` builds its job."""
+    from .printing import prepare_print
+
+    return lambda file, port: prepare_print(print_args(args, file, port))
+
+
+def available_ports() -> list[tuple[str, str]]:
+    from serial.tools import list_ports
+
+    from .ports import likely_printer
+
+    found = [("fake", "the simulated printer (python -m fake_printer)")]
+    for port in sorted(list_ports.comports(), key=lambda p: p.device):
+        why = likely_printer(port)
+        found.append((port.device, f"{port.description}" + (f" ({why})" if why else "")))
+    return found
+
+
+def run_tui(args) -> int:
+    require_terminal("tui")
+    from ..tui.job_app import JobApp
+
+    app = JobApp(open_job_function(args), file=args.file, port=args.port, ports=available_ports(), setup=True)
+    return report_outcome(app.run())
+
+
+def run_print_tui(args) -> int:
+    """`fourdmesh print FILE --port PORT --tui`."""
+    require_terminal("print --tui")
+    if not args.port:
+        raise UserError("print: which printer? give --port (a device, socket://host:port, or 'fake')")
+    from ..tui.job_app import JobApp
+
+    app = JobApp(open_job_function(args), file=args.file, port=args.port)
+    return report_outcome(app.run())
+
+
+def report_outcome(outcome) -> int:
+    """Say how the job ended, as `fourdmesh print` does; the same exit statuses."""
+    if outcome is None:  # the app could not start (no terminal features)
+        raise UserError("the full-screen view could not start; run without --tui")
+    journal = f" (journal: {outcome.journal})" if outcome.journal else ""
+    if outcome.state == "done":
+        print(f"done: {outcome.message or 'all lines printed'}{journal}")
+        return 0
+    if outcome.left_paused:
+        print(f"left the job paused: the head is parked and the hotend kept warm; continue with "
+              f"`fourdmesh resume {outcome.journal}`")
+        return 130
+    if outcome.state == "cancelled":
+        print(f"cancelled: {outcome.message}{journal}")
+        return 130
+    if outcome.state == "not started":
+        if outcome.message:
+            raise UserError(outcome.message)
+        return 0
+    raise PrinterError(f"{outcome.message or outcome.state}{journal}")
+
+
+# -- calibration -------------------------------------------------------------------------------
+
+
+def run_record_tui(args) -> int:
+    """`fourdmesh calibrate record KIND --tui`: type the measurements into a table."""
+    require_terminal("calibrate record --tui")
+    from .. import calibrate as cal
+    from ..profile import load_profile
+    from ..tui.calibrate_app import CalibrationApp
+
+    profile = load_profile(args.profile)
+    coupon_set, where = cal.coupon_set_to_record(profile, args.kind, path=args.calibration, material=args.material)
+    app = CalibrationApp(profile, args.kind, coupon_set, where=where, path=args.calibration,
+                         material=args.material)
+    saved = app.run()
+    if not saved:
+        print("nothing stored")
+        return 0
+    print(f"stored {saved.count} measurements in {saved.path}")
+    for line in saved.summary:
+        print(line)
+    return 0
