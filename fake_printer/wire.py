@@ -31,9 +31,6 @@ class Wire:
     def clear(self) -> None:
         self._chunks.clear()
 
-    def pending(self) -> int:
-        return sum(len(c[1]) - c[2] for c in self._chunks)
-
     def next_time(self) -> float:
         if not self._chunks:
             return float("inf")
