@@ -165,13 +165,30 @@ class Planner:
         ux, uy, uz, ue = dx * inv, dy * inv, dz * inv, de * inv
         v_nom = feed_mm_s * lim.feed_percent * 0.01
         mf, ma = lim.max_feed, lim.max_accel
-        for u, axis in ((ux, "X"), (uy, "Y"), (uz, "Z"), (ue, "E")):
-            if u:
-                au = u if u > 0 else -u
-                if v_nom * au > mf[axis]:
-                    v_nom = mf[axis] / au
-                if accel * au > ma[axis]:
-                    accel = ma[axis] / au
+        if ux:
+            au = ux if ux > 0 else -ux
+            if v_nom * au > mf["X"]:
+                v_nom = mf["X"] / au
+            if accel * au > ma["X"]:
+                accel = ma["X"] / au
+        if uy:
+            au = uy if uy > 0 else -uy
+            if v_nom * au > mf["Y"]:
+                v_nom = mf["Y"] / au
+            if accel * au > ma["Y"]:
+                accel = ma["Y"] / au
+        if uz:
+            au = uz if uz > 0 else -uz
+            if v_nom * au > mf["Z"]:
+                v_nom = mf["Z"] / au
+            if accel * au > ma["Z"]:
+                accel = ma["Z"] / au
+        if ue:
+            au = ue if ue > 0 else -ue
+            if v_nom * au > mf["E"]:
+                v_nom = mf["E"] / au
+            if accel * au > ma["E"]:
+                accel = ma["E"] / au
         block = _Block(length, accel, v_nom if v_nom > _MIN_PLANNER_SPEED else _MIN_PLANNER_SPEED,
                        (ux, uy, uz, ue))
         block.v_junction = self._junction(block)
@@ -422,6 +439,45 @@ class _Reader:
         if code in ("G2", "G3") and ("I" in p or "J" in p or "R" in p):
             dx, dy = self._arc_as_chord(code, p, dx, dy)
         pos["X"], pos["Y"], pos["Z"], pos["E"] = x, y, z, e
+        self._advance(dx, dy, dz, de, z)
+
+    def fast_move(self, words: list[str]) -> bool:
+        """A G0/G1 of plain X/Y/Z/E/F words in mm, absolute XYZ: the common case, without dicts.
+
+        Returns False (nothing done) for anything else; the general path then handles it.
+        """
+        if not self.absolute or self.scale != 1.0:
+            return False
+        pos = self.pos
+        x, y, z, e = pos["X"], pos["Y"], pos["Z"], pos["E"]
+        e_new, feed = e, None
+        try:
+            for w in words:
+                c, v = w[0], float(w[1:])
+                if v != v or v in (math.inf, -math.inf):
+                    return False
+                if c == "X":
+                    x = v
+                elif c == "Y":
+                    y = v
+                elif c == "E":
+                    e_new = v if self.abs_e else e + v
+                elif c == "Z":
+                    z = v
+                elif c == "F" and v > 0:
+                    feed = v
+                else:
+                    return False
+        except (ValueError, IndexError):
+            return False
+        if feed is not None:
+            self.feed_mm_s = feed / 60.0
+        dx, dy, dz, de = x - pos["X"], y - pos["Y"], z - pos["Z"], e_new - e
+        pos["X"], pos["Y"], pos["Z"], pos["E"] = x, y, z, e_new
+        self._advance(dx, dy, dz, de, z)
+        return True
+
+    def _advance(self, dx: float, dy: float, dz: float, de: float, z: float) -> None:
         if dx == 0 and dy == 0 and dz == 0 and de == 0:
             return
         self.moves += 1
@@ -502,6 +558,10 @@ def estimate_lines(lines: Iterable[str], profile, *, checkpoint_every: int = 100
             text = text.split("*", 1)[0].partition(" ")[2].strip()
             if not text:
                 continue
+        words = text.split()
+        if words[0] in ("G1", "G0") and reader.fast_move(words[1:]):
+            reader.commands += 1
+            continue
         fast = _fast_words(text)
         if fast is not None:
             reader.commands += 1
