@@ -163,7 +163,7 @@ class _Stages:
             self.progress(name, self.names.index(name), len(self.names))
         t0 = time.perf_counter()
         yield
-        self.timings[name] = time.perf_counter() - t0
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0  # retries add up
 
     def done(self):
         if self.progress:
@@ -207,19 +207,43 @@ def _title(options: DesignOptions, surface) -> str:
     return f"{name or 'surface'} ({options.method})"
 
 
+# Without --edge-length or --faces, the default beam length is tried first and then longer
+# ones until every actuator fits between its joints (joints take a fixed length at each end,
+# so longer beams leave relatively more room for the actuator).
+AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8)
+
+
 def _shrinkage_front(surface, options, profile, st, info):
     from .flatten.shrinkage import flatten_shrinkage
-    from .surface import decimate
+    from .surface import decimate, default_edge_length_mm
 
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)
-    with st.stage("decimate"):
-        mesh, info["decimate"] = decimate(surface, edge_length_mm=options.edge_length_mm, faces=options.faces)
-    with st.stage("flatten"):
-        flat = flatten_shrinkage(mesh)
-        info["flatten"] = dict(flat.info)
-    with st.stage("actuate"):
-        pattern = _actuate_shrinkage(flat, cal, options, profile)
+    auto = options.edge_length_mm is None and options.faces is None
+    factors = AUTO_EDGE_FACTORS if auto else (1.0,)
+    tried, best = [], None
+    for factor in factors:
+        length = default_edge_length_mm(surface) * factor if auto else options.edge_length_mm
+        with st.stage("decimate"):
+            mesh, dec = decimate(surface, edge_length_mm=length, faces=options.faces)
+        with st.stage("flatten"):
+            flat = flatten_shrinkage(mesh)
+        with st.stage("actuate"):
+            pattern = _actuate_shrinkage(flat, cal, options, profile)
+        bad = int((~pattern.feasible).sum())
+        tried.append({"edge_length_mm": dec.get("edge_length_target_mm"), "edges": int(len(flat.edges)),
+                      "infeasible": bad})
+        if best is None or bad < best[3]:
+            best = (flat, pattern, dec, bad)
+        if bad == 0:
+            break
+    flat, pattern, info["decimate"], _ = best
+    info["flatten"] = dict(flat.info)
+    if auto:
+        info["edge_length_search"] = tried
+        if len(tried) > 1:
+            pattern.notes.append("default edge length lengthened to fit the actuators: " + "; ".join(
+                f"{t['edge_length_mm']:.1f} mm -> {t['infeasible']} infeasible of {t['edges']}" for t in tried))
     return flat, cal, pattern
 
 

@@ -47,11 +47,36 @@ def design(name, surface, profile, **opts):
     return _CACHE[name]
 
 
+def real_patch(path, fraction=0.5):
+    """The central part of a real scanned mesh: the faces within ``fraction`` of its radius.
+
+    The whole patches curve more than any shrinkage can follow (their conformal maps stretch
+    some edges by 1.3-1.45, beyond 1 / alpha); their middles are what the method can make.
+    """
+    import trimesh
+
+    from fourdmesh.surface import Surface, load_surface
+
+    s = load_surface(path)
+    centres = s.vertices[s.faces].mean(axis=1)
+    d = np.linalg.norm(centres - s.vertices.mean(axis=0), axis=1)
+    m = trimesh.Trimesh(s.vertices, s.faces[d <= fraction * d.max()], process=False)
+    m.remove_unreferenced_vertices()
+    piece = max(m.split(only_watertight=False), key=lambda p: len(p.faces))
+    return Surface(piece.vertices, piece.faces, f"{Path(path).name} (central patch)")
+
+
+# Small parts (about 100 mm) and 2 mm beams (20 layers at the 0.1 mm the shrinkage method
+# picks) keep the G-code short, so the default run stays fast; the geometry is the same.
+BEAM_H = 2.0
 SHRINK_CASES = {
-    "cap": (lambda: samples.spherical_cap(radius_mm=150.0, half_angle_rad=0.5, n=30), {"edge_length_mm": 40.0}),
-    "dome": (lambda: samples.dome(radius_mm=90.0, height_mm=20.0, n=30), {"edge_length_mm": 40.0}),
-    "saddle": (lambda: samples.saddle(size_mm=160.0, height_mm=15.0, n=30), {"edge_length_mm": 40.0}),
-    "cow": (lambda: str(DATA / "cow_back.obj"), {}),
+    "cap": (lambda: samples.spherical_cap(radius_mm=80.0, half_angle_rad=0.6, n=24),
+            {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
+    "dome": (lambda: samples.dome(radius_mm=50.0, height_mm=12.0, n=24),
+             {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
+    "saddle": (lambda: samples.saddle(size_mm=90.0, height_mm=8.0, n=24),
+               {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
+    "bunny": (lambda: real_patch(DATA / "bunny_patch.stl"), {"edge_length_mm": 40.0, "beam_height_mm": BEAM_H}),
 }
 
 
@@ -94,7 +119,7 @@ def test_shrinkage_gcode_stays_on_the_bed_with_the_right_layers(case, profile):
     # One printing height per layer, the top one at the beam height.
     heights = np.unique(np.round(p[:, 2], 4))
     pat = res.pattern
-    assert len(heights) == pat.n_layers == round(4.0 / pat.layer_height_mm)
+    assert len(heights) == pat.n_layers == round(BEAM_H / pat.layer_height_mm)
     assert heights.max() == pytest.approx(pat.n_layers * pat.layer_height_mm, abs=1e-3)
     assert sum(1 for line in res.gcode if line.startswith(";LAYER:")) == pat.n_layers
 
@@ -251,7 +276,7 @@ def test_bad_options_exit_2_with_one_line(args, words, tmp_path, capsys):
 
 def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_path, capsys):
     # Short beams: the joints leave no room for the actuators the cap needs.
-    args = ["design", "sample:cap", "--edge-length", "22", "-o"]
+    args = ["design", "sample:cap", "--edge-length", "22", "--beam-height", "1", "-o"]
     out = tmp_path / "out"
     rc, stdout, err = run_cli([*args, str(out)], capsys)
     assert rc == 2
@@ -273,17 +298,26 @@ def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_pat
 
 
 def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
-    out = tmp_path / "leaf"
-    rc, stdout, err = run_cli(["design", "sample:leaf", "--allow-infeasible", "-o", str(out)], capsys)
+    out = tmp_path / "dome"
+    rc, stdout, err = run_cli(["design", "sample:dome", "--beam-height", "1", "-o", str(out)], capsys)
     assert rc == 0, err
     assert "print time" in stdout and "wrote" in stdout
     assert (out / "pattern.gcode").stat().st_size > 1000
+    # The default beam length leaves some dome actuators no room: design lengthened the beams
+    # until every one fits, and says so.
+    rep = json.loads((out / "report.json").read_text())
+    tried = rep["stage_info"]["edge_length_search"]
+    assert len(tried) > 1 and tried[0]["infeasible"] > 0 and tried[-1]["infeasible"] == 0
+    assert tried[-1]["edge_length_mm"] > tried[0]["edge_length_mm"]
+    assert rep["counts"]["edges"] == tried[-1]["edges"]
+    assert any("lengthened" in n for n in rep["notes"])
 
 
 # -- bending ---------------------------------------------------------------------------------
 
 def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profile):
-    res = design("bending saddle", samples.saddle(n=40), profile, method="bending", net_spacing_mm=25.0)
+    res = design("bending saddle", samples.saddle(size_mm=100.0, height_mm=20.0, n=40), profile,
+                 method="bending", net_spacing_mm=25.0)
     pat = res.pattern
     n, k = pat.n_layers, pat.params["actuator_layers"]
     assert n == round(4.0 / pat.layer_height_mm) and 0 < k < n
