@@ -138,7 +138,8 @@ def spectral_conformal_map(V, F, *, tol: float = 1e-10, max_iter: int = 100, inf
     solve = _factor((H + sp.diags(eps * b)).tocsc())
     z, lam, its, res = _inverse_iteration(H, solve, b, _start_block(V, b), tol, max_iter)
     if info is not None:
-        info.update(eigenvalue=float(lam[0]), next_eigenvalue=float(lam[1]), iterations=its,
+        info.update(eigenvalue=float(lam[0]), next_eigenvalue=float(lam[1]) if len(lam) > 1 else float("nan"),
+                    iterations=its,
                     residual=res, shift=float(eps))
     return np.column_stack([z.real, z.imag])
 
@@ -230,6 +231,9 @@ def _start_block(V: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _inverse_iteration(H, solve, b: np.ndarray, Z: np.ndarray, tol: float, max_iter: int):
     """Block inverse iteration on the B-mean-free space, Rayleigh-Ritz each step."""
+    # Start from B-orthogonal Ritz vectors: a start column with a large component along the
+    # (near-null) wanted vector would be swamped by it after one solve and lose its digits.
+    Z, _ = _rayleigh_ritz(H, Z, b)
     prev = None
     for it in range(1, max_iter + 1):
         Z = remove_b_mean(solve(b[:, None] * Z), b)
