@@ -275,8 +275,13 @@ def test_bad_options_exit_2_with_one_line(args, words, tmp_path, capsys):
 
 
 def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_path, capsys):
+    import trimesh
+
+    cap = samples.spherical_cap(radius_mm=60.0, half_angle_rad=0.7, n=16)
+    path = tmp_path / "cap.stl"
+    trimesh.Trimesh(cap.vertices, cap.faces, process=False).export(path)
     # Short beams: the joints leave no room for the actuators the cap needs.
-    args = ["design", "sample:cap", "--edge-length", "22", "--beam-height", "1", "-o"]
+    args = ["design", str(path), "--edge-length", "20", "--beam-height", "1", "-o"]
     out = tmp_path / "out"
     rc, stdout, err = run_cli([*args, str(out)], capsys)
     assert rc == 2
