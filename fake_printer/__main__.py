@@ -28,6 +28,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accel", type=float, default=1000.0, help="acceleration for move times, mm/s^2")
     p.add_argument("--heat-rate", type=float, default=None, metavar="C_PER_S",
                    help="heating rate in C per real second (default: instant at time-scale 0)")
+    p.add_argument("--build-volume", type=_volume, default=None, metavar="X,Y,Z",
+                   help="soft endstops in mm: homed axes are clamped to [0, size] (default: none)")
+    p.add_argument("--extrude-min-temp", type=float, default=0.0, metavar="C",
+                   help="prevent cold extrusion below this hotend temperature (Marlin: 170; default 0 = off)")
     p.add_argument("--no-banner-on-connect", action="store_true",
                    help="do not reboot and print the banner when a host connects (native-USB board)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
@@ -51,7 +55,18 @@ def config_from_args(args) -> PrinterConfig:
         busy_rate=args.busy_rate, reset_at_line=args.reset_at_line,
         disconnect_at_line=args.disconnect_at_line, hang_at_line=args.hang_at_line,
         log_path=args.log, stats_path=args.stats,
+        build_volume_mm=args.build_volume, extrude_min_c=args.extrude_min_temp,
     )
+
+
+def _volume(text: str) -> tuple[float, float, float]:
+    try:
+        sizes = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        sizes = ()
+    if len(sizes) != 3 or min(sizes) <= 0:
+        raise argparse.ArgumentTypeError(f"expected three positive sizes X,Y,Z in mm, got {text!r}")
+    return sizes
 
 
 def main(argv=None) -> int:

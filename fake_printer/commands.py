@@ -74,6 +74,8 @@ class CommandsMixin:
 
     # ---- motion ----------------------------------------------------------------------------
     def _gc_G1(self, words, t):
+        if "E" in words and self.hotend.temp_at(t) < self.cfg.extrude_min_c:
+            words = self._cold_extrusion(words)
         duration_s = self.motion.linear_move(words)
         if duration_s <= 0:
             return None  # Marlin drops zero-length blocks
@@ -85,6 +87,17 @@ class CommandsMixin:
                           then=lambda t_end: self.planner.add(duration_s, t_end))
 
     _gc_G0 = _gc_G1
+
+    def _cold_extrusion(self, words: dict) -> dict:
+        """Marlin keeps E's position as if it had moved, but the extruder stays still."""
+        motion = self.motion
+        target_e = motion.native["e"] + words["E"] if motion.relative_e else words["E"]
+        if abs(target_e - motion.native["e"]) <= 1e-9:
+            return words
+        self._out.append("echo: cold extrusion prevented")
+        self.stats.cold_extrusions_prevented += 1
+        motion.native["e"] = target_e
+        return {k: v for k, v in words.items() if k != "E"}
 
     def _drain(self, t, extra_s: float = 0.0):
         """planner.synchronize() (+ a dwell or homing) as one wait."""
@@ -140,11 +153,19 @@ class CommandsMixin:
     # ---- temperatures ----------------------------------------------------------------------
     def _gc_M104(self, words, t):
         if "S" in words:
-            self.hotend.set_target(words["S"], t)
+            self._set_target(self.hotend, words["S"], t)
 
     def _gc_M140(self, words, t):
         if "S" in words:
-            self.bed.set_target(words["S"], t)
+            self._set_target(self.bed, words["S"], t)
+
+    def _set_target(self, heater, target_c: float, t: float) -> None:
+        """Targets above MAXTEMP - overshoot are capped (Marlin does so silently); counted."""
+        heater.set_target(target_c, t)
+        if heater.target_c < target_c:
+            self.stats.temp_target_clamps += 1
+        key = "max_hotend_target_c" if heater is self.hotend else "max_bed_target_c"
+        setattr(self.stats, key, max(getattr(self.stats, key), heater.target_c))
 
     def _heat_wait(self, heater, words, t):
         if "S" in words:
@@ -153,7 +174,7 @@ class CommandsMixin:
             target_c, cooling = words["R"], True
         else:
             return None
-        heater.set_target(target_c, t)
+        self._set_target(heater, target_c, t)
         return self._wait("heat", lambda now: heater.reached_at(now, cooling), t,
                           then=lambda _t: self.planner.excuse_drain(), heater=heater)
 

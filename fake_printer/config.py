@@ -28,6 +28,10 @@ class PrinterConfig:
     max_feedrate_mm_s: dict = field(default_factory=lambda: {"x": 300.0, "y": 300.0, "z": 5.0, "e": 25.0})
     steps_per_mm: dict = field(default_factory=lambda: {"x": 80.0, "y": 80.0, "z": 400.0, "e": 93.0})
     homing_feedrate_mm_s: dict = field(default_factory=lambda: {"x": 50.0, "y": 50.0, "z": 4.0})
+    # Soft endstops: (x, y, z) sizes in mm; homed axes are clamped to [0, size]. None = no limits.
+    build_volume_mm: tuple | None = None
+    # PREVENT_COLD_EXTRUSION: E moves below this hotend temperature are skipped (0 = off).
+    extrude_min_c: float = 0.0
     # Heating rate in degrees C per REAL second; None = instant when time_scale is 0,
     # else 2 C per simulated second.
     heat_rate_c_per_s: float | None = None

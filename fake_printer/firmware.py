@@ -94,6 +94,10 @@ class Stats:
     oks_dropped: int = 0
     busy_sent: int = 0
     unknown_commands: int = 0
+    cold_extrusions_prevented: int = 0
+    temp_target_clamps: int = 0
+    max_hotend_target_c: float = 0.0
+    max_bed_target_c: float = 0.0
     corrupted_lines: int = 0
     resets: int = 0
     disconnects: int = 0
@@ -466,6 +470,9 @@ class Firmware(CommandsMixin):
         data = dict(self.stats.__dict__)
         data["state"] = self.state
         data["planner_underruns"] = self.planner.underruns
+        data["planner_starved_s"] = round(self.planner.starved_s, 6)
+        data["extents_mm"] = self.motion.extents_mm()
+        data["soft_endstop_clamps"] = self.motion.soft_endstop_clamps
         data["temps"] = {
             "hotend_target_c": self.hotend.target_c,
             "bed_target_c": self.bed.target_c,

@@ -36,6 +36,7 @@ class Planner:
         self._ends_s: deque[float] = deque()
         self.tail_s = 0.0
         self.underruns = 0
+        self.starved_s = 0.0  # simulated seconds the planner stood empty in those underruns
         self._moved = False
         self._excused = True
 
@@ -74,6 +75,7 @@ class Planner:
             # the first move and after a deliberate drain (M400, G28, heating) it is expected.
             if idle and self._moved and not self._excused and self.time_scale > 0:
                 self.underruns += 1
+                self.starved_s += now_s - self.tail_s
             self._moved = True
             self._excused = False
         start_s = max(now_s, self.tail_s)
@@ -99,12 +101,16 @@ class Motion:
         self.reset()
 
     def reset(self) -> None:
+        self.homed: set[str] = set()
         self.native = {a: 0.0 for a in AXES}
         self.shift = {a: 0.0 for a in XYZ}
         self.relative_xyz = False
         self.relative_e = False
         self.feed_mm_s = 25.0  # Marlin's power-on feedrate (1500 mm/min)
         self.feed_percent = 100.0
+        if not hasattr(self, "extents"):  # survives resets: a safety figure for the whole run
+            self.extents = {a: [math.inf, -math.inf] for a in XYZ}
+            self.soft_endstop_clamps = 0
 
     def logical(self) -> dict:
         pos = {a: self.native[a] + self.shift[a] for a in XYZ}
@@ -128,8 +134,33 @@ class Motion:
                 self.native[axis] += words[key]
             else:
                 self.native[axis] = words[key] - (self.shift[axis] if axis != "e" else 0.0)
+        self._apply_soft_endstops()
+        self._note_extents(old)
         delta = {a: self.native[a] - old[a] for a in AXES}
         return self._duration_s(delta)
+
+    def _apply_soft_endstops(self) -> None:
+        """Marlin's apply_motion_limits(): homed axes are clamped to [0, size] without a word."""
+        volume = self.cfg.build_volume_mm
+        if not volume:
+            return
+        for axis, size_mm in zip(XYZ, volume):
+            if axis in self.homed:
+                clamped = min(max(self.native[axis], 0.0), size_mm)
+                if abs(clamped - self.native[axis]) > 1e-9:
+                    self.soft_endstop_clamps += 1
+                    self.native[axis] = clamped
+
+    def _note_extents(self, old: dict) -> None:
+        for axis in XYZ:
+            span = self.extents[axis]
+            span[0] = min(span[0], old[axis], self.native[axis])
+            span[1] = max(span[1], old[axis], self.native[axis])
+
+    def extents_mm(self) -> dict:
+        """Machine-coordinate range each axis has visited (None before any motion)."""
+        return {a: ([round(v, 5) for v in span] if span[0] <= span[1] else None)
+                for a, span in self.extents.items()}
 
     def _duration_s(self, delta: dict) -> float:
         xyz_mm = math.sqrt(sum(delta[a] ** 2 for a in XYZ))
@@ -168,4 +199,5 @@ class Motion:
             time_s += 10.0 / self.cfg.homing_feedrate_mm_s[axis]
             self.native[axis] = 0.0
             self.shift[axis] = 0.0
+            self.homed.add(axis)
         return time_s

@@ -92,6 +92,8 @@ def _option_args(options: dict) -> list[str]:
         flag = "--" + key.replace("_", "-")
         if value is True:
             argv.append(flag)
+        elif isinstance(value, (tuple, list)):
+            argv += [flag, ",".join(str(v) for v in value)]  # build_volume=(300, 300, 400)
         elif value is not None and value is not False:
             argv += [flag, str(value)]
     return argv

@@ -322,6 +322,16 @@ def test_m114_tracks_position(host_for):
     assert positions[6] == ("G1 E2", {"x": 15.0, "y": 20.0, "z": 0.3, "e": 3.5})
 
 
+def test_build_volume_and_extents_in_stats(host_for):
+    printer, host = host_for(build_volume=(100, 120, 50))
+    host.ask("G28")
+    host.ask("G1 X150 Y60 Z0.2")
+    assert host.ask("M114")[0].startswith("X:100.00 Y:60.00 Z:0.20")
+    stats = printer.stats()
+    assert stats["soft_endstop_clamps"] == 1
+    assert stats["extents_mm"]["x"] == [0.0, 100.0]
+
+
 def test_m112_halts_even_with_the_queue_full(host_for):
     printer, host = host_for(time_scale=1.0, planner=2)
     host.ask("G1 X100 F600")  # 10 s move fills the 1-move planner

@@ -147,3 +147,30 @@ def test_log_times_add_up_motion_at_time_scale_zero():
     run(fw, b"G1 X100 F6000\nM105\nG1 X0\nG4 P500\n", 0.0)
     assert [e["t"] for e in log] == pytest.approx([1.1, 1.1, 2.2, 2.7])
     assert [e["pos"]["x"] for e in log] == [100.0, 100.0, 0.0, 0.0]
+
+
+def test_soft_endstops_clamp_homed_axes_and_extents_record_the_reach():
+    fw, log = firmware(build_volume_mm=(200.0, 150.0, 100.0))
+    run(fw, b"G1 X-5\n", 0.0)  # not homed yet: Marlin does not clamp
+    run(fw, b"G28\nG1 X250 Y-3 Z20\n", 0.1)
+    assert log[-1]["pos"] == {"x": 200.0, "y": 0.0, "z": 20.0, "e": 0.0}
+    stats = fw.stats_dict()
+    assert stats["soft_endstop_clamps"] == 2
+    assert stats["extents_mm"] == {"x": [-5.0, 200.0], "y": [0.0, 0.0], "z": [0.0, 20.0]}
+
+
+def test_cold_extrusion_prevented_keeps_e_position():
+    fw, log = firmware(extrude_min_c=170.0)
+    assert run(fw, b"G1 X10 E5\n", 0.0) == ["echo: cold extrusion prevented", "ok"]
+    assert log[-1]["pos"]["e"] == 5.0 and log[-1]["pos"]["x"] == 10.0
+    run(fw, b"M109 S200\n", 0.1)  # instant heating at time scale 0
+    assert run(fw, b"G1 X20 E6\n", 0.2) == ["ok"]
+    assert fw.stats.cold_extrusions_prevented == 1
+
+
+def test_temperature_targets_are_capped_and_the_highest_is_reported():
+    fw, _ = firmware(max_hotend_c=275.0)
+    run(fw, b"M104 S300\nM140 S60\n", 0.0)
+    assert fw.hotend.target_c == 260.0  # HEATER_0_MAXTEMP - HOTEND_OVERSHOOT
+    stats = fw.stats_dict()
+    assert (stats["temp_target_clamps"], stats["max_hotend_target_c"], stats["max_bed_target_c"]) == (1, 260.0, 60.0)
