@@ -41,6 +41,9 @@ MAX_GRID_NODES = 4_000_000
 # A node counts as on the surface when the closest-point distance is below this times the
 # surface size; the root solver lands on a face plane exactly, so this is only a guard.
 ON_SURFACE_REL_TOL = 1e-9
+# Edges bending less than this count as straight in the figures (a mesh measures no finer);
+# the bend angles themselves are passed on as measured.
+STRAIGHT_RAD = 1e-4
 # Vertices in the quadratic fit at each boundary vertex (extension), at least.
 MIN_FIT_POINTS = 20
 # Nearest vertices in the quadric fit behind each vertex normal.
@@ -1022,7 +1025,7 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
                     faces=new_of[trimmed.faces[ok_face]] if len(trimmed.faces) else np.zeros((0, 4), np.int64))
     kmax = max_principal_curvature_per_mm(surface)
     arc_k = arcs.curvature_per_mm[ok_edge]
-    straight = np.abs(theta) < 1e-6
+    straight = np.abs(theta) < STRAIGHT_RAD
     info = {
         "spacing_mm": float(spacing_mm),
         "extension_mm": ext.distance_mm,
