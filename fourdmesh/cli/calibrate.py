@@ -29,7 +29,9 @@ def _output(p) -> None:
                    help="length of each passive end block, mm (default 12)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("-o", "--output", metavar="FILE", help="write the coupon G-code here")
-    where.add_argument("--port", help="print the coupons straight away on this serial port")
+    where.add_argument("--port", help="print the coupons straight away: a device (/dev/ttyUSB0), "
+                                      "socket://host:port, or 'fake' (a simulated printer)")
+    p.add_argument("--baud", type=int, default=None, help="with --port: baud rate (default: the profile's)")
 
 
 def register(sub) -> None:
@@ -114,57 +116,19 @@ def run_coupons(args) -> int:
     print(f"coupon set recorded in {cal_path}; after triggering, run "
           f"`fourdmesh calibrate record {args.kind}` and type in the measurements")
     if args.port:
-        return _print_now(gcode_path, profile, args.port)
+        return _print_now(gcode_path, args)
     return 0
 
 
-def _print_now(gcode_path, profile, port: str) -> int:
-    """Stream the coupons through the job manager; Ctrl-C cancels (heaters off, park)."""
-    from ..gcodeparse import check_gcode_file
-    from ..printer import job as jobs
-    from ..printer.journal import new_journal
-    from ..printer.link import connect
+def _print_now(gcode_path, args) -> int:
+    """Stream the coupons as `fourdmesh print` does (journal, progress, Ctrl-C pauses and asks)."""
+    import argparse
 
-    check_gcode_file(gcode_path, profile)
-    lines_total, layers_total = jobs.count_job(gcode_path)
-    link, info = connect(port, profile)
-    journal = new_journal(gcode_path, profile=profile_label(profile), port=port, baud=profile.connection.baud)
-    manager = jobs.JobManager(link, info, profile, gcode_path, journal=journal, lines_total=lines_total,
-                              layers_total=layers_total)
-    manager.subscribe(_ProgressPrinter())
-    try:
-        manager.start()
-        while not manager.wait(0.2).final:
-            pass
-    except KeyboardInterrupt:
-        print("cancelling the coupon print...", file=sys.stderr)
-        manager.cancel()
-        manager.wait()
-    finally:
-        link.close()
-    if manager.state is not jobs.JobState.DONE:
-        raise UserError(f"the coupon print ended {manager.state.value}: {manager.status.message or 'see above'}")
-    print(f"coupons printed on {port}")
-    return 0
+    from .printing import prepare_print, run_job
 
-
-def profile_label(profile) -> str:
-    return profile.source or profile.name
-
-
-class _ProgressPrinter:
-    """One line per state change and per tenth of the job: enough for a terminal or a log."""
-
-    def __init__(self):
-        self.tenth = -1
-
-    def __call__(self, event) -> None:
-        if event.kind == "state":
-            print(f"  [{event.elapsed_s:7.1f} s] {event.state.value}" + (f": {event.message}" if event.message else ""))
-        elif event.kind == "progress" and int(event.fraction * 10) > self.tenth:
-            self.tenth = int(event.fraction * 10)
-            print(f"  [{event.elapsed_s:7.1f} s] {event.fraction:4.0%}, layer {event.layer}/{event.layers_total}")
-        sys.stdout.flush()
+    job_args = argparse.Namespace(port=args.port, profile=args.profile, file=str(gcode_path), force=False,
+                                  resume=False, journal=None, baud=args.baud, fake_args="", ping_pong=False)
+    return run_job(prepare_print(job_args), as_json=False)
 
 
 def run_record(args) -> int:
