@@ -112,9 +112,10 @@ def run_coupons(args) -> int:
     print(cal.coupon_map_text(coupon_set, shift))
     size = " x ".join(f"{v:.1f}" for v in summary.size_mm)
     print(f"wrote {gcode_path}: {len(coupon_set.coupons)} coupons in one print, {size} mm, "
-          f"{summary.layers} layers, about {summary.time_s / 60:.0f} min, {summary.weight_g:.1f} g")
-    print(f"coupon set recorded in {cal_path}; after triggering, run "
-          f"`fourdmesh calibrate record {args.kind}` and type in the measurements")
+          f"about {summary.time_s / 60:.0f} min, {summary.weight_g:.1f} g")
+    trigger = profile.trigger
+    print(f"coupon set recorded in {cal_path}; trigger the coupons ({trigger.water_temp_c:g} C water for "
+          f"{trigger.time_min:g} min), let them cool flat, then run `fourdmesh calibrate record {args.kind}`")
     if args.port:
         return _print_now(gcode_path, args)
     return 0
