@@ -140,7 +140,10 @@ class _BlockRasterizer:
         self.fused = shapely.buffer(self.polys, _TOUCH_MM, join_style="mitre")
         self.convex = np.array([_is_convex(r) for r in self.rings])
         self.neighbours = self._find_neighbours()
+        self.steady = [tuple(n) if all(_covers(blocks[j], blocks[i]) for j in n) else None
+                       for i, n in enumerate(self.neighbours)]
         self.cache: dict[tuple, _Raster | None] = {}
+        self.regions: dict[tuple, object] = {}
 
     def _find_neighbours(self) -> list[list[int]]:
         tree = shapely.STRtree(self.polys)
@@ -157,7 +160,9 @@ class _BlockRasterizer:
         for i, block in enumerate(self.blocks):
             if not block.layers[0] <= k < block.layers[1]:
                 continue
-            nbrs = tuple(j for j in self.neighbours[i] if self.blocks[j].layers[0] <= k < self.blocks[j].layers[1])
+            nbrs = self.steady[i]
+            if nbrs is None:  # some neighbour covers only part of this block's layers
+                nbrs = tuple(j for j in self.neighbours[i] if self.blocks[j].layers[0] <= k < self.blocks[j].layers[1])
             parity = k % 2 if block.density < 1 else 0
             key = (i, nbrs, parity)
             if self.raster(key) is not None:
@@ -177,7 +182,9 @@ class _BlockRasterizer:
         if inset is not None:
             rings, region = [inset], None  # convex: every link between rows stays inside
         else:
-            region = self._fill_region(i, nbrs)
+            if (i, nbrs) not in self.regions:  # both angle parities of a porous block share it
+                self.regions[(i, nbrs)] = self._fill_region(i, nbrs)
+            region = self.regions[(i, nbrs)]
             rings = _rings(region)
         if not rings:
             # Narrower than a line: one line down the middle, clipped to the block itself.
@@ -194,7 +201,7 @@ class _BlockRasterizer:
         shared = np.zeros(len(ring), dtype=bool)
         if not nbrs:
             return shared
-        normal_out = np.c_[d[:, 1], -d[:, 0]] / length[:, None]
+        normal_out = np.stack([d[:, 1], -d[:, 0]], axis=1) / length[:, None]
         probe = (ring + d / 2) + normal_out * (_TOUCH_MM / 2)
         for j in nbrs:
             shared |= shapely.contains_xy(self.fused[j], probe[:, 0], probe[:, 1])
@@ -214,7 +221,7 @@ class _BlockRasterizer:
             return None
         offset = np.where(self._interface_edges(i, nbrs, ring, d, length), self.width / 2 - self.grow,
                           self.width / 2)
-        n_in = np.c_[-d[:, 1], d[:, 0]] / length[:, None]  # CCW ring: interior on the left
+        n_in = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]  # CCW ring: interior on the left
         c = np.einsum("ij,ij->i", n_in, ring) + offset  # edge k: n_in[k] . p = c[k]
         prev = _PREV(len(ring))
         # Vertex k joins edge k-1 and edge k: Cramer's rule on the two offset lines.
@@ -223,7 +230,7 @@ class _BlockRasterizer:
         det = a1 * b2 - a2 * b1
         if np.any(np.abs(det) < 1e-9):
             return None
-        pts = np.c_[(c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det]
+        pts = np.stack([(c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det], axis=1)
         nd = pts[nxt] - pts
         if np.any(np.einsum("ij,ij->i", nd, d) <= 1e-9 * length):
             return None  # an edge flipped: the inset lost a side (or vanished)
@@ -264,6 +271,11 @@ def _is_convex(ring: np.ndarray) -> bool:
     return bool(np.all(cross >= -1e-9 * float(np.max(np.abs(d))) ** 2))
 
 
+def _covers(a: Block, b: Block) -> bool:
+    """Block a is present on every layer of block b."""
+    return a.layers[0] <= b.layers[0] and b.layers[1] <= a.layers[1]
+
+
 def _layers_meet(a: Block, b: Block) -> bool:
     return a.layers[0] < b.layers[1] and b.layers[0] < a.layers[1]
 
@@ -298,7 +310,7 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     bottom to top; every other row runs right to left.
     """
     frame = [ring @ to_frame.T for ring in rings]
-    edges = np.vstack([np.concatenate([f, np.concatenate([f[1:], f[:1]])], axis=1) for f in frame])
+    edges = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
     x1, y1, x2, y2 = edges.T
     ys = _row_positions(float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max())), spacing_mm)
     lo, hi = np.minimum(y1, y2), np.maximum(y1, y2)
@@ -313,17 +325,14 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     xa, xb = xs[:, 0:2 * n_pairs:2], xs[:, 1:2 * n_pairs:2]  # (rows, pairs)
     with np.errstate(invalid="ignore"):  # inf - inf where a row has fewer crossings
         valid = (np.arange(n_pairs)[None, :] * 2 + 1 < counts[:, None]) & (xb - xa >= _MIN_SEGMENT_MM)
-    row_has = valid.any(axis=1)
-    rank = np.cumsum(row_has) - 1  # serpentine parity counts only rows that print
-    segs = []
-    for r in np.flatnonzero(row_has):
-        y = ys[r]
-        row = [(xa[r, j], xb[r, j]) for j in np.flatnonzero(valid[r])]
-        if rank[r] % 2:
-            segs.extend(((b, y), (a, y)) for a, b in reversed(row))
-        else:
-            segs.extend(((a, y), (b, y)) for a, b in row)
-    return np.array(segs, dtype=float)
+    rank = np.cumsum(valid.any(axis=1)) - 1  # serpentine parity counts only rows that print
+    r, j = np.nonzero(valid)
+    odd = (rank[r] % 2).astype(bool)
+    order = np.lexsort((np.where(odd, -j, j), r))  # odd rows: right to left
+    r, j, odd = r[order], j[order], odd[order]
+    a, b, y = xa[r, j], xb[r, j], ys[r]
+    start_x, end_x = np.where(odd, b, a), np.where(odd, a, b)
+    return np.stack([np.stack([start_x, y], axis=1), np.stack([end_x, y], axis=1)], axis=1)
 
 
 def _row_positions(y_lo: float, y_hi: float, spacing_mm: float) -> np.ndarray:
