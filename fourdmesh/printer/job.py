@@ -189,10 +189,10 @@ class _Sent:
     line: JobLine | None = None
     ghost: bool = False        # sent after a line the printer refused: it never runs
     on_ok: Callable[[], None] | None = None
+    nbytes: int = 0
 
-    @property
-    def nbytes(self) -> int:
-        return len(self.data)
+    def __post_init__(self):
+        self.nbytes = len(self.data)
 
 
 _HEAT_WAITS = ("M109", "M190")
@@ -357,12 +357,19 @@ class JobManager:
 
     # -- sending -----------------------------------------------------------------------------
     def _fill(self) -> None:
-        """Send while the window allows: resent lines first, then host commands, then the job."""
-        while not self._state.final and self._resync is None:
-            item = self._next_to_send()
-            if item is None or not self._fits(item):
-                return
-            self._send(item)
+        """Send while the window allows: resent lines first, then host commands, then the job.
+
+        What fits goes out in one write: a pty or USB write costs far more than its bytes."""
+        out: list[bytes] = []
+        try:
+            while not self._state.final and self._resync is None:
+                item = self._next_to_send()
+                if item is None or not self._fits(item):
+                    return
+                out.append(self._send(item))
+        finally:
+            if out:
+                self.link.write(b"".join(out))
 
     def _next_to_send(self) -> _Sent | None:
         if self._resend_queue:
@@ -404,7 +411,7 @@ class JobManager:
             in_rx -= head.nbytes
         return in_rx + item.nbytes <= self.rx_limit_bytes
 
-    def _send(self, item: _Sent) -> None:
+    def _send(self, item: _Sent) -> bytes:
         if self._resend_queue and self._resend_queue[0] is item:
             self._resend_queue.popleft()
             item = dataclasses.replace(item, ghost=False)
@@ -416,11 +423,11 @@ class JobManager:
             self.status.lines_sent = item.n - self.start_point.index + 1
             self._since_sync += 1
             self._history.append(item)
-        self.link.write(item.data)
         self._inflight.append(item)
         if item.kind == "job" and self._since_sync >= SYNC_EVERY_LINES and not self.ping_pong:
             self._since_sync = 0
             self._probe(force=True)
+        return item.data
 
     def _host(self, text: str, on_ok: Callable[[], None] | None = None) -> None:
         self._host_queue.append(_Sent("host", protocol.plain(text), on_ok=on_ok))

@@ -1,0 +1,149 @@
+"""Streaming benchmarks (``pytest -m bench tests/bench/test_bench_stream.py -s``).
+
+- throughput at an emulated 250000 baud with instant moves, as a fraction of the link's byte
+  limit, next to ping-pong (one line in flight) measured in the same run;
+- planner starvation: 5,000 short moves in real time -- the planner never runs dry;
+- memory: peak RSS streaming 2,000,000 lines vs 20,000 lines, each in its own process.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from test_printer_job import file_commands, numbered, write_gcode, write_profile  # noqa: E402
+
+from fourdmesh.printer.job import JobManager, JobState  # noqa: E402
+from fourdmesh.printer.link import connect  # noqa: E402
+from fourdmesh.profile import load_profile  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+BAUD = 250000
+
+
+def _stream(printer, profile, gcode, *, ping_pong: bool) -> dict:
+    link, info = connect(printer.port, profile)
+    job = JobManager(link, info, profile, gcode, ping_pong=ping_pong)
+    start_bytes = link.bytes_written
+    t0 = time.perf_counter()
+    state = job.run()
+    elapsed_s = time.perf_counter() - t0
+    sent = link.bytes_written - start_bytes
+    link.close()
+    assert state == JobState.DONE
+    limit_s = sent * 10 / BAUD  # 10 bits a byte on the wire
+    lines = len(file_commands(gcode))
+    return {"lines": lines, "bytes": sent, "elapsed_s": elapsed_s, "lines_per_s": lines / elapsed_s,
+            "link_limit_lines_per_s": lines / limit_s, "fraction_of_link": limit_s / elapsed_s}
+
+
+@pytest.mark.bench
+def test_bench_stream_throughput_vs_ping_pong(fake_printer_factory, tmp_path):
+    profile = load_profile(write_profile(tmp_path, ok_timeout_s=2))
+    windowed_gcode = write_gcode(tmp_path / "window.gcode", 8000)
+    pingpong_gcode = write_gcode(tmp_path / "pingpong.gcode", 2000)
+    p1 = fake_printer_factory(baud=BAUD)
+    windowed = _stream(p1, profile, windowed_gcode, ping_pong=False)
+    p2 = fake_printer_factory(baud=BAUD)
+    pingpong = _stream(p2, profile, pingpong_gcode, ping_pong=True)
+    for name, r in (("window", windowed), ("ping-pong", pingpong)):
+        print(f"\nthroughput {name:9s}: {r['lines']} lines {r['bytes']} bytes in {r['elapsed_s']:.2f} s = "
+              f"{r['lines_per_s']:.0f} lines/s; link limit {r['link_limit_lines_per_s']:.0f} lines/s; "
+              f"fraction of link {r['fraction_of_link']:.3f}")
+    print(f"window / ping-pong speed-up: {windowed['lines_per_s'] / pingpong['lines_per_s']:.2f}x")
+    assert p1.stats()["rx_overruns"] == 0 and p2.stats()["rx_overruns"] == 0
+    assert numbered(p1.log()) == file_commands(windowed_gcode)
+    assert windowed["fraction_of_link"] > pingpong["fraction_of_link"]
+    assert windowed["fraction_of_link"] >= 0.95, "goal: >= 0.95 of the link's byte limit"
+
+
+def _short_moves(path: Path, moves: int, seed: int = 3) -> Path:
+    rnd = random.Random(seed)
+    x, y = 100.0, 100.0
+    out = ["G28", "G90", "M83", "G1 Z0.2 F600", "G1 X100 Y100 F5000"]
+    for _ in range(moves):
+        length_mm = rnd.uniform(1.0, 2.0)
+        angle = rnd.uniform(0, 6.283)
+        import math
+
+        x = min(200.0, max(20.0, x + length_mm * math.cos(angle)))
+        y = min(200.0, max(20.0, y + length_mm * math.sin(angle)))
+        out.append(f"G1 X{x:.3f} Y{y:.3f} E0.05 F5000")
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+@pytest.mark.bench
+def test_bench_stream_no_planner_starvation(fake_printer_factory, tmp_path):
+    profile = load_profile(write_profile(tmp_path, ok_timeout_s=5))
+    gcode = _short_moves(tmp_path / "short.gcode", 5000)
+    # accel high enough that 1-2 mm at 5000 mm/min take ~L/v: about 90 s for the job
+    printer = fake_printer_factory(baud=BAUD, time_scale=1, accel=100000)
+    link, info = connect(printer.port, profile)
+    job = JobManager(link, info, profile, gcode)
+    t0 = time.perf_counter()
+    assert job.run() == JobState.DONE
+    elapsed_s = time.perf_counter() - t0
+    link.close()
+    stats = printer.stats()
+    print(f"\nstarvation: 5000 moves in {elapsed_s:.1f} s (simulated {stats['sim_time_s']:.1f} s), "
+          f"planner underruns {stats['planner_underruns']}, rx overruns {stats['rx_overruns']}, "
+          f"max rx used {stats['max_rx_used']} B")
+    assert numbered(printer.log()) == file_commands(gcode)
+    assert stats["planner_underruns"] == 0 and stats["rx_overruns"] == 0
+
+
+_RSS_SCRIPT = textwrap.dedent("""
+    import json, resource, sys
+    from fourdmesh.printer.job import JobManager, JobState, count_job
+    from fourdmesh.printer.journal import new_journal
+    from fourdmesh.printer.link import connect
+    from fourdmesh.profile import load_profile
+    gcode, profile_path, journal = sys.argv[1:4]
+    profile = load_profile(profile_path)
+    total, layers = count_job(gcode)
+    link, info = connect("fake", profile, fake_args=["--baud", "0", "--rx-buffer", "4096", "--bufsize", "64"])
+    job = JobManager(link, info, profile, gcode, journal=new_journal(gcode, path=journal),
+                     lines_total=total, layers_total=layers)
+    state = job.run()
+    link.close()
+    print(json.dumps({"state": state.value, "lines": total, "acked": job.status.lines_acked,
+                      "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                      "cpu_s": resource.getrusage(resource.RUSAGE_SELF).ru_utime,
+                      "fake_cpu_s": resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime}))
+""")
+
+
+def _peak_rss(tmp_path: Path, gcode: Path, profile: Path) -> dict:
+    script = tmp_path / "rss_job.py"
+    script.write_text(_RSS_SCRIPT)
+    out = subprocess.run([sys.executable, str(script), str(gcode), str(profile), str(gcode) + ".journal"],
+                         capture_output=True, text=True, cwd=REPO, timeout=7200)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.bench
+def test_bench_stream_memory_is_constant(tmp_path):
+    # Big buffers on both ends only make it faster: memory must not depend on the file's length.
+    profile = write_profile(tmp_path, ok_timeout_s=2, rx_buffer_bytes=4096, command_buffer=64)
+    small = write_gcode(tmp_path / "small.gcode", 20_000, moves_per_layer=5000)
+    big = write_gcode(tmp_path / "big.gcode", 2_000_000, moves_per_layer=5000)
+    t0 = time.perf_counter()
+    r_small = _peak_rss(tmp_path, small, profile)
+    r_big = _peak_rss(tmp_path, big, profile)
+    ratio = r_big["maxrss_kb"] / r_small["maxrss_kb"]
+    print(f"\nmemory: {r_small['lines']} lines peak RSS {r_small['maxrss_kb'] / 1024:.1f} MiB; "
+          f"{r_big['lines']} lines ({big.stat().st_size / 1e6:.0f} MB) peak RSS {r_big['maxrss_kb'] / 1024:.1f} MiB; "
+          f"ratio {ratio:.3f} ({time.perf_counter() - t0:.0f} s)")
+    assert r_small["state"] == r_big["state"] == "done"
+    assert r_big["acked"] == r_big["lines"]
+    assert ratio <= 1.1
