@@ -141,7 +141,7 @@ class CommandsMixin:
     def _gc_M204(self, words, t):
         for key in ("S", "P", "T"):
             if words.get(key, 0) > 0:
-                self.cfg.accel_mm_s2 = words[key]
+                self.motion.accel_mm_s2 = words[key]
 
     def _gc_M220(self, words, t):
         if words.get("S", 0) > 0:

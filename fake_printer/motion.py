@@ -108,6 +108,7 @@ class Motion:
         self.relative_e = False
         self.feed_mm_s = 25.0  # Marlin's power-on feedrate (1500 mm/min)
         self.feed_percent = 100.0
+        self.accel_mm_s2 = self.cfg.accel_mm_s2  # M204 changes it until the next reset
         if not hasattr(self, "extents"):  # survives resets: a safety figure for the whole run
             self.extents = {a: [math.inf, -math.inf] for a in XYZ}
             self.soft_endstop_clamps = 0
@@ -174,7 +175,7 @@ class Motion:
             limit = self.cfg.max_feedrate_mm_s[axis]
             if axis_speed > limit > 0:
                 feed *= limit / axis_speed
-        return move_time_s(length_mm, feed, self.cfg.accel_mm_s2)
+        return move_time_s(length_mm, feed, self.accel_mm_s2)
 
     def set_position(self, words: dict) -> None:
         """G92: XYZ move the workspace shift (native unchanged), E sets the extruder position."""

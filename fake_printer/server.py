@@ -193,6 +193,9 @@ class FakePrinter:
         if self._log_file is not None:
             self._log_file.close()
             self._log_file = None
+        for fd in (self._wake_r, self._wake_w):
+            os.close(fd)
+        self._wake_r = self._wake_w = -1
         self.finished.set()
 
 
@@ -239,7 +242,7 @@ class _Link:
         if self.fd is None:
             return b""
         chunks = []
-        while True:
+        for _ in range(16):  # bounded, so a host that never pauses cannot starve the firmware
             try:
                 data = os.read(self.fd, 65536)
             except BlockingIOError:

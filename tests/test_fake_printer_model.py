@@ -174,3 +174,11 @@ def test_temperature_targets_are_capped_and_the_highest_is_reported():
     assert fw.hotend.target_c == 260.0  # HEATER_0_MAXTEMP - HOTEND_OVERSHOOT
     stats = fw.stats_dict()
     assert (stats["temp_target_clamps"], stats["max_hotend_target_c"], stats["max_bed_target_c"]) == (1, 260.0, 60.0)
+
+
+def test_m204_changes_acceleration_until_reset():
+    fw, log = firmware()
+    run(fw, b"M204 S100\nG1 X100 F6000\n", 0.0)  # 100 mm/s at 100 mm/s^2: 1 s + 1 s
+    assert log[-1]["t"] == pytest.approx(2.0)
+    fw.reboot(1.0)
+    assert fw.motion.accel_mm_s2 == 1000.0
