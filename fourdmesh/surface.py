@@ -23,8 +23,18 @@ class Surface:
     source: str = ""
 
     def __post_init__(self):
-        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
-        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        self.vertices = _as_rows(self.vertices, np.float64, "vertices")
+        self.faces = _as_rows(self.faces, np.int64, "faces")
+
+
+def _as_rows(a, dtype, name: str) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=dtype)
+    if a.size == 0:
+        return a.reshape(0, 3)
+    if a.ndim != 2 or a.shape[1] != 3:
+        # A quad mesh or a flat list must not be silently reshaped into other triangles.
+        raise ValueError(f"Surface.{name} must be an (n, 3) array, got shape {a.shape}")
+    return a
 
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}

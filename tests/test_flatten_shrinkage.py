@@ -286,3 +286,15 @@ def test_decimated_demo_flattens_gently():
 def test_flatten_refuses_a_non_disk():
     with pytest.raises(SurfaceError, match="periodic frame"):
         flatten_shrinkage(load_surface(DATA / "bad" / "band.stl"))
+
+
+def test_single_blas_thread_restores_the_thread_count():
+    from fourdmesh.flatten import shrinkage as sh
+
+    with sh.single_blas_thread():  # first use finds the loaded OpenBLAS copies
+        pass
+    assert sh._BLAS_CONTROLS, "numpy/scipy ship OpenBLAS here; the guard must find it"
+    before = [get() for get, _ in sh._BLAS_CONTROLS]
+    with sh.single_blas_thread():
+        assert all(get() == 1 for get, _ in sh._BLAS_CONTROLS)
+    assert [get() for get, _ in sh._BLAS_CONTROLS] == before

@@ -83,6 +83,12 @@ def test_leaf_lampshade_is_about_300_by_150_mm_and_irregular():
     assert q["min_angle_deg"] > 5.0 and lengths.size == 3
 
 
+def test_surface_refuses_quads_rather_than_reshaping_them():
+    with pytest.raises(ValueError, match=r"\(n, 3\)"):
+        Surface(np.zeros((4, 3)), np.array([[0, 1, 2, 3]] * 3))
+    assert Surface(np.zeros((0, 3)), []).faces.shape == (0, 3)
+
+
 # -- loading ---------------------------------------------------------------------------------
 
 
