@@ -309,8 +309,10 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
             f"not on the {v.x_mm:g} x {v.y_mm:g} mm bed; place them with gcode.place_on_bed first"
         )
     emitter = _Emitter(profile)
-    for i, layer in enumerate(toolpaths.layers):
-        emitter.layer(layer, i == 0)
+    for layer in toolpaths.layers:
+        # A layer lying on the bed prints at the first-layer feed (coupon sets stack groups
+        # of different layer heights, each with its own first layer).
+        emitter.layer(layer, layer.z_mm <= layer.height_mm + 1e-6)
     body, marks = emitter.lines, emitter.layer_lines
     start = profile.render("start") + ["G90", "M83"]
     end = profile.render("end")
