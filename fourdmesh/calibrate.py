@@ -800,13 +800,15 @@ class CurveFit:
         xs = [p.x for p in self.points]
         return float(np.interp(x, xs, [p.sigma for p in self.points]))
 
-    def quality(self) -> str:
+    def quality(self, scale: float = 1.0, unit: str = "") -> str:
+        """One line: how much data, which way, and how well a monotone curve explains it."""
         n = sum(p.n for p in self.points)
         if n == 0:
             return "documented defaults, not measured"
-        pooled = _pooled_std(self.points)
+        pooled = _pooled_std(self.points) * scale
+        unit = f" {unit}" if unit else ""
         return (f"{len(self.points)} points from {n} coupons, {'rising' if self.increasing else 'falling'}; "
-                f"residual rms {self.residual_rms:.4g}, copy spread {pooled:.4g}")
+                f"residual rms {self.residual_rms * scale:.3g}{unit}, copy spread {pooled:.3g}{unit}")
 
 
 def x_label(x_name: str, x: float) -> str:
@@ -1190,7 +1192,7 @@ def sessions_text(cal: CalibrationFile) -> list[str]:
 
 
 def fit_text(fit: CurveFit, unit: str, scale: float = 1.0) -> list[str]:
-    lines = [f"  fit: {fit.quality()}"]
+    lines = [f"  fit: {fit.quality(scale, unit)}"]
     for p in fit.points:
         spread = f" +- {p.std * scale:.4g} (n={p.n})" if p.n else ""
         lines.append(f"    {x_label(fit.x_name, p.x):>20s}: mean {p.mean * scale:.4g}{spread}, "
