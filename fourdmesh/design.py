@@ -215,17 +215,22 @@ AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8)
 
 def _shrinkage_front(surface, options, profile, st, info):
     from .flatten.shrinkage import flatten_shrinkage
-    from .surface import decimate, default_edge_length_mm
+    from .surface import decimate, default_edge_length_mm, outline_deviation_mm
 
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)
     auto = options.edge_length_mm is None and options.faces is None
     factors = AUTO_EDGE_FACTORS if auto else (1.0,)
-    tried, best = [], None
+    tried, best, first = [], None, None
     for factor in factors:
         length = default_edge_length_mm(surface) * factor if auto else options.edge_length_mm
         with st.stage("decimate"):
-            mesh, dec = decimate(surface, edge_length_mm=length, faces=options.faces)
+            # Longer beams are decimated from the first try's mesh, not the (large) input again.
+            mesh, dec = decimate(first or surface, edge_length_mm=length, faces=options.faces)
+            if first is None:
+                first, faces_before = mesh, dec["faces_before"]
+            else:
+                dec.update(faces_before=faces_before, outline_deviation_mm=outline_deviation_mm(surface, mesh))
         with st.stage("flatten"):
             flat = flatten_shrinkage(mesh)
         with st.stage("actuate"):

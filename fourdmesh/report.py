@@ -86,6 +86,7 @@ def build_report(result) -> dict:
                     "z": round(pattern.n_layers * pattern.layer_height_mm, 3)},
         "estimate": {
             "time_s": round(est.time_s, 1), "time": hms(est.time_s),
+            "heat_up_s": round(float(getattr(est, "heat_up_s", 0.0)), 1),
             "filament_mm": round(est.filament_mm, 1),
             "filament_g": round(filament_grams(est.filament_mm, profile), 1),
             "layers": est.layers, "moves": est.moves, "gcode_lines": len(result.gcode),
@@ -148,7 +149,8 @@ def format_report(rep: dict) -> str:
         f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams), {c['joints']} joints",
         f"blocks: {blocks}",
         f"size: {s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm (L x W x H)",
-        f"estimated print time: {e['time']} ({e['layers']} layers, {e['gcode_lines']} G-code lines)",
+        f"estimated print time: {e['time']} plus about {e['heat_up_s'] / 60:.0f} min heating "
+        f"({e['layers']} layers, {e['gcode_lines']} G-code lines)",
         f"filament: {e['filament_mm'] / 1000:.2f} m, {e['filament_g']:.1f} g",
         "",
         "method parameters:",
