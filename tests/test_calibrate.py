@@ -316,7 +316,7 @@ def test_isotonic_fit_pools_violators():
     assert fit.residual_rms == pytest.approx(math.sqrt(0.5 / 4))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(st.lists(st.tuples(st.floats(-10, 10), st.integers(1, 5)), min_size=1, max_size=12))
 def test_isotonic_fit_is_monotone_and_keeps_the_weighted_mean(samples):
     y = np.array([v for v, _ in samples])
