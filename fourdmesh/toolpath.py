@@ -210,8 +210,9 @@ class _BlockRasterizer:
     def _convex_region(self, i: int, nbrs: tuple[int, ...]) -> np.ndarray | None:
         """The convex block's edges moved in by half a line, interfaces out by half the overlap.
 
-        Exact (no buffering) as long as no edge vanishes; None when one does, and the
-        general shapely path takes over.
+        Exact (no buffering) while the line centres stay inside the block and the block's
+        corners each touch the outline; None otherwise, and the general shapely path
+        takes over.
         """
         ring = self.rings[i]
         nxt = _NEXT(len(ring))
@@ -219,8 +220,12 @@ class _BlockRasterizer:
         length = np.hypot(d[:, 0], d[:, 1])
         if np.any(length < 1e-9):
             return None
-        offset = np.where(self._interface_edges(i, nbrs, ring, d, length), self.width / 2 - self.grow,
-                          self.width / 2)
+        shared = self._interface_edges(i, nbrs, ring, d, length)
+        if np.any(shared & shared[_PREV(len(ring))]) or self.grow > self.width / 2:
+            # Two interfaces meet at a corner: it may be a notch of the pattern's outline
+            # (where two beams touch at a joint), which an edge-by-edge inset cannot see.
+            return None
+        offset = np.where(shared, self.width / 2 - self.grow, self.width / 2)
         n_in = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]  # CCW ring: interior on the left
         c = np.einsum("ij,ij->i", n_in, ring) + offset  # edge k: n_in[k] . p = c[k]
         prev = _PREV(len(ring))

@@ -264,3 +264,40 @@ def test_inconsistent_patterns_are_refused(profile):
     nan = make_pattern([Block(BlockKind.PASSIVE, np.full((4, 2), np.nan), (0, 20), 0.0)])
     with pytest.raises(UserError, match="no valid outline"):
         plan_toolpaths(nan, profile)
+
+
+def test_actuated_mesh_beads_stay_inside_the_pattern_and_every_block_prints(profile):
+    """A small triangulated fan through actuate_shrinkage: joints, short and long beams."""
+    from shapely.geometry import LineString, Polygon
+    from shapely.ops import unary_union
+
+    from fourdmesh import actuate
+
+    ang = np.radians([0, 70, 150, 215, 290])
+    verts = np.vstack([[0.0, 0.0], 60 * np.c_[np.cos(ang), np.sin(ang)]])
+    edges = [(0, i) for i in range(1, 6)] + [(i, i % 5 + 1) for i in range(1, 6)]
+    flat = FlatMesh("shrinkage", verts, np.array(edges), np.zeros(len(edges)), np.zeros(len(edges)))
+    flat.target_length_mm = flat.flat_length_mm * 0.96
+    pat = actuate.actuate_shrinkage(flat, alpha=0.8, layer_height_mm=0.2, beam_width_mm=W,
+                                    beam_height_mm=1.0, profile=profile)
+    assert any(b.kind is BlockKind.JOINT for b in pat.blocks)
+    tp = plan_toolpaths(pat, profile)
+    w = profile.process.line_width_mm
+    outline = unary_union([Polygon(b.outline).buffer(1e-3) for b in pat.blocks])
+    inside = outline.buffer(-w / 2 + 2e-3)
+    for layer in tp.layers:
+        for p in layer.paths:
+            if p.extrude:
+                assert inside.covers(LineString(p.points)) if len(p.points) > 1 else True
+    # Every block with room for a line gets one: ink near each block's centre.
+    pts = np.vstack([p.points for p in tp.layers[0].paths if p.extrude])
+    for b in pat.blocks:
+        poly = Polygon(b.outline)
+        if poly.minimum_rotated_rectangle.length > 4 * w:
+            assert shapely_any_within(pts, poly), b.kind
+
+
+def shapely_any_within(pts, poly):
+    import shapely
+
+    return bool(shapely.contains_xy(poly, pts[:, 0], pts[:, 1]).any())
