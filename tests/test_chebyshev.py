@@ -105,6 +105,21 @@ def test_seed_curve_on_a_cylinder_follows_the_circumference_and_the_ruling():
     np.testing.assert_allclose(steps, 5.0, rtol=1e-9)
 
 
+def test_fitted_vertex_frames_on_an_irregular_sphere_mesh():
+    R = 100.0
+    rng = np.random.default_rng(5)
+    s = samples.spherical_cap(R, 0.6, n=16)
+    jitter = rng.normal(0, 0.25, s.vertices.shape)  # uneven triangles, still on the sphere
+    v = s.vertices + jitter + [0, 0, R]
+    v = v / np.linalg.norm(v, axis=1)[:, None] * R - [0, 0, R]
+    q_plain = ch.MeshQuery(v, s.faces, fit_normals=False)
+    q = ch.MeshQuery(v, s.faces)
+    radial = (v + [0, 0, R]) / R
+    err = lambda n: np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, radial), -1, 1)))
+    assert np.median(err(q.vertex_normals)) < 0.2 * np.median(err(q_plain.vertex_normals))
+    assert np.nanmedian(q.vertex_curvature) == pytest.approx(1 / R, rel=0.02)
+
+
 def test_extend_surface_keeps_the_original_and_continues_a_plane_flat():
     s = samples.plane(100.0, 10)
     ext = ch.extend_surface(s, 30.0)
@@ -282,7 +297,7 @@ def test_flatten_bending_reports_its_figures(flats):
     for key in ("nodes", "net_nodes", "trimmed_edges", "unplaced_nodes", "max_principal_curvature_per_mm",
                 "curvature_limit_per_mm", "timings_s", "flat_length_max_rel_error"):
         assert key in f.info
-    assert f.info["max_principal_curvature_per_mm"] == pytest.approx(2 * 30.0 / 100.0**2, rel=0.1)
+    assert f.info["max_principal_curvature_per_mm"] == pytest.approx(2 * 30.0 / 100.0**2, rel=0.02)
     assert set(f.info["timings_s"]) >= {"extend_s", "net_s", "trim_s", "arcs_s", "flat_s"}
 
 
@@ -399,7 +414,8 @@ def test_flat_targets_are_the_per_edge_arcs_of_the_trimmed_net(flats):
     class Net:  # the FlatMesh's own 3D net, edge by edge
         nodes, edges = f.vertices_3d, f.edges
 
-    arcs = ch.edge_arcs(Net, ch.extend_surface(s, 36.0))
+    ext = ch.extend_surface(s, 36.0, query=ch.MeshQuery(s.vertices, s.faces, fit_normals=False))  # as flatten_bending
+    arcs = ch.edge_arcs(Net, ext)
     np.testing.assert_allclose(f.target_length_mm, arcs.length_mm, rtol=1e-9)
     np.testing.assert_allclose(f.bend_angle_rad, arcs.bend_angle_rad, rtol=1e-6, atol=1e-9)
     assert 60.0 < f.info["net"]["min_net_angle_deg"] <= 90.0  # a gentle saddle barely shears the net

@@ -77,25 +77,29 @@ def quadric_fit(vertices: np.ndarray, origin: np.ndarray, t1: np.ndarray, t2: np
     d = vertices[idx] - origin[:, None, :]
     u, v, h = _dot(d, t1[:, None]), _dot(d, t2[:, None]), _dot(d, normal[:, None])
     A = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
-    AtA = np.einsum("nki,nk,nkj->nij", A, weight, A)
-    Atb = np.einsum("nki,nk,nk->ni", A, weight, h)
+    Aw = A * weight[..., None]
+    AtA = np.einsum("nki,nkj->nij", Aw, A, optimize=True)
+    Atb = np.einsum("nki,nk->ni", Aw, h, optimize=True)
     scale = np.einsum("nii->n", AtA)[:, None, None]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.linalg.solve(AtA + 1e-12 * scale * np.eye(6), Atb[..., None])[..., 0]
 
 
-def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray | None = None,
-                          k: int = FIT_NEIGHBOURS) -> np.ndarray:
-    """Vertex normals from a quadratic height field fitted to each vertex's k nearest vertices.
+def fitted_vertex_frames(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray | None = None,
+                         k: int = FIT_NEIGHBOURS) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex normals and largest |principal curvature| (1/mm) from a quadratic height field
+    fitted to each vertex's k nearest vertices.
 
     Angle-weighted face normals are off by a degree or two on irregular CAD triangulations,
     which is the whole bending signal of a 10 mm edge on a gentle surface; a quadric fit is
     exact to second order. Where a fit is degenerate or disagrees wildly with the face-based
-    normal (a crease, a sliver neighbourhood) the face-based normal is kept.
+    normal (a crease, a sliver neighbourhood) the face-based normal is kept and the
+    curvature is NaN.
     """
+    curvature = np.full(len(vertices), np.nan)
     used = np.unique(faces) if faces is not None else np.arange(len(vertices))
     if len(used) < 6:
-        return normals
+        return normals, curvature
     P, N = vertices[used], normals[used]  # vertices no face uses must not bend the fits
     dist, idx = cKDTree(P).query(P, k=min(k, len(P)))
     helper = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
@@ -107,7 +111,15 @@ def fitted_vertex_normals(vertices: np.ndarray, normals: np.ndarray, faces: np.n
     ok = np.isfinite(fitted).all(axis=1) & (_dot(fitted, N) > math.cos(math.radians(30)))
     out = normals.copy()
     out[used] = np.where(ok[:, None], fitted, N)
-    return out
+    # Principal curvatures: eigenvalues of the Hessian [[2a, b], [b, 2c]] over the metric
+    # factor (1 + |grad h|^2); exact at the origin to first order in the slope.
+    a, b, c = coef[:, 0], coef[:, 1], coef[:, 2]
+    mean = a + c
+    half_gap = np.sqrt((a - c) ** 2 + b**2)
+    slope2 = coef[:, 3] ** 2 + coef[:, 4] ** 2
+    k_abs = (np.abs(mean) + half_gap) / (1.0 + slope2) ** 1.5
+    curvature[used] = np.where(ok, k_abs, np.nan)
+    return out, curvature
 
 
 class MeshQuery:
@@ -115,7 +127,7 @@ class MeshQuery:
 
     Normals are oriented so that the surface's "up" (area-weighted mean normal) has z >= 0;
     the bending sign convention (+ convex seen from above) is relative to that side. Vertex
-    normals come from local quadric fits (:func:`fitted_vertex_normals`) unless
+    normals (and curvatures) come from local quadric fits (:func:`fitted_vertex_frames`) unless
     ``fit_normals`` is False. ``up_sign`` (+1 / -1 on the winding's normals) fixes "up"
     explicitly, so that an extended surface keeps the side its original chose.
     """
@@ -133,7 +145,10 @@ class MeshQuery:
         self.up_sign = float(up_sign)
         self.face_normals = self.up_sign * _unit(cross)
         vn = self.up_sign * np.nan_to_num(igl.per_vertex_normals(self.V, self.F))
-        self.vertex_normals = fitted_vertex_normals(self.V, vn, self.F) if fit_normals else vn
+        self.vertex_curvature = np.full(len(self.V), np.nan)  # max |principal curvature|, 1/mm
+        if fit_normals:
+            vn, self.vertex_curvature = fitted_vertex_frames(self.V, vn, self.F)
+        self.vertex_normals = vn
         self.size_mm = _size_mm(self.V)
 
     @classmethod
@@ -911,15 +926,10 @@ def grid_lengths(shape: tuple[int, int], edges: np.ndarray, length: np.ndarray) 
 # --------------------------------------------------------------------------------------
 
 
-def max_principal_curvature_per_mm(surface: Surface) -> float:
-    """Largest |principal curvature| over interior vertices (igl quadric fit); NaN if unknown."""
-    try:
-        _, _, k1, k2, _ = igl.principal_curvature(surface.vertices, surface.faces)
-    except Exception:  # igl refuses tiny or degenerate meshes; the figure is advisory
-        return float("nan")
-    interior = np.ones(len(surface.vertices), dtype=bool)
-    interior[igl.boundary_loop(surface.faces)] = False
-    k = np.maximum(np.abs(k1), np.abs(k2))[interior]
+def max_principal_curvature_per_mm(query: MeshQuery, vertices: np.ndarray | None = None) -> float:
+    """Largest |principal curvature| (1/mm) over ``vertices`` (default all) from the query's
+    quadric fits; on the extended surface the outline's vertices get two-sided fits."""
+    k = query.vertex_curvature if vertices is None else query.vertex_curvature[vertices]
     k = k[np.isfinite(k)]
     return float(k.max()) if len(k) else float("nan")
 
@@ -954,7 +964,7 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     _check_inputs(surface, spacing_mm, extension_cells)
     timings = {}
     t = time.perf_counter()
-    original = MeshQuery(surface.vertices, surface.faces)
+    original = MeshQuery(surface.vertices, surface.faces, fit_normals=False)  # frames only; fits below
     centre, d1, d2 = net_frame(surface, original)
     _check_spacing_fits(surface, centre, d1, d2, spacing_mm)
     ext = extend_surface(surface, extension_cells * spacing_mm, query=original)
@@ -982,6 +992,10 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     xy = _trimmed_flat_positions(trimmed, xy_grid.reshape(-1, 2), arcs.length_mm)
     timings["flat_s"] = time.perf_counter() - t
     flat = _assemble(surface, trimmed, arcs, xy, net, spacing_mm, ext)
+    flat.info["max_principal_curvature_per_mm"] = max_principal_curvature_per_mm(
+        query, np.arange(len(surface.vertices)))
+    flat.info["exceeds_curvature_limit"] = bool(flat.info["exceeds_curvature_limit"] or (
+        flat.info["max_principal_curvature_per_mm"] > MAX_BENDING_CURVATURE_PER_MM))
     flat.info["timings_s"] = timings
     return flat
 
@@ -1023,7 +1037,6 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
     length = arcs.length_mm[ok_edge]
     flat = FlatMesh("bending", xy[ok_node], edges, length, theta, vertices_3d=trimmed.nodes[ok_node],
                     faces=new_of[trimmed.faces[ok_face]] if len(trimmed.faces) else np.zeros((0, 4), np.int64))
-    kmax = max_principal_curvature_per_mm(surface)
     arc_k = arcs.curvature_per_mm[ok_edge]
     straight = np.abs(theta) < STRAIGHT_RAD
     info = {
@@ -1038,11 +1051,9 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
         "concave_edges": int(((theta < 0) & ~straight).sum()),
         "straight_edges": int(straight.sum()),
         "max_bend_angle_rad": float(np.abs(theta).max()) if len(theta) else 0.0,
-        "max_principal_curvature_per_mm": kmax,
         "max_arc_curvature_per_mm": float(arc_k.max()) if len(arc_k) else 0.0,
         "curvature_limit_per_mm": MAX_BENDING_CURVATURE_PER_MM,
-        "exceeds_curvature_limit": bool(kmax > MAX_BENDING_CURVATURE_PER_MM
-                                        or (len(arc_k) and arc_k.max() > MAX_BENDING_CURVATURE_PER_MM)),
+        "exceeds_curvature_limit": bool(len(arc_k) and arc_k.max() > MAX_BENDING_CURVATURE_PER_MM),
         "flat_length_max_rel_error": _max_rel_error(flat),
         "midpoint_ray_misses": int((~arcs.ray_hit[ok_edge]).sum()),
         "mesh_edge_mm": _median_edge_mm(surface),
