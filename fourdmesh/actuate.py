@@ -37,6 +37,11 @@ MIN_PASSIVE_MM = 2.0
 # for 0.5 degrees would be shorter than a few raster lines at the weakest calibration point.
 MIN_BEND_RAD = math.radians(0.5)
 
+# A beam too short to hold any actuator between its joints (an outline stub of the bending
+# net) is in effect part of its joints, which the paper takes to rotate freely: a bend up to
+# this much is left to them (a porous beam, reported as absorbed), a larger one is infeasible.
+MAX_JOINT_ABSORBED_RAD = math.radians(2.0)
+
 # Joint blocks are rastered at this angle (their porosity, not their direction, matters).
 JOINT_RASTER_RAD = math.pi / 4
 
@@ -283,7 +288,8 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     clear = joint_clearance_mm(flat, beam_width_mm)
     p_min = min_passive_mm(profile)
     free = np.maximum(l0 - clear.sum(axis=1) - 2 * p_min, 0.0)
-    bends = bend >= min_bend_rad
+    absorbed = (bend >= min_bend_rad) & (free <= 0) & (bend <= MAX_JOINT_ABSORBED_RAD)
+    bends = (bend >= min_bend_rad) & ~absorbed
     with np.errstate(divide="ignore", invalid="ignore"):
         need = np.where(bends & (free > 0), bend / np.where(free > 0, free, 1.0), 0.0)
     k, theta, covered = choose_actuator_layers(curve, float(need.max(initial=0.0)), n)
@@ -303,6 +309,9 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     if not covered:
         notes.append(f"no calibrated layer count covers the largest bend per mm ({need.max():.4f} rad/mm); "
                      f"using the strongest, {k} layers at {theta:.4f} rad/mm")
+    if absorbed.any():
+        notes.append(f"{int(absorbed.sum())} beams too short for an actuator bend at most "
+                     f"{math.degrees(MAX_JOINT_ABSORBED_RAD):g} deg: printed porous, their joints take the bend")
     if too_curved.any():
         notes.append(f"{int(too_curved.sum())} edges bend more than "
                      f"{defaults.MAX_BENDING_CURVATURE_PER_MM:g}/mm, the paper's largest principal curvature")
@@ -314,7 +323,7 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
                 "constraint_layers": n - k, "layer_height_mm": layer_height_mm, "min_passive_mm": p_min,
                 "min_bend_rad": min_bend_rad, "needed_rad_per_mm": float(need.max(initial=0.0)),
                 "too_curved_edges": np.flatnonzero(too_curved).tolist(),
-                "porous_edges": int((~bends).sum())},
+                "porous_edges": int((~bends).sum()), "absorbed_edges": np.flatnonzero(absorbed).tolist()},
         notes=notes,
     )
 

@@ -260,3 +260,20 @@ def test_nearly_parallel_beams_keep_their_joint_local_and_are_infeasible(profile
     assert set(pat.infeasible_edges) == {0, 1}
     (joint,) = [b for b in pat.blocks if b.kind is BlockKind.JOINT]
     assert np.linalg.norm(joint.outline, axis=1).max() < 40.0
+
+
+def test_a_stub_too_short_for_an_actuator_leaves_a_small_bend_to_its_joints(profile):
+    # A T whose third arm is a 6 mm outline stub: no room for an actuator between the joint
+    # and its end. A 1-degree bend goes to the joint; a 10-degree one is infeasible.
+    verts = [[0, 0], [-60, 0], [60, 0], [0, 6]]
+    edges = [(0, 1), (0, 2), (0, 3)]
+    for bend_deg, porous in ((1.0, True), (10.0, False)):
+        flat = flat_mesh(verts, edges, [60, 60, 6], bend=np.radians([8.0, 8.0, bend_deg]), method="bending")
+        pat = bend(flat, profile)
+        stub = [b.kind for b in pat.blocks if b.edge == 2]
+        if porous:
+            assert stub == [BlockKind.POROUS] and pat.feasible[2]
+            assert pat.params["absorbed_edges"] == [2]
+        else:
+            assert not pat.feasible[2] and pat.available_mm[2] == 0.0
+            assert pat.params["absorbed_edges"] == []
