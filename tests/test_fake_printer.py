@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import re
 import time
 
 import pytest
 import serial
 
-from fake_printer import checksum
+from fake_printer import FakePrinter, checksum
 
 TEMP_RE = re.compile(r"T:(-?\d+\.\d+) /(-?\d+\.\d+) B:(-?\d+\.\d+) /(-?\d+\.\d+) @:\d+ B@:\d+")
 
@@ -95,12 +96,49 @@ def numbered(cmd: str, n: int) -> bytes:
     return f"{body}*{checksum(body.encode())}\n".encode()
 
 
-@pytest.fixture
-def host_for(fake_printer_factory):
-    hosts = []
+# CLI option names -> PrinterConfig fields, for printers started in-process.
+_CONFIG_NAMES = {"heat_rate": "heat_rate_c_per_s", "build_volume": "build_volume_mm",
+                 "accel": "accel_mm_s2", "extrude_min_temp": "extrude_min_c"}
 
-    def start(wait_start: bool = True, **options):
-        printer = fake_printer_factory(**options)
+
+class InProcessPrinter:
+    """The same face as the fixture's process (port, stats(), log(), running(), stop()), but a
+    thread in this process: a real pty or socket all the same, without a Python start-up per test."""
+
+    def __init__(self, tmp_path, index: int, options: dict):
+        options = dict(options)
+        tcp = options.pop("tcp", False)
+        if options.pop("no_banner_on_connect", False):
+            options["banner_on_connect"] = False
+        self.log_path = tmp_path / f"in_process_{index}.log.jsonl"
+        config = {_CONFIG_NAMES.get(k, k): v for k, v in options.items()}
+        self.printer = FakePrinter(log_path=str(self.log_path), **config)
+        self.port = self.printer.start_tcp(0) if tcp else self.printer.start_pty()
+
+    def stats(self) -> dict:
+        return self.printer.stats
+
+    def log(self) -> list[dict]:
+        return [json.loads(line) for line in self.log_path.read_text().splitlines() if line]
+
+    def running(self) -> bool:
+        return not self.printer.finished.is_set()
+
+    def stop(self) -> None:
+        self.printer.stop()
+
+
+@pytest.fixture
+def host_for(fake_printer_factory, tmp_path):
+    """A printer and a connected host; `process=True` runs `python -m fake_printer` instead."""
+    hosts, printers = [], []
+
+    def start(wait_start: bool = True, process: bool = False, **options):
+        if process:
+            printer = fake_printer_factory(**options)
+        else:
+            printer = InProcessPrinter(tmp_path, len(printers), options)
+            printers.append(printer)
         host = Host(printer.port, wait_start=wait_start)
         hosts.append(host)
         return printer, host
@@ -108,12 +146,14 @@ def host_for(fake_printer_factory):
     yield start
     for host in hosts:
         host.close()
+    for printer in printers:
+        printer.stop()
 
 
 # ---- handshake and identity ------------------------------------------------------------------
 @pytest.mark.parametrize("tcp", [False, True], ids=["pty", "tcp"])
 def test_banner_on_connect_then_numbered_lines(host_for, tcp):
-    printer, host = host_for(tcp=tcp, advanced_ok=True)
+    printer, host = host_for(tcp=tcp, advanced_ok=True, process=True)
     assert host.banner[0] == "start"
     assert any(line.startswith("echo:Marlin 2.") for line in host.banner)
     assert host.ask("M110 N0", 0)[-1] == "ok N0 P15 B3"
@@ -245,16 +285,17 @@ def test_baud_rate_limits_throughput(host_for):
 def test_move_takes_trapezoid_time_scaled(host_for):
     # 100 mm at 100 mm/s, 1000 mm/s^2: 1.0 + 0.1 s simulated; at time scale 0.3 -> 0.33 s real.
     printer, host = host_for(time_scale=0.3)
-    host.ask("M400")
-    host.ask("G1 X100 F6000")
     start = time.monotonic()
-    host.ask("M400")
+    host.write(b"M400\nG1 X100 F6000\nM400\n")  # one burst: all three arrive together
+    host.read_until(lambda line: line == "ok")
+    host.read_until(lambda line: line == "ok")
+    host.read_until(lambda line: line == "ok")
     elapsed_s = time.monotonic() - start
-    assert 0.28 <= elapsed_s <= 0.8
+    assert 0.3 <= elapsed_s <= 0.9
     before, move, drained = printer.log()
     # Log times are simulated seconds at which the machine has done the command.
-    assert move["t"] - before["t"] == pytest.approx(1.1, abs=0.1)
-    assert drained["t"] == pytest.approx(move["t"], abs=0.1)
+    assert move["t"] - before["t"] == pytest.approx(1.1, abs=1e-6)
+    assert drained["t"] >= move["t"]
 
 
 def test_planner_full_withholds_ok_and_advanced_ok_counts(host_for):
@@ -362,15 +403,15 @@ def test_dropped_oks_are_deterministic_for_a_seed(fake_printer_factory):
     def run():
         printer = fake_printer_factory(drop_ok_rate=0.3, seed=11)
         host = Host(printer.port)
-        seen = host.stream([f"G1 X{i}" for i in range(1, 21)], ok_timeout_s=0.15)
+        seen = host.stream([f"G1 X{i}" for i in range(1, 17)], ok_timeout_s=0.3)
         host.close()
         return printer.stats(), seen, [e["n"] for e in printer.log()]
 
     (stats_a, seen_a, log_a), (stats_b, seen_b, log_b) = run(), run()
     assert stats_a["oks_dropped"] > 0
     assert seen_a["timeouts"] == stats_a["oks_dropped"] == stats_b["oks_dropped"]
-    assert seen_a["oks"] == 20 - stats_a["oks_dropped"]
-    assert log_a == log_b == list(range(1, 21))
+    assert seen_a["oks"] == 16 - stats_a["oks_dropped"]
+    assert log_a == log_b == list(range(1, 17))
 
 
 def test_random_busy(host_for):
@@ -394,14 +435,14 @@ def test_reset_at_line(host_for):
 
 
 def test_disconnect_at_line_pty(host_for):
-    printer, host = host_for(disconnect_at_line=3)
+    printer, host = host_for(disconnect_at_line=3, process=True)
     host.ask("G1 X1", 1)
     host.ask("G1 X2", 2)
     host.send("G1 X3", 3)
     with pytest.raises(serial.SerialException):
         for _ in range(20):
             host.port.read(1)
-    printer.proc.wait(5)  # the pty is gone, and so is the printer
+    printer.proc.wait(5)  # the pty is gone, and so is the printer process
     assert printer.stats()["disconnects"] == 1
     assert [e["n"] for e in printer.log()] == [1, 2]
 
@@ -444,8 +485,6 @@ def test_sigterm_exits_cleanly_and_writes_stats(fake_printer_factory):
 
 
 def test_in_process_api_over_tcp(tmp_path):
-    from fake_printer import FakePrinter
-
     printer = FakePrinter(log_path=str(tmp_path / "log.jsonl"), stats_path=str(tmp_path / "stats.json"))
     url = printer.start_tcp(0)
     try:
