@@ -419,3 +419,16 @@ def test_flat_targets_are_the_per_edge_arcs_of_the_trimmed_net(flats):
     np.testing.assert_allclose(f.target_length_mm, arcs.length_mm, rtol=1e-9)
     np.testing.assert_allclose(f.bend_angle_rad, arcs.bend_angle_rad, rtol=1e-6, atol=1e-9)
     assert 60.0 < f.info["net"]["min_net_angle_deg"] <= 90.0  # a gentle saddle barely shears the net
+
+
+def test_chebyshev_net_starts_on_the_surface_in_its_tangent_plane():
+    s = samples.cylinder_patch(60.0, 1.2, 80.0, n=30)
+    q = ch.MeshQuery(s.vertices, s.faces)
+    # A centre above the surface and a direction tilted out of the tangent plane.
+    net = ch.chebyshev_net(s, 6.0, np.array([0.0, 0, 5.0]), (np.array([1.0, 0, 0.5]), np.array([0, 1.0, 0])), query=q)
+    ci, cj = net.centre_index
+    np.testing.assert_allclose(net.points[ci, cj], [0, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(net.directions[0], [1, 0, 0], atol=1e-9)
+    assert net.seed_angle_rad == pytest.approx(np.pi / 2)
+    with pytest.raises(UserError, match="seed directions"):
+        ch.chebyshev_net(s, 6.0, np.zeros(3), (np.array([1.0, 0, 0]), np.array([2.0, 0, 0])), query=q)

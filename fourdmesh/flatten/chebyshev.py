@@ -602,7 +602,14 @@ def chebyshev_net(ext_surface, spacing_mm: float, centre: np.ndarray, directions
     query = query or MeshQuery.of(ext_surface)
     spacing = float(spacing_mm)
     tol = ON_SURFACE_REL_TOL * query.size_mm
-    d1, d2 = (np.asarray(d, dtype=np.float64) for d in directions)
+    # Start on the surface, with the seed directions in its tangent plane there, so the flat
+    # seeds meet at the angle the 3D seeds do.
+    cp, _, nrm, _ = query.project(np.asarray(centre, dtype=np.float64).reshape(1, 3))
+    centre, nrm = cp[0], nrm[0]
+    d1, d2 = (_unit(np.asarray(d, dtype=np.float64) - (np.asarray(d, dtype=np.float64) @ nrm) * nrm)
+              for d in directions)
+    if not (np.linalg.norm(d1) > 0 and np.linalg.norm(d2) > 0 and np.linalg.norm(np.cross(d1, d2)) > 1e-6):
+        raise UserError("the two seed directions must be distinct and not along the surface normal")
     if max_steps is None:
         max_steps = int(math.ceil(1.6 * _reach_mm(query.V, centre) / spacing)) + 2
     n = 2 * max_steps + 1

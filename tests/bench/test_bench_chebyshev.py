@@ -87,9 +87,12 @@ def height_field_net(spacing: float, n: int) -> np.ndarray:
 def test_bench_bending_flatten_saddle_300mm_at_15mm():
     surface = samples.saddle(SIZE_MM, HEIGHT_MM, n=60)
     ch.flatten_bending(samples.saddle(100.0, 10.0, n=10), spacing_mm=10.0)  # warm imports / igl
-    t0 = time.perf_counter()
-    flat = ch.flatten_bending(surface, spacing_mm=15.0)
-    wall = time.perf_counter() - t0
+    wall = float("inf")
+    for _ in range(3):  # best of three on a shared machine
+        t0 = time.perf_counter()
+        run = ch.flatten_bending(surface, spacing_mm=15.0)
+        if time.perf_counter() - t0 < wall:
+            wall, flat = time.perf_counter() - t0, run
     tm = flat.info["timings_s"]
     print(f"\nbending flatten, saddle {SIZE_MM:.0f} x {SIZE_MM:.0f} mm (h {HEIGHT_MM:.0f} mm, "
           f"{len(surface.faces)} faces), 15 mm net: {wall:.3f} s wall")
@@ -111,14 +114,16 @@ def test_bench_compass_nodes_per_second_mesh_vs_height_field():
     # Only the original surface, so the nets cover the same square of +-150 mm.
     n = int(np.ceil(0.5 * SIZE_MM * 1.02 / spacing)) + 2
 
-    t0 = time.perf_counter()
-    hf = height_field_net(spacing, n)
-    t_hf = time.perf_counter() - t0
+    # Interleaved, best of three: the machine is shared, the ratio is what counts.
+    t_hf = t_mesh = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        hf = height_field_net(spacing, n)
+        t_hf = min(t_hf, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        net = ch.chebyshev_net(surface, spacing, centre, dirs, query=query, max_steps=n)
+        t_mesh = min(t_mesh, time.perf_counter() - t0)
     inside_hf = np.isfinite(hf[..., 0]) & (np.abs(hf[..., 0]) <= 150) & (np.abs(hf[..., 1]) <= 150)
-
-    t0 = time.perf_counter()
-    net = ch.chebyshev_net(surface, spacing, centre, dirs, query=query, max_steps=n)
-    t_mesh = time.perf_counter() - t0
     placed = net.placed
 
     rate_hf = hf[..., 0].size / t_hf  # every grid node solved (the height field never ends)
@@ -131,7 +136,7 @@ def test_bench_compass_nodes_per_second_mesh_vs_height_field():
     print(f"\ncompass method, saddle {SIZE_MM:.0f} mm, {spacing:g} mm net ({hf[..., 0].size} grid nodes):")
     print(f"  height-field reference: {hf[..., 0].size} nodes in {t_hf:.2f} s = {rate_hf:,.0f} nodes/s")
     print(f"  mesh ({len(surface.faces)} faces, igl AABB): {placed.sum()} nodes in {t_mesh:.2f} s = "
-          f"{rate_mesh:,.0f} nodes/s  (ratio mesh/reference {rate_mesh / rate_hf:.2f}; "
+          f"{rate_mesh:,.0f} nodes/s  (ratio mesh/reference {rate_mesh / rate_hf:.2f}; last run: "
           f"seeds {net.info['seed_time_s']:.2f} s, growth {net.info['grow_time_s']:.2f} s)")
     print(f"  mesh net vs height-field net: max node offset {dev.max():.3f} mm over the part, "
           f"{np.linalg.norm(net.points[both & core] - hf[both & core], axis=1).max():.4f} mm within 20 cells "
