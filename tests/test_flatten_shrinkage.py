@@ -46,6 +46,16 @@ def _pencil(s: Surface):
     return LC, b
 
 
+def test_cotangent_laplacian_matches_libigl():
+    import igl
+
+    from fourdmesh.flatten.shrinkage import cotangent_laplacian
+
+    s = samples.leaf_lampshade()
+    diff = cotangent_laplacian(s.vertices, s.faces) + igl.cotmatrix(s.vertices, s.faces)  # igl's is -L
+    assert abs(diff).max() < 1e-12
+
+
 # -- the energy ------------------------------------------------------------------------------
 
 

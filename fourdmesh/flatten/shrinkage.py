@@ -47,18 +47,20 @@ from fourdmesh.surface import Surface, _Topology, check_open_disk
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     """Positive semi-definite cotangent Laplacian: L_ij = -(cot a + cot b) / 2, rows sum to 0."""
     n = len(V)
-    rows, cols, vals = [], [], []
-    for k in range(3):
-        i, j, o = F[:, (k + 1) % 3], F[:, (k + 2) % 3], F[:, k]
-        a, b = V[i] - V[o], V[j] - V[o]
-        cross = np.linalg.norm(np.cross(a, b), axis=1)
-        cot = (a * b).sum(axis=1) / np.maximum(cross, 1e-300)
-        w = 0.5 * cot
-        rows += [i, j, i, j]
-        cols += [j, i, i, j]
-        vals += [-w, -w, w, w]
-    L = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    return L.tocsr()
+    p0, p1, p2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # edge k is opposite corner k
+    c = np.column_stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+                         e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                         e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]])
+    half_over_area2 = -0.5 / np.maximum(np.sqrt((c * c).sum(axis=1)), 1e-300)
+    # w_k = cot(corner k) / 2, cot(corner k) = -(e_{k+1} . e_{k+2}) / |e_{k+1} x e_{k+2}| (twice the area).
+    w = np.concatenate([(e1 * e2).sum(axis=1), (e2 * e0).sum(axis=1), (e0 * e1).sum(axis=1)]) * np.tile(half_over_area2, 3)
+    i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])  # edge k joins corners k+1 and k+2
+    j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
+    off = sp.coo_matrix((np.concatenate([-w, -w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                        shape=(n, n)).tocsr()
+    diag = np.bincount(i, w, n) + np.bincount(j, w, n)
+    return (off + sp.diags(diag)).tocsr()
 
 
 def boundary_half_edges(F: np.ndarray, n: int) -> np.ndarray:
