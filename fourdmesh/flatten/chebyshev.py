@@ -439,7 +439,8 @@ def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray
         if len(active) == 0:
             break
         ph = phi[active]
-        X = centre[active] + radius[active, None] * (np.cos(ph)[:, None] * e1[active] + np.sin(ph)[:, None] * e2[active])
+        X = centre[active] + radius[active, None] * (np.cos(ph)[:, None] * e1[active]
+                                                     + np.sin(ph)[:, None] * e2[active])
         d, face, cp = query.closest(X)
         landed = d < tol_mm
         hit = landed & (np.abs(ph) < 0.5 * np.pi)  # beyond pi/2 is the back side: the node behind
