@@ -27,9 +27,11 @@ def state_dir(tmp_path, monkeypatch):
 
 
 def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "Traceback" not in err
-    return err
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    errors = [line for line in err.splitlines() if line.startswith("fourdmesh:")]
+    assert len(errors) == 1, err
+    return errors[0]
 
 
 # -- refusals: one line, exit 2, nothing sent ------------------------------------------------------
@@ -115,8 +117,8 @@ def test_print_json_events_to_a_fake_started_for_the_purpose(tmp_path, capsys):
 
 def _fourdmesh(*args) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen([sys.executable, "-m", "fourdmesh", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    return subprocess.Popen([sys.executable, "-m", "fourdmesh", *args], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
 
 
 def test_host_killed_mid_job_then_resume_prints_every_line_once(fake_printer_factory, tmp_path):
@@ -155,3 +157,39 @@ def test_host_killed_mid_job_then_resume_prints_every_line_once(fake_printer_fac
         assert log[first_resumed - 1]["pos"][axis] == pytest.approx(before_crash["pos"][axis], abs=1e-6)
     assert load_journal(journal).state == "done"
     assert printer.stats()["rx_overruns"] == 0
+
+
+@pytest.mark.parametrize("answer, code", [("r\n", 0), ("c\n", 130)])
+def test_ctrl_c_pauses_and_asks(fake_printer_factory, tmp_path, answer, code):
+    path = write_gcode(tmp_path / "job.gcode", 3000)
+    printer = fake_printer_factory(baud=250000)
+    host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", str(write_profile(tmp_path)),
+                      "--json")
+    acked = 0
+    while acked < 800:
+        acked = json.loads(host.stdout.readline()).get("lines_acked", acked)
+    host.send_signal(signal.SIGINT)
+    states = []
+    while "paused" not in states:
+        states.append(json.loads(host.stdout.readline()).get("state"))
+    assert "pausing" in states
+    out, err = host.communicate(answer, timeout=60)
+    assert host.returncode == code, err
+    assert "[r]esume or [c]ancel?" in err
+    ran = numbered(printer.log())
+    commands = file_commands(path)
+    if code == 0:
+        assert ran == commands
+    else:
+        assert ran == commands[:len(ran)] and len(ran) < len(commands)
+        assert [e["cmd"] for e in printer.log()][-1] == "M84"  # the cancel template ran to its end
+
+
+def test_printer_halted_mid_job(fake_printer_factory, tmp_path, capsys):
+    path = tmp_path / "job.gcode"
+    path.write_text("G28\nG1 X10 Y10 F3000\nM112\nG1 X20 Y20\n")
+    printer = fake_printer_factory()
+    profile = str(write_profile(tmp_path))
+    assert main(["print", str(path), "--port", printer.port, "--profile", profile]) == 2
+    err = one_line_error(capsys)
+    assert "printer halted" in err and "M999" in err and "journal" in err

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -261,37 +260,38 @@ def run_job(prepared: PreparedJob, *, as_json: bool) -> int:
         print(f"journal: {prepared.journal.path}", file=sys.stderr)
         if prepared.note:
             print(f"resume: {prepared.note}", file=sys.stderr)
-    thread = job.start()
+    job.start()
     try:
-        while thread.is_alive():
+        while not job.finished.is_set():
             try:
-                thread.join(0.2)
+                job.finished.wait(0.2)
             except KeyboardInterrupt:
-                _interrupted(job, thread)
+                _interrupted(job)
     finally:
-        if thread.is_alive():  # a second Ctrl-C while deciding: never leave it running blind
+        if not job.finished.is_set():  # a second Ctrl-C while deciding: never leave it running blind
             job.cancel()
-            thread.join(30)
+            job.wait(30)
         prepared.close()
     return _exit_status(job)
 
 
-def _interrupted(job: jobmod.JobManager, thread: threading.Thread) -> None:
+def _interrupted(job: jobmod.JobManager) -> None:
     if job.state.final:
         return
     print("\npausing (finishing queued moves, parking)...", file=sys.stderr)
     job.pause()
-    while thread.is_alive() and job.state not in (jobmod.JobState.PAUSED,) and not job.state.final:
-        thread.join(0.1)
+    while job.state != jobmod.JobState.PAUSED and not job.finished.is_set():
+        job.finished.wait(0.1)
     if job.state != jobmod.JobState.PAUSED:
         return
     where = job.status.paused_at or {}
     pos = " ".join(f"{k[0].upper()}{v:.2f}" for k, v in where.items() if k != "e_mm")
     while True:
-        try:
-            answer = input(f"paused at {pos}. [r]esume or [c]ancel? ").strip().lower()
-        except EOFError:
-            answer = "c"
+        # The question goes to stderr so that --json output stays JSON.
+        sys.stderr.write(f"paused at {pos}. [r]esume or [c]ancel? ")
+        sys.stderr.flush()
+        answer = sys.stdin.readline()
+        answer = answer.strip().lower() if answer else "c"  # no terminal to ask: cancel safely
         if answer in ("r", "resume"):
             job.resume()
             return

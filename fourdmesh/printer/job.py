@@ -224,6 +224,7 @@ class JobManager:
         self._subscribers: list[Subscriber] = []
         self._inbox: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
+        self.finished = threading.Event()   # set when run() has returned
         self._t0 = time.monotonic()
         self._modal = dataclasses.replace(self.start_point.modal)
         self._state = JobState.CONNECTING
@@ -270,8 +271,9 @@ class JobManager:
         return self._thread
 
     def wait(self, timeout_s: float | None = None) -> JobState:
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        """Wait for the end of :meth:`start`'s thread (an Event, not ``Thread.join``: a Ctrl-C
+        during ``join`` can mark a live thread as stopped, CPython gh-90882)."""
+        self.finished.wait(timeout_s)
         return self._state
 
     def pause(self) -> None:
@@ -313,6 +315,7 @@ class JobManager:
             self._fail(str(exc))
         finally:
             self._write_journal(force=True)
+            self.finished.set()
         return self._state
 
     def _next_message(self):
