@@ -192,7 +192,7 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)
     else:
         flat, cal, pattern = _bending_front(surface, options, profile, st, info)
-    toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface))
+    toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface), info)
     st.done()
     return DesignResult(options=options, profile=profile, title=_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
@@ -283,15 +283,19 @@ def _bending_front(surface, options, profile, st, info):
     return flat, cal, pattern
 
 
-def _back_end(pattern: Pattern, profile, st: _Stages, title: str):
+def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
     from .estimate import estimate_lines
-    from .gcode import gcode_lines, place_on_bed
+    from .gcode import gcode_lines, part_extent, place_on_bed
     from .toolpath import plan_toolpaths
 
     with st.stage("toolpaths"):
         local = plan_toolpaths(pattern, profile)
     with st.stage("place"):
         placed = place_on_bed(local, profile)
+        # place_on_bed translates: pattern.json's pattern-frame coordinates + offset = bed.
+        before, after = part_extent(local), part_extent(placed)
+        info["placement"] = {"offset_mm": [round(after[0] - before[0], 4), round(after[1] - before[1], 4)],
+                             "bed_extent_mm": [round(v, 3) for v in after[:4]]}
     with st.stage("gcode"):
         meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
                 "infeasible_edges": int((~pattern.feasible).sum())}
@@ -331,6 +335,7 @@ def pattern_json(result: DesignResult) -> dict:
         "beam_width_mm": p.beam_width_mm, "beam_height_mm": p.beam_height_mm,
         "layer_height_mm": p.layer_height_mm, "layers": p.n_layers,
         "required_unit": "rad" if flat.method == "bending" else "mm of shrink",
+        "bed_offset_mm": result.stage_info.get("placement", {}).get("offset_mm"),
         "params": _plain(p.params),
         "vertices": np.round(flat.vertices, 5).tolist(),
         "vertices_3d": None if flat.vertices_3d is None else np.round(flat.vertices_3d, 5).tolist(),

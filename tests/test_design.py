@@ -191,6 +191,13 @@ def test_write_outputs_writes_a_consistent_set(profile, tmp_path):
     assert all(j["kind"] == "joint" for j in pj["joints"])
     n_blocks = sum(len(e["blocks"]) for e in pj["edges"]) + len(pj["joints"])
     assert n_blocks == len(res.pattern.blocks)
+    # Pattern frame + bed offset = where the G-code prints: every vertex of the flat mesh
+    # lies inside the printed extent on the bed.
+    off = np.array(pj["bed_offset_mm"])
+    x0, y0, x1, y1 = res.stage_info["placement"]["bed_extent_mm"]
+    on_bed = np.array(pj["vertices"]) + off
+    assert (on_bed[:, 0] >= x0).all() and (on_bed[:, 0] <= x1).all()
+    assert (on_bed[:, 1] >= y0).all() and (on_bed[:, 1] <= y1).all()
     svg = ET.fromstring((out / "preview.svg").read_text())
     ids = {el.get("id") for el in svg.iter() if el.get("id")}
     assert {"distortion", "blocks", "legend-values", "legend-kinds", "scale-bar"} <= ids
