@@ -299,12 +299,14 @@ def test_flatten_bending_reports_its_figures(flats):
         assert key in f.info
     assert f.info["max_principal_curvature_per_mm"] == pytest.approx(2 * 30.0 / 100.0**2, rel=0.02)
     assert set(f.info["timings_s"]) >= {"extend_s", "net_s", "trim_s", "arcs_s", "flat_s"}
+    assert f.info["notes"] == []  # a gentle saddle on a fine mesh: nothing to warn about
 
 
 def test_tight_sphere_is_flagged_beyond_the_curvature_limit():
     f = ch.flatten_bending(samples.spherical_cap(35.0, 0.8, n=20), spacing_mm=5.0)
     assert f.info["exceeds_curvature_limit"]
     assert f.info["max_arc_curvature_per_mm"] > 0.022
+    assert any("0.022/mm" in note for note in f.info["notes"])
 
 
 @pytest.mark.parametrize("spacing", [0.0, -3.0, float("nan"), float("inf"), "10", True])

@@ -1004,6 +1004,7 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
         query, np.arange(len(surface.vertices)))
     flat.info["exceeds_curvature_limit"] = bool(flat.info["exceeds_curvature_limit"] or (
         flat.info["max_principal_curvature_per_mm"] > MAX_BENDING_CURVATURE_PER_MM))
+    flat.info["notes"] = _notes(flat.info)
     flat.info["timings_s"] = timings
     return flat
 
@@ -1070,6 +1071,25 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
     }
     flat.info.update(info)
     return flat
+
+
+def _notes(info: dict) -> list[str]:
+    """One-line warnings for the report."""
+    notes = []
+    k = max(info["max_principal_curvature_per_mm"], info["max_arc_curvature_per_mm"])
+    if info["exceeds_curvature_limit"]:
+        notes.append(f"the surface curves up to {k:.4f}/mm, beyond the bending method's "
+                     f"{info['curvature_limit_per_mm']}/mm (paper): those beams cannot bend far enough")
+    if info["unplaced_nodes"]:
+        notes.append(f"{info['unplaced_nodes']} net nodes could not be laid flat (their edge circles do "
+                     "not meet); their beams are left out")
+    if info["open_edges"]:
+        notes.append(f"the net stopped short of the outline in {info['open_edges']} places (it sheared "
+                     "too far on this surface); a smaller net spacing covers more")
+    if info["mesh_edge_mm"] > 0.5 * info["spacing_mm"]:
+        notes.append(f"mesh edges ({info['mesh_edge_mm']:.1f} mm) are long for a {info['spacing_mm']:g} mm net: "
+                     "bend angles come from fitted normals; a finer export measures them better")
+    return notes
 
 
 def _max_rel_error(flat: FlatMesh) -> float:
