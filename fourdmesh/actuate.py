@@ -183,8 +183,9 @@ def segment_beam(e: int, p0, u, l0: float, r0: float, r1: float, act_mm: float, 
     """Passive-actuator-passive along one beam between its ends r0 and l0 - r1.
 
     The actuator is clipped to what fits between passive ends of ``p_min`` (an infeasible
-    edge still prints its best effort) and centred in the free span, so both passive ends are equally long. Returns the blocks
-    without the actuator (the caller adds it over its own layers) and the actuator's span.
+    edge still prints its best effort) and centred in the free span, so both passive ends
+    are equally long. Returns the passive blocks (the caller adds the actuator over its own
+    layers) and the actuator's span along the beam.
     """
     ang = math.atan2(u[1], u[0])
     perp = ang + math.pi / 2
