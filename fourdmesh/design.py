@@ -10,6 +10,10 @@
 anything. :func:`write_outputs` writes every output into a staging folder beside OUTDIR and
 then moves each file into place, so a failure leaves OUTDIR as it was.
 
+Without ``--edge-length`` or ``--faces`` the shrinkage method starts from the surface's
+default beam length and lengthens it (see ``AUTO_EDGE_FACTORS``) until every actuator fits
+between its joints; the report lists the tries.
+
 An infeasible pattern (an edge whose actuator does not fit) is still designed to the end:
 the report and the preview show what is wrong. Its G-code is written only when the user
 allows infeasible edges (``DesignOptions.allow_infeasible``); otherwise OUTDIR gets the
