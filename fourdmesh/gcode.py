@@ -150,6 +150,7 @@ class _Emitter:
         self.width = None
         self.filament_mm = 0.0
         self.fmt3: dict[float, str] = {}
+        self.strokes: dict[tuple, tuple] = {}
         self.fmt5: dict[float, str] = {}
 
     def _feed(self, feed: float) -> str:
@@ -173,14 +174,14 @@ class _Emitter:
             self.retracted = False
 
     def z_to(self, z: float) -> None:
-        z = round(z, 3)
+        z = round(float(z), 3)
         if self.z != z:
             self.lines.append(f"G1 Z{_num(z)}{self._feed(self.profile.process.z_feed_mm_min)}")
             self.z = z
 
     def travel_to(self, x: float, y: float, layer_z: float) -> None:
         pr = self.profile.process
-        x, y = round(x, 3), round(y, 3)
+        x, y = round(float(x), 3), round(float(y), 3)  # float(): numpy scalars round slowly
         if self.x == x and self.y == y:
             return
         far = self.x is None or math.hypot(x - self.x, y - self.y) > pr.retract_min_travel_mm
@@ -218,21 +219,34 @@ class _Emitter:
                 self.travel_to(path.points[-1][0], path.points[-1][1], z)
 
     def extrude(self, path: ToolPath, e_per_mm: float, feed: float, z: float) -> None:
-        pts = np.round(np.asarray(path.points, dtype=float), 3)
-        self.travel_to(pts[0, 0], pts[0, 1], z)
+        key = (id(path), e_per_mm)
+        stroke = self.strokes.get(key)
+        if stroke is None:  # layers share ToolPath objects: format each stroke once
+            stroke = self.strokes[key] = self._stroke(path, e_per_mm)
+        start, lines, end, filament_mm = stroke
+        self.travel_to(start[0], start[1], z)
         if path.kind != self.kind:
             self.lines.append(f";TYPE:{path.kind.value}")
             self.kind = path.kind
         if path.width_mm != self.width:
             self.lines.append(f";WIDTH:{_num(path.width_mm)}")
             self.width = path.width_mm
+        if not lines:
+            return
         self.unretract()
+        self.lines.append(lines[0] + self._feed(feed))
+        self.lines.extend(lines[1:])
+        self.filament_mm += filament_mm
+        self.x, self.y = end
+
+    def _stroke(self, path: ToolPath, e_per_mm: float):
+        """(start, G1 lines without F, end, filament mm) of one extrusion path."""
+        pts = np.round(np.asarray(path.points, dtype=float), 3)
         seg = np.hypot(*np.diff(pts, axis=0).T)
         e = np.round(seg * e_per_mm, 5)
-        out = self.lines
-        x, y = self.x, self.y
+        lines = []
+        x, y = start = (float(pts[0, 0]), float(pts[0, 1]))
         f3, f5 = self.fmt3, self.fmt5
-        feed_word = None  # set on the first line actually written
         for (px, py), de in zip(pts[1:].tolist(), e.tolist()):
             if px == x and py == y:
                 continue
@@ -240,16 +254,14 @@ class _Emitter:
             sx = f3.get(px) or f3.setdefault(px, _num(px))
             sy = f3.get(py) or f3.setdefault(py, _num(py))
             se = f5.get(de) or f5.setdefault(de, _num(de, 5))
-            feed_word = self._feed(feed) if feed_word is None else ""
             if px == x:
-                out.append(f"G1 Y{sy} E{se}{feed_word}")
+                lines.append(f"G1 Y{sy} E{se}")
             elif py == y:
-                out.append(f"G1 X{sx} E{se}{feed_word}")
+                lines.append(f"G1 X{sx} E{se}")
             else:
-                out.append(f"G1 X{sx} Y{sy} E{se}{feed_word}")
+                lines.append(f"G1 X{sx} Y{sy} E{se}")
             x, y = px, py
-        self.filament_mm += float(e.sum())
-        self.x, self.y = x, y
+        return start, lines, (x, y), float(e.sum())
 
 
 def _duration(seconds: float) -> str:
