@@ -248,6 +248,7 @@ def _shrinkage_front(surface, options, profile, st, info):
             break
     flat, pattern, info["decimate"], _ = best
     info["flatten"] = dict(flat.info)
+    pattern.notes.extend(flat.info.get("notes", ()))
     if auto:
         info["edge_length_search"] = tried
         if len(tried) > 1:
@@ -284,6 +285,7 @@ def _bending_front(surface, options, profile, st, info):
                                   profile=profile)
         pattern.params.update(source=cal.source, calibrated=cal.calibrated)
         pattern.notes.extend(getattr(cal, "warnings", ()))
+        pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
     return flat, cal, pattern
 
 
