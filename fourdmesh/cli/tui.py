@@ -117,16 +117,17 @@ def run_record_tui(args) -> int:
     from .. import calibrate as cal
     from ..profile import load_profile
     from ..tui.calibrate_app import CalibrationApp
+    from .calibrate import _in_use
 
     profile = load_profile(args.profile)
-    coupon_set, where = cal.coupon_set_to_record(profile, args.kind, path=args.calibration, material=args.material)
-    app = CalibrationApp(profile, args.kind, coupon_set, where=where, path=args.calibration,
-                         material=args.material)
-    saved = app.run()
+    target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
+    saved = CalibrationApp(profile, args.kind, target, path=args.calibration, material=args.material).run()
     if not saved:
         print("nothing stored")
         return 0
-    print(f"stored {saved.count} measurements in {saved.path}")
-    for line in saved.summary:
+    done = saved.recorded
+    how = "added to" if done.added_to_existing else "stored as"
+    print(f"{saved.count} measurements {how} session {done.session_number} of {done.path}")
+    for line in _in_use(profile, args):
         print(line)
     return 0

@@ -1,0 +1,86 @@
+"""`fourdmesh demo`: design the built-in leaf lampshade and print it on a simulated printer."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ORDER = 10
+
+
+def register(sub) -> None:
+    from ..demo import DEFAULT_LAYERS, DEFAULT_TIME_SCALE, DEMO_DIR
+
+    p = sub.add_parser("demo", help="try it: design the built-in leaf lampshade and print it on a simulated printer",
+                       description="The whole job on built-in defaults: the leaf lampshade sample -> shrinkage "
+                                   "design (G-code, preview.svg, report) -> streamed to a simulated printer "
+                                   "(python -m fake_printer) in the job screen on a terminal, with plain "
+                                   "progress otherwise. Nothing to plug in.")
+    p.add_argument("--out", default=DEMO_DIR, metavar="DIR", help=f"output folder (default ./{DEMO_DIR})")
+    p.add_argument("--time-scale", type=float, default=DEFAULT_TIME_SCALE, metavar="F",
+                   help=f"simulated printer: real seconds per simulated second (default {DEFAULT_TIME_SCALE:g}; "
+                        f"0 = instant, 1 = real time)")
+    p.add_argument("--layers", type=_layers, default=DEFAULT_LAYERS, metavar="N|all",
+                   help=f"print the first N layers (default {DEFAULT_LAYERS}, about half a minute) or all "
+                        f"of them (several minutes)")
+    p.add_argument("--no-tui", action="store_true", help="plain progress lines even on a terminal")
+    p.set_defaults(func=run)
+
+
+def _layers(text: str) -> int | None:
+    from ..errors import UserError
+
+    if text.strip().lower() == "all":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise UserError(f"--layers {text!r}: give a number of layers or 'all'") from None
+
+
+def run(args) -> int:
+    from .. import demo
+    from ..profile import load_profile
+    from .design import ProgressBar, print_summary
+
+    profile = load_profile(demo.DEMO_PROFILE)
+    outdir = Path(args.out)
+    demo.fake_printer_args(args.time_scale)  # refuses a bad --time-scale before the long design
+    print(f"fourdmesh demo: designing the built-in leaf lampshade (shrinkage method) for the {profile.name} "
+          f"into {outdir}/ ...", flush=True)
+    bar = ProgressBar()
+    try:
+        design = demo.design_demo(outdir, profile, progress=bar)
+    finally:
+        bar.close()
+    print_summary(design.report, {})
+    job = demo.demo_job(design.outputs["pattern.gcode"], profile, outdir / "demo-print.gcode", layers=args.layers)
+    what = (f"the first {job.layers} of {job.layers_total} layers ({job.path})" if job.commands_left_out
+            else f"all {job.layers_total} layers")
+    print(f"printing {what} on a simulated printer (time scale {args.time_scale:g}) ...", flush=True)
+    status = _print(args, job.path, outdir, profile)
+    out = design.outputs
+    print(f"G-code:  {out['pattern.gcode']}")
+    print(f"preview: {out['preview.svg']}")
+    print(f"report:  {out['report.txt']}")
+    print("next: trigger the print in hot water (see the report), or try `fourdmesh design YOUR_SURFACE.stl`")
+    return status
+
+
+def _print(args, job_path: Path, outdir: Path, profile) -> int:
+    from .. import demo
+    from .printing import prepare_print, run_job
+    from .tui import print_args, report_outcome
+
+    class _Given:  # the options `fourdmesh print` would get
+        profile = demo.DEMO_PROFILE
+        journal = str(outdir / "demo.journal.json")
+        fake_args = demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl")
+
+    if not args.no_tui and sys.stdin.isatty() and sys.stdout.isatty():
+        from ..tui.job_app import JobApp
+
+        app = JobApp(lambda file, port: prepare_print(print_args(_Given, file, port)),
+                     file=str(job_path), port="fake")
+        return report_outcome(app.run())
+    return run_job(prepare_print(print_args(_Given, str(job_path), "fake")), as_json=False)

@@ -1,0 +1,107 @@
+"""`fourdmesh demo`: the main job on built-in defaults, end to end, with nothing to install or plug in.
+
+::
+
+    samples.leaf_lampshade() -> run_design (shrinkage) -> write_outputs(OUTDIR)
+        -> the job file -> a simulated printer (python -m fake_printer, started for the purpose)
+
+The design is the real one (the whole pattern, its preview and report land in OUTDIR). The
+print goes to the simulated printer through the same job manager as ``fourdmesh print``. A
+pattern of this size is a few hundred thousand lines -- hours on a printer, minutes even on
+the simulated one, which is bound by the serial exchange rather than by motion -- so by default
+the demo prints the first few layers (the job file is those layers followed by the profile's
+end G-code, so the printer finishes cooled and parked); ``layers=None`` prints everything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UserError
+from .fsutil import atomic_writer
+
+DEMO_DIR = "fourdmesh-demo"
+DEMO_PROFILE = "stacker_s4"
+# Real seconds per simulated second. The pattern's layers take ~9 simulated minutes each;
+# at 0.002 their motion takes ~1 s of the ~12 s the serial exchange needs for them, so the
+# screen still shows heating and realistic pacing without making anyone wait for motion.
+DEFAULT_TIME_SCALE = 0.002
+DEFAULT_LAYERS = 2
+# Heaters of the simulated printer, degrees per REAL second: a few seconds of "heating" on the
+# screen (a real hotend takes a minute or two), whatever the time scale.
+FAKE_HEAT_RATE_C_PER_S = 60.0
+
+
+@dataclass(frozen=True)
+class DemoDesign:
+    outputs: dict[str, Path]      # pattern.gcode, pattern.json, preview.svg, report.txt, report.json
+    report: dict
+    infeasible_edges: int
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    path: Path                    # what is sent to the printer
+    layers: int                   # layers of the pattern in it
+    layers_total: int
+    commands_left_out: bool       # True when only the first layers are printed
+
+
+def design_demo(outdir, profile, *, progress=None) -> DemoDesign:
+    """Design the built-in leaf lampshade with the shrinkage method and write every output."""
+    from .design import DesignOptions, run_design, write_outputs
+    from .samples import leaf_lampshade
+
+    options = DesignOptions(method="shrinkage", title="leaf lampshade (fourdmesh demo)")
+    result = run_design(leaf_lampshade(), options, profile, progress=progress)
+    bad = int((~result.pattern.feasible).sum())
+    # The demo must reach the printer; edges that cannot reach their target are listed in the
+    # report (and said by the command), exactly as `fourdmesh design --allow-infeasible` does.
+    outputs = write_outputs(result, outdir, gcode=True)
+    return DemoDesign(outputs, result.report(), bad)
+
+
+def layer_starts(lines) -> list[int]:
+    """Index of the ``;LAYER_CHANGE`` block (or bare ``;LAYER:n``) that opens each layer."""
+    starts: list[int] = []
+    for i, line in enumerate(lines):
+        if line.startswith(";LAYER:"):
+            # The writer puts ;LAYER_CHANGE / ;Z: / ;HEIGHT: just before ;LAYER:n.
+            j = i
+            while j > 0 and lines[j - 1].startswith((";LAYER_CHANGE", ";Z:", ";HEIGHT:")):
+                j -= 1
+            starts.append(j)
+    return starts
+
+
+def demo_job(gcode_path, profile, out_path, *, layers: int | None = DEFAULT_LAYERS) -> DemoJob:
+    """The job to print: all of ``gcode_path``, or its first ``layers`` layers and the end G-code."""
+    gcode_path, out_path = Path(gcode_path), Path(out_path)
+    lines = gcode_path.read_text(encoding="utf-8").splitlines()
+    starts = layer_starts(lines)
+    if not starts:
+        raise UserError(f"{gcode_path}: no ;LAYER: marks; the demo cannot tell its layers apart")
+    if layers is not None and layers < 1:
+        raise UserError(f"--layers {layers}: print at least one layer (or 'all')")
+    if layers is None or layers >= len(starts):
+        return DemoJob(gcode_path, len(starts), len(starts), False)
+    body = lines[: starts[layers]]
+    end = [f"; fourdmesh demo: the first {layers} of {len(starts)} layers of {gcode_path.name}, "
+           f"then the profile's end G-code"]
+    if profile.process.retract_mm > 0:
+        end.append(f"G1 E-{profile.process.retract_mm:g} F{profile.process.retract_feed_mm_min:g}")
+    end += profile.render("end")
+    with atomic_writer(out_path) as fh:
+        fh.write("\n".join(body + end) + "\n")
+    return DemoJob(out_path, layers, len(starts), True)
+
+
+def fake_printer_args(time_scale: float, *, log_path=None) -> str:
+    """Options of the simulated printer the demo starts (``--fake-args`` of ``fourdmesh print``)."""
+    if not time_scale >= 0:
+        raise UserError(f"--time-scale {time_scale}: give 0 (instant) or a positive factor")
+    args = f"--time-scale {time_scale:g} --heat-rate {FAKE_HEAT_RATE_C_PER_S:g}"
+    if log_path is not None:
+        args += f" --log {Path(log_path)}"
+    return args

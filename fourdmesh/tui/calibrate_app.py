@@ -1,0 +1,203 @@
+"""The calibration screen: type each coupon's measurement, see the fitted curve, store the session.
+
+Every check and every number comes from :mod:`fourdmesh.calibrate`: a value is accepted exactly
+when ``parse_measurement`` (what the CLI prompt uses) accepts it, the curve is
+``shrinkage_fit`` / ``bending_fit`` of the values typed so far, and saving is
+``record_measurements``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical, VerticalScroll
+from textual.widgets import Footer, Header, Input, Label, Static
+
+from .. import calibrate as cal
+from ..errors import UserError
+from .dialogs import ConfirmScreen
+from .plot import curve_plot
+
+
+@dataclass
+class Saved:
+    recorded: cal.Recorded
+    count: int
+
+
+def _input_id(coupon_id: str) -> str:
+    return f"m-{coupon_id}"
+
+
+class CalibrationApp(App[Saved | None]):
+    """Record measurements of ``target`` (:func:`calibrate.record_target`); returns what was stored, or None.
+
+    Coupons the target already has measured are listed but not asked again (they are kept).
+    """
+
+    CSS_PATH = "calibrate.tcss"
+    TITLE = "fourdmesh calibrate record"
+    BINDINGS = [
+        Binding("ctrl+s", "save", "Save", priority=True),
+        Binding("escape", "leave", "Quit"),
+        Binding("ctrl+q", "leave", "Quit", show=False, priority=True),
+    ]
+
+    def __init__(self, profile, kind: str, target: cal.RecordTarget, *, path=None,
+                 material: str | None = None, values: dict[str, str] | None = None):
+        super().__init__()
+        self.profile, self.kind, self.target = profile, kind, target
+        self.coupon_set = target.coupon_set
+        self.path, self.material = path, material
+        self.coupons = target.to_ask()
+        self.texts: dict[str, str] = dict(values or {})
+        self.valid: dict[str, cal.Measurement] = {}
+        self.errors: dict[str, str] = {}
+        self.fit: cal.CurveFit | None = None
+
+    def compose(self) -> ComposeResult:
+        yield Header()
+        unit = ("final length, mm" if self.kind == "shrinkage"
+                else "bend angle in degrees, or chord,height in mm")
+        kept = (f"; {len(self.target.measured)} coupons measured before are kept"
+                if self.target.measured else "")
+        yield Static(f"{self.kind} coupons: {self.target.description}\n"
+                     f"measurement: {unit}; an empty field is skipped{kept}", id="intro")
+        with Horizontal(id="body"):
+            with VerticalScroll(id="coupons"):
+                for coupon in self.coupons:
+                    with Horizontal(classes="row"):
+                        yield Label(self._label(coupon), classes="coupon")
+                        yield Input(self.texts.get(coupon.id, ""), placeholder=self._placeholder(coupon),
+                                    id=_input_id(coupon.id))
+                        yield Static("", id=f"ok-{coupon.id}", classes="verdict")
+            with Vertical(id="fit-box"):
+                yield Static("", id="fit")
+        yield Static("", id="detail")
+        yield Footer()
+
+    def _label(self, coupon: cal.Coupon) -> str:
+        s = coupon.spec
+        what = f"{s.layer_height_mm:g} mm" if self.kind == "shrinkage" else f"{s.actuator_layers} layers"
+        return f"{coupon.id:>4}  {what:>9}  copy {s.replicate}  dots {s.dots_left}+{s.dots_right}"
+
+    def _placeholder(self, coupon: cal.Coupon) -> str:
+        if self.kind == "shrinkage":
+            return f"mm (printed {coupon.length_mm:g})"
+        return "deg, or chord,height"
+
+    def on_mount(self) -> None:
+        self.query_one("#fit-box").border_title = "fitted curve"
+        for coupon in self.coupons:
+            self._check(coupon, self.texts.get(coupon.id, ""))
+        self._refit()
+        if self.coupons:
+            self.query_one(f"#{_input_id(self.coupons[0].id)}", Input).focus()
+
+    # -- validation as you type ------------------------------------------------------------------
+    def on_input_changed(self, event: Input.Changed) -> None:
+        cid = (event.input.id or "").removeprefix("m-")
+        coupon = next((c for c in self.coupons if c.id == cid), None)
+        if coupon is None:
+            return
+        self._check(coupon, event.value)
+        self.query_one("#detail", Static).update(self.errors.get(coupon.id, ""))
+        self._refit()
+
+    def on_input_submitted(self, event: Input.Submitted) -> None:
+        self.screen.focus_next()
+
+    def _check(self, coupon: cal.Coupon, text: str) -> None:
+        self.texts[coupon.id] = text
+        self.valid.pop(coupon.id, None)
+        self.errors.pop(coupon.id, None)
+        verdict = self.query_one(f"#ok-{coupon.id}", Static)
+        if not text.strip():
+            verdict.update("")
+            verdict.set_classes("verdict")
+            return
+        try:
+            m = cal.parse_measurement(coupon, text)
+        except UserError as exc:
+            self.errors[coupon.id] = str(exc)
+            verdict.update("✗ refused")
+            verdict.set_classes("verdict bad")
+            return
+        self.valid[coupon.id] = m
+        if self.kind == "shrinkage":
+            verdict.update(f"✓ alpha {cal.alpha_of(coupon, m.final_length_mm):.3f}")
+        else:
+            verdict.update(f"✓ {math.degrees(cal.theta_of(coupon, m)):.3f} °/mm")
+        verdict.set_classes("verdict good")
+
+    # -- the fit -----------------------------------------------------------------------------------
+    def _refit(self) -> None:
+        self.fit = self._fit_of(self.valid)
+        self.query_one("#fit", Static).update("\n".join(self._fit_lines()))
+
+    def _fit_of(self, measurements: dict) -> cal.CurveFit | None:
+        if not measurements:
+            return None
+        # The fit of a session holding just these values: the same function `calibrate show` uses.
+        session = cal.Session(kind=self.kind, coupon_set=self.coupon_set, measurements=measurements)
+        draft = cal.CalibrationFile(profile=cal.profile_stem(self.profile),
+                                    material=cal.material_key(self.profile, self.material), sessions=[session])
+        if self.kind == "shrinkage":
+            return cal.shrinkage_fit(draft, path="(typed values)")
+        found = cal.bending_fit(draft, path="(typed values)")
+        return found[0] if found else None
+
+    def _fit_lines(self) -> list[str]:
+        fit = self.fit
+        if fit is None:
+            return ["no valid measurement yet"]
+        if self.kind == "shrinkage":
+            scale, name, fmt = 1.0, "alpha", "{:.3f}"
+        else:
+            scale, name, fmt = math.degrees(1.0), "deg/mm", "{:.3f}"
+        xs = [p.x for p in fit.points]
+        lines = curve_plot(xs, [p.mean * scale for p in fit.points],
+                           lambda x: fit.value(x) * scale, width=36, height=8, y_label=fmt.format)
+        lines.append(f"  x: {cal.x_label(fit.x_name, xs[0])} .. {cal.x_label(fit.x_name, xs[-1])}")
+        lines.append("")
+        for p in fit.points:
+            spread = f" ± {p.std * scale:.3f}" if p.n > 1 else ""
+            lines.append(f"{cal.x_label(fit.x_name, p.x):>18}: {name} {fmt.format(p.mean * scale)}{spread} "
+                         f"(n={p.n}) -> fit {fmt.format(p.fitted * scale)} ± {p.sigma * scale:.3f}")
+        lines.append("")
+        lines.append(fit.quality())
+        lines += [f"WARNING: {w}" for w in fit.warnings]
+        return lines
+
+    # -- save and quit -----------------------------------------------------------------------------
+    def action_save(self) -> None:
+        if self.errors:
+            first = next(iter(self.errors))
+            self.notify(f"not saved: {self.errors[first]} (fix or clear it)", severity="error")
+            return
+        if not self.valid:
+            self.notify("nothing to save: type at least one measurement", severity="warning")
+            return
+        try:
+            recorded = cal.record_measurements(self.profile, self.kind, dict(self.valid),
+                                               coupon_set=self.coupon_set, path=self.path, material=self.material)
+        except UserError as exc:
+            self.notify(f"not saved: {exc}", severity="error")
+            return
+        self.exit(Saved(recorded, len(self.valid)))
+
+    def action_leave(self) -> None:
+        typed = [cid for cid, text in self.texts.items() if text.strip()]
+        if not typed:
+            self.exit(None)
+            return
+
+        def answered(yes: bool | None) -> None:
+            if yes:
+                self.exit(None)
+
+        self.push_screen(ConfirmScreen(f"Quit without storing the {len(typed)} values typed?",
+                                       yes="Quit, store nothing", no="Back", danger=True), answered)

@@ -1,0 +1,179 @@
+"""The job screen driven by Textual's Pilot against real jobs on fake_printer (over its pty)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import functools
+import time
+
+import pytest
+
+from fourdmesh.cli.printing import prepare_print
+from fourdmesh.cli.tui import print_args
+from fourdmesh.printer.job import JobState
+from fourdmesh.printer.journal import read_job_lines
+from fourdmesh.profile import load_profile
+from fourdmesh.tui.dialogs import ConfirmScreen, LeaveScreen
+from fourdmesh.tui.job_app import JobApp, clock, temperature_text
+
+PROFILE = "stacker_s4"
+SIZE = (110, 36)
+
+
+def write_job(path, *, layers: int = 4, lines_per_layer: int = 300):
+    """Zig-zag extrusions across 40 mm, one layer every 0.2 mm; heaters set but not waited for."""
+    out = ["M140 S60", "M104 S215", "G28", "G90", "M82", "G92 E0"]
+    e = 0.0
+    for layer in range(layers):
+        out += [f";LAYER:{layer}", f"G1 Z{0.2 * (layer + 1):.2f} F600"]
+        for i in range(lines_per_layer):
+            y = 50 + (i % 100)
+            e += 1.0
+            out.append(f"G1 X{140 if i % 2 == 0 else 100} Y{y} E{e:.3f} F3000")
+    out += ["M104 S0", "M140 S0"]
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def job_commands(path) -> list[str]:
+    return [line.text for line in read_job_lines(path)]
+
+
+def pilot_test(scenario):
+    """Run an async Pilot scenario as a plain test (no asyncio plugin needed)."""
+    @functools.wraps(scenario)
+    def test(*args, **kwargs):
+        asyncio.run(scenario(*args, **kwargs))
+    return test
+
+
+def make_app(tmp_path, gcode, port) -> JobApp:
+    given = argparse.Namespace(profile=PROFILE, journal=str(tmp_path / "job.journal.json"))
+    return JobApp(lambda file, p: prepare_print(print_args(given, file, p)), file=str(gcode), port=port)
+
+
+async def until(pilot, condition, timeout_s: float = 20.0, what: str = "") -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what or condition}")
+        await pilot.pause(0.05)
+
+
+def text_of(app, selector: str) -> str:
+    return str(app.query_one(selector).content)
+
+
+def test_formatting_helpers():
+    assert clock(3725.4) == "1:02:05" and clock(None) == "--:--:--"
+    assert temperature_text("hotend", 214.96, 215) == "hotend   215.0 / 215 °C"
+    assert "off" in temperature_text("bed", 24.0, 0)
+
+
+@pilot_test
+async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
+    profile = load_profile(PROFILE)
+    gcode = write_job(tmp_path / "job.gcode")
+    printer = fake_printer_factory(time_scale=0.02)
+    app = make_app(tmp_path, gcode, printer.port)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.last_progress and app.last_progress.lines_acked > 20, what="printing")
+        first = app.last_progress.lines_acked
+        await until(pilot, lambda: app.last_progress.lines_acked > first + 20, what="progress")
+        shown = text_of(app, "#lines")
+        assert f"of {len(job_commands(gcode)):,}".replace(",", " ") in shown
+        assert "PRINTING" in text_of(app, "#state")
+        assert "layer   1 of 4" in text_of(app, "#layer") or "layer   2 of 4" in text_of(app, "#layer")
+
+        await pilot.press("p")
+        await until(pilot, lambda: app.job_state == JobState.PAUSED, what="paused")
+        assert "PAUSED" in text_of(app, "#state")
+        paused_at = app.prepared.job.status.paused_at
+        log = printer.log()
+        last_job = max(i for i, e in enumerate(log) if e["n"] is not None)
+        host = log[last_job + 1:]
+        park = [e for e in host if e["pos"]["x"] == profile.park_x_mm and e["pos"]["y"] == profile.park_y_mm]
+        assert park, "the fake printer's log shows no park move after the pause"
+        assert park[0]["pos"]["z"] == pytest.approx(paused_at["z_mm"] + profile.pause_z_lift_mm, abs=1e-3)
+
+        # A terminal resize while paused: the app keeps running and keeps the state on screen.
+        await pilot.resize_terminal(60, 20)
+        await pilot.pause(0.2)
+        assert app.is_running and "PAUSED" in text_of(app, "#state")
+        await pilot.resize_terminal(*SIZE)
+
+        acked_at_pause = app.last_progress.lines_acked
+        await pilot.press("r")
+        await until(pilot, lambda: app.job_state == JobState.PRINTING and app.last_progress.lines_acked
+                    > acked_at_pause + 10, what="printing again")
+        log = printer.log()
+        resumed = next(i for i, e in enumerate(log) if e["n"] is not None and i > last_job)
+        assert log[resumed]["n"] == log[last_job]["n"] + 1  # continues with the next line, none skipped
+        before_next = log[resumed - 1]["pos"]
+        for axis in ("x", "y", "z"):
+            assert before_next[axis] == pytest.approx(paused_at[f"{axis}_mm"], abs=1e-3), axis
+
+        await pilot.press("c")
+        await until(pilot, lambda: isinstance(app.screen, ConfirmScreen), what="the confirmation")
+        await pilot.press("y")
+        await until(pilot, lambda: app.job_state == JobState.CANCELLED, what="cancelled")
+        assert "CANCELLED" in text_of(app, "#state")
+        await pilot.press("q")
+    assert app.return_value.state == "cancelled"
+    ran = [e["cmd"] for e in printer.log() if e["n"] is not None]
+    assert ran == job_commands(gcode)[:len(ran)] and len(ran) < len(job_commands(gcode))
+    tail = [e["cmd"] for e in printer.log()[-len(profile.render("cancel")):]]
+    assert tail == profile.render("cancel")
+
+
+@pilot_test
+async def test_quit_while_printing_pauses_first(fake_printer_factory, tmp_path):
+    gcode = write_job(tmp_path / "job.gcode")
+    printer = fake_printer_factory(time_scale=0.02)
+    app = make_app(tmp_path, gcode, printer.port)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.last_progress and app.last_progress.lines_acked > 20, what="printing")
+        await pilot.press("q")
+        await until(pilot, lambda: isinstance(app.screen, LeaveScreen), what="the quit question")
+        await pilot.press("escape")  # stay: nothing changes
+        await pilot.pause(0.3)
+        assert app.is_running and app.job_state == JobState.PRINTING
+        await pilot.press("q")
+        await until(pilot, lambda: isinstance(app.screen, LeaveScreen), what="the quit question")
+        await pilot.press("p")
+        await until(pilot, lambda: not app.is_running, what="the app to exit once paused")
+    outcome = app.return_value
+    assert outcome.state == "paused" and outcome.left_paused
+    assert outcome.journal == str(tmp_path / "job.journal.json")
+    assert '"state": "paused"' in (tmp_path / "job.journal.json").read_text()
+    assert printer.log()[-1]["cmd"].startswith("G1 X")  # the last thing it did was the park move
+
+
+@pilot_test
+async def test_printer_reset_mid_job_shows_the_failure_and_the_journal(fake_printer_factory, tmp_path):
+    gcode = write_job(tmp_path / "job.gcode", layers=2)
+    printer = fake_printer_factory(reset_at_line=150)
+    app = make_app(tmp_path, gcode, printer.port)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.job_state == JobState.FAILED, what="the failure")
+        banner = text_of(app, "#banner")
+        assert "FAILED" in text_of(app, "#state")
+        assert "reset" in banner.lower() or "start" in banner.lower(), banner
+        assert f"fourdmesh resume {tmp_path / 'job.journal.json'}" in banner
+        await pilot.press("p")  # nothing to pause any more: the app says so and stays up
+        await pilot.pause(0.1)
+        assert app.is_running
+        await pilot.press("q")
+    assert app.return_value.state == "failed"
+
+
+@pilot_test
+async def test_a_port_that_does_not_exist_is_shown_not_raised(tmp_path):
+    gcode = write_job(tmp_path / "job.gcode", layers=1, lines_per_layer=5)
+    app = make_app(tmp_path, gcode, str(tmp_path / "no-such-tty"))
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.message, what="the error")
+        assert "no such port" in text_of(app, "#banner")
+        await pilot.press("q")
+    assert app.return_value.state == "not started" and "no such port" in app.return_value.message
