@@ -434,3 +434,16 @@ def test_chebyshev_net_starts_on_the_surface_in_its_tangent_plane():
     assert net.seed_angle_rad == pytest.approx(np.pi / 2, abs=1e-6)
     with pytest.raises(UserError, match="seed directions"):
         ch.chebyshev_net(s, 6.0, np.zeros(3), (np.array([1.0, 0, 0]), np.array([2.0, 0, 0])), query=q)
+
+
+def test_u_outline_reports_where_the_net_cannot_reach():
+    # Each node needs the whole rectangle of nodes between it and the centre: a net grown from
+    # the bottom of a U cannot cross the gap to the far ends of its arms. It must say so.
+    s = samples.plane(200.0, 40)
+    cen = s.vertices[s.faces].mean(axis=1)
+    faces = s.faces[~((np.abs(cen[:, 0]) < 50) & (cen[:, 1] > -40))]
+    used, inverse = np.unique(faces, return_inverse=True)
+    f = ch.flatten_bending(Surface(s.vertices[used], inverse.reshape(-1, 3), "u_shape"), spacing_mm=10.0)
+    assert f.info["open_edges"] > 0
+    assert any("cannot cross a gap" in note for note in f.info["notes"])
+    assert f.info["unplaced_nodes"] == 0 and f.info["flat_length_max_rel_error"] < 1e-6

@@ -1084,9 +1084,10 @@ def _notes(info: dict) -> list[str]:
         notes.append(f"{info['unplaced_nodes']} net nodes could not be laid flat (their edge circles do "
                      "not meet); their beams are left out")
     if info["open_edges"]:
-        notes.append(f"the net stopped short of the outline in {info['open_edges']} places (it sheared "
-                     "too far on this surface); a smaller net spacing covers more")
-    if info["mesh_edge_mm"] > 0.5 * info["spacing_mm"]:
+        notes.append(f"the net stopped short of the outline in {info['open_edges']} places: a Chebyshev "
+                     "net grows from one centre and cannot cross a gap in the surface (a C or U outline) "
+                     "or shear flat; split the part or raise the extension")
+    if info["mesh_edge_mm"] > info["spacing_mm"]:
         notes.append(f"mesh edges ({info['mesh_edge_mm']:.1f} mm) are long for a {info['spacing_mm']:g} mm net: "
                      "bend angles come from fitted normals; a finer export measures them better")
     return notes
