@@ -75,16 +75,17 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
     layers: list[Layer] = []
     orders: dict[tuple, list[tuple[int, int, bool]]] = {}
     built: dict[tuple, list[ToolPath]] = {}
-    uses: dict[tuple, int] = {}
+    ends: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
     here = np.zeros(2)
     for k in range(n_layers):
         keys = planner.layer_keys(k)
         sig = tuple(keys)
         if sig not in orders:
             orders[sig] = _nearest_neighbour_order([planner.raster(key) for key in keys], here)
-            uses[sig] = 0
-        flip = uses[sig] % 2 == 1
-        uses[sig] += 1
+            ends[sig] = _tour_ends(planner, keys, orders[sig])
+        # Run the same tour forwards or backwards, whichever starts nearer the last layer's end.
+        first, last = ends[sig]
+        flip = bool(np.hypot(*(last - here)) < np.hypot(*(first - here)))
         if (sig, flip) not in built:
             order = orders[sig] if not flip else [(i, var, not rev) for i, var, rev in reversed(orders[sig])]
             built[(sig, flip)] = _layer_paths(planner, keys, order, width)
@@ -93,6 +94,16 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
             here = paths[-1].points[-1]
         layers.append(Layer(index=k, z_mm=(k + 1) * h, height_mm=h, paths=paths))
     return Toolpaths(layers=layers)
+
+
+def _tour_ends(planner, keys, order) -> tuple[np.ndarray, np.ndarray]:
+    if not order:
+        return np.zeros(2), np.zeros(2)
+    i, var, rev = order[0]
+    first = planner.raster(keys[i]).lines(var, rev)[0][0]
+    i, var, rev = order[-1]
+    last = planner.raster(keys[i]).lines(var, rev)[-1][-1]
+    return first, last
 
 
 def _check_blocks(blocks: list[Block], n_layers: int) -> None:
