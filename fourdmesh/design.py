@@ -299,9 +299,9 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
     with st.stage("place"):
         placed = place_on_bed(local, profile)
         # place_on_bed translates: pattern.json's pattern-frame coordinates + offset = bed.
-        before, after = part_extent(local), part_extent(placed)
-        info["placement"] = {"offset_mm": [round(after[0] - before[0], 4), round(after[1] - before[1], 4)],
-                             "bed_extent_mm": [round(v, 3) for v in after[:4]]}
+        offset = _first_point(placed) - _first_point(local)
+        info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
+                             "bed_extent_mm": [float(v) for v in part_extent(placed)[:4]]}
     with st.stage("gcode"):
         meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
                 "infeasible_edges": int((~pattern.feasible).sum())}
@@ -309,6 +309,14 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
     with st.stage("estimate"):
         est = estimate_lines(lines, profile)
     return placed, lines, est
+
+
+def _first_point(toolpaths: Toolpaths) -> np.ndarray:
+    for layer in toolpaths.layers:
+        for path in layer.paths:
+            if len(path.points):
+                return path.points[0]
+    return np.zeros(2)
 
 
 # -- outputs ------------------------------------------------------------------------------

@@ -67,9 +67,12 @@ def build_report(result) -> dict:
     pattern, profile, est = result.pattern, result.profile, result.estimate
     flat = pattern.flat
     kinds = Counter(b.kind.value for b in pattern.blocks)
-    from .gcode import part_extent
+    placed = result.stage_info.get("placement", {}).get("bed_extent_mm")
+    if placed is None:
+        from .gcode import part_extent
 
-    x0, y0, x1, y1, _ = part_extent(result.toolpaths)  # bead edges, as the G-code header says
+        placed = part_extent(result.toolpaths)
+    x0, y0, x1, y1 = placed[:4]  # bead edges, as the G-code header says
     return {
         "title": result.title,
         "method": flat.method,
