@@ -27,18 +27,23 @@ def register(sub) -> None:
     p.add_argument("--calibration", metavar="FILE", help="calibration file (default: the profile's, if any)")
     p.add_argument("--material", help="material of the calibration (default: the profile's)")
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--edge-length", type=float, metavar="MM", help="shrinkage: target beam length")
+    size.add_argument("--edge-length", type=float, metavar="MM",
+                      help="shrinkage: target beam length (default: the surface's, lengthened until actuators fit)")
     size.add_argument("--faces", type=int, metavar="N", help="shrinkage: target triangle count")
-    p.add_argument("--net-spacing", type=float, metavar="MM", help="bending: Chebyshev net spacing")
-    p.add_argument("--beam-width", type=float, default=7.3, metavar="MM")
-    p.add_argument("--beam-height", type=float, default=4.0, metavar="MM")
+    p.add_argument("--net-spacing", type=float, metavar="MM",
+                   help="bending: Chebyshev net spacing (default: about a twelfth of the part, at least 25)")
+    p.add_argument("--beam-width", type=float, default=7.3, metavar="MM", help="beam width (default 7.3, the paper's)")
+    p.add_argument("--beam-height", type=float, default=4.0, metavar="MM",
+                   help="beam height = part thickness (default 4.0, the paper's)")
     p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm", help="units of the mesh file")
     p.add_argument("--allow-infeasible", action="store_true",
-                   help="write the G-code even when some edges cannot reach their target")
+                   help="write the G-code even when some edges cannot reach their target (without it such a "
+                        "design exits 2 and writes only the report, pattern.json and preview.svg)")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="use calibration curves beyond their measured range")
     p.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
-    p.add_argument("-o", "--outdir", required=True, metavar="OUTDIR")
+    p.add_argument("-o", "--outdir", required=True, metavar="OUTDIR",
+                   help="folder for pattern.gcode, pattern.json, preview.svg, report.txt, report.json")
     p.set_defaults(func=run)
 
 
