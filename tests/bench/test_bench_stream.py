@@ -82,6 +82,7 @@ def _short_moves(path: Path, moves: int, seed: int = 3) -> Path:
 
 
 @pytest.mark.bench
+@pytest.mark.timeout(900)
 def test_bench_stream_no_planner_starvation(fake_printer_factory, tmp_path):
     profile = load_profile(write_profile(tmp_path, ok_timeout_s=5))
     gcode = _short_moves(tmp_path / "short.gcode", 5000)
@@ -132,6 +133,7 @@ def _peak_rss(tmp_path: Path, gcode: Path, profile: Path) -> dict:
 
 
 @pytest.mark.bench
+@pytest.mark.timeout(5400)
 def test_bench_stream_memory_is_constant(tmp_path):
     # Big buffers on both ends only make it faster: memory must not depend on the file's length.
     profile = write_profile(tmp_path, ok_timeout_s=2, rx_buffer_bytes=4096, command_buffer=64)
