@@ -209,7 +209,7 @@ def test_map_is_deterministic_and_reports_the_solver():
     a = spectral_conformal_map(s.vertices, s.faces, info=info)
     b = spectral_conformal_map(s.vertices, s.faces)
     np.testing.assert_array_equal(a, b)
-    assert info["iterations"] <= 20 and info["residual"] < 1e-6
+    assert info["converged"] and info["iterations"] <= 5 and info["residual"] < 1e-10
     assert info["eigenvalue"] > 0 and info["next_eigenvalue"] > info["eigenvalue"]
 
 
@@ -268,6 +268,9 @@ def test_flat_mesh_fields():
 
 def test_clockwise_input_still_gives_a_counter_clockwise_pattern():
     s = samples.dome(80.0, 25.0, 8)
+    info = {}
+    spectral_conformal_map(s.vertices, s.faces[:, ::-1], info=info)
+    assert info["converged"] and info["iterations"] <= 3  # the start is not the mirror image
     flipped = Surface(s.vertices, s.faces[:, ::-1], "flipped")
     flat = flatten_shrinkage(flipped)
     assert (_signed_areas(flat.vertices, flat.faces) > 0).all()

@@ -138,11 +138,10 @@ def spectral_conformal_map(V, F, *, tol: float = 1e-10, max_iter: int = 100, inf
     b = boundary_mass(V, bedges)
     eps = shift_for(H, b)
     solve = _factor((H + sp.diags(eps * b)).tocsc())
-    z, lam, its, res = _inverse_iteration(H, solve, b, _start_block(V, b), tol, max_iter)
+    z, lam, its, res, converged = _inverse_iteration(H, solve, b, _start_block(V, F, b), tol, max_iter)
     if info is not None:
         info.update(eigenvalue=float(lam[0]), next_eigenvalue=float(lam[1]) if len(lam) > 1 else float("nan"),
-                    iterations=its,
-                    residual=res, shift=float(eps))
+                    iterations=its, converged=converged, residual=res, shift=float(eps))
     return np.column_stack([z.real, z.imag])
 
 
@@ -215,7 +214,7 @@ def single_blas_thread():
             set_threads(n)
 
 
-def _start_block(V: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _start_block(V: np.ndarray, F: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The projection on the best-fit plane (close to the answer for gentle surfaces) and its
     square (the next conformal mode of a disk), constants removed.
 
@@ -224,7 +223,11 @@ def _start_block(V: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     c = V - V.mean(axis=0)
     _, _, vt = np.linalg.svd(c[b > 0] if (b > 0).sum() >= 3 else c, full_matrices=False)
-    z = c @ vt[0] + 1j * (c @ vt[1])
+    # Seen from the side the faces face: otherwise the start is the mirror image, an
+    # anti-conformal map with almost no component along the answer.
+    normal = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]).sum(axis=0)
+    flip = -1.0 if np.dot(np.cross(vt[0], vt[1]), normal) < 0 else 1.0
+    z = c @ vt[0] + 1j * flip * (c @ vt[1])
     z /= np.abs(z).max()
     # A fixed small perturbation keeps the block off any special subspace of a symmetric mesh.
     wobble = 1e-3 * np.random.default_rng(0).standard_normal(len(V))
@@ -236,21 +239,20 @@ def _inverse_iteration(H, solve, b: np.ndarray, Z: np.ndarray, tol: float, max_i
     # Start from B-orthogonal Ritz vectors: a start column with a large component along the
     # (near-null) wanted vector would be swamped by it after one solve and lose its digits.
     Z, _ = _rayleigh_ritz(H, Z, b)
-    prev = None
+    prev = Z[:, 0]
     for it in range(1, max_iter + 1):
         Z = remove_b_mean(solve(b[:, None] * Z), b)
         Z, lam = _rayleigh_ritz(H, Z, b)
         z = Z[:, 0]
-        if prev is not None:
-            # Converged when the lowest Ritz vector stops turning (B-angle, phase-free).
-            cos = abs(np.vdot(prev, b * z))
-            if 1.0 - cos <= tol:
-                break
+        # Converged when the lowest Ritz vector stops turning (B-angle, phase-free).
+        converged = 1.0 - abs(np.vdot(prev, b * z)) <= tol
+        if converged:
+            break
         prev = z
     r = H @ z - lam[0] * b * z
     # Relative to the operator's scale: H z itself is ~0 on developable meshes.
     res = float(np.linalg.norm(r) / (abs(H.diagonal()).max() * np.linalg.norm(z)))
-    return z, lam, it, res
+    return z, lam, it, res, converged
 
 
 def _rayleigh_ritz(H, Z: np.ndarray, b: np.ndarray):
