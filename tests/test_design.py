@@ -328,7 +328,7 @@ def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
 # -- bending ---------------------------------------------------------------------------------
 
 def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profile):
-    res = design("bending saddle", samples.saddle(size_mm=100.0, height_mm=20.0, n=40), profile,
+    res = design("bending saddle", samples.saddle(size_mm=100.0, height_mm=12.0, n=40), profile,
                  method="bending", net_spacing_mm=25.0)
     pat = res.pattern
     n, k = pat.n_layers, pat.params["actuator_layers"]
@@ -352,6 +352,21 @@ def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profi
     for layer in (res.toolpaths.layers[0], res.toolpaths.layers[-1]):
         kinds = {p.kind for p in layer.paths if p.extrude}
         assert {BlockKind.ACTUATOR, BlockKind.CONSTRAINT} <= kinds
+    # ... and so does the G-code text, layer by layer: actuator lines on the bottom k layers
+    # (convex edges) and on the top k (concave), none in the layers between.
+    types_by_layer: dict[int, set] = {}
+    layer = -1
+    for line in res.gcode:
+        if line.startswith(";LAYER:"):
+            layer = int(line.split(":")[1])
+        elif line.startswith(";TYPE:") and layer >= 0:
+            types_by_layer.setdefault(layer, set()).add(line.split(":")[1])
+    assert len(types_by_layer) == n
+    assert {"actuator", "constraint"} <= types_by_layer[0] and {"actuator", "constraint"} <= types_by_layer[n - 1]
+    assert k < n - k  # this saddle needs 8 of 20 layers
+    for middle in range(k, n - k):
+        assert "actuator" not in types_by_layer[middle] and "constraint" in types_by_layer[middle]
+    assert res.feasible
     moves = gcode_moves(res.gcode)
     printing = (moves[:, 3] > 0) & (moves[:, 4] > 0)
     assert len(np.unique(np.round(moves[printing, 2], 4))) == n
