@@ -272,3 +272,22 @@ def test_resend_for_a_line_no_longer_kept_is_a_clear_error(fake_printer_factory,
     job.start()
     assert finish(job) == JobState.FAILED
     assert "only lines" in job.status.message and "are kept" in job.status.message
+
+
+def test_event_stream_ends_with_the_final_state_and_serialises(fake_printer_factory, tmp_path, profile):
+    import json
+
+    gcode = write_gcode(tmp_path / "job.gcode", 600)
+    printer = fake_printer_factory(advanced_ok=True)
+    job, rec = start_job(printer, profile, gcode, lines_total=len(file_commands(gcode)))
+    job.start()
+    assert finish(job) == JobState.DONE
+    assert rec.events[-1].kind == "state" and rec.events[-1].state == JobState.DONE
+    assert rec.states()[0] == JobState.PRINTING
+    for event in rec.events:
+        data = json.loads(json.dumps(event.to_dict()))
+        assert data["event"] == event.kind and data["elapsed_s"] >= 0
+    last = rec.of("progress")[-1]
+    assert last.lines_acked == last.lines_total == len(file_commands(gcode)) and last.fraction == 1.0
+    temps = rec.of("temperatures")[-1]
+    assert temps.hotend_target_c == 200 and temps.bed_target_c == 60

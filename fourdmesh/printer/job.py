@@ -22,6 +22,22 @@ Flow control (OctoPrint's counted clear-to-send, made exact):
   ``Error:No Checksum with line number, Last Line: k`` comes after the refusals of every line
   sent before it, so the refusals are recognised as echoes of one request, and ``k`` is what the
   printer really has. Then lines ``k+1 ...`` are sent again from a bounded history, once.
+
+Using it (the CLI and the TUI do exactly this)::
+
+    link, info = link.connect(port, profile)            # opens, waits out the DTR reboot, M110, M115
+    job = JobManager(link, info, profile, "part.gcode", journal=new_journal("part.gcode"))
+    unsubscribe = job.subscribe(callback)               # callback(event) runs on the job thread
+    job.start()                                         # or job.run() in your own worker thread
+    job.pause(); job.resume(); job.cancel(); job.emergency_stop()   # from any thread
+    job.wait()                                          # -> final JobState; job.status: counters
+
+Events (frozen dataclasses; ``event.kind`` names them, ``event.to_dict()`` is their JSON):
+``StateChanged`` (state, previous, message, journal), ``Progress`` (lines sent / acked / total,
+layer / layers_total, fraction, eta_s, file_line), ``Temperatures`` (hotend / bed actual and
+target), ``PrinterMessage`` (text, level info|error|action), ``ResendRequested`` (line_no,
+resent_from, resends), ``OkTimeout`` (waited_s, timeouts, action). Every event has
+``elapsed_s``. ``StateChanged`` to a final state is the last event of a job.
 """
 
 from __future__ import annotations
@@ -780,7 +796,7 @@ class JobManager:
 
     def _emit_progress(self, force: bool = False) -> None:
         now = time.monotonic()
-        if not force and now - self._last_progress_t < PROGRESS_EVERY_S:
+        if not force and (self._state.final or now - self._last_progress_t < PROGRESS_EVERY_S):
             return
         self._last_progress_t = now
         line = self._acked_line
