@@ -412,3 +412,24 @@ def test_progress_bar_draws_on_a_terminal_only():
         bar.close()  # an error mid-way ends the bar's line before the message
     assert "[######" in tty.getvalue() and "1/4 decimate" in tty.getvalue() and tty.getvalue().endswith("\n")
     assert pipe.getvalue() == ""
+
+
+def test_a_recorded_calibration_drives_the_design_and_the_report(profile):
+    from fourdmesh import calibrate as cal
+    from fourdmesh.report import format_report
+
+    measured = {0.1: 0.80, 0.15: 0.76, 0.2: 0.84, 0.25: 0.88, 0.3: 0.91}  # best at 0.15 mm here
+    _, coupons = cal.shrinkage_coupons(profile, copies=1)
+    items = [f"{c.id}={2 * c.passive_end_mm + measured[c.spec.layer_height_mm] * c.actuator_length_mm:.4f}"
+             for c in coupons.ordered()]
+    cal.record_measurements(profile, "shrinkage", cal.parse_assignments(coupons, items), coupon_set=coupons)
+    make, opts = SHRINK_CASES["dome"]
+    res = run_design(make(), DesignOptions(**opts), profile)
+    choice = cal.shrinkage_choice(profile)
+    assert choice.calibrated and choice.layer_height_mm == 0.15
+    assert res.pattern.params["alpha"] == pytest.approx(choice.alpha)
+    assert res.pattern.layer_height_mm == 0.15 and res.pattern.n_layers == round(BEAM_H / 0.15)
+    l0, l1 = res.flat.flat_length_mm, res.flat.target_length_mm
+    np.testing.assert_allclose(res.pattern.actuator_length_mm, (l0 - l1) / (1 - choice.alpha), rtol=1e-9)
+    text = format_report(res.report())
+    assert "not calibrated" not in text and choice.source in text
