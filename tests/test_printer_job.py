@@ -289,5 +289,6 @@ def test_event_stream_ends_with_the_final_state_and_serialises(fake_printer_fact
         assert data["event"] == event.kind and data["elapsed_s"] >= 0
     last = rec.of("progress")[-1]
     assert last.lines_acked == last.lines_total == len(file_commands(gcode)) and last.fraction == 1.0
-    temps = rec.of("temperatures")[-1]
-    assert temps.hotend_target_c == 200 and temps.bed_target_c == 60
+    temps = rec.of("temperatures")
+    assert any(t.hotend_target_c == 200 and t.hotend_c == 200 for t in temps)
+    assert temps[-1].hotend_target_c == 0 and temps[-1].bed_target_c == 60  # the file ends with M104 S0
