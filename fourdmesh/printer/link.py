@@ -150,8 +150,9 @@ def _start_fake(baud: int, fake_args: list[str]) -> tuple[str, subprocess.Popen]
         cmd += ["--baud", str(baud)]
     cmd += fake_args
     try:
+        # Its own session: a Ctrl-C at the terminal must pause the job, not kill the "printer".
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                 preexec_fn=_die_with_parent)
+                                 start_new_session=True, preexec_fn=_die_with_parent)
     except OSError as exc:
         raise PrinterError(f"fake: cannot start the simulated printer ({exc})") from None
     first = _readline_within(child, 10.0)
