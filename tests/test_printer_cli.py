@@ -193,3 +193,13 @@ def test_printer_halted_mid_job(fake_printer_factory, tmp_path, capsys):
     assert main(["print", str(path), "--port", printer.port, "--profile", profile]) == 2
     err = one_line_error(capsys)
     assert "printer halted" in err and "M999" in err and "journal" in err
+
+
+def test_checkpoint_eta_interpolates_and_follows_the_real_pace():
+    from fourdmesh.cli.printing import CheckpointEta
+
+    eta = CheckpointEta([(0, 0.0), (100, 50.0), (200, 150.0), (300, 200.0)], 200.0)
+    assert eta(0, 0) == 200.0
+    assert eta(150, 10) == pytest.approx(100.0)      # half way through the slow stretch
+    assert eta(300, 10) == 0.0
+    assert eta(200, 300) == pytest.approx(100.0)     # printing twice as slow as estimated

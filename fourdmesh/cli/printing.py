@@ -99,11 +99,12 @@ def _eta_function(path, profile):
         estimate = estimate_file(path, profile, checkpoint_every=200)
     except Exception:  # an estimate is a nicety; never block a print on it
         return None
-    points = sorted(estimate.checkpoints)
     total_s = estimate.time_s
-    if not points or total_s <= 0:
+    if total_s <= 0:
         return None
-    return CheckpointEta(points, total_s)
+    with open(path, "rb") as fh:  # the end of the file is the last checkpoint
+        file_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
+    return CheckpointEta(sorted(estimate.checkpoints) + [(file_lines, total_s)], total_s)
 
 
 class CheckpointEta:
