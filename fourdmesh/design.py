@@ -67,6 +67,11 @@ class DesignOptions:
             raise UserError(f"unknown method {self.method!r}; use one of: {', '.join(METHODS)}")
         if self.edge_length_mm is not None and self.faces is not None:
             raise UserError("give --edge-length or --faces, not both")
+        if self.method == "shrinkage" and self.net_spacing_mm is not None:
+            raise UserError("--net-spacing sets the bending method's net; for --method shrinkage use --edge-length")
+        if self.method == "bending" and (self.edge_length_mm is not None or self.faces is not None):
+            raise UserError("--edge-length / --faces set the shrinkage method's mesh; "
+                            "for --method bending use --net-spacing")
         for name in ("edge_length_mm", "net_spacing_mm", "beam_width_mm", "beam_height_mm"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):

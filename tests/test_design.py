@@ -272,6 +272,8 @@ def test_bad_surfaces_exit_2_with_one_line_and_write_nothing(name, tmp_path, cap
     (["sample:cap", "--profile", "no_such_printer"], "unknown profile"),
     (["missing.stl"], "no such file"),
     (["sample:cap", "--calibration", "/nonexistent/cal.yaml"], "cal.yaml"),
+    (["sample:cap", "--net-spacing", "20"], "--method shrinkage"),
+    (["sample:cap", "--method", "bending", "--faces", "200"], "--method bending"),
 ])
 def test_bad_options_exit_2_with_one_line(args, words, tmp_path, capsys):
     out = tmp_path / "out"
