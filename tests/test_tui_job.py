@@ -57,7 +57,7 @@ async def until(pilot, condition, timeout_s: float = 20.0, what: str = "") -> No
     deadline = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what or condition}")
+            raise AssertionError(f"timed out waiting for {what or condition}; state {pilot.app.screen_stack} {getattr(pilot.app, 'message', '')!r}")
         await pilot.pause(0.05)
 
 
@@ -150,22 +150,75 @@ async def test_quit_while_printing_pauses_first(fake_printer_factory, tmp_path):
     assert printer.log()[-1]["cmd"].startswith("G1 X")  # the last thing it did was the park move
 
 
+@pytest.mark.parametrize("fault", ["reset_at_line", "disconnect_at_line"])
 @pilot_test
-async def test_printer_reset_mid_job_shows_the_failure_and_the_journal(fake_printer_factory, tmp_path):
+async def test_a_printer_that_resets_or_vanishes_shows_the_failure_and_the_journal(
+        fake_printer_factory, tmp_path, fault):
     gcode = write_job(tmp_path / "job.gcode", layers=2)
-    printer = fake_printer_factory(reset_at_line=150)
+    printer = fake_printer_factory(**{fault: 150})
     app = make_app(tmp_path, gcode, printer.port)
     async with app.run_test(size=SIZE) as pilot:
         await until(pilot, lambda: app.job_state == JobState.FAILED, what="the failure")
         banner = text_of(app, "#banner")
         assert "FAILED" in text_of(app, "#state")
-        assert "reset" in banner.lower() or "start" in banner.lower(), banner
+        word = "reset" if fault == "reset_at_line" else "disconnected"
+        assert word in banner.lower(), banner
         assert f"fourdmesh resume {tmp_path / 'job.journal.json'}" in banner
         await pilot.press("p")  # nothing to pause any more: the app says so and stays up
         await pilot.pause(0.1)
         assert app.is_running
         await pilot.press("q")
     assert app.return_value.state == "failed"
+    assert app.return_value.journal == str(tmp_path / "job.journal.json")
+
+
+@pilot_test
+async def test_emergency_stop_asks_then_halts_the_printer(fake_printer_factory, tmp_path):
+    gcode = write_job(tmp_path / "job.gcode")
+    printer = fake_printer_factory(time_scale=0.02)
+    app = make_app(tmp_path, gcode, printer.port)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.last_progress and app.last_progress.lines_acked > 20, what="printing")
+        await pilot.press("e")
+        await until(pilot, lambda: isinstance(app.screen, ConfirmScreen), what="the confirmation")
+        await pilot.press("n")
+        await pilot.pause(0.3)
+        assert app.job_state == JobState.PRINTING and not printer.stats()["halted"]
+        await pilot.press("e")
+        await until(pilot, lambda: isinstance(app.screen, ConfirmScreen), what="the confirmation")
+        await pilot.press("y")
+        await until(pilot, lambda: app.job_state == JobState.STOPPED, what="stopped")
+        assert "M112" in text_of(app, "#banner")
+        await pilot.press("q")
+    assert printer.stats()["halted"] is True
+    assert len([e for e in printer.log() if e["n"] is not None]) < len(job_commands(gcode))
+
+
+@pilot_test
+async def test_setup_screen_asks_again_after_a_bad_port_then_prints(fake_printer_factory, tmp_path):
+    from fourdmesh.tui.setup import SetupScreen
+
+    gcode = write_job(tmp_path / "job.gcode", layers=1, lines_per_layer=40)
+    printer = fake_printer_factory()
+    given = argparse.Namespace(profile=PROFILE, journal=str(tmp_path / "job.journal.json"))
+    app = JobApp(lambda file, p: prepare_print(print_args(given, file, p)), ports=[("fake", "simulated")])
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: isinstance(app.screen, SetupScreen), what="the setup screen")
+        app.screen.query_one("#file").value = str(tmp_path / "missing.gcode")
+        await pilot.press("ctrl+s")
+        await pilot.pause()
+        assert "no such file" in str(app.screen.query_one("#setup-error").content)
+        app.screen.query_one("#file").value = str(gcode)
+        app.screen.query_one("#port").value = str(tmp_path / "no-such-tty")
+        await pilot.press("ctrl+s")
+        await until(pilot, lambda: isinstance(app.screen, SetupScreen) and "no such port" in str(
+            app.screen.query_one("#setup-error").content), what="the setup screen again, with the error")
+        app.screen.query_one("#port").value = printer.port
+        await pilot.press("ctrl+s")
+        await until(pilot, lambda: app.job_state == JobState.DONE, what="the job to finish")
+        await pilot.press("q")
+    assert app.return_value.state == "done"
+    assert [e["cmd"] for e in printer.log() if e["n"] is not None] == job_commands(gcode)
 
 
 @pilot_test

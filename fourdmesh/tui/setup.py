@@ -42,6 +42,7 @@ class SetupScreen(Screen[tuple[str, str] | None]):
     def __init__(self, file: str | None, port: str | None, ports: list[tuple[str, str]], *, error: str = ""):
         super().__init__()
         self.file, self.port, self.ports, self.error = file or "", port or "", ports, error
+        self._file_problem_shown = False
 
     def compose(self) -> ComposeResult:
         with Vertical(id="setup"):
@@ -68,8 +69,13 @@ class SetupScreen(Screen[tuple[str, str] | None]):
         self.query_one(f"#{kind}", Input).value = value
 
     def on_input_changed(self, event: Input.Changed) -> None:
-        if event.input.id == "file":
-            self.query_one("#setup-error", Static).update(file_problem(event.value) if event.value else "")
+        # Only a file problem found here is cleared here: the error of a failed start stays.
+        if event.input.id != "file":
+            return
+        problem = file_problem(event.value) if event.value else ""
+        if problem or self._file_problem_shown:
+            self.query_one("#setup-error", Static).update(problem)
+        self._file_problem_shown = bool(problem)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         if event.input.id == "file":
@@ -89,6 +95,7 @@ class SetupScreen(Screen[tuple[str, str] | None]):
         problem = file_problem(file) or ("" if port else "give a port (or fake for the simulated printer)")
         if problem:
             self.query_one("#setup-error", Static).update(problem)
+            self._file_problem_shown = True
             return
         self.dismiss((file, port))
 
