@@ -44,6 +44,7 @@ def trigger_recipe(profile) -> dict:
         "resolidify_temp_f": round(c_to_f(t.resolidify_temp_c), 1),
         "sugar_density_g_cm3": t.sugar_density_g_cm3,
         "glass_transition_c": profile.material.glass_transition_c,
+        "material_density_g_cm3": profile.material.density_g_cm3,
     }
 
 
@@ -183,6 +184,9 @@ def format_report(rep: dict) -> str:
     if t["sugar_density_g_cm3"]:
         lines.append(f"  add sugar to bring the water to {t['sugar_density_g_cm3']:g} g/cm3 (PLA's density) "
                      "so gravity does not sag large pieces.")
+    else:
+        lines.append(f"  large pieces: the paper adds sugar to bring the water near the material's density "
+                     f"({t['material_density_g_cm3']:g} g/cm3) against sagging (profile trigger.sugar_density_g_cm3 unset)")
     lines += ["", "stages: " + ", ".join(f"{k} {v:.3f} s" for k, v in rep["stages_s"].items())]
     if rep["notes"]:
         lines += ["", "notes:"] + [f"  - {n}" for n in rep["notes"]]
