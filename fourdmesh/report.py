@@ -186,7 +186,8 @@ def format_report(rep: dict) -> str:
                      "so gravity does not sag large pieces.")
     else:
         lines.append(f"  large pieces: the paper adds sugar to bring the water near the material's density "
-                     f"({t['material_density_g_cm3']:g} g/cm3) against sagging (profile trigger.sugar_density_g_cm3 unset)")
+                     f"({t['material_density_g_cm3']:g} g/cm3) against sagging "
+                     "(profile trigger.sugar_density_g_cm3 is unset)")
     lines += ["", "stages: " + ", ".join(f"{k} {v:.3f} s" for k, v in rep["stages_s"].items())]
     if rep["notes"]:
         lines += ["", "notes:"] + [f"  - {n}" for n in rep["notes"]]
