@@ -65,7 +65,6 @@ TEMP_POLL_S = 2.0            # M105 period when the firmware cannot autoreport
 AUTOREPORT_S = 2             # M155 S<n>
 JOURNAL_SYNC_S = 1.0         # journal rewritten at least this often while lines are acked
 PROGRESS_EVERY_S = 0.2
-QUERY_LINE_NO = 2**31 - 9    # a line number no printer expects: its refusal tells "Last Line"
 
 
 # -- public types ------------------------------------------------------------------------------
@@ -573,12 +572,20 @@ class JobManager:
                 item.ghost = True
         self._start_query(line_no)
 
-    def _start_query(self, line_no: int) -> None:
+    def _start_query(self, line_no: int, attempt: int = 1) -> None:
         # Without a checksum, "N<expected>" is refused with "No Checksum ..., Last Line: k" --
         # a refusal no earlier line can produce, so it marks the end of the echoes.
-        number = line_no if 0 < line_no <= self._max_job_sent + 1 else QUERY_LINE_NO
-        query = _Sent("query", f"N{number} M105\n".encode(), ghost=True)
-        self._resync = {"asked": line_no, "last_line": None, "sent_t": time.monotonic(), "query": query}
+        if not 0 < line_no <= self._max_job_sent + 1:
+            self._fail(f"the printer asked for line {line_no}, but lines 1..{self._max_job_sent} were sent: "
+                       f"it is not in step with this job; resume from the journal")
+            return
+        if attempt > 5:
+            self._fail(f"the printer keeps asking for line {line_no} and does not say which line it has; "
+                       f"check the cable (noise?) and the baud rate, then resume from the journal")
+            return
+        query = _Sent("query", f"N{line_no} M105\n".encode(), ghost=True)
+        self._resync = {"asked": line_no, "last_line": None, "sent_t": time.monotonic(), "query": query,
+                        "attempt": attempt}
         self.link.write(query.data)
         self._inflight.append(query)
 
@@ -623,11 +630,11 @@ class JobManager:
         if self._state.final:
             return
         if self._resync is not None and now - self._resync["sent_t"] > conn.ok_timeout_s:
-            asked = self._resync["asked"]
+            asked, attempt = self._resync["asked"], self._resync["attempt"]
             self._inflight = deque(s for s in self._inflight if s is not self._resync["query"])
             self._resync = None
-            self._timeout(now - self._last_ok_t, f"asked the printer again which line it has")
-            self._start_query(asked)
+            self._timeout(now - self._last_ok_t, "asked the printer again which line it has")
+            self._start_query(asked, attempt + 1)
         elif self._inflight and now - max(self._last_ok_t, self._last_probe_t) > conn.ok_timeout_s:
             self._timeout(now - self._last_ok_t, "sent M105 to recover lost oks")
             self._probe(force=True)
