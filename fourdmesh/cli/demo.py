@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -67,6 +68,10 @@ def run(args) -> int:
     return status
 
 
+def _full_screen_terminal() -> bool:
+    return sys.stdin.isatty() and sys.stdout.isatty() and os.environ.get("TERM", "dumb") != "dumb"
+
+
 def _print(args, job_path: Path, outdir: Path, profile) -> int:
     from .. import demo
     from .printing import prepare_print, run_job
@@ -77,7 +82,7 @@ def _print(args, job_path: Path, outdir: Path, profile) -> int:
         journal = str(outdir / "demo.journal.json")
         fake_args = demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl")
 
-    if not args.no_tui and sys.stdin.isatty() and sys.stdout.isatty():
+    if not args.no_tui and _full_screen_terminal():
         from ..tui.job_app import JobApp
 
         app = JobApp(lambda file, port: prepare_print(print_args(_Given, file, port)),

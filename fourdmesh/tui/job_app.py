@@ -207,6 +207,10 @@ class JobApp(App[JobOutcome]):
                 thread.join(0.2)
         finally:
             prepared.close()
+        if not self._leaving.is_set() and not prepared.job.state.final:
+            # The job thread died without a final state (an internal error): say so, never hang.
+            self.post_message(JobOpenFailed(f"internal error: the job stopped while {prepared.job.state.value}; "
+                                            f"resume from the journal {getattr(prepared.journal, 'path', '')}"))
 
     def on_job_opened(self, message: JobOpened) -> None:
         self.prepared = message.prepared
@@ -223,10 +227,10 @@ class JobApp(App[JobOutcome]):
         self._log(message.message, "bold red")
         if self._leave_choice is not None:
             self.exit(self._outcome())
-        elif self._setup:
+        elif self._setup and self.prepared is None:
             self._ask_setup(message.message)  # started from the setup screen: let the user correct it
         else:
-            self._set_state_label(None, "not started")
+            self._set_state_label(None, "not started" if self.prepared is None else "failed")
             self._show_banner(message.message, error=True)
 
     # -- events --------------------------------------------------------------------------------
