@@ -133,17 +133,6 @@ def _stop_child(child: subprocess.Popen) -> None:
             stream.close()
 
 
-def _die_with_parent() -> None:
-    """In the child: on Linux, get SIGTERM when the host dies, even by SIGKILL (no orphan printer)."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _start_fake(baud: int, fake_args: list[str]) -> tuple[str, subprocess.Popen]:
     cmd = [sys.executable, "-m", "fake_printer", "--pty"]
     if baud and "--baud" not in fake_args:
@@ -151,8 +140,10 @@ def _start_fake(baud: int, fake_args: list[str]) -> tuple[str, subprocess.Popen]
     cmd += fake_args
     try:
         # Its own session: a Ctrl-C at the terminal must pause the job, not kill the "printer".
+        # (No PR_SET_PDEATHSIG: it fires when the *thread* that started the child ends, and a
+        # TUI prepares jobs in worker threads. Link.close() stops the child.)
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                 start_new_session=True, preexec_fn=_die_with_parent)
+                                 start_new_session=True)
     except OSError as exc:
         raise PrinterError(f"fake: cannot start the simulated printer ({exc})") from None
     first = _readline_within(child, 10.0)
