@@ -200,7 +200,7 @@ class _BlockRasterizer:
         if not rings:
             # Narrower than a line: one line down the middle, clipped to the block itself.
             rings, region, spacing = [self.rings[i]], self.polys[i], math.inf
-        polylines = _serpentine(rings, region, angle, spacing)
+        polylines = _serpentine(rings, region, angle, spacing, block.density >= 1)
         if not polylines:
             return None
         if region is None and len(polylines) == 1:
@@ -298,7 +298,8 @@ def _layers_meet(a: Block, b: Block) -> bool:
 
 # -- rastering one region ----------------------------------------------------------------
 
-def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: float) -> list[np.ndarray]:
+def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: float,
+                solid: bool = True) -> list[np.ndarray]:
     """Raster lines across the rings' area joined boustrophedon-wise.
 
     Consecutive lines are linked when the link stays inside: always for a convex region
@@ -306,7 +307,7 @@ def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: f
     """
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     to_frame = np.array([[c, s], [-s, c]])  # rows: the raster direction and its normal
-    segs = _scan_segments(rings, to_frame, spacing_mm)  # (m, 2, 2), row by row, left to right
+    segs = _scan_segments(rings, to_frame, spacing_mm, solid)  # (m, 2, 2), serpentine order
     if not len(segs):
         return []
     ordered = (segs.reshape(-1, 2) @ to_frame).reshape(-1, 2, 2)  # back to the pattern frame
@@ -318,7 +319,7 @@ def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: f
     return [part.reshape(-1, 2) for part in np.split(ordered, cuts)]
 
 
-def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: float) -> np.ndarray:
+def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: float, solid: bool) -> np.ndarray:
     """(m, 2, 2) raster segments [start, end] in the raster frame, in serpentine order.
 
     An even-odd scanline over every ring's edges, all rows at once: exact for any polygon
@@ -328,7 +329,7 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     frame = [ring @ to_frame.T for ring in rings]
     edges = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
     x1, y1, x2, y2 = edges.T
-    ys = _row_positions(float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max())), spacing_mm)
+    ys = _row_positions(float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max())), spacing_mm, solid)
     lo, hi = np.minimum(y1, y2), np.maximum(y1, y2)
     hit = (lo[None, :] <= ys[:, None]) & (ys[:, None] < hi[None, :])
     dy = np.where(y2 != y1, y2 - y1, 1.0)  # level edges never hit (half-open test above)
@@ -351,20 +352,24 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     return np.stack([np.stack([start_x, y], axis=1), np.stack([end_x, y], axis=1)], axis=1)
 
 
-def _row_positions(y_lo: float, y_hi: float, spacing_mm: float) -> np.ndarray:
-    """Rows spread evenly from edge to edge, as close to ``spacing_mm`` apart as fits.
+def _row_positions(y_lo: float, y_hi: float, spacing_mm: float, solid: bool) -> np.ndarray:
+    """Where the raster rows go across [y_lo, y_hi].
 
-    The first and last rows sit a hair inside the extremes so that a row never runs along
-    an edge (where the even-odd rule is ambiguous).
+    Solid: spread evenly from edge to edge, as close to ``spacing_mm`` apart as fits, so
+    the beads reach the outline on both sides (the end rows sit a hair inside, never on an
+    edge, where the even-odd rule is ambiguous). Sparse: exactly ``spacing_mm`` apart,
+    centred -- end rows at the extremes would only graze corners.
     """
     eps = 1e-6
     span = y_hi - y_lo - 2 * eps
+    mid = (y_lo + y_hi) / 2
     if span <= 0 or not math.isfinite(spacing_mm):
-        return np.array([(y_lo + y_hi) / 2])
-    n = max(1, int(round(span / spacing_mm)) + 1)
-    if n == 1:
-        return np.array([(y_lo + y_hi) / 2])
-    return np.linspace(y_lo + eps, y_hi - eps, n)
+        return np.array([mid])
+    if solid:
+        n = max(1, int(round(span / spacing_mm)) + 1)
+        return np.array([mid]) if n == 1 else np.linspace(y_lo + eps, y_hi - eps, n)
+    n = int(span / spacing_mm + 1e-9) + 1
+    return mid + (np.arange(n) - (n - 1) / 2) * spacing_mm
 
 
 def _rings(geom) -> list[np.ndarray]:

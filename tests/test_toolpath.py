@@ -301,3 +301,52 @@ def shapely_any_within(pts, poly):
     import shapely
 
     return bool(shapely.contains_xy(poly, pts[:, 0], pts[:, 1]).any())
+
+
+def _quad(draw_values):
+    cx, cy, length, width, angle, skew = draw_values
+    u = np.array([math.cos(angle), math.sin(angle)])
+    n = np.array([-u[1], u[0]])
+    c = np.array([cx, cy])
+    # A trapezoid: the far end narrower or wider by ``skew``.
+    return np.array([c - length / 2 * u - width / 2 * n, c + length / 2 * u - (width / 2 + skew) * n,
+                     c + length / 2 * u + (width / 2 + skew) * n, c - length / 2 * u + width / 2 * n])
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(values=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(3, 40), st.floats(3, 12),
+                        st.floats(0, math.pi), st.floats(-1, 1)),
+       raster=st.floats(0, math.pi), solid=st.booleans(), across=st.booleans())
+def test_any_quad_is_filled_inside_its_outline_without_gaps(profile, values, raster, solid, across):
+    """Sparse fills at any angle; solid ones along or across the block, as the pattern uses them
+    (at other angles a solid fill loses the grazing rows at tilted corners)."""
+    from shapely.geometry import LineString, MultiLineString, Point, Polygon
+
+    w = profile.process.line_width_mm
+    outline = _quad(values)
+    if solid:
+        raster = values[4] + (math.pi / 2 if across else 0.0)
+    density = 1.0 if solid else 0.5
+    pat = make_pattern([Block(BlockKind.PASSIVE, outline, (0, 1), raster, density)], n_layers=1)
+    paths = [p.points for p in plan_toolpaths(pat, profile).layers[0].paths if p.extrude]
+    poly = Polygon(outline)
+    inset = poly.buffer(-w / 2)
+    assert paths
+    ink = MultiLineString([LineString(p) for p in paths if len(p) > 1])
+    assert poly.buffer(-w / 2 + 1e-3).covers(ink)  # every bead inside the block
+    if inset.is_empty or inset.area < 1.0:
+        return
+    # No gaps: every point of the inset is near a line -- within half a spacing plus the
+    # slack of spreading rows evenly and of dropped corner tips for a solid fill; within a
+    # spacing for a sparse one, whose centred rows leave the corners of a tilted block bare.
+    rng = np.random.default_rng(0)
+    x0, y0, x1, y1 = inset.bounds
+    probes = [Point(p) for p in rng.uniform([x0, y0], [x1, y1], (300, 2)) if inset.contains(Point(p))]
+    spacing = w / density
+    worst = max(ink.distance(p) for p in probes) if probes else 0.0
+    assert worst <= (0.75 if solid else 1.0) * spacing + 0.1
