@@ -230,3 +230,26 @@ async def test_a_port_that_does_not_exist_is_shown_not_raised(tmp_path):
         assert "no such port" in text_of(app, "#banner")
         await pilot.press("q")
     assert app.return_value.state == "not started" and "no such port" in app.return_value.message
+
+
+def test_without_a_terminal_the_verb_says_so(capsys, tmp_path):
+    from fourdmesh.cli import main
+
+    assert main(["tui", str(write_job(tmp_path / "j.gcode", layers=1)), "--port", "fake"]) == 2
+    assert "needs a terminal" in capsys.readouterr().err
+
+
+def test_outcomes_map_to_the_print_exit_statuses(capsys):
+    from fourdmesh.cli.tui import report_outcome
+    from fourdmesh.errors import PrinterError, UserError
+    from fourdmesh.tui.job_app import JobOutcome
+
+    assert report_outcome(JobOutcome("done", "all lines printed", "/j")) == 0
+    assert report_outcome(JobOutcome("cancelled", "cancelled", "/j")) == 130
+    assert report_outcome(JobOutcome("paused", "", "/j.json", left_paused=True)) == 130
+    assert "fourdmesh resume /j.json" in capsys.readouterr().out
+    assert report_outcome(JobOutcome("not started")) == 0
+    with pytest.raises(UserError, match="no such port"):
+        report_outcome(JobOutcome("not started", "x: no such port"))
+    with pytest.raises(PrinterError, match=r"disconnected \(journal: /j\)"):
+        report_outcome(JobOutcome("failed", "the printer disconnected", "/j"))

@@ -1,7 +1,8 @@
 """`fourdmesh tui`: the job screen (pick a file and a port), and the `--tui` of other verbs.
 
-``fourdmesh print FILE --port PORT --tui`` and ``fourdmesh calibrate record KIND --tui`` call
-:func:`run_print_tui` and :func:`run_record_tui`; the jobs are built by the same function as
+``fourdmesh print FILE --port PORT --tui``, ``fourdmesh resume JOURNAL --tui`` and
+``fourdmesh calibrate record KIND --tui`` call :func:`run_print_tui`, :func:`run_resume_tui` and
+:func:`run_record_tui`; the jobs are built by the same function as
 ``fourdmesh print`` (:func:`fourdmesh.cli.printing.prepare_print`), so the screen can do
 nothing the plain command cannot.
 """
@@ -86,6 +87,25 @@ def run_print_tui(args) -> int:
     return report_outcome(app.run())
 
 
+def run_resume_tui(args) -> int:
+    """`fourdmesh resume JOURNAL --tui`: the job built by `fourdmesh resume`, on the job screen."""
+    require_terminal("resume --tui")
+    from ..printer.journal import load_journal
+    from ..tui.job_app import JobApp
+    from .printing import prepare_resume
+
+    journal = load_journal(args.journal)
+    port = args.port or journal.port
+    if not port:
+        raise UserError(f"{journal.path}: no port recorded; give --port")
+
+    def open_job(file: str, port: str):
+        args.port = port
+        return prepare_resume(load_journal(args.journal), args)
+
+    return report_outcome(JobApp(open_job, file=journal.gcode_path, port=port).run())
+
+
 def report_outcome(outcome) -> int:
     """Say how the job ended, as `fourdmesh print` does; the same exit statuses."""
     if outcome is None:  # the app could not start (no terminal features)
@@ -121,7 +141,10 @@ def run_record_tui(args) -> int:
 
     profile = load_profile(args.profile)
     target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
-    saved = CalibrationApp(profile, args.kind, target, path=args.calibration, material=args.material).run()
+    typed = dict(item.partition("=")[::2] for item in getattr(args, "values", None) or [])
+    typed = {cid.strip().upper(): value for cid, value in typed.items()}  # C1=.. arguments fill the table
+    saved = CalibrationApp(profile, args.kind, target, path=args.calibration, material=args.material,
+                           values=typed).run()
     if not saved:
         print("nothing stored")
         return 0
