@@ -63,6 +63,8 @@ def _common_parent():
     common.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
     common.add_argument("--json", action="store_true", help="print events as JSON lines")
     common.add_argument("--fake-args", default="", help="options for 'python -m fake_printer' with --port fake")
+    common.add_argument("--tui", action="store_true", help="full-screen job view (keys: pause, resume, cancel, "
+                                                          "emergency stop)")
     return common
 
 
@@ -312,12 +314,26 @@ def _exit_status(job: jobmod.JobManager) -> int:
 
 
 def run_print(args) -> int:
+    if args.tui:
+        return _run_tui("run_print_tui", args)
     return run_job(prepare_print(args), as_json=args.json)
 
 
 def run_resume(args) -> int:
+    if args.tui:
+        return _run_tui("run_resume_tui", args)
     journal = load_journal(args.journal)
     return run_job(prepare_resume(journal, args), as_json=args.json)
+
+
+def _run_tui(name: str, args) -> int:
+    """The seam to the TUI (fourdmesh/cli/tui.py): it builds the same job via prepare_print/prepare_resume."""
+    try:
+        from . import tui
+        runner = getattr(tui, name)
+    except (ImportError, AttributeError):
+        raise UserError("--tui is not available in this installation; run without it for plain progress") from None
+    return runner(args)
 
 
 # -- send ------------------------------------------------------------------------------------
