@@ -59,7 +59,7 @@ def test_values_are_checked_as_typed_and_saved_through_calibrate(profile, cal_pa
             await type_into(pilot, app, "C1", values["C1"])
             assert verdict(app, "C1").startswith("✓ alpha 0.633")
             fit_one = str(app.query_one("#fit").content)
-            assert "0.1 mm layers: alpha 0.633" in fit_one
+            assert "0.1 mm layers: 0.633 (n=1)" in fit_one
 
             await type_into(pilot, app, "C2", "61")
             assert verdict(app, "C2") == "✗ refused"
@@ -74,7 +74,7 @@ def test_values_are_checked_as_typed_and_saved_through_calibrate(profile, cal_pa
             for cid in ("C3", "C13"):
                 await paste_into(pilot, app, cid, values[cid])
             fit_text = str(app.query_one("#fit").content)
-            assert "0.3 mm layers: alpha 0.803" in fit_text and "(n=3)" in fit_text
+            assert "0.3 mm layers: 0.803 (n=1)" in fit_text and "(n=3)" in fit_text
             assert str(app.fit.points[0].n) == "3"
             await pilot.press("ctrl+s")
             await pilot.pause()

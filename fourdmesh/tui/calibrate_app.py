@@ -160,13 +160,14 @@ class CalibrationApp(App[Saved | None]):
             scale, name, fmt = math.degrees(1.0), "deg/mm", "{:.3f}"
         xs = [p.x for p in fit.points]
         lines = curve_plot(xs, [p.mean * scale for p in fit.points],
-                           lambda x: fit.value(x) * scale, width=36, height=8, y_label=fmt.format)
-        lines.append(f"  x: {cal.x_label(fit.x_name, xs[0])} .. {cal.x_label(fit.x_name, xs[-1])}")
+                           lambda x: fit.value(x) * scale, width=48, height=8, y_label=fmt.format)
+        lines.append(f"  {name} against {cal.x_label(fit.x_name, xs[0]).split(' ', 1)[1]}: "
+                     f"o measured, · fitted, @ both")
         lines.append("")
         for p in fit.points:
             spread = f" ± {p.std * scale:.3f}" if p.n > 1 else ""
-            lines.append(f"{cal.x_label(fit.x_name, p.x):>18}: {name} {fmt.format(p.mean * scale)}{spread} "
-                         f"(n={p.n}) -> fit {fmt.format(p.fitted * scale)} ± {p.sigma * scale:.3f}")
+            lines.append(f"{cal.x_label(fit.x_name, p.x):>17}: {fmt.format(p.mean * scale)}{spread} (n={p.n}), "
+                         f"fit {fmt.format(p.fitted * scale)} ± {p.sigma * scale:.3f}")
         lines.append("")
         lines.append(fit.quality())
         lines += [f"WARNING: {w}" for w in fit.warnings]
