@@ -128,6 +128,22 @@ async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
 
 
 @pilot_test
+async def test_resends_and_lost_oks_are_counted_on_screen(fake_printer_factory, tmp_path):
+    gcode = write_job(tmp_path / "job.gcode", layers=2, lines_per_layer=200)
+    printer = fake_printer_factory(corrupt_rate=0.03, drop_ok_rate=0.01, seed=3)
+    app = make_app(tmp_path, gcode, printer.port)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.job_state == JobState.DONE, timeout_s=40, what="the job to finish")
+        counts = text_of(app, "#link-counts")
+        assert app.resends > 0 and f"resends {app.resends}" in counts
+        assert f"timeouts {app.timeouts}" in counts
+        logged = [str(line.text) for line in app.query_one("#log").lines]
+        assert any("resend: printer asked for line" in line for line in logged)
+        await pilot.press("q")
+    assert [e["cmd"] for e in printer.log() if e["n"] is not None] == job_commands(gcode)
+
+
+@pilot_test
 async def test_quit_while_printing_pauses_first(fake_printer_factory, tmp_path):
     gcode = write_job(tmp_path / "job.gcode")
     printer = fake_printer_factory(time_scale=0.02)
