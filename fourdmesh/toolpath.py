@@ -145,8 +145,12 @@ class _BlockRasterizer:
         self.width = width_mm
         self.grow = overlap_mm / 2  # each side of an interface runs half the overlap into the other
         self.rings = [_ccw(np.asarray(b.outline, dtype=float)) for b in blocks]
-        sizes = np.array([len(r) for r in self.rings])
-        self.polys = shapely.polygons(shapely.linearrings(np.vstack(self.rings), indices=np.repeat(np.arange(len(sizes)), sizes)))
+        sizes = np.array([len(r) for r in self.rings], dtype=int)
+        if len(sizes):
+            coords, owner = np.vstack(self.rings), np.repeat(np.arange(len(sizes)), sizes)
+            self.polys = shapely.polygons(shapely.linearrings(coords, indices=owner))
+        else:
+            self.polys = np.empty(0, dtype=object)
         self.polys = np.where(shapely.is_valid(self.polys), self.polys, shapely.make_valid(self.polys))
         self.fused = shapely.buffer(self.polys, _TOUCH_MM, join_style="mitre")
         self.convex = np.array([_is_convex(r) for r in self.rings])

@@ -304,3 +304,12 @@ def test_build_gcode_estimate_indexes_the_final_lines(profile):
     assert len(ours) == 40 and ours.keys() == theirs.keys()
     for i in ours:
         assert ours[i] == pytest.approx(theirs[i], rel=1e-9, abs=1e-9)
+
+
+def test_too_tall_and_empty_patterns_are_refused(profile):
+    short_printer = profile.model_copy(update={"build_volume": profile.build_volume.model_copy(update={"z_mm": 3.0})})
+    tp = plan_toolpaths(make_pattern(beam_blocks()), short_printer)
+    with pytest.raises(UserError, match="4.00 mm high .* reaches only 3 mm"):
+        gcode.place_on_bed(tp, short_printer)
+    with pytest.raises(UserError, match="nothing to print"):
+        gcode.place_on_bed(plan_toolpaths(make_pattern([]), profile), profile)
