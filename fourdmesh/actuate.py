@@ -65,39 +65,48 @@ def n_layers_for(beam_height_mm: float, layer_height_mm: float) -> int:
 def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
     """(m, 2) distance from each edge's end vertex to where its beam may start.
 
-    At a vertex of valence > 2, a beam of width W meeting its angular neighbour at angle
-    ``a`` overlaps it up to ``(W/2) / tan(a/2)`` from the vertex; a beam stops at the larger
-    clearance of its two neighbours, at most half the beam. Ends at vertices of valence <= 2
-    run to the vertex.
+    Where beams meet (valence >= 2), a beam of width W meeting its angular neighbour at
+    angle ``a`` overlaps it up to ``(W/2) / tan(a/2)`` from the vertex; a beam stops at the
+    larger clearance of its two neighbours, at most half the beam, and the vertex block
+    (:func:`joint_blocks`) fills the rest. A free end (valence 1) runs to its vertex.
+    An edge shorter than the beam width (a stub the bending net's trimming leaves at the
+    outline) is no beam: it prints nothing and does not count at its vertices.
     """
-    edges = flat.edges
-    m = len(edges)
+    m = len(flat.edges)
     clear = np.zeros((m, 2))
     if m == 0:
         return clear
-    he_vertex, he_angle = _half_edges(flat)
-    order = np.lexsort((he_angle, he_vertex))
-    v_sorted, a_sorted = he_vertex[order], he_angle[order]
-    start = np.r_[0, np.flatnonzero(np.diff(v_sorted)) + 1]
-    count = np.diff(np.r_[start, len(v_sorted)])
+    stub = flat.flat_length_mm < beam_width_mm
+    he_vertex, he_angle, order, count = _stars(flat, stub)
+    start = np.r_[0, np.cumsum(count)[:-1]]
     group_start = np.repeat(start, count)
-    pos = np.arange(len(v_sorted)) - group_start
-    nxt = group_start + (pos + 1) % np.repeat(count, count)
+    nxt = group_start + (np.arange(len(order)) - group_start + 1) % np.repeat(count, count)
+    a_sorted = he_angle[order]
     gap_next = np.mod(a_sorted[nxt] - a_sorted, 2 * math.pi)  # CCW gap to the next beam
     need = _clearance(gap_next, beam_width_mm)
     # A beam must clear both the next beam (gap after it) and the previous one (gap before it).
     prev = np.empty_like(nxt)
     prev[nxt] = np.arange(len(nxt))
     r = np.maximum(need, need[prev])
-    r[np.repeat(count, count) <= 2] = 0.0
-    out = np.empty(len(order))
+    r[np.repeat(count, count) < 2] = 0.0  # a free end runs to its vertex
+    out = np.zeros(2 * m)
     out[order] = r
     clear[:, 0] = out[:m]
     clear[:, 1] = out[m:]
+    clear[stub] = np.inf
     # Two nearly parallel beams would push the joint past the beam's far end: stop it half way
     # (that edge is then infeasible, and its joint stays local).
     half = 0.5 * flat.flat_length_mm
     return np.minimum(clear, half[:, None])
+
+
+def _stars(flat: FlatMesh, stub: np.ndarray):
+    """Half-edges of real beams grouped by vertex, in CCW order: (vertex, angle, order, count)."""
+    he_vertex, he_angle = _half_edges(flat)
+    keep = np.flatnonzero(~np.r_[stub, stub])
+    order = keep[np.lexsort((he_angle[keep], he_vertex[keep]))]
+    _, count = np.unique(he_vertex[order], return_counts=True)
+    return he_vertex, he_angle, order, count
 
 
 def _half_edges(flat: FlatMesh) -> tuple[np.ndarray, np.ndarray]:
@@ -118,20 +127,37 @@ def _clearance(gap_rad: np.ndarray, width_mm: float) -> np.ndarray:
 
 def joint_blocks(flat: FlatMesh, clearance: np.ndarray, beam_width_mm: float, n_layers: int,
                  density: float) -> list[Block]:
-    """One porous joint per vertex of valence > 2: the polygon through its beams' end corners."""
-    he_vertex, he_angle = _half_edges(flat)
+    """The block at each vertex where beams meet: the polygon through their end corners.
+
+    More than two beams: a porous JOINT (the paper's joint block, free to rotate). Two
+    beams: a solid PASSIVE corner, so that the beam runs on through the bend as the paper
+    has it (no joint) yet no area is printed twice -- overlapping beam ends would put two
+    layers of material in the same place on every layer.
+    """
+    stub = flat.flat_length_mm < beam_width_mm
+    he_vertex, he_angle, order, count = _stars(flat, stub)
     he_clear = np.r_[clearance[:, 0], clearance[:, 1]]
-    order = np.lexsort((he_angle, he_vertex))
     blocks = []
-    bounds = np.r_[0, np.flatnonzero(np.diff(he_vertex[order])) + 1, len(order)]
+    bounds = np.r_[0, np.cumsum(count)]
     for lo, hi in zip(bounds[:-1], bounds[1:]):
-        if hi - lo <= 2:
+        if hi - lo < 2:
             continue
         hes = order[lo:hi]
         v = int(he_vertex[hes[0]])
         outline = _joint_outline(flat.vertices[v], he_angle[hes], he_clear[hes], beam_width_mm)
-        blocks.append(Block(BlockKind.JOINT, outline, (0, n_layers), JOINT_RASTER_RAD, density, -1, v))
+        if _area(outline) < 1e-6 * beam_width_mm**2:
+            continue  # two beams in a straight line: nothing between their ends
+        if hi - lo > 2:
+            blocks.append(Block(BlockKind.JOINT, outline, (0, n_layers), JOINT_RASTER_RAD, density, -1, v))
+        else:
+            bisector = math.atan2(float(np.sin(he_angle[hes]).sum()), float(np.cos(he_angle[hes]).sum()))
+            blocks.append(Block(BlockKind.PASSIVE, outline, (0, n_layers), bisector, 1.0, -1, v))
     return blocks
+
+
+def _area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _joint_outline(centre: np.ndarray, angles: np.ndarray, clear: np.ndarray, width_mm: float) -> np.ndarray:
@@ -153,7 +179,22 @@ def _joint_outline(centre: np.ndarray, angles: np.ndarray, clear: np.ndarray, wi
             un = np.array([math.cos(angles[(i + 1) % k]), math.sin(angles[(i + 1) % k])])
             pts.append(centre + half * n)
             pts.append(centre - half * np.array([-un[1], un[0]]))
-    return _dedupe(np.array(pts))
+    poly = _dedupe(np.array(pts))
+    if abs(_area(poly)) < 1e-6 * width_mm**2:
+        return poly  # beams in a straight line: no joint (the caller skips it)
+    if not _simple(poly):
+        # A beam stopped at half its length (nearly parallel neighbours) breaks the angular
+        # order of the corners; such an edge is infeasible anyway: take their convex hull.
+        from scipy.spatial import ConvexHull
+
+        poly = poly[ConvexHull(poly).vertices]  # CCW in 2D
+    return poly
+
+
+def _simple(poly: np.ndarray) -> bool:
+    from shapely.geometry import Polygon
+
+    return bool(Polygon(poly).is_valid)
 
 
 def _dedupe(pts: np.ndarray, tol: float = 1e-9) -> np.ndarray:

@@ -330,14 +330,14 @@ def pattern_json(result: DesignResult) -> dict:
     """The flat pattern for other tools (pattern frame, before placement on the bed)."""
     p, flat = result.pattern, result.pattern.flat
     by_edge: dict[int, list] = {}
-    joints = []
+    at_vertices = []  # joints (valence > 2) and solid corners (valence 2)
     for b in p.blocks:
         entry = {"kind": b.kind.value, "outline": np.round(b.outline, 4).tolist(), "layers": list(b.layers),
                  "raster_angle_rad": round(float(b.raster_angle_rad), 6), "density": b.density}
         if b.edge >= 0:
             by_edge.setdefault(b.edge, []).append(entry)
         else:
-            joints.append({"vertex": int(b.vertex), **entry})
+            at_vertices.append({"vertex": int(b.vertex), **entry})
     l0 = flat.flat_length_mm
     edges = []
     for e, (a, b) in enumerate(flat.edges):
@@ -358,7 +358,7 @@ def pattern_json(result: DesignResult) -> dict:
         "params": _plain(p.params),
         "vertices": np.round(flat.vertices, 5).tolist(),
         "vertices_3d": None if flat.vertices_3d is None else np.round(flat.vertices_3d, 5).tolist(),
-        "edges": edges, "joints": joints,
+        "edges": edges, "vertex_blocks": at_vertices,
     }
 
 

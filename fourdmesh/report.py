@@ -84,6 +84,7 @@ def build_report(result) -> dict:
             "edges": int(len(flat.edges)),
             "faces": int(len(flat.faces)) if flat.faces is not None else None,
             "joints": int(kinds.get(BlockKind.JOINT.value, 0)),
+            "corners": sum(1 for b in pattern.blocks if b.kind is BlockKind.PASSIVE and b.edge < 0),
             "blocks": {k.value: int(kinds.get(k.value, 0)) for k in BlockKind},
         },
         "size_mm": {"x": round(x1 - x0, 2), "y": round(y1 - y0, 2),
@@ -150,7 +151,8 @@ def format_report(rep: dict) -> str:
         f"surface: {rep['surface']}",
         f"method: {rep['method']}    printer profile: {rep['profile']}",
         "",
-        f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams), {c['joints']} joints",
+        f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams), {c['joints']} joints, "
+        f"{c['corners']} solid corners",
         f"blocks: {blocks}",
         f"size: {s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm (L x W x H)",
         f"estimated print time: {e['time']} plus about {e['heat_up_s'] / 60:.0f} min heating "

@@ -110,10 +110,21 @@ def test_joints_only_where_more_than_two_beams_meet(profile):
     # vertex, and the straight-through pair at 180 degrees needs nothing more.
     clear = actuate.joint_clearance_mm(flat, W)
     np.testing.assert_allclose(clear[2:, 0], W / 2)
-    np.testing.assert_allclose(clear[:2], 0.0)  # valence <= 2: beams run to the vertex
+    np.testing.assert_allclose([clear[0, 0], clear[1, 1]], 0.0)  # free ends run to their vertex
+    np.testing.assert_allclose([clear[0, 1], clear[1, 0]], W / 2)  # the right-angle bend at vertex 1
     from shapely.geometry import Point, Polygon
+    from shapely.ops import unary_union
 
     assert Polygon(j.outline).contains(Point(200, 0))
+    # The bend at vertex 1 (valence 2) is a solid passive corner, not a joint.
+    (corner,) = [b for b in pat.blocks if b.vertex == 1]
+    assert corner.kind is BlockKind.PASSIVE and corner.density == 1.0 and signed_area(corner.outline) > 0
+    # No area is printed twice, and the bend is closed: beams and corner make one piece.
+    polys = [Polygon(b.outline) for b in pat.blocks if b.edge in (0, 1) or b.vertex == 1]
+    overlap = sum(a.intersection(b).area for i, a in enumerate(polys) for b in polys[i + 1:])
+    assert overlap < 1e-6
+    merged = unary_union([p.buffer(1e-6) for p in polys])
+    assert merged.geom_type == "Polygon" and merged.contains(Point(60, 0))
 
 
 def test_joint_clearance_follows_the_angle_between_beams():
@@ -263,12 +274,13 @@ def test_nearly_parallel_beams_keep_their_joint_local_and_are_infeasible(profile
 
 
 def test_a_stub_too_short_for_an_actuator_leaves_a_small_bend_to_its_joints(profile):
-    # A T whose third arm is a 6 mm outline stub: no room for an actuator between the joint
-    # and its end. A 1-degree bend goes to the joint; a 10-degree one is infeasible.
-    verts = [[0, 0], [-60, 0], [60, 0], [0, 6]]
+    # A T whose third arm is a 7.5 mm outline stub: a beam (longer than wide) but no room for
+    # an actuator between the joint and its end. A 1-degree bend goes to the joint; a
+    # 10-degree one is infeasible.
+    verts = [[0, 0], [-60, 0], [60, 0], [0, 7.5]]
     edges = [(0, 1), (0, 2), (0, 3)]
     for bend_deg, porous in ((1.0, True), (10.0, False)):
-        flat = flat_mesh(verts, edges, [60, 60, 6], bend=np.radians([8.0, 8.0, bend_deg]), method="bending")
+        flat = flat_mesh(verts, edges, [60, 60, 7.5], bend=np.radians([8.0, 8.0, bend_deg]), method="bending")
         pat = bend(flat, profile)
         stub = [b.kind for b in pat.blocks if b.edge == 2]
         if porous:
@@ -277,3 +289,14 @@ def test_a_stub_too_short_for_an_actuator_leaves_a_small_bend_to_its_joints(prof
         else:
             assert not pat.feasible[2] and pat.available_mm[2] == 0.0
             assert pat.params["absorbed_edges"] == []
+
+
+def test_an_edge_shorter_than_the_beam_width_is_no_beam(profile):
+    # The same T with a 3 mm stub: it prints nothing, and the vertex is a straight beam (no joint).
+    verts = [[0, 0], [-60, 0], [60, 0], [0, 3]]
+    flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3)], [59, 59, 3])
+    pat = shrink(flat, profile)
+    assert [b for b in pat.blocks if b.edge == 2 or b.vertex == 0] == []
+    clear = actuate.joint_clearance_mm(flat, W)
+    np.testing.assert_allclose(clear[:2], 0.0)  # two beams in line: nothing to clear
+    assert pat.feasible[:2].all()

@@ -188,8 +188,10 @@ def test_write_outputs_writes_a_consistent_set(profile, tmp_path):
                        "blocks"}
     kinds = {b["kind"] for e in pj["edges"] for b in e["blocks"]}
     assert kinds == {"passive", "actuator"}
-    assert all(j["kind"] == "joint" for j in pj["joints"])
-    n_blocks = sum(len(e["blocks"]) for e in pj["edges"]) + len(pj["joints"])
+    valence = res.flat.valence
+    for vb in pj["vertex_blocks"]:
+        assert vb["kind"] == ("joint" if valence[vb["vertex"]] > 2 else "passive")
+    n_blocks = sum(len(e["blocks"]) for e in pj["edges"]) + len(pj["vertex_blocks"])
     assert n_blocks == len(res.pattern.blocks)
     # Pattern frame + bed offset = where the G-code prints: every vertex of the flat mesh
     # lies inside the printed extent on the bed.
@@ -435,3 +437,33 @@ def test_a_recorded_calibration_drives_the_design_and_the_report(profile):
     np.testing.assert_allclose(res.pattern.actuator_length_mm, (l0 - l1) / (1 - choice.alpha), rtol=1e-9)
     text = format_report(res.report())
     assert "not calibrated" not in text and choice.source in text
+
+
+def overlapping_pairs(pattern, tol_mm2=1e-6):
+    """Pairs of blocks on a common layer whose outlines overlap by more than ``tol_mm2``."""
+    import shapely
+
+    polys = np.array([shapely.Polygon(b.outline) for b in pattern.blocks])
+    assert shapely.is_valid(polys).all()
+    a, b = shapely.STRtree(polys).query(polys, predicate="intersects")
+    out = []
+    for i, j in zip(a[a < b], b[a < b]):
+        bi, bj = pattern.blocks[i], pattern.blocks[j]
+        if bi.layers[0] < bj.layers[1] and bj.layers[0] < bi.layers[1]:
+            if shapely.area(shapely.intersection(polys[i], polys[j])) > tol_mm2:
+                out.append((bi.kind.value, bi.edge, bi.vertex, bj.kind.value, bj.edge, bj.vertex))
+    return out
+
+
+@pytest.mark.parametrize("case", ["cap", "saddle", "bending saddle"])
+def test_no_area_is_printed_twice(case, profile):
+    if case == "bending saddle":
+        res = design(case, samples.saddle(size_mm=100.0, height_mm=12.0, n=40), profile,
+                     method="bending", net_spacing_mm=25.0)
+    else:
+        make, opts = SHRINK_CASES[case]
+        res = design(case, make(), profile, **opts)
+    # Only an infeasible edge (beams at a very acute angle) may overlap its neighbours.
+    bad = set(res.pattern.infeasible_edges.tolist())
+    clashes = [c for c in overlapping_pairs(res.pattern) if c[1] not in bad and c[4] not in bad]
+    assert clashes == []
