@@ -152,14 +152,14 @@ class _Topology:
 
     @property
     def euler_characteristic(self) -> int:
-        used = np.unique(self.faces).size
+        used = int((np.bincount(self.faces.ravel(), minlength=self.n_vertices) > 0).sum())
         return int(used - len(self.edges) + len(self.faces))
 
     def components(self) -> int:
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        used = np.unique(self.faces)
+        used = np.bincount(self.faces.ravel(), minlength=self.n_vertices) > 0
         e = self.edges
         g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self.n_vertices,) * 2)
         _, labels = connected_components(g, directed=False)
@@ -252,7 +252,7 @@ def check_open_disk(surface: Surface) -> None:
         raise SurfaceError(f"{where}: {bad} vertices have NaN or infinite coordinates; re-export the mesh")
     if f.min() < 0 or f.max() >= len(v):
         raise SurfaceError(f"{where}: faces refer to vertices that do not exist; the file is corrupt")
-    unused = len(v) - np.unique(f).size
+    unused = int((np.bincount(f.ravel(), minlength=len(v)) == 0).sum())
     if unused:
         raise SurfaceError(f"{where}: {unused} vertices belong to no triangle; remove them (load_surface does)")
     _check_degenerate(where, v, f)
@@ -371,16 +371,17 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
     ``faces`` wins over ``edge_length_mm``; with neither, :func:`default_edge_length_mm`.
     A mesh already at or below the target is returned unchanged (nothing is refined).
     """
-    check_open_disk(surface)
+    entry = _input_entry(surface)
     where = surface.source or "surface"
-    target = _target_faces(surface, edge_length_mm, faces)
+    target = _target_faces(surface, edge_length_mm, faces, entry["area_mm2"])
     info = {"faces_before": int(len(surface.faces)), "target_faces": target,
             "edge_length_target_mm": None if faces is not None else
             float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))}
     if target >= len(surface.faces):
         out = surface
     else:
-        out = Surface(*_qecd(surface.vertices, surface.faces, target, surface_area_mm2(surface)), surface.source)
+        start, info["intermediate_faces"] = _intermediate(surface, entry, target)
+        out = Surface(*_qecd(start.vertices, start.faces, target, entry["area_mm2"]), surface.source)
         try:
             check_open_disk(out)
         except SurfaceError as exc:
@@ -389,11 +390,49 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
                                "(--faces) or a shorter --edge-length") from None
     info.update(faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)))
     info.update(mesh_quality(out))
-    info["outline_deviation_mm"] = outline_deviation_mm(surface, out)
+    info["outline_deviation_mm"] = _polyline_deviation(entry["outline"], _boundary_polyline(out))
     return out, info
 
 
-def _target_faces(surface: Surface, edge_length_mm, faces) -> int:
+# `design` decimates the same input several times (it tries longer beams until the actuators
+# fit). What does not depend on the target is kept for the next call on the same input,
+# keyed by its content: that it passed the disk check, its area and outline, and an
+# intermediate mesh. A dense input is first collapsed to about _MID_FACTOR times the target
+# (never below _MID_MIN_FACES faces): almost all of QECD's time on a 100k-face mesh goes into
+# those first collapses, and the final collapse from the intermediate gives the same outline
+# and triangle quality as a direct one (measured on the 100k-face leaf and cap).
+_MID_FACTOR = 10
+_MID_MIN_FACES = 4000
+_INPUT_CACHE: dict = {}
+
+
+def _input_entry(surface: Surface) -> dict:
+    import hashlib
+
+    digest = hashlib.blake2b(surface.vertices.tobytes(), digest_size=16)
+    digest.update(surface.faces.tobytes())
+    key = digest.hexdigest()
+    entry = _INPUT_CACHE.get(key)
+    if entry is None:
+        check_open_disk(surface)
+        entry = {"area_mm2": surface_area_mm2(surface), "outline": _boundary_polyline(surface), "mid": None}
+        _INPUT_CACHE.clear()  # one input at a time: a memo for repeated calls, not a store
+        _INPUT_CACHE[key] = entry
+    return entry
+
+
+def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, int | None]:
+    need = max(_MID_FACTOR * target, _MID_MIN_FACES)
+    if len(surface.faces) <= 3 * need:
+        return surface, None
+    mid = entry["mid"]
+    if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
+        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0))
+        entry["mid"] = mid
+    return mid, int(len(mid.faces))
+
+
+def _target_faces(surface: Surface, edge_length_mm, faces, area_mm2: float | None = None) -> int:
     where = surface.source or "surface"
     if faces is not None:
         if int(faces) < 2:
@@ -403,7 +442,8 @@ def _target_faces(surface: Surface, edge_length_mm, faces) -> int:
     if not np.isfinite(length) or length <= 0:
         raise SurfaceError(f"{where}: --edge-length must be a positive number of mm (got {edge_length_mm})")
     # Equilateral triangles of side l cover sqrt(3)/4 l^2 each.
-    return max(2, int(round(surface_area_mm2(surface) / (np.sqrt(3) / 4 * length**2))))
+    area = surface_area_mm2(surface) if area_mm2 is None else area_mm2
+    return max(2, int(round(area / (np.sqrt(3) / 4 * length**2))))
 
 
 # Boundary weight: how much more the outline's quadrics count than the interior's. Large
@@ -464,7 +504,10 @@ def _points_to_segments(points: np.ndarray, segs: np.ndarray, chunk: int = 2048)
 
 def outline_deviation_mm(original: Surface, decimated: Surface) -> float:
     """Symmetric Hausdorff distance between the two boundary polylines (vertices and midpoints)."""
-    s0, s1 = _boundary_polyline(original), _boundary_polyline(decimated)
+    return _polyline_deviation(_boundary_polyline(original), _boundary_polyline(decimated))
+
+
+def _polyline_deviation(s0: np.ndarray, s1: np.ndarray) -> float:
     p0 = np.vstack([s0[:, 0], s0.mean(axis=1)])
     p1 = np.vstack([s1[:, 0], s1.mean(axis=1)])
     return float(max(_points_to_segments(p0, s1).max(), _points_to_segments(p1, s0).max()))

@@ -291,3 +291,23 @@ def test_outline_deviation_measures_a_known_offset():
     b = Surface(a.vertices * np.array([1.02, 1.0, 1.0]), a.faces)  # outline moved 1 mm at x = +-50
     assert outline_deviation_mm(a, a) == pytest.approx(0.0, abs=1e-12)
     assert outline_deviation_mm(a, b) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_dense_input_goes_through_a_reused_intermediate_mesh():
+    import fourdmesh.surface as surface_mod
+
+    cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces
+    out1, info1 = decimate(cap, edge_length_mm=25.0)
+    assert 3600 <= info1["intermediate_faces"] <= 4400
+    mid = next(iter(surface_mod._INPUT_CACHE.values()))["mid"]
+    out2, info2 = decimate(cap, edge_length_mm=35.0)
+    assert next(iter(surface_mod._INPUT_CACHE.values()))["mid"] is mid  # reused, not recomputed
+    for out, info in ((out1, info1), (out2, info2)):
+        check_open_disk(out)
+        assert info["outline_deviation_mm"] < 0.15 * info["edge_length_target_mm"]
+        assert info["min_angle_deg"] > 20.0
+    # A changed input is a different key: no stale intermediate.
+    moved = Surface(cap.vertices * 1.1, cap.faces, "scaled")
+    _, info3 = decimate(moved, edge_length_mm=25.0)
+    assert next(iter(surface_mod._INPUT_CACHE.values()))["mid"] is not mid
+    assert info3["faces_after"] > info1["faces_after"]  # 1.21x the area at the same edge length
