@@ -89,11 +89,20 @@ def test_load_check_decimate_100k(tmp_path):
     trimesh.Trimesh(src.vertices, src.faces, process=False).export(path)  # a binary STL soup
     t_load, s = _best_of(lambda: load_surface(path))
     t_check, _ = _best_of(lambda: check_open_disk(s))
-    t_dec, (out, info) = _best_of(lambda: decimate(s))
+    import fourdmesh.surface as surface_mod
+
+    def cold():
+        surface_mod._INPUT_CACHE.clear()  # the first call on an input: no memo
+        return decimate(s)
+
+    t_dec, (out, info) = _best_of(cold)
+    # design's edge-length search: later calls on the same input, longer beams.
+    t_warm, _ = _best_of(lambda: decimate(s, edge_length_mm=1.25 * info["edge_length_target_mm"]))
     t_trimesh, _ = _best_of(lambda: trimesh.load(path))  # reference: trimesh's own load + process
     print(f"\n[bench surface] {len(s.faces)} faces ({path.stat().st_size / 1e6:.1f} MB STL) | "
           f"load {t_load:.3f} s (trimesh.load alone {t_trimesh:.3f} s) | check {t_check:.3f} s | "
-          f"decimate {t_dec:.3f} s (includes its two checks) -> {info['faces_after']} faces, "
+          f"decimate {t_dec:.3f} s (includes its two checks; again at 1.25x the edge length "
+          f"{t_warm:.3f} s) -> {info['faces_after']} faces, "
           f"min angle {info['min_angle_deg']:.1f} deg, outline deviation {info['outline_deviation_mm']:.2f} mm | "
           f"total {t_load + t_check + t_dec:.3f} s")
     assert info["faces_after"] < 500
