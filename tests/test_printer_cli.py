@@ -203,3 +203,38 @@ def test_checkpoint_eta_interpolates_and_follows_the_real_pace():
     assert eta(150, 10) == pytest.approx(100.0)      # half way through the slow stretch
     assert eta(300, 10) == 0.0
     assert eta(200, 300) == pytest.approx(100.0)     # printing twice as slow as estimated
+
+
+def test_host_killed_on_a_printer_that_reboots_on_connect_repeats_at_most_the_window(fake_printer_factory, tmp_path):
+    # The usual USB-serial board: opening the port resets it, so it forgets its line number.
+    path = write_gcode(tmp_path / "job.gcode", 3000)
+    profile = write_profile(tmp_path)
+    printer = fake_printer_factory(baud=250000)
+    journal = tmp_path / "job.journal.json"
+    host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", str(profile), "--journal",
+                      str(journal), "--json")
+    acked = 0
+    while acked < 1000:
+        acked = json.loads(host.stdout.readline()).get("lines_acked", acked)
+    host.send_signal(signal.SIGKILL)
+    host.wait()
+    host.stdout.close()
+    host.stderr.close()
+    time.sleep(0.3)  # what was in the pipe runs
+    ran_before = len(numbered(printer.log()))
+    assert load_journal(journal).acked_line < ran_before  # the journal itself lags (synced each second)
+
+    resume = _fourdmesh("resume", str(journal), "--json")
+    out, err = resume.communicate(timeout=120)
+    assert resume.returncode == 0, err
+    commands = file_commands(path)
+    ran = numbered(printer.log())
+    repeated = len(ran) - len(commands)
+    assert 0 <= repeated <= load_profile_window(profile)     # never a gap; at most the lines in flight twice
+    assert ran == commands[:ran_before] + commands[ran_before - repeated:]
+
+
+def load_profile_window(profile_path) -> int:
+    from fourdmesh.profile import load_profile
+
+    return load_profile(profile_path).connection.command_buffer

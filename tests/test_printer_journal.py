@@ -94,3 +94,25 @@ def test_restore_lines_stay_inside_the_build_volume():
     assert f"G1 Z2.000 F{profile.process.z_feed_mm_min:g}" in lines  # lift clamped to the 2 mm left
     assert lines.index("G1 X50.000 Y60.000 F9000") < lines.index(f"G1 Z{top:.3f} F600")
     assert "M109 S210" in lines and "M190 S60" in lines and lines[-1] == "M106 S255" and "M83" in lines
+
+
+def test_plan_resume_after_a_reboot_uses_the_ack_mark_newer_than_the_journal(tmp_path):
+    from fourdmesh.printer.journal import AckMark
+
+    profile = load_profile("generic_marlin")
+    gcode = tmp_path / "a.gcode"
+    gcode.write_text("G28\nG90\nM83\nM104 S200\nG1 Z0.3 F600\n" + "".join(f"G1 X{i} Y5 E0.1\n" for i in range(1, 30)))
+    lines = list(read_job_lines(gcode))
+    journal = new_journal(gcode, path=tmp_path / "j.json")
+    for line in lines[:8]:
+        journal.modal.apply(line.text)
+    journal.acked_line, journal.acked_offset, journal.acked_file_line = 8, lines[7].end_offset, 8
+    journal.write()
+    mark = AckMark(journal.ack_path)
+    mark.mark(lines[11])   # acknowledged after the last journal write, then the host died
+    mark.close()
+    plan = plan_resume(load_journal(journal.path), profile, printer_last_line=0, reset_seen=True)
+    assert plan.start.index == 13 and plan.start.offset == lines[11].end_offset
+    assert plan.start.modal.x_mm == 7
+    journal.ack_path.write_bytes(b"12 999 12 deadbeef\n")   # a torn record is ignored
+    assert plan_resume(load_journal(journal.path), profile, printer_last_line=0, reset_seen=True).start.index == 9

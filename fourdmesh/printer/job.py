@@ -56,7 +56,7 @@ from typing import Callable, Iterator
 
 from ..errors import PrinterError
 from . import protocol
-from .journal import Journal, JobLine, ModalState, read_job_lines
+from .journal import AckMark, Journal, JobLine, ModalState, read_job_lines
 from .link import Link, PrinterInfo
 
 HISTORY_LINES = 512          # sent lines kept for Resend (Marlin asks for recent ones)
@@ -266,6 +266,7 @@ class JobManager:
         self._pause: dict | None = None
         self._stopping_message = ""
         self._finish_then: Callable[[], None] | None = None
+        self._ack_mark = AckMark(journal.ack_path) if journal is not None else None
 
     # -- public API ------------------------------------------------------------------------
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -330,6 +331,8 @@ class JobManager:
             self._fail(str(exc))
         finally:
             self._write_journal(force=True)
+            if self._ack_mark is not None:
+                self._ack_mark.close()
             self.finished.set()
         return self._state
 
@@ -536,6 +539,8 @@ class JobManager:
     def _acked(self, item: _Sent) -> None:
         if item.kind == "job":
             self._acked_line = item.line
+            if self._ack_mark is not None:
+                self._ack_mark.mark(item.line)
             self.status.lines_acked = item.n - self.start_point.index + 1
             self._journal_dirty = True
             if self._modal.apply(item.line.text):
@@ -905,15 +910,17 @@ def plan_resume(journal: Journal, profile, *, printer_last_line: int | None, res
     A printer that rebooted forgot: the journal's last acknowledged line is then the best
     there is, and the lines that were in flight may run twice (``note`` says so).
     """
-    acked = journal.acked_line
+    acked = journal.latest_acked_line
     if not reset_seen and printer_last_line is not None and printer_last_line >= acked:
         last, note = printer_last_line, f"the printer reports line {printer_last_line} as its last"
     else:
         last = acked
+        window = profile.connection.command_buffer
         note = (f"the printer restarted and forgot its last line; continuing after line {acked}, the "
-                f"last one it acknowledged (a few lines sent after it may print twice)")
+                f"last one it acknowledged (up to {window} lines sent after it may print twice)")
     modal = dataclasses.replace(journal.modal)
-    index, offset, file_line = acked + 1, journal.acked_offset, journal.acked_file_line + 1
+    # Replay from the journal's own point (its offset and modal state), up to the last line.
+    index, offset, file_line = journal.acked_line + 1, journal.acked_offset, journal.acked_file_line + 1
     for line in read_job_lines(journal.gcode_path, start_index=index, start_offset=offset,
                                start_file_line=file_line):
         if line.index > last:

@@ -15,7 +15,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import time
+import zlib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Iterator
@@ -198,6 +200,54 @@ class Journal:
     @property
     def resumable(self) -> bool:
         return self.state in RESUMABLE_STATES
+
+    @property
+    def ack_path(self) -> Path:
+        return Path(f"{self.path}.ack")
+
+    @property
+    def latest_acked_line(self) -> int:
+        """The last acknowledged line: the journal's, or the newer one of its AckMark."""
+        mark = read_ack_mark(self.ack_path)
+        return max(self.acked_line, mark[0]) if mark else self.acked_line
+
+
+class AckMark:
+    """The last acknowledged line, overwritten in place at every ``ok`` (one ``pwrite``).
+
+    The journal is rewritten and fsynced only every second or so; this side file
+    (``<journal>.ack``) survives a killed host (the page cache outlives the process) at the
+    cost of a syscall per line, so a resume on a printer that rebooted repeats at most the
+    lines that were in flight, not a second of printing. A CRC guards against a torn write.
+    """
+
+    SIZE = 64
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+
+    def mark(self, line: "JobLine") -> None:
+        body = f"{line.index} {line.end_offset} {line.file_line}"
+        record = f"{body} {zlib.crc32(body.encode()):08x}".ljust(self.SIZE - 1) + "\n"
+        os.pwrite(self._fd, record.encode(), 0)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def read_ack_mark(path) -> tuple[int, int, int] | None:
+    """(index, end offset, file line) from an AckMark file, or None if absent or torn."""
+    try:
+        words = Path(path).read_bytes()[:AckMark.SIZE].decode("ascii").split()
+        index, offset, file_line, crc = int(words[0]), int(words[1]), int(words[2]), words[3]
+    except (OSError, UnicodeDecodeError, ValueError, IndexError):
+        return None
+    body = f"{index} {offset} {file_line}"
+    return (index, offset, file_line) if f"{zlib.crc32(body.encode()):08x}" == crc else None
 
 
 def default_journal_path(gcode_path, sha256: str) -> Path:
