@@ -15,6 +15,17 @@ The header's time, the ``M73 P<percent> R<minutes>`` progress at each layer and 
 summary come from :mod:`fourdmesh.estimate` run on the program itself. Every program is
 passed through :func:`fourdmesh.gcodeparse.scan_safety` before it is returned: a bug here
 must never produce a file that leaves the build volume or overheats.
+
+Entry points: :func:`place_on_bed`, then :func:`build_gcode` (lines + summary + estimate,
+so a caller need not estimate again), or its shorthands :func:`gcode_lines` and
+:func:`write_gcode` (atomic). The program is::
+
+    ; fourdmesh <version>: <title>           header: ;TIME: ;Filament used: ;LAYER_COUNT:
+    ...                                      ;MINX..;MAXZ, time/filament/weight/size, meta
+    <profile start template>  G90  M83  M73 P0 R<min>
+    ;LAYER_CHANGE ;Z: ;HEIGHT: ;LAYER:n  M73 P.. R..   then per block ;TYPE:<kind> ;WIDTH:
+    ...
+    M73 P100 R0  <profile end template>
 """
 
 from __future__ import annotations
