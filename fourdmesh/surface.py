@@ -155,15 +155,16 @@ class _Topology:
         used = int((np.bincount(self.faces.ravel(), minlength=self.n_vertices) > 0).sum())
         return int(used - len(self.edges) + len(self.faces))
 
-    def components(self) -> int:
+    def piece_sizes(self) -> np.ndarray:
+        """Triangles per connected piece, largest first."""
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        used = np.bincount(self.faces.ravel(), minlength=self.n_vertices) > 0
         e = self.edges
         g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self.n_vertices,) * 2)
         _, labels = connected_components(g, directed=False)
-        return int(np.unique(labels[used]).size)
+        sizes = np.bincount(labels[self.faces[:, 0]])
+        return np.sort(sizes[sizes > 0])[::-1]
 
     def non_manifold_vertices(self) -> np.ndarray:
         """Vertices whose faces form more than one fan (a bow-tie), for edge-manifold meshes."""
@@ -258,12 +259,13 @@ def check_open_disk(surface: Surface) -> None:
     _check_degenerate(where, v, f)
     topo = _Topology(f, len(v))
     if topo.non_manifold_edges:
+        a, b = topo.edges[np.flatnonzero(topo.edge_face_count > 2)[0]]
         raise SurfaceError(f"{where}: {topo.non_manifold_edges} non-manifold edges (shared by more than "
-                           f"two triangles); {_DISK}")
-    pieces = topo.components()
-    if pieces > 1:
-        raise SurfaceError(f"{where}: the mesh has {pieces} separate pieces; {_DISK}: "
-                           "keep one piece or join them")
+                           f"two triangles, e.g. vertices {int(a)}-{int(b)}); {_DISK}")
+    sizes = topo.piece_sizes()
+    if len(sizes) > 1:
+        raise SurfaceError(f"{where}: the mesh has {len(sizes)} separate pieces (the largest has "
+                           f"{int(sizes[0])} of {len(f)} triangles); {_DISK}: keep one piece or join them")
     bowties = topo.non_manifold_vertices()
     if len(bowties):
         raise SurfaceError(f"{where}: {len(bowties)} non-manifold vertices (triangles meeting only at a "
