@@ -238,3 +238,16 @@ def load_profile_window(profile_path) -> int:
     from fourdmesh.profile import load_profile
 
     return load_profile(profile_path).connection.command_buffer
+
+
+def test_print_resume_continues_after_a_firmware_reset(fake_printer_factory, tmp_path, capsys):
+    path = write_gcode(tmp_path / "job.gcode", 1500)
+    profile = str(write_profile(tmp_path))
+    printer = fake_printer_factory(reset_at_line=600)
+    assert main(["print", str(path), "--port", printer.port, "--profile", profile]) == 2
+    err = one_line_error(capsys)
+    assert "restarted (firmware reset)" in err and "journal" in err
+    assert main(["print", str(path), "--port", printer.port, "--profile", profile, "--resume"]) == 0
+    assert numbered(printer.log()) == file_commands(path)
+    assert main(["print", str(path), "--port", printer.port, "--profile", profile, "--resume"]) == 2
+    assert "nothing to resume" in one_line_error(capsys)
