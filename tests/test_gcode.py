@@ -313,3 +313,24 @@ def test_too_tall_and_empty_patterns_are_refused(profile):
         gcode.place_on_bed(tp, short_printer)
     with pytest.raises(UserError, match="nothing to print"):
         gcode.place_on_bed(plan_toolpaths(make_pattern([]), profile), profile)
+
+
+def test_constraint_layers_on_top_or_bottom_read_back(profile):
+    """A convex bend (constraint on top) and a concave one (at the bottom) in one print."""
+    def bending_beam(origin, act_layers, con_layers, edge):
+        ends = beam_blocks(origin=origin, edge=edge)
+        act = rect(10, 50, origin=origin)
+        return [ends[0], ends[2], Block(BlockKind.ACTUATOR, act, act_layers, 0.0, 1.0, edge),
+                Block(BlockKind.CONSTRAINT, act, con_layers, math.pi / 2, 1.0, edge)]
+
+    blocks = bending_beam((0.0, 0.0), (0, 12), (12, 20), 0) + bending_beam((0.0, 20.0), (8, 20), (0, 8), 1)
+    read = Readback(program(make_pattern(blocks), profile))
+    ys = np.array([(r[3] + r[5]) / 2 for r in read.extrusions])
+    mid_y = (ys.min() + ys.max()) / 2
+    for layer, kind, x0, y0, x1, y1, *_ in read.extrusions:
+        if kind not in ("actuator", "constraint") or math.hypot(x1 - x0, y1 - y0) < 3:
+            continue
+        convex = (y0 + y1) / 2 < mid_y  # the beam at y = 0 sits lower on the bed
+        expect = ("actuator" if layer < 12 else "constraint") if convex else ("constraint" if layer < 8 else "actuator")
+        assert kind == expect, (layer, kind, convex)
+        assert (abs(y1 - y0) < 1e-6) == (kind == "actuator")  # actuator along x, constraint across
