@@ -11,10 +11,16 @@ the two blocks' beads overlap by ``process.block_overlap_mm`` and fuse (the pape
 "slightly overlapping toolpaths at the interface").
 
 Inside a block the lines are joined boustrophedon-wise by short links along the edge;
-blocks are visited nearest-neighbour first (a KD-tree keeps that O(n log n)). A block is
-rastered once per distinct (neighbour set, raster angle) and the result reused on every
-layer it spans; layers with the same blocks reuse the same visiting order, reversed on
-every other layer so a layer starts where the previous one ended.
+blocks are visited nearest-neighbour first, each enterable at any corner of its
+serpentine (a KD-tree keeps the tour O(n log n)). A block is rastered once per distinct
+(neighbour set, raster angle) and the result reused on every layer it spans; layers with
+the same blocks reuse the same tour, run forwards or backwards, whichever starts nearer
+where the previous layer ended. Layers share ToolPath objects: treat them as read-only.
+
+Convex blocks whose corners each touch the outline are inset edge by edge (exact, no
+buffering); the others (joints where two beams touch, concave outlines) go through
+shapely: (block grown by half the overlap, clipped to block + neighbours), inset by half
+a line.
 """
 
 from __future__ import annotations
