@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -77,15 +78,14 @@ def _print(args, job_path: Path, outdir: Path, profile) -> int:
     from .printing import prepare_print, run_job
     from .tui import print_args, report_outcome
 
-    class _Given:  # the options `fourdmesh print` would get
-        profile = demo.DEMO_PROFILE
-        journal = str(outdir / "demo.journal.json")
-        fake_args = demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl")
+    given = argparse.Namespace(  # the options `fourdmesh print` gets from the demo
+        profile=demo.DEMO_PROFILE, journal=str(outdir / "demo.journal.json"),
+        fake_args=demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl"))
 
     if not args.no_tui and _full_screen_terminal():
         from ..tui.job_app import JobApp
 
-        app = JobApp(lambda file, port: prepare_print(print_args(_Given, file, port)),
+        app = JobApp(lambda file, port: prepare_print(print_args(given, file, port)),
                      file=str(job_path), port="fake")
         return report_outcome(app.run())
-    return run_job(prepare_print(print_args(_Given, str(job_path), "fake")), as_json=False)
+    return run_job(prepare_print(print_args(given, str(job_path), "fake")), as_json=False)

@@ -43,10 +43,9 @@ def require_terminal(what: str) -> None:
                         f"for plain progress")
 
 
-def print_args(args, file: str, port: str) -> argparse.Namespace:
-    """The arguments `fourdmesh print FILE --port PORT` would have, taken from ``args``."""
-    values = {key: getattr(args, key, default) for key, default in PRINT_DEFAULTS.items()}
-    return argparse.Namespace(file=file, port=port, **values)
+def print_args(args: argparse.Namespace, file: str, port: str) -> argparse.Namespace:
+    """The arguments `fourdmesh print FILE --port PORT` would have: ``args``, defaults for the rest."""
+    return argparse.Namespace(**{**PRINT_DEFAULTS, **vars(args), "file": file, "port": port})
 
 
 def open_job_function(args):
