@@ -4,7 +4,7 @@
 
     surface -> (shrinkage) decimate -> flatten_shrinkage ----\\
             -> (bending)  flatten_bending (Chebyshev net) ---+-> actuate -> plan_toolpaths
-            -> place_on_bed -> gcode_lines -> estimate_lines
+            -> place_on_bed -> build_gcode (G-code lines + their estimate)
 
 :func:`run_design` strings the stages together and times each one; it does not write
 anything. :func:`write_outputs` writes every output into a staging folder beside OUTDIR and
@@ -182,7 +182,7 @@ class _Stages:
 def stage_names(method: str) -> list[str]:
     # Calibration right after loading: a bad calibration file is refused before the slow stages.
     middle = ["decimate", "flatten"] if method == "shrinkage" else ["chebyshev net"]
-    return ["load", "calibration", *middle, "actuate", "toolpaths", "place", "gcode", "estimate"]
+    return ["load", "calibration", *middle, "actuate", "toolpaths", "place", "gcode + estimate"]
 
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
@@ -295,8 +295,7 @@ def _bending_front(surface, options, profile, st, info):
 
 
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
-    from .estimate import estimate_lines
-    from .gcode import gcode_lines, part_extent, place_on_bed
+    from .gcode import build_gcode, part_extent, place_on_bed
     from .toolpath import plan_toolpaths
 
     with st.stage("toolpaths"):
@@ -307,13 +306,13 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
         offset = _first_point(placed) - _first_point(local)
         info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
                              "bed_extent_mm": [float(v) for v in part_extent(placed)[:4]]}
-    with st.stage("gcode"):
+    with st.stage("gcode + estimate"):
+        # build_gcode estimates the program for its header and M73 lines (fourdmesh.estimate);
+        # that estimate is the design's: estimating the same lines again would only cost time.
         meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
                 "infeasible_edges": int((~pattern.feasible).sum())}
-        lines = gcode_lines(placed, profile, title=title, meta=meta)
-    with st.stage("estimate"):
-        est = estimate_lines(lines, profile)
-    return placed, lines, est
+        program = build_gcode(placed, profile, title=title, meta=meta)
+    return placed, program.lines, program.estimate
 
 
 def _first_point(toolpaths: Toolpaths) -> np.ndarray:

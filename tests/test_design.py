@@ -467,3 +467,14 @@ def test_no_area_is_printed_twice(case, profile):
     bad = set(res.pattern.infeasible_edges.tolist())
     clashes = [c for c in overlapping_pairs(res.pattern) if c[1] not in bad and c[4] not in bad]
     assert clashes == []
+
+
+def test_the_reported_estimate_is_the_estimate_of_the_written_gcode(profile):
+    from fourdmesh.estimate import estimate_lines
+
+    make, opts = SHRINK_CASES["cap"]
+    res = design("cap", make(), profile, **opts)
+    again = estimate_lines(res.gcode, profile)
+    assert res.estimate.time_s == pytest.approx(again.time_s, rel=1e-6)
+    assert res.estimate.filament_mm == pytest.approx(again.filament_mm, rel=1e-6)
+    assert res.estimate.layers == again.layers == res.pattern.n_layers
