@@ -217,7 +217,10 @@ class JobApp(App[JobOutcome]):
         self._connecting = False
         journal = getattr(message.prepared.journal, "path", None)
         self.journal = str(journal) if journal is not None else None
-        self._log(f"connected; journal {self.journal}", "dim")
+        firmware = getattr(getattr(message.prepared.job, "info", None), "firmware_name", "")
+        if firmware:
+            self.query_one("#where", Static).update(f"{self.file}  ->  {self.port}  ({firmware})")
+        self._log(f"connected{' to ' + firmware if firmware else ''}; journal {self.journal}", "dim")
         if message.prepared.note:
             self._log(f"resume: {message.prepared.note}", "dim")
 
