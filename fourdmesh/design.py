@@ -295,7 +295,7 @@ def _bending_front(surface, options, profile, st, info):
 
 
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
-    from .gcode import build_gcode, part_extent, place_on_bed
+    from .gcode import build_gcode, place_on_bed
     from .toolpath import plan_toolpaths
 
     with st.stage("toolpaths"):
@@ -305,7 +305,7 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
         # place_on_bed translates: pattern.json's pattern-frame coordinates + offset = bed.
         offset = _first_point(placed) - _first_point(local)
         info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
-                             "bed_extent_mm": [float(v) for v in part_extent(placed)[:4]]}
+                             "bed_extent_mm": _bead_extent(placed)}
     with st.stage("gcode + estimate"):
         # build_gcode estimates the program for its header and M73 lines (fourdmesh.estimate);
         # that estimate is the design's: estimating the same lines again would only cost time.
@@ -313,6 +313,21 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
                 "infeasible_edges": int((~pattern.feasible).sum())}
         program = build_gcode(placed, profile, title=title, meta=meta)
     return placed, program.lines, program.estimate
+
+
+def _bead_extent(toolpaths: Toolpaths) -> list[float]:
+    """(xmin, ymin, xmax, ymax) of the printed beads, as gcode.part_extent, once per shared path.
+
+    Layers share ToolPath objects (a block's raster is reused on every layer it spans), so
+    the distinct paths are far fewer than the paths of all layers.
+    """
+    unique = {id(p): p for layer in toolpaths.layers for p in layer.paths if p.extrude and len(p.points)}
+    if not unique:
+        return [0.0, 0.0, 0.0, 0.0]
+    pts = np.vstack([p.points for p in unique.values()])
+    half = max(p.width_mm for p in unique.values()) / 2
+    lo, hi = pts.min(axis=0) - half, pts.max(axis=0) + half
+    return [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
 
 
 def _first_point(toolpaths: Toolpaths) -> np.ndarray:

@@ -478,3 +478,11 @@ def test_the_reported_estimate_is_the_estimate_of_the_written_gcode(profile):
     assert res.estimate.time_s == pytest.approx(again.time_s, rel=1e-6)
     assert res.estimate.filament_mm == pytest.approx(again.filament_mm, rel=1e-6)
     assert res.estimate.layers == again.layers == res.pattern.n_layers
+
+
+def test_bed_extent_matches_the_gcode_part_extent(profile):
+    from fourdmesh.gcode import part_extent
+
+    make, opts = SHRINK_CASES["saddle"]
+    res = design("saddle", make(), profile, **opts)
+    np.testing.assert_allclose(res.stage_info["placement"]["bed_extent_mm"], part_extent(res.toolpaths)[:4])
