@@ -118,7 +118,7 @@ def report_outcome(outcome) -> int:
               f"`fourdmesh resume {outcome.journal}`")
         return 130
     if outcome.state == "cancelled":
-        print(f"cancelled: {outcome.message}{journal}")
+        print(f"{outcome.message or 'cancelled'}{journal}")  # the job's message says "cancelled; ..."
         return 130
     if outcome.state == "not started":
         if outcome.message:

@@ -217,7 +217,7 @@ class JobApp(App[JobOutcome]):
         self._connecting = False
         journal = getattr(message.prepared.journal, "path", None)
         self.journal = str(journal) if journal is not None else None
-        firmware = getattr(getattr(message.prepared.job, "info", None), "firmware_name", "")
+        firmware = getattr(getattr(message.prepared.job, "info", None), "firmware_name", "").split(" (")[0]
         if firmware:
             self.query_one("#where", Static).update(f"{self.file}  ->  {self.port}  ({firmware})")
         self._log(f"connected{' to ' + firmware if firmware else ''}; journal {self.journal}", "dim")
