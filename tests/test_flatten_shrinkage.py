@@ -311,3 +311,24 @@ def test_single_blas_thread_restores_the_thread_count():
     with sh.single_blas_thread():
         assert all(get() == 1 for get, _ in sh._BLAS_CONTROLS)
     assert [get() for get, _ in sh._BLAS_CONTROLS] == before
+
+
+def test_nested_dissection_is_a_permutation_and_both_orderings_give_the_same_map(monkeypatch):
+    from fourdmesh.flatten import shrinkage as sh
+
+    s = samples.leaf_lampshade(spacing_mm=4.0)
+    edges = _Topology(s.faces, len(s.vertices)).edges
+    p = sh.nested_dissection_order(s.vertices, edges, leaf=16)
+    np.testing.assert_array_equal(np.sort(p), np.arange(len(s.vertices)))
+    maps = {}
+    for ordering in ("nd", "mmd"):
+        monkeypatch.setattr(sh, "ORDERING", ordering)
+        maps[ordering] = _edge_ratio(s, spectral_conformal_map(s.vertices, s.faces))
+    np.testing.assert_allclose(maps["nd"] / maps["nd"].mean(), maps["mmd"] / maps["mmd"].mean(), rtol=1e-7)
+    # Separators really separate: far less fill than eliminating in the natural order.
+    be = boundary_half_edges(s.faces, len(s.vertices))
+    H = conformal_energy_hermitian(s.vertices, s.faces, be)
+    M = (H + sp.diags(1e-9 * boundary_mass(s.vertices, be))).tocsc()
+    nd = spla.splu(M[p][:, p].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    natural = spla.splu(M, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    assert nd.L.nnz < 0.5 * natural.L.nnz

@@ -131,13 +131,14 @@ def spectral_conformal_map(V, F, *, tol: float = 1e-10, max_iter: int = 100, inf
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     n = len(V)
-    bedges = boundary_half_edges(F, n)
+    topo = _Topology(F, n)
+    bedges = topo.half_edges[topo.edge_face_count[topo.half_edge_to_edge] == 1]
     if len(bedges) == 0:
         raise SurfaceError("the surface has no boundary; a conformal flat map needs an open disk")
     H = conformal_energy_hermitian(V, F, bedges)
     b = boundary_mass(V, bedges)
     eps = shift_for(H, b)
-    solve = _factor((H + sp.diags(eps * b)).tocsc())
+    solve = _factor((H + sp.diags(eps * b)).tocsc(), V, topo.edges)
     z, lam, its, res, converged = _inverse_iteration(H, solve, b, _start_block(V, F, b), tol, max_iter)
     if info is not None:
         info.update(eigenvalue=float(lam[0]), next_eigenvalue=float(lam[1]) if len(lam) > 1 else float("nan"),
@@ -154,18 +155,103 @@ def shift_for(H, b: np.ndarray) -> float:
     return 1e-12 * float(H.diagonal().real.mean()) / float(b[b > 0].mean())
 
 
-def _factor(M: sp.csc_matrix):
-    """One factorization, reused by every inverse iteration."""
-    # M is Hermitian positive definite: no pivoting needed, and a symmetric ordering
-    # (minimum degree on A^T + A) fills in far less than the default COLAMD.
+ORDERING = "nd"  # "nd": geometric nested dissection; "mmd": SuperLU's minimum degree on A^T + A
+
+
+def _factor(M: sp.csc_matrix, V: np.ndarray, edges: np.ndarray):
+    """One factorization, reused by every inverse iteration.
+
+    M is Hermitian positive definite: no pivoting is needed and a symmetric fill-reducing
+    ordering can be chosen up front. Minimum degree (MMD_AT_PLUS_A) already fills in far
+    less than SuperLU's default COLAMD; nested dissection fills about as much but in large
+    dense separator blocks that SuperLU's supernodal kernels run faster (measured on the
+    100k-face leaf: 0.5 s against 0.8 s, ordering included).
+    """
+    if ORDERING == "nd":
+        p = nested_dissection_order(V, edges)
+        Mp, spec = M[p][:, p].tocsc(), "NATURAL"
+    else:
+        p, Mp, spec = None, M, "MMD_AT_PLUS_A"
     with single_blas_thread():
-        lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        lu = spla.splu(Mp, permc_spec=spec, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
     def solve(rhs):
         with single_blas_thread():
-            return lu.solve(rhs)
+            if p is None:
+                return lu.solve(rhs)
+            x = np.empty_like(rhs)
+            x[p] = lu.solve(np.ascontiguousarray(rhs[p]))
+            return x
 
     return solve
+
+
+def nested_dissection_order(X: np.ndarray, edges: np.ndarray, leaf: int = 32) -> np.ndarray:
+    """Fill-reducing elimination order by recursive coordinate bisection (George 1973).
+
+    Every part larger than ``leaf`` vertices is split at the median of its longest extent;
+    the vertices of one side that touch the other form the separator, numbered after both
+    halves. All parts of a level are split at once (vectorised); the order is the postorder
+    of the resulting tree, separators last.
+    """
+    n = len(X)
+    node = np.ones(n, dtype=np.int64)  # heap index of each vertex's tree node (children 2k, 2k+1)
+    side_of = np.zeros(n, dtype=np.int64)
+    a, b = edges[:, 0], edges[:, 1]
+    idx = np.arange(n)
+    while len(idx):
+        idx = idx[np.argsort(node[idx], kind="stable")]
+        part = node[idx]
+        starts = np.flatnonzero(np.r_[True, part[1:] != part[:-1]])
+        sizes = np.diff(np.r_[starts, len(idx)])
+        idx = idx[np.repeat(sizes > leaf, sizes)]  # small parts are leaves: done
+        if not len(idx):
+            break
+        part = node[idx]
+        starts = np.flatnonzero(np.r_[True, part[1:] != part[:-1]])
+        sizes = np.diff(np.r_[starts, len(idx)])
+        P = X[idx]
+        extent = np.maximum.reduceat(P, starts, axis=0) - np.minimum.reduceat(P, starts, axis=0)
+        group = np.repeat(np.arange(len(starts)), sizes)
+        c = P[np.arange(len(idx)), np.argmax(extent, axis=1)[group]]
+        within = np.lexsort((c, group))
+        rank = np.empty(len(idx), dtype=np.int64)
+        rank[within] = np.arange(len(idx)) - np.repeat(starts, sizes)
+        side_of[idx] = rank >= np.repeat(sizes // 2, sizes)
+        live = np.zeros(n, dtype=bool)
+        live[idx] = True
+        cut = live[a] & live[b] & (node[a] == node[b]) & (side_of[a] != side_of[b])
+        separator = np.where(side_of[a[cut]] == 0, a[cut], b[cut])
+        stays = np.zeros(n, dtype=bool)
+        stays[separator] = True
+        idx = idx[~stays[idx]]
+        node[idx] = 2 * node[idx] + side_of[idx]
+    return np.lexsort((np.arange(n), _postorder(node)[node]))
+
+
+def _postorder(node: np.ndarray) -> np.ndarray:
+    """Postorder rank of every heap-indexed tree node on a path to a vertex's node."""
+    size = int(node.max()) + 1
+    present = np.zeros(size, dtype=bool)
+    u = np.unique(node)
+    while len(u):
+        present[u] = True
+        u = np.unique(u[u > 1] // 2)
+        u = u[~present[u]]
+    post = np.zeros(size, dtype=np.int64)
+    counter = 0
+    stack = [(1, False)]
+    while stack:
+        v, children_done = stack.pop()
+        if children_done:
+            post[v] = counter
+            counter += 1
+            continue
+        stack.append((v, True))
+        for child in (2 * v + 1, 2 * v):
+            if child < size and present[child]:
+                stack.append((child, False))
+    return post
 
 
 def _openblas_thread_controls():
