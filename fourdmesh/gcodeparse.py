@@ -62,6 +62,23 @@ def _params(rest: str) -> dict[str, float]:
     return params
 
 
+def _plain_move_params(line: str) -> dict[str, float] | None:
+    """Words of a plain ``G0``/``G1`` line (the bulk of any print), without the regex
+    parser; None when the line needs the full parser (comments, other codes, odd spacing).
+    """
+    if not line.startswith(("G1 ", "G0 ")) or ";" in line or "(" in line:
+        return None
+    params: dict[str, float] = {}
+    try:
+        for word in line.split()[1:]:
+            params[word[0]] = float(word[1:])
+    except (ValueError, IndexError):
+        return None
+    if not all(k.isupper() for k in params):
+        return None
+    return params
+
+
 @dataclass
 class SafetyLimits:
     x_mm: float
@@ -102,14 +119,18 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     bounds = {"X": limits.x_mm, "Y": limits.y_mm, "Z": limits.z_mm}
     found = 0
     for no, line in enumerate(lines, 1):
-        cmd = parse_line(line)
-        if cmd is None:
-            continue
-        code = cmd.code
+        params = _plain_move_params(line)
+        if params is not None:
+            cmd, code = None, "G1"
+        else:
+            cmd = parse_line(line)
+            if cmd is None:
+                continue
+            code, params = cmd.code, cmd.params
         problem = None
         if code in ("G0", "G1", "G2", "G3", ""):
             for axis in ("X", "Y", "Z"):
-                value = cmd.params.get(axis)
+                value = params.get(axis)
                 if value is None:
                     continue
                 if math.isnan(value) or math.isinf(value):
@@ -150,7 +171,7 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
             if temp is not None and (math.isnan(temp) or temp > limits.bed_max_c):
                 problem = f"bed temperature {temp:g} C is above the profile's limit {limits.bed_max_c:g} C"
         if problem:
-            yield Violation(no, cmd.text, problem)
+            yield Violation(no, cmd.text if cmd else strip_comment(line), problem)
             found += 1
             if found >= max_violations:
                 return
