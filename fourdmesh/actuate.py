@@ -280,6 +280,12 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
         blocks.extend(_order_along(beam, p0[e], u[e]))
     blocks.extend(joint_blocks(flat, clear, beam_width_mm, n, profile.process.joint_density))
     notes = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = float(np.max(l0 / l1, initial=1.0))
+    if worst > 1.0 / alpha:
+        notes.append(f"the flattening stretches some edges to l0/l1 = {worst:.3f}, but shrinkage takes back at "
+                     f"most 1/alpha = {1 / alpha:.3f} even where a whole beam is actuator: the surface curves "
+                     "too much for this method (try --method bending, or a smaller part of it)")
     grow = np.flatnonzero(l0 < l1 * (1 - 1e-9))
     if len(grow):
         notes.append(f"{len(grow)} edges are shorter flat than on the surface: shrinkage cannot lengthen them")

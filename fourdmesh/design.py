@@ -241,7 +241,7 @@ def _shrinkage_front(surface, options, profile, st, info):
             else:
                 dec.update(faces_before=faces_before, outline_deviation_mm=outline_deviation_mm(surface, mesh))
         with st.stage("flatten"):
-            flat = flatten_shrinkage(mesh)
+            flat, turn = orient_for_bed(flatten_shrinkage(mesh), profile, options.beam_width_mm)
         with st.stage("actuate"):
             pattern = _actuate_shrinkage(flat, cal, options, profile)
         bad = int((~pattern.feasible).sum())
@@ -249,6 +249,7 @@ def _shrinkage_front(surface, options, profile, st, info):
                       "infeasible": bad})
         if best is None or bad < best[3]:
             best = (flat, pattern, dec, bad)
+            info["turned_on_bed_rad"] = turn
         if bad == 0:
             break
     flat, pattern, info["decimate"], _ = best
@@ -260,6 +261,44 @@ def _shrinkage_front(surface, options, profile, st, info):
             pattern.notes.append("default edge length lengthened to fit the actuators: " + "; ".join(
                 f"{t['edge_length_mm']:.1f} mm -> {t['infeasible']} infeasible of {t['edges']}" for t in tried))
     return flat, cal, pattern
+
+
+def orient_for_bed(flat: FlatMesh, profile, margin_mm: float) -> tuple[FlatMesh, float]:
+    """Turn the flat mesh in its plane so that it fits the bed best (the flattening's
+    orientation is arbitrary): the rotation whose bounding box, grown by ``margin_mm``, leaves
+    the most room on the printable area -- the long side along the bed's long side.
+
+    Candidates are the convex hull's edge directions (the minimum-area box has a side along
+    one) and their quarter turns. Returns the turned mesh and the angle in radians.
+    """
+    from dataclasses import replace
+
+    from scipy.spatial import ConvexHull
+
+    v = flat.vertices
+    if len(v) < 3:
+        return flat, 0.0
+    try:
+        hull = v[ConvexHull(v).vertices]
+    except Exception:  # all points on a line: any direction of that line will do
+        hull = v
+    d = np.roll(hull, -1, axis=0) - hull
+    base = np.arctan2(d[:, 1], d[:, 0])
+    angles = np.r_[0.0, base, base + math.pi / 2]
+    x0, y0, x1, y1 = profile.printable_xy_mm
+    room = np.empty(len(angles))
+    for i, a in enumerate(angles):
+        c, s_ = math.cos(-a), math.sin(-a)
+        px = hull[:, 0] * c - hull[:, 1] * s_
+        py = hull[:, 0] * s_ + hull[:, 1] * c
+        w, h = np.ptp(px) + 2 * margin_mm, np.ptp(py) + 2 * margin_mm
+        room[i] = min((x1 - x0) - w, (y1 - y0) - h)  # > 0: fits, with that much to spare
+    best = float(angles[int(np.argmax(room + 1e-9 * (angles == 0)))])
+    if abs(best) < 1e-12:
+        return flat, 0.0
+    c, s_ = math.cos(-best), math.sin(-best)
+    rot = np.array([[c, -s_], [s_, c]])
+    return replace(flat, vertices=v @ rot.T), -best
 
 
 def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
@@ -282,7 +321,8 @@ def _bending_front(surface, options, profile, st, info):
         cal = bending_parameters(profile, options)
     with st.stage("chebyshev net"):
         spacing = options.net_spacing_mm or default_edge_length_mm(surface)
-        flat = flatten_bending(surface, spacing_mm=spacing)
+        flat, info["turned_on_bed_rad"] = orient_for_bed(flatten_bending(surface, spacing_mm=spacing), profile,
+                                                         options.beam_width_mm)
         info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
     with st.stage("actuate"):
         pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,

@@ -300,3 +300,11 @@ def test_an_edge_shorter_than_the_beam_width_is_no_beam(profile):
     clear = actuate.joint_clearance_mm(flat, W)
     np.testing.assert_allclose(clear[:2], 0.0)  # two beams in line: nothing to clear
     assert pat.feasible[:2].all()
+
+
+def test_a_stretch_beyond_what_any_actuator_can_shrink_is_named(profile):
+    flat = star(3, 100.0, [99.0, 99.0, 70.0])  # 100 / 70 = 1.43 > 1 / 0.78
+    pat = shrink(flat, profile, alpha=0.78)
+    assert 2 in pat.infeasible_edges
+    assert any("1/alpha = 1.282" in n and "bending" in n for n in pat.notes)
+    assert not any("1/alpha" in n for n in shrink(star(3, 100.0, [95.0] * 3), profile, alpha=0.78).notes)

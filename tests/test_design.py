@@ -486,3 +486,22 @@ def test_bed_extent_matches_the_gcode_part_extent(profile):
     make, opts = SHRINK_CASES["saddle"]
     res = design("saddle", make(), profile, **opts)
     np.testing.assert_allclose(res.stage_info["placement"]["bed_extent_mm"], part_extent(res.toolpaths)[:4])
+
+
+def test_orient_for_bed_turns_a_pattern_that_only_fits_turned(profile):
+    from fourdmesh.design import orient_for_bed
+    from fourdmesh.pattern import FlatMesh
+
+    # A 480 x 60 mm strip at 35 degrees: 417 x 324 mm as laid, too tall for the 300 mm bed.
+    t = np.radians(35.0)
+    corners = np.array([[0, 0], [480, 0], [480, 60], [0, 60]], dtype=float)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    verts = corners @ rot.T
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
+    flat = FlatMesh("shrinkage", verts, edges, np.full(4, 1.0), np.zeros(4))
+    turned, angle = orient_for_bed(flat, profile, 7.3)
+    size = np.ptp(turned.vertices, axis=0)
+    np.testing.assert_allclose(sorted(size), [60.0, 480.0], atol=1e-6)
+    assert size[0] > size[1]  # the long side along the bed's long side (x)
+    np.testing.assert_allclose(turned.flat_length_mm, flat.flat_length_mm)  # a rigid turn
+    assert np.cos(angle + t) == pytest.approx(1.0, abs=1e-9) or np.cos(angle + t) == pytest.approx(-1.0, abs=1e-9)
