@@ -229,6 +229,7 @@ SURFACES = {
     "saddle": lambda: samples.saddle(120.0, 20.0, 10),
     "leaf": samples.leaf_lampshade,
     "bunny": lambda: load_surface(DATA / "bunny_patch.stl"),
+    "bunny back": lambda: load_surface(DATA / "bunny_back.stl"),
     "cow": lambda: load_surface(DATA / "cow_flank.obj"),
 }
 
@@ -332,3 +333,12 @@ def test_nested_dissection_is_a_permutation_and_both_orderings_give_the_same_map
     nd = spla.splu(M[p][:, p].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
     natural = spla.splu(M, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
     assert nd.L.nnz < 0.5 * natural.L.nnz
+
+
+def test_real_meshes_stretch_as_recorded_in_the_data_readme():
+    # make_test_meshes.py documents these figures; the design tests rely on the gentle one.
+    ratio = {name: flatten_shrinkage(load_surface(DATA / name)).info["max_length_ratio"]
+             for name in ("bunny_back.stl", "bunny_patch.stl", "cow_flank.obj")}
+    assert ratio["bunny_back.stl"] == pytest.approx(1.12, abs=0.02)
+    assert ratio["bunny_patch.stl"] == pytest.approx(1.82, abs=0.05)
+    assert ratio["cow_flank.obj"] == pytest.approx(1.48, abs=0.05)

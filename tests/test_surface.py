@@ -92,7 +92,7 @@ def test_surface_refuses_quads_rather_than_reshaping_them():
 # -- loading ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["bunny_patch.stl", "cow_flank.obj"])
+@pytest.mark.parametrize("name", ["bunny_patch.stl", "bunny_back.stl", "cow_flank.obj"])
 def test_real_open_surfaces_load_as_one_disk(name):
     s = load_surface(DATA / name)
     check_open_disk(s)

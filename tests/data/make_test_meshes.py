@@ -3,7 +3,9 @@
     python tests/data/make_test_meshes.py [path/to/pymeshlab/tests/sample_meshes]
 
 Real open surfaces: patches cut from pymeshlab's sample scans (the Stanford bunny and the
-cow shipped with pymeshlab's tests), scaled to millimetres. The bad-input corpus in bad/:
+cow shipped with pymeshlab's tests), scaled to millimetres: bunny_patch.stl and
+cow_flank.obj curve strongly (conformal edge stretch up to 1.8 and 1.5), bunny_back.stl
+gently (1.12). The bad-input corpus in bad/:
 each file breaks exactly one requirement of an open disk.
 """
 
@@ -34,6 +36,10 @@ def _patch(mesh: trimesh.Trimesh, axis: int, radius_frac: float, size_mm: float)
 def real_surfaces(sample_dir: Path) -> None:
     bunny = trimesh.load(sample_dir / "bunny10k_textured.obj", force="mesh")
     _patch(bunny, 2, 0.3, 200.0).export(HERE / "bunny_patch.stl")
+    # A gentle one: its conformal map stretches edges by at most ~1.12, within what the
+    # shrinkage method can pull back (the patches above stretch by 1.5-1.8).
+    bunny = trimesh.load(sample_dir / "bunny10k_textured.obj", force="mesh")
+    _patch(bunny, 2, 0.12, 200.0).export(HERE / "bunny_back.stl")
     cow = trimesh.load(sample_dir / "cow.obj", force="mesh")
     _patch(cow, 0, 0.22, 250.0).export(HERE / "cow_flank.obj")
 
