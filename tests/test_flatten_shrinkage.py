@@ -66,7 +66,8 @@ def test_conformal_energy_vanishes_on_the_identity_of_a_plane():
     assert 0.5 * u @ LC @ u == pytest.approx(0.0, abs=1e-9)
     # ... because the Dirichlet energy equals the area the map covers.
     L = LC[: len(s.vertices), : len(s.vertices)]
-    assert 0.5 * (s.vertices[:, 0] @ L @ s.vertices[:, 0] + s.vertices[:, 1] @ L @ s.vertices[:, 1]) == pytest.approx(1e4)
+    x, y = s.vertices[:, 0], s.vertices[:, 1]
+    assert 0.5 * (x @ L @ x + y @ L @ y) == pytest.approx(1e4)
     # A reflected copy has the same Dirichlet energy but the opposite area: energy 2 * area.
     ur = np.concatenate([-s.vertices[:, 0], s.vertices[:, 1]])
     assert 0.5 * ur @ LC @ ur == pytest.approx(2e4)

@@ -78,9 +78,8 @@ def test_leaf_lampshade_is_about_300_by_150_mm_and_irregular():
     assert ext[1] == pytest.approx(150.0, rel=0.05)
     assert 10.0 < ext[2] < 60.0  # gently curved
     q = mesh_quality(s)
-    lengths = np.ptp(s.vertices, axis=0)
     assert q["max_edge_length_mm"] > 2.5 * q["min_edge_length_mm"], "CAD-like irregular triangles"
-    assert q["min_angle_deg"] > 5.0 and lengths.size == 3
+    assert q["min_angle_deg"] > 5.0  # irregular, not broken
 
 
 def test_surface_refuses_quads_rather_than_reshaping_them():

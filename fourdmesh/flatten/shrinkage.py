@@ -54,7 +54,8 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
                          e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]])
     half_over_area2 = -0.5 / np.maximum(np.sqrt((c * c).sum(axis=1)), 1e-300)
     # w_k = cot(corner k) / 2, cot(corner k) = -(e_{k+1} . e_{k+2}) / |e_{k+1} x e_{k+2}| (twice the area).
-    w = np.concatenate([(e1 * e2).sum(axis=1), (e2 * e0).sum(axis=1), (e0 * e1).sum(axis=1)]) * np.tile(half_over_area2, 3)
+    dots = np.concatenate([(e1 * e2).sum(axis=1), (e2 * e0).sum(axis=1), (e0 * e1).sum(axis=1)])
+    w = dots * np.tile(half_over_area2, 3)
     i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])  # edge k joins corners k+1 and k+2
     j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
     off = sp.coo_matrix((np.concatenate([-w, -w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
