@@ -170,7 +170,8 @@ def format_report(rep: dict) -> str:
     lines += [
         f"  layer height {par['layer_height_mm']:g} mm, {par['layers']} layers; "
         f"beam {par['beam_width_mm']:g} x {par['beam_height_mm']:g} mm; min passive end {par['min_passive_mm']:g} mm",
-        f"  from: {par['source']}" if par["calibrated"]
+        # calibrate's source string already says it is uncalibrated and how to calibrate.
+        f"  from: {par['source']}" if par["calibrated"] or "calibrate" in par["source"]
         else f"  from: documented defaults: not calibrated -- run `fourdmesh calibrate` ({par['source']})",
         "",
     ]
@@ -178,9 +179,9 @@ def format_report(rep: dict) -> str:
     lines += [
         "",
         "triggering (paper, 'Triggering method'):",
-        f"  submerge in water at {t['water_temp_c']:g} C ({t['water_temp_f']:g} F), above PLA's glass transition "
+        f"  submerge in water at {t['water_temp_c']:g} C ({t['water_temp_f']:.0f} F), above PLA's glass transition "
         f"({t['glass_transition_c']:g} C), for about {t['time_min']:g} min;",
-        f"  keep it still until the water cools to {t['resolidify_temp_c']:g} C ({t['resolidify_temp_f']:g} F), "
+        f"  keep it still until the water cools to {t['resolidify_temp_c']:g} C ({t['resolidify_temp_f']:.0f} F), "
         "where it re-solidifies.",
     ]
     if t["sugar_density_g_cm3"]:

@@ -204,8 +204,8 @@ def test_write_outputs_writes_a_consistent_set(profile, tmp_path):
     ids = {el.get("id") for el in svg.iter() if el.get("id")}
     assert {"distortion", "blocks", "legend-values", "legend-kinds", "scale-bar"} <= ids
     text = (out / "report.txt").read_text()
-    assert "not calibrated" in text and "fourdmesh calibrate" in text
-    assert "79.4 C (174.9 F)" in text  # the triggering recipe from the profile
+    assert "uncalibrated" in text and "documented defaults" in text and "fourdmesh calibrate" in text
+    assert "79.4 C (175 F)" in text  # the triggering recipe from the profile
     rep = json.loads((out / "report.json").read_text())
     assert rep["counts"]["edges"] == len(res.flat.edges)
     assert rep["estimate"]["time_s"] == pytest.approx(res.estimate.time_s, abs=0.1)
