@@ -11,6 +11,7 @@ import sys
 import termios
 import time
 
+import pytest
 from test_tui_job import job_commands, write_job
 
 
@@ -29,13 +30,16 @@ def read_until(fd: int, needle: bytes, seen: bytearray, timeout_s: float) -> boo
     return True
 
 
-def test_tui_verb_runs_a_job_full_screen_and_reports_on_exit(fake_printer_factory, tmp_path):
+@pytest.mark.parametrize("verb", [["tui", "{file}", "--port", "{port}"],
+                                  ["print", "{file}", "--port", "{port}", "--tui"]], ids=["tui", "print --tui"])
+def test_the_job_screen_runs_a_job_full_screen_and_reports_on_exit(fake_printer_factory, tmp_path, verb):
     gcode = write_job(tmp_path / "job.gcode", layers=1, lines_per_layer=60)
     printer = fake_printer_factory()
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
     env = dict(os.environ, TERM="xterm-256color", FOURDMESH_STATE_DIR=str(tmp_path / "state"))
-    proc = subprocess.Popen([sys.executable, "-m", "fourdmesh", "tui", str(gcode), "--port", printer.port],
+    argv = [a.format(file=gcode, port=printer.port) for a in verb]
+    proc = subprocess.Popen([sys.executable, "-m", "fourdmesh", *argv],
                             stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True)
     os.close(slave)
     seen = bytearray()
