@@ -29,21 +29,20 @@ def write_profile(folder: Path, **connection) -> Path:
 
 
 def write_gcode(path: Path, lines: int, *, seed: int = 1, moves_per_layer: int = 250) -> Path:
-    """A plausible print: header, layers of extruding moves inside 10..210 mm, comments, blanks."""
+    """A plausible print: header, layers of extruding moves inside 10..210 mm, comments, blanks.
+
+    Written line by line: the benchmarks make files of millions of lines."""
     rnd = random.Random(seed)
-    out = ["; test job", "G28", "G90", "M83", "G92 E0", "M104 S200", "M140 S60", "M190 S60", "M109 S200",
-           "M106 S255", ""]
     z = 0.2
-    count = 0
-    while count < lines:
-        if count % moves_per_layer == 0:
-            out += [f";LAYER:{count // moves_per_layer}", f"G1 Z{z:.3f} F600"]
-            z += 0.2
-        out.append(f"G1 X{rnd.uniform(10, 210):.3f} Y{rnd.uniform(10, 210):.3f} "
-                   f"E{rnd.uniform(0.01, 0.5):.4f} F{rnd.choice((1800, 3000))} ; move {count}")
-        count += 1
-    out.append("M104 S0")
-    path.write_text("\n".join(out) + "\n")
+    with open(path, "w") as fh:
+        fh.write("; test job\nG28\nG90\nM83\nG92 E0\nM104 S200\nM140 S60\nM190 S60\nM109 S200\nM106 S255\n\n")
+        for count in range(lines):
+            if count % moves_per_layer == 0:
+                fh.write(f";LAYER:{count // moves_per_layer}\nG1 Z{z:.3f} F600\n")
+                z += 0.2
+            fh.write(f"G1 X{rnd.uniform(10, 210):.3f} Y{rnd.uniform(10, 210):.3f} "
+                     f"E{rnd.uniform(0.01, 0.5):.4f} F{rnd.choice((1800, 3000))} ; move {count}\n")
+        fh.write("M104 S0\n")
     return path
 
 

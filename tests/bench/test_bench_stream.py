@@ -116,8 +116,10 @@ _RSS_SCRIPT = textwrap.dedent("""
                      lines_total=total, layers_total=layers)
     state = job.run()
     link.close()
+    # VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec() from the forking parent.
+    hwm_kb = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM:")).split()[1])
     print(json.dumps({"state": state.value, "lines": total, "acked": job.status.lines_acked,
-                      "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                      "maxrss_kb": hwm_kb,
                       "cpu_s": resource.getrusage(resource.RUSAGE_SELF).ru_utime,
                       "fake_cpu_s": resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime}))
 """)
