@@ -44,8 +44,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import itertools
-import math
 import queue
 import threading
 import time
