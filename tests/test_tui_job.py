@@ -272,3 +272,28 @@ def test_outcomes_map_to_the_print_exit_statuses(capsys):
         report_outcome(JobOutcome("not started", "x: no such port"))
     with pytest.raises(PrinterError, match=r"disconnected \(journal: /j\)"):
         report_outcome(JobOutcome("failed", "the printer disconnected", "/j"))
+
+
+@pilot_test
+async def test_resume_on_the_job_screen_continues_after_the_journal(fake_printer_factory, tmp_path):
+    from fourdmesh.cli import main
+    from fourdmesh.cli.tui import resume_app
+
+    gcode = write_job(tmp_path / "job.gcode", layers=2, lines_per_layer=150)
+    journal = tmp_path / "job.journal.json"
+    first = fake_printer_factory(disconnect_at_line=120)
+    assert main(["print", str(gcode), "--port", first.port, "--journal", str(journal)]) == 2
+    done_before = [e["cmd"] for e in first.log() if e["n"] is not None]
+    second = fake_printer_factory()
+    app = resume_app(argparse.Namespace(journal=str(journal), port=second.port, profile=None, baud=None,
+                                        json=False, fake_args=""))
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.job_state == JobState.DONE, timeout_s=40, what="the resumed job to finish")
+        await pilot.press("q")
+    assert app.return_value.state == "done"
+    after = [e["cmd"] for e in second.log() if e["n"] is not None]
+    commands = job_commands(gcode)
+    # Together the two printers ran the file; the resume repeats at most the lines that were in flight.
+    assert after == commands[len(commands) - len(after):]
+    assert len(done_before) + len(after) >= len(commands)
+    assert len(done_before) + len(after) - len(commands) <= 16

@@ -89,6 +89,10 @@ def run_print_tui(args) -> int:
 def run_resume_tui(args) -> int:
     """`fourdmesh resume JOURNAL --tui`: the job built by `fourdmesh resume`, on the job screen."""
     require_terminal("resume --tui")
+    return report_outcome(resume_app(args).run())
+
+
+def resume_app(args):
     from ..printer.journal import load_journal
     from ..tui.job_app import JobApp
     from .printing import prepare_resume
@@ -99,10 +103,9 @@ def run_resume_tui(args) -> int:
         raise UserError(f"{journal.path}: no port recorded; give --port")
 
     def open_job(file: str, port: str):
-        args.port = port
-        return prepare_resume(load_journal(args.journal), args)
+        return prepare_resume(load_journal(args.journal), argparse.Namespace(**{**vars(args), "port": port}))
 
-    return report_outcome(JobApp(open_job, file=journal.gcode_path, port=port).run())
+    return JobApp(open_job, file=journal.gcode_path, port=port)
 
 
 def report_outcome(outcome) -> int:
