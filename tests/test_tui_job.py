@@ -90,6 +90,7 @@ async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
         await until(pilot, lambda: app.job_state == JobState.PAUSED, what="paused")
         assert "PAUSED" in text_of(app, "#state")
         paused_at = app.prepared.job.status.paused_at
+        assert f"paused at X{paused_at['x_mm']:.2f} Y{paused_at['y_mm']:.2f}" in text_of(app, "#banner")
         log = printer.log()
         last_job = max(i for i, e in enumerate(log) if e["n"] is not None)
         host = log[last_job + 1:]

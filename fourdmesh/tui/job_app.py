@@ -273,7 +273,13 @@ class JobApp(App[JobOutcome]):
             hint = f"  Resume later with: fourdmesh resume {self.journal}" if self.journal else ""
             self._show_banner(f"{event.message}{hint}", error=True)
         elif event.state.final:
-            self._show_banner(f"{event.state.value}: {event.message}  (q quits)", error=False)
+            said = event.message if event.message.startswith(event.state.value) else \
+                f"{event.state.value}: {event.message}"
+            self._show_banner(f"{said}  (q quits)", error=False)
+        elif event.state == JobState.PAUSED and self.prepared is not None:
+            where = self.prepared.job.status.paused_at or {}
+            pos = " ".join(f"{k[0].upper()}{v:.2f}" for k, v in where.items() if k != "e_mm")
+            self._show_banner(f"paused at {pos}; the head is parked. r resumes, c cancels", error=False)
         else:
             self._show_banner("", error=False)
         self._continue_leaving()
