@@ -55,3 +55,34 @@ def test_the_job_screen_runs_a_job_full_screen_and_reports_on_exit(fake_printer_
         os.close(master)
     assert b"done: all lines printed" in seen
     assert [e["cmd"] for e in printer.log() if e["n"] is not None] == job_commands(gcode)
+
+
+def test_calibrate_record_tui_stores_what_was_typed(tmp_path):
+    from fourdmesh import calibrate as cal
+
+    cal_path = tmp_path / "cal.yaml"
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
+    env = dict(os.environ, TERM="xterm-256color", FOURDMESH_DATA_DIR=str(tmp_path / "data"))
+    proc = subprocess.Popen([sys.executable, "-m", "fourdmesh", "calibrate", "record", "shrinkage", "--tui",
+                             "--calibration", str(cal_path)],
+                            stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True)
+    os.close(slave)
+    seen = bytearray()
+    try:
+        assert read_until(master, b"fitted curve", seen, 30), seen[-2000:]
+        for keys in (b"46.8\t", b"47.2\t"):
+            os.write(master, keys)
+            time.sleep(0.3)
+        assert read_until(master, b"alpha 0.644", seen, 10), seen[-2000:]
+        os.write(master, b"\x13")  # ctrl+s
+        assert read_until(master, b"shrinkage method now uses", seen, 20), seen[-2000:]
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    stored = cal.load_calibration(cal_path).sessions[-1].measurements
+    assert {cid: m.final_length_mm for cid, m in stored.items()} == {"C1": 46.8, "C2": 47.2}
+    assert b"2 measurements stored as session 1 of " + str(cal_path).encode() in seen

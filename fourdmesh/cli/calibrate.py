@@ -68,6 +68,8 @@ def register(sub) -> None:
     r.add_argument("kind", choices=cal.KINDS)
     _common(r)
     r.add_argument("values", nargs="*", metavar="C1=VALUE", help="measurements for scripts (else asked for)")
+    r.add_argument("--tui", action="store_true",
+                   help="type the measurements into a full-screen table that checks them and redraws the fit")
     r.set_defaults(func=run_record)
 
     w = verbs.add_parser("show", help="measurements, fitted curves and the parameters designs use",
@@ -133,6 +135,10 @@ def _print_now(gcode_path, args) -> int:
 
 
 def run_record(args) -> int:
+    if args.tui:
+        from .tui import run_record_tui  # the same record_target / parse_measurement / record_measurements
+
+        return run_record_tui(args)
     profile = load_profile(args.profile)
     target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
     print(f"recording {args.kind} measurements of {target.description}")
