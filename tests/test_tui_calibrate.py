@@ -123,3 +123,10 @@ def test_curve_plot_marks_points_and_curve():
     assert grid[4][0] == CURVE and grid[0][20] == BOTH and grid[2][10] == BOTH
     assert grid[3][0] == POINT  # 0.78 at x=0.1 sits one row above the curve's 0.75
     assert curve_plot([], [], lambda x: x) == []
+
+
+def test_record_tui_without_a_terminal_says_so(capsys, cal_path):
+    from fourdmesh.cli import main
+
+    assert main(["calibrate", "record", "shrinkage", "--tui", "--calibration", str(cal_path)]) == 2
+    assert "needs a terminal" in capsys.readouterr().err and not cal_path.exists()
