@@ -44,7 +44,13 @@ def test_the_job_screen_runs_a_job_full_screen_and_reports_on_exit(fake_printer_
     os.close(slave)
     seen = bytearray()
     try:
-        assert read_until(master, b"DONE", seen, 60), seen[-2000:]
+        # Finished when the printer has run every line (the screen's bytes are repainted by differences).
+        expected = job_commands(gcode)
+        deadline = time.monotonic() + 60
+        while [e["cmd"] for e in printer.log() if e["n"] is not None] != expected:
+            assert time.monotonic() < deadline and proc.poll() is None, seen[-2000:]
+            read_until(master, b"\x00never", seen, 0.2)  # keep draining the terminal
+        read_until(master, b"DONE", seen, 5)
         os.write(master, b"q")
         read_until(master, b"done: all lines printed", seen, 20)
         assert proc.wait(20) == 0
@@ -71,10 +77,12 @@ def test_calibrate_record_tui_stores_what_was_typed(tmp_path):
     seen = bytearray()
     try:
         assert read_until(master, b"fitted curve", seen, 30), seen[-2000:]
+        time.sleep(0.5)
+        # (The screen is repainted by differences, so its bytes are not searched for the verdicts:
+        # what was stored, and the lines printed after the screen closed, are the outcome.)
         for keys in (b"46.8\t", b"47.2\t"):
             os.write(master, keys)
-            time.sleep(0.3)
-        assert read_until(master, b"alpha 0.644", seen, 10), seen[-2000:]
+            time.sleep(0.5)
         os.write(master, b"\x13")  # ctrl+s
         assert read_until(master, b"shrinkage method now uses", seen, 20), seen[-2000:]
         assert proc.wait(20) == 0
