@@ -9,7 +9,7 @@ from .. import calibrate as cal
 from ..errors import UserError
 from ..profile import load_profile
 
-ORDER = 40
+ORDER = 70
 
 
 def _common(p) -> None:

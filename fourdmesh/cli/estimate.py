@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-ORDER = 40
+ORDER = 30
 
 
 def register(sub) -> None:

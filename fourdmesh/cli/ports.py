@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from serial.tools import list_ports
 
-ORDER = 20
+ORDER = 95
 
 # USB-serial bridges found on printer boards: (vendor id, name). Marlin boards use these
 # bridges or the MCU's own CDC ACM; a match means "likely", not "certainly", a printer.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..profile import available_profiles, load_profile, profile_to_yaml, shipped_dir
 
-ORDER = 10
+ORDER = 90
 
 
 def register(sub) -> None:

@@ -14,7 +14,7 @@ import sys
 
 from ..errors import PrinterError, UserError
 
-ORDER = 45
+ORDER = 50
 
 # What `fourdmesh print` accepts besides the file and the port, with its defaults.
 PRINT_DEFAULTS = dict(profile=None, baud=None, json=False, fake_args="", force=False, resume=False,
