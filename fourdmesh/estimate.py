@@ -30,6 +30,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Iterable
 
+import numpy as np
+
 from .errors import GcodeError
 from .gcodeparse import parse_line
 
@@ -288,6 +290,190 @@ class Planner:
         self.prev = None
         self.prev_safe = 0.0
 
+    # -- many moves at once -----------------------------------------------------------
+    def add_many(self, dx, dy, dz, de, feed_mm_s, marks: Iterable[tuple[int, int]] = ()) -> None:
+        """:meth:`add` for arrays of moves, with the same floating-point steps in numpy.
+
+        The result -- executed time, queue, checkpoints -- is bit for bit what calling
+        :meth:`add` on each move would give. ``marks`` are ``(line index, p)``: a
+        :meth:`mark` made after the first ``p`` of these moves.
+        """
+        marks = list(marks)
+        if self.limits.junction_dev is None or len(dx) < 4 * self.window:
+            self._add_each(dx, dy, dz, de, feed_mm_s, marks)
+            return
+        keep, blk = _blocks(self.limits, dx, dy, dz, de, feed_mm_s)
+        before = np.concatenate([[0], np.cumsum(keep)])  # blocks made before move p
+        for line, p in marks:
+            self._mark_at(line, self.added + int(before[p]))
+        if not len(blk["length"]):
+            return
+        blk["v_junction"] = _jd_junctions(self.limits.junction_dev, blk, self.prev)
+        queued = list(self.queue)
+        cols = {k: np.concatenate([[getattr(b, k) for b in queued], blk[k]])
+                for k in ("length", "accel", "v_nom", "v_junction")}
+        n_new = len(blk["length"])
+        total = len(queued) + n_new
+        n_exec = max(0, total - self.window)
+        times = _execute_window(cols, n_exec, self.window, self.v_exec_exit)
+        if n_exec:
+            exits = times.pop("exit")
+            self.v_exec_exit = float(exits[-1])
+            cum = np.cumsum(np.concatenate([[self.time_s], times["time"]]))
+            executed0 = self.executed
+            self.executed += n_exec
+            self.time_s = float(cum[-1])
+            while self.pending and self.pending[0][1] <= self.executed:
+                line, added = self.pending.popleft()
+                self.checkpoints.append((line, float(cum[added - executed0])))
+        self.added += n_new
+        # What is left in the window, as the block objects the scalar path uses.
+        tail = []
+        for j in range(max(n_exec, len(queued)), total):
+            k = j - len(queued)
+            b = _Block(float(blk["length"][k]), float(blk["accel"][k]), float(blk["v_nom"][k]),
+                       tuple(float(blk[u][k]) for u in ("ux", "uy", "uz", "ue")))
+            b.v_junction = float(blk["v_junction"][k])
+            tail.append(b)
+        self.queue = deque(queued[n_exec:] + tail)
+        v_next2 = 0.0
+        for b in reversed(self.queue):
+            v_back = math.sqrt(v_next2 + 2.0 * b.accel * b.length)
+            b.v_back = v_back if v_back <= b.v_junction else b.v_junction
+            v_next2 = b.v_back * b.v_back
+        self.prev = tail[-1] if tail else self._last_block(blk)
+
+    def _last_block(self, blk) -> _Block:
+        b = _Block(float(blk["length"][-1]), float(blk["accel"][-1]), float(blk["v_nom"][-1]),
+                   tuple(float(blk[u][-1]) for u in ("ux", "uy", "uz", "ue")))
+        b.v_junction = float(blk["v_junction"][-1])
+        return b
+
+    def _mark_at(self, line_index: int, added: int) -> None:
+        if self.executed >= added:
+            self.checkpoints.append((line_index, self.time_s))
+        else:
+            self.pending.append((line_index, added))
+
+    def _add_each(self, dx, dy, dz, de, feed_mm_s, marks) -> None:
+        """The scalar path (few moves, or classic jerk): add() one by one."""
+        marks = sorted(marks, key=lambda m: m[1])
+        j = 0
+        rows = zip(np.asarray(dx).tolist(), np.asarray(dy).tolist(), np.asarray(dz).tolist(),
+                   np.asarray(de).tolist(), np.asarray(feed_mm_s).tolist())
+        for p, row in enumerate(rows):
+            while j < len(marks) and marks[j][1] <= p:
+                self.mark(marks[j][0])
+                j += 1
+            self.add(*row)
+        for line, _ in marks[j:]:
+            self.mark(line)
+
+
+def _blocks(lim: _Limits, dx, dy, dz, de, feed_mm_s):
+    """Planner.add's block parameters for arrays of moves: (moves kept, columns)."""
+    dx, dy, dz, de, feed = (np.asarray(a, dtype=float) for a in (dx, dy, dz, de, feed_mm_s))
+    xyz2 = dx * dx + dy * dy + dz * dz
+    move = xyz2 > 1e-18
+    keep = move | (de > 1e-9) | (de < -1e-9)
+    dx, dy, dz, de, feed, xyz2, move = (a[keep] for a in (dx, dy, dz, de, feed, xyz2, move))
+    length = np.where(move, np.sqrt(xyz2), np.abs(de))
+    accel = np.where(move, np.where(de > 1e-12, lim.print_accel, lim.travel_accel), lim.retract_accel)
+    inv = 1.0 / length
+    unit = {"ux": dx * inv, "uy": dy * inv, "uz": dz * inv, "ue": de * inv}
+    v_nom = feed * lim.feed_percent * 0.01
+    for axis, u in zip("XYZE", unit.values()):
+        au = np.abs(u)
+        safe_au = np.where(au > 0, au, 1.0)
+        v_nom = np.where((au > 0) & (v_nom * au > lim.max_feed[axis]), lim.max_feed[axis] / safe_au, v_nom)
+        accel = np.where((au > 0) & (accel * au > lim.max_accel[axis]), lim.max_accel[axis] / safe_au, accel)
+    v_nom = np.where(v_nom > _MIN_PLANNER_SPEED, v_nom, _MIN_PLANNER_SPEED)
+    return keep, {"length": length, "accel": accel, "v_nom": v_nom, **unit}
+
+
+def _jd_junctions(jd: float, blk: dict, prev: "_Block | None") -> np.ndarray:
+    """Planner._junction (junction deviation) for every block, each after the one before."""
+    def shifted(a, first):
+        return np.concatenate([[first], a[:-1]])
+
+    p_unit = prev.unit if prev is not None else (0.0, 0.0, 0.0, 0.0)
+    px, py, pz, pe = (shifted(blk[u], p_unit[i]) for i, u in enumerate(("ux", "uy", "uz", "ue")))
+    bx, by, bz, be = blk["ux"], blk["uy"], blk["uz"], blk["ue"]
+    v_nom, accel, length = blk["v_nom"], blk["accel"], blk["length"]
+    p_nom = shifted(v_nom, prev.v_nom if prev is not None else 1.0)
+    with np.errstate(all="ignore"):
+        norm2 = (px * px + py * py + pz * pz + pe * pe) * (bx * bx + by * by + bz * bz + be * be)
+        cos_theta = -(px * bx + py * by + pz * bz + pe * be) / np.sqrt(norm2)
+        v_max = np.where(p_nom < v_nom, p_nom, v_nom)
+        sin_half = np.sqrt(0.5 * (1.0 - cos_theta))
+        v2 = accel * jd * sin_half / (1.0 - sin_half)
+        arc = (length < 1.0) & (cos_theta < -0.7071) & (cos_theta >= -0.999999)
+        if arc.any():  # math.acos: numpy's arccos differs in the last bit
+            deflection = math.pi - np.fromiter(map(math.acos, cos_theta[arc].tolist()), float)
+            v2[arc] = np.minimum(v2[arc], length[arc] / np.maximum(deflection, 1e-9) * accel[arc])
+        v = np.sqrt(v2)
+    v = np.where(v > v_max, v_max, v)
+    v = np.where(v > _MIN_PLANNER_SPEED, v, _MIN_PLANNER_SPEED)
+    v = np.where(cos_theta > 0.999999, _MIN_PLANNER_SPEED, np.where(cos_theta < -0.999999, v_max, v))
+    if prev is None:
+        v[0] = 0.0
+    return v
+
+
+def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) -> dict:
+    """Run the first ``n_exec`` blocks as Planner._execute_one does, each when ``window``
+    newer blocks are queued: its entry limit from the backward pass over those blocks,
+    its entry the previous block's exit."""
+    if n_exec == 0:
+        return {}
+    length, accel, v_nom, v_junction = cols["length"], cols["accel"], cols["v_nom"], cols["v_junction"]
+    reach2 = 2.0 * accel * length
+    f = np.arange(n_exec)
+    v_next2 = np.zeros(n_exec)
+    v = v_next2
+    for m in range(window, 0, -1):  # the backward pass from the newest block, all windows at once
+        vj = v_junction[m:m + n_exec]
+        v = np.sqrt(v_next2 + reach2[m:m + n_exec])
+        v = np.where(v > vj, vj, v)
+        v_next2 = v * v
+    y = v  # the next block's entry limit: this block's exit limit
+    vb = np.sqrt(v_next2 + reach2[:n_exec])
+    vb = np.where(vb > v_junction[:n_exec], v_junction[:n_exec], vb)
+    vn, r2 = v_nom[:n_exec], reach2[:n_exec]
+
+    def exit_of(idx, prev_exit):
+        entry = np.where(prev_exit < vb[idx], prev_exit, vb[idx])
+        reach = np.sqrt(entry * entry + r2[idx])
+        out = np.where(reach < y[idx], reach, y[idx])
+        return entry, np.where(vn[idx] < out, vn[idx], out)
+
+    # Each exit depends on the one before (through the entry); iterate from the upper bound
+    # (no acceleration limit) down to the fixed point, recomputing only after a change.
+    exits = np.where(vn < y, vn, y)
+    idx = f
+    while idx.size:
+        prev_exit = np.where(idx == 0, v_exit_before, exits[np.maximum(idx - 1, 0)])
+        _, new = exit_of(idx, prev_exit)
+        changed = idx[new != exits[idx]]
+        exits[idx] = new
+        idx = changed + 1
+        idx = idx[idx < n_exec]
+    entry, _ = exit_of(f, np.concatenate([[v_exit_before], exits[:-1]]))
+    return {"time": _trapezoid_times(length[:n_exec], entry, exits, vn, accel[:n_exec]), "exit": exits}
+
+
+def _trapezoid_times(length, v_entry, v_exit, v_cruise, accel) -> np.ndarray:
+    """trapezoid_time_s over arrays (lengths > 0), step for step."""
+    v_entry = np.where(v_cruise < v_entry, v_cruise, v_entry)
+    v_exit = np.where(v_cruise < v_exit, v_cruise, v_exit)
+    d_acc = (v_cruise * v_cruise - v_entry * v_entry) / (2 * accel)
+    d_dec = (v_cruise * v_cruise - v_exit * v_exit) / (2 * accel)
+    cruise = (v_cruise - v_entry) / accel + (v_cruise - v_exit) / accel + (length - d_acc - d_dec) / v_cruise
+    v_peak = np.sqrt(np.maximum((2 * accel * length + v_entry * v_entry + v_exit * v_exit) / 2, 0.0))
+    v_peak = np.maximum(np.maximum(v_peak, v_entry), v_exit)
+    peak = (v_peak - v_entry) / accel + (v_peak - v_exit) / accel
+    return np.where(d_acc + d_dec <= length, cruise, peak)
+
 
 class _Heaters:
     """Heater temperatures ramping toward their targets, for the heat-up estimate."""
@@ -492,6 +678,40 @@ class _Reader:
             self.travel += xyz
         self.planner.add(dx, dy, dz, de, self.feed_mm_s)
 
+    def numeric_moves(self, x, y, z, e, f, marks) -> None:
+        """fast_move + _advance for arrays of moves (NaN: no such word); see EstimateStream.moves."""
+        pos = self.pos
+        cols = []
+        for axis, a in (("X", x), ("Y", y), ("Z", z)):
+            a = np.concatenate([[pos[axis]], np.asarray(a, dtype=float)])
+            cols.append(_fill_forward(a))
+        e = np.asarray(e, dtype=float)
+        e_abs = np.cumsum(np.concatenate([[pos["E"]], np.where(np.isnan(e), 0.0, e)]))  # e + v, in order
+        feed_mm_s = _fill_forward(np.concatenate([[self.feed_mm_s], np.asarray(f, dtype=float) / 60.0]))[1:]
+        dx, dy, dz, de = (np.diff(a) for a in (*cols, e_abs))
+        moving = (dx != 0) | (dy != 0) | (dz != 0) | (de != 0)
+        mark_moves = np.concatenate([[0], np.cumsum(moving)])
+        marks = [(line, int(mark_moves[p])) for line, p in marks]
+        dx, dy, dz, de, zz, fm = (a[moving] for a in (dx, dy, dz, de, cols[2][1:], feed_mm_s))
+        self.moves += int(len(dx))
+        self.filament = float(np.cumsum(np.concatenate([[self.filament], de]))[-1])
+        xyz = np.sqrt(dx * dx + dy * dy + dz * dz)
+        printing = (de > 0) & (xyz > 0)
+        self.extrude = float(np.cumsum(np.concatenate([[self.extrude], np.where(printing, xyz, 0.0)]))[-1])
+        self.travel = float(np.cumsum(np.concatenate([[self.travel], np.where(printing, 0.0, xyz)]))[-1])
+        z_print = zz[printing]
+        if len(z_print):
+            runs = z_print[np.concatenate([[True], z_print[1:] != z_print[:-1]])]
+            for z_mm in runs.tolist():
+                if z_mm > self.max_z_extruded + 1e-6:
+                    self.max_z_extruded = z_mm
+                    self.z_layers += 1
+        self.planner.add_many(dx, dy, dz, de, fm, marks)
+        pos["X"], pos["Y"], pos["Z"] = (float(a[-1]) for a in cols)
+        pos["E"] = float(e_abs[-1])
+        if len(feed_mm_s):
+            self.feed_mm_s = float(feed_mm_s[-1])
+
     def _arc_as_chord(self, code: str, p: dict[str, float], dx: float, dy: float) -> tuple[float, float]:
         """An arc is planned as one move along the chord's direction but the arc's length."""
         chord = math.hypot(dx, dy)
@@ -510,6 +730,12 @@ class _Reader:
         if chord < 1e-9:
             return length, 0.0
         return dx / chord * length, dy / chord * length
+
+
+def _fill_forward(a: np.ndarray) -> np.ndarray:
+    """Each NaN replaced by the last number before it (a[0] must be a number)."""
+    idx = np.where(np.isnan(a), 0, np.arange(len(a)))
+    return a[np.maximum.accumulate(idx)]
 
 
 def _fast_words(text: str) -> dict[str, float] | None:
@@ -535,57 +761,106 @@ def estimate_lines(lines: Iterable[str], profile, *, checkpoint_every: int = 100
     ``checkpoint_every`` lines and one at each layer-change comment (``;LAYER_CHANGE`` or
     ``;LAYER:n``). ``window`` overrides the profile's planner size.
     """
-    reader = _Reader(profile, window)
-    planner = reader.planner
-    layer_change = layer_colon = 0
-    n = -1
-    for n, line in enumerate(lines):
-        text, sep, comment = line.partition(";")
-        if sep:
-            comment = comment.lstrip()
-            if comment.startswith("LAYER_CHANGE"):
-                layer_change += 1
+    stream = EstimateStream(profile, checkpoint_every=checkpoint_every, window=window, source=source)
+    stream.lines(lines)
+    return stream.finish()
+
+
+class EstimateStream:
+    """:func:`estimate_lines` in pieces: text lines, and runs of moves given as numbers.
+
+    A program generator that knows its moves as arrays (:mod:`fourdmesh.gcode`) estimates
+    them with :meth:`moves` instead of writing and re-reading their text; the result is the
+    one :func:`estimate_lines` gives on the whole text, to the last bit.
+    """
+
+    def __init__(self, profile, *, checkpoint_every: int = 1000, window: int | None = None,
+                 source: str = "G-code"):
+        self.reader = _Reader(profile, window)
+        self.every = checkpoint_every
+        self.source = source
+        self.layer_change = self.layer_colon = 0
+        self.n = 0  # lines read so far
+
+    def lines(self, lines: Iterable[str]) -> None:
+        reader, every = self.reader, self.every
+        planner = reader.planner
+        n = self.n - 1
+        for n, line in enumerate(lines, self.n):
+            text, sep, comment = line.partition(";")
+            if sep:
+                comment = comment.lstrip()
+                if comment.startswith("LAYER_CHANGE"):
+                    self.layer_change += 1
+                    planner.mark(n)
+                elif comment.startswith("LAYER:"):
+                    self.layer_colon += 1
+                    planner.mark(n)
+            if every and n and n % every == 0:
                 planner.mark(n)
-            elif comment.startswith("LAYER:"):
-                layer_colon += 1
-                planner.mark(n)
-        if checkpoint_every and n and n % checkpoint_every == 0:
-            planner.mark(n)
-        text = text.strip()
-        if not text:
-            continue
-        if text[0] in "Nn":  # a numbered line from a host log: drop the number and checksum
-            text = text.split("*", 1)[0].partition(" ")[2].strip()
+            text = text.strip()
             if not text:
                 continue
-        words = text.split()
-        if words[0] in ("G1", "G0") and reader.fast_move(words[1:]):
-            reader.commands += 1
-            continue
-        fast = _fast_words(text)
-        if fast is not None:
-            reader.commands += 1
-            reader._move("G1", fast, n + 1, text)
-            continue
-        cmd = parse_line(text)
-        if cmd is None:
-            continue
-        if not cmd.code:
-            # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
-            if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in cmd.params.values()):
-                reader.command("G1", cmd.params, n + 1, cmd.text)
-            continue
-        reader.command(cmd.code, cmd.params, n + 1, cmd.text)
-    planner.flush()
-    if reader.commands == 0:
-        raise GcodeError(f"{source}: no G-code commands found (is it a G-code file?)")
-    layers = max(layer_change, layer_colon) or reader.z_layers
-    checkpoints = sorted(planner.checkpoints)
-    return Estimate(
-        time_s=planner.time_s, filament_mm=max(0.0, reader.filament), moves=reader.moves, layers=layers,
-        checkpoints=checkpoints, heat_up_s=reader.heat_s, heat_waits=reader.heat_waits,
-        dwell_s=reader.dwell_s, lines=n + 1, travel_mm=reader.travel, extrude_mm=reader.extrude,
-    )
+            if text[0] in "Nn":  # a numbered line from a host log: drop the number and checksum
+                text = text.split("*", 1)[0].partition(" ")[2].strip()
+                if not text:
+                    continue
+            words = text.split()
+            if words[0] in ("G1", "G0") and reader.fast_move(words[1:]):
+                reader.commands += 1
+                continue
+            fast = _fast_words(text)
+            if fast is not None:
+                reader.commands += 1
+                reader._move("G1", fast, n + 1, text)
+                continue
+            cmd = parse_line(text)
+            if cmd is None:
+                continue
+            if not cmd.code:
+                # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
+                if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in cmd.params.values()):
+                    reader.command("G1", cmd.params, n + 1, cmd.text)
+                continue
+            reader.command(cmd.code, cmd.params, n + 1, cmd.text)
+        self.n = n + 1
+
+    def moves(self, n_lines: int, move_lines, x, y, z, e, f, *, layer_change=(), layer_colon=()) -> None:
+        """``n_lines`` lines of plain ``G0``/``G1`` moves and comments, as numbers.
+
+        ``move_lines`` are the moves' 0-based indices within these lines (increasing);
+        ``x, y, z`` absolute mm, ``e`` relative mm, ``f`` mm/min, NaN where the line has no
+        such word. ``layer_change`` / ``layer_colon``: indices of the ``;LAYER_CHANGE`` and
+        ``;LAYER:n`` comment lines. Needs absolute XYZ in mm and relative E (G90, G21, M83).
+        """
+        reader, n0 = self.reader, self.n
+        if not (reader.absolute and reader.scale == 1.0 and not reader.abs_e):
+            raise GcodeError(f"{self.source}: numeric moves need G90, G21 and M83 in effect")
+        move_lines = np.asarray(move_lines, dtype=np.int64)
+        every = []
+        if self.every:
+            first = -(-max(n0, 1) // self.every) * self.every  # the first line index n > 0 with n % every == 0
+            every = list(range(first - n0, n_lines, self.every))
+        marks = sorted([int(i) for i in layer_change] + [int(i) for i in layer_colon] + every)
+        self.layer_change += len(layer_change)
+        self.layer_colon += len(layer_colon)
+        marks_p = np.searchsorted(move_lines, np.asarray(marks, dtype=np.int64), side="left")
+        reader.commands += len(move_lines)
+        reader.numeric_moves(x, y, z, e, f, [(n0 + m, int(p)) for m, p in zip(marks, marks_p.tolist())])
+        self.n = n0 + n_lines
+
+    def finish(self) -> Estimate:
+        reader = self.reader
+        planner = reader.planner
+        planner.flush()
+        if reader.commands == 0:
+            raise GcodeError(f"{self.source}: no G-code commands found (is it a G-code file?)")
+        layers = max(self.layer_change, self.layer_colon) or reader.z_layers
+        return Estimate(
+            time_s=planner.time_s, filament_mm=max(0.0, reader.filament), moves=reader.moves, layers=layers,
+            checkpoints=sorted(planner.checkpoints), heat_up_s=reader.heat_s, heat_waits=reader.heat_waits,
+            dwell_s=reader.dwell_s, lines=self.n, travel_mm=reader.travel, extrude_mm=reader.extrude,
+        )
 
 
 def estimate_file(path, profile, **kw) -> Estimate:

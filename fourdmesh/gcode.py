@@ -38,7 +38,7 @@ import numpy as np
 
 from . import __version__
 from .errors import GcodeError, UserError
-from .estimate import Estimate, estimate_lines
+from .estimate import Estimate, EstimateStream
 from .fsutil import atomic_writer
 from .gcodeparse import limits_from_profile, scan_safety
 from .pattern import Layer, ToolPath, Toolpaths
@@ -92,21 +92,29 @@ def weight_g(profile, filament_mm: float) -> float:
 # -- placing ------------------------------------------------------------------------
 
 def part_extent(toolpaths: Toolpaths) -> tuple[float, float, float, float, float]:
-    """(xmin, ymin, xmax, ymax, top z) of the printed material (bead edges, not centres)."""
-    lo = np.array([np.inf, np.inf])
-    hi = -lo
-    half = 0.0
-    top = 0.0
+    """(xmin, ymin, xmax, ymax, top z) of the printed material (bead edges, not centres).
+
+    Layers share ToolPath objects, so each distinct path is measured once.
+    """
+    unique: dict[int, ToolPath] = {}
+    top = -math.inf
     for layer in toolpaths.layers:
+        printed = False
         for path in layer.paths:
             if path.extrude and len(path.points):
-                lo = np.minimum(lo, path.points.min(axis=0))
-                hi = np.maximum(hi, path.points.max(axis=0))
-                half = max(half, path.width_mm / 2)
-                top = max(top, layer.z_mm)
-    if not np.isfinite(lo).all():
+                unique.setdefault(id(path), path)
+                printed = True
+        if printed:
+            top = max(top, layer.z_mm)
+    if not unique:
         raise UserError("the pattern has nothing to print (no extrusion paths)")
-    return lo[0] - half, lo[1] - half, hi[0] + half, hi[1] + half, top
+    paths = list(unique.values())
+    pts = np.concatenate([np.asarray(p.points, dtype=float).reshape(-1, 2) for p in paths])
+    if not np.isfinite(pts).all():
+        raise UserError("the toolpaths have a point that is not a finite number; the pattern is broken (rebuild it)")
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    half = max(0.0, max(p.width_mm for p in paths) / 2)
+    return lo[0] - half, lo[1] - half, hi[0] + half, hi[1] + half, max(top, 0.0)
 
 
 def place_on_bed(toolpaths: Toolpaths, profile) -> Toolpaths:
@@ -145,7 +153,12 @@ def _num(value: float, digits: int = 3) -> str:
 
 
 class _Emitter:
-    """Turns layers into G-code lines, tracking position, feed and retraction."""
+    """Turns layers into G-code lines, tracking position, feed and retraction.
+
+    Alongside the text it records every move as numbers -- the values its words parse
+    back to, NaN for a word left out -- so that the program can be estimated and checked
+    without reading its text again.
+    """
 
     def __init__(self, profile):
         self.profile = profile
@@ -154,6 +167,7 @@ class _Emitter:
         self.first_feed = pr.first_layer_feed_mm_min or pr.print_feed_mm_min
         self.lines: list[str] = []
         self.layer_lines: list[int] = []  # index of each ";LAYER:n" line
+        self.change_lines: list[int] = []  # index of each ";LAYER_CHANGE" line
         self.x = self.y = self.z = None
         self.f: float | None = None
         self.retracted = False
@@ -163,31 +177,58 @@ class _Emitter:
         self.fmt3: dict[float, str] = {}
         self.strokes: dict[tuple, tuple] = {}
         self.fmt5: dict[float, str] = {}
+        self.feed_words: dict[float, tuple[str, float]] = {}
+        self.singles: list[tuple] = []  # (line, x, y, z, e, f) of moves written one by one
+        self.runs: list[tuple] = []  # (first line, stroke rows (k, 3) x y e, z, f) of stroke runs
+        pr = profile.process
+        self.retract_text = _num(pr.retract_mm, 5)
+        self.retract_e = float(self.retract_text)
+
+    def _n3(self, value: float) -> str:
+        text = self.fmt3.get(value)
+        if text is None:
+            text = self.fmt3[value] = _num(value)
+        return text
 
     def _feed(self, feed: float) -> str:
         if self.f == feed:
             return ""
         self.f = feed
-        return f" F{_num(feed, 1)}"
+        return self._feed_word(feed)[0]
+
+    def _feed_word(self, feed: float) -> tuple[str, float]:
+        """(" F<feed>", the number it reads back as)."""
+        word = self.feed_words.get(feed)
+        if word is None:
+            text = _num(feed, 1)
+            word = self.feed_words[feed] = (f" F{text}", float(text))
+        return word
+
+    def _move(self, text: str, x=math.nan, y=math.nan, z=math.nan, e=math.nan) -> None:
+        self.singles.append((len(self.lines), x, y, z, e, self._feed_word(self.f)[1]))
+        self.lines.append(text)
 
     def retract(self) -> None:
         pr = self.profile.process
         if pr.retract_mm > 0 and not self.retracted:
-            self.lines.append(f"G1 E-{_num(pr.retract_mm, 5)}{self._feed(pr.retract_feed_mm_min)}")
+            feed = self._feed(pr.retract_feed_mm_min)
+            self._move(f"G1 E-{self.retract_text}{feed}", e=-self.retract_e)
             self.filament_mm -= pr.retract_mm
             self.retracted = True
 
     def unretract(self) -> None:
         pr = self.profile.process
         if self.retracted:
-            self.lines.append(f"G1 E{_num(pr.retract_mm, 5)}{self._feed(pr.retract_feed_mm_min)}")
+            feed = self._feed(pr.retract_feed_mm_min)
+            self._move(f"G1 E{self.retract_text}{feed}", e=self.retract_e)
             self.filament_mm += pr.retract_mm
             self.retracted = False
 
     def z_to(self, z: float) -> None:
         z = round(float(z), 3)
         if self.z != z:
-            self.lines.append(f"G1 Z{_num(z)}{self._feed(self.profile.process.z_feed_mm_min)}")
+            feed = self._feed(self.profile.process.z_feed_mm_min)
+            self._move(f"G1 Z{self._n3(z)}{feed}", z=z)
             self.z = z
 
     def travel_to(self, x: float, y: float, layer_z: float) -> None:
@@ -201,14 +242,16 @@ class _Emitter:
             self.retract()
         if hop:
             self.z_to(layer_z + pr.z_hop_mm)
-        words = (f" X{_num(x)}" if x != self.x else "") + (f" Y{_num(y)}" if y != self.y else "")
-        self.lines.append(f"G0{words}{self._feed(pr.travel_feed_mm_min)}")
+        words = (f" X{self._n3(x)}" if x != self.x else "") + (f" Y{self._n3(y)}" if y != self.y else "")
+        feed = self._feed(pr.travel_feed_mm_min)
+        self._move(f"G0{words}{feed}", x=x, y=y)
         self.x, self.y = x, y
         if hop:
             self.z_to(layer_z)
 
     def layer(self, layer: Layer, first: bool) -> None:
         z = layer.z_mm
+        self.change_lines.append(len(self.lines))
         self.lines += [";LAYER_CHANGE", f";Z:{_num(z)}", f";HEIGHT:{_num(layer.height_mm)}"]
         self.layer_lines.append(len(self.lines))
         self.lines.append(f";LAYER:{layer.index}")
@@ -234,7 +277,7 @@ class _Emitter:
         stroke = self.strokes.get(key)
         if stroke is None:  # layers share ToolPath objects: format each stroke once
             stroke = self.strokes[key] = self._stroke(path, e_per_mm)
-        start, lines, end, filament_mm = stroke
+        start, lines, end, filament_mm, rows = stroke
         self.travel_to(start[0], start[1], z)
         if path.kind != self.kind:
             self.lines.append(f";TYPE:{path.kind.value}")
@@ -245,20 +288,23 @@ class _Emitter:
         if not lines:
             return
         self.unretract()
+        first = len(self.lines)
         self.lines.append(lines[0] + self._feed(feed))
         self.lines.extend(lines[1:])
+        self.runs.append((first, rows, math.nan, self._feed_word(feed)[1]))
         self.filament_mm += filament_mm
         self.x, self.y = end
 
     def _stroke(self, path: ToolPath, e_per_mm: float):
-        """(start, G1 lines without F, end, filament mm) of one extrusion path."""
+        """(start, G1 lines without F, end, filament mm, rows x y e) of one extrusion path."""
         pts = np.round(np.asarray(path.points, dtype=float), 3)
         seg = np.hypot(*np.diff(pts, axis=0).T)
         e = np.round(seg * e_per_mm, 5)
         lines = []
         x, y = start = (float(pts[0, 0]), float(pts[0, 1]))
         f3, f5 = self.fmt3, self.fmt5
-        for (px, py), de in zip(pts[1:].tolist(), e.tolist()):
+        kept = []
+        for i, ((px, py), de) in enumerate(zip(pts[1:].tolist(), e.tolist())):
             if px == x and py == y:
                 continue
             # Raster rows repeat the same few coordinates and lengths: memoised formatting.
@@ -271,8 +317,24 @@ class _Emitter:
                 lines.append(f"G1 X{sx} E{se}")
             else:
                 lines.append(f"G1 X{sx} Y{sy} E{se}")
+            kept.append(i)
             x, y = px, py
-        return start, lines, (x, y), float(e.sum())
+        rows = np.column_stack([pts[1:][kept], e[kept]]) if kept else np.zeros((0, 3))
+        return start, lines, (x, y), float(e.sum()), rows
+
+    def moves(self):
+        """Every move in line order: (line index, x, y, z, e, f) columns, NaN for a word left out."""
+        single = np.array(self.singles, dtype=float).reshape(-1, 6)
+        if self.runs:
+            firsts, rows, zs, fs = zip(*self.runs)
+            sizes = np.array([len(r) for r in rows])
+            offsets = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+            line = np.repeat(np.array(firsts, dtype=float), sizes) + offsets
+            run = np.column_stack([line, np.concatenate(rows)[:, :2], np.repeat(np.array(zs, dtype=float), sizes),
+                                   np.concatenate(rows)[:, 2], np.repeat(np.array(fs), sizes)])
+            single = np.concatenate([single, run])
+        single = single[np.argsort(single[:, 0], kind="stable")]
+        return single[:, 0].astype(np.int64), single[:, 1], single[:, 2], single[:, 3], single[:, 4], single[:, 5]
 
 
 def _duration(seconds: float) -> str:
@@ -339,7 +401,8 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
     body, marks = emitter.lines, emitter.layer_lines
     start = profile.render("start") + ["G90", "M83"]
     end = profile.render("end")
-    est = estimate_lines(start + body + end, profile, source=title)
+    moves = emitter.moves()
+    est = _estimate(start, body, end, moves, emitter, profile, title)
     at = dict(est.checkpoints)
     total = est.time_s
     # M73 goes right after each ";LAYER:n" line, with the time at which that layer starts.
@@ -353,7 +416,7 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
     layers = len(toolpaths.layers)
     header = _header(profile, title, meta or {}, est, extent, layers, toolpaths.layers[0].height_mm)
     lines = header + start + [_m73(0.0, total)] + out_body + ["M73 P100 R0"] + end
-    _check_safe(lines, profile, title)
+    _check_safe_moves(header + start + [_m73(0.0, total)], moves, ["M73 P100 R0"] + end, lines, profile, title)
     est.checkpoints = _shift_checkpoints(est.checkpoints, len(header), len(start), len(body), marks)
     est.lines = len(lines)
     summary = GcodeSummary(
@@ -385,6 +448,41 @@ def _m73(t: float, total: float) -> str:
     percent = int(100 * t / total) if total > 0 else 0
     remaining_min = int(math.ceil(max(total - t, 0.0) / 60))
     return f"M73 P{min(percent, 99)} R{remaining_min}"
+
+
+def _estimate(start: list[str], body: list[str], end: list[str], moves, emitter: _Emitter, profile,
+              title: str) -> Estimate:
+    """estimate_lines(start + body + end), the body's moves taken from their numbers."""
+    stream = EstimateStream(profile, source=title)
+    stream.lines(start)
+    stream.moves(len(body), *moves, layer_change=emitter.change_lines, layer_colon=emitter.layer_lines)
+    stream.lines(end)
+    return stream.finish()
+
+
+def _check_safe_moves(before: list[str], moves, after: list[str], lines: list[str], profile, title: str) -> None:
+    """:func:`_check_safe` of the program, its body taken from the numbers of its moves.
+
+    The body is plain absolute moves (no G92, G28 or temperatures), so whether any of them
+    leaves the volume is whether its extremes do: the scan reads the templates with three
+    moves standing in for the body -- to its low corner, its high corner and where it ends.
+    On a violation the whole text is scanned again, for the offending line.
+    """
+    _, *xyz, _, _ = moves
+    stand_in = []
+    if len(xyz[0]):
+        if not all(np.isfinite(a[~np.isnan(a)]).all() for a in xyz):
+            _check_safe(lines, profile, title)
+        for pick in (np.nanmin, np.nanmax, _last_number):
+            words = [f"{axis}{float(pick(a))!r}" for axis, a in zip("XYZ", xyz) if (~np.isnan(a)).any()]
+            stand_in.append("G1 " + " ".join(words))
+    if next(iter(scan_safety(before + stand_in + after, limits_from_profile(profile), max_violations=1)), None):
+        _check_safe(lines, profile, title)
+        raise GcodeError(f"{title}: refusing to write G-code for '{profile.name}': a move leaves the build volume")
+
+
+def _last_number(a: np.ndarray) -> float:
+    return a[~np.isnan(a)][-1]
 
 
 def _check_safe(lines: list[str], profile, title: str) -> None:

@@ -1,0 +1,109 @@
+"""The fast G-code stage against programs written by the plain one (tests/data_gcode).
+
+The golden files were written by gcode.py before its G-code/estimate stage was made fast
+(numbers estimated and checked from arrays instead of re-read text): the program it writes
+now must be the same, byte for byte, and its estimate the same as reading the text back.
+"""
+
+from __future__ import annotations
+
+import gzip
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fourdmesh import __version__, gcode
+from fourdmesh.estimate import EstimateStream, estimate_lines
+from fourdmesh.errors import GcodeError
+from fourdmesh.gcodeparse import limits_from_profile, scan_safety
+from fourdmesh.pattern import BlockKind, Layer, ToolPath, Toolpaths
+
+DATA = Path(__file__).parent / "data_gcode"
+_spec = importlib.util.spec_from_file_location("make_golden", DATA / "make_golden.py")
+golden = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(golden)
+
+
+def golden_lines(name: str) -> list[str]:
+    with gzip.open(DATA / f"{name}.gcode.gz", "rt", encoding="utf-8") as fh:
+        lines = fh.read().splitlines()
+    # The first line names the version that wrote it.
+    lines[0] = lines[0].replace(lines[0].split()[2].rstrip(":"), __version__, 1)
+    return lines
+
+
+CASES = [(name, prof, changes) for name, prof, changes, _, _ in golden.CASES]
+
+
+@pytest.fixture(scope="module", params=CASES, ids=[c[0] for c in CASES])
+def case(request):
+    name, prof, changes = request.param
+    profile = golden.case_profile(prof, changes)
+    placed = gcode.place_on_bed(golden.load_toolpaths(DATA / f"{name}.npz"), profile)
+    return name, profile, placed, gcode.build_gcode(placed, profile, title=name, meta=golden.META)
+
+
+def test_program_is_byte_identical_to_the_golden_file(case):
+    name, _, _, program = case
+    expected = golden_lines(name)
+    assert len(program.lines) == len(expected)
+    diff = [(i, a, b) for i, (a, b) in enumerate(zip(program.lines, expected)) if a != b]
+    assert not diff, diff[:5]
+
+
+def test_estimate_equals_reading_the_text_back(case):
+    _, profile, _, program = case
+    text = estimate_lines(program.lines, profile)
+    ours = program.estimate
+    assert ours.time_s == text.time_s  # the same floating-point steps: bit for bit
+    assert ours.filament_mm == text.filament_mm and ours.moves == text.moves
+    assert (ours.travel_mm, ours.extrude_mm, ours.heat_up_s) == (text.travel_mm, text.extrude_mm, text.heat_up_s)
+    assert ours.layers == text.layers and ours.lines == text.lines == len(program.lines)
+    # Checkpoints index the final lines (after the M73s were put in): same times at the layers.
+    layer_at = {i for i, l in enumerate(program.lines) if l.startswith((";LAYER_CHANGE", ";LAYER:"))}
+    mine = {i: t for i, t in ours.checkpoints if i in layer_at}
+    theirs = {i: t for i, t in text.checkpoints if i in layer_at}
+    assert mine == theirs and len(mine) == len(layer_at)
+
+
+def test_text_scan_of_the_written_file_finds_nothing(case, tmp_path):
+    name, profile, placed, program = case
+    out = tmp_path / f"{name}.gcode"
+    gcode.write_gcode(out, placed, profile, title=name, meta=golden.META)
+    with open(out, encoding="utf-8") as fh:
+        assert list(scan_safety(fh, limits_from_profile(profile))) == []
+
+
+def test_a_body_move_outside_the_volume_is_refused_with_its_line(case):
+    """The array check must catch what the text scan catches, and name the line."""
+    name, profile, placed, _ = case
+    off_x = profile.build_volume.x_mm + 5.0
+    layer = placed.layers[3]
+    detour = ToolPath(np.array([[10.0, 10.0], [off_x, 10.0]]), BlockKind.PASSIVE, 0.9, extrude=False)
+    broken = Toolpaths(placed.layers[:3] + [Layer(layer.index, layer.z_mm, layer.height_mm,
+                                                  [layer.paths[0], detour, *layer.paths[1:]])] + placed.layers[4:])
+    with pytest.raises(GcodeError, match=rf"line \d+: move to X{off_x:g} leaves the build volume"):
+        gcode.build_gcode(broken, profile, title=name)
+
+
+def test_numeric_moves_equal_their_text_on_a_window_boundary(case):
+    """Runs of moves shorter and longer than the planner window, mixed with text lines."""
+    _, profile, _, program = case
+    lines = program.lines
+    first = next(i for i, l in enumerate(lines) if l.startswith(("G0 ", "G1 ")) and i > 40 and "E" in l)
+    for run in (3, 17, 40, 700):
+        stream = EstimateStream(profile)
+        stream.lines(lines[:first])
+        block = lines[first:first + run]
+        words = [dict((w[0], float(w[1:])) for w in l.split()[1:]) if l[:1] == "G" else None for l in block]
+        idx = [i for i, w in enumerate(words) if w is not None]
+        cols = [np.array([words[i].get(c, np.nan) for i in idx]) for c in "XYZEF"]
+        assert all(l.startswith(("G0 ", "G1 ", ";", "M73 ")) for l in block)  # M73: no motion
+        stream.moves(run, idx, *cols,
+                     layer_change=[i for i, l in enumerate(block) if l.startswith(";LAYER_CHANGE")],
+                     layer_colon=[i for i, l in enumerate(block) if l.startswith(";LAYER:")])
+        stream.lines(lines[first + run:])
+        ours, text = stream.finish(), estimate_lines(lines, profile)
+        assert (ours.time_s, ours.filament_mm, ours.checkpoints) == (text.time_s, text.filament_mm, text.checkpoints)
