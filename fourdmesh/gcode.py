@@ -180,6 +180,9 @@ class _Emitter:
         self.feed_words: dict[float, tuple[str, float]] = {}
         self.singles: list[tuple] = []  # (line, x, y, z, e, f) of moves written one by one
         self.runs: list[tuple] = []  # (first line, stroke rows (k, 3) x y e, z, f) of stroke runs
+        self.z_lines: list[tuple] = []  # (line, is a hop, feed word) of each Z move
+        self.layer_cache: dict[tuple, tuple] = {}
+        self.layer_moves: list[tuple] = []  # (first line, rows, layer z, hop z) of each layer
         pr = profile.process
         self.retract_text = _num(pr.retract_mm, 5)
         self.retract_e = float(self.retract_text)
@@ -224,10 +227,11 @@ class _Emitter:
             self.filament_mm += pr.retract_mm
             self.retracted = False
 
-    def z_to(self, z: float) -> None:
+    def z_to(self, z: float, hop: bool = False) -> None:
         z = round(float(z), 3)
         if self.z != z:
             feed = self._feed(self.profile.process.z_feed_mm_min)
+            self.z_lines.append((len(self.lines), hop, feed))
             self._move(f"G1 Z{self._n3(z)}{feed}", z=z)
             self.z = z
 
@@ -241,7 +245,7 @@ class _Emitter:
         if far:
             self.retract()
         if hop:
-            self.z_to(layer_z + pr.z_hop_mm)
+            self.z_to(layer_z + pr.z_hop_mm, hop=True)
         words = (f" X{self._n3(x)}" if x != self.x else "") + (f" Y{self._n3(y)}" if y != self.y else "")
         feed = self._feed(pr.travel_feed_mm_min)
         self._move(f"G0{words}{feed}", x=x, y=y)
@@ -250,12 +254,70 @@ class _Emitter:
             self.z_to(layer_z)
 
     def layer(self, layer: Layer, first: bool) -> None:
+        """One layer's lines. Layers with the same paths, entered in the same state, differ
+        only in their Z numbers: the first is written, the others replay it."""
         z = layer.z_mm
+        feed = self.first_feed if first else self.print_feed
+        z_here = round(float(z), 3)
+        key = (tuple(map(id, layer.paths)), feed, layer.height_mm, self.x, self.y, self.f, self.retracted,
+               self.kind, self.width, self.z == z_here)
         self.change_lines.append(len(self.lines))
         self.lines += [";LAYER_CHANGE", f";Z:{_num(z)}", f";HEIGHT:{_num(layer.height_mm)}"]
         self.layer_lines.append(len(self.lines))
         self.lines.append(f";LAYER:{layer.index}")
-        feed = self.first_feed if first else self.print_feed
+        z_hop = round(float(z + self.profile.process.z_hop_mm), 3)
+        if self.profile.process.z_hop_mm > 0 and z_hop - z_here < 1e-3:
+            key = None  # a hop too small to tell apart from the layer: never replayed
+        replay = self.layer_cache.get(key) if key is not None else None
+        if replay is not None:
+            self._replay(replay, z_here, z_hop)
+            return
+        base, n_z, filament = len(self.lines), len(self.z_lines), self.filament_mm
+        self.singles, self.runs = [], []
+        self._layer_body(layer, feed, z)
+        rows = self._layer_rows(base, z_hop)
+        self.layer_moves.append((base, rows, z_here, z_hop))
+        if key is None:
+            return
+        z_lines = [(i - base, hop, feed_word) for i, hop, feed_word in self.z_lines[n_z:]]
+        moved_z = len(self.z_lines) > n_z  # else self.z is still the layer below's
+        exit_state = (self.x, self.y, self.z == z_hop if moved_z else None, self.f, self.retracted,
+                      self.kind, self.width)
+        self.layer_cache[key] = (self.lines[base:], rows, z_lines, exit_state, self.filament_mm - filament)
+
+    def _layer_rows(self, base: int, z_hop: float) -> np.ndarray:
+        """This layer's moves as rows (line - base, x, y, z code, e, f); z code: NaN no Z word,
+        0 the layer's Z, 1 the hop's."""
+        single = np.array(self.singles, dtype=float).reshape(-1, 6)
+        single[:, 3] = np.where(np.isnan(single[:, 3]), np.nan, single[:, 3] == z_hop)
+        if self.runs:
+            firsts, rows, _, fs = zip(*self.runs)
+            sizes = np.fromiter(map(len, rows), np.int64, len(rows))
+            offsets = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+            line = np.repeat(np.array(firsts, dtype=float), sizes) + offsets
+            xye = np.concatenate(rows)
+            run = np.column_stack([line, xye[:, 0], xye[:, 1], np.full(len(line), np.nan), xye[:, 2],
+                                   np.repeat(np.array(fs), sizes)])
+            single = np.concatenate([single, run])
+        single = single[np.argsort(single[:, 0], kind="stable")]
+        single[:, 0] -= base
+        return single
+
+    def _replay(self, replay, z_here: float, z_hop: float) -> None:
+        lines, rows, z_lines, exit_state, filament = replay
+        base = len(self.lines)
+        lines = list(lines)
+        for i, hop, feed_word in z_lines:
+            lines[i] = f"G1 Z{self._n3(z_hop if hop else z_here)}{feed_word}"
+            self.z_lines.append((base + i, hop, feed_word))
+        self.lines += lines
+        self.layer_moves.append((base, rows, z_here, z_hop))
+        self.x, self.y, hop, self.f, self.retracted, self.kind, self.width = exit_state
+        if hop is not None:
+            self.z = z_hop if hop else z_here
+        self.filament_mm += filament
+
+    def _layer_body(self, layer: Layer, feed: float, z: float) -> None:
         prints = [p for p in layer.paths if p.extrude]
         if not prints:
             return
@@ -324,17 +386,15 @@ class _Emitter:
 
     def moves(self):
         """Every move in line order: (line index, x, y, z, e, f) columns, NaN for a word left out."""
-        single = np.array(self.singles, dtype=float).reshape(-1, 6)
-        if self.runs:
-            firsts, rows, zs, fs = zip(*self.runs)
-            sizes = np.array([len(r) for r in rows])
-            offsets = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-            line = np.repeat(np.array(firsts, dtype=float), sizes) + offsets
-            run = np.column_stack([line, np.concatenate(rows)[:, :2], np.repeat(np.array(zs, dtype=float), sizes),
-                                   np.concatenate(rows)[:, 2], np.repeat(np.array(fs), sizes)])
-            single = np.concatenate([single, run])
-        single = single[np.argsort(single[:, 0], kind="stable")]
-        return single[:, 0].astype(np.int64), single[:, 1], single[:, 2], single[:, 3], single[:, 4], single[:, 5]
+        parts = [np.zeros((0, 6))]
+        for base, rows, z_here, z_hop in self.layer_moves:
+            part = rows.copy()
+            part[:, 0] += base
+            code = rows[:, 3]
+            part[:, 3] = np.where(np.isnan(code), np.nan, np.where(code == 1, z_hop, z_here))
+            parts.append(part)
+        m = np.concatenate(parts)
+        return m[:, 0].astype(np.int64), m[:, 1], m[:, 2], m[:, 3], m[:, 4], m[:, 5]
 
 
 def _duration(seconds: float) -> str:
