@@ -384,6 +384,68 @@ class _Emitter:
         rows = np.column_stack([pts[1:][kept], e[kept]]) if kept else np.zeros((0, 3))
         return start, lines, (x, y), float(e.sum()), rows
 
+    def prepare(self, toolpaths: Toolpaths) -> None:
+        """Format every distinct extrusion path at once (numpy), before the layers are written."""
+        e_per: dict[tuple[float, float], float] = {}
+        todo: dict[tuple, ToolPath] = {}
+        for layer in toolpaths.layers:
+            for path in layer.paths:
+                if path.extrude and len(path.points):
+                    hw = (layer.height_mm, path.width_mm)
+                    if hw not in e_per:
+                        e_per[hw] = extrusion_per_mm(self.profile, *hw)
+                    todo.setdefault((id(path), e_per[hw]), path)
+        todo = {k: p for k, p in todo.items() if k not in self.strokes}
+        if todo:
+            self.strokes.update(zip(todo, self._strokes([p.points for p in todo.values()],
+                                                        np.array([k[1] for k in todo]))))
+
+    def _strokes(self, point_arrays, e_per_mm: np.ndarray) -> list[tuple]:
+        """_stroke for many paths: the same numbers and words, formatted column-wise."""
+        sizes = np.fromiter(map(len, point_arrays), np.int64, len(point_arrays))
+        starts = np.cumsum(sizes) - sizes
+        pts = np.round(np.concatenate([np.asarray(a, dtype=float) for a in point_arrays]), 3)
+        d = np.diff(pts, axis=0)
+        seg = np.hypot(d[:, 0], d[:, 1])
+        e = np.round(seg * np.repeat(e_per_mm, sizes)[1:], 5)
+        inside = np.ones(len(d), bool)
+        inside[starts[1:] - 1] = False  # the step from one path's end to the next one's start
+        moved_x, moved_y = d[:, 0] != 0, d[:, 1] != 0
+        keep = inside & (moved_x | moved_y)
+        to, de = pts[1:][keep], e[keep]
+        sx, sy, se = self._words(to[:, 0], self.fmt3, 3), self._words(to[:, 1], self.fmt3, 3), \
+            self._words(de, self.fmt5, 5)
+        mx, my = moved_x[keep], moved_y[keep]
+        words = np.empty(len(de), dtype=object)
+        words[:] = " E"
+        words = words + se
+        both = mx & my
+        words[both] = "G1 X" + sx[both] + " Y" + sy[both] + words[both]
+        words[~mx] = "G1 Y" + sy[~mx] + words[~mx]
+        words[~my] = "G1 X" + sx[~my] + words[~my]
+        lines = words.tolist()
+        rows = np.column_stack([to, de])
+        kept_before = np.concatenate([[0], np.cumsum(keep)])
+        out = []
+        for s, n in zip(starts.tolist(), sizes.tolist()):
+            a, b = int(kept_before[s]), int(kept_before[s + n - 1])
+            first, last = pts[s], pts[s + n - 1]
+            out.append(((float(first[0]), float(first[1])), lines[a:b], (float(last[0]), float(last[1])),
+                        float(e[s:s + n - 1].sum()), rows[a:b]))
+        return out
+
+    @staticmethod
+    def _words(values: np.ndarray, memo: dict[float, str], digits: int) -> np.ndarray:
+        """The text of each number (memoised: raster rows repeat the same few values)."""
+        uniq, inverse = np.unique(values, return_inverse=True)
+        texts = np.empty(len(uniq), dtype=object)
+        for i, v in enumerate(uniq.tolist()):
+            text = memo.get(v)
+            if text is None:
+                text = memo[v] = _num(v, digits)
+            texts[i] = text
+        return texts[inverse.reshape(-1)]
+
     def moves(self):
         """Every move in line order: (line index, x, y, z, e, f) columns, NaN for a word left out."""
         parts = [np.zeros((0, 6))]
@@ -454,6 +516,7 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
             f"not on the {v.x_mm:g} x {v.y_mm:g} mm bed; place them with gcode.place_on_bed first"
         )
     emitter = _Emitter(profile)
+    emitter.prepare(toolpaths)
     for layer in toolpaths.layers:
         # A layer lying on the bed prints at the first-layer feed (coupon sets stack groups
         # of different layer heights, each with its own first layer).
