@@ -125,7 +125,7 @@ def test_host_killed_mid_job_then_resume_prints_every_line_once(fake_printer_fac
     path = write_gcode(tmp_path / "job.gcode", 4000)
     # A board that does not reboot when the port opens (native USB): it remembers its line number.
     profile = str(write_profile(tmp_path, reset_on_open=False))
-    printer = fake_printer_factory(no_banner_on_connect=True, baud=250000)
+    printer = fake_printer_factory(no_banner_on_connect=True)
     journal = tmp_path / "job.journal.json"
     host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", profile, "--journal", str(journal),
                       "--json")
@@ -161,8 +161,8 @@ def test_host_killed_mid_job_then_resume_prints_every_line_once(fake_printer_fac
 
 @pytest.mark.parametrize("answer, code", [("r\n", 0), ("c\n", 130)])
 def test_ctrl_c_pauses_and_asks(fake_printer_factory, tmp_path, answer, code):
-    path = write_gcode(tmp_path / "job.gcode", 3000)
-    printer = fake_printer_factory(baud=250000)
+    path = write_gcode(tmp_path / "job.gcode", 4000)
+    printer = fake_printer_factory()
     host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", str(write_profile(tmp_path)),
                       "--json")
     acked = 0
@@ -209,7 +209,7 @@ def test_host_killed_on_a_printer_that_reboots_on_connect_repeats_at_most_the_wi
     # The usual USB-serial board: opening the port resets it, so it forgets its line number.
     path = write_gcode(tmp_path / "job.gcode", 3000)
     profile = write_profile(tmp_path)
-    printer = fake_printer_factory(baud=250000)
+    printer = fake_printer_factory()
     journal = tmp_path / "job.journal.json"
     host = _fourdmesh("print", str(path), "--port", printer.port, "--profile", str(profile), "--journal",
                       str(journal), "--json")

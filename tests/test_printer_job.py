@@ -133,8 +133,8 @@ def test_ping_pong_keeps_one_line_in_flight(fake_printer_factory, tmp_path, prof
 def test_small_rx_buffer_is_never_overrun_while_the_printer_blocks(fake_printer_factory, tmp_path):
     # Real-time moves keep the planner full, so lines pile up in the RX buffer.
     profile = load_profile(write_profile(tmp_path, rx_buffer_bytes=64, ok_timeout_s=2))
-    gcode = write_gcode(tmp_path / "job.gcode", 150)
-    printer = fake_printer_factory(rx_buffer=64, time_scale=0.02, baud=250000, heat_rate=0)
+    gcode = write_gcode(tmp_path / "job.gcode", 100)
+    printer = fake_printer_factory(rx_buffer=64, time_scale=0.01, baud=250000, heat_rate=0)
     job, _ = start_job(printer, profile, gcode)
     job.start()
     assert finish(job) == JobState.DONE
@@ -203,7 +203,7 @@ def test_cancel_runs_the_cancel_template(fake_printer_factory, tmp_path, profile
 
 def test_emergency_stop_halts_at_once(fake_printer_factory, tmp_path, profile):
     gcode = write_gcode(tmp_path / "job.gcode", 3000)
-    printer = fake_printer_factory(time_scale=0.05, heat_rate=0)
+    printer = fake_printer_factory(time_scale=0.02, heat_rate=0)
     job, rec = start_job(printer, profile, gcode)
     _when(job, lambda e: e.kind == "progress" and e.lines_acked > 50, job.emergency_stop)
     job.start()

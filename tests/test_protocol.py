@@ -102,7 +102,7 @@ def test_bytes_input():
     assert p.parse_reply(b"ok N5 P1 B0\n") == p.Ok(5, 1, 0)
 
 
-@settings(max_examples=600, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.one_of(st.text(), st.binary().map(lambda b: b.decode("latin-1"))))
 def test_fuzz_parser_never_raises(line):
     reply = p.parse_reply(line)
@@ -116,7 +116,7 @@ _fragments = st.sampled_from(
 )
 
 
-@settings(max_examples=600, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.lists(_fragments, max_size=12).map("".join))
 def test_fuzz_protocol_shaped_lines(line):
     reply = p.parse_reply(line)

@@ -114,6 +114,38 @@ def test_bending_angles_and_chords_and_quitting_stores_nothing(profile, cal_path
     assert not cal_path.exists()
 
 
+def test_a_half_measured_session_shows_and_fits_what_it_stored(profile, cal_path):
+    patterns, coupon_set = cal.shrinkage_coupons(profile, layer_heights=[0.1, 0.3], copies=2)
+    cal.add_coupon_session(profile, coupon_set, path=cal_path)
+    first = {"C1": cal.Measurement(final_length_mm=46.8), "C3": cal.Measurement(final_length_mm=52.9)}
+    cal.record_measurements(profile, "shrinkage", first, coupon_set=coupon_set, path=cal_path)
+    target = cal.record_target(profile, "shrinkage", path=cal_path)
+    assert dict(target.stored) == first and [c.id for c in target.to_ask()] == ["C2", "C4"]
+    app = CalibrationApp(profile, "shrinkage", target, path=cal_path)
+
+    async def scenario():
+        async with app.run_test(size=SIZE) as pilot:
+            await pilot.pause()
+            assert not app.query("#m-C1") and "46.8 mm" in str(app.query_one("#stored-C1").content)
+            # Before anything is typed the curve already holds the two stored coupons.
+            assert [(p.x, p.n) for p in app.fit.points] == [(0.1, 1), (0.3, 1)]
+            await paste_into(pilot, app, "C2", "47.4")
+            assert [p.n for p in app.fit.points] == [2, 1]
+            c1, c2 = coupon_set.coupon("C1"), coupon_set.coupon("C2")
+            both = (cal.alpha_of(c1, 46.8) + cal.alpha_of(c2, 47.4)) / 2
+            assert app.fit.points[0].mean == pytest.approx(both)
+            await pilot.press("ctrl+s")
+            await pilot.pause()
+        return app.return_value
+
+    saved = run(scenario)
+    assert saved.count == 1 and saved.recorded.added_to_existing
+    stored = cal.load_calibration(cal_path).sessions[-1].measurements
+    assert {cid: m.final_length_mm for cid, m in stored.items()} == {"C1": 46.8, "C2": 47.4, "C3": 52.9}
+    fit = cal.shrinkage_fit(cal.load_calibration(cal_path))
+    assert [p.mean for p in fit.points] == pytest.approx([p.mean for p in app.fit.points])
+
+
 def test_curve_plot_marks_points_and_curve():
     rows = curve_plot([0.1, 0.2, 0.3], [0.78, 0.80, 0.85], lambda x: 0.7 + 0.5 * x, width=21, height=5)
     grid = [r.split("|", 1)[1] for r in rows[:-1]]
