@@ -27,9 +27,10 @@ import datetime as dt
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Literal
+from types import MappingProxyType
+from typing import Iterable, Literal, Mapping
 
 import numpy as np
 import yaml
@@ -1047,7 +1048,13 @@ class RecordTarget:
 
     coupon_set: CouponSet
     description: str
-    measured: frozenset[str] = frozenset()  # coupons a partly measured session already has
+    # What a partly measured session already holds: kept as stored, not asked again, but part
+    # of the curve a screen draws while the rest is typed.
+    stored: Mapping[str, Measurement] = field(default_factory=dict)
+
+    @property
+    def measured(self) -> frozenset[str]:
+        return frozenset(self.stored)
 
     def to_ask(self) -> list[Coupon]:
         return [c for c in self.coupon_set.ordered() if c.id not in self.measured]
@@ -1070,7 +1077,7 @@ def record_target(profile, kind: str, *, path=None, material=None) -> RecordTarg
     elif done < total:
         state = f"{done} of {total} coupons measured; asking for the rest"
         return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})",
-                            frozenset(latest.measurements))
+                            MappingProxyType(dict(latest.measurements)))
     else:
         state = "all measured before; measuring again makes a new session"
     return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})")
@@ -1171,7 +1178,8 @@ def coupon_bed_rect(coupon_set: CouponSet, cid: str, shift=(0.0, 0.0)) -> tuple[
 # -- the report ----------------------------------------------------------------------------
 
 
-def _measurement_text(coupon: Coupon, m: Measurement) -> str:
+def measurement_text(coupon: Coupon, m: Measurement) -> str:
+    """One stored measurement as typed, and what it means (alpha, or bend and theta)."""
     if coupon.kind == "shrinkage":
         return f"{m.final_length_mm:g} mm -> alpha {alpha_of(coupon, m.final_length_mm):.3f}"
     given = f"{m.angle_deg:g} deg" if m.angle_deg is not None else f"chord {m.chord_mm:g}, height {m.height_mm:g} mm"
@@ -1187,7 +1195,7 @@ def sessions_text(cal: CalibrationFile) -> list[str]:
                      f"{len(s.measurements)}/{len(s.coupon_set.coupons)} coupons")
         for coupon in s.coupon_set.ordered():
             if coupon.id in s.measurements:
-                lines.append(f"  {coupon.describe()}: {_measurement_text(coupon, s.measurements[coupon.id])}")
+                lines.append(f"  {coupon.describe()}: {measurement_text(coupon, s.measurements[coupon.id])}")
     return lines
 
 

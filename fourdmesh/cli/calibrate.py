@@ -148,14 +148,20 @@ def run_record(args) -> int:
         measurements = _ask(target.to_ask())
     done = cal.record_measurements(profile, args.kind, measurements, coupon_set=target.coupon_set,
                                    path=args.calibration, material=args.material)
-    how = "added to" if done.added_to_existing else "stored as"
-    print(f"{len(measurements)} measurements {how} session {done.session_number} of {done.path}")
-    for line in _in_use(profile, args):
-        print(line)
+    report_recorded(profile, args, done, len(measurements))
     return 0
 
 
-def _in_use(profile, args) -> list[str]:
+def report_recorded(profile, args, done: cal.Recorded, count: int) -> None:
+    """What `record` says after storing (the prompt and the --tui table alike): where, and what designs use now."""
+    how = "added to" if done.added_to_existing else "stored as"
+    print(f"{count} measurements {how} session {done.session_number} of {done.path}")
+    for line in in_use_lines(profile, args):
+        print(line)
+
+
+def in_use_lines(profile, args) -> list[str]:
+    """The parameter the designs of ``args.kind`` now use, and the fit's warnings."""
     if args.kind == "shrinkage":
         choice = cal.shrinkage_choice(profile, path=args.calibration, material=args.material)
         lines = [f"shrinkage method now uses {choice.layer_height_mm:g} mm layers, alpha {choice.alpha:.3f} "

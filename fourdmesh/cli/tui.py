@@ -139,7 +139,7 @@ def run_record_tui(args) -> int:
     from .. import calibrate as cal
     from ..profile import load_profile
     from ..tui.calibrate_app import CalibrationApp
-    from .calibrate import _in_use
+    from .calibrate import report_recorded
 
     profile = load_profile(args.profile)
     target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
@@ -150,9 +150,5 @@ def run_record_tui(args) -> int:
     if not saved:
         print("nothing stored")
         return 0
-    done = saved.recorded
-    how = "added to" if done.added_to_existing else "stored as"
-    print(f"{saved.count} measurements {how} session {done.session_number} of {done.path}")
-    for line in _in_use(profile, args):
-        print(line)
+    report_recorded(profile, args, saved.recorded, saved.count)
     return 0

@@ -35,7 +35,8 @@ def _input_id(coupon_id: str) -> str:
 class CalibrationApp(App[Saved | None]):
     """Record measurements of ``target`` (:func:`calibrate.record_target`); returns what was stored, or None.
 
-    Coupons the target already has measured are listed but not asked again (they are kept).
+    Coupons the target already has measured are listed with their stored values and drawn in the
+    curve, but not asked again (they are kept as stored).
     """
 
     CSS_PATH = "calibrate.tcss"
@@ -68,9 +69,14 @@ class CalibrationApp(App[Saved | None]):
                      f"measurement: {unit}; an empty field is skipped{kept}", id="intro")
         with Horizontal(id="body"):
             with VerticalScroll(id="coupons"):
-                for coupon in self.coupons:
-                    with Horizontal(classes="row"):
+                for coupon in self.coupon_set.ordered():
+                    stored = self.target.stored.get(coupon.id)
+                    with Horizontal(classes="row stored" if stored else "row"):
                         yield Label(self._label(coupon), classes="coupon")
+                        if stored:
+                            yield Static(f"stored: {cal.measurement_text(coupon, stored)}",
+                                         id=f"stored-{coupon.id}", classes="verdict")
+                            continue
                         yield Input(self.texts.get(coupon.id, ""), placeholder=self._placeholder(coupon),
                                     id=_input_id(coupon.id))
                         yield Static("", id=f"ok-{coupon.id}", classes="verdict")
@@ -135,7 +141,7 @@ class CalibrationApp(App[Saved | None]):
 
     # -- the fit -----------------------------------------------------------------------------------
     def _refit(self) -> None:
-        self.fit = self._fit_of(self.valid)
+        self.fit = self._fit_of({**self.target.stored, **self.valid})
         self.query_one("#fit", Static).update("\n".join(self._fit_lines()))
 
     def _fit_of(self, measurements: dict) -> cal.CurveFit | None:
