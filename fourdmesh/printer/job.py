@@ -263,6 +263,7 @@ class JobManager:
         self._last_progress_t = 0.0
         self._pause: dict | None = None
         self._stopping_message = ""
+        self._estop_requested = False          # set by emergency_stop(), from any thread
         self._finish_then: Callable[[], None] | None = None
         self._ack_mark = AckMark(journal.ack_path) if journal is not None else None
 
@@ -304,6 +305,9 @@ class JobManager:
 
     def emergency_stop(self) -> None:
         """M112 now, from the calling thread, ahead of anything queued. The printer halts."""
+        # Set before the write: the printer's "Printer halted" reply can reach the job thread
+        # before the queued control does, and must then read as our stop, not a failure.
+        self._estop_requested = True
         try:
             self.link.write(protocol.plain("M112"))
         finally:
@@ -603,7 +607,8 @@ class JobManager:
             return
         self._emit(PrinterMessage(self._elapsed(), reply.message, "error"))
         if reply.halted and not self._state.final:
-            if self._state == JobState.STOPPED:
+            if self._estop_requested:
+                self._on_control("estop")
                 return
             self._fail(f"the printer halted ({reply.message}); it takes no commands until it is reset "
                        f"(M999 or power cycle): fix the cause, then resume from the journal")
