@@ -115,3 +115,13 @@ def fake_printer_factory(tmp_path):
     yield start
     for printer in started:
         printer.stop()
+
+
+@pytest.fixture(autouse=True)
+def _hermetic_user_folders(tmp_path_factory, monkeypatch):
+    """Every test (and every process it starts) gets its own config, data and state folders,
+    so the suite never reads a developer's own profiles or writes into their calibrations."""
+    home = tmp_path_factory.mktemp("user")
+    for name in ("CONFIG", "DATA", "STATE"):
+        monkeypatch.setenv(f"FOURDMESH_{name}_DIR", str(home / name.lower()))
+    monkeypatch.delenv("FOURDMESH_CALIBRATION", raising=False)
