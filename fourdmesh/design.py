@@ -139,6 +139,8 @@ def resolve_surface(surface_or_path, units: str = "mm"):
         makers = _samples()
         if name not in makers:
             raise UserError(f"unknown sample {name!r}; built-in samples: {', '.join('sample:' + k for k in makers)}")
+        if units != "mm":  # a sample has no file units; scaling it silently would surprise
+            raise UserError(f"--units {units} applies to mesh files; built-in samples are in mm (drop --units)")
         return makers[name]()
     return load_surface(text, units=units)
 
@@ -201,6 +203,7 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)
     else:
         flat, cal, pattern = _bending_front(surface, options, profile, st, info)
+    refuse_oversize(pattern, profile)
     toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface), info)
     st.done()
     return DesignResult(options=options, profile=profile, title=_title(options, surface),
@@ -334,6 +337,25 @@ def _bending_front(surface, options, profile, st, info):
     return flat, cal, pattern
 
 
+def refuse_oversize(pattern: Pattern, profile) -> None:
+    """Refuse a pattern that cannot fit the bed before its toolpaths are planned (the slow part).
+
+    Beads lie inside their blocks, so the blocks' extent less a line width per side bounds
+    the part from below; place_on_bed checks the exact bead extent afterwards.
+    """
+    if not pattern.blocks:
+        return
+    pts = np.vstack([b.outline for b in pattern.blocks])
+    slack_mm = 2 * profile.process.line_width_mm
+    size_x, size_y = np.ptp(pts[:, 0]) - slack_mm, np.ptp(pts[:, 1]) - slack_mm
+    px0, py0, px1, py1 = profile.printable_xy_mm
+    if size_x > px1 - px0 or size_y > py1 - py0:
+        raise UserError(
+            f"the pattern is about {size_x:.0f} x {size_y:.0f} mm but {profile.name} prints at most "
+            f"{px1 - px0:g} x {py1 - py0:g} mm (bed less a {profile.bed_margin_mm:g} mm margin); splitting comes "
+            "later: design a smaller surface (check --units) or use a larger printer")
+
+
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
     from .gcode import build_gcode, place_on_bed
     from .toolpath import plan_toolpaths
@@ -422,6 +444,26 @@ def _plain(value):
     return _jsonable(value)
 
 
+def check_outdir(outdir) -> None:
+    """Refuse an OUTDIR the outputs cannot go to, before the (slow) design runs.
+
+    Tries what :func:`write_outputs` will do -- a staging folder beside OUTDIR, in its
+    nearest existing ancestor -- rather than trusting permission bits (root, read-only mounts).
+    """
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise UserError(f"{outdir}: exists and is not a folder; give -o a folder for the outputs")
+    base = outdir.absolute().parent
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir():
+        raise UserError(f"{outdir}: {base} is not a folder; give -o a folder for the outputs")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".fourdmesh-check.", dir=base))
+    except OSError as exc:
+        raise UserError(f"{outdir}: cannot write outputs there ({exc.strerror or exc})") from None
+
+
 def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) -> dict[str, Path]:
     """Write the outputs into OUTDIR; returns name -> path of what was written.
 
@@ -431,8 +473,7 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
     from .report import format_report
 
     outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise UserError(f"{outdir}: exists and is not a folder; give -o a folder for the outputs")
+    check_outdir(outdir)
     with_gcode = (result.feasible or result.options.allow_infeasible) if gcode is None else gcode
     rep = result.report()
     contents = {

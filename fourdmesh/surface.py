@@ -58,8 +58,12 @@ def load_surface(path, units: str = "mm") -> Surface:
     p = Path(path)
     if units not in UNITS_TO_MM:
         raise SurfaceError(f"unknown units {units!r}; use one of {', '.join(UNITS_TO_MM)}")
-    if not p.is_file():
+    if p.is_dir():
+        raise SurfaceError(f"{p}: is a folder, not a mesh file; give the STL/OBJ/PLY/OFF/GLB file itself")
+    if not p.exists():
         raise SurfaceError(f"{p}: no such file")
+    if not p.is_file():
+        raise SurfaceError(f"{p}: not a regular file; give a mesh file")
     ext = p.suffix.lower().lstrip(".")
     if ext not in FORMATS:
         raise SurfaceError(f"{p}: unsupported format {p.suffix or '(no extension)'!r}; "
@@ -236,7 +240,8 @@ def _order_loop(edges: np.ndarray) -> np.ndarray:
     return np.asarray(loop, dtype=np.int64)
 
 
-_DISK = "the shrinkage method needs an open surface that is one disk"
+# Both methods need it: the conformal map a boundary to free, the Chebyshev net an outline to trim to.
+_DISK = "a 4DMesh design needs an open surface that is one disk"
 
 
 def check_open_disk(surface: Surface) -> None:

@@ -247,24 +247,84 @@ def test_pattern_json_blocks_match_the_pattern(profile):
 # -- the CLI ---------------------------------------------------------------------------------
 
 def run_cli(args, capsys):
-    rc = main(args)
+    try:
+        rc = main(args)
+    except SystemExit as exc:  # argparse's own refusals (exit 2, one line by OneLineParser)
+        rc = exc.code
     cap = capsys.readouterr()
     return rc, cap.out, cap.err
 
 
-BAD_FILES = ["closed.stl", "holed.obj", "band.stl", "pieces.ply", "empty.stl", "garbage.stl", "nan.obj",
-             "nonmanifold.obj"]
+BAD_FILES = sorted(p.name for p in (DATA / "bad").iterdir())
 
 
+@pytest.mark.parametrize("method", ["shrinkage", "bending"])
 @pytest.mark.parametrize("name", BAD_FILES)
-def test_bad_surfaces_exit_2_with_one_line_and_write_nothing(name, tmp_path, capsys):
+def test_bad_surfaces_exit_2_with_one_line_and_write_nothing(name, method, tmp_path, capsys):
     out = tmp_path / "out"
-    rc, stdout, err = run_cli(["design", str(DATA / "bad" / name), "-o", str(out)], capsys)
+    rc, stdout, err = run_cli(["design", str(DATA / "bad" / name), "--method", method, "-o", str(out)], capsys)
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and err.startswith("fourdmesh: ")
     assert name in err
+    assert "Traceback" not in err and "shrinkage method" not in err  # the words fit both methods
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def _write_mesh(surface, path):
+    import trimesh
+
+    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(path)
+    return str(path)
+
+
+@pytest.mark.parametrize("method", ["shrinkage", "bending"])
+def test_a_surface_too_big_for_the_bed_is_refused_before_its_toolpaths(method, tmp_path, capsys):
+    # 0.8 m given in metres: 800 mm against the Stacker's 500 x 300 printable area.
+    path = _write_mesh(samples.plane(size_mm=0.8, n=6), tmp_path / "plane.stl")
+    out = tmp_path / "out"
+    rc, _, err = run_cli(["design", path, "--units", "m", "--method", method, "-o", str(out)], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "prints at most 500 x 300 mm" in err and "the pattern is about " in err
+    assert not out.exists()
+
+
+def test_bad_paths_and_values_exit_2_with_one_line_and_write_nothing(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("not a mesh\n")
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "folder").mkdir()
+    cases = [
+        (["design", str(tmp_path / "folder")], "is a folder"),
+        (["design", str(tmp_path / "notes.txt")], "unsupported format '.txt'"),
+        (["design", "sample:cap", "--faces", "0"], "--faces must be at least 2"),
+        (["design", "sample:cap", "--method", "bending", "--net-spacing", "0"], "--net-spacing must be a positive"),
+        (["design", "sample:cap", "--units", "furlong"], "invalid choice: 'furlong'"),
+        (["design", "sample:cap", "--units", "cm"], "built-in samples are in mm"),
+        (["design", "sample:cap", "-o", str(tmp_path / "afile")], "exists and is not a folder"),
+        (["design", "sample:cap", "-o", str(tmp_path / "afile" / "out")], "is not a folder"),
+    ]
+    for args, words in cases:
+        if "-o" not in args:
+            args = [*args, "-o", str(tmp_path / "out")]
+        rc, _, err = run_cli(args, capsys)
+        assert rc == 2, (args, err)
+        assert len(err.strip().splitlines()) == 1 and words in err, (args, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "folder", "notes.txt"]
+    assert (tmp_path / "afile").read_text() == ""
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, where nothing can be created")
+def test_an_unwritable_outdir_is_refused_before_the_design_runs(capsys, monkeypatch):
+    import fourdmesh.design
+
+    def must_not_run(*a, **k):
+        raise AssertionError("the design ran although its outputs cannot be written")
+
+    monkeypatch.setattr(fourdmesh.design, "run_design", must_not_run)
+    # /proc refuses new entries even to root (a chmod 555 folder would not stop root).
+    rc, stdout, err = run_cli(["design", "sample:cap", "-o", "/proc/self/fourdmesh-out"], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "cannot write outputs there" in err
+    assert stdout == ""
 
 
 @pytest.mark.parametrize("args, words", [

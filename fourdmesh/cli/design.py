@@ -73,7 +73,7 @@ class ProgressBar:
 
 
 def run(args) -> int:
-    from ..design import DesignOptions, run_design, write_outputs
+    from ..design import DesignOptions, check_outdir, run_design, write_outputs
     from ..errors import UserError
     from ..profile import load_profile
 
@@ -83,6 +83,7 @@ def run(args) -> int:
                             beam_height_mm=args.beam_height, units=args.units,
                             allow_infeasible=args.allow_infeasible, calibration=args.calibration,
                             material=args.material, allow_extrapolation=args.allow_extrapolation)
+    check_outdir(args.outdir)
     bar = ProgressBar()
     try:
         result = run_design(args.surface, options, profile, progress=bar)
