@@ -97,6 +97,7 @@ def build_report(result) -> dict:
             "layers": est.layers, "moves": est.moves, "gcode_lines": len(result.gcode),
         },
         "parameters": _parameters(result),
+        "geometry": geometry_summary(result.stage_info, pattern),
         "feasibility": {
             "feasible": bool(pattern.feasible.all()),
             "infeasible_count": int((~pattern.feasible).sum()),
@@ -107,6 +108,65 @@ def build_report(result) -> dict:
         "stage_info": _jsonable(result.stage_info),
         "notes": list(pattern.notes) + list(result.notes),
     }
+
+
+def geometry_summary(info: dict, pattern) -> dict:
+    """The figures of the method's geometry stages the user should see (stage_info has all)."""
+    surf = info.get("surface", {})
+    out = {"input_vertices": surf.get("vertices"), "input_faces": surf.get("faces")}
+    if "decimate" in info:
+        d, f = info["decimate"], info.get("flatten", {})
+        out.update(faces_before=d.get("faces_before"), faces_after=d.get("faces_after"),
+                   edge_length_target_mm=d.get("edge_length_target_mm"),
+                   mean_edge_length_mm=d.get("mean_edge_length_mm"), min_angle_deg=d.get("min_angle_deg"),
+                   outline_deviation_mm=d.get("outline_deviation_mm"),
+                   max_length_ratio=f.get("max_length_ratio"), flipped_faces=f.get("flipped_faces"))
+    if "chebyshev" in info:
+        c = info["chebyshev"]
+        keys = ("spacing_mm", "nodes", "outline_nodes", "unplaced_nodes", "unplaced_edges", "convex_edges",
+                "concave_edges", "straight_edges", "max_bend_angle_rad", "max_arc_curvature_per_mm",
+                "max_principal_curvature_per_mm", "curvature_limit_per_mm", "exceeds_curvature_limit")
+        out.update({k: c.get(k) for k in keys})
+        # What is printed, by the actuate stage's choice (a bend too small is left porous).
+        kinds = {}
+        for b in pattern.blocks:
+            if b.kind.value == "actuator":
+                kinds[b.edge] = "convex" if b.layers[0] == 0 else "concave"
+        out["convex_actuators"] = sum(1 for v in kinds.values() if v == "convex")
+        out["concave_actuators"] = sum(1 for v in kinds.values() if v == "concave")
+    return out
+
+
+def _fmt(value, spec: str = "") -> str:
+    """A figure for report.txt; a stage that did not measure it shows 'n/a'."""
+    return "n/a" if value is None else format(value, spec)
+
+
+def _geometry_lines(rep: dict) -> list[str]:
+    g = rep.get("geometry") or {}
+    lines = [f"geometry: input {_fmt(g.get('input_faces'))} triangles, {_fmt(g.get('input_vertices'))} vertices"]
+    if g.get("faces_after") is not None:
+        lines.append(f"  decimated {_fmt(g['faces_before'])} -> {g['faces_after']} triangles (target edge "
+                     f"{_fmt(g['edge_length_target_mm'], '.1f')} mm, mean {_fmt(g['mean_edge_length_mm'], '.1f')} mm, "
+                     f"smallest angle {_fmt(g['min_angle_deg'], '.1f')} deg); "
+                     f"outline deviation {_fmt(g['outline_deviation_mm'], '.2f')} mm")
+        if g.get("max_length_ratio") is not None:
+            lines.append(f"  conformal flattening: flat/3D edge length up to {g['max_length_ratio']:.4f} "
+                         f"(min exactly 1), {_fmt(g['flipped_faces'])} flipped triangles")
+    if g.get("spacing_mm") is not None:
+        lines.append(f"  Chebyshev net at {g['spacing_mm']:.1f} mm: {_fmt(g['nodes'])} nodes "
+                     f"({_fmt(g['outline_nodes'])} on the outline), {_fmt(g['unplaced_nodes'])} nodes / "
+                     f"{_fmt(g['unplaced_edges'])} edges not placeable flat")
+        lines.append(f"  edges: {_fmt(g['convex_edges'])} convex, {_fmt(g['concave_edges'])} concave, "
+                     f"{_fmt(g['straight_edges'])} straight; actuators: {g['convex_actuators']} convex (constraint "
+                     f"on top), {g['concave_actuators']} concave (constraint at the bottom)")
+        verdict = "BEYOND" if g["exceeds_curvature_limit"] else "within"
+        bend = g["max_bend_angle_rad"]
+        lines.append(f"  curvature: surface up to {_fmt(g['max_principal_curvature_per_mm'], '.4f')}/mm, arcs up to "
+                     f"{_fmt(g['max_arc_curvature_per_mm'], '.4f')}/mm -- {verdict} the bending limit "
+                     f"{_fmt(g['curvature_limit_per_mm'], 'g')}/mm (paper); largest bend "
+                     f"{_fmt(None if bend is None else math.degrees(bend), '.1f')} deg")
+    return lines
 
 
 def _parameters(result) -> dict:
@@ -175,6 +235,7 @@ def format_report(rep: dict) -> str:
         else f"  from: documented defaults: not calibrated -- run `fourdmesh calibrate` ({par['source']})",
         "",
     ]
+    lines += _geometry_lines(rep) + [""]
     lines += _feasibility_lines(f)
     lines += [
         "",

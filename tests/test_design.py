@@ -565,3 +565,29 @@ def test_orient_for_bed_turns_a_pattern_that_only_fits_turned(profile):
     assert size[0] > size[1]  # the long side along the bed's long side (x)
     np.testing.assert_allclose(turned.flat_length_mm, flat.flat_length_mm)  # a rigid turn
     assert np.cos(angle + t) == pytest.approx(1.0, abs=1e-9) or np.cos(angle + t) == pytest.approx(-1.0, abs=1e-9)
+
+
+def test_report_names_the_geometry_figures_of_each_method(profile):
+    from fourdmesh.report import format_report
+
+    bend = design("bending saddle", samples.saddle(size_mm=100.0, height_mm=12.0, n=40), profile,
+                  method="bending", net_spacing_mm=25.0)
+    rep = bend.report()
+    g = rep["geometry"]
+    n, k = bend.pattern.n_layers, bend.pattern.params["actuator_layers"]
+    acts = [b for b in bend.pattern.blocks if b.kind is BlockKind.ACTUATOR]
+    assert g["convex_actuators"] == sum(b.layers == (0, k) for b in acts) > 0
+    assert g["concave_actuators"] == sum(b.layers == (n - k, n) for b in acts) > 0
+    assert g["curvature_limit_per_mm"] == 0.022 and g["exceeds_curvature_limit"] is False
+    text = format_report(rep)
+    assert f"{g['convex_actuators']} convex (constraint on top)" in text
+    assert "within the bending limit 0.022/mm" in text
+
+    make, opts = SHRINK_CASES["cap"]
+    shrink = design("cap", make(), profile, **opts)
+    rep = shrink.report()
+    dec = shrink.stage_info["decimate"]
+    assert rep["geometry"]["outline_deviation_mm"] == dec["outline_deviation_mm"] > 0
+    text = format_report(rep)
+    assert f"decimated {dec['faces_before']} -> {dec['faces_after']} triangles" in text
+    assert f"outline deviation {dec['outline_deviation_mm']:.2f} mm" in text
