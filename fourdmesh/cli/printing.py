@@ -93,10 +93,8 @@ def check_sendable(path, profile, *, force: bool) -> None:
 
 def _eta_function(path, profile):
     """Remaining time from the estimator's per-line checkpoints, scaled by the pace so far."""
-    try:
-        from ..estimate import estimate_file
-    except ImportError:  # the estimator is optional: no ETA rather than no print
-        return None
+    from ..estimate import estimate_file
+
     try:
         estimate = estimate_file(path, profile, checkpoint_every=200)
     except Exception:  # an estimate is a nicety; never block a print on it
