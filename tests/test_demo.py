@@ -72,6 +72,9 @@ def test_demo_runs_headless_to_completion(tmp_path, capsys):
         assert any(line.startswith(label) and line.endswith(str(out / name)) for line in lines), label
         assert (out / name).stat().st_size > 0
     assert "done" in text and "all edges feasible" in text
+    partial = next(line for line in lines if line.startswith("PARTIAL PRINT"))
+    layers_total = len(layer_starts((out / "pattern.gcode").read_text().splitlines()))
+    assert f"the first 1 of {layers_total} layers" in partial and "--layers all" in partial
     # The simulated printer ran every line of the job exactly once, in order.
     job = out / "demo-print.gcode"
     ran = [json.loads(line) for line in (out / "simulated-printer.log.jsonl").read_text().splitlines()]

@@ -60,7 +60,10 @@ def run(args) -> int:
     what = (f"the first {job.layers} of {job.layers_total} layers ({job.path})" if job.commands_left_out
             else f"all {job.layers_total} layers")
     print(f"printing {what} on a simulated printer (time scale {args.time_scale:g}) ...", flush=True)
-    status = _print(args, job.path, outdir, profile)
+    status, took_s = _print(args, job.path, outdir, profile)
+    if job.commands_left_out:
+        pattern = design.outputs["pattern.gcode"]
+        print(partial_print_note(job, took_s, _line_count(job.path), _line_count(pattern), pattern))
     out = design.outputs
     print(f"G-code:  {out['pattern.gcode']}")
     print(f"preview: {out['preview.svg']}")
@@ -69,11 +72,27 @@ def run(args) -> int:
     return status
 
 
+def partial_print_note(job, took_s: float, job_lines: int, all_lines: int, pattern_path) -> str:
+    """Say plainly that only the first layers went to the printer, and how to print them all."""
+    # The simulated printer is bound by the serial exchange, so the time goes with the line count.
+    all_s = took_s * all_lines / max(job_lines, 1)
+    return (f"PARTIAL PRINT: the simulated printer printed the first {job.layers} of {job.layers_total} layers "
+            f"only ({job_lines} of {all_lines} lines, {took_s:.0f} s). Print all of them with "
+            f"`fourdmesh demo --layers all` (about {max(all_s / 60, 1):.0f} min here), or the whole "
+            f"pattern on your printer with `fourdmesh print {pattern_path} --port PORT`.")
+
+
+def _line_count(path) -> int:
+    with open(path, "rb") as fh:
+        return sum(1 for _ in fh)
+
+
 def _full_screen_terminal() -> bool:
     return sys.stdin.isatty() and sys.stdout.isatty() and os.environ.get("TERM", "dumb") != "dumb"
 
 
-def _print(args, job_path: Path, outdir: Path, profile) -> int:
+def _print(args, job_path: Path, outdir: Path, profile) -> tuple[int, float]:
+    """Print the job (job screen on a terminal); the exit status and the job's own elapsed seconds."""
     from .. import demo
     from .printing import prepare_print, run_job
     from .tui import print_args, report_outcome
@@ -81,11 +100,16 @@ def _print(args, job_path: Path, outdir: Path, profile) -> int:
     given = argparse.Namespace(  # the options `fourdmesh print` gets from the demo
         profile=demo.DEMO_PROFILE, journal=str(outdir / "demo.journal.json"),
         fake_args=demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl"))
+    elapsed = {"s": 0.0}  # from the job's events: not the time the finished screen stays open
+
+    def open_job(file: str, port: str):
+        prepared = prepare_print(print_args(given, file, port))
+        prepared.job.subscribe(lambda event: elapsed.__setitem__("s", event.elapsed_s))
+        return prepared
 
     if not args.no_tui and _full_screen_terminal():
         from ..tui.job_app import JobApp
 
-        app = JobApp(lambda file, port: prepare_print(print_args(given, file, port)),
-                     file=str(job_path), port="fake")
-        return report_outcome(app.run())
-    return run_job(prepare_print(print_args(given, str(job_path), "fake")), as_json=False)
+        app = JobApp(open_job, file=str(job_path), port="fake")
+        return report_outcome(app.run()), elapsed["s"]
+    return run_job(open_job(str(job_path), "fake"), as_json=False), elapsed["s"]
