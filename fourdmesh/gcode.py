@@ -98,12 +98,17 @@ def part_extent(toolpaths: Toolpaths) -> tuple[float, float, float, float, float
     """
     unique: dict[int, ToolPath] = {}
     top = -math.inf
+    seen: dict[tuple, bool] = {}  # layers with the same paths print (or not) alike
     for layer in toolpaths.layers:
-        printed = False
-        for path in layer.paths:
-            if path.extrude and len(path.points):
-                unique.setdefault(id(path), path)
-                printed = True
+        key = tuple(map(id, layer.paths))
+        printed = seen.get(key)
+        if printed is None:
+            printed = False
+            for path in layer.paths:
+                if path.extrude and len(path.points):
+                    unique.setdefault(id(path), path)
+                    printed = True
+            seen[key] = printed
         if printed:
             top = max(top, layer.z_mm)
     if not unique:
@@ -135,14 +140,19 @@ def place_on_bed(toolpaths: Toolpaths, profile) -> Toolpaths:
             f"the pattern is {top:.2f} mm high but {profile.name} reaches only {profile.build_volume.z_mm:g} mm"
         )
     shift = np.array([(px0 + px1) / 2 - (x0 + x1) / 2, (py0 + py1) / 2 - (y0 + y1) / 2])
-    moved: dict[int, ToolPath] = {}  # layers share ToolPath objects; move each once
-
-    def move(path: ToolPath) -> ToolPath:
-        if id(path) not in moved:
-            moved[id(path)] = ToolPath(path.points + shift, path.kind, path.width_mm, path.extrude)
-        return moved[id(path)]
-
-    return Toolpaths([Layer(l.index, l.z_mm, l.height_mm, [move(p) for p in l.paths]) for l in toolpaths.layers])
+    # Layers share ToolPath objects, often all of them: move each path, and each list, once.
+    keys = [tuple(map(id, layer.paths)) for layer in toolpaths.layers]
+    first = {}
+    for key, layer in zip(keys, toolpaths.layers):
+        first.setdefault(key, layer)
+    unique = {id(p): p for layer in first.values() for p in layer.paths}
+    olds = list(unique.values())
+    sizes = np.fromiter((len(p.points) for p in olds), np.int64, len(olds))
+    flat = np.concatenate([np.asarray(p.points, dtype=float).reshape(-1, 2) for p in olds] or [np.zeros((0, 2))])
+    pieces = np.split(flat + shift, np.cumsum(sizes)[:-1])  # one addition for all paths
+    moved = {i: ToolPath(pts, p.kind, p.width_mm, p.extrude) for i, p, pts in zip(unique, olds, pieces)}
+    lists = {key: [moved[i] for i in key] for key in first}
+    return Toolpaths([Layer(l.index, l.z_mm, l.height_mm, list(lists[key])) for key, l in zip(keys, toolpaths.layers)])
 
 
 # -- writing ------------------------------------------------------------------------
