@@ -106,6 +106,8 @@ def test_bending_angles_and_chords_and_quitting_stores_nothing(profile, cal_path
             await pilot.press("escape")
             await pilot.pause()
             assert isinstance(app.screen, ConfirmScreen)
+            box = app.screen.query_one(".dialog").region  # centred over the table, not in a corner
+            assert abs(box.x + box.width / 2 - SIZE[0] / 2) <= 1 and abs(box.y + box.height / 2 - SIZE[1] / 2) <= 1
             await pilot.press("y")
             await pilot.pause()
         return app.return_value

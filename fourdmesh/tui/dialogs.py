@@ -8,18 +8,11 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Button, Static
 
-DIALOG_CSS = """
-.dialog-screen { align: center middle; }
-.dialog { width: 84; max-width: 100%; height: auto; border: thick $warning; background: $surface; padding: 1 2; }
-.dialog .question { margin-bottom: 1; }
-.dialog .buttons { height: auto; }
-.dialog .buttons Button { margin-right: 1; }
-"""
 
 class ConfirmScreen(ModalScreen[bool]):
     """Ask before something that cannot be undone; dismisses with True (y) or False (n / Esc)."""
 
-    DEFAULT_CSS = DIALOG_CSS
+    CSS_PATH = "dialogs.tcss"
     BINDINGS = [
         Binding("y", "answer(True)", "Yes"),
         Binding("n", "answer(False)", "No"),
@@ -55,7 +48,7 @@ class LeaveScreen(ModalScreen[str]):
     ``paused`` says the job is already paused, so the first choice only leaves it so.
     """
 
-    DEFAULT_CSS = DIALOG_CSS
+    CSS_PATH = "dialogs.tcss"
     BINDINGS = [
         Binding("p", "choose('pause')", "Pause and quit"),
         Binding("c", "choose('cancel')", "Cancel job and quit"),
