@@ -219,10 +219,33 @@ def _title(options: DesignOptions, surface) -> str:
     return f"{name or 'surface'} ({options.method})"
 
 
-# Without --edge-length or --faces, the default beam length is tried first and then longer
-# ones until every actuator fits between its joints (joints take a fixed length at each end,
-# so longer beams leave relatively more room for the actuator).
+# Without --edge-length/--faces (shrinkage) or --net-spacing (bending), the default beam
+# length is tried first and then longer ones until every actuator fits between its joints
+# (joints take a fixed length at each end, so longer beams leave relatively more room for the
+# actuator; for the bending net, where the outline cuts the grid also changes with the spacing).
 AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8)
+
+
+def _search_lengths(lengths, try_one) -> tuple[tuple, list[dict]]:
+    """Run ``try_one(length) -> (pattern, *rest)`` for each length until a pattern is feasible.
+
+    Returns the try with the fewest infeasible edges (the first of equals) and a row per try.
+    """
+    best, tried = None, []
+    for length in lengths:
+        out = try_one(length)
+        bad = int((~out[0].feasible).sum())
+        tried.append({"edge_length_mm": length, "edges": int(len(out[0].flat.edges)), "infeasible": bad})
+        if best is None or bad < best[0]:
+            best = (bad, out)
+        if bad == 0:
+            break
+    return best[1], tried
+
+
+def _search_note(what: str, tried: list[dict]) -> str:
+    return f"default {what} lengthened to fit the actuators: " + "; ".join(
+        f"{t['edge_length_mm']:.1f} mm -> {t['infeasible']} infeasible of {t['edges']}" for t in tried)
 
 
 def _shrinkage_front(surface, options, profile, st, info):
@@ -232,37 +255,32 @@ def _shrinkage_front(surface, options, profile, st, info):
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)
     auto = options.edge_length_mm is None and options.faces is None
-    factors = AUTO_EDGE_FACTORS if auto else (1.0,)
-    tried, best, first = [], None, None
-    for factor in factors:
-        length = default_edge_length_mm(surface) * factor if auto else options.edge_length_mm
+    base = default_edge_length_mm(surface)
+    first: list = []  # the first try's mesh and the input's face count
+
+    def try_one(length):
         with st.stage("decimate"):
             # Longer beams are decimated from the first try's mesh, not the (large) input again.
-            mesh, dec = decimate(first or surface, edge_length_mm=length, faces=options.faces)
-            if first is None:
-                first, faces_before = mesh, dec["faces_before"]
+            mesh, dec = decimate(first[0] if first else surface, edge_length_mm=length, faces=options.faces)
+            if not first:
+                first.extend((mesh, dec["faces_before"]))
             else:
-                dec.update(faces_before=faces_before, outline_deviation_mm=outline_deviation_mm(surface, mesh))
+                dec.update(faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
         with st.stage("flatten"):
             flat, turn = orient_for_bed(flatten_shrinkage(mesh), profile, options.beam_width_mm)
         with st.stage("actuate"):
             pattern = _actuate_shrinkage(flat, cal, options, profile)
-        bad = int((~pattern.feasible).sum())
-        tried.append({"edge_length_mm": dec.get("edge_length_target_mm"), "edges": int(len(flat.edges)),
-                      "infeasible": bad})
-        if best is None or bad < best[3]:
-            best = (flat, pattern, dec, bad)
-            info["turned_on_bed_rad"] = turn
-        if bad == 0:
-            break
-    flat, pattern, info["decimate"], _ = best
+        return pattern, dec, turn
+
+    lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.edge_length_mm]
+    (pattern, info["decimate"], info["turned_on_bed_rad"]), tried = _search_lengths(lengths, try_one)
+    flat = pattern.flat
     info["flatten"] = dict(flat.info)
     pattern.notes.extend(flat.info.get("notes", ()))
     if auto:
         info["edge_length_search"] = tried
         if len(tried) > 1:
-            pattern.notes.append("default edge length lengthened to fit the actuators: " + "; ".join(
-                f"{t['edge_length_mm']:.1f} mm -> {t['infeasible']} infeasible of {t['edges']}" for t in tried))
+            pattern.notes.append(_search_note("edge length", tried))
     return flat, cal, pattern
 
 
@@ -322,18 +340,29 @@ def _bending_front(surface, options, profile, st, info):
 
     with st.stage("calibration"):
         cal = bending_parameters(profile, options)
-    with st.stage("chebyshev net"):
-        spacing = options.net_spacing_mm or default_edge_length_mm(surface)
-        flat, info["turned_on_bed_rad"] = orient_for_bed(flatten_bending(surface, spacing_mm=spacing), profile,
-                                                         options.beam_width_mm)
-        info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
-    with st.stage("actuate"):
-        pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
-                                  beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
-                                  profile=profile)
-        pattern.params.update(source=cal.source, calibrated=cal.calibrated)
-        pattern.notes.extend(getattr(cal, "warnings", ()))
-        pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
+
+    def try_one(spacing):
+        with st.stage("chebyshev net"):
+            flat, turn = orient_for_bed(flatten_bending(surface, spacing_mm=spacing), profile, options.beam_width_mm)
+        with st.stage("actuate"):
+            pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
+                                      beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
+                                      profile=profile)
+        return pattern, spacing, turn
+
+    auto = options.net_spacing_mm is None
+    base = default_edge_length_mm(surface)
+    spacings = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.net_spacing_mm]
+    (pattern, spacing, info["turned_on_bed_rad"]), tried = _search_lengths(spacings, try_one)
+    flat = pattern.flat
+    info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
+    pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+    pattern.notes.extend(getattr(cal, "warnings", ()))
+    pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
+    if auto:
+        info["net_spacing_search"] = tried
+        if len(tried) > 1:
+            pattern.notes.append(_search_note("net spacing", tried))
     return flat, cal, pattern
 
 

@@ -12,6 +12,7 @@ from collections import Counter
 
 import numpy as np
 
+from .gcode import weight_g
 from .pattern import BlockKind
 
 # Listed in this many lines at most in report.txt; report.json keeps them all.
@@ -22,9 +23,6 @@ def c_to_f(temp_c: float) -> float:
     return temp_c * 9.0 / 5.0 + 32.0
 
 
-def filament_grams(filament_mm: float, profile) -> float:
-    area_mm2 = math.pi * (profile.filament_diameter_mm / 2) ** 2
-    return filament_mm * area_mm2 * profile.material.density_g_cm3 / 1000.0
 
 
 def hms(time_s: float) -> str:
@@ -93,7 +91,7 @@ def build_report(result) -> dict:
             "time_s": round(est.time_s, 1), "time": hms(est.time_s),
             "heat_up_s": round(float(getattr(est, "heat_up_s", 0.0)), 1),
             "filament_mm": round(est.filament_mm, 1),
-            "filament_g": round(filament_grams(est.filament_mm, profile), 1),
+            "filament_g": round(weight_g(profile, est.filament_mm), 1),  # as the G-code header
             "layers": est.layers, "moves": est.moves, "gcode_lines": len(result.gcode),
         },
         "parameters": _parameters(result),
@@ -119,6 +117,7 @@ def geometry_summary(info: dict, pattern) -> dict:
         out.update(faces_before=d.get("faces_before"), faces_after=d.get("faces_after"),
                    edge_length_target_mm=d.get("edge_length_target_mm"),
                    mean_edge_length_mm=d.get("mean_edge_length_mm"), min_angle_deg=d.get("min_angle_deg"),
+                   remeshed=d.get("remeshed"),
                    outline_deviation_mm=d.get("outline_deviation_mm"),
                    max_length_ratio=f.get("max_length_ratio"), flipped_faces=f.get("flipped_faces"))
     if "chebyshev" in info:
@@ -150,6 +149,8 @@ def _geometry_lines(rep: dict) -> list[str]:
                      f"{_fmt(g['edge_length_target_mm'], '.1f')} mm, mean {_fmt(g['mean_edge_length_mm'], '.1f')} mm, "
                      f"smallest angle {_fmt(g['min_angle_deg'], '.1f')} deg); "
                      f"outline deviation {_fmt(g['outline_deviation_mm'], '.2f')} mm")
+        if g.get("remeshed") is False:
+            lines.append("  (the isotropic tidy pass would have broken the disk: plain quadric edge collapse kept)")
         if g.get("max_length_ratio") is not None:
             lines.append(f"  conformal flattening: flat/3D edge length up to {g['max_length_ratio']:.4f} "
                          f"(min exactly 1), {_fmt(g['flipped_faces'])} flipped triangles")

@@ -102,17 +102,22 @@ def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def _check_arrays(where: str, v: np.ndarray, f: np.ndarray) -> None:
+    """Finite coordinates and face indices that exist (faces non-empty)."""
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v).all(axis=1)).sum())
+        raise SurfaceError(f"{where}: {bad} vertices have NaN or infinite coordinates; re-export the mesh")
+    if f.min() < 0 or f.max() >= len(v):
+        raise SurfaceError(f"{where}: faces refer to vertices that do not exist; the file is corrupt")
+
+
 def _clean(vertices: np.ndarray, faces: np.ndarray, source: str) -> Surface:
     """Merge coincident vertices, drop unused ones, orient faces consistently."""
     import trimesh
 
     if len(faces) == 0:
         raise SurfaceError(f"{source}: the mesh is empty (no triangles)")
-    if not np.isfinite(vertices).all():
-        bad = int((~np.isfinite(vertices).all(axis=1)).sum())
-        raise SurfaceError(f"{source}: {bad} vertices have NaN or infinite coordinates; re-export the mesh")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise SurfaceError(f"{source}: faces refer to vertices that do not exist; the file is corrupt")
+    _check_arrays(source, vertices, faces)
     m = trimesh.Trimesh(vertices, faces, process=False, validate=False)
     # Exact-ish merge: STL stores each triangle's corners separately (float32 rounding).
     m.merge_vertices(merge_tex=True, merge_norm=True)
@@ -253,11 +258,7 @@ def check_open_disk(surface: Surface) -> None:
             raise SurfaceError(f"{where}: this is a point cloud ({len(v)} points, no triangles); "
                                "export the surface as a mesh")
         raise SurfaceError(f"{where}: the mesh is empty (no triangles)")
-    if not np.isfinite(v).all():
-        bad = int((~np.isfinite(v).all(axis=1)).sum())
-        raise SurfaceError(f"{where}: {bad} vertices have NaN or infinite coordinates; re-export the mesh")
-    if f.min() < 0 or f.max() >= len(v):
-        raise SurfaceError(f"{where}: faces refer to vertices that do not exist; the file is corrupt")
+    _check_arrays(where, v, f)
     unused = int((np.bincount(f.ravel(), minlength=len(v)) == 0).sum())
     if unused:
         raise SurfaceError(f"{where}: {unused} vertices belong to no triangle; remove them (load_surface does)")
@@ -388,7 +389,8 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
         out = surface
     else:
         start, info["intermediate_faces"] = _intermediate(surface, entry, target)
-        out = Surface(*_qecd(start.vertices, start.faces, target, entry["area_mm2"]), surface.source)
+        v, f, info["remeshed"] = _qecd(start.vertices, start.faces, target, entry["area_mm2"])
+        out = Surface(v, f, surface.source)
         try:
             check_open_disk(out)
         except SurfaceError as exc:
@@ -434,7 +436,7 @@ def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, 
         return surface, None
     mid = entry["mid"]
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
-        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0))
+        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0)[:2])
         entry["mid"] = mid
     return mid, int(len(mid.faces))
 
@@ -461,7 +463,11 @@ _RELAX_ITERATIONS = 8
 
 
 def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
-          relax_iterations: int = _RELAX_ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
+          relax_iterations: int = _RELAX_ITERATIONS) -> tuple[np.ndarray, np.ndarray, bool]:
+    """QECD to ``target`` faces, then (when it keeps the disk) isotropic remeshing passes.
+
+    The flag says whether the remeshed mesh was kept (False: the plain QECD result).
+    """
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -473,7 +479,7 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
     qecd = ms.current_mesh()
     out = (np.asarray(qecd.vertex_matrix(), dtype=np.float64), np.asarray(qecd.face_matrix(), dtype=np.int64))
     if relax_iterations <= 0:
-        return out
+        return (*out, False)
     # QECD leaves some short edges and thin triangles (unprintable beams); a few isotropic
     # remeshing passes at the same density even them out, projected back onto the input and
     # kept within a tenth of an edge of it. Boundary corners sharper than 60 degrees stay.
@@ -486,8 +492,8 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
     try:
         check_open_disk(Surface(*relaxed))
     except SurfaceError:
-        return out  # the tidy pass must never cost the disk: keep the plain QECD result
-    return relaxed
+        return (*out, False)  # the tidy pass must never cost the disk: keep the plain QECD result
+    return (*relaxed, True)
 
 
 def _boundary_polyline(surface: Surface) -> np.ndarray:

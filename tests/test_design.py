@@ -391,6 +391,24 @@ def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
 
 # -- bending ---------------------------------------------------------------------------------
 
+def test_bending_default_spacing_is_lengthened_until_the_cap_is_feasible(profile, tmp_path, capsys):
+    # The cap's default 25 mm net leaves trimmed outline beams too short for their bends; a
+    # user who gives no --net-spacing gets a printable pattern, and the report says why.
+    out = tmp_path / "cap"
+    rc, stdout, err = run_cli(["design", "sample:cap", "--method", "bending", "-o", str(out)], capsys)
+    assert rc == 0, err
+    rep = json.loads((out / "report.json").read_text())
+    tried = rep["stage_info"]["net_spacing_search"]
+    assert len(tried) > 1 and tried[0]["infeasible"] > 0 and tried[-1]["infeasible"] == 0
+    assert rep["stage_info"]["chebyshev"]["spacing_mm"] == pytest.approx(tried[-1]["edge_length_mm"])
+    assert rep["counts"]["edges"] == tried[-1]["edges"] and rep["feasibility"]["feasible"]
+    assert any("net spacing lengthened" in n for n in rep["notes"])
+    assert (out / "pattern.gcode").stat().st_size > 1000
+    # The sphere cap bends one way only: every actuator has its constraint on top.
+    g = rep["geometry"]
+    assert g["convex_actuators"] > 0 and g["concave_actuators"] == 0 and g["concave_edges"] == 0
+
+
 def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profile):
     res = design("bending saddle", samples.saddle(size_mm=100.0, height_mm=12.0, n=40), profile,
                  method="bending", net_spacing_mm=25.0)

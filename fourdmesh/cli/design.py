@@ -31,7 +31,8 @@ def register(sub) -> None:
                       help="shrinkage: target beam length (default: the surface's, lengthened until actuators fit)")
     size.add_argument("--faces", type=int, metavar="N", help="shrinkage: target triangle count")
     p.add_argument("--net-spacing", type=float, metavar="MM",
-                   help="bending: Chebyshev net spacing (default: about a twelfth of the part, at least 25)")
+                   help="bending: Chebyshev net spacing (default: about a twelfth of the part, at least 25, "
+                        "lengthened until actuators fit)")
     p.add_argument("--beam-width", type=float, default=7.3, metavar="MM", help="beam width (default 7.3, the paper's)")
     p.add_argument("--beam-height", type=float, default=4.0, metavar="MM",
                    help="beam height = part thickness (default 4.0, the paper's)")
