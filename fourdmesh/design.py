@@ -223,7 +223,7 @@ def _title(options: DesignOptions, surface) -> str:
 # length is tried first and then longer ones until every actuator fits between its joints
 # (joints take a fixed length at each end, so longer beams leave relatively more room for the
 # actuator; for the bending net, where the outline cuts the grid also changes with the spacing).
-AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8)
+AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8, 2.2)
 
 
 def _search_lengths(lengths, try_one) -> tuple[tuple, list[dict]]:

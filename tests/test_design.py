@@ -21,6 +21,7 @@ from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outp
 from fourdmesh.gcodeparse import parse_line
 from fourdmesh.pattern import BlockKind
 from fourdmesh.profile import load_profile
+from fourdmesh.surface import load_surface
 
 DATA = Path(__file__).parent / "data"
 
@@ -55,7 +56,7 @@ def real_patch(path, fraction=0.5):
     """
     import trimesh
 
-    from fourdmesh.surface import Surface, load_surface
+    from fourdmesh.surface import Surface
 
     s = load_surface(path)
     centres = s.vertices[s.faces].mean(axis=1)
@@ -77,6 +78,8 @@ SHRINK_CASES = {
     "saddle": (lambda: samples.saddle(size_mm=90.0, height_mm=8.0, n=24),
                {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
     "bunny": (lambda: real_patch(DATA / "bunny_patch.stl"), {"edge_length_mm": 40.0, "beam_height_mm": BEAM_H}),
+    # A whole real scan patch as a user gives it (the length the default search ends at).
+    "bunny_back": (lambda: load_surface(DATA / "bunny_back.stl"), {"edge_length_mm": 55.0, "beam_height_mm": BEAM_H}),
 }
 
 
