@@ -71,6 +71,19 @@ def test_formatting_helpers():
     assert "off" in temperature_text("bed", 24.0, 0)
 
 
+def test_temperature_history_is_on_a_fixed_scale():
+    from fourdmesh.tui.plot import spark_rows
+
+    # Holding at the target is a full bar (an auto-scaled strip of equal values would be empty).
+    assert spark_rows([215.0] * 300, low=0, high=215, width=10) == ["█" * 10, "█" * 10]
+    # Sensor noise around the target does not swing the strip: every column is (nearly) full.
+    noisy = spark_rows([214.8, 215.2] * 20, low=0, high=215.2, width=8)
+    assert noisy == ["█" * 8, "█" * 8]
+    # Heating from room temperature rises left to right; a short history sits at the right.
+    top, bottom = spark_rows([20, 110, 215], low=0, high=215, width=5)
+    assert (top, bottom) == ("    █", "  ▁██")  # 20 C is 1/16 of the scale, 110 C half of it
+
+
 @pilot_test
 async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
     profile = load_profile(PROFILE)

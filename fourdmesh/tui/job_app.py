@@ -24,12 +24,14 @@ from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
-from textual.widgets import Footer, Header, ProgressBar, RichLog, Sparkline, Static
+from textual.widget import Widget
+from textual.widgets import Footer, Header, ProgressBar, RichLog, Static
 
 from ..errors import UserError
 from ..printer.job import (Event, JobManager, JobState, OkTimeout, PrinterMessage, Progress,
                            ResendRequested, StateChanged, Temperatures)
 from .dialogs import ConfirmScreen, LeaveScreen
+from .plot import spark_rows
 
 TEMP_HISTORY = 150          # samples kept for the sparklines (5 min at a 2 s autoreport)
 LOG_LINES = 2000
@@ -97,6 +99,24 @@ def _count(n: int | None) -> str:
     return "?" if n is None else f"{n:,}".replace(",", " ")
 
 
+class TemperatureHistory(Widget):
+    """The recent readings of one heater, as bars from 0 C up to the highest of target and readings."""
+
+    def __init__(self, *, id: str):
+        super().__init__(id=id)
+        self.readings: list[float] = []
+        self.target_c = 0.0
+
+    def show(self, readings: list[float], target_c: float | None) -> None:
+        self.readings, self.target_c = readings, target_c or 0.0
+        self.refresh()
+
+    def render(self) -> str:
+        high = max([self.target_c, *self.readings, 1.0])
+        return "\n".join(spark_rows(self.readings, low=0.0, high=high, width=self.size.width,
+                                     height=max(self.size.height, 1)))
+
+
 class JobApp(App[JobOutcome]):
     """``open_job(file, port)`` runs in a thread worker; ``file``/``port`` missing -> a setup screen."""
 
@@ -148,9 +168,9 @@ class JobApp(App[JobOutcome]):
                 yield Static("", id="link-counts")
             with Vertical(id="temps-box", classes="box"):
                 yield Static(temperature_text("hotend", None, None), id="hotend")
-                yield Sparkline([], id="hotend-spark", summary_function=max)
+                yield TemperatureHistory(id="hotend-spark")
                 yield Static(temperature_text("bed", None, None), id="bed")
-                yield Sparkline([], id="bed-spark", summary_function=max)
+                yield TemperatureHistory(id="bed-spark")
         yield RichLog(id="log", max_lines=LOG_LINES, wrap=True, markup=False, min_width=20)
         yield Footer()
 
@@ -316,7 +336,7 @@ class JobApp(App[JobOutcome]):
             if actual is not None:
                 history.append(actual)
             self.query_one(f"#{name}", Static).update(temperature_text(name, actual, target))
-            self.query_one(f"#{name}-spark", Sparkline).data = list(history)
+            self.query_one(f"#{name}-spark", TemperatureHistory).show(list(history), target)
 
     def _show_banner(self, text: str, *, error: bool) -> None:
         banner = self.query_one("#banner", Static)

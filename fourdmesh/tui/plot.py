@@ -43,3 +43,29 @@ def curve_plot(xs: list[float], measured: list[float], curve, *, width: int = 40
         lines.append(f"{label:>{pad}} |{''.join(cells)}")
     lines.append(f"{'':>{pad}} +{'-' * width}")
     return lines
+
+
+BARS = " ▁▂▃▄▅▆▇█"
+
+
+def spark_rows(values, *, low: float, high: float, width: int, height: int = 2) -> list[str]:
+    """A history strip: ``values`` (oldest first) in ``width`` columns on a FIXED ``low``-``high`` scale.
+
+    A fixed scale is the point: a temperature holding at its target stays a full bar instead of
+    dropping to the floor (an auto-scaled strip of equal values), and +-0.2 C of sensor noise
+    stays invisible instead of swinging the strip from floor to ceiling. Longer histories keep
+    each column's highest value; shorter ones are drawn at the right, as they arrive.
+    """
+    values = [float(v) for v in values if v is not None and math.isfinite(v)]
+    width, height = max(int(width), 1), max(int(height), 1)
+    if len(values) > width:
+        edges = [round(i * len(values) / width) for i in range(width + 1)]
+        values = [max(values[a:b]) for a, b in zip(edges, edges[1:])]
+    span = (high - low) or 1.0
+    steps = 8 * height
+    levels = [min(max(round((v - low) / span * steps), 0), steps) for v in values]
+    levels = [0] * (width - len(levels)) + levels
+    rows = []
+    for row in reversed(range(height)):
+        rows.append("".join(BARS[min(max(level - 8 * row, 0), 8)] for level in levels))
+    return rows
