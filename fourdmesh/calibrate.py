@@ -265,6 +265,9 @@ def load_calibration(path) -> CalibrationFile:
                            ) from None
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read ({exc.strerror})") from None
+    if data is None:
+        raise ProfileError(f"{path}: the file is empty; remove it, or record measurements with "
+                           f"`fourdmesh calibrate record`")
     if not isinstance(data, dict):
         raise ProfileError(f"{path}: a calibration is a YAML mapping (format, profile, material, "
                            f"sessions), not {type(data).__name__}")

@@ -372,6 +372,8 @@ def _stored(s4, tmp_path):
     (lambda t: t.replace("length_mm: 60.0", "lenght_mm: 60.0", 1), "unknown field"),
     (lambda t: t.replace("material: pla", "material: [pla]"), "field 'material'"),
     (lambda t: "just text\n", "a calibration is a YAML mapping"),
+    (lambda t: t[: len(t) // 2].rsplit("\n", 1)[0] + "\n      C", "fix or remove the file"),  # cut short
+    (lambda t: "", "the file is empty"),
 ])
 def test_broken_file_is_one_clear_line(s4, tmp_path, edit, expect):
     path = _stored(s4, tmp_path)
