@@ -21,6 +21,11 @@ Heating (M109/M190) is estimated apart from the motion time from assumed heating
 because it depends on the machine and the room more than on the file.
 
 Streams: memory is bounded by the planner window, whatever the file's length.
+
+A program generator that has its moves as numbers (:mod:`fourdmesh.gcode`) feeds them to
+:class:`EstimateStream` as arrays: :meth:`Planner.add_many` plans them in numpy with the
+same floating-point steps, so the result equals :func:`estimate_lines` on the text, bit
+for bit, at a small fraction of the cost of parsing it.
 """
 
 from __future__ import annotations
@@ -341,13 +346,7 @@ class Planner:
             v_back = math.sqrt(v_next2 + 2.0 * b.accel * b.length)
             b.v_back = v_back if v_back <= b.v_junction else b.v_junction
             v_next2 = b.v_back * b.v_back
-        self.prev = tail[-1] if tail else self._last_block(blk)
-
-    def _last_block(self, blk) -> _Block:
-        b = _Block(float(blk["length"][-1]), float(blk["accel"][-1]), float(blk["v_nom"][-1]),
-                   tuple(float(blk[u][-1]) for u in ("ux", "uy", "uz", "ue")))
-        b.v_junction = float(blk["v_junction"][-1])
-        return b
+        self.prev = tail[-1]  # the newest block is never executed before the next arrives
 
     def _mark_at(self, line_index: int, added: int) -> None:
         if self.executed >= added:

@@ -12,9 +12,17 @@ by ``z_hop_mm`` when set). Comments follow what slicer G-code viewers read: Prus
 (passive, actuator, constraint, joint, porous).
 
 The header's time, the ``M73 P<percent> R<minutes>`` progress at each layer and the
-summary come from :mod:`fourdmesh.estimate` run on the program itself. Every program is
-passed through :func:`fourdmesh.gcodeparse.scan_safety` before it is returned: a bug here
-must never produce a file that leaves the build volume or overheats.
+summary come from :mod:`fourdmesh.estimate` run on the program itself -- on the numbers the
+emitter recorded for each move (what its words read back as), which gives the estimate of
+the text without parsing it again. Every program is checked with
+:func:`fourdmesh.gcodeparse.scan_safety` before it is returned: the templates as text, the
+body by its extremes (it is plain absolute moves), the whole text again on a violation to
+name the line. A bug here must never produce a file that leaves the build volume or
+overheats.
+
+Layers share ToolPath objects: each distinct extrusion path is formatted once (numpy, for
+all of them together), and a layer whose paths and entry state repeat an earlier layer's
+replays its lines with only the Z numbers changed.
 
 Entry points: :func:`place_on_bed`, then :func:`build_gcode` (lines + summary + estimate,
 so a caller need not estimate again), or its shorthands :func:`gcode_lines` and

@@ -107,3 +107,37 @@ def test_numeric_moves_equal_their_text_on_a_window_boundary(case):
         stream.lines(lines[first + run:])
         ours, text = stream.finish(), estimate_lines(lines, profile)
         assert (ours.time_s, ours.filament_mm, ours.checkpoints) == (text.time_s, text.filament_mm, text.checkpoints)
+
+
+def test_part_extent_and_placement_match_a_walk_over_every_path(case):
+    """Measured once per distinct path, as if over every layer's every path."""
+    name, profile, placed, _ = case
+    local = golden.load_toolpaths(DATA / f"{name}.npz")
+    rows = [(p.points, p.width_mm, l.z_mm) for l in local.layers for p in l.paths if p.extrude and len(p.points)]
+    pts = np.vstack([r[0] for r in rows])
+    half = max(r[1] for r in rows) / 2
+    expect = (pts[:, 0].min() - half, pts[:, 1].min() - half, pts[:, 0].max() + half, pts[:, 1].max() + half,
+              max(r[2] for r in rows))
+    assert gcode.part_extent(local) == expect
+    shift = placed.layers[0].paths[0].points[0] - local.layers[0].paths[0].points[0]
+    for a, b in zip(local.layers, placed.layers):
+        assert (a.index, a.z_mm, a.height_mm, len(a.paths)) == (b.index, b.z_mm, b.height_mm, len(b.paths))
+        for p, q in zip(a.paths, b.paths):
+            np.testing.assert_array_equal(q.points, p.points + shift)
+            assert (q.kind, q.width_mm, q.extrude) == (p.kind, p.width_mm, p.extrude)
+    # Shared before, shared after: one moved object per distinct path.
+    ids = lambda tp: len({id(p) for l in tp.layers for p in l.paths})  # noqa: E731
+    assert ids(placed) == ids(local)
+    x0, y0, x1, y1, _ = gcode.part_extent(placed)
+    px0, py0, px1, py1 = profile.printable_xy_mm
+    assert (x0 + x1) / 2 == pytest.approx((px0 + px1) / 2) and (y0 + y1) / 2 == pytest.approx((py0 + py1) / 2)
+
+
+def test_non_finite_toolpath_is_refused_in_one_line(case):
+    name, profile, placed, _ = case
+    bad = ToolPath(np.array([[10.0, 10.0], [np.nan, 12.0]]), BlockKind.PASSIVE, 0.9)
+    layer = placed.layers[0]
+    broken = Toolpaths([Layer(layer.index, layer.z_mm, layer.height_mm, [bad, *layer.paths])] + placed.layers[1:])
+    with pytest.raises(gcode.UserError, match="not a finite number") as err:
+        gcode.build_gcode(broken, profile, title=name)
+    assert "\n" not in str(err.value)

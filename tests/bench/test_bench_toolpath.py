@@ -1,4 +1,4 @@
-"""Benchmarks of the toolpath / G-code / estimate stages (``pytest -m bench -s tests/test_toolpath_bench.py``).
+"""Benchmarks of the toolpath / G-code / estimate stages (``pytest -m bench -s tests/bench/test_bench_toolpath.py``).
 
 Figures are ratios against references measured in the same run, so they mean the same on a
 loaded machine:
