@@ -62,6 +62,15 @@ def n_layers_for(beam_height_mm: float, layer_height_mm: float) -> int:
 
 # -- joints -------------------------------------------------------------------
 
+def stub_edges(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
+    """Edges shorter than the beam is wide (outline stubs of the bending net): no beam at all.
+
+    They print nothing -- their ends lie within the joint blocks -- so nothing on them can
+    fall short of its target: they are neither actuated nor infeasible.
+    """
+    return flat.flat_length_mm < beam_width_mm
+
+
 def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
     """(m, 2) distance from each edge's end vertex to where its beam may start.
 
@@ -76,7 +85,7 @@ def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
     clear = np.zeros((m, 2))
     if m == 0:
         return clear
-    stub = flat.flat_length_mm < beam_width_mm
+    stub = stub_edges(flat, beam_width_mm)
     he_vertex, he_angle, order, count = _stars(flat, stub)
     start = np.r_[0, np.cumsum(count)[:-1]]
     group_start = np.repeat(start, count)
@@ -134,7 +143,7 @@ def joint_blocks(flat: FlatMesh, clearance: np.ndarray, beam_width_mm: float, n_
     has it (no joint) yet no area is printed twice -- overlapping beam ends would put two
     layers of material in the same place on every layer.
     """
-    stub = flat.flat_length_mm < beam_width_mm
+    stub = stub_edges(flat, beam_width_mm)
     he_vertex, he_angle, order, count = _stars(flat, stub)
     he_clear = np.r_[clearance[:, 0], clearance[:, 1]]
     blocks = []
@@ -269,7 +278,9 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
     free = np.maximum(l0 - clear.sum(axis=1) - 2 * p_min, 0.0)
     required = l0 - l1
     available = (1.0 - alpha) * free
-    feasible = (required <= available + 1e-9) & (l1 > 0)
+    stub = stub_edges(flat, beam_width_mm)
+    feasible = ((required <= available + 1e-9) & (l1 > 0)) | stub
+    act[stub] = 0.0  # nothing is printed there
     blocks: list[Block] = []
     for e in range(len(flat.edges)):
         beam, a0, a1 = segment_beam(e, p0[e], u[e], l0[e], clear[e, 0], clear[e, 1], act[e],
@@ -289,12 +300,13 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
     grow = np.flatnonzero(l0 < l1 * (1 - 1e-9))
     if len(grow):
         notes.append(f"{len(grow)} edges are shorter flat than on the surface: shrinkage cannot lengthen them")
+    notes.extend(_stub_note(stub, beam_width_mm))
     return Pattern(
         flat=flat, blocks=blocks, beam_width_mm=beam_width_mm, beam_height_mm=beam_height_mm,
         layer_height_mm=layer_height_mm, n_layers=n, actuator_length_mm=act,
         required_mm=required, available_mm=available, feasible=feasible,
         params={"method": "shrinkage", "alpha": alpha, "layer_height_mm": layer_height_mm,
-                "actuator_layers": n, "min_passive_mm": p_min},
+                "actuator_layers": n, "min_passive_mm": p_min, "stub_edges": np.flatnonzero(stub).tolist()},
         notes=notes,
     )
 
@@ -336,8 +348,9 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     clear = joint_clearance_mm(flat, beam_width_mm)
     p_min = min_passive_mm(profile)
     free = np.maximum(l0 - clear.sum(axis=1) - 2 * p_min, 0.0)
-    absorbed = (bend >= min_bend_rad) & (free <= 0) & (bend <= MAX_JOINT_ABSORBED_RAD)
-    bends = (bend >= min_bend_rad) & ~absorbed
+    stub = stub_edges(flat, beam_width_mm)
+    absorbed = (bend >= min_bend_rad) & (free <= 0) & (bend <= MAX_JOINT_ABSORBED_RAD) & ~stub
+    bends = (bend >= min_bend_rad) & ~absorbed & ~stub
     with np.errstate(divide="ignore", invalid="ignore"):
         need = np.where(bends & (free > 0), bend / np.where(free > 0, free, 1.0), 0.0)
     k, theta, covered = choose_actuator_layers(curve, float(need.max(initial=0.0)), n)
@@ -360,6 +373,7 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     if absorbed.any():
         notes.append(f"{int(absorbed.sum())} beams too short for an actuator bend at most "
                      f"{math.degrees(MAX_JOINT_ABSORBED_RAD):g} deg: printed porous, their joints take the bend")
+    notes.extend(_stub_note(stub, beam_width_mm))
     if too_curved.any():
         notes.append(f"{int(too_curved.sum())} edges bend more than "
                      f"{defaults.MAX_BENDING_CURVATURE_PER_MM:g}/mm, the paper's largest principal curvature")
@@ -371,9 +385,17 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
                 "constraint_layers": n - k, "layer_height_mm": layer_height_mm, "min_passive_mm": p_min,
                 "min_bend_rad": min_bend_rad, "needed_rad_per_mm": float(need.max(initial=0.0)),
                 "too_curved_edges": np.flatnonzero(too_curved).tolist(),
-                "porous_edges": int((~bends).sum()), "absorbed_edges": np.flatnonzero(absorbed).tolist()},
+                "porous_edges": int((~bends & ~stub).sum()), "absorbed_edges": np.flatnonzero(absorbed).tolist(),
+                "stub_edges": np.flatnonzero(stub).tolist()},
         notes=notes,
     )
+
+
+def _stub_note(stub: np.ndarray, beam_width_mm: float) -> list[str]:
+    if not stub.any():
+        return []
+    return [f"{int(stub.sum())} edges are shorter than the beam width ({beam_width_mm:g} mm): no beam is printed "
+            "for them, their ends lie within the joints"]
 
 
 def _bending_beam(e, p0, u, l0, clear, act_mm, theta_b, width_mm, n, k, density, p_min) -> list[Block]:

@@ -308,3 +308,21 @@ def test_a_stretch_beyond_what_any_actuator_can_shrink_is_named(profile):
     assert 2 in pat.infeasible_edges
     assert any("1/alpha = 1.282" in n and "bending" in n for n in pat.notes)
     assert not any("1/alpha" in n for n in shrink(star(3, 100.0, [95.0] * 3), profile, alpha=0.78).notes)
+
+
+@pytest.mark.parametrize("method", ["shrinkage", "bending"])
+def test_a_stub_narrower_than_the_beam_is_never_infeasible(method, profile):
+    # The T's 3 mm arm is no beam (it prints nothing), so its 10-degree bend or its 1 mm of
+    # shrink cannot fall short: it is listed as a stub, not as an infeasible edge.
+    verts = [[0, 0], [-60, 0], [60, 0], [0, 3]]
+    edges = [(0, 1), (0, 2), (0, 3)]
+    if method == "bending":
+        flat = flat_mesh(verts, edges, [60, 60, 3], bend=np.radians([8.0, 8.0, 10.0]), method="bending")
+        pat = bend(flat, profile)
+    else:
+        flat = flat_mesh(verts, edges, [59, 59, 2])
+        pat = shrink(flat, profile)
+    assert [b for b in pat.blocks if b.edge == 2] == []
+    assert pat.feasible[2] and pat.params["stub_edges"] == [2]
+    assert pat.actuator_length_mm[2] == 0.0
+    assert any("shorter than the beam width" in n for n in pat.notes)
