@@ -381,11 +381,17 @@ def _blocks(lim: _Limits, dx, dy, dz, de, feed_mm_s):
     inv = 1.0 / length
     unit = {"ux": dx * inv, "uy": dy * inv, "uz": dz * inv, "ue": de * inv}
     v_nom = feed * lim.feed_percent * 0.01
+    v_nom = np.array(v_nom, dtype=float)  # own copies: capped in place below
+    accel = np.array(accel, dtype=float)
     for axis, u in zip("XYZE", unit.values()):
         au = np.abs(u)
-        safe_au = np.where(au > 0, au, 1.0)
-        v_nom = np.where((au > 0) & (v_nom * au > lim.max_feed[axis]), lim.max_feed[axis] / safe_au, v_nom)
-        accel = np.where((au > 0) & (accel * au > lim.max_accel[axis]), lim.max_accel[axis] / safe_au, accel)
+        # An axis that does not move (au == 0) never caps: 0 > limit is false, as add() skips it.
+        over = (v_nom * au > lim.max_feed[axis]) & (au > 0)
+        if over.any():
+            v_nom[over] = lim.max_feed[axis] / au[over]
+        over = (accel * au > lim.max_accel[axis]) & (au > 0)
+        if over.any():
+            accel[over] = lim.max_accel[axis] / au[over]
     v_nom = np.where(v_nom > _MIN_PLANNER_SPEED, v_nom, _MIN_PLANNER_SPEED)
     return keep, {"length": length, "accel": accel, "v_nom": v_nom, **unit}
 
@@ -429,12 +435,12 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     reach2 = 2.0 * accel * length
     f = np.arange(n_exec)
     v_next2 = np.zeros(n_exec)
-    v = v_next2
+    v = np.empty(n_exec)
     for m in range(window, 0, -1):  # the backward pass from the newest block, all windows at once
-        vj = v_junction[m:m + n_exec]
-        v = np.sqrt(v_next2 + reach2[m:m + n_exec])
-        v = np.where(v > vj, vj, v)
-        v_next2 = v * v
+        np.add(v_next2, reach2[m:m + n_exec], out=v)
+        np.sqrt(v, out=v)
+        np.minimum(v, v_junction[m:m + n_exec], out=v)  # no NaN here: minimum is "vj if v > vj else v"
+        np.multiply(v, v, out=v_next2)
     y = v  # the next block's entry limit: this block's exit limit
     vb = np.sqrt(v_next2 + reach2[:n_exec])
     vb = np.where(vb > v_junction[:n_exec], v_junction[:n_exec], vb)
