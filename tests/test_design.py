@@ -612,3 +612,19 @@ def test_report_names_the_geometry_figures_of_each_method(profile):
     text = format_report(rep)
     assert f"decimated {dec['faces_before']} -> {dec['faces_after']} triangles" in text
     assert f"outline deviation {dec['outline_deviation_mm']:.2f} mm" in text
+
+
+def test_a_surface_beyond_the_bending_limit_is_flagged_in_the_report(profile):
+    from fourdmesh.report import format_report
+
+    # R = 35 mm: curvature 0.029/mm, beyond the paper's 0.022/mm.
+    res = run_design(samples.spherical_cap(35.0, 0.8, n=20),
+                     DesignOptions(method="bending", net_spacing_mm=12.0, beam_height_mm=BEAM_H), profile)
+    rep = res.report()
+    assert rep["geometry"]["exceeds_curvature_limit"] is True
+    assert rep["geometry"]["max_principal_curvature_per_mm"] == pytest.approx(1 / 35.0, rel=0.05)
+    curved = [r for r in rep["feasibility"]["infeasible_edges"] if r["reason"].startswith("curvature")]
+    assert curved and not res.feasible
+    for r in curved:  # needs more bend than theta gives over the edge's free length
+        assert r["required"] / res.flat.target_length_mm[r["edge"]] > 0.022
+    assert "BEYOND the bending limit 0.022/mm" in format_report(rep)
