@@ -830,6 +830,12 @@ class EstimateStream:
             reader.command(cmd.code, cmd.params, n + 1, cmd.text)
         self.n = n + 1
 
+    @property
+    def takes_moves(self) -> bool:
+        """Whether :meth:`moves` may be used now (absolute XYZ in mm, relative E)."""
+        reader = self.reader
+        return reader.absolute and reader.scale == 1.0 and not reader.abs_e
+
     def moves(self, n_lines: int, move_lines, x, y, z, e, f, *, layer_change=(), layer_colon=()) -> None:
         """``n_lines`` lines of plain ``G0``/``G1`` moves and comments, as numbers.
 
@@ -839,7 +845,7 @@ class EstimateStream:
         ``;LAYER:n`` comment lines. Needs absolute XYZ in mm and relative E (G90, G21, M83).
         """
         reader, n0 = self.reader, self.n
-        if not (reader.absolute and reader.scale == 1.0 and not reader.abs_e):
+        if not self.takes_moves:
             raise GcodeError(f"{self.source}: numeric moves need G90, G21 and M83 in effect")
         move_lines = np.asarray(move_lines, dtype=np.int64)
         every = []

@@ -596,7 +596,10 @@ def _estimate(start: list[str], body: list[str], end: list[str], moves, emitter:
     """estimate_lines(start + body + end), the body's moves taken from their numbers."""
     stream = EstimateStream(profile, source=title)
     stream.lines(start)
-    stream.moves(len(body), *moves, layer_change=emitter.change_lines, layer_colon=emitter.layer_lines)
+    if stream.takes_moves:
+        stream.moves(len(body), *moves, layer_change=emitter.change_lines, layer_colon=emitter.layer_lines)
+    else:  # a start template that leaves inches (G20) on: read the body as the printer will
+        stream.lines(body)
     stream.lines(end)
     return stream.finish()
 

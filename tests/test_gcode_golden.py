@@ -141,3 +141,12 @@ def test_non_finite_toolpath_is_refused_in_one_line(case):
     with pytest.raises(gcode.UserError, match="not a finite number") as err:
         gcode.build_gcode(broken, profile, title=name)
     assert "\n" not in str(err.value)
+
+
+def test_a_start_template_in_inches_is_estimated_from_the_text(case):
+    """G20 left on by the start template: the numbers (mm) would be wrong; the text is read."""
+    name, profile, placed, _ = case
+    inch = profile.model_copy(update={"gcode": profile.gcode.model_copy(
+        update={"start": "G28\nG20\n", "end": "M84\n"})})
+    program = gcode.build_gcode(placed, inch, title=name)
+    assert program.estimate.time_s == estimate_lines(program.lines, inch).time_s
