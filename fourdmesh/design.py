@@ -215,7 +215,11 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
 def _title(options: DesignOptions, surface) -> str:
     if options.title:
         return options.title
-    name = Path(surface.source).stem if surface.source and os.sep in surface.source else surface.source
+    from .surface import FORMATS
+
+    # A mesh file is named by its stem ("cap.stl" and "/x/cap.stl" alike); a sample by its description.
+    src = Path(surface.source or "")
+    name = src.stem if src.suffix.lower().lstrip(".") in FORMATS else surface.source
     return f"{name or 'surface'} ({options.method})"
 
 
