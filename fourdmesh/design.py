@@ -298,14 +298,14 @@ def orient_for_bed(flat: FlatMesh, profile, margin_mm: float) -> tuple[FlatMesh,
     """
     from dataclasses import replace
 
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     v = flat.vertices
     if len(v) < 3:
         return flat, 0.0
     try:
         hull = v[ConvexHull(v).vertices]
-    except Exception:  # all points on a line: any direction of that line will do
+    except QhullError:  # all points on a line: any direction of that line will do
         hull = v
     d = np.roll(hull, -1, axis=0) - hull
     base = np.arctan2(d[:, 1], d[:, 0])
