@@ -80,6 +80,7 @@ def build_report(result) -> dict:
         "counts": {
             "vertices": int(len(flat.vertices)),
             "edges": int(len(flat.edges)),
+            "stub_edges": len(pattern.params.get("stub_edges", ())),  # shorter than the beam width: not printed
             "faces": int(len(flat.faces)) if flat.faces is not None else None,
             "joints": int(kinds.get(BlockKind.JOINT.value, 0)),
             "corners": sum(1 for b in pattern.blocks if b.kind is BlockKind.PASSIVE and b.edge < 0),
@@ -212,8 +213,9 @@ def format_report(rep: dict) -> str:
         f"surface: {rep['surface']}",
         f"method: {rep['method']}    printer profile: {rep['profile']}",
         "",
-        f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams), {c['joints']} joints, "
-        f"{c['corners']} solid corners",
+        f"mesh: {c['vertices']} vertices, {c['edges']} edges (beams"
+        + (f"; {c['stub_edges']} of them too short to print" if c.get("stub_edges") else "")
+        + f"), {c['joints']} joints, {c['corners']} solid corners",
         f"blocks: {blocks}",
         f"size: {s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm (L x W x H)",
         f"estimated print time: {e['time']} plus about {e['heat_up_s'] / 60:.0f} min heating "
