@@ -116,6 +116,7 @@ def geometry_summary(info: dict, pattern) -> dict:
     if "decimate" in info:
         d, f = info["decimate"], info.get("flatten", {})
         out.update(faces_before=d.get("faces_before"), faces_after=d.get("faces_after"),
+                   target_faces=d.get("target_faces"),
                    edge_length_target_mm=d.get("edge_length_target_mm"),
                    mean_edge_length_mm=d.get("mean_edge_length_mm"), min_angle_deg=d.get("min_angle_deg"),
                    remeshed=d.get("remeshed"),
@@ -146,8 +147,10 @@ def _geometry_lines(rep: dict) -> list[str]:
     g = rep.get("geometry") or {}
     lines = [f"geometry: input {_fmt(g.get('input_faces'))} triangles, {_fmt(g.get('input_vertices'))} vertices"]
     if g.get("faces_after") is not None:
-        lines.append(f"  decimated {_fmt(g['faces_before'])} -> {g['faces_after']} triangles (target edge "
-                     f"{_fmt(g['edge_length_target_mm'], '.1f')} mm, mean {_fmt(g['mean_edge_length_mm'], '.1f')} mm, "
+        target = (f"target edge {g['edge_length_target_mm']:.1f} mm" if g.get("edge_length_target_mm") is not None
+                  else f"target {_fmt(g.get('target_faces'))} triangles")
+        lines.append(f"  decimated {_fmt(g['faces_before'])} -> {g['faces_after']} triangles ({target}, "
+                     f"mean edge {_fmt(g['mean_edge_length_mm'], '.1f')} mm, "
                      f"smallest angle {_fmt(g['min_angle_deg'], '.1f')} deg); "
                      f"outline deviation {_fmt(g['outline_deviation_mm'], '.2f')} mm")
         if g.get("remeshed") is False:

@@ -98,7 +98,8 @@ def run(args) -> int:
         print_summary(report, written)
     if not result.feasible and not options.allow_infeasible:
         n = report["feasibility"]["infeasible_count"]
-        longer = "a larger --net-spacing" if options.method == "bending" else "a longer --edge-length"
+        longer = ("a larger --net-spacing" if options.method == "bending"
+                  else "fewer --faces" if options.faces is not None else "a longer --edge-length")
         raise UserError(f"{n} of {report['counts']['edges']} edges cannot reach their target (see "
                         f"{written['report.txt']} and preview.svg); no G-code written -- try {longer} "
                         "(joints take a fixed length at each beam end), a narrower --beam-width, "
