@@ -85,6 +85,23 @@ def test_temperature_history_is_on_a_fixed_scale():
 
 
 @pilot_test
+async def test_after_a_resize_the_newest_printer_lines_stay_in_sight(tmp_path):
+    from textual.widgets import RichLog
+
+    app = make_app(tmp_path, tmp_path / "missing.gcode", "/dev/does-not-exist")
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.message, what="the open to fail")
+        log = app.query_one("#log", RichLog)
+        for i in range(40):
+            app._log(f"line {i}")
+        await pilot.pause()
+        assert log.scroll_y == log.max_scroll_y > 0
+        await pilot.resize_terminal(70, 24)
+        await pilot.pause()
+        assert log.max_scroll_y > 0 and log.scroll_y == log.max_scroll_y  # line 39 is the bottom row
+
+
+@pilot_test
 async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
     profile = load_profile(PROFILE)
     gcode = write_job(tmp_path / "job.gcode")

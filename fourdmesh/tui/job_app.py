@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Callable, Protocol
 
 from rich.text import Text
-from textual import work
+from textual import events, work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
@@ -99,6 +99,15 @@ def _count(n: int | None) -> str:
     return "?" if n is None else f"{n:,}".replace(",", " ")
 
 
+class PrinterLog(RichLog):
+    """The printer's messages; the newest stay in sight when the terminal shrinks."""
+
+    def on_resize(self, event: events.Resize) -> None:
+        # (RichLog's own Resize handler runs as well: Textual calls each class's handler.)
+        if self.auto_scroll:
+            self.scroll_end(animate=False, immediate=True)
+
+
 class TemperatureHistory(Widget):
     """The recent readings of one heater, as bars from 0 C up to the highest of target and readings."""
 
@@ -171,7 +180,7 @@ class JobApp(App[JobOutcome]):
                 yield TemperatureHistory(id="hotend-spark")
                 yield Static(temperature_text("bed", None, None), id="bed")
                 yield TemperatureHistory(id="bed-spark")
-        yield RichLog(id="log", max_lines=LOG_LINES, wrap=True, markup=False, min_width=20)
+        yield PrinterLog(id="log", max_lines=LOG_LINES, wrap=True, markup=False, min_width=20)
         yield Footer()
 
     def on_mount(self) -> None:
