@@ -104,14 +104,19 @@ def test_pitfall_B_is_singular_so_a_small_negative_shift_is_needed():
     assert np.linalg.eigvalsh((LC + eps * sp.diags(np.diag(B))).toarray()).min() > 0  # sigma = -eps: definite
 
 
+def _lowest_pairs(s, sigma: float, k: int = 6):
+    """The boundary masses and the k eigenpairs of the pencil nearest ``sigma``, ascending."""
+    LC, b = _pencil(s)
+    Bm = sp.diags(np.concatenate([b, b])).tocsc()
+    lam, U = spla.eigsh(LC.tocsc(), k=k, M=Bm, sigma=sigma, which="LM")
+    order = np.argsort(lam)
+    return b, lam[order], U[:, order]
+
+
 def test_pitfall_trivial_vectors_are_rejected_by_b_norm_not_by_eigenvalue():
     s = samples.plane(100.0, 6)  # developable: the wanted eigenvalue is 0, like the constants'
-    LC, b = _pencil(s)
+    b, lam, U = _lowest_pairs(s, sigma=-1e-6)
     n = len(b)
-    Bm = sp.diags(np.concatenate([b, b])).tocsc()
-    lam, U = spla.eigsh(LC.tocsc(), k=6, M=Bm, sigma=-1e-6, which="LM")
-    order = np.argsort(lam)
-    lam, U = lam[order], U[:, order]
     assert np.abs(lam[:4]).max() < 1e-9  # four zero eigenvalues: no threshold tells them apart
     # eigsh returns any basis of that 4D null space, mixing translations into the maps. After
     # removing the B-weighted mean, exactly two directions keep B-norm: the similarity maps.
@@ -139,12 +144,8 @@ def _vf(s):
 
 def test_pitfall_the_useful_eigenvalue_is_a_degenerate_pair():
     s = samples.spherical_cap(100.0, 1.0, 8)
-    LC, b = _pencil(s)
+    b, lam, U = _lowest_pairs(s, sigma=-1e-7)
     n = len(b)
-    Bm = sp.diags(np.concatenate([b, b])).tocsc()
-    lam, U = spla.eigsh(LC.tocsc(), k=6, M=Bm, sigma=-1e-7, which="LM")
-    order = np.argsort(lam)
-    lam, U = lam[order], U[:, order]
     Z = U[:n] + 1j * U[n:]
     keep = surviving_b_norm(Z, b) > 1e-6
     lam, U = lam[keep], U[:, keep]
