@@ -406,7 +406,8 @@ class _Emitter:
         """Format every distinct extrusion path at once (numpy), before the layers are written."""
         e_per: dict[tuple[float, float], float] = {}
         todo: dict[tuple, ToolPath] = {}
-        for layer in toolpaths.layers:
+        distinct = {(tuple(map(id, layer.paths)), layer.height_mm): layer for layer in toolpaths.layers}
+        for layer in distinct.values():  # layers with the same paths and height make the same strokes
             for path in layer.paths:
                 if path.extrude and len(path.points):
                     hw = (layer.height_mm, path.width_mm)
@@ -457,11 +458,14 @@ class _Emitter:
         """The text of each number (memoised: raster rows repeat the same few values)."""
         uniq, inverse = np.unique(values, return_inverse=True)
         texts = np.empty(len(uniq), dtype=object)
-        for i, v in enumerate(uniq.tolist()):
-            text = memo.get(v)
-            if text is None:
-                text = memo[v] = _num(v, digits)
-            texts[i] = text
+        known = [memo.get(v) for v in uniq.tolist()]
+        new = [i for i, t in enumerate(known) if t is None]
+        if new:  # _num, column-wise: fixed digits, trailing zeros and point stripped, "-0" -> "0"
+            fixed = np.char.mod(f"%.{digits}f", uniq[new])
+            stripped = np.char.rstrip(np.char.rstrip(fixed, "0"), ".").tolist()
+            for i, text in zip(new, stripped):
+                known[i] = memo[float(uniq[i])] = "0" if text in ("-0", "") else text
+        texts[:] = known
         return texts[inverse.reshape(-1)]
 
     def moves(self):

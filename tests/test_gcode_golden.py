@@ -150,3 +150,11 @@ def test_a_start_template_in_inches_is_estimated_from_the_text(case):
         update={"start": "G28\nG20\n", "end": "M84\n"})})
     program = gcode.build_gcode(placed, inch, title=name)
     assert program.estimate.time_s == estimate_lines(program.lines, inch).time_s
+
+
+def test_column_number_words_equal_num():
+    rng = np.random.default_rng(0)
+    special = [0.0, -0.0, -0.0004, 0.0004, 1e-9, -1e-9, 100.0, 0.1, -0.1, 5e-6, 519.9995]
+    for digits in (3, 5):
+        values = np.round(np.concatenate([rng.uniform(-500, 500, 5000), special]), digits)
+        assert list(gcode._Emitter._words(values, {}, digits)) == [gcode._num(v, digits) for v in values.tolist()]
