@@ -41,7 +41,6 @@ from .errors import UserError
 from .pattern import FlatMesh, Pattern, Toolpaths
 
 METHODS = ("shrinkage", "bending")
-OUTPUT_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json")
 
 Progress = Callable[[str, int, int], None]  # (stage name, stage index, number of stages)
 

@@ -13,7 +13,6 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from .fsutil import write_text_atomic
 from .pattern import BlockKind, Pattern
 
 PANEL_PX = 520.0
@@ -214,7 +213,3 @@ def _scale_bar(frame, y) -> list[str]:
         f'<text x="{x + px + 8:.2f}" y="{y + 4:.1f}" stroke="none">{label}</text>',
         "</g>",
     ]
-
-
-def write_preview(pattern: Pattern, path, *, title: str = "fourdmesh pattern") -> None:
-    write_text_atomic(path, svg_text(pattern, title=title))
