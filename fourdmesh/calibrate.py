@@ -1062,6 +1062,21 @@ class RecordTarget:
     def to_ask(self) -> list[Coupon]:
         return [c for c in self.coupon_set.ordered() if c.id not in self.measured]
 
+    def refuse_stored(self, coupon_ids: Iterable[str]) -> None:
+        """A value for a coupon this session already holds is refused, not turned into a new session.
+
+        Storing it would start a session of just the re-typed coupons, and the fits follow the
+        newest session: one corrected value would silently replace every other measurement.
+        """
+        again = [cid for cid in coupon_ids if cid in self.stored]
+        if again:
+            cid = again[0]
+            held = measurement_text(self.coupon_set.coupon(cid), self.stored[cid]).split(" -> ")[0]
+            left = ", ".join(c.id for c in self.to_ask()) or "none"
+            raise UserError(f"{cid}: already stored in this session ({held}); values are never replaced. "
+                            f"Give only the coupons not yet measured ({left}), or print a new coupon set "
+                            f"to measure again; nothing stored")
+
 
 def record_target(profile, kind: str, *, path=None, material=None) -> RecordTarget:
     """The latest coupon set of ``kind`` (made by `calibrate shrinkage|bending`), else the default set."""

@@ -448,6 +448,25 @@ def test_record_bad_argument_is_one_line_exit_2(data_dir, capsys):
     assert path.read_text() == before
 
 
+def test_record_refuses_retyping_a_coupon_a_half_measured_session_holds(data_dir, capsys):
+    from fourdmesh import cli
+
+    assert cli.main(["calibrate", "shrinkage", "--layer-heights", "0.1,0.3", "--copies", "2",
+                     "-o", str(data_dir.parent / "c.gcode")]) == 0
+    assert cli.main(["calibrate", "record", "shrinkage", "C1=46.8", "C3=52.9"]) == 0
+    path = data_dir / "calibration" / "stacker_s4-pla.yaml"
+    before = path.read_text()
+    capsys.readouterr()
+    # A corrected C1 would start a one-coupon session that the fits then follow alone.
+    assert cli.main(["calibrate", "record", "shrinkage", "C2=47", "C1=47.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "C1: already stored in this session (46.8 mm)" in err and "C2, C4" in err
+    assert path.read_text() == before
+    assert cli.main(["calibrate", "record", "shrinkage", "C2=47", "C4=53.1"]) == 0
+    sessions = cal.load_calibration(path).sessions
+    assert len(sessions) == 1 and sorted(sessions[0].measurements) == ["C1", "C2", "C3", "C4"]
+
+
 def test_show_prints_table_fit_and_plot(tmp_path, capsys):
     from fourdmesh import cli
 

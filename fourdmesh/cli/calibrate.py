@@ -144,6 +144,7 @@ def run_record(args) -> int:
     print(f"recording {args.kind} measurements of {target.description}")
     if args.values:
         measurements = cal.parse_assignments(target.coupon_set, args.values)
+        target.refuse_stored(measurements)
     else:
         measurements = _ask(target.to_ask())
     done = cal.record_measurements(profile, args.kind, measurements, coupon_set=target.coupon_set,

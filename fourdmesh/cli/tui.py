@@ -145,6 +145,7 @@ def run_record_tui(args) -> int:
     target = cal.record_target(profile, args.kind, path=args.calibration, material=args.material)
     typed = dict(item.partition("=")[::2] for item in getattr(args, "values", None) or [])
     typed = {cid.strip().upper(): value for cid, value in typed.items()}  # C1=.. arguments fill the table
+    target.refuse_stored(typed)
     saved = CalibrationApp(profile, args.kind, target, path=args.calibration, material=args.material,
                            values=typed).run()
     if not saved:
