@@ -286,7 +286,9 @@ def test_a_failed_write_keeps_the_old_file(s4, monkeypatch):
     def broken(_cal):
         raise OSError("disk full")
 
-    monkeypatch.setattr(cal, "calibration_to_yaml", broken)
+    from fourdmesh import calibration_data  # where save_calibration looks it up
+
+    monkeypatch.setattr(calibration_data, "calibration_to_yaml", broken)
     with pytest.raises(OSError):
         cal.record_measurements(s4, "shrinkage", cal.parse_assignments(coupon_set, ["C2=52"]), coupon_set=coupon_set)
     assert done.path.read_text() == before
