@@ -339,7 +339,12 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     frame = [ring @ to_frame.T for ring in rings]
     edges = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
     x1, y1, x2, y2 = edges.T
-    ys = _row_positions(float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max())), spacing_mm, solid)
+    y_lo, y_hi = float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max()))
+    tol = 1e-6 * max(1.0, y_hi - y_lo)
+    level = (np.abs(y1 - y2) <= tol) & (np.abs(x1 - x2) > tol)
+    flat_lo = bool(np.any(level & (np.abs(y1 - y_lo) <= tol)))
+    flat_hi = bool(np.any(level & (np.abs(y1 - y_hi) <= tol)))
+    ys = _row_positions(y_lo, y_hi, spacing_mm, solid, flat_lo=flat_lo, flat_hi=flat_hi)
     lo, hi = np.minimum(y1, y2), np.maximum(y1, y2)
     hit = (lo[None, :] <= ys[:, None]) & (ys[:, None] < hi[None, :])
     dy = np.where(y2 != y1, y2 - y1, 1.0)  # level edges never hit (half-open test above)
@@ -362,15 +367,24 @@ def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: fl
     return np.stack([np.stack([start_x, y], axis=1), np.stack([end_x, y], axis=1)], axis=1)
 
 
-def _row_positions(y_lo: float, y_hi: float, spacing_mm: float, solid: bool) -> np.ndarray:
+def _row_positions(y_lo: float, y_hi: float, spacing_mm: float, solid: bool, *,
+                   flat_lo: bool = True, flat_hi: bool = True) -> np.ndarray:
     """Where the raster rows go across [y_lo, y_hi].
 
     Solid: spread evenly from edge to edge, as close to ``spacing_mm`` apart as fits, so
     the beads reach the outline on both sides (the end rows sit a hair inside, never on an
-    edge, where the even-odd rule is ambiguous). Sparse: exactly ``spacing_mm`` apart,
-    centred -- end rows at the extremes would only graze corners.
+    edge, where the even-odd rule is ambiguous). Where the region ends in a corner rather
+    than an edge along the rows (``flat_lo``/``flat_hi`` False: a tapered block), a row at
+    the extreme would only touch the tip and be dropped, leaving a bare wedge; the end row
+    goes half a spacing in instead, so its bead reaches the tip. Sparse: exactly
+    ``spacing_mm`` apart, centred -- end rows at the extremes would only graze corners.
     """
     eps = 1e-6
+    if solid and math.isfinite(spacing_mm):
+        inner_lo = y_lo + (0.0 if flat_lo else spacing_mm / 2)
+        inner_hi = y_hi - (0.0 if flat_hi else spacing_mm / 2)
+        if inner_hi - inner_lo > 2 * eps:
+            y_lo, y_hi = inner_lo, inner_hi
     span = y_hi - y_lo - 2 * eps
     mid = (y_lo + y_hi) / 2
     if span <= 0 or not math.isfinite(spacing_mm):
