@@ -264,10 +264,15 @@ class _BlockRasterizer:
 
     def _fill_region(self, i: int, nbrs: tuple[int, ...]):
         """Where line centres may go: the block grown into its neighbours, inset by half a line."""
-        union = shapely.union_all([self.fused[i], *(self.fused[j] for j in nbrs)])
-        grown = shapely.buffer(self.polys[i], self.grow, join_style="mitre") if self.grow > 0 else self.polys[i]
-        material = shapely.intersection(grown, union)
-        return shapely.buffer(material, -(self.width / 2 + _TOUCH_MM), join_style="mitre")
+        # GEOS warns (divide by zero / invalid value) when a mitre buffer meets a sliver or a
+        # collapsed part of the intersection; the result is still the right (possibly empty)
+        # region, and an empty one falls back to a single centre line in _make.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            union = shapely.union_all([self.fused[i], *(self.fused[j] for j in nbrs)])
+            grown = (shapely.buffer(self.polys[i], self.grow, join_style="mitre")
+                     if self.grow > 0 else self.polys[i])
+            material = shapely.intersection(grown, union)
+            return shapely.buffer(material, -(self.width / 2 + _TOUCH_MM), join_style="mitre")
 
 
 @functools.lru_cache(maxsize=64)
