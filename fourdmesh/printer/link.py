@@ -72,7 +72,9 @@ class Link:
                 self.bytes_written += len(data)
             except (serial.SerialException, OSError) as exc:
                 self._report_closed(f"write failed ({exc})")
-                raise PrinterError(f"{self.name}: the port went away while writing ({exc})") from None
+                # Same words as a disconnect seen by the reader: which side notices first is a race.
+                raise PrinterError(f"{self.name}: the printer disconnected (write failed: {exc}); "
+                                   f"check the cable and power, then resume from the journal") from None
 
     def _read_loop(self) -> None:
         buffer = b""
