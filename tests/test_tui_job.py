@@ -234,9 +234,8 @@ async def test_emergency_stop_asks_then_halts_the_printer(fake_printer_factory, 
         await pilot.press("e")
         await until(pilot, lambda: isinstance(app.screen, ConfirmScreen), what="the confirmation")
         await pilot.press("y")
-        # STOPPED normally; FAILED ("the printer halted") when the printer's answer to M112 reaches
-        # the job before the job's own estop message does (a race in JobManager.emergency_stop).
-        await until(pilot, lambda: app.job_state in (JobState.STOPPED, JobState.FAILED), what="stopped")
+        await until(pilot, lambda: app.job_state.final, what="a final state")
+        assert app.job_state == JobState.STOPPED  # not FAILED: the halt is the stop we asked for
         banner = text_of(app, "#banner")
         assert "M112" in banner or "halted" in banner, banner
         await pilot.press("q")
