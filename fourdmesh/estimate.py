@@ -38,7 +38,7 @@ from typing import Iterable
 import numpy as np
 
 from .errors import GcodeError
-from .gcodeparse import parse_line
+from .gcodeparse import open_gcode_text, parse_line
 
 # Marlin's feedrate before the first F word (``feedrate_mm_s`` = 1500 mm/min).
 DEFAULT_FEED_MM_MIN = 1500.0
@@ -877,21 +877,8 @@ class EstimateStream:
 def estimate_file(path, profile, **kw) -> Estimate:
     """:func:`estimate_lines` over a file, streamed (constant memory)."""
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(4096)
-    except FileNotFoundError:
-        raise GcodeError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise GcodeError(f"{path}: is a folder, not a G-code file") from None
-    except OSError as exc:
-        raise GcodeError(f"{path}: cannot read ({exc.strerror})") from None
-    if b"\0" in head:
-        raise GcodeError(f"{path}: looks binary, not G-code text (a .bgcode or an image?)")
-    try:
-        with open(path, encoding="utf-8", errors="strict") as fh:
+        with open_gcode_text(path) as fh:
             return estimate_lines(fh, profile, source=str(path), **kw)
-    except UnicodeDecodeError:
-        raise GcodeError(f"{path}: not UTF-8/ASCII text; G-code is plain text") from None
     except GcodeError as exc:
         msg = str(exc)
         raise GcodeError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None

@@ -5,10 +5,11 @@ Shared by the streamer (strip comments, refuse unsafe jobs), the estimator and t
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 from dataclasses import dataclass
-from typing import Iterable, Iterator
+from typing import IO, Iterable, Iterator
 
 from .errors import GcodeError
 
@@ -177,12 +178,11 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
                 return
 
 
-def check_gcode_file(path, profile) -> None:
-    """Refuse a G-code file that is unreadable, binary, or unsafe for ``profile``.
-
-    Reads the file once, lazily; raises :class:`GcodeError` with the first problem.
+@contextlib.contextmanager
+def open_gcode_text(path) -> Iterator[IO[str]]:
+    """Open a G-code file as text, refusing (GcodeError, one line) a missing file, a folder,
+    a binary file, or text that is not UTF-8 -- also when the bad bytes come late in the file.
     """
-    limits = limits_from_profile(profile)
     try:
         with open(path, "rb") as fh:
             head = fh.read(4096)
@@ -196,10 +196,20 @@ def check_gcode_file(path, profile) -> None:
         raise GcodeError(f"{path}: looks binary, not G-code text (a .bgcode or an image?)")
     try:
         with open(path, encoding="utf-8", errors="strict") as fh:
-            for violation in scan_safety(fh, limits, max_violations=1):
-                raise GcodeError(
-                    f"{path}: {violation}; refusing to send it to '{profile.name}' "
-                    f"(fix the file or use --force if you know better)"
-                )
+            yield fh
     except UnicodeDecodeError:
         raise GcodeError(f"{path}: not UTF-8/ASCII text; G-code is plain text") from None
+
+
+def check_gcode_file(path, profile) -> None:
+    """Refuse a G-code file that is unreadable, binary, or unsafe for ``profile``.
+
+    Reads the file once, lazily; raises :class:`GcodeError` with the first problem.
+    """
+    limits = limits_from_profile(profile)
+    with open_gcode_text(path) as fh:
+        for violation in scan_safety(fh, limits, max_violations=1):
+            raise GcodeError(
+                f"{path}: {violation}; refusing to send it to '{profile.name}' "
+                f"(fix the file or use --force if you know better)"
+            )
