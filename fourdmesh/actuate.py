@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 
-from . import defaults
 from .pattern import Block, BlockKind, FlatMesh, Pattern
 
 # A passive end must be at least this long (and at least two raster lines): its lines run
@@ -358,7 +357,7 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     available = theta * free
     with np.errstate(divide="ignore", invalid="ignore"):
         curvature = np.where(arc > 0, bend / arc, np.inf)
-    too_curved = bends & (curvature > defaults.MAX_BENDING_CURVATURE_PER_MM)
+    too_curved = bends & (curvature > profile.material.max_bending_curvature_per_mm)
     fits = ~bends | (bend <= available + 1e-12)
     feasible = fits & ~too_curved
     blocks: list[Block] = []
@@ -376,7 +375,8 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     notes.extend(_stub_note(stub, beam_width_mm))
     if too_curved.any():
         notes.append(f"{int(too_curved.sum())} edges bend more than "
-                     f"{defaults.MAX_BENDING_CURVATURE_PER_MM:g}/mm, the paper's largest principal curvature")
+                     f"{profile.material.max_bending_curvature_per_mm:g}/mm, the profile's limit "
+                     f"(material.max_bending_curvature_per_mm; the paper's is 0.022/mm)")
     return Pattern(
         flat=flat, blocks=blocks, beam_width_mm=beam_width_mm, beam_height_mm=beam_height_mm,
         layer_height_mm=layer_height_mm, n_layers=n, actuator_length_mm=act,

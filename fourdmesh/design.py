@@ -346,7 +346,9 @@ def _bending_front(surface, options, profile, st, info):
 
     def try_one(spacing):
         with st.stage("chebyshev net"):
-            flat, turn = orient_for_bed(flatten_bending(surface, spacing_mm=spacing), profile, options.beam_width_mm)
+            flat = flatten_bending(surface, spacing_mm=spacing,
+                                   curvature_limit_per_mm=profile.material.max_bending_curvature_per_mm)
+            flat, turn = orient_for_bed(flat, profile, options.beam_width_mm)
         with st.stage("actuate"):
             pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
                                       beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,

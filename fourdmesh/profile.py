@@ -115,6 +115,8 @@ class Material(_Strict):
     name: str = "PLA"
     density_g_cm3: float = Field(1.24, gt=0)
     glass_transition_c: float = Field(65, gt=0)
+    # The bending method's reach: the paper's largest principal curvature for PLA (0.022/mm).
+    max_bending_curvature_per_mm: float = Field(0.022, gt=0, lt=1)
 
 
 class Temperatures(_Strict):

@@ -169,7 +169,7 @@ def _geometry_lines(rep: dict) -> list[str]:
         bend = g["max_bend_angle_rad"]
         lines.append(f"  curvature: surface up to {_fmt(g['max_principal_curvature_per_mm'], '.4f')}/mm, arcs up to "
                      f"{_fmt(g['max_arc_curvature_per_mm'], '.4f')}/mm -- {verdict} the bending limit "
-                     f"{_fmt(g['curvature_limit_per_mm'], 'g')}/mm (paper); largest bend "
+                     f"{_fmt(g['curvature_limit_per_mm'], 'g')}/mm (profile); largest bend "
                      f"{_fmt(None if bend is None else math.degrees(bend), '.1f')} deg")
     return lines
 

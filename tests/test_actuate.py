@@ -326,3 +326,14 @@ def test_a_stub_narrower_than_the_beam_is_never_infeasible(method, profile):
     assert pat.feasible[2] and pat.params["stub_edges"] == [2]
     assert pat.actuator_length_mm[2] == 0.0
     assert any("shorter than the beam width" in n for n in pat.notes)
+
+
+def test_the_curvature_limit_is_the_profiles(profile):
+    # 0.5 rad over 100 mm is 0.005/mm: within the paper's 0.022/mm, beyond a stiffer material's 0.004.
+    flat = bent_star([0.5, 0.3, 0.2])
+    assert 0 not in bend(flat, profile).params["too_curved_edges"]
+    stiff = profile.model_copy(update={"material": profile.material.model_copy(
+        update={"max_bending_curvature_per_mm": 0.004})})
+    pat = bend(flat, stiff)
+    assert 0 in pat.params["too_curved_edges"] and not pat.feasible[0]
+    assert pat.feasible[2]  # 0.2 rad over 100 mm: 0.002/mm, still within

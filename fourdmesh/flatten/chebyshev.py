@@ -962,7 +962,8 @@ def _check_spacing_fits(surface: Surface, centre, d1, d2, spacing_mm: float) -> 
                         f"({width:.1f} mm across); use at most {0.5 * width:.1f} mm")
 
 
-def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int = 3) -> FlatMesh:
+def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int = 3,
+                    curvature_limit_per_mm: float = MAX_BENDING_CURVATURE_PER_MM) -> FlatMesh:
     """Chebyshev net on the surface, trimmed to its outline, laid flat with arc lengths.
 
     Returns a FlatMesh (method "bending") whose edges' flat lengths equal their arc lengths;
@@ -1002,8 +1003,11 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     flat = _assemble(surface, trimmed, arcs, xy, net, spacing_mm, ext)
     flat.info["max_principal_curvature_per_mm"] = max_principal_curvature_per_mm(
         query, np.arange(len(surface.vertices)))
-    flat.info["exceeds_curvature_limit"] = bool(flat.info["exceeds_curvature_limit"] or (
-        flat.info["max_principal_curvature_per_mm"] > MAX_BENDING_CURVATURE_PER_MM))
+    # The limit is the printer + material's (profile); the paper measured 0.022/mm.
+    flat.info["curvature_limit_per_mm"] = curvature_limit_per_mm
+    flat.info["exceeds_curvature_limit"] = bool(
+        flat.info["max_arc_curvature_per_mm"] > curvature_limit_per_mm
+        or flat.info["max_principal_curvature_per_mm"] > curvature_limit_per_mm)
     flat.info["notes"] = _notes(flat.info)
     flat.info["timings_s"] = timings
     return flat
@@ -1079,7 +1083,7 @@ def _notes(info: dict) -> list[str]:
     k = max(info["max_principal_curvature_per_mm"], info["max_arc_curvature_per_mm"])
     if info["exceeds_curvature_limit"]:
         notes.append(f"the surface curves up to {k:.4f}/mm, beyond the bending method's "
-                     f"{info['curvature_limit_per_mm']}/mm (paper): those beams cannot bend far enough")
+                     f"{info['curvature_limit_per_mm']:g}/mm (profile): those beams cannot bend far enough")
     if info["unplaced_nodes"]:
         notes.append(f"{info['unplaced_nodes']} net nodes could not be laid flat (their edge circles do "
                      "not meet); their beams are left out")
