@@ -27,7 +27,7 @@ DEMO_PROFILE = "stacker_s4"
 # at 0.002 their motion takes ~1 s of the ~12 s the serial exchange needs for them, so the
 # screen still shows heating and realistic pacing without making anyone wait for motion.
 DEFAULT_TIME_SCALE = 0.002
-DEFAULT_LAYERS = 2
+DEFAULT_LAYERS = None  # the whole print; --layers N for a quick look
 # Heaters of the simulated printer, degrees per REAL second: a few seconds of "heating" on the
 # screen (a real hotend takes a minute or two), whatever the time scale.
 FAKE_HEAT_RATE_C_PER_S = 60.0
@@ -101,7 +101,10 @@ def fake_printer_args(time_scale: float, *, log_path=None) -> str:
     """Options of the simulated printer the demo starts (``--fake-args`` of ``fourdmesh print``)."""
     if not time_scale >= 0:
         raise UserError(f"--time-scale {time_scale}: give 0 (instant) or a positive factor")
-    args = f"--time-scale {time_scale:g} --heat-rate {FAKE_HEAT_RATE_C_PER_S:g}"
+    # --baud 0: the simulated link runs as fast as the host feeds it. Emulating the Stacker's
+    # 250000 baud would hold the demo to ~600 lines/s (7 min for the leaf) for no lesson;
+    # `fourdmesh print --port fake` keeps the profile's baud for honest figures.
+    args = f"--baud 0 --time-scale {time_scale:g} --heat-rate {FAKE_HEAT_RATE_C_PER_S:g}"
     if log_path is not None:
         args += f" --log {Path(log_path)}"
     return args

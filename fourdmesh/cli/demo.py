@@ -23,8 +23,8 @@ def register(sub) -> None:
                    help=f"simulated printer: real seconds per simulated second (default {DEFAULT_TIME_SCALE:g}; "
                         f"0 = instant, 1 = real time)")
     p.add_argument("--layers", type=_layers, default=DEFAULT_LAYERS, metavar="N|all",
-                   help=f"print the first N layers (default {DEFAULT_LAYERS}, about half a minute) or all "
-                        f"of them (several minutes)")
+                   help="print only the first N layers (a quick look, a few seconds a layer) or all of "
+                        "them (the default: a few minutes)")
     p.add_argument("--no-tui", action="store_true", help="plain progress lines even on a terminal")
     p.set_defaults(func=run)
 
