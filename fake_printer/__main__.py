@@ -7,8 +7,11 @@ SIGTERM / SIGINT stop it cleanly, writing --stats; SIGUSR1 writes --stats at onc
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import threading
+import time
 
 from .config import PrinterConfig
 from .server import FakePrinter
@@ -43,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hang-at-line", type=int, default=None, metavar="N", help="never answer again once line N arrives")
     p.add_argument("--log", default=None, metavar="FILE", help="one JSON line per executed command")
     p.add_argument("--stats", default=None, metavar="FILE", help="JSON counters, written every second and on exit")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the process that started it dies (a host that was SIGKILLed "
+                        "leaves no simulated printer behind)")
     return p
 
 
@@ -69,6 +75,22 @@ def _volume(text: str) -> tuple[float, float, float]:
     return sizes
 
 
+def _watch_parent(printer, interval_s: float = 0.5) -> None:
+    """Stop the printer once its parent is gone (we are then re-parented: getppid changes).
+
+    Polling, not PR_SET_PDEATHSIG: that signal follows the *thread* that forked us, and a
+    host may start its printer from a worker thread that ends long before the host does.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval_s)
+        printer.request_stop()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -82,6 +104,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: printer.request_stop())
     signal.signal(signal.SIGUSR1, lambda *_: printer.request_stats())
     print(address, flush=True)
+    if args.exit_with_parent:
+        _watch_parent(printer)
     printer.serve_forever()
     return 0
 

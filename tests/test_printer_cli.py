@@ -251,3 +251,41 @@ def test_print_resume_continues_after_a_firmware_reset(fake_printer_factory, tmp
     assert numbered(printer.log()) == file_commands(path)
     assert main(["print", str(path), "--port", printer.port, "--profile", profile, "--resume"]) == 2
     assert "nothing to resume" in one_line_error(capsys)
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_a_killed_host_leaves_no_simulated_printer_behind(tmp_path):
+    path = write_gcode(tmp_path / "job.gcode", 4000)
+    host = _fourdmesh("print", str(path), "--port", "fake", "--fake-args", "--baud 0 --time-scale 0.05",
+                      "--profile", str(write_profile(tmp_path)), "--json")
+    json.loads(host.stdout.readline())  # connected: the simulated printer is running
+    printers = _children(host.pid)
+    assert printers, "the host started no simulated printer"
+    host.send_signal(signal.SIGKILL)
+    host.wait()
+    host.stdout.close()
+    host.stderr.close()
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in printers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in printers)

@@ -136,14 +136,13 @@ def _stop_child(child: subprocess.Popen) -> None:
 
 
 def _start_fake(baud: int, fake_args: list[str]) -> tuple[str, subprocess.Popen]:
-    cmd = [sys.executable, "-m", "fake_printer", "--pty"]
+    cmd = [sys.executable, "-m", "fake_printer", "--pty", "--exit-with-parent"]
     if baud and "--baud" not in fake_args:
         cmd += ["--baud", str(baud)]
     cmd += fake_args
     try:
         # Its own session: a Ctrl-C at the terminal must pause the job, not kill the "printer".
-        # (No PR_SET_PDEATHSIG: it fires when the *thread* that started the child ends, and a
-        # TUI prepares jobs in worker threads. Link.close() stops the child.)
+        # Link.close() stops the child; --exit-with-parent stops it if this host is killed.
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                  start_new_session=True)
     except OSError as exc:
