@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bufsize", type=int, default=4, help="command queue length (BUFSIZE)")
     p.add_argument("--planner", type=int, default=16, help="planner blocks (BLOCK_BUFFER_SIZE; N-1 usable)")
     p.add_argument("--advanced-ok", action="store_true", help="answer ok N<n> P<planner free> B<queue free>")
+    p.add_argument("--no-autoreport", action="store_true",
+                   help="firmware without AUTO_REPORT_TEMPERATURES: no M155, the host polls M105")
     p.add_argument("--accel", type=float, default=1000.0, help="acceleration for move times, mm/s^2")
     p.add_argument("--heat-rate", type=float, default=None, metavar="C_PER_S",
                    help="heating rate in C per real second (default: instant at time-scale 0)")
@@ -55,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(args) -> PrinterConfig:
     return PrinterConfig(
         baud=args.baud, time_scale=args.time_scale, rx_buffer=args.rx_buffer, bufsize=args.bufsize,
-        planner=args.planner, advanced_ok=args.advanced_ok, accel_mm_s2=args.accel,
+        planner=args.planner, advanced_ok=args.advanced_ok, autoreport_temp=not args.no_autoreport, accel_mm_s2=args.accel,
         heat_rate_c_per_s=args.heat_rate, banner_on_connect=not args.no_banner_on_connect,
         seed=args.seed, corrupt_rate=args.corrupt_rate, drop_ok_rate=args.drop_ok_rate,
         busy_rate=args.busy_rate, reset_at_line=args.reset_at_line,

@@ -43,7 +43,8 @@ class CommandsMixin:
         if code[0] == "T":
             return self._tool(int(m.group(2)))
         handler = getattr(self, f"_gc_{code}", None)
-        if handler is None:
+        if handler is None or (code == "M155" and not self.cfg.autoreport_temp):
+            # Built without AUTO_REPORT_TEMPERATURES, Marlin does not know M155 at all.
             return self._unknown(cmd.text)
         return handler(parse_words(rest) if code not in ("M117", "M118") else rest, t)
 

@@ -17,6 +17,8 @@ class PrinterConfig:
     bufsize: int = 4
     planner: int = 16
     advanced_ok: bool = False
+    # AUTO_REPORT_TEMPERATURES: M155 and Cap:AUTOREPORT_TEMP:1; off, the host must poll M105.
+    autoreport_temp: bool = True
     banner_on_connect: bool = True
     # Real seconds between a client opening the port and "start": Marlin is rebooting
     # (DTR reset); bytes sent meanwhile are lost, as with a real bootloader.

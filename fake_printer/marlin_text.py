@@ -74,5 +74,6 @@ def m115_lines(cfg) -> list[str]:
         "MACHINE_TYPE:fake_printer EXTRUDER_COUNT:1 UUID:cede2a2f-41a2-4748-9b12-c55c62f367ff"
     ]
     caps["ADVANCED_OK"] = 1 if cfg.advanced_ok else 0
+    caps["AUTOREPORT_TEMP"] = 1 if cfg.autoreport_temp else 0
     lines += [f"Cap:{name}:{value}" for name, value in caps.items()]
     return lines

@@ -291,3 +291,22 @@ def test_event_stream_ends_with_the_final_state_and_serialises(fake_printer_fact
     temps = rec.of("temperatures")
     assert any(t.hotend_target_c == 200 and t.hotend_c == 200 for t in temps)
     assert temps[-1].hotend_target_c == 0 and temps[-1].bed_target_c == 60  # the file ends with M104 S0
+
+
+def test_firmware_without_autoreport_gets_m105_polls(fake_printer_factory, tmp_path, profile, monkeypatch):
+    # A short poll period keeps the test quick; the mechanism is the one a real job uses.
+    monkeypatch.setattr(jobmod, "TEMP_POLL_S", 0.3)
+    gcode = write_gcode(tmp_path / "job.gcode", 400)  # about 4 s of moves at this time scale
+    printer = fake_printer_factory(no_autoreport=True, time_scale=0.005, heat_rate=0)
+    job, rec = start_job(printer, profile, gcode)
+    assert job.info.capabilities["AUTOREPORT_TEMP"] is False  # read from M115's Cap: lines
+    job.start()
+    assert finish(job) == JobState.DONE
+    log = printer.log()
+    assert numbered(log) == file_commands(gcode)
+    host = [e["cmd"] for e in log if e["n"] is None]
+    assert not any(c.startswith("M155") for c in host)  # never asked a firmware that lacks it
+    assert host.count("M105") >= 3
+    temps = rec.of("temperatures")
+    assert len(temps) >= 3 and all(t.hotend_c is not None for t in temps)
+    assert printer.stats()["unknown_commands"] == 0
