@@ -436,7 +436,8 @@ def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, 
         return surface, None
     mid = entry["mid"]
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
-        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0)[:2])
+        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0,
+                             preserve_normal=False)[:2])
         entry["mid"] = mid
     return mid, int(len(mid.faces))
 
@@ -463,10 +464,15 @@ _RELAX_ITERATIONS = 8
 
 
 def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
-          relax_iterations: int = _RELAX_ITERATIONS) -> tuple[np.ndarray, np.ndarray, bool]:
+          relax_iterations: int = _RELAX_ITERATIONS, preserve_normal: bool = True,
+          ) -> tuple[np.ndarray, np.ndarray, bool]:
     """QECD to ``target`` faces, then (when it keeps the disk) isotropic remeshing passes.
 
     The flag says whether the remeshed mesh was kept (False: the plain QECD result).
+    ``preserve_normal=False`` is for the intermediate pass only: at ten times the final
+    density no face turned by more than 60 degrees without the normal test (leaf, cap and
+    saddle of 80k-150k faces), and skipping it saves a third of that pass; the final
+    collapse keeps it on.
     """
     import pymeshlab
 
@@ -474,7 +480,7 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target), qualitythr=0.6, preserveboundary=False, boundaryweight=_BOUNDARY_WEIGHT,
-        preservenormal=True, preservetopology=True, optimalplacement=True, planarquadric=True,
+        preservenormal=preserve_normal, preservetopology=True, optimalplacement=True, planarquadric=True,
         planarweight=0.002, qualityweight=False, autoclean=True)
     qecd = ms.current_mesh()
     out = (np.asarray(qecd.vertex_matrix(), dtype=np.float64), np.asarray(qecd.face_matrix(), dtype=np.int64))
