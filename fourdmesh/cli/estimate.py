@@ -20,15 +20,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _duration(seconds: float) -> str:
-    s = int(round(seconds))
-    h, rest = divmod(s, 3600)
-    m, s = divmod(rest, 60)
-    return f"{h}h {m:02d}m {s:02d}s" if h else f"{m}m {s:02d}s"
-
-
 def run(args) -> int:
     from ..estimate import estimate_file
+    from ..report import hms
     from ..gcode import weight_g
     from ..profile import load_profile
 
@@ -41,8 +35,8 @@ def run(args) -> int:
         return 0
     print(f"file:      {args.file}")
     print(f"profile:   {profile.name}")
-    print(f"time:      {_duration(est.time_s)} printing ({est.time_s:.0f} s)")
-    print(f"heat-up:   {_duration(est.heat_up_s)} ({est.heat_waits} waits, estimated)")
+    print(f"time:      {hms(est.time_s)} printing ({est.time_s:.0f} s)")
+    print(f"heat-up:   {hms(est.heat_up_s)} ({est.heat_waits} waits, estimated)")
     print(f"filament:  {est.filament_mm / 1000:.2f} m ({grams:.1f} g {profile.material.name})")
     print(f"moves:     {est.moves} ({est.extrude_mm / 1000:.2f} m extruding, {est.travel_mm / 1000:.2f} m travel)")
     print(f"layers:    {est.layers}")
