@@ -244,6 +244,7 @@ class JobManager:
 
         self._source: Iterator[JobLine] | None = None
         self._peeked: JobLine | None = None
+        self._peeked_sent: _Sent | None = None
         self._source_done = False
         self._history: deque[_Sent] = deque(maxlen=HISTORY_LINES)
         self._inflight: deque[_Sent] = deque()
@@ -401,11 +402,14 @@ class JobManager:
             return self._host_queue[0]
         if self._state not in (JobState.PRINTING, JobState.HEATING):
             return None
-        line = self._peek_job_line()
-        if line is None:
-            self._maybe_finish()
-            return None
-        return _Sent("job", protocol.frame(line.index, line.text), line.index, line)
+        if self._peeked_sent is None:
+            line = self._peek_job_line()
+            if line is None:
+                self._maybe_finish()
+                return None
+            # Framed once: a line that does not fit yet is offered again on every reply.
+            self._peeked_sent = _Sent("job", protocol.frame(line.index, line.text), line.index, line)
+        return self._peeked_sent
 
     def _peek_job_line(self) -> JobLine | None:
         if self._peeked is None and not self._source_done:
@@ -441,7 +445,7 @@ class JobManager:
         elif self._host_queue and self._host_queue[0] is item:
             self._host_queue.popleft()
         elif item.kind == "job":
-            self._peeked = None
+            self._peeked = self._peeked_sent = None
             self._max_job_sent = item.n
             self.status.lines_sent = item.n - self.start_point.index + 1
             self._since_sync += 1
