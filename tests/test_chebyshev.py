@@ -360,7 +360,10 @@ def test_concave_outline_is_trimmed_to_the_notch():
     assert _rigid_residual_mm(f.vertices, P[:, :2]) < 1e-8  # the flat net is the plane's net, moved
     assert (f.bend_angle_rad == 0).all() and f.info["unplaced_nodes"] == 0
     ends = P[f.valence == 1]
-    on_notch = (np.isclose(ends[:, 0], 0) & (ends[:, 1] > 0)) | (np.isclose(ends[:, 1], 0) & (ends[:, 0] > 0))
+    # The notch's own corner (0, 0) lies on the outline too: an end may be trimmed to exactly there
+    # (it is, with libigl 2.6's closest-point query).
+    on_notch = ((np.isclose(ends[:, 0], 0) & (ends[:, 1] > -1e-9))
+                | (np.isclose(ends[:, 1], 0) & (ends[:, 0] > -1e-9)))
     on_square = np.isclose(np.abs(ends).max(axis=1), 50.0)
     assert (on_notch | on_square).all() and on_notch.sum() > 0
     assert (f.flat_length_mm <= 7.0 + 1e-9).all()
