@@ -51,27 +51,28 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, fsync: bool = Tr
         fh.write(data)
 
 
-def _xdg(env: str, default: str) -> Path:
+def _user_dir(env: str, kind: str) -> Path:
+    """``$env`` if set, else the platform's folder of that kind (platformdirs: XDG on Linux,
+    ~/Library on macOS, %APPDATA% on Windows), so a user finds fourdmesh's files where the
+    desktop puts everyone else's."""
     value = os.environ.get(env)
-    return Path(value) if value else Path.home() / default
+    if value:
+        return Path(value)
+    import platformdirs
+
+    return Path(getattr(platformdirs, f"user_{kind}_dir")("fourdmesh", appauthor=False))
 
 
 def config_dir() -> Path:
-    """User profiles live in ``$FOURDMESH_CONFIG_DIR`` or ``$XDG_CONFIG_HOME/fourdmesh``."""
-    if os.environ.get("FOURDMESH_CONFIG_DIR"):
-        return Path(os.environ["FOURDMESH_CONFIG_DIR"])
-    return _xdg("XDG_CONFIG_HOME", ".config") / "fourdmesh"
+    """User profiles live in ``$FOURDMESH_CONFIG_DIR`` or the user config folder (``~/.config/fourdmesh``)."""
+    return _user_dir("FOURDMESH_CONFIG_DIR", "config")
 
 
 def data_dir() -> Path:
-    """Calibrations live in ``$FOURDMESH_DATA_DIR`` or ``$XDG_DATA_HOME/fourdmesh``."""
-    if os.environ.get("FOURDMESH_DATA_DIR"):
-        return Path(os.environ["FOURDMESH_DATA_DIR"])
-    return _xdg("XDG_DATA_HOME", ".local/share") / "fourdmesh"
+    """Calibrations live in ``$FOURDMESH_DATA_DIR`` or the user data folder (``~/.local/share/fourdmesh``)."""
+    return _user_dir("FOURDMESH_DATA_DIR", "data")
 
 
 def state_dir() -> Path:
-    """Job journals live in ``$FOURDMESH_STATE_DIR`` or ``$XDG_STATE_HOME/fourdmesh``."""
-    if os.environ.get("FOURDMESH_STATE_DIR"):
-        return Path(os.environ["FOURDMESH_STATE_DIR"])
-    return _xdg("XDG_STATE_HOME", ".local/state") / "fourdmesh"
+    """Job journals live in ``$FOURDMESH_STATE_DIR`` or the user state folder (``~/.local/state/fourdmesh``)."""
+    return _user_dir("FOURDMESH_STATE_DIR", "state")

@@ -30,3 +30,19 @@ def test_failure_keeps_old_content_and_leaves_no_temp(tmp_path):
             raise RuntimeError("disk full")
     assert path.read_text() == "old\n"
     assert [p.name for p in tmp_path.iterdir()] == ["report.txt"]
+
+
+def test_user_folders_follow_the_override_then_the_platform(tmp_path, monkeypatch):
+    from fourdmesh import fsutil
+
+    for env in ("FOURDMESH_CONFIG_DIR", "FOURDMESH_DATA_DIR", "FOURDMESH_STATE_DIR"):
+        monkeypatch.delenv(env, raising=False)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    if os.name == "posix" and os.uname().sysname == "Linux":
+        assert fsutil.config_dir() == tmp_path / "cfg" / "fourdmesh"
+        assert fsutil.data_dir() == tmp_path / "data" / "fourdmesh"
+        assert fsutil.state_dir() == tmp_path / "state" / "fourdmesh"
+    monkeypatch.setenv("FOURDMESH_STATE_DIR", str(tmp_path / "mine"))
+    assert fsutil.state_dir() == tmp_path / "mine"
