@@ -1,0 +1,214 @@
+"""Decimation to the beam density: quadric edge collapse keeping one disk and its outline."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh_topology import _Topology, check_open_disk
+
+# Shortest edge that still prints as a beam with a joint at each end and room for an
+# actuator between them: about 3.5 beam widths of the default 7.3 mm beam.
+MIN_PRINTABLE_EDGE_MM = 25.0
+
+
+def default_edge_length_mm(surface: Surface) -> float:
+    """A beam length that prints: about a twelfth of the part's diagonal, never below the minimum.
+
+    For the 300 x 150 mm lampshade this is about 28 mm (the paper's parts have edges of a few
+    centimetres); small parts get MIN_PRINTABLE_EDGE_MM rather than unprintable beams.
+    """
+    diag = float(np.linalg.norm(surface.vertices.max(axis=0) - surface.vertices.min(axis=0)))
+    return max(MIN_PRINTABLE_EDGE_MM, diag / 12.0)
+
+
+def surface_area_mm2(surface: Surface) -> float:
+    v, f = surface.vertices, surface.faces
+    return 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
+
+
+def mesh_quality(surface: Surface) -> dict:
+    """Edge lengths and the smallest triangle angle: what the beams and the flattening will see."""
+    v, f = surface.vertices, surface.faces
+    e = _Topology(f, len(v)).edges
+    lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+    tri = v[f]
+    angles = []
+    for k in range(3):
+        a = tri[:, (k + 1) % 3] - tri[:, k]
+        b = tri[:, (k + 2) % 3] - tri[:, k]
+        cos = (a * b).sum(axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return {
+        "edges": int(len(e)),
+        "mean_edge_length_mm": float(lengths.mean()),
+        "min_edge_length_mm": float(lengths.min()),
+        "max_edge_length_mm": float(lengths.max()),
+        "min_angle_deg": float(np.min(angles)),
+    }
+
+
+def decimate(surface: Surface, *, edge_length_mm: float | None = None,
+             faces: int | None = None) -> tuple[Surface, dict]:
+    """Quadric edge collapse (pymeshlab) down to the beam density, keeping one disk and its outline.
+
+    ``faces`` wins over ``edge_length_mm``; with neither, :func:`default_edge_length_mm`.
+    A mesh already at or below the target is returned unchanged (nothing is refined).
+    """
+    from fourdmesh.surface import Surface
+
+    entry = _input_entry(surface)
+    where = surface.source or "surface"
+    target = _target_faces(surface, edge_length_mm, faces, entry["area_mm2"])
+    info = {"faces_before": int(len(surface.faces)), "target_faces": target,
+            "edge_length_target_mm": None if faces is not None else
+            float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))}
+    if target >= len(surface.faces):
+        out = surface
+    else:
+        start, info["intermediate_faces"] = _intermediate(surface, entry, target)
+        v, f, info["remeshed"] = _qecd(start.vertices, start.faces, target, entry["area_mm2"])
+        out = Surface(v, f, surface.source)
+        try:
+            check_open_disk(out)
+        except SurfaceError as exc:
+            raise SurfaceError(f"{where}: decimating to {target} faces broke the surface "
+                               f"({str(exc).split(': ', 1)[-1].split(';')[0]}); ask for more faces "
+                               "(--faces) or a shorter --edge-length") from None
+    info.update(faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)))
+    info.update(mesh_quality(out))
+    info["outline_deviation_mm"] = _polyline_deviation(entry["outline"], _boundary_polyline(out))
+    return out, info
+
+
+# `design` decimates the same input several times (it tries longer beams until the actuators
+# fit). What does not depend on the target is kept for the next call on the same input,
+# keyed by its content: that it passed the disk check, its area and outline, and an
+# intermediate mesh. A dense input is first collapsed to about _MID_FACTOR times the target
+# (never below _MID_MIN_FACES faces): almost all of QECD's time on a 100k-face mesh goes into
+# those first collapses, and the final collapse from the intermediate gives the same outline
+# and triangle quality as a direct one (measured on the 100k-face leaf and cap).
+_MID_FACTOR = 10
+_MID_MIN_FACES = 4000
+_INPUT_CACHE: dict = {}
+
+
+def _input_entry(surface: Surface) -> dict:
+    import hashlib
+
+    digest = hashlib.blake2b(surface.vertices.tobytes(), digest_size=16)
+    digest.update(surface.faces.tobytes())
+    key = digest.hexdigest()
+    entry = _INPUT_CACHE.get(key)
+    if entry is None:
+        check_open_disk(surface)
+        entry = {"area_mm2": surface_area_mm2(surface), "outline": _boundary_polyline(surface), "mid": None}
+        _INPUT_CACHE.clear()  # one input at a time: a memo for repeated calls, not a store
+        _INPUT_CACHE[key] = entry
+    return entry
+
+
+def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, int | None]:
+    from fourdmesh.surface import Surface
+
+    need = max(_MID_FACTOR * target, _MID_MIN_FACES)
+    if len(surface.faces) <= 3 * need:
+        return surface, None
+    mid = entry["mid"]
+    if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
+        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0,
+                             preserve_normal=False)[:2])
+        entry["mid"] = mid
+    return mid, int(len(mid.faces))
+
+
+def _target_faces(surface: Surface, edge_length_mm, faces, area_mm2: float | None = None) -> int:
+    where = surface.source or "surface"
+    if faces is not None:
+        if int(faces) < 2:
+            raise SurfaceError(f"{where}: --faces must be at least 2 (got {faces})")
+        return int(faces)
+    length = default_edge_length_mm(surface) if edge_length_mm is None else float(edge_length_mm)
+    if not np.isfinite(length) or length <= 0:
+        raise SurfaceError(f"{where}: --edge-length must be a positive number of mm (got {edge_length_mm})")
+    # Equilateral triangles of side l cover sqrt(3)/4 l^2 each.
+    area = surface_area_mm2(surface) if area_mm2 is None else area_mm2
+    return max(2, int(round(area / (np.sqrt(3) / 4 * length**2))))
+
+
+# Boundary weight: how much more the outline's quadrics count than the interior's. Large
+# enough that the outline is kept within a fraction of an edge, small enough that boundary
+# vertices still collapse along it (preserveboundary=True would freeze them all: slivers).
+_BOUNDARY_WEIGHT = 30.0
+_RELAX_ITERATIONS = 8
+
+
+def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
+          relax_iterations: int = _RELAX_ITERATIONS, preserve_normal: bool = True,
+          ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """QECD to ``target`` faces, then (when it keeps the disk) isotropic remeshing passes.
+
+    The flag says whether the remeshed mesh was kept (False: the plain QECD result).
+    ``preserve_normal=False`` is for the intermediate pass only: at ten times the final
+    density no face turned by more than 60 degrees without the normal test (leaf, cap and
+    saddle of 80k-150k faces), and skipping it saves a third of that pass; the final
+    collapse keeps it on.
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(target), qualitythr=0.6, preserveboundary=False, boundaryweight=_BOUNDARY_WEIGHT,
+        preservenormal=preserve_normal, preservetopology=True, optimalplacement=True, planarquadric=True,
+        planarweight=0.002, qualityweight=False, autoclean=True)
+    qecd = ms.current_mesh()
+    out = (np.asarray(qecd.vertex_matrix(), dtype=np.float64), np.asarray(qecd.face_matrix(), dtype=np.int64))
+    if relax_iterations <= 0:
+        return (*out, False)
+    # QECD leaves some short edges and thin triangles (unprintable beams); a few isotropic
+    # remeshing passes at the same density even them out, projected back onto the input and
+    # kept within a tenth of an edge of it. Boundary corners sharper than 60 degrees stay.
+    length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=int(relax_iterations), adaptive=False, targetlen=pymeshlab.PureValue(length),
+        featuredeg=60.0, checksurfdist=True, maxsurfdist=pymeshlab.PureValue(0.1 * length), reprojectflag=True)
+    from fourdmesh.surface import Surface
+
+    m = ms.current_mesh()
+    relaxed = (np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
+    try:
+        check_open_disk(Surface(*relaxed))
+    except SurfaceError:
+        return (*out, False)  # the tidy pass must never cost the disk: keep the plain QECD result
+    return (*relaxed, True)
+
+
+def _boundary_polyline(surface: Surface) -> np.ndarray:
+    """(k, 2, 3) segments of the boundary (one disk: one loop)."""
+    loop = _Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
+    p = surface.vertices[loop]
+    return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
+
+
+def _points_to_segments(points: np.ndarray, segs: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    a, ab = segs[:, 0], segs[:, 1] - segs[:, 0]
+    denom = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk, None, :]
+        t = np.clip(((p - a) * ab).sum(axis=2) / denom, 0.0, 1.0)
+        d = p - (a + t[..., None] * ab)
+        out[s:s + chunk] = np.sqrt((d * d).sum(axis=2)).min(axis=1)
+    return out
+
+
+def outline_deviation_mm(original: Surface, decimated: Surface) -> float:
+    """Symmetric Hausdorff distance between the two boundary polylines (vertices and midpoints)."""
+    return _polyline_deviation(_boundary_polyline(original), _boundary_polyline(decimated))
+
+
+def _polyline_deviation(s0: np.ndarray, s1: np.ndarray) -> float:
+    p0 = np.vstack([s0[:, 0], s0.mean(axis=1)])
+    p1 = np.vstack([s1[:, 0], s1.mean(axis=1)])
+    return float(max(_points_to_segments(p0, s1).max(), _points_to_segments(p1, s0).max()))
