@@ -39,6 +39,7 @@ import numpy as np
 from . import defaults
 from .errors import UserError
 from .pattern import FlatMesh, Pattern, Toolpaths
+from .placement import bed_extent as _bead_extent, orient_for_bed, refuse_oversize  # noqa: F401 - design's names
 
 METHODS = ("shrinkage", "bending")
 
@@ -287,44 +288,6 @@ def _shrinkage_front(surface, options, profile, st, info):
     return flat, cal, pattern
 
 
-def orient_for_bed(flat: FlatMesh, profile, margin_mm: float) -> tuple[FlatMesh, float]:
-    """Turn the flat mesh in its plane so that it fits the bed best (the flattening's
-    orientation is arbitrary): the rotation whose bounding box, grown by ``margin_mm``, leaves
-    the most room on the printable area -- the long side along the bed's long side.
-
-    Candidates are the convex hull's edge directions (the minimum-area box has a side along
-    one) and their quarter turns. Returns the turned mesh and the angle in radians.
-    """
-    from dataclasses import replace
-
-    from scipy.spatial import ConvexHull, QhullError
-
-    v = flat.vertices
-    if len(v) < 3:
-        return flat, 0.0
-    try:
-        hull = v[ConvexHull(v).vertices]
-    except QhullError:  # all points on a line: any direction of that line will do
-        hull = v
-    d = np.roll(hull, -1, axis=0) - hull
-    base = np.arctan2(d[:, 1], d[:, 0])
-    angles = np.r_[0.0, base, base + math.pi / 2]
-    x0, y0, x1, y1 = profile.printable_xy_mm
-    room = np.empty(len(angles))
-    for i, a in enumerate(angles):
-        c, s_ = math.cos(-a), math.sin(-a)
-        px = hull[:, 0] * c - hull[:, 1] * s_
-        py = hull[:, 0] * s_ + hull[:, 1] * c
-        w, h = np.ptp(px) + 2 * margin_mm, np.ptp(py) + 2 * margin_mm
-        room[i] = min((x1 - x0) - w, (y1 - y0) - h)  # > 0: fits, with that much to spare
-    best = float(angles[int(np.argmax(room + 1e-9 * (angles == 0)))])
-    if abs(best) < 1e-12:
-        return flat, 0.0
-    c, s_ = math.cos(-best), math.sin(-best)
-    rot = np.array([[c, -s_], [s_, c]])
-    return replace(flat, vertices=v @ rot.T), -best
-
-
 def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
     from .actuate import actuate_shrinkage
 
@@ -371,27 +334,9 @@ def _bending_front(surface, options, profile, st, info):
     return flat, cal, pattern
 
 
-def refuse_oversize(pattern: Pattern, profile) -> None:
-    """Refuse a pattern that cannot fit the bed before its toolpaths are planned (the slow part).
-
-    Beads lie inside their blocks, so the blocks' extent less a line width per side bounds
-    the part from below; place_on_bed checks the exact bead extent afterwards.
-    """
-    if not pattern.blocks:
-        return
-    pts = np.vstack([b.outline for b in pattern.blocks])
-    slack_mm = 2 * profile.process.line_width_mm
-    size_x, size_y = np.ptp(pts[:, 0]) - slack_mm, np.ptp(pts[:, 1]) - slack_mm
-    px0, py0, px1, py1 = profile.printable_xy_mm
-    if size_x > px1 - px0 or size_y > py1 - py0:
-        raise UserError(
-            f"the pattern is about {size_x:.0f} x {size_y:.0f} mm but {profile.name} prints at most "
-            f"{px1 - px0:g} x {py1 - py0:g} mm (bed less a {profile.bed_margin_mm:g} mm margin); splitting comes "
-            "later: design a smaller surface (check --units) or use a larger printer")
-
-
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
-    from .gcode import build_gcode, place_on_bed
+    from .gcode import build_gcode
+    from .placement import place_on_bed
     from .toolpath import plan_toolpaths
 
     with st.stage("toolpaths"):
@@ -409,21 +354,6 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
                 "infeasible_edges": int((~pattern.feasible).sum())}
         program = build_gcode(placed, profile, title=title, meta=meta)
     return placed, program.lines, program.estimate
-
-
-def _bead_extent(toolpaths: Toolpaths) -> list[float]:
-    """(xmin, ymin, xmax, ymax) of the printed beads, as gcode.part_extent, once per shared path.
-
-    Layers share ToolPath objects (a block's raster is reused on every layer it spans), so
-    the distinct paths are far fewer than the paths of all layers.
-    """
-    unique = {id(p): p for layer in toolpaths.layers for p in layer.paths if p.extrude and len(p.points)}
-    if not unique:
-        return [0.0, 0.0, 0.0, 0.0]
-    pts = np.vstack([p.points for p in unique.values()])
-    half = max(p.width_mm for p in unique.values()) / 2
-    lo, hi = pts.min(axis=0) - half, pts.max(axis=0) + half
-    return [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
 
 
 def _first_point(toolpaths: Toolpaths) -> np.ndarray:

@@ -50,6 +50,7 @@ from .estimate import Estimate, EstimateStream
 from .fsutil import atomic_writer
 from .gcodeparse import limits_from_profile, scan_safety
 from .pattern import Layer, ToolPath, Toolpaths
+from .placement import check_on_bed, part_extent, place_on_bed  # noqa: F401 - gcode.place_on_bed, .part_extent
 
 
 @dataclass
@@ -95,72 +96,6 @@ def extrusion_per_mm(profile, layer_height_mm: float, width_mm: float) -> float:
 def weight_g(profile, filament_mm: float) -> float:
     volume_cm3 = filament_mm * math.pi * profile.filament_diameter_mm ** 2 / 4 / 1000
     return volume_cm3 * profile.material.density_g_cm3
-
-
-# -- placing ------------------------------------------------------------------------
-
-def part_extent(toolpaths: Toolpaths) -> tuple[float, float, float, float, float]:
-    """(xmin, ymin, xmax, ymax, top z) of the printed material (bead edges, not centres).
-
-    Layers share ToolPath objects, so each distinct path is measured once.
-    """
-    unique: dict[int, ToolPath] = {}
-    top = -math.inf
-    seen: dict[tuple, bool] = {}  # layers with the same paths print (or not) alike
-    for layer in toolpaths.layers:
-        key = tuple(map(id, layer.paths))
-        printed = seen.get(key)
-        if printed is None:
-            printed = False
-            for path in layer.paths:
-                if path.extrude and len(path.points):
-                    unique.setdefault(id(path), path)
-                    printed = True
-            seen[key] = printed
-        if printed:
-            top = max(top, layer.z_mm)
-    if not unique:
-        raise UserError("the pattern has nothing to print (no extrusion paths)")
-    paths = list(unique.values())
-    pts = np.concatenate([np.asarray(p.points, dtype=float).reshape(-1, 2) for p in paths])
-    if not np.isfinite(pts).all():
-        raise UserError("the toolpaths have a point that is not a finite number; the pattern is broken (rebuild it)")
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    half = max(0.0, max(p.width_mm for p in paths) / 2)
-    return lo[0] - half, lo[1] - half, hi[0] + half, hi[1] + half, max(top, 0.0)
-
-
-def place_on_bed(toolpaths: Toolpaths, profile) -> Toolpaths:
-    """Centre the part inside the bed margin; refuse a part larger than the printable area."""
-    x0, y0, x1, y1, top = part_extent(toolpaths)
-    px0, py0, px1, py1 = profile.printable_xy_mm
-    size_x, size_y = x1 - x0, y1 - y0
-    if size_x > px1 - px0 + 1e-9 or size_y > py1 - py0 + 1e-9:
-        raise UserError(
-            f"the pattern is {size_x:.1f} x {size_y:.1f} mm but {profile.name} prints at most "
-            f"{px1 - px0:g} x {py1 - py0:g} mm (bed {profile.build_volume.x_mm:g} x {profile.build_volume.y_mm:g} mm "
-            f"less a {profile.bed_margin_mm:g} mm margin); splitting comes later: design a smaller surface "
-            f"or use a larger printer"
-        )
-    top_needed = top + profile.process.z_hop_mm
-    if top_needed > profile.build_volume.z_mm:
-        raise UserError(
-            f"the pattern is {top:.2f} mm high but {profile.name} reaches only {profile.build_volume.z_mm:g} mm"
-        )
-    shift = np.array([(px0 + px1) / 2 - (x0 + x1) / 2, (py0 + py1) / 2 - (y0 + y1) / 2])
-    # Layers share ToolPath objects, often all of them: move each path, and each list, once.
-    keys = [tuple(map(id, layer.paths)) for layer in toolpaths.layers]
-    first = {}
-    for key, layer in zip(keys, toolpaths.layers):
-        first.setdefault(key, layer)
-    unique = {id(p): p for layer in first.values() for p in layer.paths}
-    olds = list(unique.values())
-    sizes = np.fromiter((len(p.points) for p in olds), np.int64, len(olds))
-    flat = np.concatenate([np.asarray(p.points, dtype=float).reshape(-1, 2) for p in olds] or [np.zeros((0, 2))])
-    pieces = np.split(flat + shift, np.cumsum(sizes)[:-1])  # one addition for all paths
-    moved = {i: ToolPath(pts, p.kind, p.width_mm, p.extrude) for i, p, pts in zip(unique, olds, pieces)}
-    lists = {key: [moved[i] for i in key] for key in first}
-    return Toolpaths([Layer(l.index, l.z_mm, l.height_mm, list(lists[key])) for key, l in zip(keys, toolpaths.layers)])
 
 
 # -- writing ------------------------------------------------------------------------
@@ -531,12 +466,7 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
     so a job manager can use them for its ETA as they are.
     """
     extent = part_extent(toolpaths)
-    v = profile.build_volume
-    if extent[0] < 0 or extent[1] < 0 or extent[2] > v.x_mm or extent[3] > v.y_mm:
-        raise UserError(
-            f"the toolpaths lie at x {extent[0]:.1f}..{extent[2]:.1f}, y {extent[1]:.1f}..{extent[3]:.1f} mm, "
-            f"not on the {v.x_mm:g} x {v.y_mm:g} mm bed; place them with gcode.place_on_bed first"
-        )
+    check_on_bed(extent, profile)
     emitter = _Emitter(profile)
     emitter.prepare(toolpaths)
     for layer in toolpaths.layers:
