@@ -9,33 +9,32 @@ from machine to machine (``seed`` paper, Figures 5 and 13):
   of actuator layers under the constraint layers -- the bending method picks the layer count
   that reaches the mesh's largest bend and varies the bi-component length.
 
-The work is in three modules this one re-exports (callers import ``fourdmesh.calibrate``):
+The work is in four modules this one re-exports (callers import ``fourdmesh.calibrate``):
 :mod:`~fourdmesh.calibration_data` (the file's model, the checks of a measurement, load and
-save), :mod:`~fourdmesh.calibration_coupons` (coupon patterns, bed map, G-code) and
+save), :mod:`~fourdmesh.calibration_record` (typed values, each stored at once),
+:mod:`~fourdmesh.calibration_coupons` (coupon patterns, bed map, G-code) and
 :mod:`~fourdmesh.calibration_fit` (monotone fits). Here: the fits of a calibration file, what
-the designs use, recording, the report and the plot. The flow::
+the designs use, the report and the plot. The flow::
 
     shrinkage_coupons / bending_coupons -> (Patterns, CouponSet) -> coupon_toolpaths -> G-code
-    CouponSet + typed values -> parse_measurement -> record_measurements -> calibration YAML
+    CouponSet + each typed value -> parse_measurement -> Recorder.store -> calibration YAML (at once)
     calibration YAML -> load_calibration -> shrinkage_fit / bending_fit -> CurveFit
     CurveFit -> shrinkage_choice / bending_curve -> the design pipeline
 
 One YAML file per printer and material lives in ``fsutil.data_dir() / "calibration"``; every
 session (the coupon set that was printed, when, and what was measured) is kept, re-calibrating
-appends a session, and the fits use the most recent measured session of each kind.
+appends a session, and the fits use the newest complete session of each kind (an open one,
+measured half-way, only while there is no complete one).
 """
 
 from __future__ import annotations
 
-import datetime as dt
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
-from typing import Iterable, Mapping
 
 import numpy as np
-from pydantic import ValidationError
 
 from . import defaults
 from .calibration_coupons import (  # re-exported: the names callers know as fourdmesh.calibrate.*
@@ -47,8 +46,12 @@ from .calibration_data import (  # re-exported: the names callers know as fourdm
     ANGLE_RESOLUTION_DEG, DEFAULT_SOURCE, CouponSpec, CouponSet, Coupon, Measurement, Session,
     CalibrationFile, profile_stem, material_key, calibration_path, _explicit, _describe, load_calibration,
     calibration_to_yaml, save_calibration, _open_for_update, _check_owner, _now, alpha_of, arc_angle_deg,
-    arc_length_mm, bend_angle_deg, theta_of, check_measurement, parse_measurement, validate_measurement,
-    prompt_for, parse_assignments,
+    arc_length_mm, bend_angle_deg, theta_of, check_measurement, Status,
+)
+from .calibration_record import (  # re-exported: the names callers know as fourdmesh.calibrate.*
+    parse_measurement, validate_measurement, prompt_for, parse_assignments, id_list, session_state,
+    RecordTarget, measurement_text, record_target, Recorded, store_values, record_measurements,
+    add_coupon_session, Recorder,
 )
 from .calibration_fit import (  # re-exported: the names callers know as fourdmesh.calibrate.*
     CurvePoint, CurveFit, x_label, _pava, _pooled_std, fit_curve,
@@ -57,50 +60,76 @@ from .errors import UserError
 from .fsutil import atomic_writer
 
 
-def _latest_measured(cal: CalibrationFile | None, kind: str) -> tuple[int, Session] | None:
+def _session_in_use(cal: CalibrationFile | None, kind: str) -> tuple[int, Session, tuple[str, ...]] | None:
+    """The session the fits of ``kind`` use, and why it needs a word: (index, session, warnings).
+
+    The newest complete session; a newer open one (measured half-way) waits until it is
+    complete, so a few values typed before an interruption never replace a whole curve. With
+    no complete session, the newest open one that holds measurements, said to be open.
+    """
     if cal is None:
         return None
-    for index in range(len(cal.sessions) - 1, -1, -1):
-        if cal.sessions[index].kind == kind and cal.sessions[index].measurements:
-            return index, cal.sessions[index]
-    return None
+    measured = [(i, s) for i, s in enumerate(cal.sessions) if s.kind == kind and s.measurements]
+    if not measured:
+        return None
+    complete = [(i, s) for i, s in measured if s.status == "complete"]
+    index, session = complete[-1] if complete else measured[-1]
+    warnings = []
+    if session.status == "open":
+        warnings.append(f"{session_state(session, index + 1)}: the fit uses what it holds so far; finish it "
+                        f"with `fourdmesh calibrate record {kind}`")
+    newer = [(i, s) for i, s in measured if i > index]
+    if newer:
+        i, s = newer[-1]
+        warnings.append(f"{session_state(s, i + 1)}: not used until it is complete (the fit uses session "
+                        f"{index + 1}); finish it with `fourdmesh calibrate record {kind}`")
+    return index, session, tuple(warnings)
 
 
 def _session_label(path, index: int, session: Session) -> str:
     when = session.measured.date().isoformat() if session.measured else "undated"
-    return f"calibration {path} (session {index + 1}, measured {when}, {len(session.measurements)} coupons)"
+    n, total = len(session.measurements), len(session.coupon_set.coupons)
+    held = f"{n} coupons" if session.status == "complete" else f"OPEN, {n} of {total} coupons"
+    return f"calibration {path} (session {index + 1}, measured {when}, {held})"
+
+
+def session_fit(session: Session, *, source: str) -> CurveFit:
+    """The monotone fit of one session's measurements (alpha, or theta per mm, against its x)."""
+    samples: dict[float, list[float]] = {}
+    for cid, m in session.measurements.items():
+        coupon = session.coupon_set.coupon(cid)
+        value = alpha_of(coupon, m.final_length_mm) if session.kind == "shrinkage" else theta_of(coupon, m)
+        samples.setdefault(coupon.x, []).append(value)
+    if session.kind == "shrinkage":
+        return fit_curve(samples, quantity="alpha", x_name="layer_height_mm", expect_increasing=True,
+                         resolution=LENGTH_RESOLUTION_MM / session.coupon_set.actuator_length_mm, source=source)
+    return fit_curve(samples, quantity="theta_rad_per_mm", x_name="actuator_layers", expect_increasing=True,
+                     resolution=math.radians(ANGLE_RESOLUTION_DEG) / session.coupon_set.actuator_length_mm,
+                     source=source)
+
+
+def _fit_in_use(cal: CalibrationFile | None, kind: str, path) -> tuple[CurveFit, Session] | None:
+    found = _session_in_use(cal, kind)
+    if found is None:
+        return None
+    index, session, warnings = found
+    fit = session_fit(session, source=_session_label(path, index, session))
+    return dataclasses.replace(fit, warnings=fit.warnings + warnings), session
 
 
 def shrinkage_fit(cal: CalibrationFile | None, *, path="") -> CurveFit | None:
-    """alpha versus layer thickness from the latest measured shrinkage session, or None."""
-    found = _latest_measured(cal, "shrinkage")
-    if found is None:
-        return None
-    index, session = found
-    samples: dict[float, list[float]] = {}
-    for cid, m in session.measurements.items():
-        coupon = session.coupon_set.coupon(cid)
-        samples.setdefault(coupon.x, []).append(alpha_of(coupon, m.final_length_mm))
-    resolution = LENGTH_RESOLUTION_MM / session.coupon_set.actuator_length_mm
-    return fit_curve(samples, quantity="alpha", x_name="layer_height_mm", expect_increasing=True,
-                     resolution=resolution, source=_session_label(path, index, session))
+    """alpha versus layer thickness from the shrinkage session in use (:func:`_session_in_use`), or None."""
+    found = _fit_in_use(cal, "shrinkage", path)
+    return found[0] if found else None
 
 
 def bending_fit(cal: CalibrationFile | None, *, path="") -> tuple[CurveFit, float] | None:
-    """(theta versus actuator layers, the coupons' layer height) from the latest bending session."""
-    found = _latest_measured(cal, "bending")
+    """(theta versus actuator layers, the coupons' layer height) from the bending session in use."""
+    found = _fit_in_use(cal, "bending", path)
     if found is None:
         return None
-    index, session = found
-    samples: dict[float, list[float]] = {}
-    for cid, m in session.measurements.items():
-        coupon = session.coupon_set.coupon(cid)
-        samples.setdefault(coupon.x, []).append(theta_of(coupon, m))
-    layer_height = next(iter(session.coupon_set.coupons.values())).layer_height_mm
-    resolution = math.radians(ANGLE_RESOLUTION_DEG) / session.coupon_set.actuator_length_mm
-    fit = fit_curve(samples, quantity="theta_rad_per_mm", x_name="actuator_layers", expect_increasing=True,
-                    resolution=resolution, source=_session_label(path, index, session))
-    return fit, layer_height
+    fit, session = found
+    return fit, next(iter(session.coupon_set.coupons.values())).layer_height_mm
 
 
 def default_shrinkage_fit() -> CurveFit:
@@ -208,121 +237,7 @@ def bending_curve(profile, *, path=None, material=None) -> BendingCurve:
                         sigma=tuple(p.sigma for p in fit.points), warnings=fit.warnings)
 
 
-# -- recording ---------------------------------------------------------------------------
-
-
-def add_coupon_session(profile, coupon_set: CouponSet, *, path=None, material=None,
-                       now: dt.datetime | None = None) -> Path:
-    """Remember a coupon set that was just made, so `record` knows what it measures."""
-    cal_path, cal = _open_for_update(profile, material, path)
-    session = Session(kind=coupon_set.kind, printed=now or _now(), coupon_set=coupon_set)
-    return save_calibration(cal_path, cal.model_copy(update={"sessions": [*cal.sessions, session]}))
-
-
-@dataclass(frozen=True)
-class RecordTarget:
-    """What `calibrate record` measures: a coupon set, and what of it is already measured."""
-
-    coupon_set: CouponSet
-    description: str
-    # What a partly measured session already holds: kept as stored, not asked again, but part
-    # of the curve a screen draws while the rest is typed.
-    stored: Mapping[str, Measurement] = field(default_factory=dict)
-
-    @property
-    def measured(self) -> frozenset[str]:
-        return frozenset(self.stored)
-
-    def to_ask(self) -> list[Coupon]:
-        return [c for c in self.coupon_set.ordered() if c.id not in self.measured]
-
-    def refuse_stored(self, coupon_ids: Iterable[str]) -> None:
-        """A value for a coupon this session already holds is refused, not turned into a new session.
-
-        Storing it would start a session of just the re-typed coupons, and the fits follow the
-        newest session: one corrected value would silently replace every other measurement.
-        """
-        again = [cid for cid in coupon_ids if cid in self.stored]
-        if again:
-            cid = again[0]
-            held = measurement_text(self.coupon_set.coupon(cid), self.stored[cid]).split(" -> ")[0]
-            left = ", ".join(c.id for c in self.to_ask()) or "none"
-            raise UserError(f"{cid}: already stored in this session ({held}); values are never replaced. "
-                            f"Give only the coupons not yet measured ({left}), or print a new coupon set "
-                            f"to measure again; nothing stored")
-
-
-def record_target(profile, kind: str, *, path=None, material=None) -> RecordTarget:
-    """The latest coupon set of ``kind`` (made by `calibrate shrinkage|bending`), else the default set."""
-    if kind not in KINDS:
-        raise UserError(f"calibrate record: {kind!r} is not one of {', '.join(KINDS)}")
-    cal_path = calibration_path(profile, material=material, path=path)
-    cal = load_calibration(cal_path) if cal_path.exists() else None
-    sessions = [s for s in (cal.sessions if cal else []) if s.kind == kind]
-    if not sessions:
-        make = shrinkage_coupons if kind == "shrinkage" else bending_coupons
-        return RecordTarget(make(profile)[1], f"the default {kind} coupon set (none made yet in {cal_path})")
-    latest = sessions[-1]
-    done, total = len(latest.measurements), len(latest.coupon_set.coupons)
-    if done == 0:
-        state = "printed, not yet measured"
-    elif done < total:
-        state = f"{done} of {total} coupons measured; asking for the rest"
-        return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})",
-                            MappingProxyType(dict(latest.measurements)))
-    else:
-        state = "all measured before; measuring again makes a new session"
-    return RecordTarget(latest.coupon_set, f"the latest {kind} coupon set in {cal_path} ({state})")
-
-
-@dataclass(frozen=True)
-class Recorded:
-    path: Path
-    session_number: int  # 1-based, as `calibrate show` numbers them
-    added_to_existing: bool
-
-
-def record_measurements(profile, kind: str, measurements: dict[str, Measurement], *, coupon_set: CouponSet,
-                        path=None, material=None, now: dt.datetime | None = None) -> Recorded:
-    """Store measurements of ``coupon_set``; nothing already stored is ever replaced.
-
-    They complete the latest session of that set when it lacks exactly those coupons
-    (coupons just made, or a measurement stopped half-way); otherwise -- measuring coupons
-    again -- they start a new session, and the fits follow the newest session.
-    """
-    if not measurements:
-        raise UserError("no measurements given; nothing stored")
-    cal_path, cal = _open_for_update(profile, material, path)
-    sessions = list(cal.sessions)
-    latest = next((i for i in range(len(sessions) - 1, -1, -1) if sessions[i].kind == kind), None)
-    stamp = now or _now()
-    try:
-        if (latest is not None and sessions[latest].coupon_set == coupon_set
-                and not set(sessions[latest].measurements) & set(measurements)):
-            old = sessions[latest]
-            merged = {**old.measurements, **measurements}
-            sessions[latest] = Session.model_validate({**old.model_dump(), "measurements": merged,
-                                                       "measured": stamp})
-            index, added = latest, True
-        else:
-            sessions.append(Session(kind=kind, coupon_set=coupon_set, measurements=dict(measurements),
-                                    measured=stamp))
-            index, added = len(sessions) - 1, False
-    except ValidationError as exc:
-        raise UserError(f"measurements: {_describe(exc)}; nothing stored") from None
-    saved = save_calibration(cal_path, cal.model_copy(update={"sessions": sessions}))
-    return Recorded(saved, index + 1, added)
-
-
 # -- the report ----------------------------------------------------------------------------
-
-
-def measurement_text(coupon: Coupon, m: Measurement) -> str:
-    """One stored measurement as typed, and what it means (alpha, or bend and theta)."""
-    if coupon.kind == "shrinkage":
-        return f"{m.final_length_mm:g} mm -> alpha {alpha_of(coupon, m.final_length_mm):.3f}"
-    given = f"{m.angle_deg:g} deg" if m.angle_deg is not None else f"chord {m.chord_mm:g}, height {m.height_mm:g} mm"
-    return f"{given} -> {bend_angle_deg(m):.1f} deg, theta {theta_of(coupon, m):.5f} rad/mm"
 
 
 def sessions_text(cal: CalibrationFile) -> list[str]:
@@ -330,11 +245,16 @@ def sessions_text(cal: CalibrationFile) -> list[str]:
     for index, s in enumerate(cal.sessions):
         printed = s.printed.isoformat() if s.printed else "-"
         measured = s.measured.isoformat() if s.measured else "not yet measured"
-        lines.append(f"session {index + 1}: {s.kind}, coupons made {printed}, measured {measured}, "
+        lines.append(f"session {index + 1}: {s.kind}, {s.status}, coupons made {printed}, measured {measured}, "
                      f"{len(s.measurements)}/{len(s.coupon_set.coupons)} coupons")
         for coupon in s.coupon_set.ordered():
             if coupon.id in s.measurements:
                 lines.append(f"  {coupon.describe()}: {measurement_text(coupon, s.measurements[coupon.id])}")
+            elif coupon.id in s.skipped:
+                lines.append(f"  {coupon.describe()}: skipped (lost or broken)")
+        if s.status == "open" and (s.measurements or s.skipped):
+            lines.append(f"  still missing {id_list(c.id for c in s.missing())}: run `fourdmesh calibrate "
+                         f"record {s.kind}` to continue")
     return lines
 
 

@@ -148,13 +148,38 @@ class Measurement(_Strict):
     height_mm: float | None = Field(None, ge=0, description="bending: height of its arc over the chord")
 
 
+Status = Literal["open", "complete"]
+
+
 class Session(_Strict):
+    """One coupon set and what was measured on it.
+
+    ``open`` while some coupon is neither measured nor skipped (values are stored one by one as
+    they are typed, so a session stopped half-way is in the file as such); ``complete`` once
+    every coupon is measured or skipped (lost, broken). The status follows from the coupons;
+    it is written out so that the file says it, and checked when read.
+    """
+
     kind: Kind
+    status: Status = "open"
     printed: dt.datetime | None = Field(None, description="when the coupon G-code was made")
-    measured: dt.datetime | None = Field(None, description="when the measurements were recorded")
+    measured: dt.datetime | None = Field(None, description="when the latest measurement was stored")
     coupon_set: CouponSet
     measurements: dict[str, Measurement] = {}
+    skipped: list[str] = Field([], description="coupons passed over when asked (lost or broken)")
     note: str = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _status_of_format_1(cls, data):
+        # Format 1 had no status: a session holding every coupon was finished; one stopped
+        # half-way (with q) was continued by `record`, i.e. open.
+        if isinstance(data, dict) and "status" not in data:
+            coupons = data.get("coupon_set")
+            coupons = coupons.coupons if isinstance(coupons, CouponSet) else (coupons or {}).get("coupons", {})
+            done = set(data.get("measurements") or {}) | set(data.get("skipped") or [])
+            data = {**data, "status": "complete" if coupons and set(coupons) <= done else "open"}
+        return data
 
     @model_validator(mode="after")
     def _measurements_fit(self) -> "Session":
@@ -167,11 +192,28 @@ class Session(_Strict):
             problem = check_measurement(self.coupon_set.coupon(cid), m)
             if problem:
                 raise ValueError(f"measurements.{cid}.{problem[0]}: {problem[1]}")
+        for cid in self.skipped:
+            if cid not in self.coupon_set.coupons or cid in self.measurements:
+                raise ValueError(f"skipped: {cid} is " + ("measured" if cid in self.measurements
+                                                          else "no coupon of coupon_set"))
+        if self.status != self.status_due:
+            missing = ", ".join(c.id for c in self.missing())
+            raise ValueError(f"status: {self.status}, but " + (f"{missing} neither measured nor skipped"
+                             if missing else "every coupon is measured or skipped (complete)"))
         return self
+
+    def missing(self) -> list["Coupon"]:
+        """The coupons still to measure, in order."""
+        return [c for c in self.coupon_set.ordered() if c.id not in self.measurements and c.id not in self.skipped]
+
+    @property
+    def status_due(self) -> str:
+        return "open" if self.missing() else "complete"
 
 
 class CalibrationFile(_Strict):
-    format: Literal[1] = 1
+    # Format 2 added a session's status and skipped coupons; format 1 files read as before.
+    format: Literal[1, 2] = 2
     profile: str = Field(min_length=1)
     material: str = Field(min_length=1)
     sessions: list[Session] = []
@@ -260,7 +302,7 @@ def load_calibration(path) -> CalibrationFile:
 
 
 def calibration_to_yaml(cal: CalibrationFile) -> str:
-    data = cal.model_dump(mode="json", exclude_none=True)
+    data = {**cal.model_dump(mode="json", exclude_none=True), "format": 2}  # a format 1 file read is saved as 2
     head = (f"# fourdmesh calibration of {cal.profile} with {cal.material}: every measurement session,\n"
             f"# oldest first. Written by `fourdmesh calibrate`; `fourdmesh calibrate show` reads it.\n")
     # Flow style for the leaves: one line per coupon and per measurement.
@@ -387,89 +429,3 @@ def _check_bending(coupon: Coupon, m: Measurement) -> tuple[str, str] | None:
         return ("chord_mm", f"chord {m.chord_mm:g} mm and height {m.height_mm:g} mm make an arc of {arc:.1f} mm, "
                             f"under half the {printed:g} mm printed; measure the whole bent section, in mm")
     return None
-
-
-_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
-
-
-def _number(text: str, units: tuple[str, ...], what: str) -> float:
-    s = text.strip().lower()
-    for unit in units:
-        if s.endswith(unit):
-            s = s[: -len(unit)].strip()
-            break
-    if not re.fullmatch(_NUMBER, s):
-        raise UserError(f"{what}: {text.strip()!r} is not a number")
-    value = float(s)
-    if not math.isfinite(value):
-        raise UserError(f"{what}: {text.strip()!r} is not a finite number")
-    return value
-
-
-def parse_measurement(coupon: Coupon, text: str) -> Measurement:
-    """A typed value for ``coupon`` as a checked Measurement; UserError (one line) if bad.
-
-    Shrinkage: the final length in mm (``46.8`` or ``46.8mm``). Bending: the angle in
-    degrees (``35``, ``35deg``), or ``chord,height`` in mm (``40.5,6.2``).
-    """
-    where = f"{coupon.id}"
-    if coupon.kind == "shrinkage":
-        m = _build(where, final_length_mm=_number(text, ("mm",), f"{where}: final length"))
-    elif "," in text:
-        chord_text, _, height_text = text.partition(",")
-        chord = _number(chord_text, ("mm",), f"{where}: chord")
-        height = _number(height_text, ("mm",), f"{where}: height")
-        m = _build(where, chord_mm=chord, height_mm=height)
-    else:
-        m = _build(where, angle_deg=_number(text, ("deg", "°", "degrees"), f"{where}: angle"))
-    problem = check_measurement(coupon, m)
-    if problem:
-        raise UserError(f"{where}: {problem[1]}")
-    return m
-
-
-def _build(where: str, **values: float) -> Measurement:
-    for name, value in values.items():
-        unit = "degrees" if name.endswith("_deg") else "mm"
-        label = name.rsplit("_", 1)[0].replace("_", " ")
-        if name == "angle_deg" and not 0 <= value <= 360:
-            raise UserError(f"{where}: an angle of {value:g} degrees is outside 0-360")
-        if name == "height_mm" and value < 0:
-            raise UserError(f"{where}: a height of {value:g} mm is negative")
-        if name in ("final_length_mm", "chord_mm") and value <= 0:
-            raise UserError(f"{where}: a {label} of {value:g} {unit} is not positive")
-    return Measurement(**values)
-
-
-def validate_measurement(kind: str, coupon: Coupon, text: str) -> float:
-    """The value the fit uses (final length in mm, or bend angle in degrees); UserError if bad.
-
-    The CLI's prompt and the TUI's entry field both call this, so they refuse the same values.
-    """
-    if kind != coupon.kind:
-        raise UserError(f"{coupon.id} is a {coupon.kind} coupon, not a {kind} one")
-    m = parse_measurement(coupon, text)
-    return m.final_length_mm if kind == "shrinkage" else bend_angle_deg(m)
-
-
-def prompt_for(coupon: Coupon) -> str:
-    """The question asked for one coupon, with its unit."""
-    if coupon.kind == "shrinkage":
-        return (f"{coupon.describe()}: final length in mm (printed {coupon.length_mm:g} mm; "
-                f"Enter to skip): ")
-    return (f"{coupon.describe()}: bend angle in degrees, or chord,height in mm of the "
-            f"{coupon.actuator_length_mm:g} mm bent section (Enter to skip): ")
-
-
-def parse_assignments(coupon_set: CouponSet, items: Iterable[str]) -> dict[str, Measurement]:
-    """``["C1=46.8", "C2=47.1"]`` -> checked measurements; the first bad one is a UserError."""
-    out: dict[str, Measurement] = {}
-    for item in items:
-        cid, sep, value = item.partition("=")
-        if not sep or not cid.strip():
-            raise UserError(f"{item!r}: write each measurement as COUPON=VALUE, e.g. C1=46.8")
-        coupon = coupon_set.coupon(cid)
-        if coupon.id in out:
-            raise UserError(f"{coupon.id} is given twice")
-        out[coupon.id] = parse_measurement(coupon, value)
-    return out

@@ -430,10 +430,13 @@ def test_record_bending_interactively_with_chord_and_height(tmp_path):
     assert m == {"C1": {"angle_deg": 10.0}, "C2": {"chord_mm": 30.0, "height_mm": 4.0}}
 
 
-def test_record_input_ending_early_stores_nothing(tmp_path):
+def test_record_input_ending_early_keeps_what_was_typed(tmp_path):
     r = _cli("calibrate", "record", "shrinkage", input="50\n", env_dir=tmp_path)
-    assert r.returncode == 2 and "nothing stored" in r.stderr
-    assert not (tmp_path / "calibration" / "stacker_s4-pla.yaml").exists()
+    assert r.returncode == 0, r.stderr
+    assert "input ended at C2: kept 1 values typed now (C1)" in r.stdout
+    assert "session 1 is open: 1 of 15 coupons measured; still missing C2..C15" in r.stdout
+    session = cal.load_calibration(tmp_path / "calibration" / "stacker_s4-pla.yaml").sessions[0]
+    assert session.status == "open" and {k: m.final_length_mm for k, m in session.measurements.items()} == {"C1": 50}
 
 
 def test_record_bad_argument_is_one_line_exit_2(data_dir, capsys):
@@ -687,4 +690,4 @@ def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
     layer_tops = [entry["pos"]["z"] for entry in ran if entry["cmd"].startswith("G1") and " E" in entry["cmd"]]
     assert max(layer_tops) == pytest.approx(21 * 0.2)
     assert cal.record_target(load_profile("stacker_s4"), "bending", path=env_dir / "calibration" /
-                             "stacker_s4-pla.yaml").description.endswith("(printed, not yet measured)")
+                             "stacker_s4-pla.yaml").description.endswith("(session 1: printed, not yet measured)")

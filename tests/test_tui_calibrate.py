@@ -44,6 +44,14 @@ async def paste_into(pilot, app, cid: str, text: str) -> None:
     await pilot.pause()
 
 
+def stored_in(path) -> dict[str, float]:
+    """What the file holds in its last session, read as another process would."""
+    if not path.exists():
+        return {}
+    m = cal.load_calibration(path).sessions[-1].measurements
+    return {cid: v.final_length_mm if v.final_length_mm is not None else v.angle_deg for cid, v in m.items()}
+
+
 def verdict(app, cid: str) -> str:
     return str(app.query_one(f"#ok-{cid}").content)
 
@@ -61,12 +69,13 @@ def test_values_are_checked_as_typed_and_saved_through_calibrate(profile, cal_pa
             fit_one = str(app.query_one("#fit").content)
             assert "0.1 mm layers: 0.633 (n=1)" in fit_one
 
-            await type_into(pilot, app, "C2", "61")
+            await type_into(pilot, app, "C2", "61")  # leaving C1's field stores it at once
+            assert stored_in(cal_path) == {"C1": 46.8} and "stored" in verdict(app, "C1")
             assert verdict(app, "C2") == "✗ refused"
             assert "longer than the 60 mm printed" in str(app.query_one("#detail").content)
             await pilot.press("ctrl+s")  # refused while a value is bad
             await pilot.pause()
-            assert app.is_running and not cal_path.exists()
+            assert app.is_running and stored_in(cal_path) == {"C1": 46.8}  # the bad value is never stored
             await pilot.press("backspace", "backspace", *values["C2"])
             await pilot.pause()
             assert verdict(app, "C2").startswith("✓")

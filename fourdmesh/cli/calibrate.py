@@ -136,7 +136,7 @@ def _print_now(gcode_path, args) -> int:
 
 def run_record(args) -> int:
     if args.tui:
-        from .tui import run_record_tui  # the same record_target / parse_measurement / record_measurements
+        from .tui import run_record_tui  # the same record_target / parse_measurement / Recorder
 
         return run_record_tui(args)
     profile = load_profile(args.profile)
@@ -145,18 +145,37 @@ def run_record(args) -> int:
     if args.values:
         measurements = cal.parse_assignments(target.coupon_set, args.values)
         target.refuse_stored(measurements)
+        done = cal.store_values(profile, args.kind, target.coupon_set, measurements,
+                                number=target.session_number, path=args.calibration, material=args.material)
+        report_recorded(profile, args, done, len(measurements))
+        return 0
+    recorder = cal.Recorder.for_target(profile, args.kind, target, path=args.calibration, material=args.material)
+    try:
+        stopped = _ask(recorder, target.to_ask())
+    except KeyboardInterrupt:
+        stopped, status = "interrupted (Ctrl-C)", 130
     else:
-        measurements = _ask(target.to_ask())
-    done = cal.record_measurements(profile, args.kind, measurements, coupon_set=target.coupon_set,
-                                   path=args.calibration, material=args.material)
-    report_recorded(profile, args, done, len(measurements))
-    return 0
+        status = 0
+    if stopped:
+        print(f"\n{stopped}: {recorder.summary()}" if recorder.last else f"\n{stopped}: nothing stored")
+        if recorder.last and recorder.last.session.status == "open":
+            print(f"run `fourdmesh calibrate record {args.kind}` again to continue with the rest")
+    elif recorder.last:
+        print(recorder.summary())
+    else:
+        print("nothing to ask: every coupon of this set is stored")
+    if recorder.last:
+        for line in in_use_lines(profile, args):
+            print(line)
+    return status
 
 
 def report_recorded(profile, args, done: cal.Recorded, count: int) -> None:
     """What `record` says after storing (the prompt and the --tui table alike): where, and what designs use now."""
     how = "added to" if done.added_to_existing else "stored as"
     print(f"{count} measurements {how} session {done.session_number} of {done.path}")
+    if done.session is not None:
+        print(cal.session_state(done.session, done.session_number))
     for line in in_use_lines(profile, args):
         print(line)
 
@@ -176,32 +195,41 @@ def in_use_lines(profile, args) -> list[str]:
     return lines + [f"WARNING: {w}" for w in warnings]
 
 
-def _ask(coupons) -> dict:
-    """Ask for each coupon in turn; a bad value is explained and asked again, never stored."""
-    print("Enter skips a coupon (lost or broken); q stores what you typed so far and stops.")
+def _ask(recorder: cal.Recorder, coupons) -> str | None:
+    """Ask for each coupon in turn, storing each accepted value at once; why it stopped, or None.
+
+    A bad value is explained and asked again, never stored. Each stored value is acknowledged
+    on its own line after it is in the file, so whatever ends this (Ctrl-D, Ctrl-C, a closed
+    terminal, a kill) keeps every acknowledged value.
+    """
+    print("Each value is stored as soon as it is accepted. Enter skips a coupon (lost or broken); "
+          "q stops (run `calibrate record` again for the rest).", flush=True)
     echo = not sys.stdin.isatty()  # piped answers: show them so the transcript reads as a dialogue
-    measurements = {}
     for coupon in coupons:
         while True:
             sys.stdout.write(cal.prompt_for(coupon))
             sys.stdout.flush()
             line = sys.stdin.readline()
             if not line:
-                print()
-                raise UserError(f"input ended at {coupon.id}; nothing stored (type q to store what you "
-                                f"typed, then run `calibrate record` again)")
+                return f"input ended at {coupon.id}"
             if echo:
                 print(line.strip())
             if line.strip().lower() in ("q", "quit"):
-                return measurements
-            if not line.strip():
-                break
+                return f"stopped at {coupon.id}"
             try:
-                measurements[coupon.id] = cal.parse_measurement(coupon, line)
-                break
+                m = cal.parse_measurement(coupon, line) if line.strip() else None
             except UserError as exc:
-                print(f"  not stored: {exc}; try again")
-    return measurements
+                print(f"  not stored: {exc}; try again", flush=True)
+                continue
+            try:
+                recorder.store(coupon.id, m) if m else recorder.skip(coupon.id)
+            except UserError as exc:  # e.g. another recording stored this coupon meanwhile
+                print(f"  not stored: {exc}", flush=True)
+                break
+            what = cal.measurement_text(coupon, m) if m else "skipped (lost or broken)"
+            print(f"  stored: {coupon.id} {what}", flush=True)
+            break
+    return None
 
 
 def run_show(args) -> int:

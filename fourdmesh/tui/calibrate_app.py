@@ -1,9 +1,10 @@
 """The calibration screen: type each coupon's measurement, see the fitted curve, store the session.
 
 Every check and every number comes from :mod:`fourdmesh.calibrate`: a value is accepted exactly
-when ``parse_measurement`` (what the CLI prompt uses) accepts it, the curve is
-``shrinkage_fit`` / ``bending_fit`` of the values typed so far, and saving is
-``record_measurements``.
+when ``parse_measurement`` (what the CLI prompt uses) accepts it, the curve is ``session_fit``
+of the values so far, and storing is a ``Recorder`` as at the prompt. A value is stored at once
+when it is entered (Enter, or leaving its field), so closing the terminal or killing the
+screen keeps it; Ctrl+S stores the fields still being edited and leaves.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class CalibrationApp(App[Saved | None]):
     TITLE = "fourdmesh calibrate record"
     BINDINGS = [
         Binding("ctrl+s", "save", "Save", priority=True),
+        Binding("ctrl+k", "skip", "Lost coupon", priority=True),
         Binding("escape", "leave", "Quit"),
         Binding("ctrl+q", "leave", "Quit", show=False, priority=True),
     ]
@@ -54,6 +56,8 @@ class CalibrationApp(App[Saved | None]):
         self.coupon_set = target.coupon_set
         self.path, self.material = path, material
         self.coupons = target.to_ask()
+        self.recorder = cal.Recorder.for_target(profile, kind, target, path=path, material=material)
+        self.stored_now: dict[str, cal.Measurement] = {}  # stored by this screen (also in self.valid)
         self.texts: dict[str, str] = dict(values or {})
         self.valid: dict[str, cal.Measurement] = {}
         self.errors: dict[str, str] = {}
@@ -114,9 +118,35 @@ class CalibrationApp(App[Saved | None]):
         self._refit()
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
+        self._store(self._coupon_of(event.input))
         self.screen.focus_next()
 
+    def on_input_blurred(self, event: Input.Blurred) -> None:
+        self._store(self._coupon_of(event.input))
+
+    def _coupon_of(self, widget) -> cal.Coupon | None:
+        cid = (getattr(widget, "id", None) or "").removeprefix("m-")
+        return next((c for c in self.coupons if c.id == cid), None)
+
+    def _store(self, coupon: cal.Coupon | None) -> bool:
+        """Store the coupon's entered value at once; False if there is none, it is bad, or refused."""
+        if coupon is None or coupon.id in self.stored_now or coupon.id not in self.valid:
+            return False
+        try:
+            self.recorder.store(coupon.id, self.valid[coupon.id])
+        except UserError as exc:
+            self.notify(f"not stored: {exc}", severity="error")
+            return False
+        self.stored_now[coupon.id] = self.valid[coupon.id]
+        field = self.query_one(f"#{_input_id(coupon.id)}", Input)
+        field.disabled = True  # stored values are never replaced
+        verdict = self.query_one(f"#ok-{coupon.id}", Static)
+        verdict.update(f"{verdict.content} · stored")
+        return True
+
     def _check(self, coupon: cal.Coupon, text: str) -> None:
+        if coupon.id in self.stored_now or coupon.id in self.recorder.skipped:
+            return
         self.texts[coupon.id] = text
         self.valid.pop(coupon.id, None)
         self.errors.pop(coupon.id, None)
@@ -149,12 +179,7 @@ class CalibrationApp(App[Saved | None]):
             return None
         # The fit of a session holding just these values: the same function `calibrate show` uses.
         session = cal.Session(kind=self.kind, coupon_set=self.coupon_set, measurements=measurements)
-        draft = cal.CalibrationFile(profile=cal.profile_stem(self.profile),
-                                    material=cal.material_key(self.profile, self.material), sessions=[session])
-        if self.kind == "shrinkage":
-            return cal.shrinkage_fit(draft, path="(typed values)")
-        found = cal.bending_fit(draft, path="(typed values)")
-        return found[0] if found else None
+        return cal.session_fit(session, source="(typed values)")
 
     def _fit_lines(self) -> list[str]:
         fit = self.fit
@@ -180,31 +205,57 @@ class CalibrationApp(App[Saved | None]):
         return lines
 
     # -- save and quit -----------------------------------------------------------------------------
+    def _pending(self) -> list[str]:
+        """Coupons with text typed but not stored (being edited, or refused)."""
+        return [cid for cid, text in self.texts.items()
+                if text.strip() and cid not in self.stored_now and cid not in self.recorder.skipped]
+
+    def _result(self) -> Saved | None:
+        return Saved(self.recorder.last, len(self.recorder.measured)) if self.recorder.last else None
+
     def action_save(self) -> None:
         if self.errors:
             first = next(iter(self.errors))
             self.notify(f"not saved: {self.errors[first]} (fix or clear it)", severity="error")
             return
-        if not self.valid:
+        for coupon in self.coupons:
+            self._store(coupon)
+        if self._pending():
+            return  # refused by the file (told in a notification); the screen stays
+        if self.recorder.last is None:
             self.notify("nothing to save: type at least one measurement", severity="warning")
             return
-        try:
-            recorded = cal.record_measurements(self.profile, self.kind, dict(self.valid),
-                                               coupon_set=self.coupon_set, path=self.path, material=self.material)
-        except UserError as exc:
-            self.notify(f"not saved: {exc}", severity="error")
+        self.exit(self._result())
+
+    def action_skip(self) -> None:
+        """The focused coupon is lost or broken: stored as skipped at once, not asked again."""
+        coupon = self._coupon_of(self.focused)
+        if coupon is None or coupon.id in self.stored_now:
             return
-        self.exit(Saved(recorded, len(self.valid)))
+        try:
+            self.recorder.skip(coupon.id)
+        except UserError as exc:
+            self.notify(f"not stored: {exc}", severity="error")
+            return
+        self.valid.pop(coupon.id, None)
+        self.errors.pop(coupon.id, None)
+        field = self.query_one(f"#{_input_id(coupon.id)}", Input)
+        field.value, field.disabled = "", True
+        self.query_one(f"#ok-{coupon.id}", Static).update("skipped (lost or broken) · stored")
+        self._refit()
+        self.screen.focus_next()
 
     def action_leave(self) -> None:
-        typed = [cid for cid, text in self.texts.items() if text.strip()]
-        if not typed:
-            self.exit(None)
+        pending = self._pending()
+        if not pending:
+            self.exit(self._result())
             return
 
         def answered(yes: bool | None) -> None:
             if yes:
-                self.exit(None)
+                self.exit(self._result())
 
-        self.push_screen(ConfirmScreen(f"Quit without storing the {len(typed)} values typed?",
-                                       yes="Quit, store nothing", no="Back", danger=True), answered)
+        kept = len(self.recorder.measured)
+        self.push_screen(ConfirmScreen(f"Quit? {kept} values entered are stored; the {len(pending)} still being "
+                                       f"edited ({cal.id_list(pending)}) are not.",
+                                       yes="Quit, drop those", no="Back", danger=True), answered)
