@@ -88,8 +88,12 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
 # (never below _MID_MIN_FACES faces): almost all of QECD's time on a 100k-face mesh goes into
 # those first collapses, and the final collapse from the intermediate gives the same outline
 # and triangle quality as a direct one (measured on the 100k-face leaf and cap).
+# A much denser input first goes through a faster collapse (:func:`_fast_collapse`) down to
+# _FAST_FACTOR times the intermediate: QECD's cost is in its first collapses, and from there
+# on its own boundary weight and quality test shape the intermediate as before.
 _MID_FACTOR = 10
 _MID_MIN_FACES = 4000
+_FAST_FACTOR = 3
 _INPUT_CACHE: dict = {}
 
 
@@ -116,10 +120,53 @@ def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, 
         return surface, None
     mid = entry["mid"]
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
-        mid = Surface(*_qecd(surface.vertices, surface.faces, need, entry["area_mm2"], relax_iterations=0,
-                             preserve_normal=False)[:2])
+        v, f = surface.vertices, surface.faces
+        if len(f) > 2 * _FAST_FACTOR * need:
+            v, f = _fast_collapse(surface, _FAST_FACTOR * need)
+        mid = Surface(*_qecd(v, f, need, entry["area_mm2"], relax_iterations=0, preserve_normal=False)[:2])
         entry["mid"] = mid
     return mid, int(len(mid.faces))
+
+
+def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarray]:
+    """Collapse a dense disk to about ``target`` faces with fast-simplification, outline kept.
+
+    fast-simplification (a quadric collapse without boundary weights) lets the outline slide
+    and cuts its corners: measured 1.5-2.4 mm on the 100k-face leaf, saddle and plate. So the
+    outline is fenced first: a skirt of triangles stands on it, along the surface normal.
+    Outline vertices become interior ones whose quadrics hold them in the skirt's planes (a
+    corner: in two), and the skirt's free top edge is a border, which that collapse never
+    joins to interior vertices; the skirt is cut off again afterwards. If the result is not
+    one disk, the input is returned unchanged (QECD then does all the work, only slower).
+    """
+    import fast_simplification
+    import igl
+
+    from fourdmesh.surface import Surface
+
+    v, f = surface.vertices, surface.faces
+    loop = np.asarray(igl.boundary_loop(f), dtype=np.int64)
+    step = float(np.linalg.norm(v[np.roll(loop, -1)] - v[loop], axis=1).mean())
+    normals = np.nan_to_num(igl.per_vertex_normals(v, f)[loop])
+    top = v[loop] + 4.0 * step * normals
+    a, b = loop, np.roll(loop, -1)
+    at = len(v) + np.arange(len(loop))
+    bt = np.roll(at, -1)
+    skirt = np.concatenate([np.column_stack([b, a, at]), np.column_stack([b, at, bt])])
+    vs, fs = np.vstack([v, top]), np.vstack([f, skirt]).astype(np.int32)
+    keep = target + len(skirt)
+    vo, fo = fast_simplification.simplify(vs, fs, target_reduction=1.0 - keep / len(fs), agg=7)
+    border = np.unique(_Topology(fo, len(vo)).boundary_edges)
+    fo = fo[~np.isin(fo, border).any(axis=1)]
+    used = np.unique(fo)
+    remap = np.full(len(vo), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    out_v, out_f = np.asarray(vo[used], dtype=np.float64), remap[fo]
+    try:
+        check_open_disk(Surface(out_v, out_f))
+    except SurfaceError:
+        return v, f
+    return out_v, out_f
 
 
 def _target_faces(surface: Surface, edge_length_mm, faces, area_mm2: float | None = None) -> int:

@@ -310,3 +310,26 @@ def test_dense_input_goes_through_a_reused_intermediate_mesh():
     _, info3 = decimate(moved, edge_length_mm=25.0)
     assert next(iter(surface_mod._INPUT_CACHE.values()))["mid"] is not mid
     assert info3["faces_after"] > info1["faces_after"]  # 1.21x the area at the same edge length
+
+
+@pytest.mark.parametrize("make", [
+    lambda: samples.plane(100.0, 125),                       # square plate: four corners to keep
+    lambda: samples.leaf_lampshade(spacing_mm=1.3),          # irregular, pointed ends
+    lambda: samples.saddle(120.0, 20.0, 125),
+], ids=["plate", "leaf", "saddle"])
+def test_fast_first_collapse_keeps_the_outline_and_the_disk(make):
+    from fourdmesh.decimation import _fast_collapse
+
+    s = make()
+    assert len(s.faces) > 24_000  # dense enough that decimate takes the fast pass first
+    v, f = _fast_collapse(s, 6000)
+    fast = Surface(v, f)
+    check_open_disk(fast)
+    assert len(f) < 0.5 * len(s.faces)  # it really collapsed (the fallback returns the input)
+    # The fence keeps the outline where it was: corners included (without it: 1.5-2.4 mm off).
+    assert outline_deviation_mm(s, fast) < 0.2
+    out, info = decimate(s, edge_length_mm=25.0)
+    assert info["intermediate_faces"] is not None
+    check_open_disk(out)
+    assert info["min_angle_deg"] > 20.0
+    assert info["outline_deviation_mm"] < 0.1 * 25.0
