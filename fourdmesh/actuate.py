@@ -1,9 +1,9 @@
 """Actuator segmentation: a FlatMesh becomes a Pattern of blocks (paper, Step 3 of both methods).
 
-Every edge of the flat mesh is a beam of width W. A beam is cut along its axis into
-``passive | actuator | passive`` with the actuator centred between the beam's two ends;
-a vertex where more than two beams meet carries a porous joint block, and the beam ends
-stop where the joint begins.
+Every edge of the flat mesh is a beam of width W, mitred where it meets its neighbours
+(:mod:`fourdmesh.joints`: each beam keeps its side of the bisectors, a small porous joint
+is left where more than two beams meet). A beam is cut along its axis into
+``passive | actuator | passive`` with the actuator centred between the beam's two ends.
 
 * Shrinkage (paper, "Shrinkage Actuator Segmentation"): the actuator's printed length is
   ``l = (l0 - l1) / (1 - alpha)`` so that after triggering the beam is
@@ -12,8 +12,10 @@ stop where the joint begins.
   spans the chosen number of actuator layers and a constraint block (perpendicular raster)
   fills the other layers -- on top for a convex bend, at the bottom for a concave one.
 
-An edge whose actuator does not fit between its ends, keeping a minimum passive length at
-each end, is infeasible; its figures are recorded so that the report can say by how much.
+Lengths of mitred blocks are mean lengths of their lengthwise raster lines (area / W). An
+edge's *room* is its beam's mean length less a passive end (``process.passive_end_mm``) at
+each end; an edge whose actuator does not fit in its room is infeasible, and its figures
+are recorded so that the report can say by how much.
 """
 
 from __future__ import annotations
@@ -22,14 +24,12 @@ import math
 
 import numpy as np
 
+from .joints import (BeamGeometry, beam_geometry, cut_positions, joint_core_mm, polygon_area, slab, stub_edges,
+                     to_pattern)
 from .pattern import Block, BlockKind, FlatMesh, Pattern
 
-# A passive end must be at least this long (and at least two raster lines): its lines run
-# across the beam, so it is the solid anchor the actuator's lengthwise lines start and end
-# in. Thinner than two lines it cannot be rastered as a block of its own at all once the
-# toolpath stage's block overlap is taken off, and the actuator would pull on the porous
-# joint directly.
-MIN_PASSIVE_MM = 2.0
+__all__ = ["stub_edges", "beam_room", "passive_end_mm", "actuate_shrinkage", "actuate_bending",
+           "choose_actuator_layers", "segment_beam"]
 
 # Bends smaller than this are left to a porous passive beam (bending method): the paper
 # lets porous units and the material's plasticity absorb small deviations, and an actuator
@@ -45,8 +45,15 @@ MAX_JOINT_ABSORBED_RAD = math.radians(2.0)
 JOINT_RASTER_RAD = math.pi / 4
 
 
-def min_passive_mm(profile) -> float:
-    return max(MIN_PASSIVE_MM, 2.0 * profile.process.line_width_mm)
+def passive_end_mm(profile) -> float:
+    """The passive block at each beam end (profile ``process.passive_end_mm``; unset: one
+    line width, the least that prints as a block of cross lines). Zero lets the actuator
+    meet the joint directly, fused to it by the toolpath stage's block overlap."""
+    value = profile.process.passive_end_mm
+    return float(profile.process.line_width_mm if value is None else value)
+
+
+min_passive_mm = passive_end_mm  # the name before passive ends came from the profile
 
 
 def n_layers_for(beam_height_mm: float, layer_height_mm: float) -> int:
@@ -57,157 +64,6 @@ def n_layers_for(beam_height_mm: float, layer_height_mm: float) -> int:
             f"beam height {beam_height_mm:g} mm / layer height {layer_height_mm:g} mm: both must be positive"
         )
     return max(1, int(round(beam_height_mm / layer_height_mm)))
-
-
-# -- joints -------------------------------------------------------------------
-
-def stub_edges(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
-    """Edges shorter than the beam is wide (outline stubs of the bending net): no beam at all.
-
-    They print nothing -- their ends lie within the joint blocks -- so nothing on them can
-    fall short of its target: they are neither actuated nor infeasible.
-    """
-    return flat.flat_length_mm < beam_width_mm
-
-
-def joint_clearance_mm(flat: FlatMesh, beam_width_mm: float) -> np.ndarray:
-    """(m, 2) distance from each edge's end vertex to where its beam may start.
-
-    Where beams meet (valence >= 2), a beam of width W meeting its angular neighbour at
-    angle ``a`` overlaps it up to ``(W/2) / tan(a/2)`` from the vertex; a beam stops at the
-    larger clearance of its two neighbours, at most half the beam, and the vertex block
-    (:func:`joint_blocks`) fills the rest. A free end (valence 1) runs to its vertex.
-    An edge shorter than the beam width (a stub the bending net's trimming leaves at the
-    outline) is no beam: it prints nothing and does not count at its vertices.
-    """
-    m = len(flat.edges)
-    clear = np.zeros((m, 2))
-    if m == 0:
-        return clear
-    stub = stub_edges(flat, beam_width_mm)
-    he_vertex, he_angle, order, count = _stars(flat, stub)
-    start = np.r_[0, np.cumsum(count)[:-1]]
-    group_start = np.repeat(start, count)
-    nxt = group_start + (np.arange(len(order)) - group_start + 1) % np.repeat(count, count)
-    a_sorted = he_angle[order]
-    gap_next = np.mod(a_sorted[nxt] - a_sorted, 2 * math.pi)  # CCW gap to the next beam
-    need = _clearance(gap_next, beam_width_mm)
-    # A beam must clear both the next beam (gap after it) and the previous one (gap before it).
-    prev = np.empty_like(nxt)
-    prev[nxt] = np.arange(len(nxt))
-    r = np.maximum(need, need[prev])
-    r[np.repeat(count, count) < 2] = 0.0  # a free end runs to its vertex
-    out = np.zeros(2 * m)
-    out[order] = r
-    clear[:, 0] = out[:m]
-    clear[:, 1] = out[m:]
-    clear[stub] = np.inf
-    # Two nearly parallel beams would push the joint past the beam's far end: stop it half way
-    # (that edge is then infeasible, and its joint stays local).
-    half = 0.5 * flat.flat_length_mm
-    return np.minimum(clear, half[:, None])
-
-
-def _stars(flat: FlatMesh, stub: np.ndarray):
-    """Half-edges of real beams grouped by vertex, in CCW order: (vertex, angle, order, count)."""
-    he_vertex, he_angle = _half_edges(flat)
-    keep = np.flatnonzero(~np.r_[stub, stub])
-    order = keep[np.lexsort((he_angle[keep], he_vertex[keep]))]
-    _, count = np.unique(he_vertex[order], return_counts=True)
-    return he_vertex, he_angle, order, count
-
-
-def _half_edges(flat: FlatMesh) -> tuple[np.ndarray, np.ndarray]:
-    """Half-edge i < m leaves edges[i,0] toward edges[i,1]; i >= m the reverse."""
-    a, b = flat.edges[:, 0], flat.edges[:, 1]
-    d = flat.vertices[b] - flat.vertices[a]
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    return np.r_[a, b], np.r_[ang, np.mod(ang + 2 * math.pi, 2 * math.pi) - math.pi]
-
-
-def _clearance(gap_rad: np.ndarray, width_mm: float) -> np.ndarray:
-    out = np.zeros_like(gap_rad)
-    acute = gap_rad < math.pi - 1e-9
-    with np.errstate(divide="ignore"):
-        out[acute] = (width_mm / 2) / np.tan(np.maximum(gap_rad[acute], 1e-9) / 2)
-    return out
-
-
-def joint_blocks(flat: FlatMesh, clearance: np.ndarray, beam_width_mm: float, n_layers: int,
-                 density: float) -> list[Block]:
-    """The block at each vertex where beams meet: the polygon through their end corners.
-
-    More than two beams: a porous JOINT (the paper's joint block, free to rotate). Two
-    beams: a solid PASSIVE corner, so that the beam runs on through the bend as the paper
-    has it (no joint) yet no area is printed twice -- overlapping beam ends would put two
-    layers of material in the same place on every layer.
-    """
-    stub = stub_edges(flat, beam_width_mm)
-    he_vertex, he_angle, order, count = _stars(flat, stub)
-    he_clear = np.r_[clearance[:, 0], clearance[:, 1]]
-    blocks = []
-    bounds = np.r_[0, np.cumsum(count)]
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
-        if hi - lo < 2:
-            continue
-        hes = order[lo:hi]
-        v = int(he_vertex[hes[0]])
-        outline = _joint_outline(flat.vertices[v], he_angle[hes], he_clear[hes], beam_width_mm)
-        if _area(outline) < 1e-6 * beam_width_mm**2:
-            continue  # two beams in a straight line: nothing between their ends
-        if hi - lo > 2:
-            blocks.append(Block(BlockKind.JOINT, outline, (0, n_layers), JOINT_RASTER_RAD, density, -1, v))
-        else:
-            bisector = math.atan2(float(np.sin(he_angle[hes]).sum()), float(np.cos(he_angle[hes]).sum()))
-            blocks.append(Block(BlockKind.PASSIVE, outline, (0, n_layers), bisector, 1.0, -1, v))
-    return blocks
-
-
-def _area(poly: np.ndarray) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
-def _joint_outline(centre: np.ndarray, angles: np.ndarray, clear: np.ndarray, width_mm: float) -> np.ndarray:
-    """CCW polygon: each beam's right then left end corner, in the beams' angular order.
-
-    Across a gap of half a turn or more the beams do not touch, and the polygon would miss
-    the vertex: there it runs back through the beams' side lines at the vertex itself.
-    """
-    half = width_mm / 2
-    pts = []
-    k = len(angles)
-    for i in range(k):
-        u = np.array([math.cos(angles[i]), math.sin(angles[i])])
-        n = np.array([-u[1], u[0]])
-        pts.append(centre + clear[i] * u - half * n)
-        pts.append(centre + clear[i] * u + half * n)
-        gap = (angles[(i + 1) % k] - angles[i]) % (2 * math.pi)
-        if gap >= math.pi - 1e-9:
-            un = np.array([math.cos(angles[(i + 1) % k]), math.sin(angles[(i + 1) % k])])
-            pts.append(centre + half * n)
-            pts.append(centre - half * np.array([-un[1], un[0]]))
-    poly = _dedupe(np.array(pts))
-    if abs(_area(poly)) < 1e-6 * width_mm**2:
-        return poly  # beams in a straight line: no joint (the caller skips it)
-    if not _simple(poly):
-        # A beam stopped at half its length (nearly parallel neighbours) breaks the angular
-        # order of the corners; such an edge is infeasible anyway: take their convex hull.
-        from scipy.spatial import ConvexHull
-
-        poly = poly[ConvexHull(poly).vertices]  # CCW in 2D
-    return poly
-
-
-def _simple(poly: np.ndarray) -> bool:
-    from shapely.geometry import Polygon
-
-    return bool(Polygon(poly).is_valid)
-
-
-def _dedupe(pts: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    keep = np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1) > tol
-    return pts[keep] if keep.sum() >= 3 else pts
 
 
 # -- beams ----------------------------------------------------------------------
@@ -227,32 +83,52 @@ def _edge_frames(flat: FlatMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p0, u, l0
 
 
-def segment_beam(e: int, p0, u, l0: float, r0: float, r1: float, act_mm: float, width_mm: float,
-                 layers: tuple[int, int], p_min: float) -> tuple[list[Block], float, float]:
-    """Passive-actuator-passive along one beam between its ends r0 and l0 - r1.
+def beam_room(flat: FlatMesh, beam_width_mm: float, profile) -> tuple[BeamGeometry, np.ndarray]:
+    """The beams' mitred regions and each edge's room: the mean length of its lengthwise
+    lines less a passive end at each end (mm; 0 where nothing fits, and for stubs)."""
+    geo = beam_geometry(flat, beam_width_mm, joint_core_mm(profile))
+    room = np.maximum(geo.mean_length_mm - 2 * passive_end_mm(profile), 0.0)
+    return geo, room
 
-    The actuator is clipped to what fits between passive ends of ``p_min`` (an infeasible
-    edge still prints its best effort) and centred in the free span, so both passive ends
-    are equally long. Returns the passive blocks (the caller adds the actuator over its own
-    layers) and the actuator's span along the beam.
+
+def segment_beam(e: int, p0, u, region: np.ndarray, act_mm: float, width_mm: float,
+                 layers: tuple[int, int], p_end: float) -> tuple[list[Block], np.ndarray | None]:
+    """Passive-actuator-passive along one beam's (mitred) region, cut by area.
+
+    The actuator takes ``act_mm`` x W of area (its mean line length is ``act_mm``), clipped
+    to what leaves a passive end of ``p_end`` x W at each end (an infeasible edge still
+    prints its best effort), with equal passive areas on both sides. Returns the passive
+    blocks and the actuator's outline (pattern frame), None when there is none.
     """
-    ang = math.atan2(u[1], u[0])
-    perp = ang + math.pi / 2
-    lo, hi = r0, l0 - r1
+    perp = math.atan2(u[1], u[0]) + math.pi / 2
+    total = polygon_area(region)
+    if total <= 1e-9:
+        return [], None
+    act_area = min(max(act_mm, 0.0) * width_mm, max(total - 2 * p_end * width_mm, 0.0))
+    if act_area <= 1e-9:
+        return [Block(BlockKind.PASSIVE, to_pattern(region, p0, u), layers, perp, 1.0, e)], None
+    a0, a1 = cut_positions(region, [(total - act_area) / 2, (total + act_area) / 2])
+    lo, hi = float(region[:, 0].min()), float(region[:, 0].max())
     blocks = []
-    if hi - lo <= 1e-9:
-        return blocks, lo, lo
-    act = min(max(act_mm, 0.0), max(hi - lo - 2 * p_min, 0.0))
-    mid = (lo + hi) / 2
-    a0, a1 = mid - act / 2, mid + act / 2
-    if act <= 1e-9:
-        blocks.append(Block(BlockKind.PASSIVE, beam_rect(p0, u, lo, hi, width_mm), layers, perp, 1.0, e))
-        return blocks, mid, mid
-    if a0 - lo > 1e-9:
-        blocks.append(Block(BlockKind.PASSIVE, beam_rect(p0, u, lo, a0, width_mm), layers, perp, 1.0, e))
-    if hi - a1 > 1e-9:
-        blocks.append(Block(BlockKind.PASSIVE, beam_rect(p0, u, a1, hi, width_mm), layers, perp, 1.0, e))
-    return blocks, a0, a1
+    for x0, x1 in ((lo, a0), (a1, hi)):
+        piece = slab(region, x0, x1)
+        if polygon_area(piece) > 1e-6 * width_mm ** 2:
+            blocks.append(Block(BlockKind.PASSIVE, to_pattern(piece, p0, u), layers, perp, 1.0, e))
+    return blocks, to_pattern(slab(region, a0, a1), p0, u)
+
+
+def vertex_blocks(geo: BeamGeometry, n_layers: int, density: float, flat: FlatMesh) -> list[Block]:
+    """Porous JOINTs where more than two beams meet; solid PASSIVE corners where two do
+    (the beam runs on through the bend as the paper has it, and no area is printed twice)."""
+    blocks = []
+    for v, outline, valence in geo.vertex_blocks:
+        if valence > 2:
+            blocks.append(Block(BlockKind.JOINT, outline, (0, n_layers), JOINT_RASTER_RAD, density, -1, v))
+        else:
+            d = outline.mean(axis=0) - flat.vertices[v]
+            ang = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-12 else 0.0  # along the bisector
+            blocks.append(Block(BlockKind.PASSIVE, outline, (0, n_layers), ang, 1.0, -1, v))
+    return blocks
 
 
 def _order_along(blocks: list[Block], p0, u) -> list[Block]:
@@ -272,23 +148,20 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
     p0, u, l0 = _edge_frames(flat)
     l1 = np.asarray(flat.target_length_mm, dtype=float)
     act = np.maximum(l0 - l1, 0.0) / (1.0 - alpha)
-    clear = joint_clearance_mm(flat, beam_width_mm)
-    p_min = min_passive_mm(profile)
-    free = np.maximum(l0 - clear.sum(axis=1) - 2 * p_min, 0.0)
+    geo, room = beam_room(flat, beam_width_mm, profile)
+    p_end = passive_end_mm(profile)
     required = l0 - l1
-    available = (1.0 - alpha) * free
+    available = (1.0 - alpha) * room
     stub = stub_edges(flat, beam_width_mm)
     feasible = ((required <= available + 1e-9) & (l1 > 0)) | stub
     act[stub] = 0.0  # nothing is printed there
     blocks: list[Block] = []
     for e in range(len(flat.edges)):
-        beam, a0, a1 = segment_beam(e, p0[e], u[e], l0[e], clear[e, 0], clear[e, 1], act[e],
-                                    beam_width_mm, (0, n), p_min)
-        if a1 - a0 > 1e-9:
-            beam.append(Block(BlockKind.ACTUATOR, beam_rect(p0[e], u[e], a0, a1, beam_width_mm), (0, n),
-                              math.atan2(u[e, 1], u[e, 0]), 1.0, e))
+        beam, act_poly = segment_beam(e, p0[e], u[e], geo.regions[e], act[e], beam_width_mm, (0, n), p_end)
+        if act_poly is not None:
+            beam.append(Block(BlockKind.ACTUATOR, act_poly, (0, n), math.atan2(u[e, 1], u[e, 0]), 1.0, e))
         blocks.extend(_order_along(beam, p0[e], u[e]))
-    blocks.extend(joint_blocks(flat, clear, beam_width_mm, n, profile.process.joint_density))
+    blocks.extend(vertex_blocks(geo, n, profile.process.joint_density, flat))
     notes = []
     with np.errstate(divide="ignore", invalid="ignore"):
         worst = float(np.max(l0 / l1, initial=1.0))
@@ -305,7 +178,8 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
         layer_height_mm=layer_height_mm, n_layers=n, actuator_length_mm=act,
         required_mm=required, available_mm=available, feasible=feasible,
         params={"method": "shrinkage", "alpha": alpha, "layer_height_mm": layer_height_mm,
-                "actuator_layers": n, "min_passive_mm": p_min, "stub_edges": np.flatnonzero(stub).tolist()},
+                "actuator_layers": n, "min_passive_mm": p_end, "passive_end_mm": p_end,
+                "joint_core_mm": geo.core_mm, "stub_edges": np.flatnonzero(stub).tolist()},
         notes=notes,
     )
 
@@ -344,9 +218,8 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     arc = np.asarray(flat.target_length_mm, dtype=float)
     theta_b = np.asarray(flat.bend_angle_rad, dtype=float)
     bend = np.abs(theta_b)
-    clear = joint_clearance_mm(flat, beam_width_mm)
-    p_min = min_passive_mm(profile)
-    free = np.maximum(l0 - clear.sum(axis=1) - 2 * p_min, 0.0)
+    geo, free = beam_room(flat, beam_width_mm, profile)
+    p_min = passive_end_mm(profile)
     stub = stub_edges(flat, beam_width_mm)
     absorbed = (bend >= min_bend_rad) & (free <= 0) & (bend <= MAX_JOINT_ABSORBED_RAD) & ~stub
     bends = (bend >= min_bend_rad) & ~absorbed & ~stub
@@ -362,9 +235,9 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     feasible = fits & ~too_curved
     blocks: list[Block] = []
     for e in range(len(flat.edges)):
-        blocks.extend(_bending_beam(e, p0[e], u[e], l0[e], clear[e], act[e], theta_b[e] if bends[e] else 0.0,
+        blocks.extend(_bending_beam(e, p0[e], u[e], geo.regions[e], act[e], theta_b[e] if bends[e] else 0.0,
                                     beam_width_mm, n, k, profile.process.joint_density, p_min))
-    blocks.extend(joint_blocks(flat, clear, beam_width_mm, n, profile.process.joint_density))
+    blocks.extend(vertex_blocks(geo, n, profile.process.joint_density, flat))
     notes = []
     if not covered:
         notes.append(f"no calibrated layer count covers the largest bend per mm ({need.max():.4f} rad/mm); "
@@ -383,12 +256,20 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
         required_mm=bend, available_mm=available, feasible=feasible,
         params={"method": "bending", "theta_rad_per_mm": theta, "actuator_layers": k,
                 "constraint_layers": n - k, "layer_height_mm": layer_height_mm, "min_passive_mm": p_min,
+                "passive_end_mm": p_min, "joint_core_mm": geo.core_mm,
                 "min_bend_rad": min_bend_rad, "needed_rad_per_mm": float(need.max(initial=0.0)),
                 "too_curved_edges": np.flatnonzero(too_curved).tolist(),
                 "porous_edges": int((~bends & ~stub).sum()), "absorbed_edges": np.flatnonzero(absorbed).tolist(),
                 "stub_edges": np.flatnonzero(stub).tolist()},
         notes=notes,
     )
+
+
+def room_mm(pattern: Pattern) -> np.ndarray:
+    """Each edge's room for its actuator (mm), from the available shrink or bend it gives."""
+    per_mm = (1.0 - pattern.params["alpha"] if pattern.flat.method == "shrinkage"
+              else pattern.params["theta_rad_per_mm"])
+    return np.asarray(pattern.available_mm, dtype=float) / per_mm
 
 
 def _stub_note(stub: np.ndarray, beam_width_mm: float) -> list[str]:
@@ -398,18 +279,16 @@ def _stub_note(stub: np.ndarray, beam_width_mm: float) -> list[str]:
             "for them, their ends lie within the joints"]
 
 
-def _bending_beam(e, p0, u, l0, clear, act_mm, theta_b, width_mm, n, k, density, p_min) -> list[Block]:
+def _bending_beam(e, p0, u, region, act_mm, theta_b, width_mm, n, k, density, p_end) -> list[Block]:
     ang = math.atan2(u[1], u[0])
     if theta_b == 0.0:
-        lo, hi = clear[0], l0 - clear[1]
-        if hi - lo <= 1e-9:
+        if polygon_area(region) <= 1e-9:
             return []
-        return [Block(BlockKind.POROUS, beam_rect(p0, u, lo, hi, width_mm), (0, n), ang + math.pi / 2, density, e)]
-    beam, a0, a1 = segment_beam(e, p0, u, l0, clear[0], clear[1], act_mm, width_mm, (0, n), p_min)
-    if a1 - a0 > 1e-9:
-        rect = beam_rect(p0, u, a0, a1, width_mm)
+        return [Block(BlockKind.POROUS, to_pattern(region, p0, u), (0, n), ang + math.pi / 2, density, e)]
+    beam, act_poly = segment_beam(e, p0, u, region, act_mm, width_mm, (0, n), p_end)
+    if act_poly is not None:
         # Convex (theta_b > 0): the actuator shrinks underneath a constraint on top.
         act_layers, con_layers = ((0, k), (k, n)) if theta_b > 0 else ((n - k, n), (0, n - k))
-        beam.append(Block(BlockKind.ACTUATOR, rect, act_layers, ang, 1.0, e))
-        beam.append(Block(BlockKind.CONSTRAINT, rect, con_layers, ang + math.pi / 2, 1.0, e))
+        beam.append(Block(BlockKind.ACTUATOR, act_poly, act_layers, ang, 1.0, e))
+        beam.append(Block(BlockKind.CONSTRAINT, act_poly, con_layers, ang + math.pi / 2, 1.0, e))
     return _order_along(beam, p0, u)

@@ -107,6 +107,10 @@ class Process(_Strict):
     z_hop_mm: float = Field(0.0, ge=0)
     block_overlap_mm: float = Field(ge=0, description="adjacent blocks overlap by this so they fuse")
     joint_density: float = Field(0.5, gt=0, le=1, description="infill of joints and porous blocks")
+    # The solid block of cross lines at each beam end, between the joint and the actuator.
+    # Unset: one line width (the least that prints as a block); 0: the actuator meets the
+    # joint directly, fused to it by block_overlap_mm.
+    passive_end_mm: float | None = Field(None, ge=0, le=50, description="passive block at each beam end")
     extrusion_multiplier: float = Field(1.0, gt=0, le=3)
     fan_percent: float = Field(100, ge=0, le=100)
 

@@ -36,6 +36,7 @@ process:
   z_hop_mm: 0.0
   block_overlap_mm: 0.2
   joint_density: 0.5
+  passive_end_mm: null  # passive block at each beam end; null: one line width, 0: none
   extrusion_multiplier: 1.0
   fan_percent: 100
 material: {name: PLA, density_g_cm3: 1.24, glass_transition_c: 65}

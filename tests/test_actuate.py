@@ -44,6 +44,27 @@ def signed_area(poly):
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
+def room(flat, profile):
+    return actuate.beam_room(flat, W, profile)[1]
+
+
+def area(poly):
+    from shapely.geometry import Polygon
+
+    return Polygon(poly).area
+
+
+def mitred_lost_mm(gap_left_rad, gap_right_rad, core_mm, half=W / 2, n=200001):
+    """Mean length a beam end loses to a mitre, integrated across the beam (independent of
+    fourdmesh.joints): at offset y the end is at max(core, |y| / tan(gap / 2)) on that side."""
+    y = np.linspace(0.0, half, n)
+    lost = 0.0
+    for gap in (gap_left_rad, gap_right_rad):
+        x = np.full(n, core_mm) if gap >= math.pi else np.maximum(core_mm, y / math.tan(gap / 2))
+        lost += np.trapezoid(x, y)
+    return lost / (2 * half)
+
+
 def shrink(flat, profile, alpha=0.8, layer=0.2):
     return actuate.actuate_shrinkage(flat, alpha=alpha, layer_height_mm=layer, beam_width_mm=W,
                                      beam_height_mm=4.0, profile=profile)
@@ -73,26 +94,62 @@ def test_actuator_length_is_the_papers_formula_and_shrinks_to_target(profile):
 def test_blocks_run_passive_actuator_passive_centred_in_the_free_span(profile):
     flat = star(3, 80.0, [76.0, 78.0, 75.0])
     pat = shrink(flat, profile)
-    clear = actuate.joint_clearance_mm(flat, W)
+    geo, free = actuate.beam_room(flat, W, profile)
+    p_end = actuate.passive_end_mm(profile)
+    assert p_end == pytest.approx(profile.process.passive_end_mm)
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
     for e in range(3):
         p0, u = flat.vertices[0], flat.vertices[e + 1] / 80.0
         beam = [b for b in pat.blocks if b.edge == e]
         assert [b.kind for b in beam] == [BlockKind.PASSIVE, BlockKind.ACTUATOR, BlockKind.PASSIVE]
         spans = [axial_span(b, p0, u) for b in beam]
-        # Contiguous from the joint's edge to the free end, no gaps or overlaps.
-        assert spans[0][0] == pytest.approx(clear[e, 0])
+        # Contiguous along the beam, no gaps or overlaps, and together the whole mitred beam.
         assert spans[0][1] == pytest.approx(spans[1][0])
         assert spans[1][1] == pytest.approx(spans[2][0])
-        assert spans[2][1] == pytest.approx(80.0 - clear[e, 1])
-        assert spans[0][1] - spans[0][0] == pytest.approx(spans[2][1] - spans[2][0])
+        assert spans[2][1] == pytest.approx(80.0)  # the free end runs to its vertex
+        merged = unary_union([Polygon(b.outline).buffer(1e-7) for b in beam])
+        assert merged.area == pytest.approx(geo.area_mm2[e], rel=1e-5)
+        # Equal passive ends, each at least the profile's passive end (times the width).
+        assert area(beam[0].outline) == pytest.approx(area(beam[2].outline), rel=1e-6)
+        assert area(beam[0].outline) >= p_end * W - 1e-9
+        # The actuator's mean line length is the paper's l.
+        assert area(beam[1].outline) / W == pytest.approx(pat.actuator_length_mm[e], rel=1e-6)
         for b in beam:
             assert signed_area(b.outline) > 0  # CCW
             assert b.layers == (0, 20)
-            width = np.linalg.norm(b.outline[3] - b.outline[0])
-            assert width == pytest.approx(W)
         ang = math.atan2(u[1], u[0])
         assert beam[1].raster_angle_rad == pytest.approx(ang)  # actuator: along the axis
         assert math.cos(beam[0].raster_angle_rad - ang) == pytest.approx(0.0, abs=1e-12)  # passive: across
+    # The room is the mean length less two passive ends; the 120-degree mitres are analytic.
+    lost = mitred_lost_mm(2 * math.pi / 3, 2 * math.pi / 3, geo.core_mm)
+    np.testing.assert_allclose(free, 80.0 - lost - 2 * p_end, rtol=1e-6)
+
+
+def test_mitred_ends_follow_the_angle_between_beams(profile):
+    # Three beams at 0, 40 and 200 degrees, free far ends: each beam end is cut on its own side
+    # of the bisectors, the joint core at two line widths.
+    ang = np.radians([0.0, 40.0, 200.0])
+    gaps_left = np.radians([40.0, 160.0, 160.0])
+    gaps_right = np.radians([160.0, 40.0, 160.0])
+    verts = np.vstack([[0, 0], 50 * np.c_[np.cos(ang), np.sin(ang)]])
+    flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3)], [50, 50, 50])
+    geo, free = actuate.beam_room(flat, W, profile)
+    assert geo.core_mm == pytest.approx(2 * profile.process.line_width_mm)
+    lost = [mitred_lost_mm(gl, gr, geo.core_mm) for gl, gr in zip(gaps_left, gaps_right)]
+    np.testing.assert_allclose(geo.mean_length_mm, 50.0 - np.array(lost), rtol=1e-6)
+    # Much less than the square end a rectangle needs against its 40-degree neighbour.
+    assert lost[0] < 0.6 * (W / 2) / math.tan(math.radians(20))
+    pat = shrink(flat, profile)
+    from shapely.geometry import Polygon
+
+    (joint,) = [b for b in pat.blocks if b.kind is BlockKind.JOINT]
+    polys = [Polygon(b.outline) for b in pat.blocks]
+    assert all(p.is_valid and p.area > 0 for p in polys)
+    assert polys[-1].contains(Polygon(joint.outline).centroid)
+    overlap = sum(a.intersection(b).area for i, a in enumerate(polys) for b in polys[i + 1:])
+    assert overlap < 1e-6  # no area printed twice
 
 
 def test_joints_only_where_more_than_two_beams_meet(profile):
@@ -106,12 +163,16 @@ def test_joints_only_where_more_than_two_beams_meet(profile):
     (j,) = joints
     assert j.density == profile.process.joint_density
     assert signed_area(j.outline) > 0
-    # The T's beams meet at 90 degrees: each clears its neighbour at (W/2)/tan(45) = W/2 from the
-    # vertex, and the straight-through pair at 180 degrees needs nothing more.
-    clear = actuate.joint_clearance_mm(flat, W)
-    np.testing.assert_allclose(clear[2:, 0], W / 2)
-    np.testing.assert_allclose([clear[0, 0], clear[1, 1]], 0.0)  # free ends run to their vertex
-    np.testing.assert_allclose([clear[0, 1], clear[1, 0]], W / 2)  # the right-angle bend at vertex 1
+    # The T's beams meet at 90 degrees: mitred at 45 degrees down to the joint's core; free
+    # ends run to their vertex; the right-angle bend at vertex 1 is a plain mitre (no core).
+    geo, _ = actuate.beam_room(flat, W, profile)
+    core = geo.core_mm
+    half_square = mitred_lost_mm(math.pi / 2, math.pi, core)  # a T arm next to the straight pair
+    np.testing.assert_allclose(geo.mean_length_mm[[2, 3]], 60.0 - half_square, rtol=1e-6)
+    np.testing.assert_allclose(geo.mean_length_mm[4], 60.0 - mitred_lost_mm(math.pi / 2, math.pi / 2, core),
+                               rtol=1e-6)
+    np.testing.assert_allclose(geo.mean_length_mm[[0, 1]], 60.0 - mitred_lost_mm(math.pi / 2, math.pi, 0.0),
+                               rtol=1e-6)
     from shapely.geometry import Point, Polygon
     from shapely.ops import unary_union
 
@@ -127,41 +188,19 @@ def test_joints_only_where_more_than_two_beams_meet(profile):
     assert merged.geom_type == "Polygon" and merged.contains(Point(60, 0))
 
 
-def test_joint_clearance_follows_the_angle_between_beams():
-    # Three beams at 0, 40 and 200 degrees: the 40-degree pair needs (W/2)/tan(20 deg).
-    ang = np.radians([0.0, 40.0, 200.0])
-    verts = np.vstack([[0, 0], 50 * np.c_[np.cos(ang), np.sin(ang)]])
-    flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3)], [50, 50, 50])
-    clear = actuate.joint_clearance_mm(flat, W)
-    tight = (W / 2) / math.tan(math.radians(20))
-    np.testing.assert_allclose(clear[:, 0], [tight, tight, (W / 2) / math.tan(math.radians(80))])
-    blocks = actuate.joint_blocks(flat, clear, W, 10, 0.5)
-    from shapely.geometry import Polygon
-
-    poly = Polygon(blocks[0].outline)
-    assert poly.is_valid and poly.area > 0
-    # The joint does not reach into any beam beyond the beam's start.
-    for e, a in enumerate(ang):
-        u = np.array([math.cos(a), math.sin(a)])
-        beam = Polygon(actuate.beam_rect(np.zeros(2), u, clear[e, 0] + 1e-6, 50.0, W))
-        assert poly.intersection(beam).area < 1e-6
-
-
 def test_infeasible_edge_reports_required_and_available_shrink(profile):
     alpha = 0.8
     flat = star(4, 40.0, [39.0, 39.0, 39.0, 30.0])  # the last edge must lose 10 mm of 40
     pat = shrink(flat, profile, alpha=alpha)
-    clear = actuate.joint_clearance_mm(flat, W)
-    free = 40.0 - clear.sum(axis=1) - 2 * actuate.min_passive_mm(profile)
+    free = room(flat, profile)
     np.testing.assert_allclose(pat.required_mm, 40.0 - flat.target_length_mm)
     np.testing.assert_allclose(pat.available_mm, (1 - alpha) * free)
     assert list(pat.infeasible_edges) == [3]
     assert pat.required_mm[3] == pytest.approx(10.0)
     assert pat.available_mm[3] < 10.0
-    # Best effort: the printed actuator fills what is free between the minimum passive ends.
+    # Best effort: the printed actuator fills what is free between the passive ends.
     (blk,) = [b for b in pat.blocks if b.edge == 3 and b.kind is BlockKind.ACTUATOR]
-    lo, hi = axial_span(blk, np.zeros(2), np.array([0.0, -1.0]))
-    assert hi - lo == pytest.approx(free[3], rel=1e-9)
+    assert area(blk.outline) / W == pytest.approx(free[3], rel=1e-6)
     assert pat.actuator_length_mm[3] == pytest.approx(10.0 / (1 - alpha))  # what it would need
 
 
@@ -226,8 +265,7 @@ def test_convex_bend_puts_the_constraint_on_top_concave_at_the_bottom(profile):
 
 def test_layer_count_is_the_smallest_that_covers_the_largest_bend(profile):
     flat = bent_star([0.3, 0.2, -0.1])
-    clear = actuate.joint_clearance_mm(flat, W)
-    free = 100.0 - clear.sum(axis=1) - 2 * actuate.min_passive_mm(profile)
+    free = room(flat, profile)
     need = float(np.max(np.abs(flat.bend_angle_rad) / free))
     expected = min(k for k, t in CURVE if t >= need)
     pat = bend(flat, profile)
@@ -265,8 +303,9 @@ def test_nearly_parallel_beams_keep_their_joint_local_and_are_infeasible(profile
     ang = np.radians([0.0, 3.0, 120.0, 240.0])
     verts = np.vstack([[0, 0], 40 * np.c_[np.cos(ang), np.sin(ang)]])
     flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3), (0, 4)], [35.0, 35.0, 39.0, 39.0])
-    clear = actuate.joint_clearance_mm(flat, W)
-    assert clear[0, 0] == clear[1, 0] == pytest.approx(20.0)  # (W/2)/tan(1.5 deg) is 139 mm
+    geo, _ = actuate.beam_room(flat, W, profile)
+    # Each of the pair keeps its side of a 1.5-degree bisector: a sliver, little room.
+    assert (geo.mean_length_mm[:2] < 0.6 * 40.0).all()
     pat = shrink(flat, profile)
     assert set(pat.infeasible_edges) == {0, 1}
     (joint,) = [b for b in pat.blocks if b.kind is BlockKind.JOINT]
@@ -277,11 +316,16 @@ def test_a_stub_too_short_for_an_actuator_leaves_a_small_bend_to_its_joints(prof
     # A T whose third arm is a 7.5 mm outline stub: a beam (longer than wide) but no room for
     # an actuator between the joint and its end. A 1-degree bend goes to the joint; a
     # 10-degree one is infeasible.
+    # (Mitred ends leave a 7.5 mm arm 3.4 mm of room; passive ends of 3 mm take all of it.)
     verts = [[0, 0], [-60, 0], [60, 0], [0, 7.5]]
     edges = [(0, 1), (0, 2), (0, 3)]
+    long_ends = profile.model_copy(update={"process": profile.process.model_copy(update={"passive_end_mm": 3.0})})
+    flat = flat_mesh(verts, edges, [60, 60, 7.5], bend=np.radians([8.0, 8.0, 1.0]), method="bending")
+    pat = bend(flat, profile)
+    assert BlockKind.ACTUATOR in [b.kind for b in pat.blocks if b.edge == 2] and pat.feasible[2]
     for bend_deg, porous in ((1.0, True), (10.0, False)):
         flat = flat_mesh(verts, edges, [60, 60, 7.5], bend=np.radians([8.0, 8.0, bend_deg]), method="bending")
-        pat = bend(flat, profile)
+        pat = bend(flat, long_ends)
         stub = [b.kind for b in pat.blocks if b.edge == 2]
         if porous:
             assert stub == [BlockKind.POROUS] and pat.feasible[2]
@@ -297,8 +341,8 @@ def test_an_edge_shorter_than_the_beam_width_is_no_beam(profile):
     flat = flat_mesh(verts, [(0, 1), (0, 2), (0, 3)], [59, 59, 3])
     pat = shrink(flat, profile)
     assert [b for b in pat.blocks if b.edge == 2 or b.vertex == 0] == []
-    clear = actuate.joint_clearance_mm(flat, W)
-    np.testing.assert_allclose(clear[:2], 0.0)  # two beams in line: nothing to clear
+    geo, _ = actuate.beam_room(flat, W, profile)
+    np.testing.assert_allclose(geo.mean_length_mm[:2], 60.0)  # two beams in line: nothing to clear
     assert pat.feasible[:2].all()
 
 

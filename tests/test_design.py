@@ -157,14 +157,14 @@ def test_predicted_lengths_after_shrink_equal_the_surface(case, profile):
     l3d = np.linalg.norm(v3[flat.edges[:, 1]] - v3[flat.edges[:, 0]], axis=1)
     ok = pat.feasible
     assert ok.mean() > 0.5, f"{case}: only {ok.sum()} of {len(ok)} edges feasible"
-    # What is printed: the actuator block's real length along the beam.
+    # What is printed: the mean length of the actuator block's lengthwise lines (its area over
+    # the beam width; a mitred end runs on into the joint, so its extent along the beam is more).
+    from shapely.geometry import Polygon
+
     printed = np.zeros(len(flat.edges))
     for b in pat.blocks:
         if b.kind is BlockKind.ACTUATOR:
-            a, c = flat.vertices[flat.edges[b.edge]]
-            u = (c - a) / np.linalg.norm(c - a)
-            t = (b.outline - a) @ u
-            printed[b.edge] = t.max() - t.min()
+            printed[b.edge] = Polygon(b.outline).area / pat.beam_width_mm
     predicted = flat.flat_length_mm - (1 - alpha) * printed
     rel = np.abs(predicted[ok] - l3d[ok]) / l3d[ok]
     assert rel.max() < 0.005
@@ -426,12 +426,12 @@ def test_bending_saddle_has_convex_and_concave_actuators_on_opposite_sides(profi
     assert all(theta[e] > 0 for e in below) and all(theta[e] < 0 for e in above)
     # Actuator lengths are theta_b / theta for the one layer count of the whole mesh.
     t = pat.params["theta_rad_per_mm"]
+    from shapely.geometry import Polygon
+
     for b in acts:
-        a, c = res.flat.vertices[res.flat.edges[b.edge]]
-        u = (c - a) / np.linalg.norm(c - a)
-        s = (b.outline - a) @ u
+        # The mean length of its lengthwise lines (a mitred end reaches further along the beam).
         if pat.feasible[b.edge]:
-            assert s.max() - s.min() == pytest.approx(abs(theta[b.edge]) / t, rel=1e-9)
+            assert Polygon(b.outline).area / pat.beam_width_mm == pytest.approx(abs(theta[b.edge]) / t, rel=1e-6)
     # Bottom and top layers both carry actuator lines (convex below, concave above) and
     # constraint lines (concave below, convex above).
     for layer in (res.toolpaths.layers[0], res.toolpaths.layers[-1]):
