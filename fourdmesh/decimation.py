@@ -156,9 +156,10 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     vs, fs = np.vstack([v, top]), np.vstack([f, skirt]).astype(np.int32)
     keep = target + len(skirt)
     vo, fo = fast_simplification.simplify(vs, fs, target_reduction=1.0 - keep / len(fs), agg=7)
-    border = np.unique(_Topology(fo, len(vo)).boundary_edges)
-    fo = fo[~np.isin(fo, border).any(axis=1)]
-    used = np.unique(fo)
+    on_border = np.zeros(len(vo), dtype=bool)
+    on_border[_Topology(fo, len(vo)).boundary_edges.ravel()] = True
+    fo = fo[~on_border[fo].any(axis=1)]
+    used = np.flatnonzero(np.bincount(fo.ravel(), minlength=len(vo)))
     remap = np.full(len(vo), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     out_v, out_f = np.asarray(vo[used], dtype=np.float64), remap[fo]

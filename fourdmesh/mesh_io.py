@@ -36,12 +36,49 @@ def load_surface(path, units: str = "mm") -> Surface:
                            f"use one of {', '.join('.' + f for f in FORMATS)}")
     if p.stat().st_size == 0:
         raise SurfaceError(f"{p}: the file is empty")
-    try:
-        loaded = trimesh.load(str(p), file_type=ext, process=False)
-    except Exception as exc:  # trimesh raises many types for garbage input
-        raise SurfaceError(f"{p}: cannot read it as {ext.upper()} ({type(exc).__name__}: {exc})") from None
-    vertices, faces = _mesh_arrays(loaded, p)
+    arrays = _read_stl(p) if ext == "stl" else None
+    if arrays is None:
+        try:
+            loaded = trimesh.load(str(p), file_type=ext, process=False)
+        except Exception as exc:  # trimesh raises many types for garbage input
+            raise SurfaceError(f"{p}: cannot read it as {ext.upper()} ({type(exc).__name__}: {exc})") from None
+        arrays = _mesh_arrays(loaded, p)
+    vertices, faces = arrays
     return _clean(vertices * UNITS_TO_MM[units], faces, str(p))
+
+
+_STL_RECORD = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
+    """STL as a triangle soup, read in C rather than trimesh's Python (None: let trimesh try).
+
+    Binary STL is a fixed record layout (numpy reads it in place); ASCII STL goes through
+    MeshLab's reader, about 4x faster than trimesh's on a 100k-face file. Anything odd
+    (truncated, not really STL) returns None so that trimesh's reader gives the message.
+    """
+    size = p.stat().st_size
+    with open(p, "rb") as fh:
+        head = fh.read(84)
+    if size >= 84 and 84 + 50 * int(np.frombuffer(head[80:84], "<u4")[0]) == size:
+        records = np.fromfile(p, dtype=_STL_RECORD, offset=84)
+        if len(records) == 0:
+            return None
+        corners = records["corners"].astype(np.float64).reshape(-1, 3)
+        return corners, np.arange(len(corners), dtype=np.int64).reshape(-1, 3)
+    if not head.lstrip().lower().startswith(b"solid"):
+        return None
+    import pymeshlab
+
+    try:
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(p))
+        m = ms.current_mesh()
+    except Exception:  # pymeshlab.PyMeshLabException and its kin: trimesh words the refusal
+        return None
+    if m.face_number() == 0:
+        return None
+    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
 
 
 def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
@@ -70,21 +107,32 @@ def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
 
 def _clean(vertices: np.ndarray, faces: np.ndarray, source: str) -> Surface:
     """Merge coincident vertices, drop unused ones, orient faces consistently."""
-    import trimesh
-
     from fourdmesh.surface import Surface
 
     if len(faces) == 0:
         raise SurfaceError(f"{source}: the mesh is empty (no triangles)")
     _check_arrays(source, vertices, faces)
-    m = trimesh.Trimesh(vertices, faces, process=False, validate=False)
-    # Exact-ish merge: STL stores each triangle's corners separately (float32 rounding).
-    m.merge_vertices(merge_tex=True, merge_norm=True)
-    m.remove_unreferenced_vertices()
-    v = np.asarray(m.vertices, dtype=np.float64)
-    f = np.asarray(m.faces, dtype=np.int64)
+    v, f = _merge_vertices(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
     f = _orient_consistently(f, len(v))
     return Surface(v, f, source)
+
+
+def _merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices equal to 8 decimals (as trimesh's merge_vertices) and drop unused ones.
+
+    STL stores each triangle's corners separately (float32 rounding, so equal corners are
+    bit-equal). A lexsort of the rounded rows is about twice as fast as trimesh's merge.
+    """
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))  # np.unique (hashing) is 10x slower
+    key = np.round(v[used], 8) + 0.0  # + 0.0: -0.0 and 0.0 are one vertex
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
+    first = np.ones(len(ks), dtype=bool)
+    first[1:] = (ks[1:] != ks[:-1]).any(axis=1)
+    group = np.cumsum(first) - 1
+    new_id = np.full(len(v), -1, dtype=np.int64)
+    new_id[used[order]] = group
+    return v[used[order[first]]], new_id[f]
 
 
 def _orient_consistently(faces: np.ndarray, n_vertices: int) -> np.ndarray:

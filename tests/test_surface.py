@@ -333,3 +333,56 @@ def test_fast_first_collapse_keeps_the_outline_and_the_disk(make):
     check_open_disk(out)
     assert info["min_angle_deg"] > 20.0
     assert info["outline_deviation_mm"] < 0.1 * 25.0
+
+
+def _same_triangles(a: Surface, v: np.ndarray, f: np.ndarray, tol: float) -> None:
+    """Every triangle of ``a`` is one of (v, f) within ``tol`` (vertex order ignored)."""
+    from scipy.spatial import cKDTree
+
+    d, idx = cKDTree(v).query(a.vertices)
+    assert d.max() < tol
+    assert len(a.faces) == len(f)
+    ours = np.sort(idx[a.faces], axis=1)
+    theirs = np.sort(f, axis=1)
+    assert np.array_equal(np.unique(ours, axis=0), np.unique(theirs, axis=0))
+
+
+@pytest.mark.parametrize("ascii_stl", [False, True], ids=["binary", "ascii"])
+@pytest.mark.parametrize("make", [
+    lambda: samples.leaf_lampshade(spacing_mm=6.0),
+    lambda: samples.saddle(120.0, 20.0, 17),
+    lambda: samples.dome(80.0, 25.0, 13),
+], ids=["leaf", "saddle", "dome"])
+def test_stl_reader_agrees_with_trimesh(tmp_path, make, ascii_stl):
+    s = make()
+    path = tmp_path / "part.stl"
+    m = trimesh.Trimesh(s.vertices * 1.37 + 0.123, s.faces, process=False)
+    m.export(path, file_type="stl_ascii" if ascii_stl else "stl")
+    ours = load_surface(path)
+    ref = trimesh.load(path, process=False)
+    ref.merge_vertices()
+    # float32: binary STL stores it; MeshLab's ASCII reader parses into it.
+    _same_triangles(ours, np.asarray(ref.vertices), np.asarray(ref.faces), tol=1e-4)
+    check_open_disk(ours)
+
+
+def test_odd_stl_files_fall_back_to_trimesh_or_one_line(tmp_path):
+    s = samples.plane(100.0, 6)
+    path = tmp_path / "plate.stl"
+    trimesh.Trimesh(s.vertices, s.faces, process=False).export(path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.stl"
+    cut.write_bytes(data[:-20])  # truncated binary: the record count no longer matches the size
+    with pytest.raises(SurfaceError) as err:
+        load_surface(cut)
+    assert str(err.value).startswith(str(cut)) and "\n" not in str(err.value)
+    fake = tmp_path / "fake.stl"
+    fake.write_bytes(b"solid nothing\n this is not a facet list\nendsolid\n")
+    with pytest.raises(SurfaceError, match="fake.stl"):
+        load_surface(fake)
+    # A binary STL whose 80-byte header starts with "solid" (some exporters write that) is binary.
+    tricky = tmp_path / "tricky.stl"
+    tricky.write_bytes(b"solid exported by a CAD tool".ljust(80, b" ") + data[80:])
+    assert len(load_surface(tricky).faces) == len(s.faces)
+    inches = load_surface(path, units="in")
+    assert np.ptp(inches.vertices[:, 0]) == pytest.approx(100.0 * 25.4, rel=1e-6)
