@@ -203,7 +203,12 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)
     else:
         flat, cal, pattern = _bending_front(surface, options, profile, st, info)
-    refuse_oversize(pattern, profile)
+    try:
+        refuse_oversize(pattern, profile)
+    except UserError as exc:  # fourdmesh.pieces.design splits a design that does not fit
+        from .pieces import TooLarge
+
+        raise TooLarge(str(exc)) from None
     toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface), info)
     st.done()
     return DesignResult(options=options, profile=profile, title=_title(options, surface),
@@ -448,7 +453,8 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
     }
     if with_gcode:
         contents["pattern.gcode"] = "\n".join(result.gcode) + "\n"
-    return _publish(outdir, contents, remove=() if with_gcode else ("pattern.gcode",))
+    # pieces.json would say OUTDIR holds an earlier design in pieces (fourdmesh print reads it first).
+    return _publish(outdir, contents, remove=("pieces.json",) if with_gcode else ("pattern.gcode", "pieces.json"))
 
 
 def _publish(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Path]:

@@ -2,7 +2,8 @@
 
 Exit status 2 for bad input (nothing written) and for a pattern with infeasible edges
 unless ``--allow-infeasible``: then the report, pattern.json and the preview are written so
-that the user can see which edges fail and by how much, but not the G-code.
+that the user can see which edges fail and by how much, but not the G-code. With ``--port``
+the written G-code is printed at once (:mod:`fourdmesh.cli._design_print`).
 """
 
 from __future__ import annotations
@@ -42,7 +43,14 @@ def register(sub) -> None:
                         "design exits 2 and writes only the report, pattern.json and preview.svg)")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="use calibration curves beyond their measured range")
+    p.add_argument("--pieces", type=int, metavar="N",
+                   help="cut the surface into N pieces (default: one, or the fewest that fit the bed)")
+    p.add_argument("--max-piece", metavar="WxH", help="largest flat piece in mm, e.g. 300x200 (cut into pieces "
+                                                     "that each fit it)")
     p.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    from ._design_print import add_arguments as add_print_arguments  # --port, --baud, --fake-args, --tui
+
+    add_print_arguments(p)
     p.add_argument("-o", "--outdir", required=True, metavar="OUTDIR",
                    help="folder for pattern.gcode, pattern.json, preview.svg, report.txt, report.json")
     p.set_defaults(func=run)
@@ -74,7 +82,7 @@ class ProgressBar:
 
 
 def run(args) -> int:
-    from ..design import DesignOptions, check_outdir, run_design, write_outputs
+    from ..design import DesignOptions, check_outdir, write_outputs
     from ..errors import UserError
     from ..profile import load_profile
 
@@ -85,15 +93,27 @@ def run(args) -> int:
                             allow_infeasible=args.allow_infeasible, calibration=args.calibration,
                             material=args.material, allow_extrapolation=args.allow_extrapolation)
     check_outdir(args.outdir)
+    from ._design_print import check_port_option, print_design
+
+    port = check_port_option(args)  # before the slow design, without opening it (see _design_print)
     bar = ProgressBar()
     try:
-        result = run_design(args.surface, options, profile, progress=bar)
+        from ..pieces import design as design_in_pieces
+
+        result = design_in_pieces(args.surface, options, profile, pieces=getattr(args, "pieces", None),
+                                  max_piece=getattr(args, "max_piece", None), progress=bar)
     finally:
         bar.close()
+    if hasattr(result, "pieces"):
+        from ._design_pieces import report_pieces
+
+        return report_pieces(result, args)
     written = write_outputs(result, args.outdir)
     report = result.report()
     if args.json:
-        print(json.dumps({"report": report, "outputs": {k: str(v) for k, v in written.items()}}, indent=2))
+        # With --port the print's events follow as JSON lines: the report is then the first line.
+        print(json.dumps({"report": report, "outputs": {k: str(v) for k, v in written.items()}},
+                         indent=None if port else 2))
     else:
         print_summary(report, written)
     if not result.feasible and not options.allow_infeasible:
@@ -104,6 +124,8 @@ def run(args) -> int:
                         f"{written['report.txt']} and preview.svg); no G-code written -- try {longer} "
                         "(joints take a fixed length at each beam end), a narrower --beam-width, "
                         "or --allow-infeasible")
+    if port:  # only a design whose G-code was written gets here: a refused one opens no port
+        return print_design(written["pattern.gcode"], port, args, profile)
     return 0
 
 

@@ -1,0 +1,299 @@
+"""Joins between pieces: half beams along a cut, their labels, and reading labels back.
+
+The paper splits "the connection elements by the center line" (shrinkage: joined after
+triggering, the conformal pieces share their interface lengths; bending: joined before).
+So a beam on a cut is printed twice, once in each piece, each time only the half of its
+width on that piece's side of the centre line; glued side by side the two halves make the
+whole beam again. Joints at the cut's vertices are cut the same way.
+
+Both halves carry the join's number as marks on an extra top layer over their passive
+ends, read like tally marks: a bar (two dots long) is five, a dot is one -- the coupons'
+dots (calibration_coupons) with bars so that numbers into the tens still fit a passive end.
+Marks stay a line width clear of the actuator (the toolpath stage overlaps blocks there),
+and never sit on the actuator, which must shrink or bend freely.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .pattern import Block, BlockKind, Pattern
+
+BAR_VALUE = 5
+
+
+def mark_geometry(profile) -> dict[str, float]:
+    line = profile.process.line_width_mm
+    dot = 2 * line  # as the coupons' dots
+    return {"dot": dot, "bar": 2 * dot + line, "gap": line, "margin": line / 2, "clear": line}
+
+
+def tally(label: int) -> list[str]:
+    """A label as marks: bars of five, then dots (13 -> bar bar dot dot dot)."""
+    if label < 1:
+        raise ValueError("join labels start at 1")
+    return ["bar"] * (label // BAR_VALUE) + ["dot"] * (label % BAR_VALUE)
+
+
+def read_tally(kinds: list[str]) -> int:
+    return BAR_VALUE * kinds.count("bar") + kinds.count("dot")
+
+
+# -- clipping ----------------------------------------------------------------------------------
+
+def clip_half_plane(poly: np.ndarray, p0: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The part of a polygon where (x - p0) . normal >= 0 (Sutherland-Hodgman, one edge)."""
+    d = (poly - p0) @ normal
+    out = []
+    k = len(poly)
+    for i in range(k):
+        a, b, da, db = poly[i], poly[(i + 1) % k], d[i], d[(i + 1) % k]
+        if da >= 0:
+            out.append(a)
+        if (da >= 0) != (db >= 0):
+            t = da / (da - db)
+            out.append(a + t * (b - a))
+    return np.asarray(out, dtype=float).reshape(-1, 2)
+
+
+def _area(poly: np.ndarray) -> float:
+    if len(poly) < 3:
+        return 0.0
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def inner_normals(flat, cut: np.ndarray) -> np.ndarray:
+    """(m, 2): for each cut edge, the unit normal of its centre line pointing into the piece."""
+    out = np.zeros((len(flat.edges), 2))
+    if not cut.any():
+        return out
+    from .split import face_edges
+
+    _, side = face_edges(flat.faces)
+    edges_of_faces, _ = face_edges(flat.faces)
+    # face_edges numbers the faces' own edges; match them to flat.edges by vertex pair.
+    n = len(flat.vertices)
+    key_flat = {int(min(a, b)) * n + int(max(a, b)): e for e, (a, b) in enumerate(flat.edges)}
+    centroid = flat.vertices[flat.faces].mean(axis=1)
+    for f, row in enumerate(side):
+        for s in row:
+            a, b = edges_of_faces[s]
+            e = key_flat.get(int(a) * n + int(b))
+            if e is None or not cut[e]:
+                continue
+            p, q = flat.vertices[flat.edges[e, 0]], flat.vertices[flat.edges[e, 1]]
+            u = (q - p) / max(np.hypot(*(q - p)), 1e-300)
+            nrm = np.array([-u[1], u[0]])
+            out[e] = nrm if np.dot(centroid[f] - p, nrm) >= 0 else -nrm
+    return out
+
+
+def halve_cut_beams(pattern: Pattern, cut: np.ndarray) -> Pattern:
+    """Keep, of every beam on the cut and of the joints at its vertices, the piece's own half."""
+    import shapely
+    from shapely.geometry import Polygon
+
+    flat = pattern.flat
+    normals = inner_normals(flat, cut)
+    W = pattern.beam_width_mm
+    cut_vertices = set(np.unique(flat.edges[cut]).tolist()) if cut.any() else set()
+    region = {}
+    if cut_vertices:
+        # Around a cut vertex the piece is its faces there plus the full width of its other beams.
+        faces_at: dict[int, list] = {}
+        for f in flat.faces:
+            for v in f:
+                if int(v) in cut_vertices:
+                    faces_at.setdefault(int(v), []).append(Polygon(flat.vertices[f]).buffer(0))
+        for e, (a, b) in enumerate(flat.edges):
+            if cut[e]:
+                continue
+            for v in (int(a), int(b)):
+                if v in cut_vertices:
+                    p, q = flat.vertices[a], flat.vertices[b]
+                    u = (q - p) / max(np.hypot(*(q - p)), 1e-300)
+                    nrm = np.array([-u[1], u[0]]) * (W / 2)
+                    faces_at.setdefault(v, []).append(Polygon([p - nrm, q - nrm, q + nrm, p + nrm]))
+        region = {v: shapely.union_all(polys) for v, polys in faces_at.items()}
+    blocks = []
+    for blk in pattern.blocks:
+        if blk.edge >= 0 and cut[blk.edge]:
+            p0 = flat.vertices[flat.edges[blk.edge, 0]]
+            poly = clip_half_plane(np.asarray(blk.outline, float), p0, normals[blk.edge])
+            if abs(_area(poly)) > 1e-6:
+                blocks.append(replace(blk, outline=poly))
+        elif blk.vertex >= 0 and blk.vertex in region:
+            clipped = Polygon(blk.outline).buffer(0).intersection(region[blk.vertex])
+            if clipped.is_empty:
+                continue
+            if clipped.geom_type != "Polygon":
+                clipped = max(getattr(clipped, "geoms", [clipped]), key=lambda g: g.area)
+                if clipped.geom_type != "Polygon":
+                    continue
+            ring = np.asarray(shapely.orient_polygons(clipped).exterior.coords)[:-1] \
+                if hasattr(shapely, "orient_polygons") else np.asarray(clipped.exterior.coords)[:-1]
+            if len(ring) >= 3 and clipped.area > 1e-6:
+                if _area(ring) < 0:
+                    ring = ring[::-1]
+                blocks.append(replace(blk, outline=ring))
+        else:
+            blocks.append(blk)
+    return replace(pattern, blocks=blocks)
+
+
+# -- labels ------------------------------------------------------------------------------------
+
+def add_labels(pattern: Pattern, labels: dict[int, int], profile) -> tuple[Pattern, dict[int, bool]]:
+    """Marks for each cut edge e -> label on one extra top layer; returns the pattern and, per
+    edge, whether all its marks found room on the passive ends."""
+    if not labels:
+        return pattern, {}
+    flat = pattern.flat
+    g = mark_geometry(profile)
+    n = pattern.n_layers
+    normals = inner_normals(flat, np.isin(np.arange(len(flat.edges)), list(labels)))
+    extra, fitted = [], {}
+    for e, label in labels.items():
+        p0 = flat.vertices[flat.edges[e, 0]]
+        p1 = flat.vertices[flat.edges[e, 1]]
+        u = (p1 - p0) / max(np.hypot(*(p1 - p0)), 1e-300)
+        inward = normals[e]
+        across = pattern.beam_width_mm / 4  # the middle of the half beam
+        ends = _passive_spans(pattern, e, p0, u)
+        marks = tally(label)
+        placed = _place_marks(marks, ends, g)
+        fitted[e] = len(placed) == len(marks)
+        for kind, s0, s1 in placed:
+            c0, c1 = across - g["dot"] / 2, across + g["dot"] / 2
+            a, b = p0 + s0 * u, p0 + s1 * u
+            poly = np.array([a + c0 * inward, b + c0 * inward, b + c1 * inward, a + c1 * inward])
+            if _area(poly) < 0:
+                poly = poly[::-1]
+            extra.append(Block(BlockKind.PASSIVE, poly, (n, n + 1), math.atan2(u[1], u[0]), 1.0, e))
+    if not extra:
+        return pattern, fitted
+    params = dict(pattern.params, label_layer=n)
+    return replace(pattern, blocks=list(pattern.blocks) + extra, n_layers=n + 1, params=params), fitted
+
+
+def _passive_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float, bool]]:
+    """(start, stop, actuator_after) along the beam of each full-height passive part of edge e."""
+    n = pattern.n_layers
+    spans, act = [], []
+    for blk in pattern.blocks:
+        if blk.edge != e:
+            continue
+        s = (np.asarray(blk.outline) - p0) @ u
+        if blk.kind in (BlockKind.ACTUATOR, BlockKind.CONSTRAINT):
+            act.append((float(s.min()), float(s.max())))
+        elif blk.kind in (BlockKind.PASSIVE, BlockKind.POROUS) and blk.layers == (0, n):
+            spans.append((float(s.min()), float(s.max())))
+    out = []
+    for s0, s1 in sorted(spans):
+        near_act = [a for a in act if abs(a[0] - s1) < 1e-6 or abs(a[1] - s0) < 1e-6]
+        out.append((s0, s1, bool(near_act)))
+    return out
+
+
+def _place_marks(marks: list[str], spans, g) -> list[tuple[str, float, float]]:
+    """Marks in order along the passive spans; each span keeps a margin at its ends and a line
+    width more where it meets the actuator."""
+    placed = []
+    i = 0
+    for s0, s1, near_act in spans:
+        lo, hi = s0 + g["margin"] + (g["clear"] if near_act else 0.0), s1 - g["margin"] - (g["clear"] if near_act else 0.0)
+        pos = lo
+        while i < len(marks):
+            size = g[marks[i]]
+            if pos + size > hi + 1e-9:
+                break
+            placed.append((marks[i], pos, pos + size))
+            pos += size + g["gap"]
+            i += 1
+    return placed
+
+
+def length_after_mm(pattern: Pattern, e: int, alpha: float | None) -> float:
+    """Beam length after triggering from what is printed: l0 - (1 - alpha) * (printed actuator
+    length) for shrinkage; the flat (= arc) length for bending, which bends but does not shrink."""
+    flat = pattern.flat
+    l0 = float(flat.flat_length_mm[e])
+    if alpha is None:
+        return l0
+    p0 = flat.vertices[flat.edges[e, 0]]
+    d = flat.vertices[flat.edges[e, 1]] - p0
+    u = d / max(np.hypot(*d), 1e-300)
+    act = [((np.asarray(b.outline) - p0) @ u) for b in pattern.blocks if b.edge == e and b.kind == BlockKind.ACTUATOR]
+    printed = sum(float(s.max() - s.min()) for s in act)
+    return l0 - (1.0 - alpha) * printed
+
+
+# -- reading labels back from G-code -------------------------------------------------------------
+
+def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list[np.ndarray]:
+    """Extruded segments printed at height z, grouped into marks (touching segments): each an (k, 2)
+    array of segment end points in bed coordinates."""
+    from .gcodeparse import parse_line
+
+    x = y = z = e = 0.0
+    relative_e = False
+    segs = []
+    for raw in lines:
+        cmd = parse_line(raw)
+        if cmd is None:
+            continue
+        if cmd.code == "M83":
+            relative_e = True
+        elif cmd.code == "M82":
+            relative_e = False
+        elif cmd.code == "G92":
+            e = cmd.get("E", e)
+        elif cmd.code in ("G0", "G1"):
+            nx, ny, nz = cmd.get("X", x), cmd.get("Y", y), cmd.get("Z", z)
+            ne = cmd.get("E")
+            de = 0.0 if ne is None else (ne if relative_e else ne - e)
+            if ne is not None and not relative_e:
+                e = ne
+            if de > 0 and abs(nz - z_mm) < tol_mm and (nx, ny) != (x, y):
+                segs.append(((x, y), (nx, ny)))
+            x, y, z = nx, ny, nz
+    return _group(segs)
+
+
+def _group(segs, join_mm: float = 1.0) -> list[np.ndarray]:
+    if not segs:
+        return []
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(segs, dtype=float)  # (s, 2, 2)
+    ends = pts.reshape(-1, 2)
+    tree = cKDTree(ends)
+    pairs = tree.query_pairs(join_mm, output_type="ndarray")
+    rows = np.r_[pairs[:, 0] // 2, np.arange(len(segs))] if len(pairs) else np.arange(len(segs))
+    cols = np.r_[pairs[:, 1] // 2, np.arange(len(segs))] if len(pairs) else np.arange(len(segs))
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(segs),) * 2)
+    _, lab = connected_components(g, directed=False)
+    return [pts[lab == k].reshape(-1, 2) for k in range(int(lab.max()) + 1)]
+
+
+def read_label(marks: list[np.ndarray], p0: np.ndarray, p1: np.ndarray, profile, half_width_mm: float) -> int:
+    """The tally read from the marks lying along the beam p0 -> p1 (bed coordinates): a mark
+    longer along the beam than 1.5 dots is a bar."""
+    g = mark_geometry(profile)
+    d = p1 - p0
+    L = float(np.hypot(*d))
+    u = d / max(L, 1e-300)
+    nrm = np.array([-u[1], u[0]])
+    kinds = []
+    for m in marks:
+        s, t = (m - p0) @ u, (m - p0) @ nrm
+        if s.min() >= -1e-6 and s.max() <= L + 1e-6 and np.abs(t).max() <= half_width_mm + 1e-6:
+            span = float(s.max() - s.min()) + profile.process.line_width_mm  # bead edges, not centres
+            kinds.append("bar" if span > 1.5 * g["dot"] else "dot")
+    return read_tally(kinds)

@@ -1,0 +1,428 @@
+"""Designs in several pieces: split, lay out each piece on its own, join along the cuts.
+
+::
+
+    surface -> (shrinkage) decimate --------------\\
+            -> (bending)  Chebyshev net of the whole +-> split.partition (fewest pieces that fit)
+            -> per piece: flatten (shrinkage: its own conformal map) -> orient -> actuate
+               -> joins.halve_cut_beams -> joins.add_labels -> toolpaths -> place -> G-code
+
+The shrinkage method flattens every piece on its own, so each piece's distortion (and
+shrinkage) is that of a smaller, flatter surface; the cut edges' 3D lengths are shared, and
+each half shrinks to it (paper: "contiguous meshes will have identical interface outlines
+after transformation"). The bending method cuts the one net of the whole surface along net
+edges, so the halves of a cut beam are the same beam in both pieces (paper: "split the
+pattern into segments with flattened mesh edges ... join them together before triggering").
+
+:func:`design` is what the CLI calls: one piece when it fits (a plain DesignResult, written as
+today), pieces when it does not or when asked. Output writing is in :mod:`fourdmesh.pieces_io`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import UserError
+from .split import Partition, face_edges, fits_rectangle, partition
+
+
+class TooLarge(UserError):
+    """The one-piece pattern does not fit the bed (design.refuse_oversize): design it in pieces."""
+
+
+@dataclass
+class Piece:
+    name: str
+    faces: np.ndarray  # indices into the whole mesh's faces
+    edge_of_whole: np.ndarray  # (m,) whole-mesh edge index of each of the piece's edges
+    cut: np.ndarray  # (m,) bool: edge on a cut (printed as a half beam)
+    result: object  # fourdmesh.design.DesignResult
+    labels: dict[int, int] = field(default_factory=dict)  # piece edge -> join label
+    label_fits: dict[int, bool] = field(default_factory=dict)
+    bed: int = 1
+
+
+@dataclass
+class Join:
+    label: int
+    a: tuple[int, int]  # (piece index, piece edge index)
+    b: tuple[int, int]
+    length_after_mm: tuple[float, float]
+    target_mm: float  # the 3D length (shrinkage) / arc length (bending) both should reach
+
+    @property
+    def mismatch(self) -> float:
+        x, y = self.length_after_mm
+        return abs(x - y) / max(min(x, y), 1e-12)
+
+
+@dataclass
+class PiecesResult:
+    options: object
+    profile: object
+    title: str
+    surface_source: str
+    method: str
+    vertices_3d: np.ndarray  # the whole mesh the pieces were cut from (input coordinates)
+    faces: np.ndarray
+    edges: np.ndarray
+    partition: Partition
+    pieces: list[Piece]
+    joins: list[Join]
+    notes: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    reason: str = ""
+
+    @property
+    def feasible(self) -> bool:
+        return all(p.result.feasible for p in self.pieces)
+
+    @property
+    def max_mismatch(self) -> float:
+        return max((j.mismatch for j in self.joins), default=0.0)
+
+
+# -- entry point ---------------------------------------------------------------------------------
+
+def design(surface_or_path, options, profile, *, pieces: int | None = None, max_piece=None, progress=None):
+    """One piece when it fits and nothing else is asked (a DesignResult); else a PiecesResult."""
+    from .design import run_design
+
+    if max_piece is not None and not isinstance(max_piece, tuple):
+        from .split import parse_size
+
+        max_piece = parse_size(max_piece)
+    if pieces is not None and pieces < 1:
+        raise UserError(f"--pieces {pieces}: give a count of at least 1")
+    if pieces == 1 or (pieces is None and max_piece is None):
+        try:
+            result = run_design(surface_or_path, options, profile, progress=progress)
+        except TooLarge as exc:
+            if pieces == 1:
+                raise
+            reason = str(exc).split(";")[0]
+        else:
+            reason = _split_for_feasibility(result)
+            if pieces == 1 or not reason:
+                return result
+        return design_pieces(surface_or_path, options, profile, max_piece=max_piece, reason=reason)
+    return design_pieces(surface_or_path, options, profile, pieces=pieces, max_piece=max_piece,
+                         reason=f"--pieces {pieces}" if pieces else f"--max-piece {max_piece[0]:g}x{max_piece[1]:g}")
+
+
+def _split_for_feasibility(result) -> str:
+    """Why a one-piece design should be split although it fits the bed, or ''.
+
+    Shrinkage: an edge the flattening stretches beyond 1/alpha cannot be taken back even by a
+    beam that is all actuator; a smaller piece has a flatter map (the paper's chair "reduced the
+    overall shrinkage rate in both pieces").
+    """
+    if result.feasible or result.pattern.flat.method != "shrinkage":
+        return ""
+    flat, alpha = result.pattern.flat, result.pattern.params.get("alpha")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = float(np.nanmax(flat.flat_length_mm / flat.target_length_mm))
+    if alpha and worst > 1.0 / alpha:
+        return f"one piece stretches edges to l0/l1 = {worst:.3f}, beyond 1/alpha = {1 / alpha:.3f}"
+    return ""
+
+
+def design_pieces(surface_or_path, options, profile, *, pieces: int | None = None, max_piece=None,
+                  reason: str = "") -> PiecesResult:
+    from .design import AUTO_EDGE_FACTORS, resolve_surface
+    from .surface import check_open_disk, default_edge_length_mm
+
+    options.check(profile)
+    t0 = time.perf_counter()
+    surface = resolve_surface(surface_or_path, options.units)
+    check_open_disk(surface)
+    base = default_edge_length_mm(surface)
+    if options.method == "shrinkage":
+        auto = options.edge_length_mm is None and options.faces is None
+        lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.edge_length_mm]
+        build = _shrinkage_try
+    else:
+        auto = options.net_spacing_mm is None
+        lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.net_spacing_mm]
+        build = _bending_try
+    best, tried = None, []
+    for length in lengths:
+        out = build(surface, length, options, profile, pieces, max_piece)
+        bad = sum(int((~p.result.pattern.feasible).sum()) for p in out.pieces)
+        tried.append(f"{length:.1f} mm -> {out.partition.n_pieces} pieces, {bad} infeasible")
+        if best is None or bad < best[0]:
+            best = (bad, out)
+        if bad == 0:
+            break
+    out = best[1]
+    out.reason = reason
+    if auto and len(tried) > 1:
+        out.notes.append("default beam length lengthened to fit the actuators: " + "; ".join(tried))
+    out.timings["total"] = time.perf_counter() - t0
+    return out
+
+
+def _limits(profile, max_piece) -> tuple[float, float]:
+    x0, y0, x1, y1 = profile.printable_xy_mm
+    w, h = x1 - x0, y1 - y0
+    if max_piece is not None:
+        mw, mh = sorted(max_piece, reverse=True)
+        w, h = (min(w, mw), min(h, mh)) if w >= h else (min(w, mh), min(h, mw))
+    return w, h
+
+
+def _fit_margin(options, profile) -> float:
+    # Beads reach half a beam beyond the outermost vertices, joints a little more.
+    return options.beam_width_mm / 2 + profile.process.line_width_mm
+
+
+# -- shrinkage ---------------------------------------------------------------------------------------
+
+def _shrinkage_try(surface, length, options, profile, pieces, max_piece) -> PiecesResult:
+    from .design import shrinkage_parameters
+    from .flatten.shrinkage import flatten_shrinkage
+    from .surface import Surface, decimate
+
+    cal = shrinkage_parameters(profile, options)
+    mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces)
+    V, F = mesh.vertices, mesh.faces
+    W, H = _limits(profile, max_piece)
+    margin = _fit_margin(options, profile)
+    cache: dict[bytes, tuple] = {}
+
+    def flat_of(idx: np.ndarray):
+        key = np.sort(idx).tobytes()
+        if key not in cache:
+            used, local = np.unique(F[idx], return_inverse=True)
+            sub = Surface(V[used], local.reshape(-1, 3), f"{mesh.source} piece")
+            cache[key] = (flatten_shrinkage(sub), used)
+        return cache[key]
+
+    def fits(idx: np.ndarray) -> bool:
+        flat, _ = flat_of(idx)
+        if not fits_rectangle(flat.vertices, W, H, margin):
+            return False
+        with np.errstate(divide="ignore", invalid="ignore"):
+            worst = float(np.nanmax(flat.flat_length_mm / flat.target_length_mm))
+        return worst <= 1.0 / cal.alpha  # else even all-actuator beams fall short
+
+    part = partition(V, F, pieces=pieces, fits=None if pieces else fits)
+    edges, _ = face_edges(F)
+
+    def piece_flat(idx):
+        flat, used = flat_of(idx)
+        n = len(V)
+        key = {int(a) * n + int(b): e for e, (a, b) in enumerate(edges)}
+        g = used[flat.edges]
+        of_whole = np.array([key[int(min(a, b)) * n + int(max(a, b))] for a, b in g], dtype=np.int64)
+        return flat, of_whole
+
+    def actuate(flat):
+        from .design import _actuate_shrinkage
+
+        return _actuate_shrinkage(flat, cal, options, profile)
+
+    return _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
+                     alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1))
+
+
+# -- bending -----------------------------------------------------------------------------------------
+
+def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> PiecesResult:
+    from .design import bending_parameters
+    from .flatten.chebyshev import flatten_bending
+
+    cal = bending_parameters(profile, options)
+    whole = flatten_bending(surface, spacing_mm=spacing,
+                            curvature_limit_per_mm=profile.material.max_bending_curvature_per_mm)
+    F = np.asarray(whole.faces, dtype=np.int64)
+    V3 = np.asarray(whole.vertices_3d, dtype=float)
+    W, H = _limits(profile, max_piece)
+    margin = _fit_margin(options, profile)
+    if len(F) == 0:
+        raise UserError(f"{surface.source or 'surface'}: the net has no whole cells to cut along; "
+                        "try a smaller --net-spacing")
+    holder = {}
+
+    def fits(idx):
+        used = np.unique(F[idx])
+        return fits_rectangle(whole.vertices[used], W, H, margin)
+
+    part = partition(V3, F, pieces=pieces, fits=None if pieces else fits)
+    owner = edge_pieces(len(whole.vertices), F, part.labels, whole.edges, part.n_pieces)
+    holder["owner"] = owner
+
+    def piece_flat(idx):
+        p = int(part.labels[idx[0]])
+        of_whole = np.flatnonzero(owner[:, p])
+        used = np.unique(np.r_[whole.edges[of_whole].ravel(), F[idx].ravel()])
+        remap = -np.ones(len(whole.vertices), dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        flat = replace(whole, vertices=whole.vertices[used], edges=remap[whole.edges[of_whole]],
+                       target_length_mm=whole.target_length_mm[of_whole],
+                       bend_angle_rad=whole.bend_angle_rad[of_whole], vertices_3d=V3[used],
+                       faces=remap[F[idx]], info=dict(whole.info))
+        return flat, of_whole
+
+    def actuate(flat):
+        from .actuate import actuate_bending
+
+        pattern = actuate_bending(flat, curve=list(cal.points), layer_height_mm=cal.layer_height_mm,
+                                  beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
+                                  profile=profile)
+        pattern.params.update(source=cal.source, calibrated=cal.calibrated)
+        return pattern
+
+    return _assemble(surface, options, profile, V3, F, whole.edges, part, piece_flat, actuate, cal,
+                     alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner)
+
+
+def edge_pieces(n_vertices: int, faces: np.ndarray, labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
+    """(m, n) bool: which pieces print each edge. An edge of faces belongs to the pieces of its
+    faces (two on a cut); an edge of no face (an outline stub of the net) to one piece that holds
+    one of its vertices, found by walking out from the faces."""
+    m = len(edges)
+    out = np.zeros((m, n), dtype=bool)
+    key = {int(min(a, b)) * n_vertices + int(max(a, b)): e for e, (a, b) in enumerate(edges)}
+    k = faces.shape[1]
+    for f, row in enumerate(faces):
+        for j in range(k):
+            a, b = int(row[j]), int(row[(j + 1) % k])
+            e = key.get(min(a, b) * n_vertices + max(a, b))
+            if e is not None:
+                out[e, labels[f]] = True
+    vert = -np.ones(n_vertices, dtype=np.int64)
+    for p in range(n - 1, -1, -1):  # the lowest piece wins a shared vertex
+        vert[np.unique(faces[labels == p])] = p
+    loose = np.flatnonzero(~out.any(axis=1))
+    while len(loose):
+        progressed = False
+        for e in loose:
+            a, b = edges[e]
+            p = vert[a] if vert[a] >= 0 else vert[b]
+            if p >= 0:
+                out[e, p] = True
+                vert[a] = p if vert[a] < 0 else vert[a]
+                vert[b] = p if vert[b] < 0 else vert[b]
+                progressed = True
+        loose = np.flatnonzero(~out.any(axis=1))
+        if not progressed:
+            out[loose, 0] = True  # a stub not attached to any face: the first piece prints it
+            break
+    return out
+
+
+# -- both methods --------------------------------------------------------------------------------------
+
+def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal, *, alpha, target,
+              owner=None) -> PiecesResult:
+    from .design import DesignResult, _title, orient_for_bed
+    from .joins import add_labels, halve_cut_beams, length_after_mm
+
+    if owner is None:
+        owner = edge_pieces(len(V), F, part.labels, edges, part.n_pieces)
+    cut_whole = owner.sum(axis=1) == 2
+    labels_whole = _number_cuts(V, edges, cut_whole, owner)
+    title = _title(options, surface)
+    pieces: list[Piece] = []
+    timings: dict[str, float] = {}
+    for p in range(part.n_pieces):
+        t0 = time.perf_counter()
+        idx = np.flatnonzero(part.labels == p)
+        flat, of_whole = piece_flat(idx)
+        flat, turn = orient_for_bed(flat, profile, options.beam_width_mm)
+        cut = cut_whole[of_whole]
+        pattern = halve_cut_beams(actuate(flat), cut)
+        labels = {int(e): int(labels_whole[of_whole[e]]) for e in np.flatnonzero(cut)}
+        pattern, label_fits = add_labels(pattern, labels, profile)
+        name = f"piece-{p + 1}"
+        info = {"surface": {"vertices": int(len(flat.vertices)), "faces": int(len(idx))},
+                "turned_on_bed_rad": turn, "piece": {"name": name, "of": part.n_pieces}}
+        if flat.method == "shrinkage":
+            info["flatten"] = dict(flat.info)
+        toolpaths, lines, est = back_end(pattern, profile, f"{title} {name}", info)
+        res = DesignResult(options=options, profile=profile, title=f"{title} {name}",
+                           surface_source=surface.source, flat=flat, pattern=pattern, toolpaths=toolpaths,
+                           gcode=lines, estimate=est, calibration=cal, timings={}, stage_info=info)
+        missing = [labels[e] for e, ok in label_fits.items() if not ok]
+        if missing:
+            res.notes.append(f"join label(s) {', '.join(map(str, sorted(missing)))} did not fit on their half "
+                             "beams' passive ends: match those halves by assembly.svg")
+        pieces.append(Piece(name, idx, of_whole, cut, res, labels, label_fits, bed=p + 1))
+        timings[name] = time.perf_counter() - t0
+    joins = []
+    where: dict[int, list[tuple[int, int]]] = {}
+    for i, pc in enumerate(pieces):
+        for e_local, label in pc.labels.items():
+            where.setdefault(label, []).append((i, e_local))
+    for label in sorted(where):
+        (ia, ea), (ib, eb) = where[label]
+        after = tuple(length_after_mm(pieces[i].result.pattern, e, alpha) for i, e in ((ia, ea), (ib, eb)))
+        joins.append(Join(label, (ia, ea), (ib, eb), after, float(target[pieces[ia].edge_of_whole[ea]])))
+    return PiecesResult(options=options, profile=profile, title=title, surface_source=surface.source,
+                        method=options.method, vertices_3d=np.asarray(V, float), faces=F, edges=np.asarray(edges),
+                        partition=part, pieces=pieces, joins=joins, timings=timings)
+
+
+def _number_cuts(V, edges, cut, owner) -> np.ndarray:
+    """Join labels 1..J: per pair of pieces, in order along the cut (its principal direction)."""
+    labels = np.zeros(len(edges), dtype=np.int64)
+    idx = np.flatnonzero(cut)
+    if not len(idx):
+        return labels
+    pair = [tuple(np.flatnonzero(owner[e])) for e in idx]
+
+    order = []
+    for pr in sorted(set(pair)):
+        sel = idx[[q == pr for q in pair]]
+        m = V[edges[sel]].mean(axis=1)
+        c = m - m.mean(axis=0)
+        axis = np.linalg.svd(c, full_matrices=False)[2][0] if len(sel) > 1 else np.zeros(m.shape[1])
+        order.extend(sel[np.argsort(c @ axis, kind="stable")])
+    labels[np.asarray(order)] = np.arange(1, len(order) + 1)
+    return labels
+
+
+def back_end(pattern, profile, title: str, info: dict):
+    """Toolpaths, placement and G-code of one piece (as design's one-piece back end)."""
+    from .gcode import build_gcode, part_extent, place_on_bed
+    from .toolpath import plan_toolpaths
+
+    local = plan_toolpaths(pattern, profile)
+    placed = place_on_bed(local, profile)
+    offset = _first_point(placed) - _first_point(local)
+    x0, y0, x1, y1, _ = part_extent(placed)
+    info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
+                         "bed_extent_mm": [float(x0), float(y0), float(x1), float(y1)]}
+    meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
+            "infeasible_edges": int((~pattern.feasible).sum())}
+    program = build_gcode(placed, profile, title=title, meta=meta)
+    return placed, program.lines, program.estimate
+
+
+def _first_point(toolpaths) -> np.ndarray:
+    for layer in toolpaths.layers:
+        for path in layer.paths:
+            if len(path.points):
+                return np.asarray(path.points[0], float)
+    return np.zeros(2)
+
+
+def bookkeeping(result: PiecesResult) -> dict:
+    """Each whole-mesh edge: how many pieces print it, and whether two halves share a label."""
+    m = len(result.edges)
+    count = np.zeros(m, dtype=np.int64)
+    label_of: dict[int, set] = {}
+    for pc in result.pieces:
+        np.add.at(count, pc.edge_of_whole, 1)
+        for e_local, lab in pc.labels.items():
+            label_of.setdefault(int(pc.edge_of_whole[e_local]), set()).add(lab)
+    halves = np.flatnonzero(count == 2)
+    return {"edges": m, "whole": int((count == 1).sum()), "halves": int(len(halves)),
+            "missing": int((count == 0).sum()), "more": int((count > 2).sum()),
+            "halves_labelled_alike": all(len(label_of.get(int(e), ())) == 1 for e in halves),
+            "cut_length_mm": round(result.partition.cut_length_mm, 2)}

@@ -1,0 +1,184 @@
+"""Designs in pieces: a chair seat larger than the Stacker S4's bed, both methods."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fourdmesh import samples
+from fourdmesh.design import DesignOptions, run_design
+from fourdmesh.gcodeparse import limits_from_profile, scan_safety
+from fourdmesh.joins import read_label, tally, top_layer_marks
+from fourdmesh.pieces import TooLarge, bookkeeping, design, edge_pieces
+from fourdmesh.pieces_io import write_pieces
+from fourdmesh.profile import load_profile
+from fourdmesh.surface import Surface
+
+THIN = 0.8  # mm beam height: four layers keep the G-code small; the geometry is the same
+
+
+def chair_seat(width_mm=420.0, depth_mm=400.0, rise_mm=30.0, dip_mm=20.0, n=30) -> Surface:
+    """An ergonomic seat: sides rising across its width, a dip front to back (a saddle-like patch)."""
+    uv, faces = samples._grid(n, n)
+    x, y = (uv[:, 0] - 0.5) * width_mm, (uv[:, 1] - 0.5) * depth_mm
+    z = rise_mm * (2 * x / width_mm) ** 2 - dip_mm * (2 * y / depth_mm) ** 2
+    return Surface(np.column_stack([x, y, z]), faces, f"chair seat {width_mm:g} x {depth_mm:g}")
+
+
+@pytest.fixture(scope="module")
+def s4():
+    return load_profile("stacker_s4")
+
+
+@pytest.fixture(scope="module", params=["shrinkage", "bending"])
+def chair(request, s4):
+    options = DesignOptions(method=request.param, beam_height_mm=THIN)
+    return design(chair_seat(), options, s4)
+
+
+def test_one_piece_is_refused_as_too_large(s4):
+    with pytest.raises(TooLarge, match="prints at most"):
+        run_design(chair_seat(), DesignOptions(beam_height_mm=THIN), s4)
+
+
+def test_chair_is_designed_in_feasible_pieces_on_the_bed(chair, s4):
+    assert chair.partition.n_pieces >= 2
+    limits = limits_from_profile(s4)
+    x0, y0, x1, y1 = s4.printable_xy_mm
+    for pc in chair.pieces:
+        res = pc.result
+        assert res.feasible, f"{pc.name}: {int((~res.pattern.feasible).sum())} infeasible edges"
+        assert list(scan_safety(res.gcode, limits)) == []
+        bx0, by0, bx1, by1 = res.stage_info["placement"]["bed_extent_mm"]
+        assert x0 - 1e-6 <= bx0 and bx1 <= x1 + 1e-6 and y0 - 1e-6 <= by0 and by1 <= y1 + 1e-6
+        # vertices_3d are the input surface's coordinates: every piece lies on the seat z(x, y).
+        v = res.pattern.flat.vertices_3d
+        z = 30.0 * (2 * v[:, 0] / 420.0) ** 2 - 20.0 * (2 * v[:, 1] / 400.0) ** 2
+        assert np.abs(v[:, 2] - z).max() < 2.0
+
+
+def test_every_edge_once_whole_or_as_two_labelled_halves(chair):
+    book = bookkeeping(chair)
+    assert book["missing"] == 0 and book["more"] == 0
+    assert book["halves"] == len(chair.joins) > 0
+    assert book["whole"] + book["halves"] == book["edges"]
+    assert book["halves_labelled_alike"]
+    labels = [j.label for j in chair.joins]
+    assert sorted(labels) == list(range(1, len(labels) + 1))
+    for j in chair.joins:
+        assert j.a[0] != j.b[0]
+        ea = chair.pieces[j.a[0]].edge_of_whole[j.a[1]]
+        eb = chair.pieces[j.b[0]].edge_of_whole[j.b[1]]
+        assert ea == eb
+
+
+def test_halves_reach_the_same_length_after_triggering(chair):
+    """l0 - (1 - alpha) * l of each half, from the printed actuator blocks, within 0.5 %."""
+    for j in chair.joins:
+        a, b = j.length_after_mm
+        assert abs(a - b) / min(a, b) < 0.005
+        assert abs(a - j.target_mm) / j.target_mm < 0.005
+    assert chair.max_mismatch < 0.005
+
+
+def test_half_beams_lie_on_the_pieces_side_of_the_centre_line(chair):
+    for pc in chair.pieces:
+        pat = pc.result.pattern
+        flat = pat.flat
+        for e in np.flatnonzero(pc.cut):
+            p0, p1 = flat.vertices[flat.edges[e]]
+            u = (p1 - p0) / np.linalg.norm(p1 - p0)
+            nrm = np.array([-u[1], u[0]])
+            offs = np.concatenate([(b.outline - p0) @ nrm for b in pat.blocks if b.edge == e])
+            # All on one side, at most half the beam out; and the faces of the piece on that side.
+            side = np.sign(offs[np.abs(offs) > 1e-6][0])
+            assert (offs * side >= -1e-6).all() and (offs * side).max() <= pat.beam_width_mm / 2 + 1e-6
+
+
+def test_labels_read_back_from_the_gcode(chair, s4):
+    for pc in chair.pieces:
+        pat = pc.result.pattern
+        z = (pat.params["label_layer"] + 1) * pat.layer_height_mm
+        marks = top_layer_marks(pc.result.gcode, z)
+        offset = np.array(pc.result.stage_info["placement"]["offset_mm"])
+        for e, label in pc.labels.items():
+            if not pc.label_fits[e]:
+                continue
+            p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
+            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2) == label, (pc.name, e)
+        assert sum(pc.label_fits.values()) >= 0.8 * len(pc.labels)
+
+
+def test_tally():
+    assert tally(1) == ["dot"] and tally(5) == ["bar"] and tally(13) == ["bar", "bar", "dot", "dot", "dot"]
+
+
+def test_pieces_are_flatter_than_the_whole(s4):
+    """Each shrinkage piece has its own conformal map: its worst stretch is below the whole's."""
+    seat = chair_seat(width_mm=300, depth_mm=250, rise_mm=40, dip_mm=30, n=12)
+    opts = DesignOptions(beam_height_mm=THIN)
+    whole = run_design(seat, opts, s4)
+    split = design(seat, opts, s4, pieces=2)
+
+    def worst(flat):
+        return float(np.max(flat.flat_length_mm / flat.target_length_mm))
+
+    assert max(worst(p.result.pattern.flat) for p in split.pieces) < worst(whole.pattern.flat)
+
+
+def test_edge_pieces_gives_loose_edges_to_one_piece():
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    edges = np.array([[0, 1], [1, 2], [0, 2], [1, 3], [2, 3], [3, 4], [4, 5]])  # 3-4, 4-5 hang off
+    own = edge_pieces(6, faces, np.array([0, 1]), edges, 2)
+    assert own[1].all()  # 1-2 between the two faces: on the cut
+    assert own.sum(axis=1).tolist() == [1, 2, 1, 1, 1, 1, 1]
+    assert own[5, 1] and own[6, 1]
+
+
+def test_outputs_and_cli(tmp_path, s4):
+    out = tmp_path / "seat"
+    surface = chair_seat(n=20)
+    mesh = tmp_path / "seat.stl"
+    import trimesh
+
+    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(mesh)
+    (out).mkdir()
+    (out / "pattern.gcode").write_text("stale\n")
+    cmd = [sys.executable, "-m", "fourdmesh", "design", str(mesh), "--beam-height", str(THIN),
+           "--max-piece", "300x300", "-o", str(out), "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)["report"]
+    assert rep["pieces"] >= 2 and rep["feasibility"]["feasible"]
+    pj = json.loads((out / "pieces.json").read_text())
+    assert [p["folder"] for p in pj["pieces"]] == [f"piece-{i + 1}" for i in range(rep["pieces"])]
+    for p in pj["pieces"]:
+        for name in ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json"):
+            assert (out / p["folder"] / name).is_file()
+        flat = json.loads((out / p["folder"] / "pattern.json").read_text())
+        from fourdmesh.split import fits_rectangle
+
+        assert fits_rectangle(np.array(flat["vertices"]), 300.0, 300.0)  # --max-piece, at some turn
+    for j in pj["joins"]:
+        a, b = j["length_after_mm"]
+        assert abs(a - b) / min(a, b) < 0.005
+    assert not (out / "pattern.gcode").exists()  # the stale one-piece output is gone
+    assert (out / "assembly.svg").read_text().startswith("<svg")
+    assert "pieces" in (out / "report.txt").read_text()
+    # A one-piece design into the same folder drops pieces.json (print would read it first).
+    small = subprocess.run([sys.executable, "-m", "fourdmesh", "design", "sample:plane", "--beam-height",
+                            str(THIN), "-o", str(out)], capture_output=True, text=True, timeout=240)
+    assert small.returncode == 0, small.stderr
+    assert not (out / "pieces.json").exists() and (out / "pattern.gcode").exists()
+
+
+@pytest.mark.parametrize("args, msg", [(["--pieces", "0"], "--pieces 0"), (["--max-piece", "3x"], "--max-piece"),
+                                       (["--pieces", "99"], "--pieces 99")])
+def test_bad_piece_options(tmp_path, args, msg):
+    proc = subprocess.run([sys.executable, "-m", "fourdmesh", "design", "sample:plane", "-o", str(tmp_path / "o"),
+                           "--beam-height", str(THIN), *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert msg in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "o").exists()
