@@ -46,6 +46,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reset-at-line", type=int, default=None, metavar="N", help="reboot when line N arrives")
     p.add_argument("--disconnect-at-line", type=int, default=None, metavar="N", help="drop the link when line N arrives")
     p.add_argument("--hang-at-line", type=int, default=None, metavar="N", help="never answer again once line N arrives")
+    p.add_argument("--corrupt-ok-rate", type=float, default=0.0,
+                   help="fraction of oks garbled on the wire ('oo', 'kk', ...)")
+    p.add_argument("--resend-rate", type=float, default=0.0,
+                   help="fraction of good lines refused anyway (Error, Resend, ok)")
+    p.add_argument("--missing-lineno-rate", type=float, default=0.0,
+                   help="fraction of good lines answered 'Error:No Line Number with checksum' alone "
+                        "(no Resend, no ok; OctoPrint's virtual printer)")
+    p.add_argument("--broken-resend", action="store_true", help="a refusal prints Resend without the ok after it")
+    checks = p.add_mutually_exclusive_group()
+    checks.add_argument("--lenient-checksum", action="store_true",
+                        help="run a numbered line that has no checksum (as RepRapFirmware can)")
+    checks.add_argument("--require-checksum", action="store_true",
+                        help="refuse every line without a line number and checksum")
+    p.add_argument("--slow-rx", type=float, default=0.0, metavar="MS",
+                   help="read the RX buffer only every MS real milliseconds (an overrun then shows)")
+    p.add_argument("--initial-state", type=_state, default=None, metavar="JSON",
+                   help='power on holding this state: {"last_line": N, "x":.., "y":.., "z":.., "e":.., '
+                        '"hotend_c":.., "bed_c":..} (a printer whose host died)')
     p.add_argument("--log", default=None, metavar="FILE", help="one JSON line per executed command")
     p.add_argument("--stats", default=None, metavar="FILE", help="JSON counters, written every second and on exit")
     p.add_argument("--exit-with-parent", action="store_true",
@@ -64,7 +82,23 @@ def config_from_args(args) -> PrinterConfig:
         disconnect_at_line=args.disconnect_at_line, hang_at_line=args.hang_at_line,
         log_path=args.log, stats_path=args.stats,
         build_volume_mm=args.build_volume, extrude_min_c=args.extrude_min_temp,
+        corrupt_ok_rate=args.corrupt_ok_rate, resend_rate=args.resend_rate,
+        missing_lineno_rate=args.missing_lineno_rate, broken_resend=args.broken_resend,
+        lenient_checksum=args.lenient_checksum, require_checksum=args.require_checksum,
+        slow_rx_ms=args.slow_rx, initial_state=args.initial_state,
     )
+
+
+def _state(text: str) -> dict:
+    import json
+
+    try:
+        state = json.loads(text)
+    except ValueError:
+        state = None
+    if not isinstance(state, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return state
 
 
 def _volume(text: str) -> tuple[float, float, float]:

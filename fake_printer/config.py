@@ -49,6 +49,21 @@ class PrinterConfig:
     reset_at_line: int | None = None
     disconnect_at_line: int | None = None
     hang_at_line: int | None = None
+    corrupt_ok_rate: float = 0.0       # oks garbled on the wire ("oo", "kk", ...)
+    resend_rate: float = 0.0           # good lines refused anyway (Error, Resend, ok)
+    missing_lineno_rate: float = 0.0   # good lines answered "Error:No Line Number..." only
+    broken_resend: bool = False        # a refusal prints its Resend without the ok after it
+
+    # Line checking. lenient: a numbered line without "*" is run (RepRapFirmware can);
+    # require: every line needs N and a checksum (an unnumbered one is refused).
+    lenient_checksum: bool = False
+    require_checksum: bool = False
+    # The firmware reads its RX buffer only every this many real ms (0: whenever it can), so a
+    # host that sends more than the buffer holds between two reads overruns it.
+    slow_rx_ms: float = 0.0
+    # What the printer holds when it powers on, as after a host crash without a reset:
+    # {"last_line", "x", "y", "z", "e", "hotend_c", "bed_c"} (any may be left out).
+    initial_state: dict | None = None
 
     # Host keepalive (Marlin DEFAULT_KEEPALIVE_INTERVAL) and the M109/M190 report period, real s.
     keepalive_s: float = 2.0
@@ -76,7 +91,11 @@ class PrinterConfig:
             (self.keepalive_s > 0 and self.wait_report_s > 0, "report intervals must be > 0"),
             (self.boot_delay_s >= 0, "boot_delay_s must be >= 0"),
         ]
-        for rate_name in ("corrupt_rate", "drop_ok_rate", "busy_rate"):
+        checks.append((self.slow_rx_ms >= 0, "slow_rx_ms must be >= 0"))
+        checks.append((not (self.lenient_checksum and self.require_checksum),
+                       "lenient_checksum and require_checksum exclude each other"))
+        for rate_name in ("corrupt_rate", "drop_ok_rate", "busy_rate", "corrupt_ok_rate", "resend_rate",
+                          "missing_lineno_rate"):
             rate = getattr(self, rate_name)
             checks.append((0.0 <= rate <= 1.0, f"{rate_name} must be within 0..1"))
         for ok, message in checks:

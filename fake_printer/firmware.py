@@ -37,6 +37,9 @@ _EMERGENCY_RE = re.compile(rb"^[ ]*(?:N[0-9 -]*)?M(108|112|410)(?![0-9])")
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
 ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
+ERR_NO_LINE_NUMBER = "No Line Number with checksum, Last Line: "
+ERR_NEEDS_CHECKSUM = "Line Number and Checksum required, Last Line: "
+GARBLED_OKS = ("oo", "kk", "o", "k", "0k", "okk", "o\x00k")
 ERR_KILLED = "Printer halted. kill() called!"
 BUSY = "echo:busy: processing"
 
@@ -86,6 +89,11 @@ class Stats:
     line_number_errors: int = 0
     missing_checksum_errors: int = 0
     duplicates_ignored: int = 0
+    unnumbered_refused: int = 0
+    forced_resends: int = 0
+    missing_lineno_errors: int = 0
+    oks_corrupted: int = 0
+    lenient_lines: int = 0
     resends_requested: int = 0
     executed: int = 0
     moves: int = 0
@@ -114,7 +122,8 @@ class Firmware(CommandsMixin):
         self.cfg = cfg
         self.log = log
         self.stats = Stats()
-        self._rng = {k: random.Random(f"{cfg.seed}:{k}") for k in ("corrupt", "ok", "busy")}
+        self._rng = {k: random.Random(f"{cfg.seed}:{k}")
+                     for k in ("corrupt", "ok", "busy", "garble", "resend", "lineno")}
         self._faults_done: set[str] = set()
         self.wire = Wire(cfg.baud)
         self.rx_capacity = cfg.rx_buffer - 1
@@ -140,6 +149,8 @@ class Firmware(CommandsMixin):
         self.queue: deque[Command] = deque()
         self.block: Block | None = None
         self.last_n = 0
+        self._rx_open = self.cfg.slow_rx_ms <= 0
+        self.next_rx_read = t
         self.autoreport_s = 0.0
         self.next_autoreport = float("inf")
         self.boot_at = float("inf")
@@ -147,6 +158,18 @@ class Firmware(CommandsMixin):
         self.motion.reset()
         self.hotend.reset(t)
         self.bed.reset(t)
+        if self.cfg.initial_state:
+            self._restore(self.cfg.initial_state, t)
+
+    def _restore(self, state: dict, t: float) -> None:
+        self.last_n = int(state.get("last_line", 0))
+        for axis in ("x", "y", "z", "e"):
+            if axis in state:
+                self.motion.native[axis] = float(state[axis])
+        for key, heater in (("hotend_c", self.hotend), ("bed_c", self.bed)):
+            if state.get(key):
+                heater.set_target(float(state[key]), t)
+                heater._temp0_c = heater.target_c   # it was already hot
 
     def connect(self, t: float) -> None:
         """A host opened the port: with banner_on_connect the board reboots (DTR reset)."""
@@ -222,6 +245,8 @@ class Firmware(CommandsMixin):
             events.append((self.block.next_report, self._wait_report))
         if self.autoreport_s > 0:
             events.append((self.next_autoreport, self._autoreport))
+        if not self._rx_open and self.rx:
+            events.append((self.next_rx_read, self._rx_tick))
         if not events:
             return float("inf"), None
         return min(events, key=lambda e: e[0])
@@ -236,7 +261,7 @@ class Firmware(CommandsMixin):
             return
         if self.state != "running":
             return
-        if self.block is None and len(self.queue) < self.cfg.bufsize and not self.rx:
+        if self._rx_open and self.block is None and len(self.queue) < self.cfg.bufsize and not self.rx:
             # The firmware is idle in its main loop: the byte goes straight through.
             self._assemble(byte, t)
             if self.queue:
@@ -305,6 +330,10 @@ class Firmware(CommandsMixin):
                 return
             if self._line_faults(number, t):
                 return
+        elif self.cfg.require_checksum:
+            self.stats.unnumbered_refused += 1
+            self._line_error(ERR_NEEDS_CHECKSUM)
+            return
         self.queue.append(Command(number, _command_text(line)))
 
     def _check_numbered(self, line: bytes) -> int | None:
@@ -323,11 +352,26 @@ class Firmware(CommandsMixin):
             return self._line_error(ERR_LINE_NO)
         star = line.rfind(b"*")
         if star < 0:
+            if self.cfg.lenient_checksum:
+                self.stats.lenient_lines += 1
+                self.last_n = number
+                return number
             self.stats.missing_checksum_errors += 1
             return self._line_error(ERR_NO_CHECKSUM)
         if _strtol(line[star + 1 :]) != checksum(line[:star]):
             self.stats.checksum_errors += 1
             return self._line_error(ERR_CHECKSUM)
+        if is_m110:
+            self.last_n = number
+            return number
+        if self.cfg.resend_rate > 0 and self._rng["resend"].random() < self.cfg.resend_rate:
+            self.stats.forced_resends += 1
+            return self._line_error(ERR_CHECKSUM)
+        if self.cfg.missing_lineno_rate > 0 and self._rng["lineno"].random() < self.cfg.missing_lineno_rate:
+            # OctoPrint's virtual printer "missing_lineno": the error alone, no Resend, no ok.
+            self.stats.missing_lineno_errors += 1
+            self._out.append(f"Error:{ERR_NO_LINE_NUMBER}{self.last_n}")
+            return None
         self.last_n = number
         return number
 
@@ -337,9 +381,17 @@ class Firmware(CommandsMixin):
         self.rx.clear()
         self.line.clear()
         self._out.append(f"Resend: {self.last_n + 1}")
-        self._out.append("ok")
+        if not self.cfg.broken_resend:
+            self._out.append(self._garble("ok"))
         self.stats.resends_requested += 1
         return None
+
+    def _garble(self, ok: str) -> str:
+        """An ok as line noise may leave it (--corrupt-ok-rate)."""
+        if self.cfg.corrupt_ok_rate > 0 and self._rng["garble"].random() < self.cfg.corrupt_ok_rate:
+            self.stats.oks_corrupted += 1
+            return self._rng["garble"].choice(GARBLED_OKS) + ok[2:]
+        return ok
 
     # ---- faults ----------------------------------------------------------------------------
     def _maybe_corrupt(self, line: bytes) -> bytes:
@@ -385,7 +437,7 @@ class Firmware(CommandsMixin):
     def _pump(self, t: float) -> None:
         """Marlin's loop(): read lines while the queue has room, run the head, repeat."""
         while self.state == "running" and self.block is None:
-            while self.rx and len(self.queue) < self.cfg.bufsize and self.state == "running":
+            while self._rx_open and self.rx and len(self.queue) < self.cfg.bufsize and self.state == "running":
                 byte = self.rx[0]
                 del self.rx[0]
                 self._assemble(byte, t)
@@ -427,14 +479,14 @@ class Firmware(CommandsMixin):
             return
         self.stats.oks_sent += 1
         if suffix is not None:
-            self._out.append("ok" + suffix)  # M105 prints its own ok, without ADVANCED_OK fields
+            self._out.append(self._garble("ok" + suffix))  # M105 prints its own ok, without ADVANCED_OK fields
             return
         if not self.cfg.advanced_ok:
-            self._out.append("ok")
+            self._out.append(self._garble("ok"))
             return
         n_part = f" N{cmd.n}" if cmd.n is not None else ""
         free_b = self.cfg.bufsize - len(self.queue)
-        self._out.append(f"ok{n_part} P{self.planner.free(t)} B{free_b}")
+        self._out.append(self._garble(f"ok{n_part} P{self.planner.free(t)} B{free_b}"))
 
     # ---- timed events ----------------------------------------------------------------------
     def _unblock(self, t: float) -> None:
@@ -442,6 +494,15 @@ class Firmware(CommandsMixin):
         block.finish(t)
         if self.block is None:
             self._pump(t)
+
+    def _rx_tick(self, t: float) -> None:
+        """A slow main loop gets round to its RX buffer: everything that waits there is read."""
+        self._rx_open = True
+        try:
+            self._pump(t)
+        finally:
+            self._rx_open = False
+            self.next_rx_read = t + self.cfg.slow_rx_ms / 1000.0
 
     def _keepalive(self, t: float) -> None:
         self._out.append(BUSY)

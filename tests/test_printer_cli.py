@@ -196,7 +196,7 @@ def test_printer_halted_mid_job(fake_printer_factory, tmp_path, capsys):
 
 
 def test_checkpoint_eta_interpolates_and_follows_the_real_pace():
-    from fourdmesh.cli.printing import CheckpointEta
+    from fourdmesh.printer.eta import CheckpointEta
 
     eta = CheckpointEta([(0, 0.0), (100, 50.0), (200, 150.0), (300, 200.0)], 200.0)
     assert eta(0, 0) == 200.0

@@ -12,7 +12,7 @@ import pytest
 from fourdmesh.printer import job as jobmod
 from fourdmesh.printer.job import JobManager, JobState
 from fourdmesh.printer.journal import load_journal, new_journal, read_job_lines
-from fourdmesh.printer.link import connect
+from fourdmesh.printer.handshake import connect
 from fourdmesh.profile import load_profile
 
 # -- helpers shared by the printer tests (imported by test_printer_cli.py) ----------------------
@@ -264,7 +264,7 @@ def test_hung_printer_fails_after_busy_timeout(fake_printer_factory, tmp_path):
 
 
 def test_resend_for_a_line_no_longer_kept_is_a_clear_error(fake_printer_factory, tmp_path, profile, monkeypatch):
-    monkeypatch.setattr(jobmod, "HISTORY_LINES", 2)
+    monkeypatch.setattr(jobmod, "HISTORY_LINES", 1)
     gcode = write_gcode(tmp_path / "job.gcode", 2000)
     printer = fake_printer_factory(corrupt_rate=0.05, seed=11)
     job, rec = start_job(printer, profile, gcode)

@@ -9,8 +9,7 @@ import time
 
 import pytest
 
-from fourdmesh.cli.printing import prepare_print
-from fourdmesh.cli.tui import print_args
+from fourdmesh.printer.session import open_print
 from fourdmesh.printer.job import JobState
 from fourdmesh.printer.journal import read_job_lines
 from fourdmesh.profile import load_profile
@@ -49,8 +48,8 @@ def pilot_test(scenario):
 
 
 def make_app(tmp_path, gcode, port) -> JobApp:
-    given = argparse.Namespace(profile=PROFILE, journal=str(tmp_path / "job.journal.json"))
-    return JobApp(lambda file, p: prepare_print(print_args(given, file, p)), file=str(gcode), port=port)
+    journal = str(tmp_path / "job.journal.json")
+    return JobApp(lambda file, p: open_print(file, port=p, profile=PROFILE, journal=journal), file=str(gcode), port=port)
 
 
 async def until(pilot, condition, timeout_s: float = 20.0, what: str = "") -> None:
@@ -249,8 +248,9 @@ async def test_setup_screen_asks_again_after_a_bad_port_then_prints(fake_printer
 
     gcode = write_job(tmp_path / "job.gcode", layers=1, lines_per_layer=40)
     printer = fake_printer_factory()
-    given = argparse.Namespace(profile=PROFILE, journal=str(tmp_path / "job.journal.json"))
-    app = JobApp(lambda file, p: prepare_print(print_args(given, file, p)), ports=[("fake", "simulated")])
+    journal = str(tmp_path / "job.journal.json")
+    app = JobApp(lambda file, p: open_print(file, port=p, profile=PROFILE, journal=journal),
+                 ports=[("fake", "simulated")])
     async with app.run_test(size=SIZE) as pilot:
         await until(pilot, lambda: isinstance(app.screen, SetupScreen), what="the setup screen")
         app.screen.query_one("#file").value = str(tmp_path / "missing.gcode")

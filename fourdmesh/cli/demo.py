@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -94,18 +93,19 @@ def _full_screen_terminal() -> bool:
 def _print(args, job_path: Path, outdir: Path, profile) -> tuple[int, float]:
     """Print the job (job screen on a terminal); the exit status and the job's own elapsed seconds."""
     from .. import demo
-    from .printing import prepare_print, run_job
-    from .tui import print_args, report_outcome
+    from ..printer.session import open_print
+    from .printing import run_job
+    from .tui import report_outcome
 
-    given = argparse.Namespace(  # the options `fourdmesh print` gets from the demo
-        profile=demo.DEMO_PROFILE, journal=str(outdir / "demo.journal.json"),
-        fake_args=demo.fake_printer_args(args.time_scale, log_path=outdir / "simulated-printer.log.jsonl"))
+    options = dict(profile=demo.DEMO_PROFILE, journal=str(outdir / "demo.journal.json"),
+                   fake_args=demo.fake_printer_args(args.time_scale,
+                                                    log_path=outdir / "simulated-printer.log.jsonl"))
     elapsed = {"s": 0.0}  # from the job's events: not the time the finished screen stays open
 
     def open_job(file: str, port: str):
-        prepared = prepare_print(print_args(given, file, port))
-        prepared.job.subscribe(lambda event: elapsed.__setitem__("s", event.elapsed_s))
-        return prepared
+        session = open_print(file, port=port, **options)
+        session.job.subscribe(lambda event: elapsed.__setitem__("s", event.elapsed_s))
+        return session
 
     if not args.no_tui and _full_screen_terminal():
         from ..tui.job_app import JobApp

@@ -1,8 +1,8 @@
 """`fourdmesh print`, `fourdmesh resume`, `fourdmesh send`: stream G-code to a printer.
 
-Thin: arguments -> :func:`prepare_print` / :func:`prepare_resume` (a ready
-:class:`~fourdmesh.printer.job.JobManager`, also what a TUI builds on) -> :func:`run_job`
-(plain progress or JSON events, Ctrl-C pauses and asks).
+Thin: arguments -> :func:`fourdmesh.printer.session.open_print` / ``open_resume`` (the one
+print session, also what the TUI, the demo and ``design --port`` use) -> :func:`run_job`
+(plain progress or JSON events, Ctrl-C pauses and asks). :func:`print_command` is all of it.
 """
 
 from __future__ import annotations
@@ -10,14 +10,14 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 from ..errors import GcodeError, PrinterError, UserError
-from ..gcodeparse import check_gcode_file, limits_from_profile, scan_safety
+from ..gcodeparse import limits_from_profile, scan_safety
 from ..printer import job as jobmod
-from ..printer.journal import Journal, load_journal, new_journal
-from ..printer.link import Link, ask_last_line, connect
+from ..printer.handshake import connect
+from ..printer.journal import load_journal
+from ..printer.link import Link
+from ..printer.session import PrintSession, open_print, open_resume
 from ..profile import load_profile
 
 ORDER = 40
@@ -68,122 +68,38 @@ def _common_parent():
     return common
 
 
-# -- building a job (the seam a TUI uses) -------------------------------------------------------
+# -- the print session (fourdmesh.printer.session) from arguments ------------------------------
 
 
-@dataclass
-class PreparedJob:
-    job: jobmod.JobManager
-    link: Link
-    journal: Journal
-    note: str = ""
+def print_command(path, *, port, profile=None, baud=None, fake_args="", journal=None, force=False,
+                  ping_pong=False, resume=False, as_json=False, tui=False) -> int:
+    """All of `fourdmesh print`: checks, connect, stream with progress; the exit status.
 
-    def close(self) -> None:
-        self.link.close()
+    The entry for other verbs that print (``design --port``): same checks before the first
+    byte, same display, Ctrl-C pauses and asks. Raises UserError / PrinterError as ``print``."""
+    options = dict(port=port, profile=profile, baud=baud, fake_args=fake_args, journal=journal,
+                   force=force, ping_pong=ping_pong, resume=resume)
+    if tui:
+        from .tui import run_job_tui
 
-
-def check_sendable(path, profile, *, force: bool) -> None:
-    """Refuse a missing, binary or (unless ``force``) unsafe file before a byte is sent."""
-    try:
-        check_gcode_file(path, profile)
-    except GcodeError as exc:
-        if not force or "refusing to send" not in str(exc):
-            raise
+        return run_job_tui(str(path), options)
+    return run_job(open_print(path, **options), as_json=as_json)
 
 
-def _eta_function(path, profile):
-    """Remaining time from the estimator's per-line checkpoints, scaled by the pace so far."""
-    from ..estimate import estimate_file
-
-    try:
-        estimate = estimate_file(path, profile, checkpoint_every=200)
-    except Exception:  # an estimate is a nicety; never block a print on it
-        return None
-    total_s = estimate.time_s
-    if total_s <= 0:
-        return None
-    with open(path, "rb") as fh:  # the end of the file is the last checkpoint
-        file_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
-    return CheckpointEta(sorted(estimate.checkpoints) + [(file_lines, total_s)], total_s)
+def session_options(args) -> dict:
+    """The keyword arguments of :func:`open_print` that `print`-like arguments give."""
+    return dict(port=args.port, profile=args.profile, baud=getattr(args, "baud", None),
+                fake_args=getattr(args, "fake_args", ""), journal=getattr(args, "journal", None),
+                force=getattr(args, "force", False), ping_pong=getattr(args, "ping_pong", False),
+                resume=getattr(args, "resume", False))
 
 
-class CheckpointEta:
-    """``(file line index, seconds before it)`` checkpoints -> remaining seconds at a line."""
-
-    def __init__(self, points: list[tuple[int, float]], total_s: float):
-        self.keys = [i for i, _ in points]
-        self.times = [t for _, t in points]
-        self.total_s = total_s
-
-    def done_s(self, line_index: int) -> float:
-        import bisect
-
-        k = bisect.bisect_right(self.keys, line_index) - 1
-        if k < 0:
-            return 0.0
-        if k + 1 < len(self.keys):
-            i0, i1, t0, t1 = self.keys[k], self.keys[k + 1], self.times[k], self.times[k + 1]
-            return t0 + (t1 - t0) * (line_index - i0) / max(1, i1 - i0)
-        return self.times[k]
-
-    def __call__(self, line_index: int, elapsed_s: float) -> float:
-        done_s = self.done_s(line_index)
-        remaining_s = max(0.0, self.total_s - done_s)
-        if done_s > 30 and elapsed_s > 30:
-            remaining_s *= elapsed_s / done_s  # the printer's real pace (heating, slowdowns)
-        return remaining_s
+def prepare_print(args) -> PrintSession:
+    """``fourdmesh print`` arguments -> a connected, ready job (not started)."""
+    return open_print(args.file, **session_options(args))
 
 
-def prepare_print(args) -> PreparedJob:
-    """``fourdmesh print`` arguments -> a connected, ready JobManager (not started)."""
-    if not args.port:
-        raise UserError("print: which printer? give --port (a device, socket://host:port, or 'fake')")
-    profile = load_profile(args.profile or "stacker_s4")
-    path = Path(args.file)
-    check_sendable(path, profile, force=args.force)
-    if args.resume:
-        journal = load_journal(args.journal or _default_journal(path))
-        return prepare_resume(journal, args, profile)
-    journal = new_journal(path, path=args.journal, profile=profile.source or profile.name,
-                          port=args.port, baud=args.baud or profile.connection.baud)
-    total, layers = jobmod.count_job(path)
-    link, info = connect(args.port, profile, baud=args.baud, fake_args=args.fake_args)
-    journal.write()
-    job = jobmod.JobManager(link, info, profile, path, journal=journal, ping_pong=args.ping_pong,
-                            lines_total=total, layers_total=layers, eta=_eta_function(path, profile))
-    return PreparedJob(job, link, journal)
-
-
-def _default_journal(path: Path) -> Path:
-    from ..printer.journal import default_journal_path, file_sha256
-
-    if not path.is_file():
-        raise GcodeError(f"{path}: no such file")
-    return default_journal_path(path.resolve(), file_sha256(path))
-
-
-def prepare_resume(journal: Journal, args, profile=None) -> PreparedJob:
-    """A journal -> a JobManager that reheats, re-homes X/Y and continues after the last printed line."""
-    if not journal.resumable:
-        raise UserError(f"{journal.path}: the job is {journal.state}; nothing to resume")
-    profile = profile or load_profile(args.profile or journal.profile or "stacker_s4")
-    port = args.port or journal.port
-    if not port:
-        raise UserError(f"{journal.path}: no port recorded; give --port")
-    path = Path(journal.gcode_path)
-    total, layers = jobmod.count_job(path)
-    link, info = connect(port, profile, baud=args.baud or journal.baud or None,
-                         fake_args=getattr(args, "fake_args", ""), restart_numbering=False)
-    try:
-        last = None if info.reset_seen else ask_last_line(link, profile.connection.ok_timeout_s + 1)
-        plan = jobmod.plan_resume(journal, profile, printer_last_line=last, reset_seen=info.reset_seen)
-    except BaseException:
-        link.close()
-        raise
-    journal.state, journal.port = "printing", port
-    job = jobmod.JobManager(link, info, profile, path, journal=journal, start=plan.start,
-                            lines_total=total, layers_total=layers, eta=_eta_function(path, profile))
-    return PreparedJob(job, link, journal, plan.note)
+PreparedJob = PrintSession  # the old name
 
 
 # -- running a job in a terminal -----------------------------------------------------------------
@@ -216,6 +132,8 @@ class PlainDisplay:
         total = f"/{e.lines_total}" if e.lines_total else ""
         layers = f"/{e.layers_total}" if e.layers_total else ""
         eta = f"  ETA {_hms(e.eta_s)}" if e.eta_s is not None else ""
+        if e.eta_printer_s is not None and e.eta_s is not None and abs(e.eta_printer_s - e.eta_s) > 60:
+            eta += f" (printer clock {_hms(e.eta_printer_s)})"
         return (f"{self.state:9s} {e.lines_acked}{total} lines  layer {e.layer}{layers}  "
                 f"{100 * e.fraction:5.1f}%  elapsed {_hms(e.elapsed_s)}{eta}  {self.temps}")
 
@@ -253,7 +171,7 @@ def json_display(event: jobmod.Event) -> None:
     sys.stdout.flush()
 
 
-def run_job(prepared: PreparedJob, *, as_json: bool) -> int:
+def run_job(prepared: PrintSession, *, as_json: bool) -> int:
     """Run to the end, rendering events; Ctrl-C pauses and asks resume / cancel."""
     job = prepared.job
     job.subscribe(json_display if as_json else PlainDisplay())
@@ -314,18 +232,19 @@ def _exit_status(job: jobmod.JobManager) -> int:
 def run_print(args) -> int:
     if args.tui:
         return _run_tui("run_print_tui", args)
-    return run_job(prepare_print(args), as_json=args.json)
+    return print_command(args.file, **session_options(args), as_json=args.json)
 
 
 def run_resume(args) -> int:
     if args.tui:
         return _run_tui("run_resume_tui", args)
     journal = load_journal(args.journal)
-    return run_job(prepare_resume(journal, args), as_json=args.json)
+    return run_job(open_resume(journal, port=args.port, profile=args.profile, baud=args.baud,
+                               fake_args=args.fake_args), as_json=args.json)
 
 
 def _run_tui(name: str, args) -> int:
-    """The seam to the TUI (fourdmesh/cli/tui.py): it builds the same job via prepare_print/prepare_resume."""
+    """The seam to the TUI (fourdmesh/cli/tui.py): it builds the same job through open_print / open_resume."""
     try:
         from . import tui
         runner = getattr(tui, name)

@@ -3,23 +3,17 @@
 ``fourdmesh print FILE --port PORT --tui``, ``fourdmesh resume JOURNAL --tui`` and
 ``fourdmesh calibrate record KIND --tui`` call :func:`run_print_tui`, :func:`run_resume_tui` and
 :func:`run_record_tui`; the jobs are built by the same function as
-``fourdmesh print`` (:func:`fourdmesh.cli.printing.prepare_print`), so the screen can do
-nothing the plain command cannot.
+``fourdmesh print`` (:func:`fourdmesh.printer.session.open_print`, keyword options, no
+argparse), so the screen can do nothing the plain command cannot.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from ..errors import PrinterError, UserError
 
 ORDER = 50
-
-# What `fourdmesh print` accepts besides the file and the port, with its defaults.
-PRINT_DEFAULTS = dict(profile=None, baud=None, json=False, fake_args="", force=False, resume=False,
-                      journal=None, ping_pong=False)
-
 
 def register(sub) -> None:
     p = sub.add_parser("tui", help="print with a full-screen job view (choose the file and port there)",
@@ -43,16 +37,18 @@ def require_terminal(what: str) -> None:
                         f"for plain progress")
 
 
-def print_args(args: argparse.Namespace, file: str, port: str) -> argparse.Namespace:
-    """The arguments `fourdmesh print FILE --port PORT` would have: ``args``, defaults for the rest."""
-    return argparse.Namespace(**{**PRINT_DEFAULTS, **vars(args), "file": file, "port": port})
+def open_job_function(options: dict):
+    """``(file, port) -> PrintSession``: :func:`open_print` with ``options`` (its keyword arguments)."""
+    from ..printer.session import open_print
+
+    options = {k: v for k, v in options.items() if k != "port"}
+    return lambda file, port: open_print(file, port=port, **options)
 
 
-def open_job_function(args):
-    """``(file, port) -> PreparedJob``, exactly as `fourdmesh print` builds its job."""
-    from .printing import prepare_print
+def _options(args) -> dict:
+    from .printing import session_options
 
-    return lambda file, port: prepare_print(print_args(args, file, port))
+    return session_options(args)
 
 
 def available_ports() -> list[tuple[str, str]]:
@@ -71,18 +67,24 @@ def run_tui(args) -> int:
     require_terminal("tui")
     from ..tui.job_app import JobApp
 
-    app = JobApp(open_job_function(args), file=args.file, port=args.port, ports=available_ports(), setup=True)
+    app = JobApp(open_job_function(_options(args)), file=args.file, port=args.port, ports=available_ports(),
+                 setup=True)
     return report_outcome(app.run())
 
 
 def run_print_tui(args) -> int:
     """`fourdmesh print FILE --port PORT --tui`."""
+    return run_job_tui(args.file, _options(args))
+
+
+def run_job_tui(file: str, options: dict) -> int:
+    """The job screen for ``open_print(file, **options)`` (what ``print_command(tui=True)`` runs)."""
     require_terminal("print --tui")
-    if not args.port:
+    if not options.get("port"):
         raise UserError("print: which printer? give --port (a device, socket://host:port, or 'fake')")
     from ..tui.job_app import JobApp
 
-    app = JobApp(open_job_function(args), file=args.file, port=args.port)
+    app = JobApp(open_job_function(options), file=str(file), port=options["port"])
     return report_outcome(app.run())
 
 
@@ -95,7 +97,7 @@ def run_resume_tui(args) -> int:
 def resume_app(args):
     from ..printer.journal import load_journal
     from ..tui.job_app import JobApp
-    from .printing import prepare_resume
+    from ..printer.session import open_resume
 
     journal = load_journal(args.journal)
     port = args.port or journal.port
@@ -103,7 +105,8 @@ def resume_app(args):
         raise UserError(f"{journal.path}: no port recorded; give --port")
 
     def open_job(file: str, port: str):
-        return prepare_resume(load_journal(args.journal), argparse.Namespace(**{**vars(args), "port": port}))
+        return open_resume(load_journal(args.journal), port=port, profile=args.profile, baud=args.baud,
+                           fake_args=args.fake_args)
 
     return JobApp(open_job, file=journal.gcode_path, port=port)
 

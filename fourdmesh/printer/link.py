@@ -4,23 +4,23 @@ A port is a device (``/dev/ttyUSB0``), any pyserial URL (``socket://host:port``,
 ``rfc2217://...``), or ``fake``: ``python -m fake_printer --pty`` started as a child process
 (fourdmesh never imports fake_printer; it only runs it), whose first stdout line is the pty.
 
-:class:`Link` knows bytes and lines, not jobs: every line the printer prints is typed by
-:func:`~fourdmesh.printer.protocol.parse_reply` on the reader thread and handed to the
-``on_line`` callback; a vanished port is reported once through ``on_closed``.
-:func:`connect` opens a link and performs the Marlin greeting (boot banner after a DTR
-reset, ``M110 N0``, ``M115`` capabilities).
+:class:`Link` knows bytes and lines, not jobs nor Marlin: every line the printer prints is
+typed by :func:`~fourdmesh.printer.protocol.parse_reply` on the reader thread and handed to the
+``on_line`` callback; a vanished port is reported once through ``on_closed``. The greeting
+(boot banner, ``M110``, ``M115``) is :mod:`~fourdmesh.printer.handshake`.
 """
 
 from __future__ import annotations
 
 import os
+import errno
 import queue
+import re
 import shlex
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import serial
@@ -181,163 +181,29 @@ def open_link(port: str, baud: int, *, fake_args: list[str] | str | None = None)
     except (serial.SerialException, OSError, ValueError) as exc:
         if child is not None:
             _stop_child(child)
-        reason = getattr(exc, "strerror", None) or str(exc).split(":")[-1].strip() or type(exc).__name__
-        raise PrinterError(f"{port}: cannot open the port ({reason})") from None
+        raise PrinterError(f"{port}: cannot open the port: {os_error_words(exc)}") from None
     return Link(ser, name, child)
 
 
-# -- the greeting -----------------------------------------------------------------------
+_ERRNO_IN_TEXT = re.compile(r"\[Errno (\d+)\]|\((\d+), '")
+_ERRNO_HINTS = {
+    errno.ENOTTY: "it is not a serial port",
+    errno.EACCES: "add yourself to the port's group (often 'dialout') or check its permissions",
+    errno.EBUSY: "another program (a slicer, OctoPrint, a terminal) holds it; close that first",
+    errno.ENOENT: "see 'fourdmesh ports' for the ports present",
+    errno.ENXIO: "the device is gone; check the cable",
+    errno.EIO: "the device is gone; check the cable",
+}
 
 
-@dataclass
-class PrinterInfo:
-    """What the printer told us while connecting."""
-
-    firmware_name: str = ""
-    firmware_fields: dict[str, str] = field(default_factory=dict)
-    capabilities: dict[str, bool] = field(default_factory=dict)
-    banner: list[str] = field(default_factory=list)
-    reset_seen: bool = False
-
-    def has(self, capability: str) -> bool:
-        return self.capabilities.get(capability, False)
-
-
-class _Collector:
-    """Queue the link's lines while connecting (before a job takes them over)."""
-
-    def __init__(self):
-        self.lines: queue.Queue = queue.Queue()
-
-    def on_line(self, text: str, reply: protocol.Reply) -> None:
-        self.lines.put((text, reply))
-
-    def on_closed(self, reason: str) -> None:
-        self.lines.put((None, reason))
-
-    def next(self, deadline: float):
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            return None
-        try:
-            return self.lines.get(timeout=remaining)
-        except queue.Empty:
-            return None
-
-
-def greet(link: Link, *, reset_on_open: bool, timeout_s: float, restart_numbering: bool = True) -> PrinterInfo:
-    """Wait out a DTR reboot, then ``M110 N0`` and ``M115``; raises PrinterError if no printer answers.
-
-    Numbering restarts at 0, so the first numbered line after this is ``N1``. A resume keeps
-    the printer's numbering (``restart_numbering=False``) to ask it which line it has.
-    """
-    col = _Collector()
-    link.start(col.on_line, col.on_closed)
-    info = PrinterInfo()
-    deadline = time.monotonic() + timeout_s
-    if reset_on_open:
-        _wait_boot(link, col, info, min(deadline, time.monotonic() + BOOT_WAIT_S))
-    if not restart_numbering and not info.reset_seen:
-        # A host that died mid-write may have left half a line in the printer: end it, and
-        # let its refusal pass before asking anything.
-        link.write(b"\n")
-        _wait_boot(link, col, info, time.monotonic() + 0.3)
-    if restart_numbering:
-        _ask(link, col, info, protocol.plain("M110 N0"), deadline, timeout_s, probe_every_s=1.0)
-    _ask(link, col, info, protocol.plain("M115"), deadline, timeout_s,
-         probe_every_s=None if restart_numbering else 1.0)
-    link.set_handlers(lambda *_: None, lambda *_: None)
-    return info
-
-
-def _wait_boot(link: Link, col: _Collector, info: PrinterInfo, until: float) -> None:
-    quiet_after_start_s = 0.15
-    while True:
-        item = col.next(until)
-        if item is None:
-            return
-        text, reply = item
-        if text is None:
-            raise PrinterError(f"{link.name}: the port closed while connecting ({reply})")
-        info.banner.append(text)
-        if isinstance(reply, protocol.Start):
-            info.reset_seen = True
-            until = time.monotonic() + quiet_after_start_s
-        elif info.reset_seen:
-            until = time.monotonic() + quiet_after_start_s
-
-
-def _ask(link, col, info, data: bytes, deadline: float, timeout_s: float, probe_every_s) -> None:
-    link.write(data)
-    next_probe = time.monotonic() + probe_every_s if probe_every_s else None
-    while True:
-        wait_until = min(deadline, next_probe) if next_probe else deadline
-        item = col.next(wait_until)
-        if item is None:
-            if time.monotonic() >= deadline:
-                raise PrinterError(
-                    f"{link.name}: no answer from a printer within {timeout_s:g} s "
-                    f"(is it a printer, is it switched on, is the baud rate right?)"
-                )
-            link.write(data)  # the first probe may have been eaten by the bootloader
-            next_probe = time.monotonic() + probe_every_s
-            continue
-        text, reply = item
-        if text is None:
-            raise PrinterError(f"{link.name}: the port closed while connecting ({reply})")
-        if isinstance(reply, protocol.Ok):
-            return
-        if isinstance(reply, protocol.Start):
-            link.write(data)  # a reboot ate what was sent before it
-            info.reset_seen = True
-        elif isinstance(reply, protocol.FirmwareInfo):
-            info.firmware_name, info.firmware_fields = reply.name, reply.fields
-        elif isinstance(reply, protocol.Capability):
-            info.capabilities[reply.name] = reply.enabled
-        elif isinstance(reply, protocol.PrinterErrorReply) and reply.halted:
-            raise PrinterError(
-                f"{link.name}: the printer is halted ({reply.message}); fix the cause, "
-                f"reset it (M999 or power) and connect again"
-            )
-        else:
-            info.banner.append(text)
-
-
-def connect(port: str, profile, *, baud: int | None = None, fake_args: list[str] | str | None = None,
-            restart_numbering: bool = True) -> tuple[Link, PrinterInfo]:
-    """Open ``port`` and greet the printer with the profile's baud and timeouts."""
-    conn = profile.connection
-    link = open_link(port, baud or conn.baud, fake_args=fake_args)
-    try:
-        info = greet(link, reset_on_open=conn.reset_on_open or port == "fake", timeout_s=conn.connect_timeout_s,
-                     restart_numbering=restart_numbering)
-    except BaseException:
-        link.close()
-        raise
-    return link, info
-
-
-def ask_last_line(link: Link, timeout_s: float) -> int | None:
-    """The printer's last accepted line number (Marlin's ``Last Line``), or None if it does not say.
-
-    A line numbered far past anything sent is refused with ``Error:Line Number is not Last Line
-    Number+1, Last Line: k``; the printer's numbering is left as it was.
-    """
-    col = _Collector()
-    link.set_handlers(col.on_line, col.on_closed)
-    try:
-        link.write(f"N{2**31 - 9} M105\n".encode())
-        deadline = time.monotonic() + timeout_s
-        while True:
-            item = col.next(deadline)
-            if item is None or item[0] is None:
-                return None
-            reply = item[1]
-            if isinstance(reply, protocol.PrinterErrorReply) and reply.last_line is not None:
-                last = reply.last_line
-                # Its "Resend" and "ok" follow; take them before a job starts counting.
-                col.next(time.monotonic() + 0.3)
-                col.next(time.monotonic() + 0.3)
-                return last
-    finally:
-        link.set_handlers(lambda *_: None, lambda *_: None)
+def os_error_words(exc: BaseException) -> str:
+    """An OS error in words (pyserial wraps errno tuples in its message): what and what to do."""
+    code = getattr(exc, "errno", None)
+    if not isinstance(code, int):
+        match = _ERRNO_IN_TEXT.search(str(exc))
+        code = int(match.group(1) or match.group(2)) if match else None
+    if code is None:
+        return str(exc).strip() or type(exc).__name__
+    words = os.strerror(code).lower()
+    hint = _ERRNO_HINTS.get(code)
+    return f"{words}; {hint}" if hint else words

@@ -1,7 +1,7 @@
 """The job screen: one print's progress, temperatures, printer messages and controls.
 
-Nothing here decides anything about the print. A thread worker opens the job (``open_job``,
-the same function ``fourdmesh print`` uses) and lets the :class:`JobManager` run in its own
+Nothing here decides anything about the print. A thread worker opens the job (``open_job``:
+:func:`fourdmesh.printer.session.open_print`, the print session ``fourdmesh print`` uses) and lets the :class:`JobManager` run in its own
 thread; every event it emits is posted to the app as a :class:`JobEvent` message and
 rendered on the UI thread. Keys call the manager's public methods (``pause``, ``resume``,
 ``cancel``, ``emergency_stop``), after a confirmation for the ones that end a print.
@@ -39,7 +39,7 @@ RUNNING = (JobState.HEATING, JobState.PRINTING, JobState.PAUSING, JobState.RESUM
 
 
 class PreparedJob(Protocol):
-    """What ``open_job`` returns (``fourdmesh.cli.printing.PreparedJob``)."""
+    """What ``open_job`` returns (:class:`fourdmesh.printer.session.PrintSession`)."""
 
     job: JobManager
     journal: object
@@ -86,6 +86,17 @@ def clock(seconds: float | None) -> str:
         return "--:--:--"
     s = max(0, int(round(seconds)))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def times_text(elapsed_s: float, eta_s: float | None, eta_printer_s: float | None, *,
+               simulated: bool = False) -> str:
+    """Elapsed and remaining on the wall clock, and the printer's own clock when it differs.
+
+    A simulated printer runs its clock faster than the wall's: both are shown, labelled."""
+    text = f"elapsed {clock(elapsed_s)}   remaining {clock(eta_s) if eta_s is not None else '--'}"
+    if eta_printer_s is not None and (simulated or eta_s is None or abs(eta_printer_s - eta_s) > 60):
+        text += f"   ({'simulated' if simulated else 'printer'} clock {clock(eta_printer_s)})"
+    return text
 
 
 def temperature_text(name: str, actual: float | None, target: float | None) -> str:
@@ -155,6 +166,7 @@ class JobApp(App[JobOutcome]):
         self.message = ""
         self.journal: str | None = None
         self.resends = self.timeouts = 0
+        self.simulated = port == "fake"   # its clock runs faster than the wall's
         self._hotend: deque[float] = deque(maxlen=TEMP_HISTORY)
         self._bed: deque[float] = deque(maxlen=TEMP_HISTORY)
         self._leaving = threading.Event()   # tells the worker to let go of the link
@@ -207,6 +219,7 @@ class JobApp(App[JobOutcome]):
     # -- the worker ----------------------------------------------------------------------------
     def _start(self, file: str, port: str) -> None:
         self.file, self.port = file, port
+        self.simulated = port == "fake"
         self.sub_title = f"{file} on {port}"
         self.query_one("#where", Static).update(f"{file}  ->  {port}")
         self._set_state_label(JobState.CONNECTING)
@@ -323,11 +336,11 @@ class JobApp(App[JobOutcome]):
         e = self.last_progress
         bar = self.query_one("#bar", ProgressBar)
         sent = acked = layer = 0
-        total = layers = eta = None
+        total = layers = eta = eta_printer = None
         elapsed = 0.0
         if e is not None:
             sent, acked, total, layer, layers = e.lines_sent, e.lines_acked, e.lines_total, e.layer, e.layers_total
-            eta, elapsed = e.eta_s, e.elapsed_s
+            eta, elapsed, eta_printer = e.eta_s, e.elapsed_s, e.eta_printer_s
             if total:
                 bar.update(total=total, progress=acked)
             else:
@@ -335,8 +348,7 @@ class JobApp(App[JobOutcome]):
         self.query_one("#lines", Static).update(
             f"lines   sent {_count(sent)}   acknowledged {_count(acked)}   of {_count(total)}")
         self.query_one("#layer", Static).update(f"layer   {layer} of {layers if layers else '?'}")
-        remaining = f"{clock(eta)} (estimate)" if eta is not None else "--"
-        self.query_one("#times", Static).update(f"elapsed {clock(elapsed)}   remaining {remaining}")
+        self.query_one("#times", Static).update(times_text(elapsed, eta, eta_printer, simulated=self.simulated))
         self.query_one("#link-counts", Static).update(f"link    resends {self.resends}   timeouts {self.timeouts}")
 
     def _render_temperatures(self, e: Temperatures) -> None:

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from test_printer_job import file_commands, numbered, write_gcode, write_profile  # noqa: E402
 
 from fourdmesh.printer.job import JobManager, JobState  # noqa: E402
-from fourdmesh.printer.link import connect  # noqa: E402
+from fourdmesh.printer.handshake import connect  # noqa: E402
 from fourdmesh.profile import load_profile  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -106,7 +106,7 @@ _RSS_SCRIPT = textwrap.dedent("""
     import json, resource, sys
     from fourdmesh.printer.job import JobManager, JobState, count_job
     from fourdmesh.printer.journal import new_journal
-    from fourdmesh.printer.link import connect
+    from fourdmesh.printer.handshake import connect
     from fourdmesh.profile import load_profile
     gcode, profile_path, journal = sys.argv[1:4]
     profile = load_profile(profile_path)
