@@ -91,3 +91,57 @@ def test_ports_lists_without_error():
     r = _run("ports", "--all")
     assert r.returncode == 0
     assert r.stdout.strip()
+
+
+# What the start-up path must not import: each costs 0.1-1 s, and only some verbs need them.
+HEAVY = ("numpy", "scipy", "trimesh", "textual", "pymeshlab", "pydantic", "yaml", "matplotlib", "gmsh", "rhino3dm")
+
+
+def _imported_modules(*args: str) -> set[str]:
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "fourdmesh", *args],
+                       capture_output=True, text=True, timeout=60)
+    names = set()
+    for line in r.stderr.splitlines():
+        if line.startswith("import time:") and line.count("|") == 2:
+            names.add(line.rsplit("|", 1)[1].strip())
+    assert "fourdmesh.cli" in names, r.stderr[-500:]  # the probe really saw the imports
+    return names
+
+
+@pytest.mark.parametrize("args", [("--help",), ("ports", "--all"), ("frobnicate",), ()],
+                         ids=["help", "ports", "unknown-verb", "no-verb"])
+def test_start_up_imports_no_heavy_package(args):
+    names = _imported_modules(*args)
+    heavy = sorted(m for m in names if m.split(".")[0] in HEAVY)
+    assert not heavy, f"`fourdmesh {' '.join(args)}` imports {heavy[:8]}"
+
+
+def test_lazy_parser_words_help_and_verbs_as_the_full_parser():
+    full = cli.build_parser()
+    lazy = cli.lazy_parser(["--help"])
+    assert lazy.format_help() == full.format_help()
+    for verb, sub in _verbs().items():
+        lazy_verb = cli.lazy_parser([verb])
+        action = next(a for a in lazy_verb._actions if isinstance(a, argparse._SubParsersAction))
+        assert action.choices[verb].format_help() == sub.format_help()
+
+
+def test_verb_index_reads_each_module_without_importing_it():
+    index = cli.verb_index()
+    listed = [v for entry in index for v, _ in entry.verbs]
+    assert listed == list(_verbs())  # same verbs, same order as registration
+    assert all(entry.readable for entry in index)  # no module falls back to an import
+
+
+def test_verb_index_falls_back_to_importing_an_unreadable_module(tmp_path):
+    weird = tmp_path / "weird.py"
+    weird.write_text("ORDER = 5\nNAMES = ['x']\n\ndef register(sub):\n    for n in NAMES:\n        sub.add_parser(n)\n")
+    assert cli._read_verb_module("weird", weird).readable is False
+    plain = tmp_path / "plain.py"
+    plain.write_text("ORDER = 7\n\ndef register(sub):\n    p = sub.add_parser('b', help='bee')\n"
+                     "    if True:\n        sub.add_parser('a', help='ay ' 'cont')\n")
+    entry = cli._read_verb_module("plain", plain)
+    assert entry.readable and entry.order == 7 and entry.verbs == [("b", "bee"), ("a", "ay cont")]
+    helper = tmp_path / "helper.py"
+    helper.write_text("def other():\n    pass\n")
+    assert cli._read_verb_module("helper", helper) is None

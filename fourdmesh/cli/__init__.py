@@ -6,6 +6,11 @@ Each verb lives in a module of this package that defines ``ORDER`` (its place in
 print its result. Modules are found automatically, so verbs are added without touching
 this file.
 
+Start-up stays fast whatever the verb modules import: ``fourdmesh --help`` (and a usage
+error) lists the verbs from the modules' source text, read with :mod:`ast` without
+running it, and ``fourdmesh VERB ...`` imports the one module that registers VERB
+(:func:`verb_index`). ``build_parser()`` still imports every module (tests, completions).
+
 Exit status: 0 success, 2 bad input (one line on stderr), 1 internal failure
 (traceback with ``--debug``), 130 interrupted.
 """
@@ -13,10 +18,13 @@ Exit status: 0 success, 2 bad input (one line on stderr), 1 internal failure
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import pkgutil
 import sys
 import traceback
+from dataclasses import dataclass
+from pathlib import Path
 
 from .. import __version__
 from ..errors import UserError
@@ -31,7 +39,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _top_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
     parser = OneLineParser(
         prog=PROG,
         description=(
@@ -42,11 +50,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=OneLineParser)
+    return parser, sub
+
+
+def _verb_module_names() -> list[str]:
+    return [info.name for info in pkgutil.iter_modules(__path__) if not info.name.startswith("_")]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser: every verb module imported and registered."""
+    parser, sub = _top_parser()
     modules = []
-    for info in pkgutil.iter_modules(__path__):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{__name__}.{info.name}")
+    for name in _verb_module_names():
+        module = importlib.import_module(f"{__name__}.{name}")
         if hasattr(module, "register"):
             modules.append(module)
     for module in sorted(modules, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
@@ -54,11 +70,90 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@dataclass
+class VerbModule:
+    """What --help needs from a verb module, read from its source: no import, no side effects."""
+
+    name: str
+    order: int
+    verbs: list[tuple[str, str | None]]  # (verb, help) in registration order
+    readable: bool  # False: the source did not say plainly; import the module to know
+
+
+def verb_index() -> list[VerbModule]:
+    """Verb modules in --help order, each with the verbs its ``register`` adds."""
+    out = []
+    for name in _verb_module_names():
+        entry = _read_verb_module(name, Path(__path__[0]) / f"{name}.py")
+        if entry is not None:
+            out.append(entry)
+    return sorted(out, key=lambda e: (e.order, f"{__name__}.{e.name}"))
+
+
+def _read_verb_module(name: str, path: Path) -> VerbModule | None:
+    try:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, ValueError):
+        return VerbModule(name, 100, [], readable=False)
+    order, register = 100, None
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ORDER" for t in node.targets):
+            try:
+                order = int(ast.literal_eval(node.value))
+            except (ValueError, TypeError):
+                return VerbModule(name, 100, [], readable=False)
+        elif isinstance(node, ast.FunctionDef) and node.name == "register":
+            register = node
+    if register is None:
+        return None  # a helper module, not a verb
+    if not register.args.args:
+        return VerbModule(name, order, [], readable=False)
+    sub_name = register.args.args[0].arg
+    verbs = []
+    for node in ast.walk(register):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "add_parser"
+                and isinstance(node.func.value, ast.Name) and node.func.value.id == sub_name):
+            try:
+                verb = ast.literal_eval(node.args[0])
+                help_text = next((ast.literal_eval(k.value) for k in node.keywords if k.arg == "help"), None)
+            except (ValueError, TypeError, IndexError):
+                return VerbModule(name, order, [], readable=False)
+            if any(k.arg == "aliases" for k in node.keywords):
+                return VerbModule(name, order, [], readable=False)
+            verbs.append(((node.lineno, node.col_offset), verb, help_text))
+    verbs.sort()  # source order, as register() runs them (ast.walk goes breadth-first)
+    return VerbModule(name, order, [v[1:] for v in verbs], readable=bool(verbs))
+
+
+def lazy_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser for this command line, importing only the verb module it needs.
+
+    The verb is the first argument that is not an option. A known verb: its module is
+    imported and registered. No verb (``--help``, ``--version``) or an unknown one: the
+    verbs are listed from :func:`verb_index` alone, so argparse words help and errors
+    exactly as the full parser would. A module whose source is not plain enough to read
+    is imported and registered in every case.
+    """
+    index = verb_index()
+    word = next((a for a in argv if not a.startswith("-")), None)
+    owner = next((e for e in index if e.readable and any(v == word for v, _ in e.verbs)), None)
+    parser, sub = _top_parser()
+    for entry in index:
+        if entry is owner or not entry.readable:
+            module = importlib.import_module(f"{__name__}.{entry.name}")
+            if hasattr(module, "register"):
+                module.register(sub)
+        elif owner is None:
+            for verb, help_text in entry.verbs:
+                sub.add_parser(verb, **({} if help_text is None else {"help": help_text}))
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
     try:
-        parser = build_parser()
+        parser = lazy_parser(argv)
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help()
