@@ -1,0 +1,244 @@
+"""The printed pattern as a rod network: beams cut into elements, joints, actuators.
+
+Every edge of the pattern is a beam of ``w x h`` PLA along its flat axis, cut where its
+blocks change (``joint region | passive | actuator | passive | joint region``) and the
+actuator further into elements of at most :data:`MAX_ELEMENT_RAD` of rest bend. The pattern's
+vertices are the joint nodes (model nodes ``0..n-1``, in pattern.json order); every beam end
+is fastened rigidly to its joint node's frame.
+
+* Joints: the part of each beam inside its joint block (from the vertex to where the beam's
+  own blocks start) is an element of the joint's infill density ``rho`` (profile
+  ``process.joint_density``, 0.5 by default), with ``E`` and ``G`` scaled by ``rho`` -- the
+  rule of mixtures of a rectilinear infill (a deliberate simplification: it makes porous
+  joints and porous beams softer in proportion to their material, not by a lattice law).
+  Vertices joined by two beams carry a solid corner block, so there ``rho = 1``.
+* Shrinkage actuators: the printed actuator span ``l`` is given the rest length ``alpha l``
+  (the calibrated shrinkage ratio), so a feasible edge's rest length is ``l0 - (1 - alpha) l =
+  l1``. An infeasible edge enters with its printed (clipped) actuator span: what it can reach.
+* Bending actuators: the actuator span gets the rest curvature ``theta`` (calibrated rad/mm),
+  convex seen from above when its constraint layers are on top (fourdmesh/actuate.py), concave
+  when they are at the bottom; the arc keeps its length. Porous beams are rods of density ``rho``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .rods import ElementData
+
+# Default PLA, the paper's figures (Structural Simulation: 3.5 GPa, 0.36) and a typical
+# tensile strength; used when the profile's material does not give its own.
+PLA_E_MPA = 3500.0
+PLA_NU = 0.36
+PLA_STRENGTH_MPA = 50.0
+
+# The most rest bend one element may carry: its slopes relative to the chord stay small.
+MAX_ELEMENT_RAD = 0.15
+
+
+@dataclass(frozen=True)
+class Material:
+    e_mpa: float = PLA_E_MPA
+    nu: float = PLA_NU
+    strength_mpa: float = PLA_STRENGTH_MPA
+    density_g_cm3: float = 1.24
+    source: str = "PLA defaults (3.5 GPa, 0.36, 50 MPa)"
+
+    @property
+    def g_mpa(self) -> float:
+        return self.e_mpa / (2.0 * (1.0 + self.nu))
+
+
+def material_from_profile(profile) -> Material:
+    """E, nu and strength from the profile's material where it has them, else PLA's."""
+    mat = getattr(profile, "material", None)
+    if mat is None:
+        return Material()
+    names = {"e_mpa": ("youngs_modulus_mpa", "e_mpa", "elastic_modulus_mpa"),
+             "nu": ("poisson_ratio", "nu"), "strength_mpa": ("tensile_strength_mpa", "strength_mpa")}
+    found, values = [], {}
+    for key, options in names.items():
+        for opt in options:
+            v = getattr(mat, opt, None)
+            if v is not None:
+                values[key] = float(v)
+                found.append(opt)
+                break
+    density = float(getattr(mat, "density_g_cm3", 1.24) or 1.24)
+    source = (f"profile material {getattr(mat, 'name', '')}: " + ", ".join(found)) if found else \
+        f"PLA defaults (3.5 GPa, 0.36, 50 MPa); the profile's material {getattr(mat, 'name', '')} gives none"
+    return Material(**values, density_g_cm3=density, source=source)
+
+
+@dataclass(frozen=True)
+class Segment:
+    kind: str  # "joint" | "passive" | "actuator" | "porous" | "stub"
+    s0: float  # mm along the flat beam from its first vertex
+    s1: float
+    density: float = 1.0
+    bend_sign: int = 0  # bending actuator: +1 constraint on top (convex from above), -1 at the bottom
+
+
+@dataclass
+class PatternInput:
+    """What the model needs of a pattern, from a Pattern or from pattern.json alike."""
+
+    method: str
+    vertices: np.ndarray  # (n, 2)
+    edges: np.ndarray  # (m, 2)
+    segments: list[list[Segment]]  # per edge, ordered along it
+    beam_width_mm: float
+    beam_height_mm: float
+    alpha: float | None = None
+    theta_rad_per_mm: float | None = None
+    vertices_3d: np.ndarray | None = None
+    feasible: np.ndarray | None = None
+    joint_density: float = 0.5
+
+
+@dataclass
+class RodModel:
+    """The rod network: node positions, elements and how each element's rest state ramps."""
+
+    nodes: np.ndarray  # (N, 3) flat start, mm
+    el: ElementData
+    arc_mm: np.ndarray  # (m,) flat (arc) length of each element
+    rest_len_mm: np.ndarray  # (m,) rest length along the arc at full actuation
+    rest_bend_rad: np.ndarray  # (m,) rest bend of the element about its width axis (+: convex from above)
+    edge: np.ndarray  # (m,) pattern edge of each element, -1 for none
+    width_mm: np.ndarray  # (m,)
+    height_mm: np.ndarray  # (m,)
+    density: np.ndarray  # (m,) infill fraction
+    n_vertices: int  # model nodes 0..n_vertices-1 are the pattern's vertices
+    material: Material = field(default_factory=Material)
+    node_edge: np.ndarray | None = None  # (N,) the edge an inner beam node lies on, -1 at vertices
+    node_frac: np.ndarray | None = None  # (N,) where along that edge, 0..1 from its first vertex
+    node_rest_frac: np.ndarray | None = None  # (N,) the same at full actuation (rest lengths)
+    pattern_edges: np.ndarray | None = None  # (E, 2) the pattern's edges (vertex nodes)
+
+    def rest(self, lam: float) -> np.ndarray:
+        """(m, 6) rest values of the raw strains at actuation fraction ``lam`` in [0, 1]."""
+        m = len(self.arc_mm)
+        arc = self.arc_mm + lam * (self.rest_len_mm - self.arc_mm)
+        half = 0.5 * lam * self.rest_bend_rad
+        rest = np.zeros((m, 6))
+        rest[:, 0] = arc * np.sinc(half / math.pi)  # the chord of an arc of that length and bend
+        # Convex seen from above: the beam leaves its first end rising above the chord.
+        rest[:, 1] = np.sin(half)
+        rest[:, 2] = -np.sin(half)
+        return rest
+
+    @property
+    def flat_in_plane(self) -> bool:
+        return bool(np.all(self.nodes[:, 2] == 0.0))
+
+
+def section(width_mm, height_mm):
+    """A, I about the width axis (bending out of the plane), I about the height axis, J."""
+    w, h = np.asarray(width_mm, float), np.asarray(height_mm, float)
+    a = w * h
+    i_n = w * h**3 / 12.0
+    i_b = h * w**3 / 12.0
+    big, small = np.maximum(w, h), np.minimum(w, h)
+    # Saint-Venant torsion constant of a rectangle (Roark, Table 10.7, case 4).
+    j = big * small**3 * (1.0 / 3.0 - 0.21 * (small / big) * (1.0 - (small / big) ** 4 / 12.0))
+    return a, i_n, i_b, j
+
+
+def build_chain_model(points, width_mm, height_mm, *, up=(0.0, 0.0, 1.0), material=None,
+                      rest_bend_rad_per_mm=0.0, shrink_to=1.0) -> RodModel:
+    """A single straight rod through ``points`` (k, 3): closed-form tests and examples."""
+    pts = np.asarray(points, dtype=float)
+    conn = np.column_stack([np.arange(len(pts) - 1), np.arange(1, len(pts))])
+    arc = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
+    m = len(conn)
+    return _assemble(pts, conn, arc, arc * shrink_to, arc * rest_bend_rad_per_mm, -np.ones(m, int),
+                     np.full(m, float(width_mm)), np.full(m, float(height_mm)), np.ones(m),
+                     np.tile(np.asarray(up, float), (m, 1)), len(pts), material or Material())
+
+
+def build_model(pat: PatternInput, material: Material | None = None, *,
+                max_element_rad: float = MAX_ELEMENT_RAD) -> RodModel:
+    """The rod network of a pattern, flat at z = 0 (its start before triggering)."""
+    material = material or Material()
+    v2 = np.asarray(pat.vertices, dtype=float)
+    nodes = [np.column_stack([v2, np.zeros(len(v2))])]
+    count = len(v2)
+    conn, arc, rest_len, bend, edge, dens = [], [], [], [], [], []
+    node_edge, node_frac, rest_frac = [np.full(len(v2), -1)], [np.zeros(len(v2))], [np.zeros(len(v2))]
+    for e, (a, b) in enumerate(np.asarray(pat.edges, dtype=int)):
+        p0, p1 = v2[a], v2[b]
+        l0 = float(np.hypot(*(p1 - p0)))
+        if l0 <= 1e-9:
+            continue
+        u = (p1 - p0) / l0
+        cuts, kinds = _element_cuts(pat, pat.segments[e], l0, max_element_rad)
+        inner = cuts[1:-1]
+        ids = [a] + list(range(count, count + len(inner))) + [b]
+        if len(inner):
+            pts = p0 + np.outer(inner, u)
+            nodes.append(np.column_stack([pts, np.zeros(len(inner))]))
+            node_edge.append(np.full(len(inner), e))
+            node_frac.append(inner / l0)
+            count += len(inner)
+        first = len(rest_len)
+        for k, seg in enumerate(kinds):
+            length = cuts[k + 1] - cuts[k]
+            conn.append((ids[k], ids[k + 1]))
+            arc.append(length)
+            rest_len.append(length * (pat.alpha if seg.kind == "actuator" and pat.method == "shrinkage" else 1.0))
+            bend.append(length * pat.theta_rad_per_mm * seg.bend_sign
+                        if seg.kind == "actuator" and pat.method == "bending" else 0.0)
+            edge.append(e)
+            dens.append(seg.density)
+        if len(inner):
+            run = np.cumsum(rest_len[first:])
+            rest_frac.append(run[:-1] / run[-1])
+    x = np.vstack(nodes)
+    conn = np.asarray(conn, dtype=np.int64).reshape(-1, 2)
+    m = len(conn)
+    model = _assemble(x, conn, np.asarray(arc), np.asarray(rest_len), np.asarray(bend), np.asarray(edge),
+                      np.full(m, pat.beam_width_mm), np.full(m, pat.beam_height_mm), np.asarray(dens),
+                      np.tile([0.0, 0.0, 1.0], (m, 1)), len(v2), material)
+    model.node_edge = np.concatenate(node_edge)
+    model.node_frac = np.concatenate(node_frac)
+    model.node_rest_frac = np.concatenate(rest_frac)
+    model.pattern_edges = np.asarray(pat.edges, dtype=int).reshape(-1, 2)
+    return model
+
+
+def _element_cuts(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float):
+    """Positions along the beam where elements end, and each element's segment."""
+    cuts, kinds = [0.0], []
+    for seg in segments:
+        length = seg.s1 - seg.s0
+        if length <= 1e-6:
+            continue
+        n = 1
+        if seg.kind == "actuator" and pat.method == "bending" and pat.theta_rad_per_mm:
+            n = max(1, math.ceil(abs(pat.theta_rad_per_mm) * length / max_rad - 1e-9))
+        start = cuts[-1]
+        for k in range(1, n + 1):
+            cuts.append(start + length * k / n)
+            kinds.append(seg)
+    if not kinds:  # nothing printed (a stub): the beam is part of its joints
+        return np.array([0.0, l0]), [Segment("stub", 0.0, l0)]
+    cuts = np.asarray(cuts) * (l0 / cuts[-1])  # absorb rounding of the block ends
+    return cuts, kinds
+
+
+def _assemble(x, conn, arc, rest_len, bend, edge, width, height, dens, up, n_vertices, material) -> RodModel:
+    d = x[conn[:, 1]] - x[conn[:, 0]]
+    t = d / np.linalg.norm(d, axis=1)[:, None]
+    n = up - np.einsum("ij,ij->i", up, t)[:, None] * t
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    b = np.cross(t, n)
+    a_, i_n, i_b, j = section(width, height)
+    E, G = material.e_mpa * dens, material.g_mpa * dens
+    el = ElementData(conn, np.stack([n, n], axis=1), np.stack([b, b], axis=1),
+                     E * a_ / arc, E * i_n / arc, E * i_b / arc, G * j / arc)
+    return RodModel(nodes=x, el=el, arc_mm=arc, rest_len_mm=rest_len, rest_bend_rad=bend, edge=edge,
+                    width_mm=width, height_mm=height, density=dens, n_vertices=n_vertices, material=material)
