@@ -92,14 +92,22 @@ def inner_normals(flat, cut: np.ndarray) -> np.ndarray:
     return out
 
 
-def halve_cut_beams(pattern: Pattern, cut: np.ndarray) -> Pattern:
-    """Keep, of every beam on the cut and of the joints at its vertices, the piece's own half."""
+def halve_cut_beams(pattern: Pattern, cut: np.ndarray, profile) -> Pattern:
+    """Keep, of every beam on the cut and of the vertex blocks at its ends, the piece's own half.
+
+    Shrinkage: the half beam is cut into passive | actuator | passive again, by area, as the
+    actuate stage cuts a whole beam (actuate.segment_beam), so that its actuator's mean line
+    length is the edge's actuator length l: the half shrinks by (1 - alpha) l like a whole
+    beam would. Its feasibility is that of the half (its mitres differ from the whole's).
+    Bending: the halves are glued before triggering, so each keeps its half of the blocks.
+    """
     import shapely
     from shapely.geometry import Polygon
 
     flat = pattern.flat
     normals = inner_normals(flat, cut)
     W = pattern.beam_width_mm
+    shrink = flat.method == "shrinkage"
     cut_vertices = set(np.unique(flat.edges[cut]).tolist()) if cut.any() else set()
     region = {}
     if cut_vertices:
@@ -122,27 +130,68 @@ def halve_cut_beams(pattern: Pattern, cut: np.ndarray) -> Pattern:
     blocks = []
     for blk in pattern.blocks:
         if blk.edge >= 0 and cut[blk.edge]:
+            if shrink:
+                continue  # cut again below
             p0 = flat.vertices[flat.edges[blk.edge, 0]]
             poly = clip_half_plane(np.asarray(blk.outline, float), p0, normals[blk.edge])
             if abs(_area(poly)) > 1e-6:
                 blocks.append(replace(blk, outline=poly))
         elif blk.vertex >= 0 and blk.vertex in region:
-            clipped = Polygon(blk.outline).buffer(0).intersection(region[blk.vertex])
-            if clipped.is_empty:
-                continue
-            if clipped.geom_type != "Polygon":
-                clipped = max(getattr(clipped, "geoms", [clipped]), key=lambda g: g.area)
-                if clipped.geom_type != "Polygon":
-                    continue
-            ring = np.asarray(shapely.orient_polygons(clipped).exterior.coords)[:-1] \
-                if hasattr(shapely, "orient_polygons") else np.asarray(clipped.exterior.coords)[:-1]
-            if len(ring) >= 3 and clipped.area > 1e-6:
-                if _area(ring) < 0:
-                    ring = ring[::-1]
+            ring = _clip_to(blk.outline, region[blk.vertex])
+            if ring is not None:
                 blocks.append(replace(blk, outline=ring))
         else:
             blocks.append(blk)
-    return replace(pattern, blocks=blocks)
+    feasible, available = pattern.feasible.copy(), pattern.available_mm.copy()
+    if shrink and cut.any():
+        blocks += _half_shrinkage_beams(pattern, cut, normals, profile, feasible, available)
+    return replace(pattern, blocks=blocks, feasible=feasible, available_mm=available)
+
+
+def _half_shrinkage_beams(pattern, cut, normals, profile, feasible, available) -> list[Block]:
+    from .actuate import beam_room, passive_end_mm, segment_beam
+    from .joints import clip_convex, polygon_area
+
+    flat, W, n = pattern.flat, pattern.beam_width_mm, pattern.n_layers
+    alpha = float(pattern.params["alpha"])
+    geo, _ = beam_room(flat, W, profile)
+    p_end = passive_end_mm(profile)
+    out = []
+    for e in np.flatnonzero(cut):
+        p0 = flat.vertices[flat.edges[e, 0]]
+        d = flat.vertices[flat.edges[e, 1]] - p0
+        u = d / max(np.hypot(*d), 1e-300)
+        side = 1.0 if np.dot(normals[e], [-u[1], u[0]]) >= 0 else -1.0
+        half = clip_convex(np.asarray(geo.regions[e], float), 0.0, -side, 0.0)  # side * y >= 0
+        if polygon_area(half) <= 1e-9:
+            continue
+        room = max(polygon_area(half) / (W / 2) - 2 * p_end, 0.0)
+        available[e] = (1.0 - alpha) * room
+        feasible[e] = bool(pattern.required_mm[e] <= available[e] + 1e-9)
+        beam, act_poly = segment_beam(int(e), p0, u, half, float(pattern.actuator_length_mm[e]), W / 2, (0, n), p_end)
+        if act_poly is not None:
+            beam.append(Block(BlockKind.ACTUATOR, act_poly, (0, n), math.atan2(u[1], u[0]), 1.0, int(e)))
+        out.extend(beam)
+    return out
+
+
+def _clip_to(outline, region) -> np.ndarray | None:
+    import shapely
+    from shapely.geometry import Polygon
+
+    clipped = Polygon(outline).buffer(0).intersection(region)
+    if clipped.is_empty:
+        return None
+    if clipped.geom_type != "Polygon":
+        parts = [g for g in getattr(clipped, "geoms", []) if g.geom_type == "Polygon"]
+        if not parts:
+            return None
+        clipped = max(parts, key=lambda g: g.area)
+    clipped = shapely.simplify(clipped, 1e-9)
+    ring = np.asarray(clipped.exterior.coords)[:-1]
+    if len(ring) < 3 or clipped.area <= 1e-6:
+        return None
+    return ring if _area(ring) > 0 else ring[::-1]
 
 
 # -- labels ------------------------------------------------------------------------------------
@@ -217,19 +266,20 @@ def _place_marks(marks: list[str], spans, g) -> list[tuple[str, float, float]]:
     return placed
 
 
-def length_after_mm(pattern: Pattern, e: int, alpha: float | None) -> float:
-    """Beam length after triggering from what is printed: l0 - (1 - alpha) * (printed actuator
-    length) for shrinkage; the flat (= arc) length for bending, which bends but does not shrink."""
+def length_after_mm(pattern: Pattern, e: int, alpha: float | None, width_mm: float) -> float:
+    """Beam length after triggering from what is printed: l0 - (1 - alpha) * l, with l the mean
+    lengthwise line length of the printed actuator (its area / the beam's width, as the actuate
+    stage measures it) for shrinkage; the flat (= arc) length for bending, which bends but
+    does not shrink."""
+    from .joints import polygon_area
+
     flat = pattern.flat
     l0 = float(flat.flat_length_mm[e])
     if alpha is None:
         return l0
-    p0 = flat.vertices[flat.edges[e, 0]]
-    d = flat.vertices[flat.edges[e, 1]] - p0
-    u = d / max(np.hypot(*d), 1e-300)
-    act = [((np.asarray(b.outline) - p0) @ u) for b in pattern.blocks if b.edge == e and b.kind == BlockKind.ACTUATOR]
-    printed = sum(float(s.max() - s.min()) for s in act)
-    return l0 - (1.0 - alpha) * printed
+    area = sum(abs(polygon_area(np.asarray(b.outline, float))) for b in pattern.blocks
+               if b.edge == e and b.kind == BlockKind.ACTUATOR)
+    return l0 - (1.0 - alpha) * area / width_mm
 
 
 # -- reading labels back from G-code -------------------------------------------------------------

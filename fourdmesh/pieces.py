@@ -227,7 +227,8 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece) -> Piec
         return _actuate_shrinkage(flat, cal, options, profile)
 
     return _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
-                     alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1))
+                     alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1),
+                     limits=(W, H))
 
 
 # -- bending -----------------------------------------------------------------------------------------
@@ -248,9 +249,10 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> Piece
                         "try a smaller --net-spacing")
     holder = {}
 
+    loose = _loose_edges(whole.edges, F)
+
     def fits(idx):
-        used = np.unique(F[idx])
-        return fits_rectangle(whole.vertices[used], W, H, margin)
+        return fits_rectangle(whole.vertices[_reach(np.unique(F[idx]), loose)], W, H, margin)
 
     part = partition(V3, F, pieces=pieces, fits=None if pieces else fits)
     owner = edge_pieces(len(whole.vertices), F, part.labels, whole.edges, part.n_pieces)
@@ -278,7 +280,29 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> Piece
         return pattern
 
     return _assemble(surface, options, profile, V3, F, whole.edges, part, piece_flat, actuate, cal,
-                     alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner)
+                     alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner, limits=(W, H))
+
+
+def _loose_edges(edges: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Edges of no face (the net's outline stubs)."""
+    fe, _ = face_edges(faces)
+    n = int(max(edges.max(), faces.max())) + 1
+    in_face = np.isin(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]),
+                      fe[:, 0] * n + fe[:, 1])
+    return edges[~in_face]
+
+
+def _reach(vertices: np.ndarray, loose: np.ndarray) -> np.ndarray:
+    """The vertices and every vertex the loose edges hanging off them lead to."""
+    have = set(vertices.tolist())
+    grew = True
+    while grew and len(loose):
+        grew = False
+        for a, b in loose:
+            if (a in have) != (b in have):
+                have.update((int(a), int(b)))
+                grew = True
+    return np.fromiter(have, dtype=np.int64)
 
 
 def edge_pieces(n_vertices: int, faces: np.ndarray, labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
@@ -319,8 +343,8 @@ def edge_pieces(n_vertices: int, faces: np.ndarray, labels: np.ndarray, edges: n
 # -- both methods --------------------------------------------------------------------------------------
 
 def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal, *, alpha, target,
-              owner=None) -> PiecesResult:
-    from .design import DesignResult, _title, orient_for_bed
+              owner=None, limits=None) -> PiecesResult:
+    from .design import DesignResult, _title
     from .joins import add_labels, halve_cut_beams, length_after_mm
 
     if owner is None:
@@ -334,9 +358,9 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
         t0 = time.perf_counter()
         idx = np.flatnonzero(part.labels == p)
         flat, of_whole = piece_flat(idx)
-        flat, turn = orient_for_bed(flat, profile, options.beam_width_mm)
+        flat, turn = _turn_for_bed(flat, options, profile, limits)
         cut = cut_whole[of_whole]
-        pattern = halve_cut_beams(actuate(flat), cut)
+        pattern = halve_cut_beams(actuate(flat), cut, profile)
         labels = {int(e): int(labels_whole[of_whole[e]]) for e in np.flatnonzero(cut)}
         pattern, label_fits = add_labels(pattern, labels, profile)
         name = f"piece-{p + 1}"
@@ -361,11 +385,28 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
             where.setdefault(label, []).append((i, e_local))
     for label in sorted(where):
         (ia, ea), (ib, eb) = where[label]
-        after = tuple(length_after_mm(pieces[i].result.pattern, e, alpha) for i, e in ((ia, ea), (ib, eb)))
+        half = pieces[ia].result.pattern.beam_width_mm / 2
+        after = tuple(length_after_mm(pieces[i].result.pattern, e, alpha, half) for i, e in ((ia, ea), (ib, eb)))
         joins.append(Join(label, (ia, ea), (ib, eb), after, float(target[pieces[ia].edge_of_whole[ea]])))
     return PiecesResult(options=options, profile=profile, title=title, surface_source=surface.source,
                         method=options.method, vertices_3d=np.asarray(V, float), faces=F, edges=np.asarray(edges),
                         partition=part, pieces=pieces, joins=joins, timings=timings)
+
+
+def _turn_for_bed(flat, options, profile, limits):
+    """Turn a piece to the rotation split found it fits at (placement.orient_for_bed tries only
+    the hull's directions and may miss it); the bed's own orientation when it fits nowhere."""
+    from .design import orient_for_bed
+    from .split import fit_turn, turn_points
+
+    x0, y0, x1, y1 = profile.printable_xy_mm
+    W, H = limits if limits is not None else (x1 - x0, y1 - y0)
+    if (x1 - x0 >= y1 - y0) != (W >= H):
+        W, H = H, W
+    angle = fit_turn(flat.vertices, W, H, _fit_margin(options, profile))
+    if angle is None:
+        return orient_for_bed(flat, profile, options.beam_width_mm)
+    return replace(flat, vertices=turn_points(flat.vertices, angle)), angle
 
 
 def _number_cuts(V, edges, cut, owner) -> np.ndarray:

@@ -303,28 +303,40 @@ def _split_into(n: int, f, links, cost, area, forced: bool) -> np.ndarray | None
 # -- fit on a bed ------------------------------------------------------------------------------
 
 def fits_rectangle(points: np.ndarray, width_mm: float, height_mm: float, margin_mm: float = 0.0) -> bool:
-    """Whether 2D points grown by ``margin_mm`` fit a width x height rectangle at some rotation.
+    """Whether 2D points grown by ``margin_mm`` fit a width x height rectangle at some rotation."""
+    return fit_turn(points, width_mm, height_mm, margin_mm) is not None
 
-    Tries the convex hull's edge directions (the smallest box has a side along one) and
-    their quarter turns, as design.orient_for_bed does.
+
+def fit_turn(points: np.ndarray, width_mm: float, height_mm: float, margin_mm: float = 0.0) -> float | None:
+    """The rotation (radians, counter-clockwise) that leaves the points, grown by ``margin_mm``,
+    the most room in a width x height rectangle (x along the width); None if none fits.
+
+    Tries the convex hull's edge directions (the smallest box has a side along one) and a
+    quarter-degree sweep (the best turn for a given box need not lie along a hull edge).
     """
     from scipy.spatial import ConvexHull, QhullError
 
     p = np.asarray(points, dtype=float)
     if len(p) == 0:
-        return True
+        return 0.0
     try:
         hull = p[ConvexHull(p).vertices] if len(p) >= 3 else p
     except QhullError:
         hull = p
     d = np.roll(hull, -1, axis=0) - hull
-    # The best turn for a given box need not lie along a hull edge: add a quarter-degree sweep.
-    angles = np.r_[np.arctan2(d[:, 1], d[:, 0]), np.arange(0, 720) * math.pi / 720]
+    angles = np.r_[0.0, -np.arctan2(d[:, 1], d[:, 0]), np.arange(0, 1440) * math.pi / 720]
     c, s = np.cos(angles), np.sin(angles)
-    x = hull[:, :1] * c + hull[:, 1:2] * s
-    y = -hull[:, :1] * s + hull[:, 1:2] * c
+    x = hull[:, :1] * c - hull[:, 1:2] * s
+    y = hull[:, :1] * s + hull[:, 1:2] * c
     w, h = np.ptp(x, axis=0) + 2 * margin_mm, np.ptp(y, axis=0) + 2 * margin_mm
-    return bool((((w <= width_mm) & (h <= height_mm)) | ((h <= width_mm) & (w <= height_mm))).any())
+    room = np.minimum(width_mm - w, height_mm - h)
+    k = int(np.argmax(room + 1e-9 * (angles == 0)))
+    return float(angles[k]) if room[k] >= 0 else None
+
+
+def turn_points(points: np.ndarray, angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.asarray(points, float) @ np.array([[c, s], [-s, c]])
 
 
 def parse_size(text: str) -> tuple[float, float]:
