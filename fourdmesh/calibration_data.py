@@ -197,7 +197,7 @@ class Session(_Strict):
                 raise ValueError(f"skipped: {cid} is " + ("measured" if cid in self.measurements
                                                           else "no coupon of coupon_set"))
         if self.status != self.status_due:
-            missing = ", ".join(c.id for c in self.missing())
+            missing = id_list(c.id for c in self.missing())
             raise ValueError(f"status: {self.status}, but " + (f"{missing} neither measured nor skipped"
                              if missing else "every coupon is measured or skipped (complete)"))
         return self
@@ -222,6 +222,23 @@ class CalibrationFile(_Strict):
 def _id_range(coupons: dict) -> str:
     numbers = sorted(spec.number for spec in coupons.values())
     return f"C{numbers[0]}..C{numbers[-1]}" if len(numbers) > 1 else f"C{numbers[0]}"
+
+
+def id_list(ids: Iterable[str]) -> str:
+    """``C1, C2, C5..C9`` (runs of three or more consecutive coupons shortened), or ``none``."""
+    ids = list(ids)
+    parts, i = [], 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and _num(ids[j + 1]) is not None and _num(ids[j + 1]) == (_num(ids[j]) or 0) + 1:
+            j += 1
+        parts.append(f"{ids[i]}..{ids[j]}" if j - i >= 2 else ", ".join(ids[i:j + 1]))
+        i = j + 1
+    return ", ".join(parts) or "none"
+
+
+def _num(cid: str) -> int | None:
+    return int(cid[1:]) if re.fullmatch(r"C\d+", cid) else None
 
 
 # -- where the file lives --------------------------------------------------------------

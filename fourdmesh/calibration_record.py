@@ -29,7 +29,7 @@ from pydantic import ValidationError
 from .calibration_coupons import bending_coupons, shrinkage_coupons
 from .calibration_data import (
     KINDS, Coupon, CouponSet, Measurement, Session, _describe, _now, _open_for_update, bend_angle_deg,
-    calibration_path, check_measurement, load_calibration, save_calibration,
+    calibration_path, check_measurement, id_list, load_calibration, save_calibration,
 )
 from .errors import UserError
 
@@ -124,23 +124,6 @@ def parse_assignments(coupon_set: CouponSet, items: Iterable[str]) -> dict[str, 
 
 
 # -- where a session stands ----------------------------------------------------------------
-
-
-def id_list(ids: Iterable[str]) -> str:
-    """``C1, C2, C5..C9`` (runs of three or more consecutive coupons shortened), or ``none``."""
-    ids = list(ids)
-    parts, i = [], 0
-    while i < len(ids):
-        j = i
-        while j + 1 < len(ids) and _num(ids[j + 1]) is not None and _num(ids[j + 1]) == (_num(ids[j]) or 0) + 1:
-            j += 1
-        parts.append(f"{ids[i]}..{ids[j]}" if j - i >= 2 else ", ".join(ids[i:j + 1]))
-        i = j + 1
-    return ", ".join(parts) or "none"
-
-
-def _num(cid: str) -> int | None:
-    return int(cid[1:]) if re.fullmatch(r"C\d+", cid) else None
 
 
 def session_state(session: Session, number: int) -> str:
