@@ -49,6 +49,7 @@ from .errors import GcodeError, UserError
 from .estimate import Estimate, EstimateStream
 from .fsutil import atomic_writer
 from .gcodeparse import limits_from_profile, scan_safety
+from .machine import Machine, parse_line
 from .pattern import Layer, ToolPath, Toolpaths
 from .placement import check_on_bed, part_extent, place_on_bed  # noqa: F401 - gcode.place_on_bed, .part_extent
 
@@ -474,7 +475,8 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
         # of different layer heights, each with its own first layer).
         emitter.layer(layer, layer.z_mm <= layer.height_mm + 1e-6)
     body, marks = emitter.lines, emitter.layer_lines
-    start = profile.render("start") + ["G90", "M83"]
+    start = profile.render("start")
+    start += _body_modes(start)
     end = profile.render("end")
     moves = emitter.moves()
     est = _estimate(start, body, end, moves, emitter, profile, title)
@@ -501,6 +503,17 @@ def build_gcode(toolpaths: Toolpaths, profile, *, title: str, meta: dict | None 
         layers=layers, lines=len(lines), moves=est.moves,
     )
     return GcodeProgram(lines, summary, est)
+
+
+def _body_modes(start: list[str]) -> list[str]:
+    """The modes the body is written in -- absolute XYZ, relative E, and millimetres when the
+    start template leaves the printer in inches (G20): the body's numbers are mm."""
+    machine = Machine()
+    for line in start:
+        cmd = parse_line(line)
+        if cmd is not None:
+            machine.apply(cmd.code, cmd.params)
+    return ["G90", "M83"] + (["G21"] if machine.inches else [])
 
 
 def _shift_checkpoints(points, n_header: int, n_start: int, n_body: int, marks: list[int]):

@@ -1,84 +1,21 @@
-"""Reading G-code: words of a line, and the safety check run before anything is sent.
+"""The safety check run before anything is sent, and opening G-code files.
 
-Shared by the streamer (strip comments, refuse unsafe jobs), the estimator and the tests.
+Words and modal state come from the one G-code machine (:mod:`fourdmesh.machine`; its
+:func:`parse_line`, :func:`strip_comment` and :class:`Command` are re-exported here), so the
+scan follows G20/G21, G91, M83, G92 and partial G28 exactly as the estimator and the job do.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import re
 from dataclasses import dataclass
 from typing import IO, Iterable, Iterator
 
+import numpy as np
+
 from .errors import GcodeError
-
-_WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)?")
-
-
-def strip_comment(line: str) -> str:
-    """The command part of a line: no ``;`` comment, no ``( )`` comment, no blanks."""
-    if ";" in line:
-        line = line.split(";", 1)[0]
-    if "(" in line:
-        line = re.sub(r"\([^)]*\)", "", line)
-    return line.strip()
-
-
-@dataclass(frozen=True)
-class Command:
-    """A parsed command: ``code`` like ``G1`` or ``M104``, ``params`` letter -> value."""
-
-    code: str
-    params: dict[str, float]
-    text: str  # the command as it will be sent (comment stripped)
-
-    def get(self, letter: str, default: float | None = None) -> float | None:
-        return self.params.get(letter, default)
-
-
-def parse_line(line: str) -> Command | None:
-    """Parse one line; None for a blank or comment-only line.
-
-    M117/M118 carry free text, so their parameters are not parsed.
-    """
-    text = strip_comment(line)
-    if not text:
-        return None
-    m = re.match(r"([GMTgmt])\s*(\d+)(?:\.(\d+))?", text)
-    if not m:
-        # Words such as a bare "X10" (modal move) or "T0": keep the text, no code.
-        return Command("", _params(text), text)
-    code = m.group(1).upper() + str(int(m.group(2))) + (f".{m.group(3)}" if m.group(3) else "")
-    rest = text[m.end():]
-    if code in ("M117", "M118", "M23", "M28", "M30", "M32"):
-        return Command(code, {}, text)
-    return Command(code, _params(rest), text)
-
-
-def _params(rest: str) -> dict[str, float]:
-    params: dict[str, float] = {}
-    for letter, value in _WORD.findall(rest):
-        params[letter.upper()] = float(value) if value else math.nan
-    return params
-
-
-def _plain_move_params(line: str) -> dict[str, float] | None:
-    """Words of a plain ``G0``/``G1`` line (the bulk of any print), without the regex
-    parser; None when the line needs the full parser (comments, other codes, odd spacing).
-    """
-    if not line.startswith(("G1 ", "G0 ")) or ";" in line or "(" in line:
-        return None
-    params: dict[str, float] = {}
-    try:
-        for word in line.split()[1:]:
-            params[word[0]] = float(word[1:])
-    except (ValueError, IndexError):
-        return None
-    if not all(k.isupper() for k in params):
-        return None
-    return params
-
+from .machine import MOVE_CODES, Command, Machine, parse_line, read_program, strip_comment  # noqa: F401
 
 @dataclass
 class SafetyLimits:
@@ -110,72 +47,83 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     """Follow the nozzle through the file; yield moves that leave the build volume and
     temperatures above the profile's hard limits.
 
-    Tracks G90/G91, G92 and G28 (homing goes to 0 on the homed axes). Position starts
-    unknown: a relative move before any absolute position or home is not checked
-    against the volume, but its target is as soon as the axis is known.
+    The position is the :class:`~fourdmesh.machine.Machine`'s, in machine coordinates (after
+    G92 offsets, in mm after G20). It starts unknown: a relative move before any absolute
+    position or home is not checked against the volume, but its target is as soon as the
+    axis is known. Arcs are checked at their end points.
     """
-    pos: dict[str, float | None] = {"X": None, "Y": None, "Z": None}
-    offset = {"X": 0.0, "Y": 0.0, "Z": 0.0}  # G92 shifts logical vs machine coordinates
-    relative = False
+    machine = Machine(known=False)
     bounds = {"X": limits.x_mm, "Y": limits.y_mm, "Z": limits.z_mm}
+    tol = limits.tolerance_mm
     found = 0
-    for no, line in enumerate(lines, 1):
-        params = _plain_move_params(line)
-        if params is not None:
-            cmd, code = None, "G1"
-        else:
-            cmd = parse_line(line)
-            if cmd is None:
-                continue
-            code, params = cmd.code, cmd.params
-        problem = None
-        if code in ("G0", "G1", "G2", "G3", ""):
-            for axis in ("X", "Y", "Z"):
-                value = params.get(axis)
-                if value is None:
-                    continue
-                if math.isnan(value) or math.isinf(value):
-                    problem = f"{axis} has no valid number"
-                    break
-                if relative:
-                    if pos[axis] is None:
-                        continue
-                    pos[axis] = pos[axis] + value
-                else:
-                    pos[axis] = value + offset[axis]
-                machine = pos[axis]
-                if machine < -limits.tolerance_mm or machine > bounds[axis] + limits.tolerance_mm:
-                    problem = (
-                        f"move to {axis}{machine - offset[axis]:g} leaves the build volume "
-                        f"(0..{bounds[axis]:g} mm)"
-                    )
-                    break
-        elif code == "G90":
-            relative = False
-        elif code == "G91":
-            relative = True
-        elif code == "G28":
-            axes = [a for a in ("X", "Y", "Z") if a in cmd.params] or ["X", "Y", "Z"]
-            for axis in axes:
-                pos[axis] = 0.0
-                offset[axis] = 0.0
-        elif code == "G92":
-            for axis in ("X", "Y", "Z"):
-                if axis in cmd.params and pos[axis] is not None:
-                    offset[axis] = pos[axis] - cmd.params[axis]
-        elif code in ("M104", "M109"):
-            temp = cmd.params.get("S", cmd.params.get("R"))
-            if temp is not None and (math.isnan(temp) or temp > limits.hotend_max_c):
-                problem = f"hotend temperature {temp:g} C is above the profile's limit {limits.hotend_max_c:g} C"
-        elif code in ("M140", "M190"):
-            temp = cmd.params.get("S", cmd.params.get("R"))
-            if temp is not None and (math.isnan(temp) or temp > limits.bed_max_c):
-                problem = f"bed temperature {temp:g} C is above the profile's limit {limits.bed_max_c:g} C"
-        if problem:
-            yield Violation(no, cmd.text if cmd else strip_comment(line), problem)
-            found += 1
-            if found >= max_violations:
-                return
+    for chunk in read_program(lines):
+        start = 0
+        for i, cmd in chunk.commands + [(chunk.n_lines, None)]:
+            plain = np.flatnonzero(chunk.code[start:i] >= 0) + start
+            if len(plain):
+                for no, problem in _run_violations(machine, chunk, plain, bounds, tol):
+                    yield Violation(chunk.first + no + 1, chunk.text(no), problem)
+                    found += 1
+                    if found >= max_violations:
+                        return
+            if cmd is not None:
+                problem = _command_violation(machine, cmd, limits, bounds)
+                if problem:
+                    yield Violation(chunk.first + i + 1, cmd.text, problem)
+                    found += 1
+                    if found >= max_violations:
+                        return
+            start = i + 1
+
+
+def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, tol: float) -> str | None:
+    if machine_mm < -tol or machine_mm > bound + tol:
+        return f"move to {axis}{machine_mm - offset:g} leaves the build volume (0..{bound:g} mm)"
+    return None
+
+
+def _run_violations(machine: Machine, chunk, lines: np.ndarray, bounds: dict, tol: float):
+    """(chunk line, problem) for the plain moves of ``lines``, in order."""
+    offsets = dict(machine.offset)
+    x, y, z, _, _, kx, ky, kz = machine.run(chunk.words[lines])
+    hits = []
+    for axis, pos, known, col in (("X", x, kx, 0), ("Y", y, ky, 1), ("Z", z, kz, 2)):
+        at = pos[1:] + offsets[axis]
+        out = known & ~np.isnan(chunk.words[lines, col]) & ((at < -tol) | (at > bounds[axis] + tol))
+        for k in np.flatnonzero(out).tolist():
+            hits.append((k, "XYZ".index(axis), _out_of_bounds(axis, float(at[k]), offsets[axis], bounds[axis], tol)))
+    seen = set()
+    for k, _, problem in sorted(hits):
+        if k not in seen:  # one problem a line, the first axis's
+            seen.add(k)
+            yield int(lines[k]), problem
+
+
+def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bounds: dict) -> str | None:
+    code, p = cmd.code, cmd.params
+    if code in MOVE_CODES or code == "":
+        for axis in ("X", "Y", "Z"):
+            value = p.get(axis)
+            if value is not None and (math.isnan(value) or math.isinf(value)):
+                return f"{axis} has no valid number"
+        machine.move(p)
+        for axis in ("X", "Y", "Z"):
+            at = machine.machine_mm(axis)
+            if axis in p and at is not None:
+                problem = _out_of_bounds(axis, at, machine.offset[axis], bounds[axis], limits.tolerance_mm)
+                if problem:
+                    return problem
+    elif machine.apply(code, p):
+        pass
+    elif code in ("M104", "M109"):
+        temp = p.get("S", p.get("R"))
+        if temp is not None and (math.isnan(temp) or temp > limits.hotend_max_c):
+            return f"hotend temperature {temp:g} C is above the profile's limit {limits.hotend_max_c:g} C"
+    elif code in ("M140", "M190"):
+        temp = p.get("S", p.get("R"))
+        if temp is not None and (math.isnan(temp) or temp > limits.bed_max_c):
+            return f"bed temperature {temp:g} C is above the profile's limit {limits.bed_max_c:g} C"
+    return None
 
 
 @contextlib.contextmanager

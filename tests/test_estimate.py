@@ -174,7 +174,14 @@ def test_layers_without_comments_are_counted_from_z(profile):
     assert estimate_lines(lines, profile).layers == 7
 
 
-def test_streams_in_constant_memory(profile, tmp_path):
+def test_streams_in_constant_memory(profile, tmp_path, monkeypatch):
+    """Memory is bounded by the chunk and the batches, not by the file: shrunk here to show it."""
+    from fourdmesh import estimate, machine, planner
+
+    monkeypatch.setattr(machine, "CHUNK_BYTES", 1 << 14)
+    monkeypatch.setattr(planner, "_BATCH", 1024)
+    monkeypatch.setattr(estimate, "_PUSH_MOVES", 1024)
+
     def peak(n):
         path = tmp_path / f"r{n}.gcode"
         with open(path, "w") as fh:

@@ -143,13 +143,19 @@ def test_non_finite_toolpath_is_refused_in_one_line(case):
     assert "\n" not in str(err.value)
 
 
-def test_a_start_template_in_inches_is_estimated_from_the_text(case):
-    """G20 left on by the start template: the numbers (mm) would be wrong; the text is read."""
-    name, profile, placed, _ = case
+def test_a_start_template_in_inches_gets_g21_before_the_body(case):
+    """G20 left on by the start template: the body's numbers are mm, so G21 comes first (the
+    pre-send scan, which reads G20, would refuse the program without it -- 25.4x too large)."""
+    name, profile, placed, golden_program = case
     inch = profile.model_copy(update={"gcode": profile.gcode.model_copy(
         update={"start": "G28\nG20\n", "end": "M84\n"})})
     program = gcode.build_gcode(placed, inch, title=name)
+    at = program.lines.index("G20")
+    assert program.lines[at + 1:at + 4] == ["G90", "M83", "G21"]
     assert program.estimate.time_s == estimate_lines(program.lines, inch).time_s
+    assert list(scan_safety(program.lines, limits_from_profile(inch))) == []
+    without = [line for line in program.lines if line != "G21"]
+    assert next(iter(scan_safety(without, limits_from_profile(inch))), None) is not None
 
 
 def test_column_number_words_equal_num():
