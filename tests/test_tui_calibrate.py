@@ -173,3 +173,58 @@ def test_record_tui_without_a_terminal_says_so(capsys, cal_path):
 
     assert main(["calibrate", "record", "shrinkage", "--tui", "--calibration", str(cal_path)]) == 2
     assert "needs a terminal" in capsys.readouterr().err and not cal_path.exists()
+
+
+def test_each_entered_value_is_in_the_file_at_once_and_quitting_keeps_it(profile, cal_path):
+    """Enter (or leaving the field) stores the value while the screen runs; quitting keeps what was entered."""
+    _, coupon_set = cal.shrinkage_coupons(profile, layer_heights=[0.1, 0.3], copies=2)
+    cal.add_coupon_session(profile, coupon_set, path=cal_path)
+    target = cal.record_target(profile, "shrinkage", path=cal_path)
+    app = CalibrationApp(profile, "shrinkage", target, path=cal_path)
+
+    async def scenario():
+        async with app.run_test(size=SIZE) as pilot:
+            await type_into(pilot, app, "C1", "46.8")
+            assert stored_in(cal_path) == {}  # still being typed: nothing stored yet
+            await pilot.press("enter")
+            await pilot.pause()
+            assert stored_in(cal_path) == {"C1": 46.8}  # in the file while the screen still runs
+            assert app.query_one("#m-C1").disabled and "stored" in verdict(app, "C1")
+            assert app.focused.id == "m-C2"
+            await pilot.press("ctrl+k")  # C2 is lost
+            await pilot.pause()
+            assert cal.load_calibration(cal_path).sessions[-1].skipped == ["C2"]
+            await type_into(pilot, app, "C3", "70")  # refused: longer than printed
+            await pilot.press("enter")
+            await pilot.pause()
+            await paste_into(pilot, app, "C4", "52.9")  # typed, not entered
+            await pilot.press("escape")
+            await pilot.pause()
+            assert isinstance(app.screen, ConfirmScreen)
+            assert "1 values entered are stored" in str(app.screen.question) and "C3, C4" in app.screen.question
+            await pilot.press("y")
+            await pilot.pause()
+        return app.return_value
+
+    saved = run(scenario)
+    assert saved.count == 1 and saved.recorded.session_number == 1
+    session = cal.load_calibration(cal_path).sessions[-1]
+    assert session.status == "open" and {k: m.final_length_mm for k, m in session.measurements.items()} == {"C1": 46.8}
+    # The screen opened again asks only for the rest, and the session completes there.
+    again = cal.record_target(profile, "shrinkage", path=cal_path)
+    assert [c.id for c in again.to_ask()] == ["C3", "C4"] and again.session_number == 1
+    app2 = CalibrationApp(profile, "shrinkage", again, path=cal_path)
+
+    async def finish():
+        async with app2.run_test(size=SIZE) as pilot:
+            await pilot.pause()
+            assert not app2.query("#m-C1") and not app2.query("#m-C2")
+            await paste_into(pilot, app2, "C3", "52.9")
+            await paste_into(pilot, app2, "C4", "53.1")
+            await pilot.press("ctrl+s")
+            await pilot.pause()
+        return app2.return_value
+
+    assert run(finish).count == 2
+    session = cal.load_calibration(cal_path).sessions[-1]
+    assert session.status == "complete" and sorted(session.measurements) == ["C1", "C3", "C4"]

@@ -70,16 +70,18 @@ class CalibrationApp(App[Saved | None]):
         kept = (f"; {len(self.target.measured)} coupons measured before are kept"
                 if self.target.measured else "")
         yield Static(f"{self.kind} coupons: {self.target.description}\n"
-                     f"measurement: {unit}; an empty field is skipped{kept}", id="intro")
+                     f"measurement: {unit}; Enter (or leaving the field) stores it at once; "
+                     f"Ctrl+K marks a lost coupon; an empty field is left for later{kept}", id="intro")
         with Horizontal(id="body"):
             with VerticalScroll(id="coupons"):
                 for coupon in self.coupon_set.ordered():
                     stored = self.target.stored.get(coupon.id)
-                    with Horizontal(classes="row stored" if stored else "row"):
+                    skipped = coupon.id in self.target.skipped
+                    with Horizontal(classes="row stored" if stored or skipped else "row"):
                         yield Label(self._label(coupon), classes="coupon")
-                        if stored:
-                            yield Static(f"stored: {cal.measurement_text(coupon, stored)}",
-                                         id=f"stored-{coupon.id}", classes="verdict")
+                        if stored or skipped:
+                            text = cal.measurement_text(coupon, stored) if stored else "skipped (lost or broken)"
+                            yield Static(f"stored: {text}", id=f"stored-{coupon.id}", classes="verdict")
                             continue
                         yield Input(self.texts.get(coupon.id, ""), placeholder=self._placeholder(coupon),
                                     id=_input_id(coupon.id))
@@ -118,8 +120,18 @@ class CalibrationApp(App[Saved | None]):
         self._refit()
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
-        self._store(self._coupon_of(event.input))
-        self.screen.focus_next()
+        coupon = self._coupon_of(event.input)
+        self._store(coupon)
+        self._focus_after(coupon)
+
+    def _focus_after(self, coupon: cal.Coupon | None) -> None:
+        """The next field still open for typing (a stored one is disabled and passed over)."""
+        later = self.coupons[self.coupons.index(coupon) + 1:] if coupon in self.coupons else self.coupons
+        for c in later:
+            field = self.query_one(f"#{_input_id(c.id)}", Input)
+            if not field.disabled:
+                field.focus()
+                return
 
     def on_input_blurred(self, event: Input.Blurred) -> None:
         self._store(self._coupon_of(event.input))
@@ -243,7 +255,7 @@ class CalibrationApp(App[Saved | None]):
         field.value, field.disabled = "", True
         self.query_one(f"#ok-{coupon.id}", Static).update("skipped (lost or broken) · stored")
         self._refit()
-        self.screen.focus_next()
+        self._focus_after(coupon)
 
     def action_leave(self) -> None:
         pending = self._pending()
