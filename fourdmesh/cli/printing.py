@@ -7,6 +7,7 @@ print session, also what the TUI, the demo and ``design --port`` use) -> :func:`
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -34,6 +35,8 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue this file's interrupted job from its journal")
     p.add_argument("--journal", help="journal file (default: in the user state folder)")
     p.add_argument("--ping-pong", action="store_true", help="one line in flight at a time (slow, for comparison)")
+    p.add_argument("--yes", action="store_true", help="a design in pieces: do not ask for the bed to be cleared "
+                                                      "between beds (for scripts)")
     p.set_defaults(func=run_print)
 
     r = sub.add_parser("resume", parents=[common], help="continue a job whose host died, from its journal",
@@ -53,12 +56,20 @@ def register(sub) -> None:
     s.set_defaults(func=run_send)
 
 
+class _Ports(argparse.Action):
+    """--port keeps the last value in args.port and every value in args.ports (printers of a farm)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, "ports", [*(getattr(namespace, "ports", None) or []), values])
+        setattr(namespace, self.dest, values)
+
+
 def _common_parent():
     import argparse
 
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--port", help="device (/dev/ttyUSB0), pyserial URL (socket://host:port) or 'fake' "
-                                       "(a simulated printer)")
+    common.add_argument("--port", action=_Ports, help="device (/dev/ttyUSB0), pyserial URL (socket://host:port) "
+                        "or 'fake' (a simulated printer); for a design in pieces, once per printer")
     common.add_argument("--profile", help="printer profile name or .yaml path (default: stacker_s4)")
     common.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
     common.add_argument("--json", action="store_true", help="print events as JSON lines")
@@ -230,6 +241,14 @@ def _exit_status(job: jobmod.JobManager) -> int:
 
 
 def run_print(args) -> int:
+    from pathlib import Path
+
+    if Path(args.file).is_dir():  # the OUTDIR of a design in pieces: every bed, on every --port
+        from ..printer.farm import run_farm_command
+
+        return run_farm_command(args.file, getattr(args, "ports", None) or ([args.port] if args.port else []),
+                                profile=args.profile, baud=args.baud, fake_args=args.fake_args, force=args.force,
+                                yes=args.yes, as_json=args.json)
     if args.tui:
         return _run_tui("run_print_tui", args)
     return print_command(args.file, **session_options(args), as_json=args.json)
