@@ -288,9 +288,12 @@ def solve_morph(model: RodModel, *, steps: int = 4, node_force_n: np.ndarray | N
                 res.buckling_lambda = lam
                 branches = []
                 for st, name in split:
-                    new, E, conv, its = newton(prob, st, model.rest(lam))
+                    new, E, conv, its = newton(prob, st, model.rest(lam), max_iter=80)
                     res.newton_iterations += its
-                    res.converged &= conv
+                    if not conv:
+                        res.converged = False
+                        res.notes.append(f"Newton did not settle the buckled branch {name} at actuation {lam:.3f} "
+                                         f"in {its} iterations; the ramp went on from where it stopped")
                     branches.append(_Branch(new, E, name, lam))
     found = [(b.state, b.energy, b.name) for b in branches] if lam >= 1.0 - 1e-12 else []
     if start_from is not None:
@@ -405,7 +408,8 @@ def _buckle(prob: Problem, s: State, rest, k0, symmetric: bool):
     lu = _lu(k0)
     minv = LinearOperator(k0.shape, matvec=lu.solve, dtype=float)
     try:
-        vals, vecs = eigsh(kg, k=1, M=k0, Minv=minv, which="SA", tol=1e-6, maxiter=2000)
+        v0 = np.random.default_rng(0).standard_normal(k0.shape[0])  # a fixed start: reproducible branches
+        vals, vecs = eigsh(kg, k=1, M=k0, Minv=minv, which="SA", tol=1e-6, maxiter=2000, v0=v0)
     except ArpackNoConvergence as exc:
         if not len(exc.eigenvalues):
             return None
