@@ -25,6 +25,7 @@ from typing import Iterator
 from ..errors import UserError
 from ..fsutil import atomic_writer, state_dir
 from ..gcodeparse import parse_line, strip_comment
+from ..machine import INCH_MM, MOVE_CODES, Machine
 
 FORMAT = "fourdmesh-journal/1"
 RESUMABLE_STATES = ("printing", "paused", "failed", "stopped", "interrupted")
@@ -32,7 +33,13 @@ RESUMABLE_STATES = ("printing", "paused", "failed", "stopped", "interrupted")
 
 @dataclass
 class ModalState:
-    """Printer state a G-code stream sets and a resume must restore (logical coordinates)."""
+    """Printer state a G-code stream sets and a resume must restore (logical coordinates, mm).
+
+    Position, modes and feedrate are followed by the one G-code machine
+    (:class:`fourdmesh.machine.Machine`, as the safety scan and the estimator follow them);
+    the fields mirror it after every command. ``inches``: the job left the printer in G20
+    (positions and feedrate here are still mm).
+    """
 
     x_mm: float = 0.0
     y_mm: float = 0.0
@@ -46,30 +53,30 @@ class ModalState:
     fan_pwm: int = 0
     layer: int = 0
     layer_z_mm: float = -math.inf
+    inches: bool = False
+
+    def __post_init__(self) -> None:
+        self._machine = Machine()
 
     def apply(self, text: str) -> bool:
         """Follow one command; True when it started a new layer (first extrusion at a higher Z)."""
         cmd = parse_line(text)
         if cmd is None:
             return False
-        code, p = cmd.code, cmd.params
-        if code in ("G0", "G1", "G2", "G3"):
-            return self._move(p, extruding=code != "G0")
-        if code == "G90":
-            self.absolute_xyz = self.absolute_e = True
-        elif code == "G91":
-            self.absolute_xyz = self.absolute_e = False
-        elif code == "M82":
-            self.absolute_e = True
-        elif code == "M83":
-            self.absolute_e = False
-        elif code == "G92":
-            for axis in ("X", "Y", "Z", "E"):
-                if axis in p and not math.isnan(p[axis]):
-                    setattr(self, f"{axis.lower()}_mm", p[axis])
-        elif code == "G28":
-            for axis in [a for a in ("X", "Y", "Z") if a in p] or ["X", "Y", "Z"]:
-                setattr(self, f"{axis.lower()}_mm", 0.0)
+        code, p, m = cmd.code, cmd.params, self._machine
+        # The fields are the record (a resume may set them); the machine reads the command.
+        m.pos.update(X=self.x_mm, Y=self.y_mm, Z=self.z_mm, E=self.e_mm)
+        m.absolute, m.absolute_e, m.feed_mm_min = self.absolute_xyz, self.absolute_e, self.feed_mm_min
+        m.scale = INCH_MM if self.inches else 1.0
+        new_layer = False
+        if code in MOVE_CODES:
+            _, _, _, de = m.move(p)
+            if code != "G0" and de > 0 and ("X" in p or "Y" in p) and m.pos["Z"] > self.layer_z_mm + 1e-6:
+                self.layer += 1
+                self.layer_z_mm = m.pos["Z"]
+                new_layer = True
+        elif m.apply(code, p):
+            self.absolute_xyz, self.absolute_e, self.inches = m.absolute, m.absolute_e, m.inches
         elif code in ("M104", "M109") and _num(p.get("S", p.get("R"))):
             self.hotend_target_c = p.get("S", p.get("R"))
         elif code in ("M140", "M190") and _num(p.get("S", p.get("R"))):
@@ -78,25 +85,10 @@ class ModalState:
             self.fan_pwm = int(p["S"]) if _num(p.get("S")) else 255
         elif code == "M107":
             self.fan_pwm = 0
-        return False
-
-    def _move(self, p: dict[str, float], *, extruding: bool) -> bool:
-        if _num(p.get("F")):
-            self.feed_mm_min = p["F"]
-        for axis in ("X", "Y", "Z"):
-            if _num(p.get(axis)):
-                name = f"{axis.lower()}_mm"
-                setattr(self, name, p[axis] if self.absolute_xyz else getattr(self, name) + p[axis])
-        extruded = False
-        if _num(p.get("E")):
-            de = p["E"] - self.e_mm if self.absolute_e else p["E"]
-            self.e_mm = p["E"] if self.absolute_e else self.e_mm + p["E"]
-            extruded = extruding and de > 0 and ("X" in p or "Y" in p)
-        if extruded and self.z_mm > self.layer_z_mm + 1e-6:
-            self.layer += 1
-            self.layer_z_mm = self.z_mm
-            return True
-        return False
+        pos = m.pos
+        self.x_mm, self.y_mm, self.z_mm, self.e_mm = pos["X"], pos["Y"], pos["Z"], pos["E"]
+        self.feed_mm_min = m.feed_mm_min
+        return new_layer
 
     def to_dict(self) -> dict:
         data = asdict(self)
