@@ -10,9 +10,10 @@
 anything. :func:`write_outputs` writes every output into a staging folder beside OUTDIR and
 then moves each file into place, so a failure leaves OUTDIR as it was.
 
-Without ``--edge-length`` or ``--faces`` the shrinkage method starts from the surface's
-default beam length and lengthens it (see ``AUTO_EDGE_FACTORS``) until every actuator fits
-between its joints; the report lists the tries.
+Without ``--edge-length`` or ``--faces`` (``--net-spacing`` for bending) the beam length is
+searched (:mod:`fourdmesh.density`): the finest that is feasible within ``--max-deviation``;
+the report lists the tries and which limit decided. When none is both, the design is refused
+(:class:`fourdmesh.density.DesignRefused`, exit 2) with one line saying what would be needed.
 
 An infeasible pattern (an edge whose actuator does not fit) is still designed to the end:
 the report and the preview show what is wrong. Its G-code is written only when the user
@@ -60,6 +61,9 @@ class DesignOptions:
     material: str | None = None
     allow_extrapolation: bool = False
     title: str | None = None
+    # Fidelity bound: "2%" of the surface's bounding-box diagonal, or a number of mm; None is the
+    # method's default (fourdmesh.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 10 % bending).
+    max_deviation: str | float | None = None
 
     def check(self, profile) -> None:
         """Refuse options no stage could use, before any work is done."""
@@ -76,6 +80,10 @@ class DesignOptions:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise UserError(f"--{name[:-3].replace('_', '-')} must be a positive number of mm (got {value})")
+        if self.max_deviation is not None:
+            from .fidelity import parse_max_deviation
+
+            parse_max_deviation(self.max_deviation)
         if self.faces is not None and self.faces < 2:
             raise UserError(f"--faces must be at least 2 (got {self.faces})")
         if self.beam_width_mm < 2 * profile.process.line_width_mm:
@@ -101,6 +109,7 @@ class DesignResult:
     timings: dict[str, float] = field(default_factory=dict)
     stage_info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    verdict: object = None  # fourdmesh.density.DensityVerdict: which limit decided the density
 
     @property
     def feasible(self) -> bool:
@@ -184,7 +193,7 @@ class _Stages:
 def stage_names(method: str) -> list[str]:
     # Calibration right after loading: a bad calibration file is refused before the slow stages.
     middle = ["decimate", "flatten"] if method == "shrinkage" else ["chebyshev net"]
-    return ["load", "calibration", *middle, "actuate", "toolpaths", "place", "gcode + estimate"]
+    return ["load", "calibration", *middle, "actuate", "fidelity", "toolpaths", "place", "gcode + estimate"]
 
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
@@ -199,10 +208,12 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         if options.method == "bending":
             check_open_disk(surface)  # decimate() checks it for the shrinkage method
         info["surface"] = {"vertices": int(len(surface.vertices)), "faces": int(len(surface.faces))}
-    if options.method == "shrinkage":
-        flat, cal, pattern = _shrinkage_front(surface, options, profile, st, info)
-    else:
-        flat, cal, pattern = _bending_front(surface, options, profile, st, info)
+    front = _shrinkage_front if options.method == "shrinkage" else _bending_front
+    flat, cal, pattern, verdict = front(surface, options, profile, st, info)
+    if not verdict.ok and verdict.searched and not options.allow_infeasible:
+        from .density import DesignRefused
+
+        raise DesignRefused(verdict)  # one line: which limit, and what would be needed
     try:
         refuse_oversize(pattern, profile)
     except UserError as exc:  # fourdmesh.pieces.design splits a design that does not fit
@@ -214,7 +225,7 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
     return DesignResult(options=options, profile=profile, title=_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
                         toolpaths=toolpaths, gcode=lines, estimate=est, calibration=cal,
-                        timings=st.timings, stage_info=info)
+                        timings=st.timings, stage_info=info, verdict=verdict)
 
 
 def _title(options: DesignOptions, surface) -> str:
@@ -228,36 +239,36 @@ def _title(options: DesignOptions, surface) -> str:
     return f"{name or 'surface'} ({options.method})"
 
 
-# Without --edge-length/--faces (shrinkage) or --net-spacing (bending), the default beam
-# length is tried first and then longer ones until every actuator fits between its joints
-# (joints take a fixed length at each end, so longer beams leave relatively more room for the
-# actuator; for the bending net, where the outline cuts the grid also changes with the spacing).
+# Without --edge-length/--faces (shrinkage) or --net-spacing (bending), fourdmesh.density
+# searches the beam length: the finest that is feasible within the fidelity bound.
+# (The earlier "lengthen until feasible" factors, kept for callers that still use them.)
 AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8, 2.2)
 
 
-def _search_lengths(lengths, try_one) -> tuple[tuple, list[dict]]:
-    """Run ``try_one(length) -> (pattern, *rest)`` for each length until a pattern is feasible.
-
-    Returns the try with the fewest infeasible edges (the first of equals) and a row per try.
-    """
-    best, tried = None, []
-    for length in lengths:
-        out = try_one(length)
-        bad = int((~out[0].feasible).sum())
-        tried.append({"edge_length_mm": length, "edges": int(len(out[0].flat.edges)), "infeasible": bad})
-        if best is None or bad < best[0]:
-            best = (bad, out)
-        if bad == 0:
-            break
-    return best[1], tried
+def _search_rows(verdict) -> list[dict]:
+    return [{"edge_length_mm": t.length_mm, "edges": t.edges, "infeasible": t.infeasible,
+             "deviation_mm": t.deviation_mm, "deviation_pct": t.deviation_pct, "worst_ratio": t.worst_ratio}
+            for t in verdict.tries]
 
 
-def _search_note(what: str, tried: list[dict]) -> str:
-    return f"default {what} lengthened to fit the actuators: " + "; ".join(
-        f"{t['edge_length_mm']:.1f} mm -> {t['infeasible']} infeasible of {t['edges']}" for t in tried)
+def _search_note(what: str, verdict) -> str:
+    return (f"{what} searched fine to coarse within the fidelity bound ({verdict.max_deviation_mm:.2f} mm): " +
+            "; ".join(f"{t.length_mm:.1f} mm -> {t.infeasible} infeasible of {t.edges}, "
+                      f"deviation {t.deviation_mm:.1f} mm" for t in verdict.tries) +
+            f"; decided by {verdict.decided_by}")
+
+
+def _density_info(info: dict, fid, verdict) -> None:
+    info["fidelity"] = fid.as_dict()
+    info["density"] = {k: v for k, v in verdict.as_dict().items() if k != "tries"}
 
 
 def _shrinkage_front(surface, options, profile, st, info):
+    from dataclasses import asdict
+
+    from .density import SEARCH_FACTORS, search_density
+    from .fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
+    from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
     from .surface import decimate, default_edge_length_mm, outline_deviation_mm
 
@@ -276,21 +287,33 @@ def _shrinkage_front(surface, options, profile, st, info):
             else:
                 dec.update(faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
         with st.stage("flatten"):
-            flat, turn = orient_for_bed(flatten_shrinkage(mesh), profile, options.beam_width_mm)
+            # SCP, then the layout that spends the shrink budget where each edge has room.
+            laid, layout = budget_layout(flatten_shrinkage(mesh), mesh.faces, cal.alpha, options.beam_width_mm,
+                                         profile)
+            flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
         with st.stage("actuate"):
             pattern = _actuate_shrinkage(flat, cal, options, profile)
-        return pattern, dec, turn
+        return pattern, dec, turn, mesh, layout
 
-    lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.edge_length_mm]
-    (pattern, info["decimate"], info["turned_on_bed_rad"]), tried = _search_lengths(lengths, try_one)
+    def measure(out):
+        with st.stage("fidelity"):
+            return shrinkage_fidelity(surface, out[3])
+
+    bound = max_deviation_mm(options.max_deviation, "shrinkage", surface.vertices)
+    lengths = [base * f for f in SEARCH_FACTORS] if auto else [options.edge_length_mm or 0.0]
+    out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
+                                       diagonal_mm=diagonal_mm(surface.vertices), given=not auto)
+    pattern, info["decimate"], info["turned_on_bed_rad"], _, layout = out
     flat = pattern.flat
     info["flatten"] = dict(flat.info)
+    info["layout"] = asdict(layout)
+    _density_info(info, fid, verdict)
     pattern.notes.extend(flat.info.get("notes", ()))
     if auto:
-        info["edge_length_search"] = tried
-        if len(tried) > 1:
-            pattern.notes.append(_search_note("edge length", tried))
-    return flat, cal, pattern
+        info["edge_length_search"] = _search_rows(verdict)
+        if len(verdict.tries) > 1:
+            pattern.notes.append(_search_note("beam length", verdict))
+    return flat, cal, pattern, verdict
 
 
 def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
@@ -306,8 +329,9 @@ def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
 
 def _bending_front(surface, options, profile, st, info):
     from .actuate import actuate_bending
-    from .flatten.chebyshev import flatten_bending
-    from .surface import default_edge_length_mm
+    from .density import SEARCH_FACTORS, search_density
+    from .fidelity import bending_fidelity, diagonal_mm, max_deviation_mm
+    from .flatten.chebyshev import flatten_bending, spacing_range_mm
 
     with st.stage("calibration"):
         cal = bending_parameters(profile, options)
@@ -323,20 +347,35 @@ def _bending_front(surface, options, profile, st, info):
                                       profile=profile)
         return pattern, spacing, turn
 
+    def measure(out):
+        with st.stage("fidelity"):
+            return bending_fidelity(surface, out[0].flat)
+
     auto = options.net_spacing_mm is None
-    base = default_edge_length_mm(surface)
-    spacings = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.net_spacing_mm]
-    (pattern, spacing, info["turned_on_bed_rad"]), tried = _search_lengths(spacings, try_one)
+    if auto:
+        with st.stage("chebyshev net"):
+            # From what the needed bend per mm of actuator room allows up to the widest spacing
+            # the net takes (never one that flatten_bending's own check refuses).
+            finest, widest = spacing_range_mm(surface, theta_max=max(t for _, t in cal.points),
+                                              beam_width_mm=options.beam_width_mm, profile=profile)
+        spacings = sorted({math.floor(min(finest * f, widest) * 1000) / 1000 for f in SEARCH_FACTORS})
+    else:
+        spacings = [options.net_spacing_mm]
+    bound = max_deviation_mm(options.max_deviation, "bending", surface.vertices)
+    out, fid, verdict = search_density(spacings, try_one, measure, bound, method="bending",
+                                       diagonal_mm=diagonal_mm(surface.vertices), given=not auto)
+    pattern, spacing, info["turned_on_bed_rad"] = out
     flat = pattern.flat
-    info["chebyshev"] = {"spacing_mm": spacing, **dict(flat.info)}
+    info["chebyshev"] = {"spacing_mm": spacing, **{k: v for k, v in flat.info.items() if k != "arc_midpoints_3d"}}
+    _density_info(info, fid, verdict)
     pattern.params.update(source=cal.source, calibrated=cal.calibrated)
     pattern.notes.extend(getattr(cal, "warnings", ()))
     pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
     if auto:
-        info["net_spacing_search"] = tried
-        if len(tried) > 1:
-            pattern.notes.append(_search_note("net spacing", tried))
-    return flat, cal, pattern
+        info["net_spacing_search"] = _search_rows(verdict)
+        if len(verdict.tries) > 1:
+            pattern.notes.append(_search_note("net spacing", verdict))
+    return flat, cal, pattern, verdict
 
 
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):

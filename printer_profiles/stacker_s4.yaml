@@ -25,7 +25,7 @@ process:
   retract_min_travel_mm: 3.0
   block_overlap_mm: 0.4
   joint_density: 0.5
-  passive_end_mm: 0.9  # one line of cross raster at each beam end (0: actuator meets the joint)
+  passive_end_mm: 0  # none: the actuator meets the joint, fused by block_overlap_mm (null: one line width)
 temperatures:
   hotend_c: 215
   bed_c: 60

@@ -351,10 +351,10 @@ def test_bad_options_exit_2_with_one_line(args, words, tmp_path, capsys):
 def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_path, capsys):
     import trimesh
 
-    cap = samples.spherical_cap(radius_mm=60.0, half_angle_rad=0.7, n=16)
+    cap = samples.spherical_cap(radius_mm=60.0, half_angle_rad=1.0, n=16)
     path = tmp_path / "cap.stl"
     trimesh.Trimesh(cap.vertices, cap.faces, process=False).export(path)
-    # Short beams: the joints leave no room for the actuators the cap needs.
+    # Short beams on a 57-degree cap: the joints leave too little room for the actuators it needs.
     args = ["design", str(path), "--edge-length", "20", "--beam-height", "1", "-o"]
     out = tmp_path / "out"
     rc, stdout, err = run_cli([*args, str(out)], capsys)
@@ -382,30 +382,34 @@ def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
     assert rc == 0, err
     assert "print time" in stdout and "wrote" in stdout
     assert (out / "pattern.gcode").stat().st_size > 1000
-    # The default beam length leaves some dome actuators no room: design lengthened the beams
-    # until every one fits, and says so.
+    # The dome fits at the default (shortest) beam length, within the 2 % fidelity bound; the
+    # report says which limit decided and how far the beams stray from the surface.
     rep = json.loads((out / "report.json").read_text())
     tried = rep["stage_info"]["edge_length_search"]
-    assert len(tried) > 1 and tried[0]["infeasible"] > 0 and tried[-1]["infeasible"] == 0
-    assert tried[-1]["edge_length_mm"] > tried[0]["edge_length_mm"]
-    assert rep["counts"]["edges"] == tried[-1]["edges"]
-    assert any("lengthened" in n for n in rep["notes"])
+    assert len(tried) == 1 and tried[0]["infeasible"] == 0
+    assert rep["counts"]["edges"] == tried[0]["edges"]
+    fid, density = rep["stage_info"]["fidelity"], rep["stage_info"]["density"]
+    assert density["decided_by"] == "shortest beam" and density["ok"]
+    assert 0 < fid["max_mm"] <= density["max_deviation_mm"] == pytest.approx(0.02 * fid["diagonal_mm"])
+    assert tried[0]["deviation_mm"] == pytest.approx(fid["max_mm"], abs=1e-3)
 
 
 # -- bending ---------------------------------------------------------------------------------
 
-def test_bending_default_spacing_is_lengthened_until_the_cap_is_feasible(profile, tmp_path, capsys):
-    # The cap's default 25 mm net leaves trimmed outline beams too short for their bends; a
-    # user who gives no --net-spacing gets a printable pattern, and the report says why.
+def test_bending_default_spacing_is_the_finest_feasible_net(profile, tmp_path, capsys):
+    # Without --net-spacing the search starts at the finest net the needed bend per mm of
+    # actuator room allows and coarsens it until every edge is feasible (within the bound).
     out = tmp_path / "cap"
     rc, stdout, err = run_cli(["design", "sample:cap", "--method", "bending", "-o", str(out)], capsys)
     assert rc == 0, err
     rep = json.loads((out / "report.json").read_text())
     tried = rep["stage_info"]["net_spacing_search"]
-    assert len(tried) > 1 and tried[0]["infeasible"] > 0 and tried[-1]["infeasible"] == 0
+    assert tried[-1]["infeasible"] == 0 and all(t["infeasible"] > 0 for t in tried[:-1])
+    assert [t["edge_length_mm"] for t in tried] == sorted(t["edge_length_mm"] for t in tried)
     assert rep["stage_info"]["chebyshev"]["spacing_mm"] == pytest.approx(tried[-1]["edge_length_mm"])
     assert rep["counts"]["edges"] == tried[-1]["edges"] and rep["feasibility"]["feasible"]
-    assert any("net spacing lengthened" in n for n in rep["notes"])
+    assert rep["stage_info"]["density"]["decided_by"] == "actuator room"
+    assert tried[-1]["deviation_mm"] <= rep["stage_info"]["density"]["max_deviation_mm"]
     assert (out / "pattern.gcode").stat().st_size > 1000
     # The sphere cap bends one way only: every actuator has its constraint on top.
     g = rep["geometry"]

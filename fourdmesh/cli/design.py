@@ -41,6 +41,10 @@ def register(sub) -> None:
     p.add_argument("--allow-infeasible", action="store_true",
                    help="write the G-code even when some edges cannot reach their target (without it such a "
                         "design exits 2 and writes only the report, pattern.json and preview.svg)")
+    p.add_argument("--max-deviation", metavar="MM|PCT%",
+                   help="fidelity bound: the most the beams may stray from the surface, in mm (3.5) or in %% of "
+                        "its bounding-box diagonal (2%%); default 2%% (shrinkage: Hausdorff to the triangle mesh), "
+                        "10%% (bending: farthest surface point from a beam). The beam-length search keeps within it")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="use calibration curves beyond their measured range")
     p.add_argument("--pieces", type=int, metavar="N",
@@ -91,7 +95,8 @@ def run(args) -> int:
                             net_spacing_mm=args.net_spacing, beam_width_mm=args.beam_width,
                             beam_height_mm=args.beam_height, units=args.units,
                             allow_infeasible=args.allow_infeasible, calibration=args.calibration,
-                            material=args.material, allow_extrapolation=args.allow_extrapolation)
+                            material=args.material, allow_extrapolation=args.allow_extrapolation,
+                            max_deviation=args.max_deviation)
     check_outdir(args.outdir)
     from ._design_print import check_port_option, print_design
 

@@ -962,6 +962,29 @@ def _check_spacing_fits(surface: Surface, centre, d1, d2, spacing_mm: float) -> 
                         f"({width:.1f} mm across); use at most {0.5 * width:.1f} mm")
 
 
+def spacing_range_mm(surface: Surface, *, theta_max: float, beam_width_mm: float, profile) -> tuple[float, float]:
+    """(finest, widest) net spacing worth trying for the bending method's density search.
+
+    Widest: what :func:`_check_spacing_fits` accepts. Finest: where a square cell's beam still
+    has the room its bend needs -- a beam of spacing s bends k s and holds theta (s - lost)
+    (lost: the mitred ends at two 90-degree crossings, fourdmesh.joints), so
+    s >= lost / (1 - k / theta) -- with a tenth to spare for the cut beams at the outline, and
+    never under two beam widths (the holes of the net at least a beam wide).
+    """
+    from ..actuate import passive_end_mm
+    from ..joints import joint_core_mm
+
+    centre, d1, d2 = net_frame(surface, MeshQuery(surface.vertices, surface.faces, fit_normals=False))
+    rel = surface.vertices - centre
+    widest = 0.5 * min(np.ptp(rel @ d1), np.ptp(rel @ d2)) * (1 - 1e-6)  # as flatten_bending checks it
+    k = max_principal_curvature_per_mm(MeshQuery(surface.vertices, surface.faces))
+    h, t = beam_width_mm / 2, min(joint_core_mm(profile), beam_width_mm / 2)
+    lost = 2 * (t * t + (h * h - t * t) / 2) / h + 2 * passive_end_mm(profile)
+    ratio = k / theta_max if math.isfinite(k) and theta_max > 0 else 1.0
+    finest = widest if ratio >= 0.95 else 1.1 * lost / (1 - ratio)
+    return float(min(max(finest, 2 * beam_width_mm), widest)), float(widest)
+
+
 def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int = 3,
                     curvature_limit_per_mm: float = MAX_BENDING_CURVATURE_PER_MM) -> FlatMesh:
     """Chebyshev net on the surface, trimmed to its outline, laid flat with arc lengths.
@@ -1069,6 +1092,7 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
         "exceeds_curvature_limit": bool(len(arc_k) and arc_k.max() > MAX_BENDING_CURVATURE_PER_MM),
         "flat_length_max_rel_error": _max_rel_error(flat),
         "midpoint_ray_misses": int((~arcs.ray_hit[ok_edge]).sum()),
+        "arc_midpoints_3d": arcs.midpoint[ok_edge],  # with vertices_3d: each beam's arc (fidelity)
         "mesh_edge_mm": _median_edge_mm(surface),
         **{k: v for k, v in trimmed.info.items()},
         "net": {k: v for k, v in net.info.items()},
