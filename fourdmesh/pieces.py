@@ -61,6 +61,16 @@ class Join:
 
 
 @dataclass
+class BedPlan:
+    """One print: the pieces on it and, when several share it, its own G-code (else the piece's)."""
+
+    name: str
+    pieces: list[int]
+    gcode: list[str] | None = None
+    extent_mm: tuple[float, float, float, float] | None = None
+
+
+@dataclass
 class PiecesResult:
     options: object
     profile: object
@@ -76,6 +86,7 @@ class PiecesResult:
     notes: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     reason: str = ""
+    beds: list[BedPlan] = field(default_factory=list)
 
     @property
     def feasible(self) -> bool:
@@ -103,7 +114,8 @@ def design(surface_or_path, options, profile, *, pieces: int | None = None, max_
             result = run_design(surface_or_path, options, profile, progress=progress)
         except TooLarge as exc:
             if pieces == 1:
-                raise
+                text = str(exc).replace("splitting comes later: ", "drop --pieces 1 to design it in pieces, or ")
+                raise TooLarge(text) from None
             reason = str(exc).split(";")[0]
         else:
             reason = _split_for_feasibility(result)
@@ -388,9 +400,47 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
         half = pieces[ia].result.pattern.beam_width_mm / 2
         after = tuple(length_after_mm(pieces[i].result.pattern, e, alpha, half) for i, e in ((ia, ea), (ib, eb)))
         joins.append(Join(label, (ia, ea), (ib, eb), after, float(target[pieces[ia].edge_of_whole[ea]])))
+    t0 = time.perf_counter()
+    beds = pack_beds(pieces, profile, title, gap_mm=max(2 * options.beam_width_mm, 10.0))
+    timings["pack"] = time.perf_counter() - t0
     return PiecesResult(options=options, profile=profile, title=title, surface_source=surface.source,
                         method=options.method, vertices_3d=np.asarray(V, float), faces=F, edges=np.asarray(edges),
-                        partition=part, pieces=pieces, joins=joins, timings=timings)
+                        partition=part, pieces=pieces, joins=joins, timings=timings, beds=beds)
+
+
+def pack_beds(pieces: list[Piece], profile, title: str, *, gap_mm: float) -> list[BedPlan]:
+    """Small pieces share a bed (placement.pack_on_beds); a shared bed gets one G-code of all its
+    pieces, layer by layer (they have the same layers), each piece where the packing put it."""
+    from .gcode import build_gcode
+    from .pattern import Layer, Toolpaths
+    from .placement import centre_shift, pack_on_beds, part_extent, translate
+
+    ext = [part_extent(pc.result.toolpaths) for pc in pieces]
+    sizes = [(e[2] - e[0], e[3] - e[1]) for e in ext]
+    layers = {(pc.result.pattern.n_layers, pc.result.pattern.layer_height_mm) for pc in pieces}
+    spots = pack_on_beds(sizes, profile, gap_mm=gap_mm) if len(layers) == 1 else \
+        [(i, *ext[i][:2]) for i in range(len(pieces))]
+    groups: dict[int, list[int]] = {}
+    for i, (b, _, _) in enumerate(spots):
+        groups.setdefault(b, []).append(i)
+    plans = []
+    for number, b in enumerate(sorted(groups, key=lambda b: min(groups[b])), start=1):
+        members = groups[b]
+        for i in members:
+            pieces[i].bed = number
+        if len(members) == 1:
+            plans.append(BedPlan(f"bed-{number}", members, None, tuple(ext[members[0]][:4])))
+            continue
+        moved = [translate(pieces[i].result.toolpaths, (spots[i][1] - ext[i][0], spots[i][2] - ext[i][1]))
+                 for i in members]
+        merged = Toolpaths([Layer(k, layer.z_mm, layer.height_mm, [p for tp in moved for p in tp.layers[k].paths])
+                            for k, layer in enumerate(moved[0].layers)])
+        merged = translate(merged, centre_shift(part_extent(merged), profile))  # the group centred
+        names = ", ".join(pieces[i].name for i in members)
+        program = build_gcode(merged, profile, title=f"{title} bed-{number} ({names})",
+                              meta={"pieces": names})
+        plans.append(BedPlan(f"bed-{number}", members, program.lines, tuple(part_extent(merged)[:4])))
+    return plans
 
 
 def _turn_for_bed(flat, options, profile, limits):

@@ -37,13 +37,30 @@ def pieces_json(result) -> dict:
         "format": 1, "method": result.method, "title": result.title,
         "pieces": [{"name": p.name, "folder": p.name, "bed": p.bed,
                     "edge_of_whole": [int(e) for e in p.edge_of_whole]} for p in result.pieces],
-        "beds": [{"name": f"bed-{p.bed}", "gcode": f"{p.name}/pattern.gcode", "pieces": [p.name]}
-                 for p in result.pieces],
+        "beds": [{"name": b.name, "gcode": bed_gcode_name(result, b), "pieces": [names[i] for i in b.pieces],
+                  "extent_mm": None if b.extent_mm is None else [round(float(v), 3) for v in b.extent_mm]}
+                 for b in beds_of(result)],
         "joins": [{"label": j.label, "a": [names[j.a[0]], int(j.a[1])], "b": [names[j.b[0]], int(j.b[1])],
                    "length_after_mm": [round(float(x), 5) for x in j.length_after_mm],
                    "target_mm": round(j.target_mm, 5), "mismatch_pct": round(100 * j.mismatch, 5)}
                   for j in result.joins],
     }
+
+
+def beds_of(result):
+    from .pieces import BedPlan
+
+    return result.beds or [BedPlan(f"bed-{p.bed}", [i]) for i, p in enumerate(result.pieces)]
+
+
+def shared_beds(result) -> bool:
+    return any(b.gcode is not None for b in beds_of(result))
+
+
+def bed_gcode_name(result, bed) -> str:
+    """Where a bed's print is: bed-N.gcode at the top once pieces share beds (every bed then has
+    one, each a complete print), else its one piece's pattern.gcode."""
+    return f"{bed.name}.gcode" if shared_beds(result) else f"{result.pieces[bed.pieces[0]].name}/pattern.gcode"
 
 
 def totals_report(result) -> dict:
@@ -55,7 +72,7 @@ def totals_report(result) -> dict:
     return {
         "title": result.title, "method": result.method, "surface": result.surface_source,
         "profile": result.profile.name, "why_pieces": result.reason,
-        "pieces": len(result.pieces), "beds": len({p.bed for p in result.pieces}),
+        "pieces": len(result.pieces), "beds": len(beds_of(result)),
         "cut_length_mm": round(result.partition.cut_length_mm, 2),
         "joins": len(result.joins), "join_mismatch_max_pct": round(100 * result.max_mismatch, 5),
         "join_labels_not_printed": unlabelled,
@@ -161,12 +178,21 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
         contents[f"{pc.name}/report.json"] = json.dumps(rep, indent=2) + "\n"
         if with_gcode:
             contents[f"{pc.name}/pattern.gcode"] = "\n".join(pc.result.gcode) + "\n"
+    if with_gcode and shared_beds(result):
+        for b in beds_of(result):
+            lines = b.gcode if b.gcode is not None else result.pieces[b.pieces[0]].result.gcode
+            contents[f"{b.name}.gcode"] = "\n".join(lines) + "\n"
     totals = totals_report(result)
     contents["pieces.json"] = json.dumps(pieces_json(result), indent=1) + "\n"
     contents["assembly.svg"] = assembly_svg(result)
     contents["report.txt"] = format_totals(totals)
     contents["report.json"] = json.dumps(totals, indent=2) + "\n"
     remove = list(ONE_PIECE_FILES)
+    k = 1
+    while (outdir / f"bed-{k}.gcode").exists():  # an earlier design's beds
+        if f"bed-{k}.gcode" not in contents:
+            remove.append(f"bed-{k}.gcode")
+        k += 1
     if not with_gcode:
         remove += [f"{pc.name}/pattern.gcode" for pc in result.pieces]
     k = len(result.pieces) + 1

@@ -193,3 +193,42 @@ def place_on_bed(toolpaths: Toolpaths, profile) -> Toolpaths:
     extent = part_extent(toolpaths)
     check_fits(extent, profile)
     return translate(toolpaths, centre_shift(extent, profile))
+
+
+def pack_on_beds(sizes, profile, *, gap_mm: float) -> list[tuple[int, float, float]]:
+    """Parts of extent (w, h) on as few beds as a shelf packing finds: per part (bed index from 0,
+    x, y) of its extent's lower-left corner on the printable area, ``gap_mm`` apart.
+
+    First fit, tallest first: each bed is filled in shelves along x; a part goes on the first
+    shelf (of any bed) with room, else on a new shelf, else on a new bed. Parts are not turned
+    (they come turned for the bed). A part larger than the printable area is refused.
+    """
+    px0, py0, px1, py1 = profile.printable_xy_mm
+    W, H = px1 - px0, py1 - py0
+    order = sorted(range(len(sizes)), key=lambda i: (-sizes[i][1], -sizes[i][0], i))
+    beds: list[list[list[float]]] = []  # per bed: shelves [y, height, x used]
+    out: list[tuple[int, float, float] | None] = [None] * len(sizes)
+    for i in order:
+        w, h = (float(v) for v in sizes[i])
+        if w > W + 1e-9 or h > H + 1e-9:
+            raise _too_large(w, h, profile, about=False)
+        placed = False
+        for b, shelves in enumerate(beds):
+            for shelf in shelves:
+                if h <= shelf[1] + 1e-9 and shelf[2] + w <= W + 1e-9:
+                    out[i] = (b, px0 + shelf[2], py0 + shelf[0])
+                    shelf[2] += w + gap_mm
+                    placed = True
+                    break
+            if not placed:
+                top = shelves[-1][0] + shelves[-1][1] + gap_mm
+                if top + h <= H + 1e-9:
+                    shelves.append([top, h, w + gap_mm])
+                    out[i] = (b, px0, py0 + top)
+                    placed = True
+            if placed:
+                break
+        if not placed:
+            beds.append([[0.0, h, w + gap_mm]])
+            out[i] = (len(beds) - 1, px0, py0)
+    return out  # type: ignore[return-value]

@@ -182,3 +182,42 @@ def test_bad_piece_options(tmp_path, args, msg):
     assert proc.returncode == 2
     assert msg in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_pack_on_beds_keeps_parts_apart_and_inside(s4):
+    from fourdmesh.placement import pack_on_beds
+
+    rng = np.random.default_rng(7)
+    x0, y0, x1, y1 = s4.printable_xy_mm
+    for trial in range(20):
+        sizes = [(rng.uniform(20, 300), rng.uniform(20, 200)) for _ in range(rng.integers(1, 9))]
+        spots = pack_on_beds(sizes, s4, gap_mm=10.0)
+        for i, (b, x, y) in enumerate(spots):
+            w, h = sizes[i]
+            assert x0 - 1e-9 <= x and x + w <= x1 + 1e-9 and y0 - 1e-9 <= y and y + h <= y1 + 1e-9
+            for j in range(i):
+                bj, xj, yj = spots[j]
+                wj, hj = sizes[j]
+                if bj == b:  # same bed: 10 mm apart on x or on y
+                    assert x + w + 10 - 1e-9 <= xj or xj + wj + 10 - 1e-9 <= x or \
+                        y + h + 10 - 1e-9 <= yj or yj + hj + 10 - 1e-9 <= y
+        area = sum(w * h for w, h in sizes)
+        assert max(b for b, _, _ in spots) + 1 >= area / ((x1 - x0) * (y1 - y0))
+
+
+def _extrusions(lines):
+    return sum(1 for line in lines if line.startswith("G1") and " E" in line and " X" in line)
+
+
+def test_small_pieces_share_a_bed(tmp_path, s4):
+    res = design("sample:saddle", DesignOptions(beam_height_mm=THIN), s4, pieces=2)
+    assert len(res.beds) == 1 and res.beds[0].pieces == [0, 1]
+    bed = res.beds[0].gcode
+    assert list(scan_safety(bed, limits_from_profile(s4))) == []
+    # The shared bed prints every extrusion of both pieces, once.
+    assert _extrusions(bed) == sum(_extrusions(p.result.gcode) for p in res.pieces)
+    written = write_pieces(res, tmp_path / "o")
+    pj = json.loads(written["pieces.json"].read_text())
+    assert pj["beds"] == [{"name": "bed-1", "gcode": "bed-1.gcode", "pieces": ["piece-1", "piece-2"],
+                           "extent_mm": pj["beds"][0]["extent_mm"]}]
+    assert (tmp_path / "o" / "bed-1.gcode").read_text().splitlines() == bed
