@@ -1,0 +1,110 @@
+"""`fourdmesh design SURFACE -o OUTDIR --port PORT`: design, then print at once.
+
+The order, and why:
+
+1. Before the design: the port is checked *without opening it* -- a device path must exist,
+   be a character device and be readable and writable by this user; a ``socket://`` URL
+   must name a host and a port. A mistyped device or a missing ``dialout`` membership is
+   then an error at once, not after a design of a minute. The port is not opened here:
+   opening a USB-serial Marlin board toggles DTR and resets it (Arduino-style boards), so a
+   trial open would reset the printer once for the check and again for the print, and a link
+   held open through the design would sit idle while the board waits.
+2. The design runs and its files are written exactly as by `design` alone.
+3. Only a design whose G-code was written is sent: an infeasible design (without
+   ``--allow-infeasible``) is refused before this step and opens no port.
+4. The G-code goes through the same print session `fourdmesh print` uses (same checks before
+   the first byte, journal, progress, Ctrl-C pauses and asks). A port that fails to open then
+   is exit 2 with the design kept in OUTDIR, and the message says how to print it later.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import sys
+from pathlib import Path
+
+from ..errors import PrinterError, UserError
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--port", action="append", metavar="PORT",
+                   help="print the design as soon as it is written, as `fourdmesh print` does: a device "
+                        "(/dev/ttyUSB0), socket://host:port, or 'fake' (a simulated printer)")
+    p.add_argument("--baud", type=int, help="with --port: baud rate (default: the profile's)")
+    p.add_argument("--fake-args", default="", help="with --port fake: options for 'python -m fake_printer'")
+    p.add_argument("--tui", action="store_true", help="with --port: the full-screen job view")
+
+
+def check_port_option(args) -> str | None:
+    """The one port to print on (checked, not opened), or None; UserError at once when unusable."""
+    ports = getattr(args, "port", None) or []
+    for flag in ("baud", "tui"):
+        if getattr(args, flag, None) and not ports:
+            raise UserError(f"design: --{flag} is for printing; give --port too (or leave --{flag} out)")
+    if not ports:
+        return None
+    if len(ports) > 1:
+        raise UserError(f"design: {len(ports)} --port options, but a design is printed on one printer for now "
+                        f"(several come with designs in pieces); give one --port")
+    if getattr(args, "pieces", None) not in (None, 1) or getattr(args, "max_piece", None):
+        raise UserError("design: --port prints a one-piece design for now; leave out --pieces/--max-piece, "
+                        "or design in pieces and print each piece with `fourdmesh print`")
+    check_port_address(ports[0])
+    return ports[0]
+
+
+def check_port_address(port: str) -> None:
+    """Refuse a port that cannot be opened, without opening it (opening resets most boards)."""
+    if port == "fake":
+        return
+    if "://" in port:
+        scheme, _, rest = port.partition("://")
+        if scheme == "socket":
+            host, _, number = rest.partition("?")[0].rpartition(":")
+            if not host or not number.isdigit() or not 0 < int(number) < 65536:
+                raise UserError(f"--port {port}: write a network printer as socket://HOST:PORT, "
+                                f"e.g. socket://192.168.1.20:8888")
+        return  # other pyserial URLs (rfc2217://, loop://) are pyserial's to judge
+    path = Path(port)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise PrinterError(f"--port {port}: no such device; `fourdmesh ports` lists the serial ports present "
+                           f"(or use --port fake for the simulated printer); nothing designed") from None
+    except OSError as exc:
+        raise PrinterError(f"--port {port}: cannot look at it ({exc.strerror}); nothing designed") from None
+    if not stat.S_ISCHR(mode):
+        raise PrinterError(f"--port {port}: not a serial device (a printer is a device such as /dev/ttyUSB0 or "
+                           f"/dev/ttyACM0; see `fourdmesh ports`); nothing designed")
+    if not os.access(path, os.R_OK | os.W_OK):
+        raise PrinterError(f"--port {port}: permission denied; add yourself to the port's group (often "
+                           f"'dialout') and log in again, or check its permissions; nothing designed")
+
+
+def print_design(gcode_path: Path, port: str, args, profile) -> int:
+    """Send the written G-code through `fourdmesh print`'s session; its exit status."""
+    if not args.json:
+        print(f"printing {gcode_path} on {port}", file=sys.stderr)
+    try:
+        return _print(gcode_path, port, args, profile)
+    except UserError as exc:
+        # Still one line; the design is kept, and the user can print it later.
+        raise type(exc)(f"{exc} (the design is kept in {gcode_path.parent}; print it with `fourdmesh print "
+                        f"{gcode_path} --port PORT`)") from None
+
+
+def _print(gcode_path: Path, port: str, args, profile) -> int:
+    from . import printing
+
+    print_command = getattr(printing, "print_command", None)
+    if print_command is not None:  # the print session of issue 12 (SESSION_API.md)
+        return print_command(gcode_path, port=port, profile=profile, baud=args.baud, fake_args=args.fake_args,
+                             journal=None, force=False, as_json=args.json, tui=args.tui)
+    import argparse
+
+    # Until the session function lands: the same prepare/run pair `fourdmesh print` calls.
+    job_args = argparse.Namespace(port=port, profile=profile.source or profile.name, file=str(gcode_path),
+                                  force=False, resume=False, journal=None, baud=args.baud, fake_args=args.fake_args,
+                                  ping_pong=False, json=args.json, tui=args.tui)
+    return printing.run_print(job_args)

@@ -1,0 +1,134 @@
+"""`fourdmesh design SURFACE -o OUTDIR --port PORT`: design, then print at once to a real (fake) printer.
+
+The printer is `python -m fake_printer` on a pty (conftest's fake_printer_factory); what it
+executed is read from its --log and compared with pattern.gcode; whether the port was ever
+opened is read from its counters (connections, rx_bytes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from fourdmesh import cli, samples
+from fourdmesh.gcodeparse import strip_comment
+
+# A small cap with thin beams: a design of about a second and a G-code of a few thousand lines.
+SMALL = ["--beam-height", "0.4", "--edge-length", "30"]
+# The same cap with beams too short for their actuators (joints take a fixed length at each end).
+INFEASIBLE = ["--beam-height", "0.4", "--edge-length", "10"]
+
+
+@pytest.fixture(scope="module")
+def cap_stl(tmp_path_factory):
+    import trimesh
+
+    cap = samples.spherical_cap(radius_mm=40.0, half_angle_rad=0.6, n=10)
+    path = tmp_path_factory.mktemp("surface") / "cap.stl"
+    trimesh.Trimesh(cap.vertices, cap.faces, process=False).export(path)
+    return path
+
+
+def fourdmesh(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fourdmesh", *args], capture_output=True, text=True,
+                          timeout=timeout, env=dict(os.environ))
+
+
+def _without_timings(value):
+    """report.json minus the wall-clock figures, which differ between any two runs."""
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in ("stages_s", "time_s")}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def untouched(printer) -> bool:
+    stats = printer.stats()
+    return stats.get("connections", 0) == 0 and stats.get("rx_bytes", 0) == 0
+
+
+def test_design_and_print_in_one_command(tmp_path, cap_stl, fake_printer_factory, capsys):
+    printer = fake_printer_factory(time_scale=0, baud=0)
+    out = tmp_path / "printed"
+    r = fourdmesh("design", str(cap_stl), *SMALL, "-o", str(out), "--port", printer.port)
+    assert r.returncode == 0, r.stderr
+    assert f"printing {out / 'pattern.gcode'} on {printer.port}" in r.stderr and "done" in r.stdout + r.stderr
+
+    # Every line of pattern.gcode ran once, in order, numbered from 1.
+    sent = [strip_comment(line) for line in (out / "pattern.gcode").read_text().splitlines() if strip_comment(line)]
+    ran = [entry for entry in printer.log() if entry["n"] is not None]
+    assert len(sent) > 1000
+    assert [entry["n"] for entry in ran] == list(range(1, len(sent) + 1))
+    assert [entry["cmd"] for entry in ran] == sent
+
+    # The design files are those of `design` alone.
+    alone = tmp_path / "alone"
+    assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(alone)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in alone.iterdir())
+    for name in ("pattern.gcode", "pattern.json", "preview.svg"):
+        assert (out / name).read_bytes() == (alone / name).read_bytes(), name
+    reports = [_without_timings(json.loads((d / "report.json").read_text())) for d in (out, alone)]
+    assert reports[0] == reports[1]
+
+
+def test_an_infeasible_design_opens_no_port(tmp_path, cap_stl, fake_printer_factory, capsys):
+    printer = fake_printer_factory(time_scale=0, baud=0)
+    out = tmp_path / "out"
+    rc = cli.main(["design", str(cap_stl), *INFEASIBLE, "-o", str(out), "--port", printer.port])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot reach their target" in err and len(err.strip().splitlines()) == 1, err
+    assert not (out / "pattern.gcode").exists() and (out / "report.txt").is_file()
+    time.sleep(0.3)  # a connection, had there been one, would be counted by now
+    assert untouched(printer) and printer.log() == []
+
+
+@pytest.mark.parametrize("ports, words", [
+    (["/dev/no-such-printer"], "no such device; `fourdmesh ports` lists"),
+    (["{regular_file}"], "not a serial device"),
+    (["socket://printer.local"], "socket://HOST:PORT"),
+    (["fake", "fake"], "2 --port options"),
+])
+def test_a_bad_port_is_refused_at_once_before_the_design(tmp_path, cap_stl, capsys, ports, words):
+    regular = tmp_path / "notes.txt"
+    regular.write_text("not a printer\n")
+    out = tmp_path / "out"
+    argv = ["design", str(cap_stl), *SMALL, "-o", str(out)]
+    for port in ports:
+        argv += ["--port", port.format(regular_file=regular)]
+    started = time.perf_counter()
+    assert cli.main(argv) == 2
+    elapsed = time.perf_counter() - started
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()  # nothing designed, nothing written
+    assert elapsed < 0.5, f"refused after {elapsed:.2f} s: the port is checked before the design"
+
+
+def test_print_options_without_a_port_are_refused(tmp_path, cap_stl, capsys):
+    assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(tmp_path / "out"), "--baud", "115200"]) == 2
+    assert "--baud is for printing; give --port" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_port_that_fails_to_open_keeps_the_design_and_says_how_to_print_it(tmp_path, cap_stl, capsys):
+    """The port passes the check (a well-formed URL) but nothing listens: exit 2 after the design."""
+    import socket
+
+    with socket.socket() as s:  # a free local port, closed again: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        free = s.getsockname()[1]
+    out = tmp_path / "out"
+    assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(out), "--port", f"socket://127.0.0.1:{free}"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in lines if line.startswith("fourdmesh: ")]
+    assert lines[0].startswith("printing ") and len(err) == 1 and len(lines) == 2, lines
+    assert "cannot open the port" in err[0] and f"the design is kept in {out}" in err[0], err
+    assert f"fourdmesh print {out / 'pattern.gcode'} --port PORT" in err[0]
+    assert (out / "pattern.gcode").is_file() and (out / "report.json").is_file()
