@@ -93,7 +93,8 @@ def test_an_infeasible_design_opens_no_port(tmp_path, cap_stl, fake_printer_fact
     (["/dev/no-such-printer"], "no such device; `fourdmesh ports` lists"),
     (["{regular_file}"], "not a serial device"),
     (["socket://printer.local"], "socket://HOST:PORT"),
-    (["fake", "fake"], "2 --port options"),
+    (["fake", "fake"], "--port fake is given twice"),
+    (["fake", "/dev/no-such-printer"], "--port /dev/no-such-printer: no such device"),
 ])
 def test_a_bad_port_is_refused_at_once_before_the_design(tmp_path, cap_stl, capsys, ports, words):
     regular = tmp_path / "notes.txt"
@@ -132,3 +133,31 @@ def test_a_port_that_fails_to_open_keeps_the_design_and_says_how_to_print_it(tmp
     assert "cannot open the port" in err[0] and f"the design is kept in {out}" in err[0], err
     assert f"fourdmesh print {out / 'pattern.gcode'} --port PORT" in err[0]
     assert (out / "pattern.gcode").is_file() and (out / "report.json").is_file()
+
+
+def test_several_ports_for_a_one_piece_design_print_nothing(tmp_path, cap_stl, fake_printer_factory, capsys):
+    a, b = fake_printer_factory(time_scale=0, baud=0), fake_printer_factory(time_scale=0, baud=0)
+    out = tmp_path / "out"
+    assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(out), "--port", a.port, "--port", b.port]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "came out in one piece" in err[0] and "fourdmesh print" in err[0], err
+    assert (out / "pattern.gcode").is_file()
+    assert untouched(a) and untouched(b)
+
+
+def test_a_design_in_pieces_prints_every_bed_on_the_printers_given(tmp_path, cap_stl, fake_printer_factory):
+    printers = [fake_printer_factory(time_scale=0, baud=0) for _ in range(2)]
+    out = tmp_path / "pieces"
+    argv = ["design", str(cap_stl), *SMALL, "--pieces", "2", "-o", str(out), "--yes"]
+    for printer in printers:
+        argv += ["--port", printer.port]
+    r = fourdmesh(*argv)
+    assert r.returncode == 0, r.stderr
+    beds = sorted(out.glob("bed-*.gcode"))
+    assert beds and (out / "pieces.json").is_file()
+    logs = [[e for e in p.log() if e["n"] is not None] for p in printers]
+    for bed in beds:
+        sent = [strip_comment(line) for line in bed.read_text().splitlines() if strip_comment(line)]
+        ran = [log for log in logs if [e["cmd"] for e in log] == sent]
+        assert len(ran) == 1, f"{bed.name} not printed exactly once, in order, on one printer"
+    assert sum(bool(log) for log in logs) == len(beds)

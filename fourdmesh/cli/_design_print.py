@@ -12,9 +12,11 @@ The order, and why:
 2. The design runs and its files are written exactly as by `design` alone.
 3. Only a design whose G-code was written is sent: an infeasible design (without
    ``--allow-infeasible``) is refused before this step and opens no port.
-4. The G-code goes through the same print session `fourdmesh print` uses (same checks before
-   the first byte, journal, progress, Ctrl-C pauses and asks). A port that fails to open then
-   is exit 2 with the design kept in OUTDIR, and the message says how to print it later.
+4. The G-code goes through the same print session `fourdmesh print` uses
+   (:func:`fourdmesh.cli.printing.print_command`: same checks before the first byte, journal,
+   progress, Ctrl-C pauses and asks). A design in pieces goes to `fourdmesh print OUTDIR`'s farm:
+   every bed, on every ``--port``. A port that fails to open then is exit 2 with the design kept
+   in OUTDIR, and the message says how to print it later.
 """
 
 from __future__ import annotations
@@ -30,28 +32,30 @@ from ..errors import PrinterError, UserError
 def add_arguments(p) -> None:
     p.add_argument("--port", action="append", metavar="PORT",
                    help="print the design as soon as it is written, as `fourdmesh print` does: a device "
-                        "(/dev/ttyUSB0), socket://host:port, or 'fake' (a simulated printer)")
+                        "(/dev/ttyUSB0), socket://host:port, or 'fake' (a simulated printer); a design in "
+                        "pieces: once per printer")
     p.add_argument("--baud", type=int, help="with --port: baud rate (default: the profile's)")
     p.add_argument("--fake-args", default="", help="with --port fake: options for 'python -m fake_printer'")
     p.add_argument("--tui", action="store_true", help="with --port: the full-screen job view")
+    p.add_argument("--yes", action="store_true", help="with --port and a design in pieces: do not ask for the "
+                                                      "bed to be cleared between beds")
 
 
-def check_port_option(args) -> str | None:
-    """The one port to print on (checked, not opened), or None; UserError at once when unusable."""
-    ports = getattr(args, "port", None) or []
-    for flag in ("baud", "tui"):
+def check_port_option(args) -> list[str]:
+    """The ports to print on (checked, not opened; empty: no printing); UserError at once when unusable."""
+    ports = list(getattr(args, "port", None) or [])
+    for flag in ("baud", "tui", "yes"):
         if getattr(args, flag, None) and not ports:
             raise UserError(f"design: --{flag} is for printing; give --port too (or leave --{flag} out)")
-    if not ports:
-        return None
-    if len(ports) > 1:
-        raise UserError(f"design: {len(ports)} --port options, but a design is printed on one printer for now "
-                        f"(several come with designs in pieces); give one --port")
-    if getattr(args, "pieces", None) not in (None, 1) or getattr(args, "max_piece", None):
-        raise UserError("design: --port prints a one-piece design for now; leave out --pieces/--max-piece, "
-                        "or design in pieces and print each piece with `fourdmesh print`")
-    check_port_address(ports[0])
-    return ports[0]
+    if len(ports) > 1 and getattr(args, "pieces", None) == 1:
+        raise UserError(f"design: {len(ports)} --port options for a design in one piece (--pieces 1); give one "
+                        f"--port, or more --pieces")
+    if len(set(ports)) < len(ports):
+        raise UserError(f"design: --port {next(p for p in ports if ports.count(p) > 1)} is given twice; one "
+                        f"--port per printer")
+    for port in ports:
+        check_port_address(port)
+    return ports
 
 
 def check_port_address(port: str) -> None:
@@ -82,29 +86,36 @@ def check_port_address(port: str) -> None:
                            f"'dialout') and log in again, or check its permissions; nothing designed")
 
 
-def print_design(gcode_path: Path, port: str, args, profile) -> int:
-    """Send the written G-code through `fourdmesh print`'s session; its exit status."""
+def print_design(gcode_path: Path, ports: list[str], args, profile) -> int:
+    """Send the written one-piece G-code through `fourdmesh print`'s session; its exit status."""
+    later = f"print it with `fourdmesh print {gcode_path} --port PORT`"
+    if len(ports) > 1:
+        raise UserError(f"design: the design came out in one piece, and one piece is printed on one printer, "
+                        f"not {len(ports)}; the design is kept in {gcode_path.parent}; {later}")
     if not args.json:
-        print(f"printing {gcode_path} on {port}", file=sys.stderr)
+        print(f"printing {gcode_path} on {ports[0]}", file=sys.stderr)
+    from .printing import print_command
+
     try:
-        return _print(gcode_path, port, args, profile)
+        return print_command(gcode_path, port=ports[0], profile=profile, baud=args.baud, fake_args=args.fake_args,
+                             as_json=args.json, tui=args.tui)
     except UserError as exc:
         # Still one line; the design is kept, and the user can print it later.
-        raise type(exc)(f"{exc} (the design is kept in {gcode_path.parent}; print it with `fourdmesh print "
-                        f"{gcode_path} --port PORT`)") from None
+        raise type(exc)(f"{exc} (the design is kept in {gcode_path.parent}; {later})") from None
 
 
-def _print(gcode_path: Path, port: str, args, profile) -> int:
-    from . import printing
+def print_pieces(outdir, ports: list[str], args, profile) -> int:
+    """A design in pieces: every bed, on every port, as `fourdmesh print OUTDIR` does."""
+    if args.tui:
+        raise UserError(f"design: --tui shows one job; a design in pieces is printed with plain progress "
+                        f"(leave out --tui); the design is kept in {outdir}")
+    if not args.json:
+        print(f"printing the beds of {outdir} on {', '.join(ports)}", file=sys.stderr)
+    from ..printer.farm import run_farm_command
 
-    print_command = getattr(printing, "print_command", None)
-    if print_command is not None:  # the print session of issue 12 (SESSION_API.md)
-        return print_command(gcode_path, port=port, profile=profile, baud=args.baud, fake_args=args.fake_args,
-                             journal=None, force=False, as_json=args.json, tui=args.tui)
-    import argparse
-
-    # Until the session function lands: the same prepare/run pair `fourdmesh print` calls.
-    job_args = argparse.Namespace(port=port, profile=profile.source or profile.name, file=str(gcode_path),
-                                  force=False, resume=False, journal=None, baud=args.baud, fake_args=args.fake_args,
-                                  ping_pong=False, json=args.json, tui=args.tui)
-    return printing.run_print(job_args)
+    try:
+        return run_farm_command(outdir, ports, profile=profile, baud=args.baud, fake_args=args.fake_args,
+                                yes=args.yes, as_json=args.json)
+    except UserError as exc:
+        raise type(exc)(f"{exc} (the design is kept in {outdir}; print it with `fourdmesh print {outdir} "
+                        f"--port PORT`)") from None

@@ -100,7 +100,7 @@ def run(args) -> int:
     check_outdir(args.outdir)
     from ._design_print import check_port_option, print_design
 
-    port = check_port_option(args)  # before the slow design, without opening it (see _design_print)
+    ports = check_port_option(args)  # before the slow design, without opening it (see _design_print)
     bar = ProgressBar()
     try:
         from ..pieces import design as design_in_pieces
@@ -112,13 +112,18 @@ def run(args) -> int:
     if hasattr(result, "pieces"):
         from ._design_pieces import report_pieces
 
-        return report_pieces(result, args)
+        status = report_pieces(result, args)  # infeasible pieces raise here: then no port is opened
+        if ports:
+            from ._design_print import print_pieces
+
+            return print_pieces(args.outdir, ports, args, profile)
+        return status
     written = write_outputs(result, args.outdir)
     report = result.report()
     if args.json:
         # With --port the print's events follow as JSON lines: the report is then the first line.
         print(json.dumps({"report": report, "outputs": {k: str(v) for k, v in written.items()}},
-                         indent=None if port else 2))
+                         indent=None if ports else 2))
     else:
         print_summary(report, written)
     if not result.feasible and not options.allow_infeasible:
@@ -129,8 +134,8 @@ def run(args) -> int:
                         f"{written['report.txt']} and preview.svg); no G-code written -- try {longer} "
                         "(joints take a fixed length at each beam end), a narrower --beam-width, "
                         "or --allow-infeasible")
-    if port:  # only a design whose G-code was written gets here: a refused one opens no port
-        return print_design(written["pattern.gcode"], port, args, profile)
+    if ports:  # only a design whose G-code was written gets here: a refused one opens no port
+        return print_design(written["pattern.gcode"], ports, args, profile)
     return 0
 
 
