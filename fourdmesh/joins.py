@@ -293,6 +293,10 @@ def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list
     relative_e = False
     segs = []
     for raw in lines:
+        # Only moves on the wanted layer matter (and what sets the height or the E mode): the
+        # rest of a big program is skipped unparsed.
+        if abs(z - z_mm) >= tol_mm and "Z" not in raw and "M8" not in raw and "G92" not in raw:
+            continue
         cmd = parse_line(raw)
         if cmd is None:
             continue

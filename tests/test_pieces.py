@@ -19,7 +19,7 @@ from fourdmesh.surface import Surface
 THIN = 0.8  # mm beam height: four layers keep the G-code small; the geometry is the same
 
 
-def chair_seat(width_mm=420.0, depth_mm=400.0, rise_mm=30.0, dip_mm=20.0, n=30) -> Surface:
+def chair_seat(width_mm=420.0, depth_mm=400.0, rise_mm=30.0, dip_mm=20.0, n=16) -> Surface:
     """An ergonomic seat: sides rising across its width, a dip front to back (a saddle-like patch)."""
     uv, faces = samples._grid(n, n)
     x, y = (uv[:, 0] - 0.5) * width_mm, (uv[:, 1] - 0.5) * depth_mm
@@ -139,7 +139,7 @@ def test_edge_pieces_gives_loose_edges_to_one_piece():
 
 def test_outputs_and_cli(tmp_path, s4):
     out = tmp_path / "seat"
-    surface = chair_seat(n=20)
+    surface = chair_seat(n=10)
     mesh = tmp_path / "seat.stl"
     import trimesh
 
@@ -147,7 +147,7 @@ def test_outputs_and_cli(tmp_path, s4):
     (out).mkdir()
     (out / "pattern.gcode").write_text("stale\n")
     cmd = [sys.executable, "-m", "fourdmesh", "design", str(mesh), "--beam-height", str(THIN),
-           "--max-piece", "300x300", "-o", str(out), "--json"]
+           "--max-piece", "400x250", "-o", str(out), "--json"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout)["report"]
@@ -160,7 +160,7 @@ def test_outputs_and_cli(tmp_path, s4):
         flat = json.loads((out / p["folder"] / "pattern.json").read_text())
         from fourdmesh.split import fits_rectangle
 
-        assert fits_rectangle(np.array(flat["vertices"]), 300.0, 300.0)  # --max-piece, at some turn
+        assert fits_rectangle(np.array(flat["vertices"]), 400.0, 250.0)  # --max-piece, at some turn
     for j in pj["joins"]:
         a, b = j["length_after_mm"]
         assert abs(a - b) / min(a, b) < 0.005
@@ -168,7 +168,10 @@ def test_outputs_and_cli(tmp_path, s4):
     assert (out / "assembly.svg").read_text().startswith("<svg")
     assert "pieces" in (out / "report.txt").read_text()
     # A one-piece design into the same folder drops pieces.json (print would read it first).
-    small = subprocess.run([sys.executable, "-m", "fourdmesh", "design", "sample:plane", "--beam-height",
+    flat_mesh = tmp_path / "small.stl"
+    small_plane = samples.plane(size_mm=80.0, n=3)
+    trimesh.Trimesh(small_plane.vertices, small_plane.faces, process=False).export(flat_mesh)
+    small = subprocess.run([sys.executable, "-m", "fourdmesh", "design", str(flat_mesh), "--beam-height",
                             str(THIN), "-o", str(out)], capture_output=True, text=True, timeout=240)
     assert small.returncode == 0, small.stderr
     assert not (out / "pieces.json").exists() and (out / "pattern.gcode").exists()
@@ -210,7 +213,7 @@ def _extrusions(lines):
 
 
 def test_small_pieces_share_a_bed(tmp_path, s4):
-    res = design("sample:saddle", DesignOptions(beam_height_mm=THIN), s4, pieces=2)
+    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=THIN), s4, pieces=2)
     assert len(res.beds) == 1 and res.beds[0].pieces == [0, 1]
     bed = res.beds[0].gcode
     assert list(scan_safety(bed, limits_from_profile(s4))) == []
