@@ -41,8 +41,12 @@ HOTEND_HEAT_C_PER_S = 2.0
 BED_HEAT_C_PER_S = 0.5
 AMBIENT_C = 25.0
 _PUSH_MOVES = 1 << 15  # moves gathered before they go to the planner
-_SETTINGS = ("M201", "M203", "M204", "M205", "M220")
+_SETTINGS = ("M201", "M203", "M205")
 _STOPS = ("G28", "G29", "M400")
+_IN_RUN = ("G92", "M204", "M220")
+# What the reader follows; any other code (M73, M106, T0, ...) changes nothing it estimates.
+_FOLLOWED = frozenset(("G0", "G1", "G2", "G3", "G4", "G90", "G91", "M82", "M83", "G20", "G21", "M104", "M109",
+                       "M140", "M190", *_STOPS, *_SETTINGS))
 
 
 @dataclass
@@ -130,19 +134,28 @@ class _Reader:
         self._singles_to_batch()
         self.batch_marks.append((line_index, self.batch_moves))
 
-    def run(self, words: np.ndarray, codes: np.ndarray, marks=()) -> None:
-        """Plain moves: word rows (machine.COLUMNS), their codes 0..3; ``marks`` (line, p)."""
+    def run(self, words: np.ndarray, codes: np.ndarray, marks=(), events=()) -> None:
+        """Plain moves: word rows (machine.COLUMNS), their codes 0..3; ``marks`` (line, p);
+        ``events`` (p, command): G92, M204 or M220 after the first p moves."""
         self._singles_to_batch()
-        x, y, z, e, feed, *_ = self.machine.run(words)
-        feed = np.where(np.isnan(feed), DEFAULT_FEED_MM_MIN, feed)  # no F yet: Marlin's default
-        dx, dy, dz, de = np.diff(x), np.diff(y), np.diff(z), np.diff(e)
+        run = self.machine.run(words, [(p, cmd.params) for p, cmd in events if cmd.code == "G92"])
+        feed = np.where(np.isnan(run.feed), DEFAULT_FEED_MM_MIN, run.feed)  # no F yet: Marlin's default
+        dx, dy, dz, de = (run.delta[a] for a in "XYZE")
         arcs = (codes >= 2) & ~(np.isnan(words[:, 5]) & np.isnan(words[:, 6]) & np.isnan(words[:, 7]))
         if arcs.any():
             dx, dy = dx.copy(), dy.copy()
             dx[arcs], dy[arcs] = _arcs_as_chords(codes[arcs], words[arcs], dx[arcs], dy[arcs], self.machine.scale)
-        base = self.batch_moves
-        self.batch_marks.extend((line, base + int(p)) for line, p in marks)
-        self._to_batch(dx, dy, dz, de, feed / 60.0, z[1:])
+        feed, z = feed / 60.0, run.after["Z"]
+        marks = list(marks)
+        prev = 0
+        for p, cmd in [e for e in events if e[1].code != "G92"] + [(len(dx), None)]:
+            # Settings apply from their place in the run on: the moves before go as they were.
+            if p > prev or cmd is None:
+                mine = [(line, q - prev) for line, q in marks if prev <= q < p or (cmd is None and q >= prev)]
+                self._to_batch(dx[prev:p], dy[prev:p], dz[prev:p], de[prev:p], feed[prev:p], z[prev:p], mine)
+                prev = p
+            if cmd is not None:
+                self._setting(cmd.code, cmd.params)
 
     def move(self, code: str, p: dict[str, float], line_no: int, text: str) -> None:
         for value in p.values():
@@ -165,8 +178,14 @@ class _Reader:
             self.singles = []
             self._to_batch(*cols)
 
-    def _to_batch(self, dx, dy, dz, de, feed_mm_s, z) -> None:
-        self.batch.append((dx, dy, dz, de, feed_mm_s, z))
+    def _settings(self) -> tuple[float, float, float, float]:
+        lim = self.limits
+        return lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
+
+    def _to_batch(self, dx, dy, dz, de, feed_mm_s, z, marks=()) -> None:
+        base = self.batch_moves
+        self.batch_marks.extend((line, base + q) for line, q in marks)
+        self.batch.append((dx, dy, dz, de, feed_mm_s, z, self._settings()))
         self.batch_moves += len(dx)
         if self.batch_moves >= _PUSH_MOVES:
             self.push()
@@ -179,13 +198,20 @@ class _Reader:
                 self.planner.mark(line)
             self.batch_marks = []
             return
-        dx, dy, dz, de, feed, z = (np.concatenate(c) for c in zip(*self.batch))
+        parts = self.batch
+        dx, dy, dz, de, feed, z = (np.concatenate(c) for c in list(zip(*parts))[:6])
+        settings = None
+        if any(part[6] != parts[0][6] for part in parts) or parts[0][6] != self._settings():
+            sizes = [len(part[0]) for part in parts]
+            settings = [np.repeat([part[6][k] for part in parts], sizes) for k in range(4)]
         self.batch, self.batch_moves = [], 0
         moving = (dx != 0) | (dy != 0) | (dz != 0) | (de != 0)
         at = np.concatenate([[0], np.cumsum(moving)])
         marks = [(line, int(at[p])) for line, p in self.batch_marks]
         self.batch_marks = []
         dx, dy, dz, de, z, feed = (a[moving] for a in (dx, dy, dz, de, z, feed))
+        if settings is not None:
+            settings = [a[moving] for a in settings]
         self.moves += int(len(dx))
         # Running sums in order, as adding each move in turn would give.
         self.filament = float(np.cumsum(np.concatenate([[self.filament], de]))[-1])
@@ -200,7 +226,7 @@ class _Reader:
                 if z_mm > self.max_z_extruded + 1e-6:
                     self.max_z_extruded = z_mm
                     self.z_layers += 1
-        self.planner.add(dx, dy, dz, de, feed, marks)
+        self.planner.add(dx, dy, dz, de, feed, marks, settings)
 
     # -- other commands -------------------------------------------------------------------
     def command(self, cmd: Command, line_no: int) -> None:
@@ -232,6 +258,9 @@ class _Reader:
             self.planner.dwell(dwell)
         elif code in ("M104", "M140", "M109", "M190"):
             self._heat(code, p)
+        elif code in ("M204", "M220"):  # recorded with each move: no need to plan what came before
+            self._singles_to_batch()
+            self._setting(code, p)
         elif code in _SETTINGS:
             self.push()
             self._setting(code, p)
@@ -280,12 +309,13 @@ class _Reader:
 def _arcs_as_chords(codes, words, dx, dy, scale: float):
     """Arcs planned as one move each, along the chord's direction but the arc's length."""
     chord = np.hypot(dx, dy)
-    i, j, r_word = (words[:, k] * scale for k in (5, 6, 7))
+    ijr = words[:, 5:8] * scale
+    by_r = ~np.isnan(ijr[:, 2])
+    ijr[np.isnan(ijr)] = 0.0
+    i, j, r_word = ijr.T
     with np.errstate(all="ignore"):
-        by_r = ~np.isnan(r_word)
-        r = np.where(by_r, np.abs(r_word), np.hypot(np.nan_to_num(i), np.nan_to_num(j)))
+        r = np.where(by_r, np.abs(r_word), np.hypot(i, j))
         sweep_r = np.where(r > 0, 2 * np.arcsin(np.minimum(1.0, chord / (2 * r))), 0.0)
-        i, j = np.nan_to_num(i), np.nan_to_num(j)
         a0 = np.arctan2(-j, -i)
         a1 = np.arctan2(dy - j, dx - i)
         sweep_ij = np.where(codes == 3, (a1 - a0) % (2 * math.pi), (a0 - a1) % (2 * math.pi))
@@ -344,15 +374,28 @@ class EstimateStream:
         move_lines = np.flatnonzero(code >= 0)
         reader.commands += len(move_lines)
         start = 0  # first chunk line not yet followed
-        for i, cmd in chunk.commands + [(chunk.n_lines, None)]:
+        # Commands that cut the moves into runs; G92, M204 and M220 travel inside a run; the
+        # rest changes nothing the estimate follows.
+        cutting, events = [], []
+        for i, cmd in chunk.commands:
+            if cmd.code in _IN_RUN:
+                events.append((i, cmd))
+            elif not cmd.code or cmd.code in _FOLLOWED:
+                cutting.append((i, cmd))
+        reader.commands += len(chunk.commands) - len(cutting)  # the cutting ones count themselves
+        event_lines = np.array([i for i, _ in events], np.int64)
+        for i, cmd in cutting + [(chunk.n_lines, None)]:
             # The plain moves before line i, and the checkpoints up to line i (before its command).
             a, b = np.searchsorted(move_lines, [start, i])
             m0, m1 = np.searchsorted(marks, [start, i + 1])
+            e0, e1 = np.searchsorted(event_lines, [start, i])
             here = marks[m0:m1]
-            if b > a:
-                lines = move_lines[a:b]
+            lines = move_lines[a:b]
+            if b > a or e1 > e0:
                 p = np.searchsorted(lines, here)
-                reader.run(chunk.words[lines], code[lines], [(n0 + int(m), int(q)) for m, q in zip(here, p)])
+                at = np.searchsorted(lines, event_lines[e0:e1]).tolist()
+                reader.run(chunk.words[lines], code[lines], [(n0 + int(m), int(q)) for m, q in zip(here, p)],
+                           [(q, events[e0 + k][1]) for k, q in enumerate(at)])
             else:
                 for m in here.tolist():
                     reader.mark(n0 + m)

@@ -85,10 +85,11 @@ def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, to
 def _run_violations(machine: Machine, chunk, lines: np.ndarray, bounds: dict, tol: float):
     """(chunk line, problem) for the plain moves of ``lines``, in order."""
     offsets = dict(machine.offset)
-    x, y, z, _, _, kx, ky, kz = machine.run(chunk.words[lines])
+    run = machine.run(chunk.words[lines])
     hits = []
-    for axis, pos, known, col in (("X", x, kx, 0), ("Y", y, ky, 1), ("Z", z, kz, 2)):
-        at = pos[1:] + offsets[axis]
+    for col, axis in enumerate("XYZ"):
+        known = run.known[axis]
+        at = run.after[axis] + offsets[axis]
         out = known & ~np.isnan(chunk.words[lines, col]) & ((at < -tol) | (at > bounds[axis] + tol))
         for k in np.flatnonzero(out).tolist():
             hits.append((k, "XYZ".index(axis), _out_of_bounds(axis, float(at[k]), offsets[axis], bounds[axis], tol)))

@@ -371,38 +371,72 @@ class Machine:
             deltas.append(pos[axis] - old)
         return deltas[0], deltas[1], deltas[2], deltas[3]
 
-    def run(self, words: np.ndarray) -> tuple[np.ndarray, ...]:
+    def run(self, words: np.ndarray, resets=()) -> "Run":
         """Follow a run of moves given as word rows (:data:`COLUMNS`, NaN: no such word).
 
-        Returns the logical X, Y, Z, E before and after each move (n + 1 values each, the
-        first the position before the run), the feedrate of each move (mm/min, NaN before
-        any F) and, for X, Y, Z, whether the machine position is known after each move.
+        ``resets``: ``(p, G92 words)`` -- a G92 after the first ``p`` moves, in order (the
+        estimator's shortcut for slicers' per-layer ``G92 E0``; it does not interrupt the run).
         """
         s = self.scale
-        out, known = [], []
+        n = len(words)
+        run = Run({}, {}, None, {})
         for k, axis in enumerate(AXES):
-            v = words[:, k]
-            if s != 1.0:
-                v = v * s
+            v = words[:, k] * s if s != 1.0 else words[:, k]
             absolute = self.absolute_e if axis == "E" else self.absolute
-            start = np.array([self.pos[axis]])
+            cuts = [(p, g[axis] * s) for p, g in resets if axis in g and math.isfinite(g[axis])]
+            start = self.pos[axis]
             if absolute:
-                a = _fill_forward(np.concatenate([start, v]))
+                if cuts:  # a G92 is an absolute position with no motion: a row, then dropped
+                    at = [p for p, _ in cuts]
+                    a = _fill_forward(np.concatenate([[start], np.insert(v, at, [c for _, c in cuts])]))
+                    rows = np.ones(len(a) - 1, bool)
+                    rows[np.asarray(at) + np.arange(len(at))] = False
+                    run.after[axis], run.delta[axis] = a[1:][rows], np.diff(a)[rows]
+                    before = a[:-1][~rows]
+                else:
+                    a = _fill_forward(np.concatenate([[start], v]))
+                    run.after[axis], run.delta[axis] = a[1:], np.diff(a)
+                end = float(a[-1])
             else:
-                a = np.cumsum(np.concatenate([start, np.where(np.isnan(v), 0.0, v)]))
-            out.append(a)
+                step = np.where(np.isnan(v), 0.0, v)
+                afters, deltas, before, prev = [], [], [], 0
+                for p, c in cuts + [(n, None)]:  # sums restart at each G92, as the printer's
+                    a = np.cumsum(np.concatenate([[start], step[prev:p]]))
+                    afters.append(a[1:])
+                    deltas.append(np.diff(a))
+                    if c is not None:
+                        before.append(a[-1])
+                    start, prev = (a[-1] if c is None else c), p
+                run.after[axis] = np.concatenate(afters) if len(afters) > 1 else afters[0]
+                run.delta[axis] = np.concatenate(deltas) if len(deltas) > 1 else deltas[0]
+                end = float(start)
             if axis != "E":
-                seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(len(v), bool)
-                known.append(seen | self.known[axis])
-                if len(v):
-                    self.known[axis] = bool(known[-1][-1])
-            self.pos[axis] = float(a[-1])
+                seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(n, bool)
+                run.known[axis] = seen | self.known[axis]
+                if n:
+                    self.known[axis] = bool(run.known[axis][-1])
+                if cuts and self.known[axis]:
+                    for (_, c), b in zip(cuts, np.asarray(before).tolist()):
+                        self.offset[axis] += b - c
+            self.pos[axis] = end
         f = words[:, 4]
         f = np.where(f > 0, f * s if s != 1.0 else f, np.nan)
-        feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
-        if len(feed) and not math.isnan(feed[-1]):
-            self.feed_mm_min = float(feed[-1])
-        return (*out, feed, *known)
+        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
+        if n and not math.isnan(run.feed[-1]):
+            self.feed_mm_min = float(run.feed[-1])
+        return run
+
+
+@dataclass
+class Run:
+    """What a run of moves did: per axis the logical position after each move and each
+    move's delta (mm), the feedrate (mm/min, NaN before any F), and for X/Y/Z whether the
+    machine position is known after each move."""
+
+    after: dict
+    delta: dict
+    feed: np.ndarray | None
+    known: dict
 
 
 def _fill_forward(a: np.ndarray) -> np.ndarray:

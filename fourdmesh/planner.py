@@ -113,12 +113,14 @@ class Planner:
         self.flush()
         self._time_s += max(0.0, seconds)
 
-    def add(self, dx, dy, dz, de, feed_mm_s, marks: Iterable[tuple[int, int]] = ()) -> None:
+    def add(self, dx, dy, dz, de, feed_mm_s, marks: Iterable[tuple[int, int]] = (), settings=None) -> None:
         """Queue moves by their axis deltas (mm) at their feedrates (mm/s): arrays (or numbers).
 
         ``marks`` are ``(line index, p)``: a :meth:`mark` made after the first ``p`` of these moves.
+        ``settings``: per-move (print, travel, retract accel, feed percent), see :func:`_blocks`.
         """
-        keep, blk = _blocks(self.limits, *(np.atleast_1d(np.asarray(a, dtype=float)) for a in (dx, dy, dz, de, feed_mm_s)))
+        moves = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (dx, dy, dz, de, feed_mm_s))
+        keep, blk = _blocks(self.limits, *moves, settings=settings)
         marks = list(marks)
         if marks:
             before = np.concatenate([[0], np.cumsum(keep)])  # blocks made before move p
@@ -170,18 +172,26 @@ class Planner:
         self.queue = [{k: cols[k][n_exec:total] for k in _COLS}] if self.queued else []
 
 
-def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s):
-    """Planner.add's block parameters for arrays of moves: (moves kept, columns)."""
+def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s, settings=None):
+    """Planner.add's block parameters for arrays of moves: (moves kept, columns).
+
+    ``settings``: (print, travel, retract accel, feed percent) per move (arrays), when M204 or
+    M220 changed them among these moves; else the limits' own.
+    """
     dx, dy, dz, de, feed = (np.asarray(a, dtype=float) for a in (dx, dy, dz, de, feed_mm_s))
     xyz2 = dx * dx + dy * dy + dz * dz
     move = xyz2 > 1e-18
     keep = move | (de > 1e-9) | (de < -1e-9)
     dx, dy, dz, de, feed, xyz2, move = (a[keep] for a in (dx, dy, dz, de, feed, xyz2, move))
+    if settings is None:
+        p_acc, t_acc, r_acc, percent = lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
+    else:
+        p_acc, t_acc, r_acc, percent = (np.asarray(a, dtype=float)[keep] for a in settings)
     length = np.where(move, np.sqrt(xyz2), np.abs(de))
-    accel = np.where(move, np.where(de > 1e-12, lim.print_accel, lim.travel_accel), lim.retract_accel)
+    accel = np.where(move, np.where(de > 1e-12, p_acc, t_acc), r_acc)
     inv = 1.0 / length
     unit = {"ux": dx * inv, "uy": dy * inv, "uz": dz * inv, "ue": de * inv}
-    v_nom = feed * lim.feed_percent * 0.01
+    v_nom = feed * percent * 0.01
     v_nom = np.array(v_nom, dtype=float)  # own copies: capped in place below
     accel = np.array(accel, dtype=float)
     for axis, u in zip("XYZE", unit.values()):

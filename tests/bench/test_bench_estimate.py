@@ -1,0 +1,125 @@
+"""``estimate FILE`` against a plain Python loop that splits every line of the same file.
+
+    python3 -m pytest -m bench -s -q tests/bench/test_bench_estimate.py
+
+Issue 14's figure: the estimate of any file within 3x the reference, measured in the same run
+(the machine is shared and noisy), on two inputs written here:
+
+* ``raster``: 300k lines as fourdmesh writes them -- short serpentine rows, links, retracts,
+  Z hops, layer comments and M73 progress;
+* ``sliced``: 300k lines as a slicer with arc fitting writes them (PrusaSlicer-like):
+  ``;TYPE:``/``;WIDTH:`` comments, G2/G3 with I/J, moves with F first or last, ``G1 F`` alone,
+  M204 per feature, M106 fan and ``G92 E0`` with absolute E every layer.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from fourdmesh.estimate import estimate_file
+from fourdmesh.profile import load_profile
+
+pytestmark = pytest.mark.bench
+N_LINES = 300_000
+
+
+def raster_file(path, n=N_LINES):
+    rng = np.random.default_rng(1)
+    out = ["G28", "G90", "M83", "M104 S215", "M140 S60", "M190 S60", "M109 S215", "G92 E0"]
+    z, layer, x, y = 0.2, 0, 20.0, 20.0
+    while len(out) < n:
+        out += [";LAYER_CHANGE", f";Z:{z:.3f}", ";HEIGHT:0.2", f";LAYER:{layer}", f"M73 P{layer % 100} R{999 - layer}",
+                "G1 E-0.8 F2400", f"G1 Z{z + 0.4:.3f} F600", f"G0 X{x:.3f} Y{y:.3f} F9000", f"G1 Z{z:.3f} F600",
+                "G1 E0.8 F2400", ";TYPE:actuator", ";WIDTH:0.9"]
+        first = True
+        for row in range(int(rng.integers(80, 160))):
+            x1 = 20.0 + float(rng.uniform(30, 60)) if row % 2 == 0 else 20.0
+            out.append(f"G1 X{x1:.3f} E{abs(x1 - x) * 0.0372:.5f}" + (" F2500" if first else ""))
+            first = False
+            y += 0.9
+            out.append(f"G1 Y{y:.3f} E{0.9 * 0.0372:.5f}")
+            x = x1
+        z, layer, y = round(z + 0.2, 3), layer + 1, 20.0
+    path.write_text("\n".join(out[:n]) + "\n")
+
+
+def sliced_file(path, n=N_LINES):
+    rng = np.random.default_rng(2)
+    out = ["M201 X1000 Y1000 Z200 E5000", "M203 X200 Y200 Z12 E120", "M204 P1000 R1000 T1250",
+           "M205 X8.00 Y8.00 Z0.40 E1.50", "G28 ; home all", "G90", "M82", "M104 S215", "M109 S215", "G92 E0"]
+    z, layer = 0.2, 0
+    cx, cy = 110.0, 110.0
+    while len(out) < n:
+        out += [";LAYER_CHANGE", f";Z:{z:.2f}", ";HEIGHT:0.2", "G92 E0", f"G1 Z{z:.3f} F7800", "M106 S255"]
+        e = 0.0
+        for feature in ("Perimeter", "External perimeter", "Solid infill", "Internal infill"):
+            out += [f";TYPE:{feature}", f";WIDTH:{rng.uniform(0.4, 0.5):.6f}", f"M204 P{rng.choice([800, 1000])}",
+                    f"G1 F{rng.choice([1800, 2400, 3600])}"]
+            a = float(rng.uniform(0, 2 * math.pi))
+            r = float(rng.uniform(10, 80))
+            for k in range(int(rng.integers(40, 120))):
+                kind = rng.random()
+                if kind < 0.3:  # an arc-fitted stretch
+                    a2 = a + float(rng.uniform(0.2, 1.2))
+                    x2, y2 = cx + r * math.cos(a2), cy + r * math.sin(a2)
+                    i, j = cx - (cx + r * math.cos(a)), cy - (cy + r * math.sin(a))
+                    e += r * (a2 - a) * 0.033
+                    out.append(f"G3 X{x2:.3f} Y{y2:.3f} I{i:.3f} J{j:.3f} E{e:.5f}")
+                    a = a2
+                elif kind < 0.9:
+                    a2 = a + float(rng.uniform(0.01, 0.1))
+                    x2, y2 = cx + r * math.cos(a2), cy + r * math.sin(a2)
+                    e += r * (a2 - a) * 0.033
+                    out.append(f"G1 X{x2:.3f} Y{y2:.3f} E{e:.5f}")
+                    a = a2
+                elif kind < 0.95:
+                    out.append(f"G1 E{e - 0.8:.5f} F2100")
+                    out.append(f"G1 E{e:.5f}")
+                else:
+                    r = float(rng.uniform(10, 80))
+                    out.append(f"G0 F9000 X{cx + r * math.cos(a):.3f} Y{cy + r * math.sin(a):.3f}")
+        z, layer = round(z + 0.2, 3), layer + 1
+    out.append("M107")
+    path.write_text("\n".join(out[:n]) + "\n")
+
+
+def split_loop(path) -> int:
+    words = 0
+    with open(path) as fh:
+        for line in fh:
+            words += len(line.split())
+    return words
+
+
+def best_of(n, fn):
+    best, out = math.inf, None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+@pytest.mark.parametrize("kind", ["raster", "sliced"])
+def test_bench_estimate_against_a_split_loop(tmp_path, kind):
+    profile = load_profile("stacker_s4")
+    path = tmp_path / f"{kind}.gcode"
+    (raster_file if kind == "raster" else sliced_file)(path)
+    # Interleaved, best of several: the machine is shared.
+    t_ref = t_est = math.inf
+    est = None
+    for _ in range(4):
+        t, _ = best_of(1, lambda: split_loop(path))
+        t_ref = min(t_ref, t)
+        t, est = best_of(1, lambda: estimate_file(path, profile))
+        t_est = min(t_est, t)
+    ratio = t_est / t_ref
+    print(f"\n{kind}: {N_LINES} lines, {path.stat().st_size / 1e6:.1f} MB; estimate {t_est:.3f} s, split loop "
+          f"{t_ref:.3f} s: ratio {ratio:.2f} (target <= 3); print time {est.time_s / 3600:.2f} h, "
+          f"{est.moves} moves, {est.layers} layers")
+    assert est.moves > 0.8 * N_LINES * (0.9 if kind == "raster" else 0.7)
+    assert ratio <= 3.0
