@@ -341,6 +341,14 @@ class Recorder:
     measured: list[str] = field(default_factory=list)  # what this recording stored
     skipped: list[str] = field(default_factory=list)
     last: Recorded | None = None
+    joined: bool = False
+
+    @property
+    def recorded(self) -> Recorded | None:
+        """What this recording did, as one store of everything would have reported it."""
+        if self.last is None:
+            return None
+        return Recorded(self.last.path, self.last.session_number, self.joined, self.last.session)
 
     @classmethod
     def for_target(cls, profile, kind: str, target: RecordTarget, *, path=None, material=None) -> "Recorder":
@@ -356,6 +364,8 @@ class Recorder:
     def _put(self, measurements, skipped) -> Recorded:
         done = store_values(self.profile, self.kind, self.coupon_set, measurements, skipped,
                             number=self.session_number, path=self.path, material=self.material)
+        if self.last is None:
+            self.joined = done.added_to_existing  # the session was there before this recording
         self.session_number, self.last = done.session_number, done
         self.measured += list(measurements)
         self.skipped += list(skipped)

@@ -223,7 +223,7 @@ class CalibrationApp(App[Saved | None]):
                 if text.strip() and cid not in self.stored_now and cid not in self.recorder.skipped]
 
     def _result(self) -> Saved | None:
-        return Saved(self.recorder.last, len(self.recorder.measured)) if self.recorder.last else None
+        return Saved(self.recorder.recorded, len(self.recorder.measured)) if self.recorder.last else None
 
     def action_save(self) -> None:
         if self.errors:
