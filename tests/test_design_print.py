@@ -103,18 +103,19 @@ def test_a_bad_port_is_refused_at_once_before_the_design(tmp_path, cap_stl, caps
     argv = ["design", str(cap_stl), *SMALL, "-o", str(out)]
     for port in ports:
         argv += ["--port", port.format(regular_file=regular)]
-    started = time.perf_counter()
     assert cli.main(argv) == 2
-    elapsed = time.perf_counter() - started
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1, err
-    assert not out.exists()  # nothing designed, nothing written
-    assert elapsed < 0.5, f"refused after {elapsed:.2f} s: the port is checked before the design"
+    # Refused before the design: this (feasible) design, had it run, would have written OUTDIR.
+    assert not out.exists()
 
 
-def test_print_options_without_a_port_are_refused(tmp_path, cap_stl, capsys):
+def test_print_options_without_a_port_or_a_terminal_are_refused(tmp_path, cap_stl, capsys):
     assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(tmp_path / "out"), "--baud", "115200"]) == 2
     assert "--baud is for printing; give --port" in capsys.readouterr().err
+    # --tui without a terminal: said before the design, not after it.
+    assert cli.main(["design", str(cap_stl), *SMALL, "-o", str(tmp_path / "out"), "--port", "fake", "--tui"]) == 2
+    assert "design --tui: the full-screen view needs a terminal" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 

@@ -53,6 +53,10 @@ def check_port_option(args) -> list[str]:
     if len(set(ports)) < len(ports):
         raise UserError(f"design: --port {next(p for p in ports if ports.count(p) > 1)} is given twice; one "
                         f"--port per printer")
+    if getattr(args, "tui", False):
+        from .tui import require_terminal  # the job screen's own check, before a design it would follow
+
+        require_terminal("design --tui")
     for port in ports:
         check_port_address(port)
     return ports
