@@ -233,6 +233,12 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
     too_curved = bends & (curvature > profile.material.max_bending_curvature_per_mm)
     fits = ~bends | (bend <= available + 1e-12)
     feasible = fits & ~too_curved
+    # What this net could bend at most: the strongest calibrated theta over each beam's room,
+    # per mm of arc (the room, not the edge, decides it).
+    strongest = max((t for kk, t in curve if 0 < int(kk) < n), default=theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where((arc > 0) & ~stub, strongest * free / np.where(arc > 0, arc, 1.0), np.nan)
+    beams = np.isfinite(reach)
     blocks: list[Block] = []
     for e in range(len(flat.edges)):
         blocks.extend(_bending_beam(e, p0[e], u[e], geo.regions[e], act[e], theta_b[e] if bends[e] else 0.0,
@@ -258,6 +264,10 @@ def actuate_bending(flat: FlatMesh, *, curve: list[tuple[int, float]], layer_hei
                 "constraint_layers": n - k, "layer_height_mm": layer_height_mm, "min_passive_mm": p_min,
                 "passive_end_mm": p_min, "joint_core_mm": geo.core_mm,
                 "min_bend_rad": min_bend_rad, "needed_rad_per_mm": float(need.max(initial=0.0)),
+                "reachable_curvature_per_mm": {
+                    "min": float(np.nanmin(reach)) if beams.any() else 0.0,
+                    "median": float(np.nanmedian(reach)) if beams.any() else 0.0,
+                    "needed": float(np.nanmax(np.where(bends, curvature, np.nan))) if bends.any() else 0.0},
                 "too_curved_edges": np.flatnonzero(too_curved).tolist(),
                 "porous_edges": int((~bends & ~stub).sum()), "absorbed_edges": np.flatnonzero(absorbed).tolist(),
                 "stub_edges": np.flatnonzero(stub).tolist()},

@@ -61,7 +61,7 @@ def parse_max_deviation(value) -> tuple[float, str]:
     else:
         text = str(value).strip().lower()
         unit = "%" if text.endswith("%") else "mm"
-        text = text.rstrip("%").removesuffix("mm").strip()
+        text = text.removesuffix("%").removesuffix("mm").strip()
         try:
             number = float(text)
         except ValueError:

@@ -97,6 +97,9 @@ def build_report(result) -> dict:
         },
         "parameters": _parameters(result),
         "geometry": geometry_summary(result.stage_info, pattern),
+        "room": room_summary(pattern),
+        "fidelity": fidelity_summary(result.stage_info),
+        "layout": result.stage_info.get("layout"),
         "feasibility": {
             "feasible": bool(pattern.feasible.all()),
             "infeasible_count": int((~pattern.feasible).sum()),
@@ -107,6 +110,48 @@ def build_report(result) -> dict:
         "stage_info": _jsonable(result.stage_info),
         "notes": list(pattern.notes) + list(result.notes),
     }
+
+
+def room_summary(pattern) -> dict:
+    """Each edge's room for its actuator, the pattern's room fraction and the worst margin.
+
+    Room: the beam's mean lengthwise length less its passive ends (fourdmesh.actuate); the
+    margin is available less required shrink (mm) or bend (rad), < 0 where infeasible.
+    """
+    from .actuate import room_mm
+
+    room = room_mm(pattern)
+    l0 = pattern.flat.flat_length_mm
+    printed = ~np.isin(np.arange(len(l0)), pattern.params.get("stub_edges", [])) & (l0 > 0)
+    frac = room[printed] / l0[printed]
+    req, avail = np.asarray(pattern.required_mm), np.asarray(pattern.available_mm)
+    margin = avail - req
+    acting = printed & (req > 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(avail[acting] > 0, req[acting] / avail[acting], np.inf)
+    out = {
+        "fraction_mean": float(frac.mean()) if len(frac) else None,
+        "fraction_min": float(frac.min()) if len(frac) else None,
+        "passive_end_mm": pattern.params.get("passive_end_mm"),
+        "joint_core_mm": pattern.params.get("joint_core_mm"),
+        "worst_margin": float(margin[acting].min()) if acting.any() else None,
+        "worst_margin_edge": int(np.flatnonzero(acting)[np.argmin(margin[acting])]) if acting.any() else None,
+        "worst_ratio": float(ratio.max()) if len(ratio) else 0.0,
+        "margin_unit": "rad" if pattern.flat.method == "bending" else "mm",
+        "per_edge_mm": [round(float(r), 3) for r in room],
+    }
+    if pattern.flat.method == "bending":
+        out["reachable_curvature_per_mm"] = pattern.params.get("reachable_curvature_per_mm")
+    return out
+
+
+def fidelity_summary(info: dict) -> dict | None:
+    fid, density = info.get("fidelity"), info.get("density")
+    if fid is None:
+        return None
+    return {**fid, "bound_mm": density.get("max_deviation_mm") if density else None,
+            "decided_by": density.get("decided_by") if density else None,
+            "verdict": density.get("message") if density else None}
 
 
 def geometry_summary(info: dict, pattern) -> dict:
@@ -121,7 +166,8 @@ def geometry_summary(info: dict, pattern) -> dict:
                    mean_edge_length_mm=d.get("mean_edge_length_mm"), min_angle_deg=d.get("min_angle_deg"),
                    remeshed=d.get("remeshed"),
                    outline_deviation_mm=d.get("outline_deviation_mm"),
-                   max_length_ratio=f.get("max_length_ratio"), flipped_faces=f.get("flipped_faces"))
+                   max_length_ratio=f.get("max_length_ratio"), flipped_faces=f.get("flipped_faces"),
+                   conformal_max_length_ratio=f.get("conformal_max_length_ratio"))
     if "chebyshev" in info:
         c = info["chebyshev"]
         keys = ("spacing_mm", "nodes", "outline_nodes", "unplaced_nodes", "unplaced_edges", "convex_edges",
@@ -156,8 +202,10 @@ def _geometry_lines(rep: dict) -> list[str]:
         if g.get("remeshed") is False:
             lines.append("  (the isotropic tidy pass would have broken the disk: plain quadric edge collapse kept)")
         if g.get("max_length_ratio") is not None:
-            lines.append(f"  conformal flattening: flat/3D edge length up to {g['max_length_ratio']:.4f} "
-                         f"(min exactly 1), {_fmt(g['flipped_faces'])} flipped triangles")
+            scp = g.get("conformal_max_length_ratio")
+            lines.append(f"  flattening: flat/3D edge length up to {g['max_length_ratio']:.4f} (min exactly 1"
+                         + (f"; the conformal map alone: up to {scp:.4f}" if scp is not None else "")
+                         + f"), {_fmt(g['flipped_faces'])} flipped triangles")
     if g.get("spacing_mm") is not None:
         lines.append(f"  Chebyshev net at {g['spacing_mm']:.1f} mm: {_fmt(g['nodes'])} nodes "
                      f"({_fmt(g['outline_nodes'])} on the outline), {_fmt(g['unplaced_nodes'])} nodes / "
@@ -242,6 +290,7 @@ def format_report(rep: dict) -> str:
         "",
     ]
     lines += _geometry_lines(rep) + [""]
+    lines += _room_lines(rep) + [""]
     lines += _feasibility_lines(f)
     lines += [
         "",
@@ -262,6 +311,35 @@ def format_report(rep: dict) -> str:
     if rep["notes"]:
         lines += ["", "notes:"] + [f"  - {n}" for n in rep["notes"]]
     return "\n".join(lines) + "\n"
+
+
+def _room_lines(rep: dict) -> list[str]:
+    r, fid, lay = rep.get("room") or {}, rep.get("fidelity"), rep.get("layout")
+    lines = []
+    if r.get("fraction_mean") is not None:
+        unit = r["margin_unit"]
+        margin = "n/a" if r["worst_margin"] is None else f"{r['worst_margin']:.3f} {unit} (edge {r['worst_margin_edge']})"
+        lines.append(f"actuator room: {100 * r['fraction_mean']:.0f} % of the beam length on average "
+                     f"(least {100 * r['fraction_min']:.0f} %; passive ends {_fmt(r['passive_end_mm'], 'g')} mm, "
+                     f"joint core {_fmt(r['joint_core_mm'], '.2g')} mm); worst margin {margin}, "
+                     f"worst required/available {r['worst_ratio']:.3f}")
+    if lay:
+        lines.append(f"shrink-budget layout: worst required/available {lay['conformal_worst_ratio']:.3f} conformal "
+                     f"({lay['conformal_infeasible']} infeasible, margin {lay['conformal_margin_mm']:.2f} mm) -> "
+                     f"{lay['worst_ratio']:.3f} laid out (margin {lay['margin_mm']:.2f} mm); joint angles moved "
+                     f"at most {lay['max_angle_change_deg']:.1f} deg (bound {lay['angle_bound_deg']:g}), "
+                     f"{lay['time_s']:.2f} s")
+    reach = r.get("reachable_curvature_per_mm")
+    if reach:
+        lines.append(f"reachable curvature of this net: {reach['median']:.4f}/mm for a typical beam, "
+                     f"{reach['min']:.4f}/mm for the weakest; the surface needs up to {reach['needed']:.4f}/mm")
+    if fid:
+        what = "Hausdorff distance to the beam mesh" if fid["measure"] == "hausdorff" else \
+            "farthest surface point from a beam"
+        lines.append(f"fidelity: {what} {fid['max_mm']:.2f} mm = {fid['max_pct_of_diagonal']:.2f} % of the "
+                     f"diagonal ({fid['diagonal_mm']:.0f} mm), mean {fid['mean_mm']:.2f} mm; bound "
+                     f"{_fmt(fid['bound_mm'], '.2f')} mm (--max-deviation); decided by {fid['decided_by']}")
+    return lines
 
 
 def _feasibility_lines(f: dict) -> list[str]:

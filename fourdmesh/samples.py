@@ -95,6 +95,25 @@ def dome(radius_mm: float = 80.0, height_mm: float = 25.0, n: int = 12) -> Surfa
     return Surface(v, faces, f"dome(R={radius_mm:g} mm, h={height_mm:g} mm)")
 
 
+def lampshade(length_mm: float = 300.0, width_mm: float = 140.0, rise_mm: float = 45.0, waves: int = 7,
+              wave_fraction: float = 0.04, n: int = 30) -> Surface:
+    """An elliptic dome with a wavy outline: a lampshade panel (the issue-15 test surface).
+
+    Over the ellipse with axes ``length_mm`` x ``width_mm`` (a paraboloid rising ``rise_mm`` at
+    its centre and meeting z = 0 all round the outline), the outline undulates ``waves`` times
+    by ``wave_fraction`` of the radius. Curvature up to 2 rise / (width/2)^2 across (1/54 mm at
+    the defaults), ten times less along.
+    """
+    polar, faces = _ring_disk(n)
+    r, th = polar[:, 0], polar[:, 1]
+    wobble = 1.0 + wave_fraction * np.sin(waves * th)
+    x = 0.5 * length_mm * r * wobble * np.cos(th)
+    y = 0.5 * width_mm * r * wobble * np.sin(th)
+    z = rise_mm * (1.0 - r ** 2)
+    return Surface(np.column_stack([x, y, z]), faces,
+                   f"lampshade({length_mm:g} x {width_mm:g} mm, rise {rise_mm:g} mm, {waves} waves)")
+
+
 def saddle(size_mm: float = 120.0, height_mm: float = 20.0, n: int = 12) -> Surface:
     """A hyperbolic paraboloid z = h (x^2 - y^2) / (size/2)^2 over a square (negative curvature)."""
     uv, faces = _grid(n, n)

@@ -199,8 +199,8 @@ def optimise_layout(uv: np.ndarray, V3: np.ndarray, F: np.ndarray, edges: np.nda
     ratio = edge_ratio(l0, l1, lost_mm, alpha)
     stats = LayoutStats(
         conformal_worst_ratio=float(worst0), worst_ratio=float(worst),
-        conformal_margin_mm=float(margin_mm(l00, l1, lost_mm, alpha).min(initial=0.0)),
-        margin_mm=float(margin_mm(l0, l1, lost_mm, alpha).min(initial=0.0)),
+        conformal_margin_mm=float(margin_mm(l00, l1, lost_mm, alpha).min(initial=np.inf)),
+        margin_mm=float(margin_mm(l0, l1, lost_mm, alpha).min(initial=np.inf)),
         conformal_infeasible=int((ratio0 > 1 + 1e-9).sum()), infeasible=int((ratio > 1 + 1e-9).sum()),
         max_angle_change_deg=float(np.degrees(np.abs(corner_angles(xy, F) - ang3).max(initial=0.0))),
         angle_bound_deg=float(angle_bound_deg), conformal_weight=float(mean_weight), iterations=total,
@@ -233,9 +233,18 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
         first = first or stats
     scale = _min_ratio_scale(xy, flat.edges, l1)
     xy = xy * scale
+    # The figures of what is returned, its joints measured anew.
+    final = replace(flat, vertices=xy)
+    _, room = beam_room(final, beam_width_mm, profile)
+    l0, lost = final.flat_length_mm, final.flat_length_mm - room
+    ratio = edge_ratio(l0, l1, lost, alpha)
+    stats = replace(stats, worst_ratio=float(ratio.max(initial=0.0)), infeasible=int((ratio > 1 + 1e-9).sum()),
+                    margin_mm=float(margin_mm(l0, l1, lost, alpha).min(initial=np.inf)))
     stats = replace(stats, conformal_worst_ratio=first.conformal_worst_ratio,
                     conformal_margin_mm=first.conformal_margin_mm,
-                    conformal_infeasible=first.conformal_infeasible, time_s=time.perf_counter() - t0)
+                    conformal_infeasible=first.conformal_infeasible, time_s=time.perf_counter() - t0,
+                    improved=stats.worst_ratio < first.conformal_worst_ratio - 1e-9,
+                    conformal_weight=stats.conformal_weight or first.conformal_weight)
     out = replace(flat, vertices=xy)  # scale stays the conformal map's scale-up
     ratio = out.flat_length_mm / l1
     out.info = dict(flat.info, conformal_max_length_ratio=flat.info.get("max_length_ratio"),
