@@ -124,14 +124,10 @@ def run_coupons(args) -> int:
 
 
 def _print_now(gcode_path, args) -> int:
-    """Stream the coupons as `fourdmesh print` does (journal, progress, Ctrl-C pauses and asks)."""
-    import argparse
+    """Stream the coupons as `fourdmesh print` does (the same session: checks, journal, Ctrl-C pauses and asks)."""
+    from .printing import print_command
 
-    from .printing import prepare_print, run_job
-
-    job_args = argparse.Namespace(port=args.port, profile=args.profile, file=str(gcode_path), force=False,
-                                  resume=False, journal=None, baud=args.baud, fake_args="", ping_pong=False)
-    return run_job(prepare_print(job_args), as_json=False)
+    return print_command(gcode_path, port=args.port, profile=args.profile, baud=args.baud)
 
 
 def run_record(args) -> int:
