@@ -192,35 +192,45 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     ``float()`` does. Tokens are taken by length, so each group is a dense byte matrix.
     """
     n_tok = len(at)
-    values = np.zeros(n_tok)
-    bad = ~todo
-    negative = np.zeros(n_tok, bool)
-    dotted = np.zeros(n_tok, bool)
-    counts = np.bincount(np.minimum(length[todo], 18), minlength=19)
-    for n in np.flatnonzero(counts).tolist():
-        sel = np.flatnonzero(todo & (length == n))
-        if n < 1 or n > 17:
-            continue  # bad already
-        rows = b[at[sel] + np.arange(n)[:, None]]  # (n, tokens): one row per character
+    idx = np.flatnonzero(todo & (length >= 1) & (length <= 17))
+    lengths = length[idx]
+    order = np.argsort(lengths.astype(np.int8), kind="stable")  # a radix sort: small keys
+    idx, lengths = idx[order], lengths[order]
+    bounds = np.flatnonzero(np.diff(lengths)) + 1
+    parts = []
+    windows = np.lib.stride_tricks.sliding_window_view(b, 17) if len(b) >= 17 else None
+    for lo, hi in [] if not len(idx) else zip(np.concatenate([[0], bounds]).tolist(), np.concatenate([bounds, [len(idx)]]).tolist()):
+        n = int(lengths[lo])
+        starts = at[idx[lo:hi]]
+        if windows is not None and starts[-1] + 17 <= len(b):  # whole rows of bytes, no index arithmetic
+            rows = windows[starts, :n].T
+        else:
+            rows = b[starts + np.arange(n)[:, None]]
+        # rows: (n, tokens), one row per character
         d = rows - np.uint8(48)  # wraps around below '0'
         is_digit = d < 10
         is_dot = rows == 46
         neg = rows[0] == 45
         dots = is_dot.sum(axis=0)
-        n_digits = n - dots - neg
         ok = is_digit | is_dot
         ok[0] |= neg
+        n_digits = n - dots - neg
         wrong = ~ok.all(axis=0) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
-        frac = np.zeros(len(sel), np.int64)
-        at_row, at_tok = np.nonzero(is_dot)
-        frac[at_tok] = n - 1 - at_row
-        mantissa = np.zeros(len(sel))
+        mantissa = np.zeros(hi - lo)
+        frac = np.zeros(hi - lo, np.int64)
         for k in range(n):
             np.copyto(mantissa, mantissa * 10 + d[k], where=is_digit[k])
-        values[sel] = np.where(neg, -1.0, 1.0) * (mantissa / 10.0 ** frac)
-        bad[sel] = wrong
-        negative[sel] = neg
-        dotted[sel] = dots > 0
+            np.copyto(frac, n - 1 - k, where=is_dot[k])
+        value = mantissa / 10.0 ** frac
+        value[neg] *= -1.0
+        parts.append((value, wrong, neg, dots > 0))
+    values = np.zeros(n_tok)
+    bad = np.ones(n_tok, bool)
+    negative = np.zeros(n_tok, bool)
+    dotted = np.zeros(n_tok, bool)
+    if parts:
+        for out, k in ((values, 0), (bad, 1), (negative, 2), (dotted, 3)):
+            out[idx] = np.concatenate([part[k] for part in parts])
     return values, bad, negative, dotted
 
 
@@ -265,18 +275,16 @@ def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
     tok_first[ft[has_word]] = True
     other = word & ~tok_first
     line_bad = np.bincount(tl[other & (bad | (col == g))], minlength=n_lines) > 0
-    bits = np.where(other, np.left_shift(1, np.maximum(col, 0)), 0)
-    if n_tok:
-        with_tokens = np.flatnonzero(line_first < np.append(line_first[1:], n_tok))
-        starts = line_first[with_tokens]
-        repeated = np.add.reduceat(bits, starts) != np.bitwise_or.reduceat(bits, starts)
-        line_bad[with_tokens[repeated]] = True
+    pair = tl[other] * (g + 1) + np.maximum(col[other], 0)
+    repeated = np.bincount(pair, minlength=n_lines * (g + 1)).reshape(n_lines, g + 1) > 1
+    line_bad |= repeated.any(axis=1)
     plain = is_g & ~line_bad
     code = np.where(has_word, -1, -2).astype(np.int8)
     code[plain] = values[ft[plain]].astype(np.int8)
-    words = np.full((n_lines, g), np.nan)
+    words = np.full(n_lines * g, np.nan)
     keep = other & plain[tl]
-    words[tl[keep], col[keep]] = values[keep]
+    words[tl[keep] * g + col[keep]] = values[keep]
+    words = words.reshape(n_lines, g)
     commands = []
     line_starts = np.concatenate([[0], nl[:-1] + 1])
     for i in np.flatnonzero(code == -1).tolist():
@@ -285,14 +293,15 @@ def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
             code[i] = -2
         else:
             commands.append((i, cmd))
-    change, colon = [], []
+    change = colon = np.zeros(0, np.int64)
     if len(semis):  # a layer comment counts after the first ';' of its line only
-        for m in _LAYER_COMMENT.finditer(data):
-            line = int(np.searchsorted(nl, m.start()))
-            if cs[line] == m.start():
-                (change if m.group(1) == b"_CHANGE" else colon).append(line)
-    return Chunk(first, n_lines, code, words, commands, np.array(change, np.int64), np.array(colon, np.int64),
-                 data, nl)
+        found = [(m.start(), m.group(1) == b"_CHANGE") for m in _LAYER_COMMENT.finditer(data)]
+        if found:
+            at, is_change = (np.array(c) for c in zip(*found))
+            line = np.searchsorted(nl, at)
+            first_semi = cs[line] == at
+            change, colon = line[first_semi & is_change], line[first_semi & ~is_change]
+    return Chunk(first, n_lines, code, words, commands, change, colon, data, nl)
 
 
 # -- the modal state ----------------------------------------------------------------------------
