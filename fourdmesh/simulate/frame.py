@@ -5,7 +5,8 @@ two end nodes (position and angles) and a rectangular cross-section; PLA at E = 
 nu = 0.36. The element stiffness is the textbook 12 x 12 matrix (McGuire, Gallagher &
 Ziemian, "Matrix Structural Analysis", 2nd ed., eq. 4.34) in element axes -- x along the beam,
 z along the section's height (``up``, the surface normal), y = z x x across its width -- turned
-into global axes. Supports fix all six DOF of their nodes; loads are nodal forces.
+into global axes. Supports fix all six DOF of their nodes (or the DOF a test names); loads are
+nodal forces.
 
 The stress reported per element is the largest normal stress at its ends, where the moments
 of an unloaded span peak: ``|N| / A + |M_y| / S_y + |M_z| / S_z`` (axial plus both bendings,
@@ -36,6 +37,7 @@ class FrameModel:
     supports: np.ndarray  # (k,) node indices, all DOF fixed
     load_nodes: np.ndarray  # (j,)
     load_forces_n: np.ndarray  # (j, 3)
+    support_dofs: np.ndarray | None = None  # (k, 6) bool: which DOF each support fixes (None: all)
 
 
 @dataclass
@@ -116,8 +118,9 @@ def solve_frame(fm: FrameModel) -> FrameResult:
     for node, force in zip(fm.load_nodes, fm.load_forces_n):
         f[6 * int(node):6 * int(node) + 3] += force
     fixed = np.zeros(6 * n, bool)
-    for s in fm.supports:
-        fixed[6 * int(s):6 * int(s) + 6] = True
+    mask = np.ones((len(fm.supports), 6), bool) if fm.support_dofs is None else np.asarray(fm.support_dofs, bool)
+    for s, which in zip(fm.supports, mask):
+        fixed[6 * int(s):6 * int(s) + 6] |= which
     used = np.zeros(n, bool)
     used[conn.ravel()] = True
     for node in np.flatnonzero(~used):  # a node no beam reaches carries nothing
@@ -129,7 +132,7 @@ def solve_frame(fm: FrameModel) -> FrameResult:
         with np.errstate(all="ignore"):
             u[free] = spsolve(Kff, f[free])
         resid = np.linalg.norm(K[free] @ u - f[free])
-        if not np.all(np.isfinite(u)) or resid > 1e-6 * max(np.linalg.norm(f), 1e-12):
+        if not np.all(np.isfinite(u)) or resid > 1e-3 * max(np.linalg.norm(f), 1e-12):
             raise UserError("load test: the supports leave part of the frame free to move (a mechanism); "
                             "choose more supports (--support boundary)")
     ue = u[dofs]

@@ -38,6 +38,9 @@ PLA_STRENGTH_MPA = 50.0
 # The most rest bend one element may carry: its slopes relative to the chord stay small.
 MAX_ELEMENT_RAD = 0.15
 
+# Shorter pieces of a beam join their neighbour (see _pieces).
+MIN_ELEMENT_MM = 1.0
+
 
 @dataclass(frozen=True)
 class Material:
@@ -161,7 +164,7 @@ def build_chain_model(points, width_mm, height_mm, *, up=(0.0, 0.0, 1.0), materi
 
 
 def build_model(pat: PatternInput, material: Material | None = None, *,
-                max_element_rad: float = MAX_ELEMENT_RAD) -> RodModel:
+                max_element_rad: float = MAX_ELEMENT_RAD, min_element_mm: float = MIN_ELEMENT_MM) -> RodModel:
     """The rod network of a pattern, flat at z = 0 (its start before triggering)."""
     material = material or Material()
     v2 = np.asarray(pat.vertices, dtype=float)
@@ -175,7 +178,9 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
         if l0 <= 1e-9:
             continue
         u = (p1 - p0) / l0
-        cuts, kinds = _element_cuts(pat, pat.segments[e], l0, max_element_rad)
+        pieces = _pieces(pat, pat.segments[e], l0, max_element_rad, min_element_mm)
+        lengths = np.array([q[0] for q in pieces])
+        cuts = np.r_[0.0, np.cumsum(lengths)] * (l0 / lengths.sum())  # absorb rounding of the block ends
         inner = cuts[1:-1]
         ids = [a] + list(range(count, count + len(inner))) + [b]
         if len(inner):
@@ -183,20 +188,16 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
             nodes.append(np.column_stack([pts, np.zeros(len(inner))]))
             node_edge.append(np.full(len(inner), e))
             node_frac.append(inner / l0)
-            count += len(inner)
-        first = len(rest_len)
-        for k, seg in enumerate(kinds):
-            length = cuts[k + 1] - cuts[k]
-            conn.append((ids[k], ids[k + 1]))
-            arc.append(length)
-            rest_len.append(length * (pat.alpha if seg.kind == "actuator" and pat.method == "shrinkage" else 1.0))
-            bend.append(length * pat.theta_rad_per_mm * seg.bend_sign
-                        if seg.kind == "actuator" and pat.method == "bending" else 0.0)
-            edge.append(e)
-            dens.append(seg.density)
-        if len(inner):
-            run = np.cumsum(rest_len[first:])
+            run = np.cumsum([q[1] for q in pieces])
             rest_frac.append(run[:-1] / run[-1])
+            count += len(inner)
+        for k, (length, rest, bnd, rho) in enumerate(pieces):
+            conn.append((ids[k], ids[k + 1]))
+            arc.append(cuts[k + 1] - cuts[k])
+            rest_len.append(rest * (cuts[k + 1] - cuts[k]) / length)
+            bend.append(bnd)
+            edge.append(e)
+            dens.append(rho)
     x = np.vstack(nodes)
     conn = np.asarray(conn, dtype=np.int64).reshape(-1, 2)
     m = len(conn)
@@ -210,24 +211,39 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
     return model
 
 
-def _element_cuts(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float):
-    """Positions along the beam where elements end, and each element's segment."""
-    cuts, kinds = [0.0], []
+def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float, min_len: float):
+    """The elements of one beam: (length, rest length, rest bend, density) each, in order.
+
+    A joint region joins the piece next to it (in series: lengths and rest changes add, the
+    compliances ``L / rho`` add), as does any piece under ``min_len`` (a sliver of a block
+    would make one element far stiffer than the rest and the Newton systems ill-conditioned).
+    Bending actuators are then cut so that no element carries more than ``max_rad`` of bend.
+    """
+    raw = []
     for seg in segments:
         length = seg.s1 - seg.s0
-        if length <= 1e-6:
+        if length <= 1e-9:
             continue
-        n = 1
-        if seg.kind == "actuator" and pat.method == "bending" and pat.theta_rad_per_mm:
-            n = max(1, math.ceil(abs(pat.theta_rad_per_mm) * length / max_rad - 1e-9))
-        start = cuts[-1]
-        for k in range(1, n + 1):
-            cuts.append(start + length * k / n)
-            kinds.append(seg)
-    if not kinds:  # nothing printed (a stub): the beam is part of its joints
-        return np.array([0.0, l0]), [Segment("stub", 0.0, l0)]
-    cuts = np.asarray(cuts) * (l0 / cuts[-1])  # absorb rounding of the block ends
-    return cuts, kinds
+        rest = length * (pat.alpha if seg.kind == "actuator" and pat.method == "shrinkage" else 1.0)
+        bnd = (length * pat.theta_rad_per_mm * seg.bend_sign
+               if seg.kind == "actuator" and pat.method == "bending" and pat.theta_rad_per_mm else 0.0)
+        raw.append([length, rest, bnd, float(seg.density), seg.kind == "joint" or length < min_len])
+    if not raw:  # nothing printed (a stub): the beam is part of its joints
+        return [(l0, l0, 0.0, 1.0)]
+    while len(raw) > 1 and any(q[4] for q in raw):
+        i = next(k for k, q in enumerate(raw) if q[4])
+        j = i + 1 if i + 1 < len(raw) and (i == 0 or not raw[i + 1][4] or raw[i - 1][4]) else i - 1
+        if i == len(raw) - 1:
+            j = i - 1
+        a, b = raw[min(i, j)], raw[max(i, j)]
+        length = a[0] + b[0]
+        merged = [length, a[1] + b[1], a[2] + b[2], length / (a[0] / a[3] + b[0] / b[3]), length < min_len]
+        raw[min(i, j):max(i, j) + 1] = [merged]
+    out = []
+    for length, rest, bnd, rho, _ in raw:
+        n = max(1, math.ceil(abs(bnd) / max_rad - 1e-9))
+        out.extend([(length / n, rest / n, bnd / n, rho)] * n)
+    return out
 
 
 def _assemble(x, conn, arc, rest_len, bend, edge, width, height, dens, up, n_vertices, material) -> RodModel:

@@ -229,12 +229,28 @@ def _predict(b: _Branch, lam: float) -> State:
     """Secant extrapolation of the branch to ``lam`` (positions and frames alike)."""
     if b.prev is None or b.lam <= b.prev_lam:
         return b.state.copy()
-    f = (lam - b.lam) / (b.lam - b.prev_lam)
+    # At most one step's worth of change: the post-buckled branch curves, a longer secant overshoots.
+    f = min((lam - b.lam) / (b.lam - b.prev_lam), 1.0)
     dtheta = matrix_to_rotvec(np.einsum("nab,ncb->nac", b.state.R, b.prev.R)) * f
     return b.state.moved(f * (b.state.x - b.prev.x), dtheta)
 
 
-def solve_morph(model: RodModel, *, steps: int = 4, node_force_n: np.ndarray | None = None,
+def ramp_schedule(steps) -> list[float]:
+    """Actuation fractions to solve at: ``steps`` uniform steps, or the given increasing fractions."""
+    if isinstance(steps, int):
+        return [k / steps for k in range(1, steps + 1)]
+    out = [float(v) for v in steps]
+    if not out or out[-1] != 1.0 or any(b <= a for a, b in zip(out, out[1:])) or out[0] <= 0:
+        raise ValueError(f"a ramp must rise to 1.0: {steps}")
+    return out
+
+
+# A shrinking net buckles early: a first small step finds its buckling while the buckled state is
+# still close to flat (cheap to reach); the secant predictor then carries the branch in long steps.
+DEFAULT_RAMP = (0.0625, 0.25, 1.0)
+
+
+def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray | None = None,
                 clamped: list[int] | None = None, start_from: State | None = None,
                 max_halvings: int = 6) -> MorphResult:
     """Ramp the actuation from flat to full and return the lowest-energy equilibrium found.
@@ -252,9 +268,10 @@ def solve_morph(model: RodModel, *, steps: int = 4, node_force_n: np.ndarray | N
                       branch="none", clamped_node=clamp[0] if clamp else -1)
     k0 = None
     branches = [_Branch(s, 0.0, "none")]
-    lam, h = 0.0, 1.0 / steps
+    schedule = ramp_schedule(steps)
+    lam = 0.0
     while lam < 1.0 - 1e-12:
-        target = min(1.0, lam + h)
+        target = next((v for v in schedule if v > lam + 1e-12), 1.0)
         stepped = []
         for b in branches:
             new, E, conv, its = newton(prob, _predict(b, target), model.rest(target))
@@ -272,7 +289,7 @@ def solve_morph(model: RodModel, *, steps: int = 4, node_force_n: np.ndarray | N
                                  f"the equilibrium at {lam:.3f}")
                 break
             max_halvings -= 1
-            h *= 0.5
+            schedule = sorted(set(schedule) | {0.5 * (lam + target)})
             continue
         lam, branches = target, stepped
         res.ramp_steps += 1

@@ -168,7 +168,7 @@ def gradient_hessian(el: ElementData, x, R, rest):
     KJ = np.empty_like(J)
     for row in range(6):
         KJ[:, row] = _stress_rows(el, J, row)
-    H += np.einsum("mai,maj->mij", J, KJ)
+    H += np.matmul(J.transpose(0, 2, 1), KJ)
     return e, g, H
 
 

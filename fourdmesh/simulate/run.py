@@ -14,7 +14,7 @@ from .frame import FrameModel, FrameResult, solve_frame
 from .inputs import from_pattern, read_pattern_json
 from .loadcase import LOAD_AT, SUPPORTS, choose_loads, choose_supports
 from .model import Material, PatternInput, RodModel, build_model, material_from_profile
-from .morph import MorphResult, gravity_forces, solve_morph, state_on_target
+from .morph import DEFAULT_RAMP, MorphResult, gravity_forces, solve_morph, state_on_target
 
 FORMULATION = ("corotational Euler-Bernoulli rod elements with nodal frames (exact Hessian in "
                "exponential-map coordinates; Crisfield 1997 vol. 2 ch. 17, Battini & Pacoste 2002)")
@@ -83,7 +83,7 @@ class SimulationResult:
 def simulate_input(pat: PatternInput, material: Material, *, gravity: bool = False,
                    bath_density_g_cm3: float = WATER_G_CM3, load_test: bool = True,
                    support: str = "corners", load_n: float = DEFAULT_LOAD_N, at: str = "center",
-                   steps: int = 2, from_target: bool = False) -> SimulationResult:
+                   steps=DEFAULT_RAMP, from_target: bool = False) -> SimulationResult:
     """Morph prediction, deviation and (optionally) load test of one pattern."""
     if support not in SUPPORTS:
         raise UserError(f"unknown support {support!r}; use one of: {', '.join(SUPPORTS)}")
@@ -155,7 +155,7 @@ def run_load_test(model: RodModel, pat: PatternInput, nodes: np.ndarray, up: np.
 
 def simulate_pattern(pattern, profile=None, *, gravity: bool = False, load_test: bool = True,
                      support: str = "corners", load_n: float = DEFAULT_LOAD_N, at: str = "center",
-                     steps: int = 2, from_target: bool = False) -> SimulationResult:
+                     steps=DEFAULT_RAMP, from_target: bool = False) -> SimulationResult:
     """Simulate the in-memory Pattern of ``fourdmesh.design.run_design`` (``result.pattern``)."""
     return simulate_input(from_pattern(pattern), _material(profile), gravity=gravity,
                           bath_density_g_cm3=_bath(profile), load_test=load_test, support=support,
@@ -164,7 +164,7 @@ def simulate_pattern(pattern, profile=None, *, gravity: bool = False, load_test:
 
 def simulate_design_folder(outdir, profile=None, *, gravity: bool = False, load_test: bool = True,
                            support: str = "corners", load_n: float = DEFAULT_LOAD_N, at: str = "center",
-                           write: bool = True, steps: int = 2) -> tuple[SimulationResult, dict[str, Path]]:
+                           write: bool = True, steps=DEFAULT_RAMP) -> tuple[SimulationResult, dict[str, Path]]:
     """Simulate OUTDIR/pattern.json; with ``write``, add simulation.json, predicted.obj/.png to OUTDIR.
 
     ``profile`` defaults to the one report.json names (else stacker_s4).
