@@ -33,6 +33,7 @@ EXPECTED = {
     "zero_baud.yaml": ["connection.baud", "greater than 0"],
     "binary.yaml": ["not a text file"],
     "empty.yaml": ["empty"],
+    "negative_passive_end.yaml": ["process.passive_end_mm", "greater than or equal to 0", "-1"],
 }
 
 
@@ -112,3 +113,15 @@ def test_cli_profiles_show_bad_file_exits_2():
     assert r.returncode == 2
     assert r.stdout == ""
     assert r.stderr.count("\n") == 1 and "print_feed_mm_min" in r.stderr
+
+
+def test_passive_ends_come_from_the_profile(tmp_path):
+    from fourdmesh.actuate import passive_end_mm
+
+    generic = load_profile("generic_marlin")  # unset: one line width
+    assert generic.process.passive_end_mm is None
+    assert passive_end_mm(generic) == generic.process.line_width_mm
+    assert passive_end_mm(load_profile("stacker_s4")) == 0.0  # the actuator meets the joint
+    path = tmp_path / "ends.yaml"
+    path.write_text("name: Ends\ninherits: generic_marlin\nprocess:\n  passive_end_mm: 1.5\n")
+    assert passive_end_mm(load_profile(path)) == 1.5

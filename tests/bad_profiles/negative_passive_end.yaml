@@ -1,0 +1,4 @@
+name: Negative passive ends
+inherits: generic_marlin
+process:
+  passive_end_mm: -1
