@@ -190,6 +190,8 @@ def test_an_open_session_alone_is_used_and_said_to_be_open(s4, coupons):
 def test_two_recordings_at_once_merge_and_never_overwrite(coupons, data_dir):
     """Two terminals on the same open session: each value lands once; a coupon stored by one is refused by the other."""
     a, b = Prompt(data_dir), Prompt(data_dir)
+    for p in (a, b):  # both have read the file and ask for C1 before either stores anything
+        p.wait_for("C1 (")
     a.answer(typed(coupons, "C1"), "stored: C1 ")
     b.answer(typed(coupons, "C1", 0.01), "not stored: C1: already stored in session 1")
     b.wait_for("C2 (")  # b moved on to the next coupon
