@@ -29,7 +29,7 @@ def with_process(profile, **changes):
 
 def program(pattern, profile, **kw):
     tp = gcode.place_on_bed(plan_toolpaths(pattern, profile), profile)
-    return gcode.gcode_lines(tp, profile, title=kw.pop("title", "test"), **kw)
+    return gcode.build_gcode(tp, profile, title=kw.pop("title", "test"), **kw).lines
 
 
 class Readback:
@@ -250,7 +250,7 @@ def test_too_big_pattern_is_refused_with_both_sizes(profile):
 def test_unplaced_toolpaths_are_refused(profile):
     tp = plan_toolpaths(make_pattern(beam_blocks(origin=(-100.0, 0.0))), profile)
     with pytest.raises(UserError, match="place_on_bed"):
-        gcode.gcode_lines(tp, profile, title="x")
+        gcode.build_gcode(tp, profile, title="x")
 
 
 def test_unsafe_profile_template_never_reaches_a_file(profile, tmp_path):
@@ -334,3 +334,21 @@ def test_constraint_layers_on_top_or_bottom_read_back(profile):
         expect = ("actuator" if layer < 12 else "constraint") if convex else ("constraint" if layer < 8 else "actuator")
         assert kind == expect, (layer, kind, convex)
         assert (abs(y1 - y0) < 1e-6) == (kind == "actuator")  # actuator along x, constraint across
+
+
+def test_the_body_is_a_pure_function_of_the_toolpaths(profile):
+    """emit_body: the same toolpaths give the same lines and numbers, and nothing else in
+    the program (header, templates, M73) comes from it."""
+    from fourdmesh.emit import emit_body
+
+    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
+    first, again = emit_body(tp, profile), emit_body(tp, profile)
+    assert first.lines == again.lines and first.layer_lines == again.layer_lines
+    for a, b in zip(first.moves, again.moves):
+        np.testing.assert_array_equal(a, b)
+    assert not any(l.startswith(("M73", "; fourdmesh", "M104", "M109")) for l in first.lines)
+    program = gcode.build_gcode(tp, profile, title="t")
+    body_in_program = [l for l in program.lines if not l.startswith("M73")]
+    n = len(first.lines)
+    start = body_in_program.index(first.lines[0])
+    assert body_in_program[start:start + n] == first.lines

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fourdmesh import __version__, gcode
+from fourdmesh import __version__, emit, gcode
 from fourdmesh.estimate import EstimateStream, estimate_lines
 from fourdmesh.errors import GcodeError
 from fourdmesh.gcodeparse import limits_from_profile, scan_safety
@@ -163,4 +163,4 @@ def test_column_number_words_equal_num():
     special = [0.0, -0.0, -0.0004, 0.0004, 1e-9, -1e-9, 100.0, 0.1, -0.1, 5e-6, 519.9995]
     for digits in (3, 5):
         values = np.round(np.concatenate([rng.uniform(-500, 500, 5000), special]), digits)
-        assert list(gcode._Emitter._words(values, {}, digits)) == [gcode._num(v, digits) for v in values.tolist()]
+        assert list(emit.number_words(values, {}, digits)) == [emit.fmt_num(v, digits) for v in values.tolist()]

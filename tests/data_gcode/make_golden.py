@@ -74,7 +74,7 @@ def main() -> None:
         local = plan_toolpaths(grid_pattern(profile, nx=nx, ny=ny), profile)
         save_toolpaths(HERE / f"{name}.npz", local)
         local = load_toolpaths(HERE / f"{name}.npz")
-        lines = gcode.gcode_lines(gcode.place_on_bed(local, profile), profile, title=name, meta=META)
+        lines = gcode.build_gcode(gcode.place_on_bed(local, profile), profile, title=name, meta=META).lines
         with gzip.open(HERE / f"{name}.gcode.gz", "wt", encoding="utf-8") as fh:
             fh.write("\n".join(lines) + "\n")
         print(name, len(lines), "lines")
