@@ -56,9 +56,12 @@ def untouched(printer) -> bool:
 def test_design_and_print_in_one_command(tmp_path, cap_stl, fake_printer_factory, capsys):
     printer = fake_printer_factory(time_scale=0, baud=0)
     out = tmp_path / "printed"
-    r = fourdmesh("design", str(cap_stl), *SMALL, "-o", str(out), "--port", printer.port)
+    r = fourdmesh("design", str(cap_stl), *SMALL, "-o", str(out), "--port", printer.port, "--json")
     assert r.returncode == 0, r.stderr
-    assert f"printing {out / 'pattern.gcode'} on {printer.port}" in r.stderr and "done" in r.stdout + r.stderr
+    # --json: one stream of JSON lines, the design's report first, then the print's events.
+    events = [json.loads(line) for line in r.stdout.splitlines()]
+    assert events[0]["outputs"]["pattern.gcode"] == str(out / "pattern.gcode") and "report" in events[0]
+    assert events[-1]["event"] == "state" and events[-1]["state"] == "done"
 
     # Every line of pattern.gcode ran once, in order, numbered from 1.
     sent = [strip_comment(line) for line in (out / "pattern.gcode").read_text().splitlines() if strip_comment(line)]
