@@ -130,8 +130,8 @@ class RodModel:
         rest = np.zeros((m, 6))
         rest[:, 0] = arc * np.sinc(half / math.pi)  # the chord of an arc of that length and bend
         # Convex seen from above: the beam leaves its first end rising above the chord.
-        rest[:, 1] = np.sin(half)
-        rest[:, 2] = -np.sin(half)
+        rest[:, 1] = half
+        rest[:, 2] = -half
         return rest
 
     @property

@@ -36,6 +36,8 @@ from .rods import energy, gradient_hessian, matrix_to_rotvec, rotvec_to_matrix
 
 DEBUG = False
 
+MAX_TURN_RAD = 0.5
+
 # Equilibrium: the out-of-balance forces below this fraction of what the actuation puts on the
 # flat start, with the energy no longer falling.
 GTOL = 1e-6
@@ -107,7 +109,9 @@ class Problem:
         self.g_ref = float(max(np.linalg.norm(g), np.linalg.norm(self.force)))
 
     def total_energy(self, s: State, rest) -> float:
-        return float(energy(self.model.el, s.x, s.R, rest).sum() - np.sum(self.force * s.x))
+        with np.errstate(all="ignore"):
+            e = float(energy(self.model.el, s.x, s.R, rest).sum() - np.sum(self.force * s.x))
+        return e if np.isfinite(e) else np.inf
 
     def assemble(self, s: State, rest):
         e, g, H = gradient_hessian(self.model.el, s.x, s.R, rest)
@@ -150,7 +154,9 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
                 slope = float(g @ dq)
                 pred = -(slope + 0.5 * float(dq @ (K @ dq)))
                 if slope < 0 and pred > 0:
-                    alpha = 1.0
+                    # No frame turns more than MAX_TURN_RAD in one step: a long rotation step can
+                    # land beyond where the element strains are meaningful.
+                    alpha = alpha0 = min(1.0, MAX_TURN_RAD / max(_max_turn(prob, dq), 1e-300))
                     for _ in range(8):
                         trial = prob.step_state(s, dq, alpha)
                         E_try = prob.total_energy(trial, rest)
@@ -162,8 +168,10 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
                     if accepted:
                         if DEBUG:
                             print("  it", it, "E", E, "|g|", np.linalg.norm(g), "mu", mu, "alpha", alpha)
-                        good = alpha == 1.0 and (E - E_try) >= 0.5 * pred
-                        mu = (0.0 if mu < 1e-5 else mu / 10.0) if good else (mu if alpha == 1.0 else max(10 * mu, 1e-5))
+                        if alpha < alpha0:  # backtracked: the model was too optimistic
+                            mu = max(10 * mu, 1e-5)
+                        elif alpha0 == 1.0 and (E - E_try) >= 0.5 * pred:
+                            mu = 0.0 if mu < 1e-5 else mu / 10.0
                         break
             mu = max(10.0 * mu, 1e-5)
         if not accepted:
@@ -177,6 +185,12 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
         if prob.g_ref and np.linalg.norm(g) <= GTOL * prob.g_ref and drop <= 1e-8 * max(abs(E), 1e-12):
             return s, E, True, it
     return s, E, False, max_iter
+
+
+def _max_turn(prob: Problem, dq: np.ndarray) -> float:
+    full = np.zeros(prob.n_dof)
+    full[prob.free] = dq
+    return float(np.linalg.norm(full.reshape(-1, 6)[:, 3:], axis=1).max(initial=0.0))
 
 
 def _small_step(prob: Problem, dq: np.ndarray, tol_u: float, tol_r: float) -> bool:

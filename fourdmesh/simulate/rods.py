@@ -10,10 +10,11 @@ at each end a section director ``n`` (the beam's height direction) and ``b`` (it
 direction), fixed in the node's frame. The six element strains are
 
 * stretch ``L - L_rest``;
-* the end slopes of the centreline relative to the chord, ``-c.n`` at each end (bending that
-  moves the beam along its height: out of the surface) and ``-c.b`` (along its width: in the
-  surface's plane);
-* twist ``(b_i.n_j - n_i.b_j) / 2``, the relative rotation of the two end sections about the axis.
+* the end slopes of the centreline relative to the chord, the angle ``atan2(-c.n, c.t)`` at each
+  end (bending that moves the beam along its height: out of the surface) and ``atan2(-c.b, c.t)``
+  (along its width: in the surface's plane), ``t = n x b`` the end's tangent;
+* twist ``atan2(b_i.n_j - n_i.b_j, n_i.n_j + b_i.b_j)``, the relative rotation of the two end
+  sections about the axis (the twist of the swing-twist split of their relative rotation).
 
 The energy is the linear beam's, ``1/2 EA/L e^2 + EI/L (2 s_i^2 + 2 s_i s_j + 2 s_j^2)`` per
 bending plane ``+ 1/2 GJ/L psi^2`` (Hermite cubic), on these strains less their rest values --
@@ -95,9 +96,12 @@ def strains(el: ElementData, x: np.ndarray, R: np.ndarray):
     nB = np.einsum("mab,mb->ma", R[j], el.n_loc[:, 1])
     bA = np.einsum("mab,mb->ma", R[i], el.b_loc[:, 0])
     bB = np.einsum("mab,mb->ma", R[j], el.b_loc[:, 1])
-    raw = np.stack([L, -_dot(c, nA), -_dot(c, nB), -_dot(c, bA), -_dot(c, bB),
-                    0.5 * (_dot(bA, nB) - _dot(nA, bB))], axis=1)
-    return d, L, c, (nA, nB, bA, bB), raw
+    tA, tB = np.cross(nA, bA), np.cross(nB, bB)
+    ctA, ctB = _dot(c, tA), _dot(c, tB)
+    raw = np.stack([L, np.arctan2(-_dot(c, nA), ctA), np.arctan2(-_dot(c, nB), ctB),
+                    np.arctan2(-_dot(c, bA), ctA), np.arctan2(-_dot(c, bB), ctB),
+                    np.arctan2(_dot(bA, nB) - _dot(nA, bB), _dot(nA, nB) + _dot(bA, bB))], axis=1)
+    return d, L, c, (nA, nB, bA, bB, tA, tB), raw
 
 
 def _stress(el: ElementData, r: np.ndarray) -> np.ndarray:
@@ -121,7 +125,7 @@ def energy(el: ElementData, x, R, rest) -> np.ndarray:
 
 def gradient_hessian(el: ElementData, x, R, rest):
     """Per element: energy (m,), gradient (m, 12) and Hessian (m, 12, 12)."""
-    d, L, c, (nA, nB, bA, bB), raw = strains(el, x, R)
+    d, L, c, (nA, nB, bA, bB, tA, tB), raw = strains(el, x, R)
     m = len(L)
     r = raw - rest
     s = _stress(el, r)
@@ -130,39 +134,29 @@ def gradient_hessian(el: ElementData, x, R, rest):
     invL = (1.0 / L)[:, None, None]
     J = np.zeros((m, 6, 12))
     H = np.zeros((m, 12, 12))
-    ui, ti, uj, tj = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+    ui, uj = slice(0, 3), slice(6, 9)
 
     # stretch: dL/dd = c, d2L/dd2 = P / L
     J[:, 0, ui], J[:, 0, uj] = -c, c
     _add_dd(H, s[:, 0, None, None] * P * invL)
 
-    # slopes: strain = -(c . a) with a a director of end A (node i) or B (node j)
-    for row, a, t in ((1, nA, ti), (2, nB, tj), (3, bA, ti), (4, bB, tj)):
-        ca = _dot(c, a)
-        gd = (a - ca[:, None] * c) / L[:, None]
-        J[:, row, ui], J[:, row, uj], J[:, row, t] = gd, -gd, -np.cross(a, c)
-        w = -s[:, row]  # the strain is minus f = c . a
-        wn = w[:, None, None]
-        hdd = (-(_outer(a, c) + _outer(c, a)) - ca[:, None, None] * (_I3 - 3 * _outer(c, c))) * invL**2
-        _add_dd(H, wn * hdd)
-        htd = wn * (skew(a) @ P) * invL  # d2f / dtheta dd
-        H[:, t, uj] += htd
-        H[:, t, ui] -= htd
-        H[:, uj, t] += np.swapaxes(htd, 1, 2)
-        H[:, ui, t] -= np.swapaxes(htd, 1, 2)
-        H[:, t, t] += wn * (0.5 * (_outer(c, a) + _outer(a, c)) - ca[:, None, None] * _I3)
+    # slopes: the angle of the chord from the end's tangent t, towards -a (a = n or b):
+    # atan2(-(c . a), c . t) -- exact at any size, no false zero with the chord turned back.
+    for row, a, t_dir, end in ((1, nA, tA, 0), (2, nB, tB, 1), (3, bA, tA, 0), (4, bB, tB, 1)):
+        fa = _chord_dot(c, L, P, a, end)
+        ft = _chord_dot(c, L, P, t_dir, end)
+        _, gs, hs = _atan2((-fa[0], -fa[1], -fa[2]), ft)
+        J[:, row] = gs
+        H += s[:, row, None, None] * hs
 
-    # twist: (bA . nB - nA . bB) / 2
-    for a, b, sign in ((bA, nB, 0.5), (nA, bB, -0.5)):
-        J[:, 5, ti] += sign * np.cross(a, b)
-        J[:, 5, tj] += sign * np.cross(b, a)
-        wn = (sign * s[:, 5])[:, None, None]
-        same = 0.5 * (_outer(a, b) + _outer(b, a)) - _dot(a, b)[:, None, None] * _I3
-        H[:, ti, ti] += wn * same
-        H[:, tj, tj] += wn * same
-        cross = -skew(a) @ skew(b)
-        H[:, ti, tj] += wn * cross
-        H[:, tj, ti] += wn * np.swapaxes(cross, 1, 2)
+    # twist: psi = atan2(S, C), S = bA.nB - nA.bB, C = nA.nB + bA.bB -- the twist angle of the
+    # swing-twist split of the relative rotation of the two ends (exact at any size, no false zero
+    # at half a turn).
+    _, gpsi, hpsi = _atan2(_pair_terms(((bA, nB, 1.0), (nA, bB, -1.0))),
+                           _pair_terms(((nA, nB, 1.0), (bA, bB, 1.0))))
+    J[:, 5, 3:6], J[:, 5, 9:12] = gpsi[:, :3], gpsi[:, 3:]
+    rot = np.r_[3:6, 9:12]
+    H[:, rot[:, None], rot[None, :]] += s[:, 5, None, None] * hpsi
 
     g = np.einsum("mai,ma->mi", J, s)
     KJ = np.empty_like(J)
@@ -170,6 +164,61 @@ def gradient_hessian(el: ElementData, x, R, rest):
         KJ[:, row] = _stress_rows(el, J, row)
     H += np.matmul(J.transpose(0, 2, 1), KJ)
     return e, g, H
+
+
+def _outer6(a, b):
+    return a[:, :, None] * b[:, None, :]
+
+
+def _atan2(S, C):
+    """Value, gradient and Hessian of atan2(S, C) from those of S and C (any number of DOF)."""
+    Sv, Sg, Sh = S
+    Cv, Cg, Ch = C
+    rho2 = np.maximum(Sv**2 + Cv**2, 1e-300)  # zero only with the two directions tail to tail
+    g = (Cv[:, None] * Sg - Sv[:, None] * Cg) / rho2[:, None]
+    r3 = rho2[:, None, None]
+    h = ((Cv[:, None, None] * Sh - Sv[:, None, None] * Ch) / r3
+         + (_outer6(Sg, Cg) - _outer6(Cg, Sg)) / r3
+         - 2 * _outer6(g, Sv[:, None] * Sg + Cv[:, None] * Cg) / r3)
+    return np.arctan2(Sv, Cv), g, 0.5 * (h + np.swapaxes(h, 1, 2))
+
+
+def _chord_dot(c, L, P, a, end):
+    """Value, gradient (m, 12) and Hessian (m, 12, 12) of c . a, a a director of element end ``end``."""
+    m = len(L)
+    ca = _dot(c, a)
+    t = slice(3, 6) if end == 0 else slice(9, 12)
+    ui, uj = slice(0, 3), slice(6, 9)
+    g = np.zeros((m, 12))
+    gd = (a - ca[:, None] * c) / L[:, None]
+    g[:, ui], g[:, uj], g[:, t] = -gd, gd, np.cross(a, c)
+    h = np.zeros((m, 12, 12))
+    invL = (1.0 / L)[:, None, None]
+    _add_dd(h, (-(_outer(a, c) + _outer(c, a)) - ca[:, None, None] * (_I3 - 3 * _outer(c, c))) * invL**2)
+    htd = (skew(a) @ P) * invL  # d2f / dtheta dd
+    h[:, t, uj] += htd
+    h[:, t, ui] -= htd
+    h[:, uj, t] += np.swapaxes(htd, 1, 2)
+    h[:, ui, t] -= np.swapaxes(htd, 1, 2)
+    h[:, t, t] += 0.5 * (_outer(c, a) + _outer(a, c)) - ca[:, None, None] * _I3
+    return ca, g, h
+
+
+def _pair_terms(terms):
+    """Value, gradient (m, 6) and Hessian (m, 6, 6) in (theta_i, theta_j) of sum w * (a_i . b_j)."""
+    m = len(terms[0][0])
+    val, g, h = np.zeros(m), np.zeros((m, 6)), np.zeros((m, 6, 6))
+    for a, b, w in terms:
+        val += w * _dot(a, b)
+        g[:, :3] += w * np.cross(a, b)
+        g[:, 3:] += w * np.cross(b, a)
+        same = 0.5 * (_outer(a, b) + _outer(b, a)) - _dot(a, b)[:, None, None] * _I3
+        h[:, :3, :3] += w * same
+        h[:, 3:, 3:] += w * same
+        cross = -skew(a) @ skew(b)
+        h[:, :3, 3:] += w * cross
+        h[:, 3:, :3] += w * np.swapaxes(cross, 1, 2)
+    return val, g, h
 
 
 def _stress_rows(el: ElementData, J, row):

@@ -1,0 +1,157 @@
+"""The rod model against closed forms: arcs, cantilevers, the elastica; and its exact derivatives."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fourdmesh.simulate.model import (Material, PatternInput, Segment, build_chain_model, build_model,
+                                      section)
+from fourdmesh.simulate.morph import solve_morph
+from fourdmesh.simulate.rods import ElementData, energy, gradient_hessian, rotvec_to_matrix
+
+W, H = 7.3, 2.0
+
+
+def circle_fit(p2: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares circle through 2D points: centre and radius."""
+    A = np.column_stack([2 * p2, np.ones(len(p2))])
+    sol = np.linalg.lstsq(A, (p2**2).sum(axis=1), rcond=None)[0]
+    return sol[:2], float(np.sqrt(sol[2] + sol[:2] @ sol[:2]))
+
+
+def random_elements(rng, m=5, n=6):
+    conn = np.array([rng.choice(n, 2, replace=False) for _ in range(m)])
+    el = ElementData(conn, rng.normal(size=(m, 2, 3)), rng.normal(size=(m, 2, 3)), *rng.uniform(1, 3, (4, m)))
+    return el, rng.normal(size=(n, 3)) * 10, rotvec_to_matrix(rng.normal(size=(n, 3))), rng.normal(size=(m, 6)) * 0.3
+
+
+def test_gradient_and_hessian_are_the_exact_derivatives_of_the_energy():
+    rng = np.random.default_rng(7)
+    el, x, R, rest = random_elements(rng)
+    rest[:, 0] += 8.0
+    _, g, Hs = gradient_hessian(el, x, R, rest)
+    h = 1e-4
+    for k in range(len(el.conn)):
+        def f(v):
+            xx, RR = x.copy(), R.copy()
+            for end in range(2):
+                node = el.conn[k, end]
+                xx[node] += v[6 * end:6 * end + 3]
+                RR[node] = rotvec_to_matrix(v[None, 6 * end + 3:6 * end + 6])[0] @ R[node]
+            return energy(el, xx, RR, rest)[k]
+        eye = np.eye(12) * h
+        g_fd = np.array([(f(eye[a]) - f(-eye[a])) / (2 * h) for a in range(12)])
+        H_fd = np.array([[(f(eye[a] + eye[b]) - f(eye[a] - eye[b]) - f(eye[b] - eye[a]) + f(-eye[a] - eye[b]))
+                          / (4 * h * h) for b in range(12)] for a in range(12)])
+        assert np.abs(g_fd - g[k]).max() <= 1e-6 * np.abs(g[k]).max()
+        assert np.abs(H_fd - Hs[k]).max() <= 1e-5 * np.abs(Hs[k]).max()
+        assert np.allclose(Hs[k], Hs[k].T, atol=1e-12 * np.abs(Hs[k]).max())
+
+
+def test_energy_is_unchanged_by_a_rigid_motion():
+    rng = np.random.default_rng(3)
+    el, x, R, rest = random_elements(rng)
+    Q = rotvec_to_matrix(np.array([[0.7, -1.9, 2.4]]))[0]
+    moved = energy(el, x @ Q.T + [3.0, -8.0, 1.0], np.einsum("ab,nbc->nac", Q, R), rest)
+    assert np.allclose(moved, energy(el, x, R, rest), rtol=1e-12, atol=1e-12)
+
+
+def one_beam_pattern(length, theta, sign):
+    """A straight beam that is a bending actuator over its whole length."""
+    return PatternInput(method="bending", vertices=np.array([[0.0, 0.0], [length, 0.0]]), edges=np.array([[0, 1]]),
+                        segments=[[Segment("actuator", 0.0, length, 1.0, sign)]], beam_width_mm=W, beam_height_mm=4.0,
+                        theta_rad_per_mm=theta)
+
+
+@pytest.mark.parametrize("theta,length", [(0.01, 100.0), (0.022, 150.0), (0.005, 60.0)])
+@pytest.mark.parametrize("sign", [1, -1])
+def test_bending_actuator_beam_forms_an_arc_of_radius_one_over_theta(theta, length, sign):
+    model = build_model(one_beam_pattern(length, theta, sign))
+    res = solve_morph(model)
+    assert res.converged
+    # The beam stays in the xz plane; its nodes lie on a circle of radius 1/theta.
+    assert np.abs(res.x[:, 1]).max() < 1e-9 * length
+    centre, radius = circle_fit(res.x[:, [0, 2]])
+    assert radius == pytest.approx(1.0 / theta, rel=0.005)
+    # Constraint on top: convex seen from above -- the centre of curvature lies below the beam.
+    assert np.sign(centre[1] - res.x[res.clamped_node, 2]) == -sign
+    # The arc keeps its printed length.
+    arc = np.sum(np.linalg.norm(np.diff(res.x[np.argsort(model.node_frac + (model.node_edge < 0) *
+                                                          (np.arange(len(res.x)) == 1))], axis=0), axis=1))
+    assert arc == pytest.approx(length, rel=0.01)
+
+
+def chain(length=100.0, n=20, direction=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)):
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    pts = np.outer(np.linspace(0.0, length, n + 1), d)
+    return build_chain_model(pts, W, H, up=up), d
+
+
+@pytest.mark.parametrize("plane", ["height", "width"])
+def test_cantilever_tip_deflection_is_pl3_over_3ei(plane):
+    model, d = chain()
+    _, i_n, i_b, _ = section(W, H)
+    EI = model.material.e_mpa * (i_n if plane == "height" else i_b)
+    L = 100.0
+    P = 1e-4 * EI / L**2  # small: the linear regime
+    f = np.zeros((len(model.nodes), 3))
+    direction = np.array([0.0, 0.0, -1.0]) if plane == "height" else np.array([0.0, 1.0, 0.0])
+    f[-1] = P * direction
+    res = solve_morph(model, node_force_n=f, clamped=[0])
+    tip = res.x[-1] - model.nodes[-1]
+    assert tip @ direction == pytest.approx(P * L**3 / (3 * EI), rel=0.005)
+
+
+def test_cantilever_in_any_orientation_deflects_the_same():
+    rng = np.random.default_rng(11)
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    up = np.cross(d, rng.normal(size=3))
+    up /= np.linalg.norm(up)
+    model, _ = chain(direction=d, up=up)
+    _, i_n, _, _ = section(W, H)
+    EI = model.material.e_mpa * i_n
+    P = 1e-4 * EI / 100.0**2
+    f = np.zeros((len(model.nodes), 3))
+    f[-1] = -P * up
+    res = solve_morph(model, node_force_n=f, clamped=[0])
+    assert (res.x[-1] - model.nodes[-1]) @ -up == pytest.approx(P * 100.0**3 / (3 * EI), rel=0.005)
+
+
+def test_cantilever_at_pl2_over_ei_one_matches_the_elastica():
+    # Large deflection of a tip-loaded cantilever (Bisshopp & Drucker 1945): at PL^2/EI = 1 the
+    # tip moves down 0.3017 L and in by 0.0564 L.
+    model, _ = chain(n=24)
+    _, i_n, _, _ = section(W, H)
+    EI = model.material.e_mpa * i_n
+    L = 100.0
+    f = np.zeros((len(model.nodes), 3))
+    f[-1, 2] = -EI / L**2
+    res = solve_morph(model, node_force_n=f, clamped=[0], steps=4)
+    assert res.converged
+    tip = res.x[-1]
+    assert -tip[2] / L == pytest.approx(0.3017, rel=0.01)
+    assert (L - tip[0]) / L == pytest.approx(0.0564, rel=0.01)
+
+
+def test_a_shrinking_chain_takes_its_rest_length_and_stays_straight():
+    pts = np.outer(np.linspace(0, 80, 9), [1.0, 0.0, 0.0])
+    model = build_chain_model(pts, W, H, shrink_to=0.78)
+    res = solve_morph(model, clamped=[4])
+    assert res.converged
+    assert res.x[-1, 0] - res.x[0, 0] == pytest.approx(0.78 * 80.0, rel=1e-9)
+    assert np.abs(res.x[:, 1:]).max() < 1e-9
+
+
+def test_material_defaults_are_the_papers_pla():
+    m = Material()
+    assert (m.e_mpa, m.nu, m.strength_mpa) == (3500.0, 0.36, 50.0)
+    assert m.g_mpa == pytest.approx(3500.0 / 2.72)
+    _, i_n, i_b, j = section(7.3, 2.0)
+    assert i_n == pytest.approx(7.3 * 8 / 12) and i_b == pytest.approx(2 * 7.3**3 / 12)
+    # Thin rectangle torsion constant tends to w h^3 / 3 (Roark): within its small correction.
+    assert j == pytest.approx(7.3 * 8 / 3 * (1 - 0.63 * 2 / 7.3), rel=0.02)
+    assert math.isclose(section(2.0, 7.3)[3], j)
