@@ -129,7 +129,10 @@ def solve_frame(fm: FrameModel) -> FrameResult:
     u = np.zeros(6 * n)
     if len(free):
         Kff = K[free][:, free].tocsc()
-        with np.errstate(all="ignore"):
+        import warnings
+
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a singular matrix is reported below, as a mechanism
             u[free] = spsolve(Kff, f[free])
         resid = np.linalg.norm(K[free] @ u - f[free])
         if not np.all(np.isfinite(u)) or resid > 1e-3 * max(np.linalg.norm(f), 1e-12):
