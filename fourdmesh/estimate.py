@@ -21,6 +21,7 @@ the text, so the result is the one :func:`estimate_lines` gives on the text.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Iterable
@@ -146,14 +147,16 @@ class _Reader:
             dx, dy = dx.copy(), dy.copy()
             dx[arcs], dy[arcs] = _arcs_as_chords(codes[arcs], words[arcs], dx[arcs], dy[arcs], self.machine.scale)
         feed, z = feed / 60.0, run.after["Z"]
-        marks = list(marks)
-        prev = 0
+        marks = list(marks)  # (line, p), p increasing
+        at = [q for _, q in marks]
+        prev = taken = 0
         for p, cmd in [e for e in events if e[1].code != "G92"] + [(len(dx), None)]:
             # Settings apply from their place in the run on: the moves before go as they were.
             if p > prev or cmd is None:
-                mine = [(line, q - prev) for line, q in marks if prev <= q < p or (cmd is None and q >= prev)]
+                upto = len(marks) if cmd is None else bisect.bisect_left(at, p, taken)
+                mine = [(line, q - prev) for line, q in marks[taken:upto]]
                 self._to_batch(dx[prev:p], dy[prev:p], dz[prev:p], de[prev:p], feed[prev:p], z[prev:p], mine)
-                prev = p
+                prev, taken = p, upto
             if cmd is not None:
                 self._setting(cmd.code, cmd.params)
 
