@@ -402,6 +402,8 @@ class JobManager(PauseControl):
             lost = since is not None and now - since > max(REPROBE_AFTER_S, 10 * win.stall_s())
             if since is None or lost:
                 waited = now - win._last_ok_t
+                if lost:
+                    win.give_up_probes()
                 data = win.offer(Outgoing("probe", "M105"), now, force=lost)
                 if data is not None:
                     self._want_probe = False

@@ -93,6 +93,9 @@ class SendWindow:
     counts: WindowCounts = field(default_factory=WindowCounts)
 
     def __post_init__(self):
+        self._after_resend = False       # the last reply was a Resend: its ok should be next
+        self._oks_missing = 0            # Resends not followed by their ok
+        self.oks_after_resend = True     # False once the firmware shows it prints none
         self._inflight: deque[_Entry] = deque()
         self._history: deque[Outgoing] = deque(maxlen=self.history_lines)
         self._resend: deque[Outgoing] = deque()
@@ -195,12 +198,14 @@ class SendWindow:
     def ok(self, now: float, *, line_no: int | None = None, temperatures: bool = False) -> list[Outgoing]:
         """An ``ok``: the commands it acknowledges, oldest first (none for a refusal's ok)."""
         self._alive(now, ok=True)
+        self._after_resend = False
         if temperatures:
             acked = self._through(lambda e: e.item.answers_with_temperatures and not e.dead)
-            if acked is not None:
-                self.reject_oks = 0     # everything before the probe has been answered
-                self._settle_resync()
-                return acked
+            if acked is None:
+                return []               # the late answer of a probe given up for lost
+            self.reject_oks = 0         # everything before the probe has been answered
+            self._settle_resync()
+            return acked
         if self.reject_oks > 0:
             self.reject_oks -= 1
             return []
@@ -235,9 +240,17 @@ class SendWindow:
         True when it was acted on (the pointer moved), False when coalesced as an echo.
         Raises :class:`WindowError` for a line this window never sent or no longer keeps."""
         self._alive(now)
+        if self._after_resend:
+            # Marlin prints a Resend's ok straight after it: an Error or Resend instead means
+            # this firmware prints none (OctoPrint calls it a broken resend).
+            self._after_resend = False
+            self.reject_oks = max(0, self.reject_oks - 1)
+            self._oks_missing += 1
+            self.oks_after_resend = self._oks_missing < 2
         rs = self.resync
-        if not from_error:
+        if not from_error and self.oks_after_resend:
             self.reject_oks += 1        # Marlin prints "ok" after each Resend
+            self._after_resend = True
             if rs is not None and rs.expect_resend and rs.line_no == line_no:
                 rs.expect_resend = False
                 return False            # the Resend of the error just counted
@@ -261,6 +274,15 @@ class SendWindow:
         self._resend = deque(kept)
         self.counts.resends += 1
         return True
+
+    def give_up_probes(self) -> None:
+        """The probes in flight went unanswered too long: their answers count as lost.
+
+        They stay counted (their bytes may still wait in the printer) but no longer match an
+        ``ok T:``, so the answer of the next probe acknowledges through that one."""
+        for entry in self._inflight:
+            if entry.item.kind == "probe":
+                entry.dead = True
 
     def drop_resends(self) -> None:
         """Forget the lines still to resend (a cancel): the printer will not get them."""
