@@ -8,11 +8,14 @@ from fourdmesh.errors import SurfaceError
 from fourdmesh.mesh_topology import _check_arrays, _Topology
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
-FORMATS = ("stl", "obj", "ply", "off", "glb")
+MESH_FORMATS = ("stl", "obj", "ply", "off", "glb")
+# STEP, IGES and Rhino files are read by fourdmesh.cad (the optional [cad] extra).
+FORMATS = MESH_FORMATS + ("step", "stp", "iges", "igs", "3dm")
 
 
 def load_surface(path, units: str = "mm") -> Surface:
-    """Read a triangle mesh (STL, OBJ, PLY, OFF, GLB) and convert it to millimetres.
+    """Read a triangle mesh (STL, OBJ, PLY, OFF, GLB) or a CAD surface (STEP, IGES, 3DM: see
+    :mod:`fourdmesh.cad`) and convert it to millimetres.
 
     Duplicate vertices of STL triangle soups are merged, unused vertices dropped and the
     winding made consistent where it can be; everything else is left to
@@ -36,6 +39,10 @@ def load_surface(path, units: str = "mm") -> Surface:
                            f"use one of {', '.join('.' + f for f in FORMATS)}")
     if p.stat().st_size == 0:
         raise SurfaceError(f"{p}: the file is empty")
+    if ext not in MESH_FORMATS:
+        from fourdmesh.cad import load_cad
+
+        return _clean(*load_cad(p, units), str(p))
     arrays = _read_stl(p) if ext == "stl" else None
     if arrays is None:
         try:

@@ -134,9 +134,9 @@ def test_every_format_round_trips(tmp_path, ext):
 def test_missing_file_and_unknown_extension(tmp_path):
     with pytest.raises(SurfaceError, match="no such file"):
         load_surface(tmp_path / "nope.stl")
-    (tmp_path / "x.step").write_text("ISO-10303-21;")
-    with pytest.raises(SurfaceError, match="unsupported format '.step'"):
-        load_surface(tmp_path / "x.step")
+    (tmp_path / "x.dwg").write_text("AC1032")
+    with pytest.raises(SurfaceError, match=r"unsupported format '.dwg'; use one of .stl.*\.step.*\.3dm"):
+        load_surface(tmp_path / "x.dwg")
 
 
 # -- the bad-input corpus --------------------------------------------------------------------
@@ -154,11 +154,24 @@ BAD_CASES = {
     "bowtie.off": "non-manifold vertices",
     "degenerate.stl": "degenerate (zero-area) triangles",
     "pointcloud.ply": "point cloud",
+    # CAD files (tests/data/make_cad_files.py); read through the [cad] extra
+    "empty.step": "the file is empty",
+    "garbage.step": "cannot read it as STEP",
+    "garbage.iges": "cannot read it as IGES",
+    "garbage.3dm": "cannot read it as a Rhino .3dm file",
+    "solid.step": "its 6 faces close up into a closed body",
+    "shell.iges": "its 1 face closes up into a closed body",
+    "pieces.step": "its 2 faces form 2 separate pieces",
+    "trimmed.3dm": "trimmed NURBS surface without a stored render mesh",
 }
+_NEEDS = {"step": "gmsh", "iges": "gmsh", "3dm": "rhino3dm"}
 
 
 @pytest.mark.parametrize("name", sorted(BAD_CASES))
 def test_bad_input_is_refused_with_one_line(name):
+    ext = name.rsplit(".", 1)[1]
+    if ext in _NEEDS and name != "empty.step":  # an empty file is refused before any reader
+        pytest.importorskip(_NEEDS[ext])
     with pytest.raises(SurfaceError) as err:
         check_open_disk(load_surface(BAD / name))
     msg = str(err.value)
