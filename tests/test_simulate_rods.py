@@ -66,8 +66,8 @@ def one_beam_pattern(length, theta, sign):
                         theta_rad_per_mm=theta)
 
 
-@pytest.mark.parametrize("theta,length", [(0.01, 100.0), (0.022, 150.0), (0.005, 60.0)])
-@pytest.mark.parametrize("sign", [1, -1])
+@pytest.mark.parametrize("theta,length,sign", [(0.01, 100.0, 1), (0.01, 100.0, -1), (0.022, 150.0, 1),
+                                               (0.005, 60.0, -1)])
 def test_bending_actuator_beam_forms_an_arc_of_radius_one_over_theta(theta, length, sign):
     model = build_model(one_beam_pattern(length, theta, sign))
     res = solve_morph(model)

@@ -220,8 +220,11 @@ def clamp_node(model: RodModel) -> int:
 
 
 def gravity_forces(model: RodModel, bath_density_g_cm3: float) -> np.ndarray:
-    """Net weight in the bath (material less the liquid it displaces), lumped at element ends, N."""
-    net = (model.material.density_g_cm3 * model.density - bath_density_g_cm3) * 1e-6 * 9.81  # N / mm^3
+    """Net weight in the bath (material less the liquid it displaces), lumped at element ends, N.
+
+    A porous block's voids fill with the bath: only its solid fraction weighs and displaces.
+    """
+    net = (model.material.density_g_cm3 - bath_density_g_cm3) * model.density * 1e-6 * 9.81  # N / mm^3
     w = net * model.width_mm * model.height_mm * model.arc_mm
     f = np.zeros((len(model.nodes), 3))
     np.add.at(f[:, 2], model.el.conn[:, 0], -0.5 * w)
