@@ -27,7 +27,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import UserError
-from .split import Partition, face_edges, fits_rectangle, partition
+from .pieces_beds import BedPlan, back_end, pack_beds
+from .split import Partition, edge_pieces, face_edges, fits_rectangle, loose_edges, partition, reach_vertices
+
+
+# Cutting for feasibility (not size) stops at this many pieces: past it the cause is rarely the
+# curvature (short edges, the calibration) and each try costs a flattening of every piece.
+MAX_FEASIBILITY_PIECES = 6
 
 
 class TooLarge(UserError):
@@ -61,16 +67,6 @@ class Join:
 
 
 @dataclass
-class BedPlan:
-    """One print: the pieces on it and, when several share it, its own G-code (else the piece's)."""
-
-    name: str
-    pieces: list[int]
-    gcode: list[str] | None = None
-    extent_mm: tuple[float, float, float, float] | None = None
-
-
-@dataclass
 class PiecesResult:
     options: object
     profile: object
@@ -87,6 +83,9 @@ class PiecesResult:
     timings: dict[str, float] = field(default_factory=dict)
     reason: str = ""
     beds: list[BedPlan] = field(default_factory=list)
+    fidelity: object = None  # fourdmesh.fidelity.Fidelity of the whole mesh / net the pieces make
+    bound_mm: float | None = None  # the fidelity bound (--max-deviation) it is held to
+    length_mm: float = 0.0  # the beam length (net spacing) chosen
 
     @property
     def feasible(self) -> bool:
@@ -117,6 +116,15 @@ def design(surface_or_path, options, profile, *, pieces: int | None = None, max_
                 text = str(exc).replace("splitting comes later: ", "drop --pieces 1 to design it in pieces, or ")
                 raise TooLarge(text) from None
             reason = str(exc).split(";")[0]
+        except UserError as exc:
+            # No density of one piece is feasible within the fidelity bound (density.DesignRefused):
+            # smaller shrinkage pieces have flatter maps. A bending net's curvature limit is the
+            # same in any piece, so that refusal stands.
+            verdict = getattr(exc, "verdict", None)
+            if verdict is None or pieces == 1 or options.method != "shrinkage" or \
+                    verdict.decided_by in ("curvature limit", "shortest beam"):
+                raise
+            reason = f"one piece is refused ({verdict.decided_by}): {verdict.message.split(' -- ')[0]}"
         else:
             reason = _split_for_feasibility(result)
             if pieces == 1 or not reason:
@@ -145,37 +153,66 @@ def _split_for_feasibility(result) -> str:
 
 def design_pieces(surface_or_path, options, profile, *, pieces: int | None = None, max_piece=None,
                   reason: str = "") -> PiecesResult:
-    from .design import AUTO_EDGE_FACTORS, resolve_surface
+    """The fewest (or ``pieces``) pieces that fit, at the finest beam length (net spacing) whose
+    whole mesh (net) is within the fidelity bound and whose pieces are all feasible: lengths
+    from fine to coarse as density.search_density tries them for one piece."""
+    from .density import SEARCH_FACTORS
+    from .design import resolve_surface
+    from .fidelity import max_deviation_mm
     from .surface import check_open_disk, default_edge_length_mm
 
     options.check(profile)
     t0 = time.perf_counter()
     surface = resolve_surface(surface_or_path, options.units)
     check_open_disk(surface)
-    base = default_edge_length_mm(surface)
+    bound = max_deviation_mm(options.max_deviation, options.method, surface.vertices)
     if options.method == "shrinkage":
-        auto = options.edge_length_mm is None and options.faces is None
-        lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.edge_length_mm]
+        given = options.edge_length_mm is not None or options.faces is not None
+        base = default_edge_length_mm(surface)
+        lengths = [options.edge_length_mm] if given else [base * f for f in SEARCH_FACTORS]
         build = _shrinkage_try
     else:
-        auto = options.net_spacing_mm is None
-        lengths = [base * f for f in AUTO_EDGE_FACTORS] if auto else [options.net_spacing_mm]
+        given = options.net_spacing_mm is not None
+        lengths = [options.net_spacing_mm] if given else _spacings(surface, options, profile, SEARCH_FACTORS)
         build = _bending_try
-    best, tried = None, []
+    best, tried, error = None, [], None
     for length in lengths:
-        out = build(surface, length, options, profile, pieces, max_piece)
+        try:
+            out = build(surface, length, options, profile, pieces, max_piece, None if given else bound)
+        except UserError as exc:  # no cut found at this length: a coarser one has fewer, longer edges
+            error = exc
+            tried.append(f"{length:.1f} mm -> {str(exc).split(';')[0]}")
+            continue
+        if out is None:  # beyond the fidelity bound: coarser lengths only deviate more
+            tried.append(f"{length:.1f} mm -> beyond the fidelity bound {bound:.2f} mm")
+            break
         bad = sum(int((~p.result.pattern.feasible).sum()) for p in out.pieces)
-        tried.append(f"{length:.1f} mm -> {out.partition.n_pieces} pieces, {bad} infeasible")
+        tried.append(f"{length:.1f} mm -> {out.partition.n_pieces} pieces, {bad} infeasible, "
+                     f"deviation {out.fidelity.max_mm:.2f} mm")
         if best is None or bad < best[0]:
             best = (bad, out)
         if bad == 0:
             break
+    if best is None:
+        raise UserError(f"no beam length within the fidelity bound ({bound:.2f} mm) cuts the surface into pieces "
+                        f"that fit and are feasible ({'; '.join(tried)})"
+                        + ("" if error is None else "; give --pieces N or a larger --max-piece"))
     out = best[1]
-    out.reason = reason
-    if auto and len(tried) > 1:
-        out.notes.append("default beam length lengthened to fit the actuators: " + "; ".join(tried))
+    out.reason, out.bound_mm = reason, bound
+    if len(tried) > 1:
+        out.notes.append("beam length searched fine to coarse within the fidelity bound: " + "; ".join(tried))
     out.timings["total"] = time.perf_counter() - t0
     return out
+
+
+def _spacings(surface, options, profile, factors) -> list[float]:
+    from .design import bending_parameters
+    from .flatten.chebyshev import spacing_range_mm
+
+    cal = bending_parameters(profile, options)
+    finest, widest = spacing_range_mm(surface, theta_max=max(t for _, t in cal.points),
+                                      beam_width_mm=options.beam_width_mm, profile=profile)
+    return sorted({math.floor(min(finest * f, widest) * 1000) / 1000 for f in factors})
 
 
 def _limits(profile, max_piece) -> tuple[float, float]:
@@ -194,13 +231,18 @@ def _fit_margin(options, profile) -> float:
 
 # -- shrinkage ---------------------------------------------------------------------------------------
 
-def _shrinkage_try(surface, length, options, profile, pieces, max_piece) -> PiecesResult:
-    from .design import shrinkage_parameters
+def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound) -> PiecesResult | None:
+    from .design import _actuate_shrinkage, shrinkage_parameters
+    from .fidelity import shrinkage_fidelity
+    from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
     from .surface import Surface, decimate
 
     cal = shrinkage_parameters(profile, options)
     mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces)
+    fid = shrinkage_fidelity(surface, mesh)  # the pieces joined are this mesh
+    if bound is not None and fid.max_mm > bound:
+        return None
     V, F = mesh.vertices, mesh.faces
     W, H = _limits(profile, max_piece)
     margin = _fit_margin(options, profile)
@@ -211,18 +253,20 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece) -> Piec
         if key not in cache:
             used, local = np.unique(F[idx], return_inverse=True)
             sub = Surface(V[used], local.reshape(-1, 3), f"{mesh.source} piece")
-            cache[key] = (flatten_shrinkage(sub), used)
+            # As one piece is laid out (design): SCP, then the shrink-budget layout.
+            laid, _ = budget_layout(flatten_shrinkage(sub), sub.faces, cal.alpha, options.beam_width_mm, profile)
+            cache[key] = (laid, used)
         return cache[key]
+
+    def actuate(flat):
+        return _actuate_shrinkage(flat, cal, options, profile)
 
     def fits(idx: np.ndarray) -> bool:
         flat, _ = flat_of(idx)
-        if not fits_rectangle(flat.vertices, W, H, margin):
-            return False
-        with np.errstate(divide="ignore", invalid="ignore"):
-            worst = float(np.nanmax(flat.flat_length_mm / flat.target_length_mm))
-        return worst <= 1.0 / cal.alpha  # else even all-actuator beams fall short
+        return fits_rectangle(flat.vertices, W, H, margin) and bool(actuate(flat).feasible.all())
 
-    part = partition(V, F, pieces=pieces, fits=None if pieces else fits)
+    part = partition(V, F, pieces=pieces, fits=None if pieces else fits,
+                     max_pieces=MAX_FEASIBILITY_PIECES if pieces is None else None)
     edges, _ = face_edges(F)
 
     def piece_flat(idx):
@@ -233,25 +277,26 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece) -> Piec
         of_whole = np.array([key[int(min(a, b)) * n + int(max(a, b))] for a, b in g], dtype=np.int64)
         return flat, of_whole
 
-    def actuate(flat):
-        from .design import _actuate_shrinkage
-
-        return _actuate_shrinkage(flat, cal, options, profile)
-
-    return _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
-                     alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1),
-                     limits=(W, H))
+    out = _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
+                    alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1),
+                    limits=(W, H))
+    out.fidelity, out.length_mm = fid, float(length or 0.0)
+    return out
 
 
 # -- bending -----------------------------------------------------------------------------------------
 
-def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> PiecesResult:
+def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -> PiecesResult | None:
     from .design import bending_parameters
+    from .fidelity import bending_fidelity
     from .flatten.chebyshev import flatten_bending
 
     cal = bending_parameters(profile, options)
     whole = flatten_bending(surface, spacing_mm=spacing,
                             curvature_limit_per_mm=profile.material.max_bending_curvature_per_mm)
+    fid = bending_fidelity(surface, whole)  # the pieces joined are this net
+    if bound is not None and fid.max_mm > bound:
+        return None
     F = np.asarray(whole.faces, dtype=np.int64)
     V3 = np.asarray(whole.vertices_3d, dtype=float)
     W, H = _limits(profile, max_piece)
@@ -261,10 +306,10 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> Piece
                         "try a smaller --net-spacing")
     holder = {}
 
-    loose = _loose_edges(whole.edges, F)
+    loose = loose_edges(whole.edges, F)
 
     def fits(idx):
-        return fits_rectangle(whole.vertices[_reach(np.unique(F[idx]), loose)], W, H, margin)
+        return fits_rectangle(whole.vertices[reach_vertices(np.unique(F[idx]), loose)], W, H, margin)
 
     part = partition(V3, F, pieces=pieces, fits=None if pieces else fits)
     owner = edge_pieces(len(whole.vertices), F, part.labels, whole.edges, part.n_pieces)
@@ -291,64 +336,9 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece) -> Piece
         pattern.params.update(source=cal.source, calibrated=cal.calibrated)
         return pattern
 
-    return _assemble(surface, options, profile, V3, F, whole.edges, part, piece_flat, actuate, cal,
-                     alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner, limits=(W, H))
-
-
-def _loose_edges(edges: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Edges of no face (the net's outline stubs)."""
-    fe, _ = face_edges(faces)
-    n = int(max(edges.max(), faces.max())) + 1
-    in_face = np.isin(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]),
-                      fe[:, 0] * n + fe[:, 1])
-    return edges[~in_face]
-
-
-def _reach(vertices: np.ndarray, loose: np.ndarray) -> np.ndarray:
-    """The vertices and every vertex the loose edges hanging off them lead to."""
-    have = set(vertices.tolist())
-    grew = True
-    while grew and len(loose):
-        grew = False
-        for a, b in loose:
-            if (a in have) != (b in have):
-                have.update((int(a), int(b)))
-                grew = True
-    return np.fromiter(have, dtype=np.int64)
-
-
-def edge_pieces(n_vertices: int, faces: np.ndarray, labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
-    """(m, n) bool: which pieces print each edge. An edge of faces belongs to the pieces of its
-    faces (two on a cut); an edge of no face (an outline stub of the net) to one piece that holds
-    one of its vertices, found by walking out from the faces."""
-    m = len(edges)
-    out = np.zeros((m, n), dtype=bool)
-    key = {int(min(a, b)) * n_vertices + int(max(a, b)): e for e, (a, b) in enumerate(edges)}
-    k = faces.shape[1]
-    for f, row in enumerate(faces):
-        for j in range(k):
-            a, b = int(row[j]), int(row[(j + 1) % k])
-            e = key.get(min(a, b) * n_vertices + max(a, b))
-            if e is not None:
-                out[e, labels[f]] = True
-    vert = -np.ones(n_vertices, dtype=np.int64)
-    for p in range(n - 1, -1, -1):  # the lowest piece wins a shared vertex
-        vert[np.unique(faces[labels == p])] = p
-    loose = np.flatnonzero(~out.any(axis=1))
-    while len(loose):
-        progressed = False
-        for e in loose:
-            a, b = edges[e]
-            p = vert[a] if vert[a] >= 0 else vert[b]
-            if p >= 0:
-                out[e, p] = True
-                vert[a] = p if vert[a] < 0 else vert[a]
-                vert[b] = p if vert[b] < 0 else vert[b]
-                progressed = True
-        loose = np.flatnonzero(~out.any(axis=1))
-        if not progressed:
-            out[loose, 0] = True  # a stub not attached to any face: the first piece prints it
-            break
+    out = _assemble(surface, options, profile, V3, F, whole.edges, part, piece_flat, actuate, cal,
+                    alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner, limits=(W, H))
+    out.fidelity, out.length_mm = fid, float(spacing)
     return out
 
 
@@ -408,41 +398,6 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
                         partition=part, pieces=pieces, joins=joins, timings=timings, beds=beds)
 
 
-def pack_beds(pieces: list[Piece], profile, title: str, *, gap_mm: float) -> list[BedPlan]:
-    """Small pieces share a bed (placement.pack_on_beds); a shared bed gets one G-code of all its
-    pieces, layer by layer (they have the same layers), each piece where the packing put it."""
-    from .gcode import build_gcode
-    from .pattern import Layer, Toolpaths
-    from .placement import centre_shift, pack_on_beds, part_extent, translate
-
-    ext = [part_extent(pc.result.toolpaths) for pc in pieces]
-    sizes = [(e[2] - e[0], e[3] - e[1]) for e in ext]
-    layers = {(pc.result.pattern.n_layers, pc.result.pattern.layer_height_mm) for pc in pieces}
-    spots = pack_on_beds(sizes, profile, gap_mm=gap_mm) if len(layers) == 1 else \
-        [(i, *ext[i][:2]) for i in range(len(pieces))]
-    groups: dict[int, list[int]] = {}
-    for i, (b, _, _) in enumerate(spots):
-        groups.setdefault(b, []).append(i)
-    plans = []
-    for number, b in enumerate(sorted(groups, key=lambda b: min(groups[b])), start=1):
-        members = groups[b]
-        for i in members:
-            pieces[i].bed = number
-        if len(members) == 1:
-            plans.append(BedPlan(f"bed-{number}", members, None, tuple(ext[members[0]][:4])))
-            continue
-        moved = [translate(pieces[i].result.toolpaths, (spots[i][1] - ext[i][0], spots[i][2] - ext[i][1]))
-                 for i in members]
-        merged = Toolpaths([Layer(k, layer.z_mm, layer.height_mm, [p for tp in moved for p in tp.layers[k].paths])
-                            for k, layer in enumerate(moved[0].layers)])
-        merged = translate(merged, centre_shift(part_extent(merged), profile))  # the group centred
-        names = ", ".join(pieces[i].name for i in members)
-        program = build_gcode(merged, profile, title=f"{title} bed-{number} ({names})",
-                              meta={"pieces": names})
-        plans.append(BedPlan(f"bed-{number}", members, program.lines, tuple(part_extent(merged)[:4])))
-    return plans
-
-
 def _turn_for_bed(flat, options, profile, limits):
     """Turn a piece to the rotation split found it fits at (placement.orient_for_bed tries only
     the hull's directions and may miss it); the bed's own orientation when it fits nowhere."""
@@ -476,31 +431,6 @@ def _number_cuts(V, edges, cut, owner) -> np.ndarray:
         order.extend(sel[np.argsort(c @ axis, kind="stable")])
     labels[np.asarray(order)] = np.arange(1, len(order) + 1)
     return labels
-
-
-def back_end(pattern, profile, title: str, info: dict):
-    """Toolpaths, placement and G-code of one piece (as design's one-piece back end)."""
-    from .gcode import build_gcode, part_extent, place_on_bed
-    from .toolpath import plan_toolpaths
-
-    local = plan_toolpaths(pattern, profile)
-    placed = place_on_bed(local, profile)
-    offset = _first_point(placed) - _first_point(local)
-    x0, y0, x1, y1, _ = part_extent(placed)
-    info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
-                         "bed_extent_mm": [float(x0), float(y0), float(x1), float(y1)]}
-    meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
-            "infeasible_edges": int((~pattern.feasible).sum())}
-    program = build_gcode(placed, profile, title=title, meta=meta)
-    return placed, program.lines, program.estimate
-
-
-def _first_point(toolpaths) -> np.ndarray:
-    for layer in toolpaths.layers:
-        for path in layer.paths:
-            if len(path.points):
-                return np.asarray(path.points[0], float)
-    return np.zeros(2)
 
 
 def bookkeeping(result: PiecesResult) -> dict:

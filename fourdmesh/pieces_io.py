@@ -48,7 +48,7 @@ def pieces_json(result) -> dict:
 
 
 def beds_of(result):
-    from .pieces import BedPlan
+    from .pieces_beds import BedPlan
 
     return result.beds or [BedPlan(f"bed-{p.bed}", [i]) for i, p in enumerate(result.pieces)]
 
@@ -74,6 +74,10 @@ def totals_report(result) -> dict:
         "profile": result.profile.name, "why_pieces": result.reason,
         "pieces": len(result.pieces), "beds": len(beds_of(result)),
         "cut_length_mm": round(result.partition.cut_length_mm, 2),
+        "beam_length_mm": round(result.length_mm, 2),
+        "fidelity": None if result.fidelity is None else {**result.fidelity.as_dict(),
+                                                           "bound_mm": None if result.bound_mm is None
+                                                           else round(result.bound_mm, 3)},
         "joins": len(result.joins), "join_mismatch_max_pct": round(100 * result.max_mismatch, 5),
         "join_labels_not_printed": unlabelled,
         "estimate": {"time_s": round(time_s, 1), "time": hms(time_s),
@@ -96,6 +100,10 @@ def format_totals(rep: dict) -> str:
              f"why in pieces: {rep['why_pieces'] or '-'}",
              f"cut {rep['cut_length_mm']:.1f} mm along {rep['joins']} joins; halves' lengths after triggering "
              f"differ by at most {rep['join_mismatch_max_pct']:.4f} %",
+             (f"the pieces together deviate at most {rep['fidelity']['max_mm']:.2f} mm from the surface "
+              f"({rep['fidelity']['max_pct_of_diagonal']:.2f} % of its diagonal; bound "
+              + (f"{rep['fidelity']['bound_mm']:.2f} mm)" if rep['fidelity']['bound_mm'] is not None else "none)")
+              if rep.get("fidelity") else "fidelity: not measured"),
              f"total print time {rep['estimate']['time']}, filament {rep['estimate']['filament_mm'] / 1000:.2f} m "
              f"({rep['estimate']['filament_g']:.1f} g)",
              "all edges feasible" if rep["feasibility"]["feasible"] else

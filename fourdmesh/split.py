@@ -245,13 +245,14 @@ Fits = Callable[[np.ndarray], bool]  # face indices -> does that piece fit / is 
 
 
 def partition(vertices: np.ndarray, faces: np.ndarray, *, pieces: int | None = None,
-              fits: Fits | None = None, max_pieces: int = MAX_PIECES) -> Partition:
+              fits: Fits | None = None, max_pieces: int | None = None) -> Partition:
     """Cut a disk mesh into ``pieces`` pieces, or into the fewest that each satisfy ``fits``.
 
     With ``fits``, the counts 1, 2, 3 ... are tried in turn, each as a balanced recursive
     bisection, and the first count whose every piece fits wins (the fewest pieces this way of
     cutting finds). Raises UserError when no count up to ``max_pieces`` works.
     """
+    max_pieces = MAX_PIECES if max_pieces is None else max_pieces
     v = np.asarray(vertices, dtype=float)
     f = np.asarray(faces, dtype=np.int64)
     links, link_edge, cost = dual_links(v, f)
@@ -298,6 +299,65 @@ def _split_into(n: int, f, links, cost, area, forced: bool) -> np.ndarray | None
         regions.append((idx[~side], k - k1))
         regions.append((idx[side], k1))
     return labels
+
+
+# -- which pieces print an edge ------------------------------------------------------------------
+
+def loose_edges(edges: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Edges of no face (the net's outline stubs)."""
+    fe, _ = face_edges(faces)
+    n = int(max(edges.max(), faces.max())) + 1
+    in_face = np.isin(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]),
+                      fe[:, 0] * n + fe[:, 1])
+    return edges[~in_face]
+
+
+def reach_vertices(vertices: np.ndarray, loose: np.ndarray) -> np.ndarray:
+    """The vertices and every vertex the loose edges hanging off them lead to."""
+    have = set(vertices.tolist())
+    grew = True
+    while grew and len(loose):
+        grew = False
+        for a, b in loose:
+            if (a in have) != (b in have):
+                have.update((int(a), int(b)))
+                grew = True
+    return np.fromiter(have, dtype=np.int64)
+
+
+def edge_pieces(n_vertices: int, faces: np.ndarray, labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
+    """(m, n) bool: which pieces print each edge. An edge of faces belongs to the pieces of its
+    faces (two on a cut); an edge of no face (an outline stub of the net) to one piece that holds
+    one of its vertices, found by walking out from the faces."""
+    m = len(edges)
+    out = np.zeros((m, n), dtype=bool)
+    key = {int(min(a, b)) * n_vertices + int(max(a, b)): e for e, (a, b) in enumerate(edges)}
+    k = faces.shape[1]
+    for f, row in enumerate(faces):
+        for j in range(k):
+            a, b = int(row[j]), int(row[(j + 1) % k])
+            e = key.get(min(a, b) * n_vertices + max(a, b))
+            if e is not None:
+                out[e, labels[f]] = True
+    vert = -np.ones(n_vertices, dtype=np.int64)
+    for p in range(n - 1, -1, -1):  # the lowest piece wins a shared vertex
+        vert[np.unique(faces[labels == p])] = p
+    loose = np.flatnonzero(~out.any(axis=1))
+    while len(loose):
+        progressed = False
+        for e in loose:
+            a, b = edges[e]
+            p = vert[a] if vert[a] >= 0 else vert[b]
+            if p >= 0:
+                out[e, p] = True
+                vert[a] = p if vert[a] < 0 else vert[a]
+                vert[b] = p if vert[b] < 0 else vert[b]
+                progressed = True
+        loose = np.flatnonzero(~out.any(axis=1))
+        if not progressed:
+            out[loose, 0] = True  # a stub not attached to any face: the first piece prints it
+            break
+    return out
 
 
 # -- fit on a bed ------------------------------------------------------------------------------

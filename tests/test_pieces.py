@@ -16,7 +16,7 @@ from fourdmesh.pieces_io import write_pieces
 from fourdmesh.profile import load_profile
 from fourdmesh.surface import Surface
 
-THIN = 0.8  # mm beam height: four layers keep the G-code small; the geometry is the same
+THIN = 0.4  # mm beam height: two layers keep the G-code small; the geometry is the same
 
 
 def chair_seat(width_mm=420.0, depth_mm=400.0, rise_mm=30.0, dip_mm=20.0, n=16) -> Surface:
@@ -34,13 +34,19 @@ def s4():
 
 @pytest.fixture(scope="module", params=["shrinkage", "bending"])
 def chair(request, s4):
-    options = DesignOptions(method=request.param, beam_height_mm=THIN)
+    # The bending search picks the finest net within the bound (14.6 mm here: 1,600 beams);
+    # a 45 mm net keeps the test small, and is still held to the bound below.
+    # The shrinkage length is the one the search picks for this seat (tests/bench/test_bench_pieces.py
+    # runs the searches); given, the test skips the one-piece search before the split.
+    spacing = {"net_spacing_mm": 45.0} if request.param == "bending" else {"edge_length_mm": 48.5}
+    height = THIN if request.param == "shrinkage" else 2 * THIN  # a bending beam needs constraint layers
+    options = DesignOptions(method=request.param, beam_height_mm=height, **spacing)
     return design(chair_seat(), options, s4)
 
 
 def test_one_piece_is_refused_as_too_large(s4):
     with pytest.raises(TooLarge, match="prints at most"):
-        run_design(chair_seat(), DesignOptions(beam_height_mm=THIN), s4)
+        run_design(chair_seat(), DesignOptions(beam_height_mm=THIN, edge_length_mm=48.5), s4)
 
 
 def test_chair_is_designed_in_feasible_pieces_on_the_bed(chair, s4):
@@ -57,6 +63,30 @@ def test_chair_is_designed_in_feasible_pieces_on_the_bed(chair, s4):
         v = res.pattern.flat.vertices_3d
         z = 30.0 * (2 * v[:, 0] / 420.0) ** 2 - 20.0 * (2 * v[:, 1] / 400.0) ** 2
         assert np.abs(v[:, 2] - z).max() < 2.0
+
+
+def test_the_pieces_together_are_within_the_fidelity_bound(chair):
+    from fourdmesh.fidelity import max_deviation_mm
+
+    bound = max_deviation_mm(None, chair.method, chair_seat().vertices)  # the whole surface's
+    assert chair.bound_mm == pytest.approx(bound)
+    assert chair.fidelity.max_mm <= bound
+
+
+def test_a_cap_too_curved_for_one_piece_is_feasible_in_pieces(s4):
+    """sample cap R 100 mm, 1.2 rad: one piece needs alpha <= 0.63 (the S4 gives 0.78) at every
+    length within the bound (density.DesignRefused); two pieces, each with its own map, fit."""
+    from fourdmesh.pieces import design_pieces
+
+    cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
+    res = design_pieces(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=25.0), s4)  # the search's pick
+    assert res.partition.n_pieces >= 2 and res.feasible
+    assert res.fidelity.max_mm <= res.bound_mm
+    assert res.max_mismatch < 0.005
+    # One piece at the very beam length the pieces use: edges that cannot reach their target.
+    one = run_design(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=res.length_mm, allow_infeasible=True),
+                     s4)
+    assert (~one.pattern.feasible).sum() > 0.1 * len(one.pattern.flat.edges)
 
 
 def test_every_edge_once_whole_or_as_two_labelled_halves(chair):
@@ -118,7 +148,7 @@ def test_tally():
 def test_pieces_are_flatter_than_the_whole(s4):
     """Each shrinkage piece has its own conformal map: its worst stretch is below the whole's."""
     seat = chair_seat(width_mm=300, depth_mm=250, rise_mm=40, dip_mm=30, n=12)
-    opts = DesignOptions(beam_height_mm=THIN)
+    opts = DesignOptions(beam_height_mm=THIN, edge_length_mm=40.0)
     whole = run_design(seat, opts, s4)
     split = design(seat, opts, s4, pieces=2)
 
@@ -147,7 +177,7 @@ def test_outputs_and_cli(tmp_path, s4):
     (out).mkdir()
     (out / "pattern.gcode").write_text("stale\n")
     cmd = [sys.executable, "-m", "fourdmesh", "design", str(mesh), "--beam-height", str(THIN),
-           "--max-piece", "400x250", "-o", str(out), "--json"]
+           "--max-piece", "400x250", "--edge-length", "60", "-o", str(out), "--json"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout)["report"]
