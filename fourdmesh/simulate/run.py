@@ -89,6 +89,8 @@ def simulate_input(pat: PatternInput, material: Material, *, gravity: bool = Fal
         raise UserError(f"unknown support {support!r}; use one of: {', '.join(SUPPORTS)}")
     if at not in LOAD_AT:
         raise UserError(f"unknown load position {at!r}; use one of: {', '.join(LOAD_AT)}")
+    if load_test and not (np.isfinite(load_n) and load_n >= 0):  # refused before the morph's work
+        raise UserError(f"--load must be a force in N, zero or more (got {load_n})")
     if len(pat.edges) == 0:
         raise UserError("the pattern has no beams to simulate")
     timings = {}
