@@ -34,7 +34,7 @@ import numpy as np
 
 from . import __version__
 from .emit import Body, emit_body, extrusion_per_mm, fmt_num  # noqa: F401 - gcode.extrusion_per_mm
-from .errors import GcodeError, UserError
+from .errors import GcodeError, UserError  # noqa: F401 - gcode.UserError
 from .estimate import Estimate, EstimateStream
 from .fsutil import atomic_writer
 from .gcodeparse import limits_from_profile, scan_safety

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from fourdmesh.estimate import estimate_lines
-from fourdmesh.planner import MotionLimits, Planner, trapezoid_time_s
+from fourdmesh.planner import MotionLimits, Planner
+from fourdmesh.planner import trapezoid_time_s as planner_trapezoid_s
 from fourdmesh.profile import load_profile
 
 
@@ -309,7 +310,7 @@ def test_one_long_move_is_its_closed_form(profile):
     planner.add(400.0, 0.0, 0.0, 0.0, 150.0)
     planner.flush()
     assert planner.time_s == pytest.approx(400 / 150 + 150 / lim.travel_accel)
-    assert planner.time_s == trapezoid_time_s(400.0, 0.0, 0.0, 150.0, lim.travel_accel)
+    assert planner.time_s == planner_trapezoid_s(400.0, 0.0, 0.0, 150.0, lim.travel_accel)
 
 
 def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):

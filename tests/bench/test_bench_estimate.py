@@ -10,17 +10,29 @@ Issue 14's figure: the estimate of any file within 3x the reference, measured in
 * ``sliced``: 300k lines as a slicer with arc fitting writes them (PrusaSlicer-like):
   ``;TYPE:``/``;WIDTH:`` comments, G2/G3 with I/J, moves with F first or last, ``G1 F`` alone,
   M204 per feature, M106 fan and ``G92 E0`` with absolute E every layer.
+
+And an independent check, when a Klipper checkout is at hand: the same moves through
+Klipper's own planner (``klippy.py`` in batch mode, a host-process MCU dictionary), with the
+same limits (Klipper's square corner velocity set to give Marlin's junction deviation at the
+acceleration used)::
+
+    git clone <klipper>; cd klipper; echo CONFIG_MACH_LINUX=y > .config; make olddefconfig; make
+    FOURDMESH_KLIPPER=$PWD FOURDMESH_KLIPPER_PYTHON=<python with cffi greenlet jinja2> \
+        python3 -m pytest -m bench -s -q tests/bench/test_bench_estimate.py -k klipper
 """
 
 from __future__ import annotations
 
 import math
+import os
+import re
+import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from fourdmesh.estimate import estimate_file
+from fourdmesh.estimate import estimate_file, estimate_lines
 from fourdmesh.profile import load_profile
 
 pytestmark = pytest.mark.bench
@@ -123,3 +135,116 @@ def test_bench_estimate_against_a_split_loop(tmp_path, kind):
           f"{est.moves} moves, {est.layers} layers")
     assert est.moves > 0.8 * N_LINES * (0.9 if kind == "raster" else 0.7)
     assert ratio <= 3.0
+
+
+KLIPPER_CFG = """
+[mcu]
+serial: /tmp/klipper_host_mcu
+[printer]
+kinematics: cartesian
+max_velocity: 250
+max_accel: 1200
+max_z_velocity: 10
+max_z_accel: 100
+square_corner_velocity: {scv:.4f}
+minimum_cruise_ratio: 0.0
+[force_move]
+enable_force_move: True
+[stepper_x]
+step_pin: gpio0
+dir_pin: gpio1
+enable_pin: gpio2
+microsteps: 16
+rotation_distance: 40
+endstop_pin: gpio3
+position_endstop: 0
+position_max: 520
+[stepper_y]
+step_pin: gpio4
+dir_pin: gpio5
+enable_pin: gpio6
+microsteps: 16
+rotation_distance: 40
+endstop_pin: gpio7
+position_endstop: 0
+position_max: 320
+[stepper_z]
+step_pin: gpio8
+dir_pin: gpio9
+enable_pin: gpio10
+microsteps: 16
+rotation_distance: 8
+endstop_pin: gpio11
+position_endstop: 0
+position_max: 400
+[extruder]
+step_pin: gpio12
+dir_pin: gpio13
+enable_pin: gpio14
+microsteps: 16
+rotation_distance: 33.5
+nozzle_diameter: 0.800
+filament_diameter: 1.750
+max_extrude_cross_section: 50
+max_extrude_only_velocity: 40
+max_extrude_only_accel: 5000
+heater_pin: gpio15
+sensor_type: EPCOS 100K B57560G104F
+sensor_pin: analog0
+control: watermark
+min_temp: 0
+max_temp: 300
+min_extrude_temp: 0
+"""
+
+
+def _klipper_s(klipper, python, cfg, lines, tmp_path, name) -> float:
+    path, log = tmp_path / f"{name}.gcode", tmp_path / f"{name}.log"
+    path.write_text("\n".join(lines) + "\n")
+    # Batch-mode klippy here (cffi 2) at times aborts in its C helper, mostly while tearing
+    # down after it logged the time: the time is read from the log, and a run without it retried.
+    for _ in range(4):
+        log.unlink(missing_ok=True)
+        done = subprocess.run([python, "klippy/klippy.py", str(cfg), "-i", str(path), "-o", "/dev/null",
+                               "-d", "out/klipper.dict", "-l", str(log)], cwd=klipper, capture_output=True,
+                              text=True, timeout=3000)
+        found = re.findall(r"Exiting \(print time ([0-9.]+)s\)", log.read_text() if log.exists() else "")
+        if found:
+            return float(found[-1])
+    raise AssertionError(f"klippy gave no print time: {done.stderr[-500:]}")
+
+
+@pytest.mark.skipif(not os.environ.get("FOURDMESH_KLIPPER"), reason="needs a Klipper checkout (FOURDMESH_KLIPPER)")
+def test_bench_estimate_agrees_with_klippers_planner(tmp_path):
+    klipper = os.environ["FOURDMESH_KLIPPER"]
+    python = os.environ.get("FOURDMESH_KLIPPER_PYTHON", "python3")
+    base = load_profile("stacker_s4")
+    accel, jd = 1200.0, base.motion.junction_deviation_mm
+    profile = base.model_copy(update={"motion": base.motion.model_copy(
+        update={"print_accel_mm_s2": accel, "travel_accel_mm_s2": accel})})
+    cfg = tmp_path / "printer.cfg"
+    cfg.write_text(KLIPPER_CFG.format(scv=math.sqrt(jd * accel / (math.sqrt(2) - 1))))  # Klipper's jd formula
+    head = ["SET_KINEMATIC_POSITION X=0 Y=0 Z=0", "G90", "M83"]
+
+    def moves_only(line):  # Klipper and Marlin differ on M204 P/T and heating: moves alone
+        text = line.split(";")[0].strip()
+        return not text or text.startswith(("G0", "G1", "G4", "G92")) or text in ("G90", "G91", "M82", "M83")
+
+    raster_file(tmp_path / "r.gcode", 20_000)
+    sliced_file(tmp_path / "s.gcode", 20_000)
+    rng = np.random.default_rng(3)
+    cases = {
+        "raster": [l for l in (tmp_path / "r.gcode").read_text().splitlines() if moves_only(l)],
+        "sliced, arcs left out": ["M82"] + [l for l in (tmp_path / "s.gcode").read_text().splitlines()
+                                            if moves_only(l) and not l.startswith(("G2", "G3"))],
+        "random travels": [f"G1 X{rng.uniform(10, 500):.3f} Y{rng.uniform(10, 300):.3f} "
+                           f"F{rng.choice([3000, 9000, 15000])}" for _ in range(3000)],
+        "circle, 2 mm chords": [f"G1 X{260 + 100 * math.cos(k * 0.02):.3f} Y{160 + 100 * math.sin(k * 0.02):.3f} "
+                                f"E0.06 F4800" for k in range(6000)],
+    }
+    start = _klipper_s(klipper, python, cfg, head + ["G4 P0"], tmp_path, "base")
+    for name, body in cases.items():
+        ours = estimate_lines(head + body, profile).time_s
+        theirs = _klipper_s(klipper, python, cfg, head + body, tmp_path, name.split()[0]) - start
+        print(f"\n{name}: {len(body)} lines; ours {ours:.1f} s, Klipper {theirs:.1f} s, ours / Klipper {ours / theirs:.4f}")
+        assert ours == pytest.approx(theirs, rel=0.02)
