@@ -83,10 +83,11 @@ def _edge_frames(flat: FlatMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p0, u, l0
 
 
-def beam_room(flat: FlatMesh, beam_width_mm: float, profile) -> tuple[BeamGeometry, np.ndarray]:
+def beam_room(flat: FlatMesh, beam_width_mm: float, profile, *, blocks: bool = True) -> tuple[BeamGeometry, np.ndarray]:
     """The beams' mitred regions and each edge's room: the mean length of its lengthwise
-    lines less a passive end at each end (mm; 0 where nothing fits, and for stubs)."""
-    geo = beam_geometry(flat, beam_width_mm, joint_core_mm(profile))
+    lines less a passive end at each end (mm; 0 where nothing fits, and for stubs).
+    ``blocks`` False skips the vertex blocks (only the room is wanted)."""
+    geo = beam_geometry(flat, beam_width_mm, joint_core_mm(profile), blocks=blocks)
     room = np.maximum(geo.mean_length_mm - 2 * passive_end_mm(profile), 0.0)
     return geo, room
 

@@ -149,19 +149,43 @@ def clip_convex(poly: np.ndarray, nx: float, ny: float, c: float) -> np.ndarray:
             s = d[i] / (d[i] - d[j])
             out.append(poly[i] + s * (poly[j] - poly[i]))
     out = np.array(out)
-    keep = np.linalg.norm(out - np.roll(out, 1, axis=0), axis=1) > 1e-10
+    keep = np.linalg.norm(out - _prev(out), axis=1) > 1e-10
     return out[keep] if keep.sum() >= 3 else np.zeros((0, 2))
+
+
+def _next(a: np.ndarray) -> np.ndarray:  # np.roll(a, -1, axis=0) without its overhead (small arrays, hot loop)
+    return np.concatenate([a[1:], a[:1]])
+
+
+def _prev(a: np.ndarray) -> np.ndarray:
+    return np.concatenate([a[-1:], a[:-1]])
 
 
 def polygon_area(poly: np.ndarray) -> float:
     if len(poly) < 3:
         return 0.0
     x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return 0.5 * float(np.sum(x * _next(y) - _next(x) * y))
 
 
-def beam_geometry(flat: FlatMesh, beam_width_mm: float, core_mm: float) -> BeamGeometry:
-    """Every beam's mitred region and the blocks left at the vertices (see the module doc)."""
+def _end_profile(t: float, gap_l: float, gap_r: float, half: float) -> tuple[list, float]:
+    """One mitred end in its own frame (x from the vertex, y to the left of the beam leaving it):
+    the boundary points from the right side (y = -half) to the left (y = +half), and the area
+    between x = 0 and that boundary (what the end takes from the beam's rectangle)."""
+    pts, lost = [], 0.0
+    for side, gap in ((-1.0, gap_r), (1.0, gap_l)):
+        y0 = math.inf if gap >= _REFLEX else t * math.tan(gap / 2)
+        if y0 >= half:  # the core cut reaches the side before the bisector does: a square end
+            part, lost = [(t, side * half)], lost + t * half
+        else:  # along the bisector (x = |y| / tan(gap/2)) out to the side
+            k = 1.0 / math.tan(gap / 2)
+            part, lost = [(t, side * y0), (half * k, side * half)], lost + t * y0 + k * (half ** 2 - y0 ** 2) / 2
+        pts += part[::-1] if side < 0 else part
+    return pts, lost
+
+
+def beam_geometry(flat: FlatMesh, beam_width_mm: float, core_mm: float, *, blocks: bool = True) -> BeamGeometry:
+    """Every beam's mitred region and (``blocks``) the blocks left at the vertices (module doc)."""
     m = len(flat.edges)
     stub = stub_edges(flat, beam_width_mm)
     gap_l, gap_r, val = half_edge_gaps(flat, stub)
@@ -173,6 +197,16 @@ def beam_geometry(flat: FlatMesh, beam_width_mm: float, core_mm: float) -> BeamG
         if stub[e]:
             regions.append(np.zeros((0, 2)))
             continue
+        p0, lost0 = _end_profile(core[e], gap_l[e], gap_r[e], half)
+        p1, lost1 = _end_profile(core[m + e], gap_l[m + e], gap_r[m + e], half)
+        reach0, reach1 = max(x for x, _ in p0), max(x for x, _ in p1)
+        if reach0 + reach1 <= l0[e]:
+            # The ends do not meet: end 1 (x' = l0 - x, y' = -y) up the right side, end 0 back down.
+            poly = np.array([(l0[e] - x, -y) for x, y in p1[::-1]] + p0[::-1])
+            regions.append(_dedupe(poly))
+            area[e] = beam_width_mm * l0[e] - lost0 - lost1
+            continue
+        # A short beam between crowded neighbours: the half-planes of both ends at once.
         poly = np.array([[0.0, -half], [l0[e], -half], [l0[e], half], [0.0, half]])
         planes = (_end_planes(l0[e], core[e], gap_l[e], gap_r[e], True, half)
                   + _end_planes(l0[e], core[m + e], gap_l[m + e], gap_r[m + e], False, half))
@@ -180,8 +214,13 @@ def beam_geometry(flat: FlatMesh, beam_width_mm: float, core_mm: float) -> BeamG
             poly = clip_convex(poly, nx, ny, c)
         regions.append(poly)
         area[e] = polygon_area(poly)
-    blocks = _vertex_blocks(flat, stub, core, gap_l, gap_r, beam_width_mm)
-    return BeamGeometry(regions, area, area / beam_width_mm, blocks, float(core_mm))
+    vertex = _vertex_blocks(flat, stub, core, gap_l, gap_r, beam_width_mm) if blocks else []
+    return BeamGeometry(regions, area, area / beam_width_mm, vertex, float(core_mm))
+
+
+def _dedupe(poly: np.ndarray) -> np.ndarray:
+    keep = np.linalg.norm(poly - _prev(poly), axis=1) > 1e-10
+    return poly[keep]
 
 
 def _vertex_blocks(flat, stub, core, gap_l, gap_r, width_mm) -> list[tuple[int, np.ndarray, int]]:
@@ -215,7 +254,7 @@ def _vertex_blocks(flat, stub, core, gap_l, gap_r, width_mm) -> list[tuple[int, 
 
 
 def _simple_polygon(pts: np.ndarray) -> np.ndarray | None:
-    keep = np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1) > 1e-9
+    keep = np.linalg.norm(pts - _prev(pts), axis=1) > 1e-9
     pts = pts[keep]
     if len(pts) < 3:
         return None
@@ -240,7 +279,7 @@ def _simple_polygon(pts: np.ndarray) -> np.ndarray | None:
 def area_profile(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(xs, width at xs, area left of xs) of a convex polygon, xs its vertices' x sorted."""
     xs = np.unique(poly[:, 0])
-    p, q = poly, np.roll(poly, -1, axis=0)
+    p, q = poly, _next(poly)
     lo, hi = np.minimum(p[:, 0], q[:, 0]), np.maximum(p[:, 0], q[:, 0])
     X = xs[:, None]
     on = (lo[None, :] <= X + 1e-12) & (X - 1e-12 <= hi[None, :])
@@ -262,7 +301,7 @@ def _width_near(poly: np.ndarray, x: float, toward: float) -> float:
     """Width of the polygon just inside its extreme x (a vertical side or a point)."""
     eps = 1e-9 * max(1.0, abs(toward - x))
     xi = x + math.copysign(eps, toward - x)
-    p, q = poly, np.roll(poly, -1, axis=0)
+    p, q = poly, _next(poly)
     lo, hi = np.minimum(p[:, 0], q[:, 0]), np.maximum(p[:, 0], q[:, 0])
     on = (lo < xi) & (xi < hi)
     if not on.any():

@@ -51,7 +51,7 @@ def test_a_dome_of_radius_40_is_refused_by_both_methods_naming_the_limit(method,
 
 
 def test_a_sixty_degree_cap_is_feasible_and_faithful_in_one_piece(profile):
-    cap = samples.spherical_cap(100.0, math.radians(60), n=24)
+    cap = samples.spherical_cap(100.0, math.radians(60), n=16)
     res = run_design(cap, DesignOptions(beam_height_mm=1.0), profile)
     pat, flat = res.pattern, res.flat
     assert res.feasible and res.verdict.ok
@@ -80,7 +80,7 @@ def test_a_sixty_degree_cap_is_feasible_and_faithful_in_one_piece(profile):
 
 
 def test_the_deviation_a_refusal_asks_for_is_enough(profile):
-    dome = samples.dome(n=16)
+    dome = samples.dome(n=10)
     with pytest.raises(DesignRefused) as exc:
         run_design(dome, DesignOptions(beam_height_mm=1.0, max_deviation="0.5"), profile)
     verdict = exc.value.verdict

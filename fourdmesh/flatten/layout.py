@@ -226,7 +226,7 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
     t0 = time.perf_counter()
     for _ in range(passes):
         current = replace(flat, vertices=xy)
-        _, room = beam_room(current, beam_width_mm, profile)
+        _, room = beam_room(current, beam_width_mm, profile, blocks=False)
         lost = current.flat_length_mm - room
         xy, stats = optimise_layout(xy, flat.vertices_3d, faces, flat.edges, l1, lost, alpha,
                                     angle_bound_deg=angle_bound_deg)
@@ -235,7 +235,7 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
     xy = xy * scale
     # The figures of what is returned, its joints measured anew.
     final = replace(flat, vertices=xy)
-    _, room = beam_room(final, beam_width_mm, profile)
+    _, room = beam_room(final, beam_width_mm, profile, blocks=False)
     l0, lost = final.flat_length_mm, final.flat_length_mm - room
     ratio = edge_ratio(l0, l1, lost, alpha)
     stats = replace(stats, worst_ratio=float(ratio.max(initial=0.0)), infeasible=int((ratio > 1 + 1e-9).sum()),
