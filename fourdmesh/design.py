@@ -62,7 +62,7 @@ class DesignOptions:
     allow_extrapolation: bool = False
     title: str | None = None
     # Fidelity bound: "2%" of the surface's bounding-box diagonal, or a number of mm; None is the
-    # method's default (fourdmesh.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 10 % bending).
+    # method's default (fourdmesh.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 15 % bending).
     max_deviation: str | float | None = None
 
     def check(self, profile) -> None:
@@ -422,13 +422,17 @@ def pattern_json(result: DesignResult) -> dict:
             by_edge.setdefault(b.edge, []).append(entry)
         else:
             at_vertices.append({"vertex": int(b.vertex), **entry})
+    from .actuate import room_mm
+
     l0 = flat.flat_length_mm
+    room = room_mm(p)
     edges = []
     for e, (a, b) in enumerate(flat.edges):
         row = {"index": e, "vertices": [int(a), int(b)], "l0_mm": round(float(l0[e]), 5),
                "l1_mm": round(float(flat.target_length_mm[e]), 5),
                "actuator_length_mm": round(float(p.actuator_length_mm[e]), 5),
                "required": float(p.required_mm[e]), "available": float(p.available_mm[e]),
+               "room_mm": round(float(room[e]), 5),
                "feasible": bool(p.feasible[e]), "blocks": by_edge.get(e, [])}
         if flat.method == "bending":
             row["bend_angle_rad"] = float(flat.bend_angle_rad[e])

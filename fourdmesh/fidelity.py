@@ -22,8 +22,10 @@ from .errors import UserError
 
 # Defaults of --max-deviation, in % of the diagonal. A triangle mesh must stay close to the
 # surface (the 2 %); a bending net is an open grid of arcs, and its measure is the size
-# of its holes -- at least half the net spacing, far more than 2 % of any part it can make.
-DEFAULT_MAX_DEVIATION_PCT = {"shrinkage": 2.0, "bending": 10.0}
+# of its holes -- about half the net spacing, which the bend per mm of actuator room bounds from
+# below (a 60 mm cap needs a 21 mm net: 11 mm, 12 % of its 96 mm diagonal). The search takes
+# the finest feasible net anyway; the bound only refuses nets coarser than that.
+DEFAULT_MAX_DEVIATION_PCT = {"shrinkage": 2.0, "bending": 15.0}
 
 _SAMPLES = 20000  # area-weighted points per surface, besides vertices and centroids
 _ARC_STEP_MM = 0.5

@@ -450,3 +450,24 @@ def test_u_outline_reports_where_the_net_cannot_reach():
     assert f.info["open_edges"] > 0
     assert any("cannot cross a gap" in note for note in f.info["notes"])
     assert f.info["unplaced_nodes"] == 0 and f.info["flat_length_max_rel_error"] < 1e-6
+
+
+@pytest.mark.parametrize("make", [lambda: samples.spherical_cap(40.0, 0.5, n=10),
+                                  lambda: samples.spherical_cap(25.0, 0.7, n=10),
+                                  lambda: samples.saddle(size_mm=45.0, height_mm=6.0, n=8),
+                                  lambda: samples.dome(radius_mm=30.0, height_mm=5.0, n=10)])
+def test_the_automatic_spacing_range_never_exceeds_what_the_net_accepts(make):
+    # The search's coarsest spacing is what flatten_bending's own check accepts (issue 15: a
+    # small part was refused "net spacing 31.25 mm is too large" by the tool's own default).
+    from fourdmesh.flatten import chebyshev
+    from fourdmesh.profile import load_profile
+
+    surface = make()
+    finest, widest = chebyshev.spacing_range_mm(surface, theta_max=0.022, beam_width_mm=7.3,
+                                                profile=load_profile("stacker_s4"))
+    assert 0 < finest <= widest
+    centre, d1, d2 = chebyshev.net_frame(surface, chebyshev.MeshQuery(surface.vertices, surface.faces,
+                                                                      fit_normals=False))
+    chebyshev._check_spacing_fits(surface, centre, d1, d2, widest)  # does not raise
+    with pytest.raises(UserError, match="too large"):
+        chebyshev._check_spacing_fits(surface, centre, d1, d2, widest * 1.01)

@@ -30,7 +30,7 @@ def test_the_default_bound_is_the_methods_percentage_of_the_diagonal():
     cap = samples.spherical_cap(100.0, math.radians(60), n=8)
     diag = fidelity.diagonal_mm(cap.vertices)
     assert fidelity.max_deviation_mm(None, "shrinkage", cap.vertices) == pytest.approx(0.02 * diag)
-    assert fidelity.max_deviation_mm(None, "bending", cap.vertices) == pytest.approx(0.10 * diag)
+    assert fidelity.max_deviation_mm(None, "bending", cap.vertices) == pytest.approx(0.15 * diag)
     assert fidelity.max_deviation_mm("3", "bending", cap.vertices) == 3.0
 
 

@@ -44,7 +44,7 @@ def register(sub) -> None:
     p.add_argument("--max-deviation", metavar="MM|PCT%",
                    help="fidelity bound: the most the beams may stray from the surface, in mm (3.5) or in %% of "
                         "its bounding-box diagonal (2%%); default 2%% (shrinkage: Hausdorff to the triangle mesh), "
-                        "10%% (bending: farthest surface point from a beam). The beam-length search keeps within it")
+                        "15%% (bending: farthest surface point from a beam). The beam-length search keeps within it")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="use calibration curves beyond their measured range")
     p.add_argument("--pieces", type=int, metavar="N",
