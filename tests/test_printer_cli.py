@@ -44,6 +44,8 @@ def one_line_error(capsys) -> str:
         (b"\x89PNG\r\n\x1a\n\x00\x00\x00", "looks binary"),
         (b"G28\nG1 X10 Y10\nG1 X400 Y10 E1\n", "leaves the build volume"),
         (b"G28\nM104 S400\n", "above the profile's limit"),
+        (b"", "no commands to send"),
+        (b"; only comments\n\n   ; and blanks\n(a paren comment)\n", "no commands to send"),
     ],
 )
 def test_bad_files_are_refused_before_a_byte_is_sent(fake_printer_factory, tmp_path, capsys, content, expected):
@@ -70,6 +72,14 @@ def test_nonexistent_port(tmp_path, capsys):
     path = write_gcode(tmp_path / "job.gcode", 10)
     assert main(["print", str(path), "--port", "/dev/ttyDOESNOTEXIST", "--profile", str(write_profile(tmp_path))]) == 2
     assert "no such port" in one_line_error(capsys)
+
+
+def test_an_os_error_on_the_port_is_named_in_words(tmp_path, capsys):
+    path = write_gcode(tmp_path / "job.gcode", 10)
+    assert main(["print", str(path), "--port", "/dev/null", "--profile", str(write_profile(tmp_path))]) == 2
+    err = one_line_error(capsys)
+    assert "/dev/null: cannot open the port: inappropriate ioctl for device; it is not a serial port" in err
+    assert "(25" not in err and "Errno" not in err
 
 
 def test_a_port_that_is_not_a_printer(tmp_path, capsys):

@@ -310,3 +310,33 @@ def test_firmware_without_autoreport_gets_m105_polls(fake_printer_factory, tmp_p
     temps = rec.of("temperatures")
     assert len(temps) >= 3 and all(t.hotend_c is not None for t in temps)
     assert printer.stats()["unknown_commands"] == 0
+
+
+def test_pause_during_a_heating_wait_takes_effect_at_once(fake_printer_factory, tmp_path, profile):
+    import time
+
+    gcode = write_gcode(tmp_path / "job.gcode", 300)   # waits for the bed (M190) then the hotend
+    printer = fake_printer_factory(heat_rate=40)        # about 6 s of heating in all
+    job, rec = start_job(printer, profile, gcode)
+    asked = {}
+
+    def pause_once_heating(event):
+        if event.kind == "state" and event.state == JobState.HEATING and not asked:
+            asked["t"] = time.monotonic()
+            job.pause()
+        if event.kind == "state" and event.state == JobState.PAUSED and "paused" not in asked:
+            asked["paused"] = time.monotonic()
+            job.resume()
+
+    job.subscribe(pause_once_heating)
+    job.start()
+    assert finish(job) == JobState.DONE
+    assert asked["paused"] - asked["t"] < 1.5, "the pause waited for the heater"
+    log = printer.log()
+    assert numbered(log) == file_commands(gcode)
+    host = [e["cmd"] for e in log if e["n"] is None]
+    assert "M108" in host                                   # ended the wait
+    assert host.index("M108") < host.index("M400")
+    # The resume heated again before going on: the file's M109 target was waited for.
+    assert any(c.startswith("M109 S200") for c in host[host.index("M400"):])
+    assert printer.stats()["temps"]["hotend_target_c"] == 0   # the file ends with M104 S0

@@ -222,14 +222,12 @@ class JobManager(PauseControl):
 
     # -- sending -----------------------------------------------------------------------------
     def _fill(self) -> None:
-        """Send while the window allows: resent lines first, then host commands, then the job.
-
-        What fits goes out in one write: a pty or USB write costs far more than its bytes."""
+        """Send while the window allows: resent lines first, then host commands, then the job."""
         if self._state.final:
             return
         now = time.monotonic()
         win = self.window
-        out = [win.take_resends(now)]
+        out = win.take_resends(now)
         try:
             if win.resending:
                 return
@@ -265,6 +263,7 @@ class JobManager(PauseControl):
                     self._want_probe = True
                     return
         finally:
+            # What fits goes out in one write: a pty or USB write costs far more than its bytes.
             data = b"".join(out)
             if data:
                 self.link.write(data)

@@ -177,8 +177,8 @@ class SendWindow:
             self.counts.probes += 1
         return data
 
-    def take_resends(self, now: float) -> bytes:
-        """Resent lines that fit now, in order, as one write."""
+    def take_resends(self, now: float) -> list[bytes]:
+        """Resent lines that fit now, in order."""
         out = []
         while self._resend:
             item = self._resend[0]
@@ -187,7 +187,7 @@ class SendWindow:
             self._resend.popleft()
             self._sent(item, item.data, now)
             out.append(item.data)
-        return b"".join(out)
+        return out
 
     def _sent(self, item: Outgoing, data: bytes, now: float) -> None:
         if not self._inflight:
