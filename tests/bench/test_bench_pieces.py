@@ -1,0 +1,98 @@
+"""Benchmark: designs in pieces with the searches on, and a designed design printed in pieces.
+
+Run: python -m pytest -m bench -s tests/bench/test_bench_pieces.py
+
+1. The 420 x 400 mm chair seat on the Stacker S4, both methods, as ``fourdmesh design`` runs
+   it (the one-piece design refused as too large, then the split): pieces, cut, joins and
+   their mismatch, labels printed, fidelity of the pieces together against the bound, time as
+   a ratio to a one-piece design of one half of the seat measured in the same run.
+2. A cap too curved for one piece (R 100 mm, 1.2 rad): refused as one piece by the density
+   search, feasible in pieces.
+3. A design in pieces printed on a simulated printer with --yes: every line of every bed
+   once, in order.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from test_pieces import chair_seat  # noqa: E402
+
+from fourdmesh import samples  # noqa: E402
+from fourdmesh.design import DesignOptions, run_design  # noqa: E402
+from fourdmesh.pieces import bookkeeping, design  # noqa: E402
+from fourdmesh.profile import load_profile  # noqa: E402
+
+pytestmark = pytest.mark.bench
+
+
+def _figures(name, res, seconds):
+    fit = sum(sum(p.label_fits.values()) for p in res.pieces)
+    labels = sum(len(p.labels) for p in res.pieces)
+    book = bookkeeping(res)
+    print(f"\n{name}: {res.partition.n_pieces} pieces ({res.reason}); beam {res.length_mm:.1f} mm; "
+          f"cut {res.partition.cut_length_mm:.0f} mm, {len(res.joins)} joins, max mismatch "
+          f"{100 * res.max_mismatch:.5f} %; labels printed {fit}/{labels}; fidelity {res.fidelity.max_mm:.2f} mm "
+          f"<= bound {res.bound_mm:.2f} mm; edges {book['edges']} = {book['whole']} whole + {book['halves']} halves; "
+          f"infeasible {sum(int((~p.result.pattern.feasible).sum()) for p in res.pieces)}; {seconds:.1f} s")
+    for p in res.pieces:
+        x0, y0, x1, y1 = p.result.stage_info["placement"]["bed_extent_mm"]
+        f = p.result.pattern.flat
+        print(f"   {p.name}: {x1 - x0:.0f} x {y1 - y0:.0f} mm on the bed, {len(f.edges)} beams, worst l0/l1 "
+              f"{float(np.max(f.flat_length_mm / f.target_length_mm)):.3f}, {len(p.result.gcode)} G-code lines")
+
+
+@pytest.mark.parametrize("method", ["shrinkage", "bending"])
+def test_bench_chair_in_pieces(method):
+    s4 = load_profile("stacker_s4")
+    height = 0.8
+    t0 = time.perf_counter()
+    res = design(chair_seat(), DesignOptions(method=method, beam_height_mm=height), s4)
+    t_pieces = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_design(chair_seat(width_mm=210.0, n=8), DesignOptions(method=method, beam_height_mm=height), s4)
+    t_half = time.perf_counter() - t0
+    _figures(f"chair 420 x 400 ({method})", res, t_pieces)
+    print(f"   time ratio: in pieces / one half designed alone = {t_pieces / t_half:.2f}")
+    assert res.partition.n_pieces >= 2 and res.feasible and res.max_mismatch < 0.005
+    assert res.fidelity.max_mm <= res.bound_mm
+
+
+def test_bench_cap_too_curved_for_one_piece():
+    s4 = load_profile("stacker_s4")
+    cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
+    t0 = time.perf_counter()
+    res = design(cap, DesignOptions(beam_height_mm=0.8), s4)
+    _figures("cap R 100 mm, 1.2 rad", res, time.perf_counter() - t0)
+    assert hasattr(res, "pieces") and res.feasible and "refused" in res.reason
+
+
+def test_bench_print_designed_pieces(fake_printer_factory, tmp_path):
+    from fourdmesh.cli import main
+    from fourdmesh.gcodeparse import strip_comment
+    from fourdmesh.pieces_io import write_pieces
+
+    s4 = load_profile("stacker_s4")
+    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=0.4, edge_length_mm=30.0), s4, max_piece="100x100")
+    out = tmp_path / "o"
+    write_pieces(res, out)
+    printer = fake_printer_factory()
+    t0 = time.perf_counter()
+    assert main(["print", str(out), "--port", printer.port, "--yes"]) == 0
+    seconds = time.perf_counter() - t0
+    ran = [e["cmd"] for e in printer.log() if e["cmd"].startswith("G1 ")]
+    want = []
+    import json
+
+    for bed in json.loads((out / "pieces.json").read_text())["beds"]:
+        want += [c for c in (strip_comment(line) for line in (out / bed["gcode"]).read_text().splitlines())
+                 if c.startswith("G1 ")]
+    print(f"\nprinted {len(res.beds)} beds of {res.partition.n_pieces} pieces: {len(ran)} moves in {seconds:.1f} s")
+    assert ran == want
