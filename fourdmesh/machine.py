@@ -78,6 +78,10 @@ def parse_line(line: str) -> Command | None:
     A word without a number (``G28 X``) has the value NaN. M117/M118 and the SD-card file
     commands carry free text, so their words are not parsed.
     """
+    if ";" not in line and "(" not in line:
+        fast = _parse_plain(line)
+        if fast is not None:
+            return fast
     text = strip_comment(line)
     if not text:
         return None
@@ -89,6 +93,39 @@ def parse_line(line: str) -> Command | None:
     if code in _FREE_TEXT:
         return Command(code, {}, text)
     return Command(code, _params(text[m.end():]), text)
+
+
+_NUMBER_CHARS = frozenset("0123456789.-+eE")
+
+
+def _parse_plain(line: str) -> Command | None:
+    """parse_line for the common line -- ``M204 P800``, ``G92 E0``: an upper-case code and
+    space-separated upper-case words -- without the regular expressions; None otherwise (and
+    for a blank line, which the full parser then tells)."""
+    words = line.split()
+    if not words:
+        return None
+    head = words[0]
+    if len(head) < 2 or head[0] not in "GMT" or not head[1:].isdigit() or not head.isascii():
+        return None
+    code = head[0] + str(int(head[1:]))
+    if code in _FREE_TEXT:
+        return None
+    params: dict[str, float] = {}
+    for w in words[1:]:
+        letter, number = w[0], w[1:]
+        if not ("A" <= letter <= "Z"):
+            return None
+        if not number:
+            params[letter] = math.nan
+            continue
+        if not _NUMBER_CHARS.issuperset(number):
+            return None
+        try:
+            params[letter] = float(number)
+        except ValueError:
+            return None
+    return Command(code, params, line.strip())
 
 
 def strip_line_number(text: str) -> str:

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fourdmesh.estimate import estimate_lines
 from fourdmesh.gcodeparse import SafetyLimits, check_gcode_file, scan_safety
@@ -138,3 +140,20 @@ def test_chunk_tokeniser_reads_what_parse_line_reads():
         else:
             assert cmd is None, line
     assert chunk.layer_colon.tolist() == [8] and chunk.layer_change.tolist() == [9]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.text(alphabet="GMTXYZEFSPN0123456789.-+eE ;()\tgx_*", max_size=24))
+def test_parse_line_fast_path_reads_what_the_grammar_reads(line):
+    """parse_line's split-based path (plain upper-case lines) against its regular grammar."""
+    from fourdmesh import machine
+
+    fast = machine._parse_plain(line) if ";" not in line and "(" not in line else None
+    if fast is None:
+        return
+    text = machine.strip_comment(line)
+    code = machine._CODE.match(text)
+    assert code and fast.text == text
+    slow = machine._params(text[code.end():])
+    assert fast.params.keys() == slow.keys()
+    assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(fast.params.values(), slow.values()))
