@@ -299,3 +299,28 @@ def test_a_killed_host_leaves_no_simulated_printer_behind(tmp_path):
     while any(_alive(p) for p in printers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(p) for p in printers)
+
+
+def test_a_fake_job_resumes_onto_a_simulated_printer_holding_the_journals_state(tmp_path, capsys):
+    path = write_gcode(tmp_path / "job.gcode", 800)
+    profile = str(write_profile(tmp_path))
+    journal = tmp_path / "job.journal.json"
+    first_log, second_log = tmp_path / "first.jsonl", tmp_path / "second.jsonl"
+    assert main(["print", str(path), "--port", "fake", "--profile", profile, "--journal", str(journal),
+                 "--fake-args", f"--baud 0 --disconnect-at-line 500 --log {first_log}"]) == 2
+    assert "disconnected" in one_line_error(capsys)
+    saved = load_journal(journal)
+    last = saved.latest_acked_line
+    assert saved.port == "fake" and 300 < saved.acked_line <= last < 500
+    assert main(["resume", str(journal), "--fake-args", f"--baud 0 --log {second_log}"]) == 0
+    err = capsys.readouterr().err
+    assert f"the printer reports line {last} as its last" in err
+    second = [json.loads(line) for line in second_log.read_text().splitlines()]
+    # The new simulated printer started where the old one stopped, hot: no wait, same place.
+    m = saved.modal
+    assert second[0]["pos"]["z"] == pytest.approx(m.z_mm)
+    assert second[0]["t"] == pytest.approx(0.0, abs=0.5)
+    first = [json.loads(line) for line in first_log.read_text().splitlines()]
+    ran = numbered(first)[:last] + numbered(second)
+    assert ran == file_commands(path)
+    assert load_journal(journal).state == "done"
