@@ -108,14 +108,35 @@ def segment_beam(e: int, p0, u, region: np.ndarray, act_mm: float, width_mm: flo
     act_area = min(max(act_mm, 0.0) * width_mm, max(total - 2 * p_end * width_mm, 0.0))
     if act_area <= 1e-9:
         return [Block(BlockKind.PASSIVE, to_pattern(region, p0, u), layers, perp, 1.0, e)], None
-    a0, a1 = cut_positions(region, [(total - act_area) / 2, (total + act_area) / 2])
     lo, hi = float(region[:, 0].min()), float(region[:, 0].max())
+    want = ((total - act_area) / 2, (total + act_area) / 2)
+    cuts = _band_cuts(region, want, width_mm)
+    a0, a1 = cuts if cuts is not None else cut_positions(region, want)
     blocks = []
     for x0, x1 in ((lo, a0), (a1, hi)):
         piece = slab(region, x0, x1)
         if polygon_area(piece) > 1e-6 * width_mm ** 2:
             blocks.append(Block(BlockKind.PASSIVE, to_pattern(piece, p0, u), layers, perp, 1.0, e))
-    return blocks, to_pattern(slab(region, a0, a1), p0, u)
+    actuator = slab(region, a0, a1) if cuts is None else beam_rect(np.zeros(2), np.array([1.0, 0.0]), a0, a1, width_mm)
+    return blocks, to_pattern(actuator, p0, u)
+
+
+def _band_cuts(region: np.ndarray, areas, width_mm: float) -> tuple[float, float] | None:
+    """The cuts at the given areas when both fall where the beam is full width (the usual
+    case: the actuator between the mitred ends); None otherwise."""
+    half = width_mm / 2
+    bot = region[np.abs(region[:, 1] + half) < 1e-9, 0]
+    top = region[np.abs(region[:, 1] - half) < 1e-9, 0]
+    if len(bot) < 2 or len(top) < 2:
+        return None
+    band0, band1 = max(bot.min(), top.min()), min(bot.max(), top.max())
+    if band1 <= band0:
+        return None
+    left = polygon_area(slab(region, float(region[:, 0].min()), band0))
+    x = [band0 + (a - left) / width_mm for a in areas]
+    if not (band0 - 1e-9 <= x[0] and x[1] <= band1 + 1e-9):
+        return None
+    return float(x[0]), float(x[1])
 
 
 def vertex_blocks(geo: BeamGeometry, n_layers: int, density: float, flat: FlatMesh) -> list[Block]:
