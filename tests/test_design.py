@@ -283,10 +283,12 @@ def _write_mesh(surface, path):
 
 @pytest.mark.parametrize("method", ["shrinkage", "bending"])
 def test_a_surface_too_big_for_the_bed_is_refused_before_its_toolpaths(method, tmp_path, capsys):
-    # 0.8 m given in metres: 800 mm against the Stacker's 500 x 300 printable area.
+    # 0.8 m given in metres: 800 mm against the Stacker's 500 x 300 printable area. (Without
+    # --pieces 1, design now cuts it into pieces that fit: tests/test_pieces*.py.)
     path = _write_mesh(samples.plane(size_mm=0.8, n=6), tmp_path / "plane.stl")
     out = tmp_path / "out"
-    rc, _, err = run_cli(["design", path, "--units", "m", "--method", method, "-o", str(out)], capsys)
+    rc, _, err = run_cli(["design", path, "--units", "m", "--method", method, "--pieces", "1", "-o", str(out)],
+                         capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert "prints at most 500 x 300 mm" in err and "the pattern is about " in err
     assert not out.exists()
