@@ -381,3 +381,34 @@ def test_the_curvature_limit_is_the_profiles(profile):
     pat = bend(flat, stiff)
     assert 0 in pat.params["too_curved_edges"] and not pat.feasible[0]
     assert pat.feasible[2]  # 0.2 rad over 100 mm: 0.002/mm, still within
+
+
+def test_every_mitred_block_is_rastered_once(profile):
+    # The toolpath stage rasters the mitred beams and the small joints: every block of some
+    # size gets lines on its first layer, and each line lies in one block only.
+    import shapely
+    from shapely.geometry import Polygon
+
+    from fourdmesh.toolpath import plan_toolpaths
+
+    ang = np.radians([0.0, 55.0, 130.0, 200.0, 290.0])
+    verts = np.vstack([[0, 0], 45 * np.c_[np.cos(ang), np.sin(ang)]])
+    edges = [(0, i + 1) for i in range(5)] + [(i + 1, (i + 1) % 5 + 1) for i in range(5)]
+    l1 = 0.9 * np.linalg.norm(verts[[a for a, _ in edges]] - verts[[b for _, b in edges]], axis=1)
+    pat = shrink(flat_mesh(verts, edges, l1), profile)
+    tp = plan_toolpaths(pat, profile)
+    polys = [Polygon(b.outline) for b in pat.blocks]
+    tree = shapely.STRtree(polys)
+    hits = np.zeros(len(polys), dtype=int)
+    for path in tp.layers[0].paths:
+        if not path.extrude:
+            continue
+        for a, c in zip(path.points[:-1], path.points[1:]):
+            mid = shapely.Point((a + c) / 2)
+            inside = [i for i in tree.query(mid) if polys[i].buffer(1e-6).contains(mid)]
+            assert len(inside) <= 2  # on an interface at most its two blocks
+            hits[inside[:1]] += 1
+    w = profile.process.line_width_mm
+    big = np.array([p.area > 4 * w * w for p in polys])
+    assert (hits[big] > 0).all()
+    assert any(b.kind is BlockKind.JOINT for b in pat.blocks)
