@@ -68,6 +68,8 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
     else:
         start, info["intermediate_faces"] = _intermediate(surface, entry, target)
         v, f, info["remeshed"] = _qecd(start.vertices, start.faces, target, entry["area_mm2"])
+        length = float(np.sqrt(entry["area_mm2"] / (np.sqrt(3) / 4 * target)))
+        v, f, info["short_edges_collapsed"] = _collapse_short_edges(v, f, _SHORT_EDGE * length)
         out = Surface(v, f, surface.source)
         try:
             check_open_disk(out)
@@ -260,3 +262,108 @@ def _polyline_deviation(s0: np.ndarray, s1: np.ndarray) -> float:
     p0 = np.vstack([s0[:, 0], s0.mean(axis=1)])
     p1 = np.vstack([s1[:, 0], s1.mean(axis=1)])
     return float(max(_points_to_segments(p0, s1).max(), _points_to_segments(p1, s0).max()))
+
+
+# An edge shorter than this fraction of the target length is a beam too short to print well
+# and, next to it, a thin triangle: QECD keeps one now and then where the outline turns
+# sharply (a vertex left 2 mm from a leaf's tip, say), and the remeshing pass keeps it as a
+# feature. Collapsing it where that makes the worst nearby angle better fixes those few.
+_SHORT_EDGE = 0.3
+
+
+def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Collapse edges shorter than ``min_len`` one at a time, each only if it improves the mesh.
+
+    A collapse is kept when it is a legal edge collapse (the link condition; never two
+    outline vertices joined across the inside), turns no triangle over, and raises the
+    smallest angle of the triangles around it. A boundary vertex stays where it is; of two,
+    the sharper corner. Meshes here have a few hundred faces, so plain loops are fine.
+    """
+    from fourdmesh.surface import Surface
+
+    v0, f0 = v, f
+    v, f, done = v.copy(), f.copy(), 0
+    while True:
+        topo = _Topology(f, len(v))
+        e = topo.edges
+        lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+        on_boundary = np.zeros(len(v), dtype=bool)
+        on_boundary[topo.boundary_edges.ravel()] = True
+        for k in np.argsort(lengths):
+            if lengths[k] >= min_len:
+                break
+            step = _try_collapse(v, f, int(e[k, 0]), int(e[k, 1]), on_boundary, topo.edge_face_count[k] == 1)
+            if step is not None:
+                v, f = step
+                done += 1
+                break
+        else:
+            break
+        if lengths[k] >= min_len:
+            break
+    if not done:
+        return v0, f0, 0
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))
+    remap = np.full(len(v), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    v, f = v[used], remap[f]
+    try:
+        check_open_disk(Surface(v, f))
+    except SurfaceError:
+        return v0, f0, 0
+    return v, f, done
+
+
+def _try_collapse(v, f, a, b, on_boundary, boundary_edge: bool):
+    if on_boundary[a] and on_boundary[b] and not boundary_edge:
+        return None  # would pinch the disk into two
+    if on_boundary[b] and not on_boundary[a] or (on_boundary[a] and on_boundary[b]
+                                                   and _corner_angle(v, f, b) < _corner_angle(v, f, a)):
+        a, b = b, a  # keep a: the boundary vertex, or the sharper of two corners
+    around = np.flatnonzero((f == a).any(axis=1) | (f == b).any(axis=1))
+    shared = around[(f[around] == a).any(axis=1) & (f[around] == b).any(axis=1)]
+    if len(shared) != (1 if boundary_edge else 2):
+        return None
+    ring = lambda x: set(f[(f == x).any(axis=1)].ravel().tolist()) - {x}  # noqa: E731
+    opposite = set(f[shared].ravel().tolist()) - {a, b}
+    if (ring(a) & ring(b)) != opposite:
+        return None  # the link condition: the collapse would fold or pinch the surface
+    position = v[a] if on_boundary[a] else 0.5 * (v[a] + v[b])
+    keep = np.setdiff1d(around, shared)
+    new_faces = np.where(f[keep] == b, a, f[keep])
+    new_v = v.copy()
+    new_v[a] = position
+    before_n, after_n = _normals(v, f[keep]), _normals(new_v, new_faces)
+    if not np.isfinite(after_n).all() or ((before_n * after_n).sum(axis=1) < 0.2).any():
+        return None
+    if _min_angle(new_v, new_faces) <= _min_angle(v, f[around]):
+        return None
+    out = f.copy()
+    out[keep] = new_faces
+    return new_v, np.delete(out, shared, axis=0)
+
+
+def _normals(v, f):
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def _min_angle(v, f) -> float:
+    tri = v[f]
+    worst = np.pi
+    for k in range(3):
+        p, q = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
+        cos = (p * q).sum(axis=1) / np.maximum(np.linalg.norm(p, axis=1) * np.linalg.norm(q, axis=1), 1e-300)
+        worst = min(worst, float(np.arccos(np.clip(cos, -1.0, 1.0)).min()))
+    return worst
+
+
+def _corner_angle(v, f, x) -> float:
+    """Sum of the angles at boundary vertex ``x`` in its triangles: small at a sharp corner."""
+    total = 0.0
+    for face in f[(f == x).any(axis=1)]:
+        k = int(np.flatnonzero(face == x)[0])
+        p, q = v[face[(k + 1) % 3]] - v[x], v[face[(k + 2) % 3]] - v[x]
+        total += float(np.arccos(np.clip(p @ q / max(np.linalg.norm(p) * np.linalg.norm(q), 1e-300), -1, 1)))
+    return total

@@ -399,3 +399,24 @@ def test_odd_stl_files_fall_back_to_trimesh_or_one_line(tmp_path):
     assert len(load_surface(tricky).faces) == len(s.faces)
     inches = load_surface(path, units="in")
     assert np.ptp(inches.vertices[:, 0]) == pytest.approx(100.0 * 25.4, rel=1e-6)
+
+
+def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
+    from fourdmesh.decimation import _collapse_short_edges, _min_angle
+
+    plate = samples.plane(100.0, 4)  # 25 mm grid, corners at (+-50, +-50)
+    v = plate.vertices.copy()
+    corner = int(np.argmin(v[:, 0] + v[:, 1]))  # (-50, -50)
+    nxt = int(np.argmin(np.linalg.norm(v - [-25.0, -50.0, 0.0], axis=1)))
+    v[nxt] = [-47.0, -50.0, 0.0]  # a boundary vertex 3 mm from the corner: a sliver beside it
+    before = _min_angle(v, plate.faces)
+    v2, f2, n = _collapse_short_edges(v, plate.faces, 0.3 * 25.0)
+    assert n >= 1
+    check_open_disk(Surface(v2, f2))
+    assert _min_angle(v2, f2) > before
+    assert np.linalg.norm(v2 - [-50.0, -50.0, 0.0], axis=1).min() < 1e-12  # the corner stayed put
+    lengths = np.linalg.norm(np.diff(v2[_Topology(f2, len(v2)).edges], axis=1)[:, 0], axis=1)
+    assert lengths.min() > 0.3 * 25.0
+    # Nothing shorter than the limit: the mesh comes back as it was, the same arrays.
+    v3, f3, n3 = _collapse_short_edges(plate.vertices, plate.faces, 0.3 * 25.0)
+    assert n3 == 0 and v3 is plate.vertices and f3 is plate.faces

@@ -1,10 +1,16 @@
-"""Whole `design` on a 100,000-face input: goal <= 3 s wall on the 2-core machine.
+"""Whole `design` of a 100,000-face file against one plain pymeshlab load + QECD of it (goal <= 1.0x).
 
-    python3 -m pytest -m bench -s tests/bench/test_bench_design.py
+    python -m pytest -m bench -s tests/bench/test_bench_design.py
 
-Prints the wall time, the stage split, and the ratio against a reference measured in the
-same run (sorting 2 million floats with numpy: a fixed amount of single-core work, so the
-ratio is comparable across machines and loads).
+Inputs (written here): a spherical cap as ASCII STL, the leaf lampshade and a saddle as
+binary STL, ~100k faces each. For each, in the same run and interleaved:
+
+- reference: ``pymeshlab.MeshSet().load_new_mesh`` + one
+  ``meshing_decimation_quadric_edge_collapse`` straight to the design's face count;
+- ``run_design`` + ``write_outputs`` (the whole verb, minus interpreter start-up);
+- the loader and the decimation alone, and the same decimation without the fast first
+  pass (``_FAST_FACTOR`` out of reach: QECD does all the collapsing, as before) to quote
+  quality before/after: smallest triangle angle and outline deviation.
 """
 
 from __future__ import annotations
@@ -14,51 +20,91 @@ import time
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh import decimation, samples
 from fourdmesh.design import DesignOptions, run_design, write_outputs
 from fourdmesh.profile import load_profile
+from fourdmesh.surface import load_surface
 
-GOAL_S = 3.0
+pytestmark = pytest.mark.bench
 
-
-def reference_s() -> float:
-    data = np.random.default_rng(0).random(2_000_000)
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        np.sort(data)
-        best = min(best, time.perf_counter() - t0)
-    return best
+GOAL = 1.0
+REPEATS = 2
 
 
-def leaf_100k_stl(folder):
-    """The demo leaf (300 x 150 mm) triangulated like a fine CAD export (~100k faces), as an STL."""
+def _write(folder, name, surface, ascii_stl):
     import trimesh
 
-    surface = samples.leaf_lampshade(spacing_mm=0.68)
-    path = folder / "leaf_100k.stl"
-    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(path)
-    return surface, path
+    path = folder / name
+    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(
+        path, file_type="stl_ascii" if ascii_stl else "stl")
+    return path
 
 
-@pytest.mark.bench
-def test_bench_design_100k_faces(tmp_path, monkeypatch):
+INPUTS = {
+    "cap 100k ASCII STL": lambda d: _write(d, "cap.stl", samples.spherical_cap(100.0, 1.0, 129), True),
+    "leaf 100k binary STL": lambda d: _write(d, "leaf.stl", samples.leaf_lampshade(spacing_mm=0.68), False),
+    "saddle 100k binary STL": lambda d: _write(d, "saddle.stl", samples.saddle(120.0, 20.0, 224), False),
+}
+
+
+def _reference(path, target: int) -> float:
+    import pymeshlab
+
+    t = time.perf_counter()
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(path))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(target), preserveboundary=False,
+                                                boundaryweight=30.0, preservetopology=True,
+                                                optimalplacement=True, planarquadric=True)
+    return time.perf_counter() - t
+
+
+def _decimate_fresh(surface):
+    decimation._INPUT_CACHE.clear()
+    t = time.perf_counter()
+    out = decimation.decimate(surface)
+    return time.perf_counter() - t, out[1]
+
+
+@pytest.mark.parametrize("name", list(INPUTS))
+def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path / "data"))
-    surface, path = leaf_100k_stl(tmp_path)
-    assert 80_000 <= len(surface.faces) <= 130_000, len(surface.faces)
+    path = INPUTS[name](tmp_path)
     profile = load_profile("stacker_s4")
-    ref = reference_s()
-    t0 = time.perf_counter()
-    result = run_design(path, DesignOptions(method="shrinkage", allow_infeasible=True), profile)
-    t_design = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    write_outputs(result, tmp_path / "out")
-    t_write = time.perf_counter() - t1
-    wall = t_design + t_write
-    split = ", ".join(f"{k} {v:.3f}" for k, v in result.timings.items())
-    print(f"\ndesign of {len(surface.faces)} faces -> {len(result.flat.edges)} beams, "
-          f"{len(result.pattern.blocks)} blocks, {result.pattern.n_layers} layers, {len(result.gcode)} G-code lines")
-    print(f"wall {wall:.3f} s (run_design {t_design:.3f} s + write_outputs {t_write:.3f} s); goal {GOAL_S:g} s")
-    print(f"stages (s): {split}")
-    print(f"reference (numpy sort of 2M floats) {ref * 1000:.1f} ms; wall / reference = {wall / ref:.0f}")
+    options = DesignOptions(method="shrinkage", allow_infeasible=True)
+    surface = load_surface(path)
+    assert 90_000 <= len(surface.faces) <= 110_000, len(surface.faces)
+    target = decimation._target_faces(surface, None, None)
+    _reference(path, target)  # warm-up: imports, file cache
+    t_ref, t_design, t_load, result = np.inf, np.inf, np.inf, None
+    for k in range(REPEATS):  # interleaved, so machine load hits both alike
+        t_ref = min(t_ref, _reference(path, target))
+        decimation._INPUT_CACHE.clear()  # no memo from the previous round
+        t = time.perf_counter()
+        result = run_design(path, options, profile)
+        write_outputs(result, tmp_path / f"out{k}")
+        t_design = min(t_design, time.perf_counter() - t)
+        t = time.perf_counter()
+        load_surface(path)
+        t_load = min(t_load, time.perf_counter() - t)
+    t_fast, after = _decimate_fresh(surface)
+    monkeypatch.setattr(decimation, "_FAST_FACTOR", 10**9)  # no fast first pass: QECD only (before)
+    t_slow, before = _decimate_fresh(surface)
+    ratio = t_design / t_ref
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items())
+    print(f"\n[bench design] {name}: {len(surface.faces)} faces -> {len(result.flat.edges)} beams, "
+          f"{len(result.gcode)} G-code lines")
+    print(f"  design {t_design:.2f} s | pymeshlab load + QECD to {target} faces {t_ref:.2f} s | "
+          f"ratio {ratio:.2f} (goal <= {GOAL:g})")
+    print(f"  load_surface {t_load:.2f} s | stages (s): {stages}")
+    print(f"  decimate alone: {t_fast:.2f} s with the fast first pass, {t_slow:.2f} s QECD only")
+    for label, info in (("before (QECD only)", before), ("after (fast pass)", after)):
+        print(f"  quality {label}: {info['faces_after']} faces, min angle {info['min_angle_deg']:.1f} deg, "
+              f"outline deviation {info['outline_deviation_mm']:.2f} mm, shortest edge "
+              f"{info['min_edge_length_mm']:.1f} mm")
     assert result.gcode and result.estimate.time_s > 0
+    assert ratio <= GOAL
+    # Quality is not traded for the speed: within what QECD's own run-to-run spread allows.
+    assert after["min_angle_deg"] >= min(20.0, before["min_angle_deg"] - 5.0)
+    assert after["outline_deviation_mm"] <= max(0.1 * after["edge_length_target_mm"],
+                                                1.5 * before["outline_deviation_mm"])
