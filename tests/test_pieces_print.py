@@ -113,3 +113,45 @@ def test_a_missing_bed_is_refused_before_printing(tmp_path, capsys):
     (out / "piece-2" / "pattern.gcode").unlink()
     assert main(["print", str(out), "--port", "fake", "--yes"]) == 2
     assert "bed-2" in capsys.readouterr().err
+
+
+def test_farm_screen_one_row_per_printer(fake_printer_factory, tmp_path):
+    import asyncio
+    import time
+
+    from fourdmesh.tui.farm_app import ClearQuestions, FarmApp
+
+    a, b = fake_printer_factory(), fake_printer_factory()
+    out = make_outdir(tmp_path, 3, n=20)
+    questions = ClearQuestions()
+    farm = Farm(load_beds(out), [a.port, b.port], ask_clear=questions)
+    app = FarmApp(farm, questions)
+
+    async def scenario():
+        async with app.run_test(size=(140, 20)) as pilot:
+            deadline = time.monotonic() + 60
+            # The printer that finishes first waits for its bed to be cleared: its row says so.
+            while not questions.waiting and time.monotonic() < deadline:
+                await pilot.pause(0.05)
+            i = next(iter(questions.waiting))
+            await pilot.pause(0.3)
+            table = app.query_one("DataTable")
+            assert table.row_count == 2
+            assert "CLEAR BED" in str(table.get_row_at(i)[1])
+            table.move_cursor(row=i)
+            await pilot.press("enter")
+            while farm.running and time.monotonic() < deadline:
+                await pilot.pause(0.05)
+                if questions.waiting:  # the other printer finished too: stop it there
+                    j = next(iter(questions.waiting))
+                    table.move_cursor(row=j)
+                    await pilot.press("s")
+            await pilot.pause(0.3)
+            shown = sorted(bed for k in range(2) for bed in str(table.get_row_at(k)[6]).split(", ") if bed != "-")
+            assert shown == ["bed-1", "bed-2", "bed-3"]  # the rows show what each printer printed
+            await pilot.press("q")
+
+    asyncio.run(scenario())
+    assert sorted(bed for r in farm.rows for bed in r.done) == ["bed-1", "bed-2", "bed-3"]
+    runs = moves_run(a) + moves_run(b)
+    assert sorted(runs) == sorted(bed_moves(1, 20) + bed_moves(2, 20) + bed_moves(3, 20))

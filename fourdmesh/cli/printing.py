@@ -248,7 +248,7 @@ def run_print(args) -> int:
 
         return run_farm_command(args.file, getattr(args, "ports", None) or ([args.port] if args.port else []),
                                 profile=args.profile, baud=args.baud, fake_args=args.fake_args, force=args.force,
-                                yes=args.yes, as_json=args.json)
+                                yes=args.yes, as_json=args.json, tui=args.tui)
     if args.tui:
         return _run_tui("run_print_tui", args)
     return print_command(args.file, **session_options(args), as_json=args.json)

@@ -131,7 +131,7 @@ class Farm:
                 break
             if not first:
                 self._set(i, state="waiting", bed=bed.name, message="clear the bed")
-                if not self.ask_clear(port, bed):
+                if not self._ask(i, port, bed):
                     self.queue.put(bed)  # not printed here: another printer may take it
                     self._set(i, state="stopped", message=f"stopped before {bed.name} (bed not cleared)")
                     return
@@ -142,6 +142,27 @@ class Farm:
                 return
             row.done.append(bed.name)
         self._set(i, state="finished" if row.state != "stopped" else "stopped", bed="")
+
+    def _ask(self, i: int, port: str, bed: Bed) -> bool:
+        # A display with rows (the TUI) answers per printer; a plain prompt per port.
+        ask_row = getattr(self.ask_clear, "for_row", None)
+        return ask_row(i, bed) if ask_row is not None else self.ask_clear(port, bed)
+
+    def pause(self, i: int) -> None:
+        if i in self.sessions:
+            self.sessions[i].job.pause()
+
+    def resume(self, i: int) -> None:
+        if i in self.sessions:
+            self.sessions[i].job.resume()
+
+    def cancel(self, i: int) -> None:
+        if i in self.sessions:
+            self.sessions[i].job.cancel()
+
+    @property
+    def running(self) -> bool:
+        return any(r.state not in ("finished", "stopped") for r in self.rows)
 
     def _print_one(self, i: int, bed: Bed) -> JobState:
         from .session import open_print
@@ -220,7 +241,7 @@ def row_text(row: PrinterRow) -> str:
 
 
 def run_farm_command(outdir, ports: list[str], *, profile=None, baud=None, fake_args="", force=False,
-                     yes: bool = False, as_json: bool = False, journal_dir=None) -> int:
+                     yes: bool = False, as_json: bool = False, journal_dir=None, tui: bool = False) -> int:
     """All of ``fourdmesh print OUTDIR``: every bed printed, the exit status (0: all done)."""
     import sys
 
@@ -242,11 +263,17 @@ def run_farm_command(outdir, ports: list[str], *, profile=None, baud=None, fake_
                 last[port] = text
                 print(text, flush=True)
 
-    farm = Farm(beds, ports, profile=profile, baud=baud, fake_args=fake_args, force=force,
-                ask_clear=(lambda p, b: True) if yes else prompt_clear(), on_event=show, journal_dir=journal_dir)
+    if tui:
+        from ..tui.farm_app import ClearQuestions, run_farm_tui
+
+        farm = Farm(beds, ports, profile=profile, baud=baud, fake_args=fake_args, force=force,
+                    ask_clear=(lambda p, b: True) if yes else ClearQuestions(), journal_dir=journal_dir)
+    else:
+        farm = Farm(beds, ports, profile=profile, baud=baud, fake_args=fake_args, force=force,
+                    ask_clear=(lambda p, b: True) if yes else prompt_clear(), on_event=show, journal_dir=journal_dir)
     t0 = time.monotonic()
     try:
-        rows = farm.run()
+        rows = run_farm_tui(farm) if tui else farm.run()
     except KeyboardInterrupt:
         farm.stop()
         raise
