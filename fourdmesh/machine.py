@@ -152,7 +152,7 @@ for _i, _c in enumerate(COLUMNS):
 _LETTER_COL[ord("G")] = len(COLUMNS)
 _LAYER_COMMENT = re.compile(rb";[ \t]*LAYER(_CHANGE|:)")
 CHUNK_LINES = 65536  # lines of a chunk from an iterable of lines
-CHUNK_BYTES = 1 << 20  # bytes of a chunk from a file
+CHUNK_BYTES = 1 << 18  # bytes of a chunk from a file (cache-sized: the arrays of a chunk stay near the core)
 
 
 @dataclass

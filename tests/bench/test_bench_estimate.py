@@ -121,10 +121,11 @@ def test_bench_estimate_against_a_split_loop(tmp_path, kind):
     profile = load_profile("stacker_s4")
     path = tmp_path / f"{kind}.gcode"
     (raster_file if kind == "raster" else sliced_file)(path)
-    # Interleaved, best of several: the machine is shared.
+    # Interleaved, best of several: the machine is shared, and the load hits numpy's memory
+    # traffic harder than the reference's short loop, so take many.
     t_ref = t_est = math.inf
     est = None
-    for _ in range(4):
+    for _ in range(8):
         t, _ = best_of(1, lambda: split_loop(path))
         t_ref = min(t_ref, t)
         t, est = best_of(1, lambda: estimate_file(path, profile))
