@@ -57,23 +57,38 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     tol = limits.tolerance_mm
     found = 0
     for chunk in read_program(lines):
+        # Moves the tokeniser left to the parser and modal commands cut the plain moves into
+        # runs; temperatures are checked in place; anything else cannot leave the volume.
+        cutting, problems = [], []
+        for i, cmd in chunk.commands:
+            code = cmd.code
+            if code in _TEMPERATURES:
+                problem = _command_violation(machine, cmd, limits, bounds)
+                if problem:
+                    problems.append((i, cmd.text, problem))
+            elif code in _MOVES_AND_MODES or not code:
+                if code != "G92" or any(a in cmd.params for a in "XYZ"):  # G92 E: not a volume axis
+                    cutting.append((i, cmd))
         start = 0
-        for i, cmd in chunk.commands + [(chunk.n_lines, None)]:
+        for i, cmd in cutting + [(chunk.n_lines, None)]:
             plain = np.flatnonzero(chunk.code[start:i] >= 0) + start
             if len(plain):
-                for no, problem in _run_violations(machine, chunk, plain, bounds, tol):
-                    yield Violation(chunk.first + no + 1, chunk.text(no), problem)
-                    found += 1
-                    if found >= max_violations:
-                        return
+                problems.extend((no, chunk.text(no), problem)
+                                for no, problem in _run_violations(machine, chunk, plain, bounds, tol))
             if cmd is not None:
                 problem = _command_violation(machine, cmd, limits, bounds)
                 if problem:
-                    yield Violation(chunk.first + i + 1, cmd.text, problem)
-                    found += 1
-                    if found >= max_violations:
-                        return
+                    problems.append((i, cmd.text, problem))
             start = i + 1
+        for no, text, problem in sorted(problems, key=lambda p: p[0]):
+            yield Violation(chunk.first + no + 1, text, problem)
+            found += 1
+            if found >= max_violations:
+                return
+
+
+_TEMPERATURES = ("M104", "M109", "M140", "M190")
+_MOVES_AND_MODES = (*MOVE_CODES, "G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
 
 
 def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, tol: float) -> str | None:
