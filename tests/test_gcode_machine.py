@@ -157,3 +157,11 @@ def test_parse_line_fast_path_reads_what_the_grammar_reads(line):
     slow = machine._params(text[code.end():])
     assert fast.params.keys() == slow.keys()
     assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(fast.params.values(), slow.values()))
+
+
+def test_scan_reports_moves_and_temperatures_in_line_order():
+    assert problems(["G28", "M104 S999", "G1 X500", "M73 P1", "G92 E0", "G1 X10", "M140 S999"]) == [
+        "2:hotend temperature 999 C is above the profile's limit 275 C",
+        "3:move to X500 leaves the build volume (0..220 mm)",
+        "7:bed temperature 999 C is above the profile's limit 110 C"]
+    assert [v.line_no for v in scan_safety(["G28"] + ["G1 X300"] * 5, LIMITS, max_violations=2)] == [2, 3]
