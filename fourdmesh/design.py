@@ -258,9 +258,13 @@ def _search_note(what: str, verdict) -> str:
             f"; decided by {verdict.decided_by}")
 
 
-def _density_info(info: dict, fid, verdict) -> None:
+def _density_info(info: dict, fid, verdict, pattern) -> None:
     info["fidelity"] = fid.as_dict()
     info["density"] = {k: v for k, v in verdict.as_dict().items() if k != "tries"}
+    if fid.max_mm > verdict.max_deviation_mm:  # a length the user gave (a search never takes one)
+        pattern.notes.append(f"the beams stray {fid.max_mm:.2f} mm ({fid.max_pct:.1f} % of the diagonal) from the "
+                             f"surface, beyond --max-deviation {verdict.max_deviation_mm:.2f} mm: shorter beams "
+                             "(a finer net) would follow it better")
 
 
 def _shrinkage_front(surface, options, profile, st, info):
@@ -307,7 +311,7 @@ def _shrinkage_front(surface, options, profile, st, info):
     flat = pattern.flat
     info["flatten"] = dict(flat.info)
     info["layout"] = asdict(layout)
-    _density_info(info, fid, verdict)
+    _density_info(info, fid, verdict, pattern)
     pattern.notes.extend(flat.info.get("notes", ()))
     if auto:
         info["edge_length_search"] = _search_rows(verdict)
@@ -367,7 +371,7 @@ def _bending_front(surface, options, profile, st, info):
     pattern, spacing, info["turned_on_bed_rad"] = out
     flat = pattern.flat
     info["chebyshev"] = {"spacing_mm": spacing, **{k: v for k, v in flat.info.items() if k != "arc_midpoints_3d"}}
-    _density_info(info, fid, verdict)
+    _density_info(info, fid, verdict, pattern)
     pattern.params.update(source=cal.source, calibrated=cal.calibrated)
     pattern.notes.extend(getattr(cal, "warnings", ()))
     pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
