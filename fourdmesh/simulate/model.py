@@ -164,7 +164,8 @@ def build_chain_model(points, width_mm, height_mm, *, up=(0.0, 0.0, 1.0), materi
 
 
 def build_model(pat: PatternInput, material: Material | None = None, *,
-                max_element_rad: float = MAX_ELEMENT_RAD, min_element_mm: float = MIN_ELEMENT_MM) -> RodModel:
+                max_element_rad: float = MAX_ELEMENT_RAD, min_element_mm: float = MIN_ELEMENT_MM,
+                pieces_per_beam: int = 2) -> RodModel:
     """The rod network of a pattern, flat at z = 0 (its start before triggering)."""
     material = material or Material()
     v2 = np.asarray(pat.vertices, dtype=float)
@@ -178,7 +179,7 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
         if l0 <= 1e-9:
             continue
         u = (p1 - p0) / l0
-        pieces = _pieces(pat, pat.segments[e], l0, max_element_rad, min_element_mm)
+        pieces = _pieces(pat, pat.segments[e], l0, max_element_rad, min_element_mm, pieces_per_beam)
         lengths = np.array([q[0] for q in pieces])
         cuts = np.r_[0.0, np.cumsum(lengths)] * (l0 / lengths.sum())  # absorb rounding of the block ends
         inner = cuts[1:-1]
@@ -211,7 +212,14 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
     return model
 
 
-def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float, min_len: float):
+def _series(a, b, min_len: float = 0.0):
+    """Two consecutive pieces as one: lengths, rest lengths and bends add, so do compliances L / rho."""
+    length = a[0] + b[0]
+    return [length, a[1] + b[1], a[2] + b[2], length / (a[0] / a[3] + b[0] / b[3]), length < min_len]
+
+
+def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float, min_len: float,
+            pieces_per_beam: int = 3):
     """The elements of one beam: (length, rest length, rest bend, density) each, in order.
 
     A joint region joins the piece next to it (in series: lengths and rest changes add, the
@@ -235,10 +243,12 @@ def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: floa
         j = i + 1 if i + 1 < len(raw) and (i == 0 or not raw[i + 1][4] or raw[i - 1][4]) else i - 1
         if i == len(raw) - 1:
             j = i - 1
-        a, b = raw[min(i, j)], raw[max(i, j)]
-        length = a[0] + b[0]
-        merged = [length, a[1] + b[1], a[2] + b[2], length / (a[0] / a[3] + b[0] / b[3]), length < min_len]
-        raw[min(i, j):max(i, j) + 1] = [merged]
+        raw[min(i, j):max(i, j) + 1] = [_series(raw[min(i, j)], raw[max(i, j)], min_len)]
+    if pieces_per_beam == 2 and len(raw) == 3 and not any(q[2] for q in raw):
+        # Passive | actuator | passive as two elements, each with half the actuator (in series).
+        a = raw[1]
+        half = [a[0] / 2, a[1] / 2, 0.0, a[3], False]
+        raw = [_series(raw[0], half), _series(half, raw[2])]
     out = []
     for length, rest, bnd, rho, _ in raw:
         n = max(1, math.ceil(abs(bnd) / max_rad - 1e-9))

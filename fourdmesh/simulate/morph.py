@@ -41,6 +41,7 @@ MAX_TURN_RAD = 0.5
 # Equilibrium: the out-of-balance forces below this fraction of what the actuation puts on the
 # flat start, with the energy no longer falling.
 GTOL = 1e-6
+RAMP_GTOL = 1e-3  # the same, for the ramp's intermediate steps
 
 
 @dataclass
@@ -129,7 +130,7 @@ class Problem:
         return s.moved(dq[:, :3], dq[:, 3:])
 
 
-def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e-9):
+def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e-9, gtol: float | None = None):
     """Minimise the energy from ``s``; returns (state, energy, converged, iterations).
 
     Levenberg-Marquardt damped Newton: ``(K + mu D) dq = -g`` with ``D`` the diagonal of ``K``.
@@ -182,7 +183,9 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
             return s, E, True, it
         # A soft mode (a flex of the net its bending barely resists) lets the steps stay long while
         # the forces and the energy no longer change: that is equilibrium too.
-        if prob.g_ref and np.linalg.norm(g) <= GTOL * prob.g_ref and drop <= 1e-8 * max(abs(E), 1e-12):
+        if prob.g_ref and np.linalg.norm(g) <= (gtol or GTOL) * prob.g_ref and drop <= 1e-8 * max(abs(E), 1e-12):
+            return s, E, True, it
+        if gtol is not None and prob.g_ref and np.linalg.norm(g) <= gtol * prob.g_ref:
             return s, E, True, it
     return s, E, False, max_iter
 
@@ -290,11 +293,13 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
     while lam < 1.0 - 1e-12:
         target = next((v for v in schedule if v > lam + 1e-12), 1.0)
         stepped = []
+        # Steps on the way only need to keep to their branch: a looser balance saves iterations.
+        gtol = None if target >= 1.0 else RAMP_GTOL
         for b in branches:
-            new, E, conv, its = newton(prob, _predict(b, target), model.rest(target))
+            new, E, conv, its = newton(prob, _predict(b, target), model.rest(target), gtol=gtol)
             res.newton_iterations += its
             if not conv and b.prev is not None:  # the predictor overshot: start from the last equilibrium
-                new, E, conv, its = newton(prob, b.state.copy(), model.rest(target))
+                new, E, conv, its = newton(prob, b.state.copy(), model.rest(target), gtol=gtol)
                 res.newton_iterations += its
             if not conv:
                 break
@@ -322,7 +327,7 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
                 res.buckling_lambda = lam
                 branches = []
                 for st, name in split:
-                    new, E, conv, its = newton(prob, st, model.rest(lam), max_iter=80)
+                    new, E, conv, its = newton(prob, st, model.rest(lam), max_iter=80, gtol=RAMP_GTOL)
                     res.newton_iterations += its
                     if not conv:
                         res.converged = False

@@ -141,13 +141,28 @@ def gradient_hessian(el: ElementData, x, R, rest):
     _add_dd(H, s[:, 0, None, None] * P * invL)
 
     # slopes: the angle of the chord from the end's tangent t, towards -a (a = n or b):
-    # atan2(-(c . a), c . t) -- exact at any size, no false zero with the chord turned back.
-    for row, a, t_dir, end in ((1, nA, tA, 0), (2, nB, tB, 1), (3, bA, tA, 0), (4, bB, tB, 1)):
-        fa = _chord_dot(c, L, P, a, end)
-        ft = _chord_dot(c, L, P, t_dir, end)
-        _, gs, hs = _atan2((-fa[0], -fa[1], -fa[2]), ft)
-        J[:, row] = gs
-        H += s[:, row, None, None] * hs
+    # psi = atan2(S, C), S = -(c . a), C = c . t -- exact at any size, no false zero with the
+    # chord turned back. Its Hessian, weighted by the row's stress sigma, is
+    #   sigma (C H_S - S H_C) / rho^2 - sigma sym(2 grad psi (S grad S + C grad C)^T / rho^2);
+    # the first part is the Hessian of c . u with u = -sigma (C a + S t) / rho^2 (c . a is linear
+    # in a), so one such Hessian per end carries all four slope rows.
+    u_end = [np.zeros((m, 3)), np.zeros((m, 3))]
+    G, V = np.zeros((m, 12, 4)), np.zeros((m, 12, 4))
+    for k, (row, a, t_dir, end) in enumerate(((1, nA, tA, 0), (2, nB, tB, 1), (3, bA, tA, 0), (4, bB, tB, 1))):
+        S, gS = _chord_dot_grad(c, L, a, end)
+        C, gC = _chord_dot_grad(c, L, t_dir, end)
+        S, gS = -S, -gS
+        rho2 = np.maximum(S**2 + C**2, 1e-300)
+        gpsi = (C[:, None] * gS - S[:, None] * gC) / rho2[:, None]
+        J[:, row] = gpsi
+        sig = s[:, row]
+        u_end[end] -= (sig / rho2)[:, None] * (C[:, None] * a + S[:, None] * t_dir)
+        G[:, :, k] = gpsi
+        V[:, :, k] = -(sig / rho2)[:, None] * (S[:, None] * gS + C[:, None] * gC)
+    GV = np.matmul(G, V.transpose(0, 2, 1))
+    H += GV + GV.transpose(0, 2, 1)
+    for end in (0, 1):
+        _chord_dot_hessian(c, L, P, u_end[end], end, out=H)
 
     # twist: psi = atan2(S, C), S = bA.nB - nA.bB, C = nA.nB + bA.bB -- the twist angle of the
     # swing-twist split of the relative rotation of the two ends (exact at any size, no false zero
@@ -183,16 +198,24 @@ def _atan2(S, C):
     return np.arctan2(Sv, Cv), g, 0.5 * (h + np.swapaxes(h, 1, 2))
 
 
-def _chord_dot(c, L, P, a, end):
-    """Value, gradient (m, 12) and Hessian (m, 12, 12) of c . a, a a director of element end ``end``."""
+def _chord_dot_grad(c, L, a, end):
+    """Value and gradient (m, 12) of c . a, a a director of element end ``end``."""
+    ca = _dot(c, a)
+    g = np.zeros((len(L), 12))
+    gd = (a - ca[:, None] * c) / L[:, None]
+    g[:, 0:3], g[:, 6:9] = -gd, gd
+    g[:, (3 if end == 0 else 9):(6 if end == 0 else 12)] = np.cross(a, c)
+    return ca, g
+
+
+def _chord_dot_hessian(c, L, P, a, end, out=None):
+    """Hessian (m, 12, 12) of c . a, a a (not necessarily unit) director of element end ``end``
+    (added into ``out`` when given)."""
     m = len(L)
     ca = _dot(c, a)
     t = slice(3, 6) if end == 0 else slice(9, 12)
     ui, uj = slice(0, 3), slice(6, 9)
-    g = np.zeros((m, 12))
-    gd = (a - ca[:, None] * c) / L[:, None]
-    g[:, ui], g[:, uj], g[:, t] = -gd, gd, np.cross(a, c)
-    h = np.zeros((m, 12, 12))
+    h = np.zeros((m, 12, 12)) if out is None else out
     invL = (1.0 / L)[:, None, None]
     _add_dd(h, (-(_outer(a, c) + _outer(c, a)) - ca[:, None, None] * (_I3 - 3 * _outer(c, c))) * invL**2)
     htd = (skew(a) @ P) * invL  # d2f / dtheta dd
@@ -201,7 +224,7 @@ def _chord_dot(c, L, P, a, end):
     h[:, uj, t] += np.swapaxes(htd, 1, 2)
     h[:, ui, t] -= np.swapaxes(htd, 1, 2)
     h[:, t, t] += 0.5 * (_outer(c, a) + _outer(a, c)) - ca[:, None, None] * _I3
-    return ca, g, h
+    return h
 
 
 def _pair_terms(terms):
