@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu, spsolve
 
 from ..errors import UserError
 from .model import section
@@ -133,7 +133,12 @@ def solve_frame(fm: FrameModel) -> FrameResult:
 
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a singular matrix is reported below, as a mechanism
-            u[free] = spsolve(Kff, f[free])
+            try:
+                # Symmetric positive definite: a symmetric ordering with diagonal pivots is fastest.
+                u[free] = splu(Kff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                               options={"SymmetricMode": True}).solve(f[free])
+            except RuntimeError:
+                u[free] = spsolve(Kff, f[free])
         resid = np.linalg.norm(K[free] @ u - f[free])
         if not np.all(np.isfinite(u)) or resid > 1e-3 * max(np.linalg.norm(f), 1e-12):
             raise UserError("load test: the supports leave part of the frame free to move (a mechanism); "
