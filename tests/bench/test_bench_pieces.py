@@ -57,7 +57,8 @@ def test_bench_chair_in_pieces(method):
     res = design(chair_seat(), DesignOptions(method=method, beam_height_mm=height), s4)
     t_pieces = time.perf_counter() - t0
     t0 = time.perf_counter()
-    run_design(chair_seat(width_mm=210.0, n=8), DesignOptions(method=method, beam_height_mm=height), s4)
+    run_design(chair_seat(width_mm=210.0, n=8), DesignOptions(method=method, beam_height_mm=height, allow_infeasible=True),
+               s4)
     t_half = time.perf_counter() - t0
     _figures(f"chair 420 x 400 ({method})", res, t_pieces)
     print(f"   time ratio: in pieces / one half designed alone = {t_pieces / t_half:.2f}")
