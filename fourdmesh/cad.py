@@ -58,6 +58,10 @@ def _need(module: str, ext: str, p: Path):
     except ImportError:
         raise SurfaceError(f"{p}: reading .{ext} files needs the optional extra [cad] ({module}); "
                            f"install it with: {INSTALL}") from None
+    except OSError as exc:  # the wheel's own library needs system ones (gmsh: libGLU, libXcursor, libXft...)
+        raise SurfaceError(f"{p}: {module} is installed but its library does not load ({exc}); install "
+                           "the system libraries it names (e.g. apt-get install libglu1-mesa libxcursor1 "
+                           "libxft2 libxinerama1)") from None
 
 
 def element_size_mm(area_mm2: float) -> float:

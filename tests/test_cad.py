@@ -8,7 +8,7 @@ points on the surface, area; files in metres and inches must come out in millime
 from __future__ import annotations
 
 import functools
-import importlib.util
+import importlib
 import json
 import subprocess
 import sys
@@ -22,8 +22,17 @@ from fourdmesh import cli
 from fourdmesh.errors import SurfaceError
 from fourdmesh.surface import check_open_disk, load_surface, surface_area_mm2
 
-HAVE_GMSH = importlib.util.find_spec("gmsh") is not None
-HAVE_RHINO = importlib.util.find_spec("rhino3dm") is not None
+
+def _loads(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except (ImportError, OSError):  # OSError: gmsh's library without its system libraries
+        return False
+    return True
+
+
+HAVE_GMSH = _loads("gmsh")
+HAVE_RHINO = _loads("rhino3dm")
 needs_gmsh = pytest.mark.skipif(not HAVE_GMSH, reason="the [cad] extra (gmsh) is not installed")
 needs_rhino = pytest.mark.skipif(not HAVE_RHINO, reason="the [cad] extra (rhino3dm) is not installed")
 

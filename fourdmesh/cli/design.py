@@ -22,7 +22,8 @@ def register(sub) -> None:
         description="Flatten a target surface into a 4DMesh pattern (shrinkage or bending method) and write "
                     "pattern.gcode, pattern.json, preview.svg, report.txt and report.json into OUTDIR.")
     p.add_argument("surface", metavar="SURFACE",
-                   help="mesh file (STL, OBJ, PLY, OFF, GLB) or a built-in sample such as sample:leaf")
+                   help="mesh file (STL, OBJ, PLY, OFF, GLB), CAD surface (STEP, IGES, Rhino 3DM: the [cad] "
+                        "extra) or a built-in sample such as sample:leaf")
     p.add_argument("--method", choices=["shrinkage", "bending"], default="shrinkage")
     p.add_argument("--profile", default="stacker_s4", help="printer profile name or .yaml path")
     p.add_argument("--calibration", metavar="FILE", help="calibration file (default: the profile's, if any)")
@@ -37,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--beam-width", type=float, default=7.3, metavar="MM", help="beam width (default 7.3, the paper's)")
     p.add_argument("--beam-height", type=float, default=4.0, metavar="MM",
                    help="beam height = part thickness (default 4.0, the paper's)")
-    p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm", help="units of the mesh file")
+    p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm", help="units of the mesh file (STEP, IGES and 3DM files carry their own)")
     p.add_argument("--allow-infeasible", action="store_true",
                    help="write the G-code even when some edges cannot reach their target (without it such a "
                         "design exits 2 and writes only the report, pattern.json and preview.svg)")
