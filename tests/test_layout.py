@@ -105,3 +105,32 @@ def test_the_upper_length_has_exactly_the_target_ratio(seed):
     np.testing.assert_allclose(layout.edge_ratio(u, l1, lost, alpha)[ok], rho, rtol=1e-9)
     np.testing.assert_allclose(layout.margin_mm(u, l1, lost, alpha)[ok], (1 - rho) * (1 - alpha) * room[ok],
                                rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_on_varied_surfaces_the_layout_never_does_worse_than_the_conformal_map(seed, profile):
+    rng = np.random.default_rng(100 + seed)
+    kind = seed % 3
+    if kind == 0:
+        surface = samples.saddle(size_mm=rng.uniform(90, 160), height_mm=rng.uniform(5, 25), n=14)
+    elif kind == 1:
+        surface = samples.dome(radius_mm=rng.uniform(60, 110), height_mm=rng.uniform(10, 35), n=14)
+    else:
+        surface = samples.lampshade(length_mm=rng.uniform(200, 300), width_mm=rng.uniform(100, 150),
+                                    rise_mm=rng.uniform(20, 45), waves=int(rng.integers(3, 9)), n=14)
+    jitter = rng.normal(scale=0.3, size=surface.vertices.shape)
+    surface = type(surface)(surface.vertices + jitter, surface.faces, "jittered")
+    mesh, _ = decimate(surface, edge_length_mm=float(rng.uniform(25, 40)))
+    flat = flatten_shrinkage(mesh)
+    alpha = float(rng.uniform(0.75, 0.85))
+    laid, stats = layout.budget_layout(flat, mesh.faces, alpha, W, profile)
+    xy, F = laid.vertices, mesh.faces
+    a, b, c = xy[F[:, 0]], xy[F[:, 1]], xy[F[:, 2]]
+    assert (((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) > 0).all()
+    stretch = laid.flat_length_mm / flat.target_length_mm
+    assert stretch.min() >= 1.0 and stretch.min() == pytest.approx(1.0, abs=1e-12)
+    surface_angles = layout.corner_angles(mesh.vertices, F)
+    allowed = np.maximum(math.radians(layout.ANGLE_BOUND_DEG),
+                         np.abs(layout.corner_angles(flat.vertices, F) - surface_angles).max(axis=1))
+    assert (np.abs(layout.corner_angles(xy, F) - surface_angles).max(axis=1) <= allowed + 1e-9).all()
+    assert stats.worst_ratio <= stats.conformal_worst_ratio * 1.02  # joints re-measured: within 2 %
