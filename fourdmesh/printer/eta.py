@@ -5,14 +5,15 @@ heating take: that is the printer's clock (a simulated printer's simulated secon
 clock is what the user waits: a real printer follows its motion, a simulated one (or a slow
 link) may be bound by the serial exchange instead. So once a little of the job has run, the
 wall-clock ETA is the pace so far, by both measures of progress -- the estimator's seconds and
-the file's bytes -- taking the slower; before that it is the estimate itself.
+the file's bytes -- taking the slower; before that it is the estimate itself. The job passes
+the seconds it spent streaming: heating waits and pauses are not pace.
 """
 
 from __future__ import annotations
 
 import bisect
 
-PACE_AFTER_S = 2.0         # the pace is trusted after this many seconds ...
+PACE_AFTER_S = 0.5         # the pace is trusted after this many seconds ...
 PACE_AFTER_FRACTION = 0.01  # ... and this much of the job
 
 

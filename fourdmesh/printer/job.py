@@ -50,6 +50,7 @@ TEMP_POLL_S = 2.0            # M105 period when the firmware cannot autoreport
 AUTOREPORT_S = 2             # M155 S<n>
 JOURNAL_SYNC_S = 1.0         # journal rewritten at least this often while lines are acked
 PROGRESS_EVERY_S = 0.2
+PACE_ORIGIN_FRACTION = 0.01  # the ETA's pace is measured from this share of the file on
 REPROBE_AFTER_S = 1.0        # a probe unanswered this long (and many stall times) was lost
 
 _HEAT_WAITS = ("M109", "M190")
@@ -88,6 +89,8 @@ class JobManager(PauseControl):
         self._thread: threading.Thread | None = None
         self.finished = threading.Event()   # set when run() has returned
         self._t0 = time.monotonic()
+        self._streaming_s, self._since_state_t = 0.0, self._t0
+        self._pace_origin: tuple[int, float, float] | None = None
         self._modal = dataclasses.replace(self.start_point.modal)
         self._state = JobState.CONNECTING
 
@@ -157,7 +160,7 @@ class JobManager(PauseControl):
     # -- the loop ----------------------------------------------------------------------------
     def run(self) -> JobState:
         """Run the job to a final state in the calling thread; returns that state."""
-        self._t0 = time.monotonic()
+        self._t0 = self._since_state_t = time.monotonic()
         self.window.last_reply_t = self._t0
         self.link.set_handlers(self._on_line, self._on_closed)
         try:
@@ -481,6 +484,7 @@ class JobManager(PauseControl):
         previous = self._state
         if state == previous and not message:
             return
+        self._pace_clock(previous)
         self._state = state
         self.status.state = state
         if message:
@@ -492,6 +496,16 @@ class JobManager(PauseControl):
             self._emit_progress(force=True)
         self._emit(StateChanged(self._elapsed(), state, previous, message, journal))
 
+    def _pace_clock(self, leaving: JobState) -> None:
+        """Seconds spent streaming, for the pace: heating waits and pauses do not count."""
+        now = time.monotonic()
+        if leaving == JobState.PRINTING:
+            self._streaming_s += now - self._since_state_t
+        self._since_state_t = now
+
+    def _streaming_elapsed(self, now: float) -> float:
+        return self._streaming_s + (now - self._since_state_t if self._state == JobState.PRINTING else 0.0)
+
     def _emit_progress(self, force: bool = False) -> None:
         now = time.monotonic()
         if not force and (self._state.final or now - self._last_progress_t < PROGRESS_EVERY_S):
@@ -502,9 +516,13 @@ class JobManager(PauseControl):
         offset = line.end_offset if line else self.start_point.offset
         file_line = line.file_line if line else self.start_point.file_line - 1
         fraction = min(1.0, offset / size)
-        sp = self.start_point
-        eta, eta_printer = remaining_times(self.eta, max(0, file_line - 1), now - self._t0, fraction,
-                                           (max(0, sp.file_line - 2), sp.offset / size))
+        streamed_s = self._streaming_elapsed(now)
+        if self._pace_origin is None and fraction - self.start_point.offset / size >= PACE_ORIGIN_FRACTION:
+            # The pace is measured from here: homing and the first heating are behind.
+            self._pace_origin = (max(0, file_line - 1), fraction, streamed_s)
+        origin = self._pace_origin or (max(0, self.start_point.file_line - 2), fraction, streamed_s)
+        eta, eta_printer = remaining_times(self.eta, max(0, file_line - 1), streamed_s - origin[2], fraction,
+                                           origin[:2])
         self._emit(Progress(self._elapsed(), self.status.lines_sent, self.status.lines_acked,
                             self.status.lines_total, self.status.layer, self.layers_total,
                             fraction, eta, file_line, eta_printer))

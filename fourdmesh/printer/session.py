@@ -173,15 +173,20 @@ def _alongside(job: JobManager, path: Path, profile, *, counted: bool) -> None:
 
 def estimate_eta(path, profile):
     """Remaining time from the estimator's per-line checkpoints (None if it cannot estimate)."""
-    from ..estimate import estimate_file
     from .eta import CheckpointEta
 
     try:
-        estimate = estimate_file(path, profile, checkpoint_every=200)
+        points, total_s = estimate_points(str(path), profile)
     except Exception:  # an estimate is a nicety; never block a print on it
         return None
-    if estimate.time_s <= 0:
-        return None
-    with open(path, "rb") as fh:  # the end of the file is the last checkpoint
+    return CheckpointEta(points, total_s) if total_s > 0 else None
+
+
+def estimate_points(path: str, profile) -> tuple[list[tuple[int, float]], float]:
+    """``(checkpoints, total seconds)`` of ``path``: the last checkpoint is the file's end."""
+    from ..estimate import estimate_file
+
+    estimate = estimate_file(path, profile, checkpoint_every=200)
+    with open(path, "rb") as fh:
         file_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
-    return CheckpointEta(sorted(estimate.checkpoints) + [(file_lines, estimate.time_s)], estimate.time_s)
+    return sorted(estimate.checkpoints) + [(file_lines, estimate.time_s)], estimate.time_s
