@@ -289,3 +289,26 @@ def test_3dm_trimmed_face_uses_its_stored_render_mesh(tmp_path):
     check_open_disk(s)
     assert len(s.faces) == 24
     assert np.ptp(s.vertices[:, 0]) == pytest.approx(100.0, rel=1e-6)
+
+
+@needs_gmsh
+def test_faces_that_share_edges_are_one_surface(tmp_path):
+    """A surface exported as two patches meeting along an edge is sewn into one disk."""
+    import gmsh
+
+    path = tmp_path / "two_patches.step"
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        occ = gmsh.model.occ
+        for x0 in (0.0, W / 2):  # the shared edge x = W/2 is straight and flat in both patches
+            tags = [occ.addPoint(x0 + i * W / 6, j * H / 3, 0.0 if i in (0, 3) else 12.0 * np.sin(i + j))
+                    for j in range(4) for i in range(4)]
+            occ.addBSplineSurface(tags, 4)
+        occ.synchronize()
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    s = load_surface(path)
+    check_open_disk(s)  # one piece, one boundary loop: no seam left open between the patches
+    np.testing.assert_allclose(np.ptp(s.vertices, axis=0)[:2], [W, H], rtol=1e-4)

@@ -38,7 +38,8 @@ def register(sub) -> None:
     p.add_argument("--beam-width", type=float, default=7.3, metavar="MM", help="beam width (default 7.3, the paper's)")
     p.add_argument("--beam-height", type=float, default=4.0, metavar="MM",
                    help="beam height = part thickness (default 4.0, the paper's)")
-    p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm", help="units of the mesh file (STEP, IGES and 3DM files carry their own)")
+    p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm",
+                   help="units of the mesh file (STEP, IGES and 3DM files carry their own)")
     p.add_argument("--allow-infeasible", action="store_true",
                    help="write the G-code even when some edges cannot reach their target (without it such a "
                         "design exits 2 and writes only the report, pattern.json and preview.svg)")
