@@ -143,9 +143,16 @@ def test_bending_saddle_forms_with_both_signs_right(profile):
 
 
 def test_shrinkage_saddle_is_a_saddle(profile):
+    """Opposite principal curvatures. Its axes are free: a shallow saddle's metric fixes its
+    Gaussian curvature, not which way it faces, and the net's bending picks the orientation."""
     res = simulated("saddle", profile)
-    a, b, _ = quadratic(res.predicted_mm)
-    assert a * b < 0  # opposite principal curvatures (a mirror image of a saddle is a saddle)
+    a, b, c = quadratic(res.predicted_mm)
+    k = np.linalg.eigvalsh([[a, c / 2], [c / 2, b]])
+    ta, tb, tc = quadratic(res.target_mm)
+    tk = np.linalg.eigvalsh([[ta, tc / 2], [tc / 2, tb]])
+    turn = np.degrees(0.5 * np.arctan2(c, a - b) - 0.5 * np.arctan2(tc, ta - tb))
+    print(f"\nshrinkage saddle: principal {2 * k.round(5)} /mm (target {2 * tk.round(5)}), axes turned {turn:.0f} deg")
+    assert k[0] < 0 < k[1] and tk[0] < 0 < tk[1]
     assert res.morph.converged
 
 
