@@ -145,7 +145,9 @@ def test_step_and_iges_are_read_in_millimetres(tmp_path, ext, unit):
 
 def _design(*jobs: tuple[Path, Path]) -> list[dict]:
     """`fourdmesh design FILE -o OUT` for each job, the processes run side by side."""
-    procs = [subprocess.Popen([sys.executable, "-m", "fourdmesh", "design", str(path), "-o", str(out)],
+    # A fixed beam length (one density, not the search) keeps the test short; the path is the same.
+    procs = [subprocess.Popen([sys.executable, "-m", "fourdmesh", "design", str(path), "-o", str(out),
+                               "--edge-length", "40"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for path, out in jobs]
     reports = []
     for proc, (_, out) in zip(procs, jobs):
