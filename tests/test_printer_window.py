@@ -102,8 +102,8 @@ def test_a_stall_is_judged_from_the_ok_gaps():
     for _ in range(30):
         t += 0.002
         win.ok(t)
-    assert not win.stalled(t + 0.1)
-    assert win.stalled(t + 0.2)                                 # a lost ok costs ~0.12 s, not 5 s
+    assert not win.stalled(t + 0.03)
+    assert win.stalled(t + 0.05)                                # a lost ok costs ~0.04 s, not 5 s
     slow = SendWindow(rx_limit_bytes=10_000, max_lines=100, max_stall_s=5.0)
     fill(slow, [job(f"G1 X{i}") for i in range(1, 40)], 0.0)
     t = 0.0

@@ -399,7 +399,12 @@ class JobManager(PauseControl):
         win = self.window
         if self._state.final:
             return
-        if win.stalled(now):
+        if win.stalled(now) and win.resending:
+            data = b"".join(win.take_resends(now, force_first=True))
+            self.link.write(data)
+            self._timeout(now - win._last_ok_t, "resent the line the printer asked for")
+            win.restart_stall_clock(now)
+        elif win.stalled(now):
             since = win.probe_in_flight_since()
             lost = since is not None and now - since > max(REPROBE_AFTER_S, 10 * win.stall_s())
             if since is None or lost:

@@ -31,7 +31,7 @@ from typing import Callable
 from . import protocol
 
 PROBE_TEXT = "M105"
-STALL_FLOOR_S = 0.12        # a lost ok costs about this much, plus the probe's round trip
+STALL_FLOOR_S = 0.04        # a lost ok costs about this much, plus the probe's round trip
 STALL_GAPS = 8              # ... or this many typical ok gaps, when the printer is slower
 
 
@@ -177,12 +177,13 @@ class SendWindow:
             self.counts.probes += 1
         return data
 
-    def take_resends(self, now: float) -> list[bytes]:
-        """Resent lines that fit now, in order."""
+    def take_resends(self, now: float, *, force_first: bool = False) -> list[bytes]:
+        """Resent lines that fit now, in order (``force_first``: the first one regardless, when
+        the oks stalled: what the printer asked for goes out even if refusals were not seen)."""
         out = []
         while self._resend:
             item = self._resend[0]
-            if not self.fits(len(item.data)):
+            if not (force_first and not out) and not self.fits(len(item.data)):
                 break
             self._resend.popleft()
             self._sent(item, item.data, now)
@@ -269,6 +270,8 @@ class SendWindow:
         for entry in self._inflight:
             if entry.item.n is not None and entry.item.n >= line_no:
                 entry.dead = True
+            elif entry.item.n is not None:
+                entry.nbytes = 0        # the printer has it: read out of the RX buffer, ok to come
         self._release_dead()            # the line whose refusal this is
         self.resync = ResyncState(line_no, sum(e.dead for e in self._inflight), from_error)
         self._resend = deque(kept)
