@@ -143,3 +143,23 @@ def test_layout_of_a_thousand_edges_well_under_a_second(profile):
           f"{best / scp_s:.1f} x the SCP map of the same mesh, {best / ref:.1f} x sorting 2M floats); "
           f"worst ratio {stats.conformal_worst_ratio:.3f} -> {stats.worst_ratio:.3f}")
     assert best < 1.0
+
+
+def test_the_simulated_morph_of_the_laid_out_designs(profile):
+    # An independent look (fourdmesh.simulate, corotational rods): where the printed pattern goes
+    # in hot water, fitted onto the target surface.
+    from fourdmesh.simulate.run import simulate_pattern
+
+    print("\nsimulated morph (fourdmesh.simulate), vertex deviation from the target after the best rigid fit:")
+    for name, surface in (("cap R100 60 deg", samples.spherical_cap(100.0, math.radians(60), n=40)),
+                          ("lampshade", samples.lampshade(n=40))):
+        res = run_design(surface, DesignOptions(beam_height_mm=4.0), profile)
+        s = simulate_pattern(res.pattern, profile, load_test=False).summary()
+        print(f"  {name:<20} converged {s['converged']}: mean {s['deviation_mm']['mean']:.2f} mm, max "
+              f"{s['deviation_mm']['max']:.2f} mm ({s['deviation_pct_of_diagonal']['max']:.2f} % of the diagonal)")
+        assert s["converged"]
+        if name.startswith("cap"):
+            assert s["deviation_pct_of_diagonal"]["max"] < 2.0
+    # The lampshade lands about 30 mm off with the conformal map alone too (measured: the same
+    # figures): it is nearly developable along its length, and a shrink pattern that holds its
+    # metric does not hold its shape there -- not a layout matter (see the closing note).
