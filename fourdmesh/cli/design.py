@@ -30,11 +30,12 @@ def register(sub) -> None:
     p.add_argument("--material", help="material of the calibration (default: the profile's)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--edge-length", type=float, metavar="MM",
-                      help="shrinkage: target beam length (default: the surface's, lengthened until actuators fit)")
+                      help="shrinkage: target beam length (default: the finest at which every actuator fits, "
+                           "within --max-deviation)")
     size.add_argument("--faces", type=int, metavar="N", help="shrinkage: target triangle count")
     p.add_argument("--net-spacing", type=float, metavar="MM",
-                   help="bending: Chebyshev net spacing (default: about a twelfth of the part, at least 25, "
-                        "lengthened until actuators fit)")
+                   help="bending: Chebyshev net spacing (default: the finest at which every beam's actuator "
+                        "room holds its bend, within --max-deviation)")
     p.add_argument("--beam-width", type=float, default=7.3, metavar="MM", help="beam width (default 7.3, the paper's)")
     p.add_argument("--beam-height", type=float, default=4.0, metavar="MM",
                    help="beam height = part thickness (default 4.0, the paper's)")
