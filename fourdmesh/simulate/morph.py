@@ -81,8 +81,10 @@ def _predict(b: _Branch, lam: float) -> State:
     """Secant extrapolation of the branch to ``lam`` (positions and frames alike)."""
     if b.prev is None or b.lam <= b.prev_lam:
         return b.state.copy()
-    # At most one step's worth of change: the post-buckled branch curves, a longer secant overshoots.
-    f = min((lam - b.lam) / (b.lam - b.prev_lam), 1.0)
+    # Secant in sqrt(lam): past buckling a shrinking net's deflection grows like the square root of
+    # its strain (its curvature like sqrt(K), K ~ strain); at most twice the last step's change.
+    r0, r1, r2 = np.sqrt(b.prev_lam), np.sqrt(b.lam), np.sqrt(lam)
+    f = min((r2 - r1) / (r1 - r0), 2.0)
     dtheta = matrix_to_rotvec(np.einsum("nab,ncb->nac", b.state.R, b.prev.R)) * f
     return b.state.moved(f * (b.state.x - b.prev.x), dtheta)
 

@@ -135,18 +135,26 @@ def load_test_png(res: SimulationResult) -> bytes:
     return _figure_png(res, lt.edge_utilisation, "utilisation (stress / strength)", title, "inferno_r")
 
 
-def write_outputs(res: SimulationResult, outdir) -> dict[str, Path]:
+def output_files(res: SimulationResult, *, pictures: bool = True) -> dict[str, str | bytes]:
+    """name -> content (text, or PNG bytes) of every output, for a caller that publishes them itself."""
+    files: dict[str, str | bytes] = {"simulation.json": json.dumps(simulation_json(res), indent=1) + "\n",
+                                     "predicted.obj": obj_text(res)}
+    if pictures:
+        files["predicted.png"] = predicted_png(res)
+        if res.load_test is not None:
+            files["load_test.png"] = load_test_png(res)
+    return files
+
+
+def write_outputs(res: SimulationResult, outdir, *, pictures: bool = True) -> dict[str, Path]:
     """Write each output atomically into OUTDIR; returns name -> path."""
     outdir = Path(outdir)
+    files = output_files(res, pictures=pictures)  # all made before any is written
     written = {}
-    files = {"simulation.json": json.dumps(simulation_json(res), indent=1) + "\n", "predicted.obj": obj_text(res)}
-    for name, text in files.items():
-        write_text_atomic(outdir / name, text)
-        written[name] = outdir / name
-    pngs = {"predicted.png": predicted_png(res)}
-    if res.load_test is not None:
-        pngs["load_test.png"] = load_test_png(res)
-    for name, data in pngs.items():
-        write_bytes_atomic(outdir / name, data)
+    for name, content in files.items():
+        if isinstance(content, bytes):
+            write_bytes_atomic(outdir / name, content)
+        else:
+            write_text_atomic(outdir / name, content)
         written[name] = outdir / name
     return written
