@@ -67,20 +67,41 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
         out = surface
     else:
         start, info["intermediate_faces"] = _intermediate(surface, entry, target)
-        v, f, info["remeshed"] = _qecd(start.vertices, start.faces, target, entry["area_mm2"])
-        length = float(np.sqrt(entry["area_mm2"] / (np.sqrt(3) / 4 * target)))
-        v, f, info["short_edges_collapsed"] = _collapse_short_edges(v, f, _SHORT_EDGE * length)
-        out = Surface(v, f, surface.source)
-        try:
-            check_open_disk(out)
-        except SurfaceError as exc:
+        tries, failure = [], None
+        # QECD's result shifts with the exact face count it aims at: a sliver at one count is often
+        # gone at the next. Below _GOOD_ANGLE the neighbouring counts are tried too, the best kept.
+        for aim in (target, target - 1, target + 1):
+            if aim < 2 or (tries and tries[0][0] >= _GOOD_ANGLE):
+                continue
+            try:
+                tries.append(_final(start, aim, target, entry["area_mm2"], surface.source))
+            except SurfaceError as exc:
+                failure = failure or exc
+        if not tries:
             raise SurfaceError(f"{where}: decimating to {target} faces broke the surface "
-                               f"({str(exc).split(': ', 1)[-1].split(';')[0]}); ask for more faces "
+                               f"({str(failure).split(': ', 1)[-1].split(';')[0]}); ask for more faces "
                                "(--faces) or a shorter --edge-length") from None
+        _, out, info["remeshed"], info["short_edges_collapsed"] = max(tries, key=lambda t: t[0])
+        info["final_tries"] = len(tries)
     info.update(faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)))
     info.update(mesh_quality(out))
     info["outline_deviation_mm"] = _polyline_deviation(entry["outline"], _boundary_polyline(out))
     return out, info
+
+
+_GOOD_ANGLE = 30.0  # degrees; the paper's meshes and QECD's good runs reach it
+
+
+def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
+    """(smallest angle, mesh, remeshed, short edges collapsed) of one final collapse to ``aim`` faces."""
+    from fourdmesh.surface import Surface
+
+    v, f, remeshed = _qecd(start.vertices, start.faces, aim, area_mm2)
+    length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
+    v, f, collapsed = _collapse_short_edges(v, f, _SHORT_EDGE * length)
+    out = Surface(v, f, source)
+    check_open_disk(out)
+    return np.degrees(_min_angle(v, f)), out, remeshed, collapsed
 
 
 # `design` decimates the same input several times (it tries longer beams until the actuators
