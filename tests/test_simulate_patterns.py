@@ -228,3 +228,12 @@ def test_load_test_of_a_designed_cap_is_consistent(profile):
     double = solve_frame(replace(lt.frame, load_forces_n=2 * lt.frame.load_forces_n))
     assert double.max_displacement_mm == pytest.approx(2 * lt.result.max_displacement_mm, rel=1e-9)
     assert double.max_stress_mpa == pytest.approx(2 * lt.result.max_stress_mpa, rel=1e-9)
+
+
+def test_a_start_on_the_target_is_one_more_candidate_and_the_lowest_energy_wins(profile):
+    res = simulate_pattern(design("cap", profile).pattern, profile, load_test=False, from_target=True)
+    energies = res.morph.branch_energies_mj
+    assert "target" in energies and len(energies) >= 2
+    assert res.morph.energy_mj == pytest.approx(min(energies.values()))
+    assert res.morph.branch == min(energies, key=energies.get)
+    print(f"\ncap branches (mJ): {energies}")

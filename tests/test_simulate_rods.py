@@ -155,3 +155,31 @@ def test_material_defaults_are_the_papers_pla():
     # Thin rectangle torsion constant tends to w h^3 / 3 (Roark): within its small correction.
     assert j == pytest.approx(7.3 * 8 / 3 * (1 - 0.63 * 2 / 7.3), rel=0.02)
     assert math.isclose(section(2.0, 7.3)[3], j)
+
+
+def test_small_loads_on_a_random_3d_rod_network_match_the_linear_space_frame():
+    """In the linear regime the morph model is the load test's frame (itself checked against PyNite)."""
+    from fourdmesh.simulate.frame import FrameModel, local_axes, solve_frame
+    from fourdmesh.simulate.model import _assemble
+
+    rng = np.random.default_rng(5)
+    n = 8
+    nodes = rng.uniform(-60, 60, (n, 3))
+    edges = {tuple(sorted((i, int(rng.integers(0, i))))) for i in range(1, n)}
+    while len(edges) < n + 4:
+        a, b = rng.choice(n, 2, replace=False)
+        edges.add((int(min(a, b)), int(max(a, b))))
+    conn = np.array(sorted(edges))
+    m = len(conn)
+    up = local_axes(nodes[conn[:, 0]], nodes[conn[:, 1]], rng.normal(size=(m, 3)))[:, 2]
+    arc = np.linalg.norm(nodes[conn[:, 1]] - nodes[conn[:, 0]], axis=1)
+    model = _assemble(nodes, conn, arc, arc, np.zeros(m), -np.ones(m, int), np.full(m, W), np.full(m, H),
+                      np.ones(m), up, n, Material())
+    force = np.zeros((n, 3))
+    force[[3, 5, 7]] = rng.normal(size=(3, 3)) * 1e-3  # small: linear
+    res = solve_morph(model, node_force_n=force, clamped=[0, 1], steps=1)
+    fm = FrameModel(nodes=nodes, elements=conn, width_mm=np.full(m, W), height_mm=np.full(m, H), up=up,
+                    e_mpa=3500.0, nu=0.36, supports=np.array([0, 1]), load_nodes=np.arange(n), load_forces_n=force)
+    lin = solve_frame(fm).displacements[:, :3]
+    got = res.x - nodes
+    assert np.abs(got - lin).max() <= 1e-3 * np.abs(lin).max()
