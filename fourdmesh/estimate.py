@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import GcodeError
 from .gcodeparse import open_gcode_text
-from .machine import COLUMNS, Chunk, Command, Machine, parse_line, read_program, strip_line_number
+from .machine import CHUNK_LINES, COLUMNS, Chunk, Command, Machine, parse_line, read_program, strip_line_number
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
 
 _Limits = MotionLimits  # the name tests and older callers use
@@ -229,7 +229,18 @@ class _Reader:
                 if z_mm > self.max_z_extruded + 1e-6:
                     self.max_z_extruded = z_mm
                     self.z_layers += 1
-        self.planner.add(dx, dy, dz, de, feed, marks, settings)
+        # To the planner in slices: its arrays stay cache-sized however long the batch.
+        step = _PUSH_MOVES
+        m = 0
+        for lo in range(0, max(len(dx), 1), step):
+            hi = min(lo + step, len(dx))
+            last = hi == len(dx)
+            mine = []
+            while m < len(marks) and (marks[m][1] < hi or last):
+                mine.append((marks[m][0], marks[m][1] - lo))
+                m += 1
+            part = None if settings is None else [a[lo:hi] for a in settings]
+            self.planner.add(dx[lo:hi], dy[lo:hi], dz[lo:hi], de[lo:hi], feed[lo:hi], mine, part)
 
     # -- other commands -------------------------------------------------------------------
     def command(self, cmd: Command, line_no: int) -> None:
@@ -420,15 +431,20 @@ class EstimateStream:
         ``layer_colon``: indices of the ``;LAYER_CHANGE`` and ``;LAYER:n`` comment lines.
         """
         move_lines = np.asarray(move_lines, dtype=np.int64)
-        words = np.full((len(move_lines), len(COLUMNS)), np.nan)
-        for k, a in enumerate((x, y, z, e, f)):
-            words[:, k] = a
-        chunk = Chunk(self.n, n_lines, np.full(n_lines, -2, np.int8), np.full((n_lines, len(COLUMNS)), np.nan), [],
-                      np.asarray(layer_change, np.int64), np.asarray(layer_colon, np.int64))
-        chunk.code[move_lines] = 1
-        chunk.words[move_lines] = words
-        self._chunk(chunk)
-        self.n += n_lines
+        change, colon = np.asarray(layer_change, np.int64), np.asarray(layer_colon, np.int64)
+        cols = [np.asarray(a, dtype=float) for a in (x, y, z, e, f)]
+        step = CHUNK_LINES  # in chunks, as text would come: the arrays stay cache-sized
+        for lo in range(0, max(n_lines, 1), step):
+            hi = min(lo + step, n_lines)
+            a, b = np.searchsorted(move_lines, [lo, hi])
+            here = move_lines[a:b] - lo
+            chunk = Chunk(self.n, hi - lo, np.full(hi - lo, -2, np.int8), np.full((hi - lo, len(COLUMNS)), np.nan),
+                          [], change[(change >= lo) & (change < hi)] - lo, colon[(colon >= lo) & (colon < hi)] - lo)
+            chunk.code[here] = 1
+            for k, c in enumerate(cols):
+                chunk.words[here, k] = c[a:b]
+            self._chunk(chunk)
+            self.n += hi - lo
 
     def finish(self) -> Estimate:
         reader = self.reader

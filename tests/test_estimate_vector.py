@@ -332,3 +332,38 @@ def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
     small = estimate_lines(lines, profile, checkpoint_every=97)
     assert (small.time_s, small.filament_mm, small.checkpoints, small.moves, small.layers) == \
         (whole.time_s, whole.filament_mm, whole.checkpoints, whole.moves, whole.layers)
+
+
+def test_numeric_moves_in_any_slice_size_equal_the_text(profile, monkeypatch):
+    from fourdmesh import estimate
+    from fourdmesh.estimate import EstimateStream
+    from fourdmesh.machine import parse_line
+
+    rng = np.random.default_rng(12)
+    body = []
+    for i in range(900):
+        if i % 150 == 0:
+            body += [";LAYER_CHANGE", f";LAYER:{i // 150}"]
+        body.append(f"G1 X{rng.uniform(10, 400):.3f} Y{rng.uniform(10, 250):.3f} E{rng.uniform(0, 1):.5f}"
+                    + (f" F{rng.integers(600, 9000)}" if i % 7 == 0 else ""))
+    head, tail = ["G90", "M83", "G92 E0"], ["M400", "G4 P10"]
+    idx = [i for i, l in enumerate(body) if l.startswith("G1")]
+    cols = [np.array([parse_line(body[i]).params.get(c, np.nan) for i in idx]) for c in "XYZEF"]
+    change = [i for i, l in enumerate(body) if l.startswith(";LAYER_CHANGE")]
+    colon = [i for i, l in enumerate(body) if l.startswith(";LAYER:")]
+
+    def numeric():
+        stream = EstimateStream(profile, checkpoint_every=50)
+        stream.lines(head)
+        stream.moves(len(body), idx, *cols, layer_change=change, layer_colon=colon)
+        stream.lines(tail)
+        return stream.finish()
+
+    text = estimate_lines(head + body + tail, profile, checkpoint_every=50)
+    whole = numeric()
+    monkeypatch.setattr(estimate, "CHUNK_LINES", 7)
+    monkeypatch.setattr(estimate, "_PUSH_MOVES", 11)
+    sliced = numeric()
+    for est in (whole, sliced):
+        assert (est.time_s, est.filament_mm, est.checkpoints, est.layers) == \
+            (text.time_s, text.filament_mm, text.checkpoints, text.layers)
