@@ -169,16 +169,17 @@ class FakePrinter:
 
     def _sleep(self, poller, link, timeout_s: float) -> None:
         fds = link.poll_fds()
-        for fd, mask in fds:
-            poller.register(fd, mask)
         if not link.connected():
             timeout_s = min(timeout_s, _IDLE_CHECK_S)
-        timeout_ms = max(0, math.ceil(timeout_s * 1000)) if timeout_s < 1e6 else None
+        # select(), not poll(): poll counts whole milliseconds, and at 250000 baud a line
+        # arrives every ~1.7 ms; rounding each wait up would delay every answer (and, as the
+        # wire clocks bytes in from when they are read, leave the line idle).
+        readers = [self._wake_r] + [fd for fd, mask in fds if mask & select.POLLIN]
+        writers = [fd for fd, mask in fds if mask & select.POLLOUT]
         try:
-            poller.poll(timeout_ms)
-        finally:
-            for fd, _mask in fds:
-                poller.unregister(fd)
+            select.select(readers, writers, [], max(0.0, timeout_s) if timeout_s < 1e6 else None)
+        except (OSError, ValueError):
+            pass
         try:
             while os.read(self._wake_r, 4096):
                 pass

@@ -506,3 +506,38 @@ def test_cli_refuses_bad_options():
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
     assert "corrupt_rate must be within 0..1" in result.stderr and "Traceback" not in result.stderr
+
+
+# ---- issue 12: firmware stricter or looser than Marlin, a slow reader, garbled oks -----------
+def test_lenient_checksum_runs_a_numbered_line_without_one(host_for):
+    printer, host = host_for(lenient_checksum=True)
+    host.ask("M110 N0", 0)
+    assert host.ask("N1 G1 X5 Y5")[-1] == "ok"              # Marlin would refuse it
+    assert printer.stats()["lenient_lines"] == 1 and printer.log()[-1]["n"] == 1
+
+
+def test_require_checksum_refuses_an_unnumbered_line(host_for):
+    printer, host = host_for(require_checksum=True)
+    answer = host.ask("M105")
+    assert answer[0].startswith("Error:Line Number and Checksum required, Last Line: 0")
+    assert answer[1:] == ["Resend: 1", "ok"]
+    assert host.ask("M105", 1)[-1].startswith("ok T:")     # numbered and checksummed: taken
+
+
+def test_slow_rx_lets_a_careless_host_overrun_the_buffer(host_for):
+    printer, host = host_for(rx_buffer=64, slow_rx_ms=200)
+    host.ask("M110 N0", 0)
+    host.write(b"".join(numbered(f"G1 X{i} Y{i}", i + 1) for i in range(8)))   # ~150 bytes at once
+    host.quiet_for(0.6)
+    stats = printer.stats()
+    assert stats["rx_overruns"] > 0 and stats["max_rx_used"] == 63
+
+
+def test_corrupt_ok_rate_garbles_oks_and_broken_resend_drops_the_refusals_ok(host_for):
+    printer, host = host_for(corrupt_ok_rate=1.0, broken_resend=True, seed=2)
+    replies = host.quiet_for(0.3) + [host.send("M110 N0", 0)] + host.quiet_for(0.3)
+    assert not any(line == "ok" for line in replies if line)
+    host.send("G1 X1", 5)                                    # out of sequence: refused
+    refusal = host.quiet_for(0.3)
+    assert refusal[-1] == "Resend: 1" and not any(line and line.startswith(("ok", "oo", "kk")) for line in refusal)
+    assert printer.stats()["oks_corrupted"] >= 1

@@ -2,6 +2,10 @@
 
 - throughput at an emulated 250000 baud with instant moves, as a fraction of the link's byte
   limit, next to ping-pong (one line in flight) measured in the same run;
+- issue 12's fault matrix with 10,000-line jobs (tests/test_printer_faults.py runs it with fewer
+  lines by default): every line once, in order; lost / garbled oks within 1.5 x clean + 3 s;
+- the ETA on the demo's simulated printer (its default time scale: bound by the serial
+  exchange) within 20 % of the real remaining time after the first 10 %;
 - planner starvation: 5,000 short moves in real time -- the planner never runs dry;
 - memory: peak RSS streaming 2,000,000 lines vs 20,000 lines, each in its own process.
 """
@@ -19,6 +23,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from test_printer_eta import demo_like_job, eta_errors, report  # noqa: E402
+from test_printer_faults import FAULTS, run_case  # noqa: E402
 from test_printer_job import file_commands, numbered, write_gcode, write_profile  # noqa: E402
 
 from fourdmesh.printer.job import JobManager, JobState  # noqa: E402
@@ -58,11 +64,34 @@ def test_bench_stream_throughput_vs_ping_pong(fake_printer_factory, tmp_path):
         print(f"\nthroughput {name:9s}: {r['lines']} lines {r['bytes']} bytes in {r['elapsed_s']:.2f} s = "
               f"{r['lines_per_s']:.0f} lines/s; link limit {r['link_limit_lines_per_s']:.0f} lines/s; "
               f"fraction of link {r['fraction_of_link']:.3f}")
-    print(f"window / ping-pong speed-up: {windowed['lines_per_s'] / pingpong['lines_per_s']:.2f}x")
+    speedup = windowed["lines_per_s"] / pingpong["lines_per_s"]
+    print(f"window / ping-pong speed-up: {speedup:.2f}x (same link, same run)")
     assert p1.stats()["rx_overruns"] == 0 and p2.stats()["rx_overruns"] == 0
     assert numbered(p1.log()) == file_commands(windowed_gcode)
-    assert windowed["fraction_of_link"] > pingpong["fraction_of_link"]
     assert windowed["fraction_of_link"] >= 0.95, "goal: >= 0.95 of the link's byte limit"
+    assert speedup >= 1.5, "goal: >= 1.5 x a ping-pong host"
+
+
+@pytest.mark.bench
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_bench_fault_matrix_ten_thousand_lines(fault, fake_printer_factory, tmp_path):
+    run_case(fault, fake_printer_factory, tmp_path, 10_000, _CLEAN)
+
+
+_CLEAN: dict = {}
+
+
+@pytest.mark.bench
+@pytest.mark.timeout(900)
+def test_bench_demo_eta_at_the_demos_time_scale(tmp_path):
+    from fourdmesh import demo
+
+    gcode = demo_like_job(tmp_path / "demo.gcode", layers=60, per_layer=600)
+    seen, checked, took = eta_errors(tmp_path, gcode, demo.DEFAULT_TIME_SCALE)
+    worst = report(f"the demo's simulated printer (time scale {demo.DEFAULT_TIME_SCALE:g}, link-bound)",
+                   checked, took)
+    assert worst <= 0.20
 
 
 def _short_moves(path: Path, moves: int, seed: int = 3) -> Path:
