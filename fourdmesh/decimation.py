@@ -310,18 +310,17 @@ def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple
         lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
         on_boundary = np.zeros(len(v), dtype=bool)
         on_boundary[topo.boundary_edges.ravel()] = True
-        for k in np.argsort(lengths):
+        step = None
+        for k in np.argsort(lengths):  # shortest first; one collapse, then the topology anew
             if lengths[k] >= min_len:
                 break
             step = _try_collapse(v, f, int(e[k, 0]), int(e[k, 1]), on_boundary, topo.edge_face_count[k] == 1)
             if step is not None:
-                v, f = step
-                done += 1
                 break
-        else:
+        if step is None:
             break
-        if lengths[k] >= min_len:
-            break
+        v, f = step
+        done += 1
     if not done:
         return v0, f0, 0
     used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))

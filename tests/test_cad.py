@@ -314,3 +314,22 @@ def test_faces_that_share_edges_are_one_surface(tmp_path):
     s = load_surface(path)
     check_open_disk(s)  # one piece, one boundary loop: no seam left open between the patches
     np.testing.assert_allclose(np.ptp(s.vertices, axis=0)[:2], [W, H], rtol=1e-4)
+
+
+@needs_rhino
+@pytest.mark.parametrize("shape, message", [("cylinder", "it is a band"), ("sphere", "forms an enclosure")])
+def test_3dm_closed_nurbs_surfaces_are_refused_as_what_they_are(tmp_path, shape, message):
+    """The grid's seam and poles are welded, so a closed surface is refused, not cut open by accident."""
+    import rhino3dm
+
+    if shape == "cylinder":
+        srf = rhino3dm.NurbsSurface.CreateFromCylinder(
+            rhino3dm.Cylinder(rhino3dm.Circle(rhino3dm.Point3d(0, 0, 0), 40.0), 80.0))
+    else:
+        srf = rhino3dm.NurbsSurface.CreateFromSphere(rhino3dm.Sphere(rhino3dm.Point3d(0, 0, 0), 50.0))
+    model = rhino3dm.File3dm()
+    model.Objects.AddSurface(srf)
+    path = tmp_path / f"{shape}.3dm"
+    assert model.Write(str(path), 7)
+    with pytest.raises(SurfaceError, match=message):
+        check_open_disk(load_surface(path))
