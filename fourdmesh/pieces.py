@@ -28,7 +28,7 @@ import numpy as np
 
 from .errors import UserError
 from .pieces_beds import BedPlan, back_end, pack_beds
-from .split import Partition, edge_pieces, face_edges, fits_rectangle, loose_edges, partition, reach_vertices
+from .split import NoCut, Partition, edge_pieces, face_edges, fits_rectangle, loose_edges, partition, reach_vertices
 
 
 # Cutting for feasibility (not size) stops at this many pieces: past it the cause is rarely the
@@ -179,9 +179,9 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
     for length in lengths:
         try:
             out = build(surface, length, options, profile, pieces, max_piece, None if given else bound)
-        except UserError as exc:  # no cut found at this length: a coarser one has fewer, longer edges
+        except NoCut as exc:  # no cut found at this length: a coarser one has fewer, longer edges
             error = exc
-            tried.append(f"{length:.1f} mm -> {str(exc).split(';')[0]}")
+            tried.append(f"{length:.1f} mm -> no cut")
             continue
         if out is None:  # beyond the fidelity bound: coarser lengths only deviate more
             tried.append(f"{length:.1f} mm -> beyond the fidelity bound {bound:.2f} mm")
@@ -194,9 +194,12 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         if bad == 0:
             break
     if best is None:
+        if given and error is not None:
+            raise error
+        shown = tried if len(tried) <= 3 else [tried[0], "...", tried[-1]]
         raise UserError(f"no beam length within the fidelity bound ({bound:.2f} mm) cuts the surface into pieces "
-                        f"that fit and are feasible ({'; '.join(tried)})"
-                        + ("" if error is None else "; give --pieces N or a larger --max-piece"))
+                        f"that each fit and are feasible ({'; '.join(shown)}); give --pieces N, a larger "
+                        "--max-piece or --max-deviation, or a larger printer")
     out = best[1]
     out.reason, out.bound_mm = reason, bound
     if len(tried) > 1:

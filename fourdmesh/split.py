@@ -241,6 +241,10 @@ def bisect(faces: np.ndarray, links: np.ndarray, cost: np.ndarray, area: np.ndar
 
 # -- partition ---------------------------------------------------------------------------------
 
+class NoCut(UserError):
+    """No cut into pieces that each fit was found (a coarser mesh or other limits may do)."""
+
+
 Fits = Callable[[np.ndarray], bool]  # face indices -> does that piece fit / is it feasible
 
 
@@ -265,14 +269,14 @@ def partition(vertices: np.ndarray, faces: np.ndarray, *, pieces: int | None = N
         labels = _split_into(n, f, links, cost, area, pieces is not None)
         if labels is None:
             if pieces is not None:
-                raise UserError(f"cannot cut this mesh into {pieces} disk-shaped pieces; try another --pieces")
+                raise NoCut(f"cannot cut this mesh into {pieces} disk-shaped pieces; try another --pieces")
             continue
         if fits is None or all(fits(np.flatnonzero(labels == p)) for p in range(n)):
             cut = labels[links[:, 0]] != labels[links[:, 1]]
             cut_e = edges[link_edge[cut]]
             length = float(np.linalg.norm(v[cut_e[:, 1]] - v[cut_e[:, 0]], axis=1).sum())
             return Partition(labels, n, cut_e, length)
-    raise UserError(f"no way found to cut the surface into at most {max_pieces} pieces that each fit; "
+    raise NoCut(f"no way found to cut the surface into at most {max_pieces} pieces that each fit; "
                     "give --pieces N, a larger --max-piece, or a larger printer")
 
 
