@@ -24,6 +24,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .commands import CommandsMixin
+from .faults import FaultsMixin
 from .config import PrinterConfig
 from .marlin_text import banner_lines
 from .motion import Motion, Planner
@@ -39,7 +40,6 @@ ERR_CHECKSUM = "checksum mismatch, Last Line: "
 ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
 ERR_NO_LINE_NUMBER = "No Line Number with checksum, Last Line: "
 ERR_NEEDS_CHECKSUM = "Line Number and Checksum required, Last Line: "
-GARBLED_OKS = ("oo", "kk", "o", "k", "0k", "okk", "o\x00k")
 ERR_KILLED = "Printer halted. kill() called!"
 BUSY = "echo:busy: processing"
 
@@ -116,7 +116,7 @@ class Stats:
     position: dict = field(default_factory=dict)
 
 
-class Firmware(CommandsMixin):
+class Firmware(CommandsMixin, FaultsMixin):
     def __init__(self, cfg: PrinterConfig, t0: float, log=None):
         cfg.validate()
         self.cfg = cfg
@@ -385,53 +385,6 @@ class Firmware(CommandsMixin):
             self._out.append(self._garble("ok"))
         self.stats.resends_requested += 1
         return None
-
-    def _garble(self, ok: str) -> str:
-        """An ok as line noise may leave it (--corrupt-ok-rate)."""
-        if self.cfg.corrupt_ok_rate > 0 and self._rng["garble"].random() < self.cfg.corrupt_ok_rate:
-            self.stats.oks_corrupted += 1
-            return self._rng["garble"].choice(GARBLED_OKS) + ok[2:]
-        return ok
-
-    # ---- faults ----------------------------------------------------------------------------
-    def _maybe_corrupt(self, line: bytes) -> bytes:
-        """Flip one bit of a checksummed line's body: what line noise does to a byte."""
-        rate = self.cfg.corrupt_rate
-        star = line.rfind(b"*")
-        if rate <= 0 or star < 0 or self._rng["corrupt"].random() >= rate:
-            return line
-        m = re.match(rb"N[+-]?\d+ ?", line)
-        lo = m.end() if m else 0
-        if lo >= star:
-            return line
-        index = self._rng["corrupt"].randrange(lo, star)
-        for bit in (1, 2, 4, 8, 16):
-            flipped = line[index] ^ bit
-            if flipped not in b"*;\n\r N":
-                break
-        self.stats.corrupted_lines += 1
-        return line[:index] + bytes([flipped]) + line[index + 1 :]
-
-    def _line_faults(self, number: int, t: float) -> bool:
-        """Reset / disconnect / hang when line `number` arrives; True if the line is lost."""
-        cfg = self.cfg
-        if cfg.reset_at_line == number and "reset" not in self._faults_done:
-            self._faults_done.add("reset")
-            self.stats.resets += 1
-            self.reboot(t)
-            return True
-        if cfg.disconnect_at_line == number and "disconnect" not in self._faults_done:
-            self._faults_done.add("disconnect")
-            self.stats.disconnects += 1
-            self.want_disconnect = True
-            self.state = "off"
-            return True
-        if cfg.hang_at_line == number and "hang" not in self._faults_done:
-            self._faults_done.add("hang")
-            self.stats.hung = True
-            self.state = "hung"
-            return True
-        return False
 
     # ---- the main loop ---------------------------------------------------------------------
     def _pump(self, t: float) -> None:
