@@ -18,8 +18,8 @@ state's energy, so neither can fall back to it) and the branch of lower energy i
 symmetric under ``z -> -z`` (no rest curvature, no gravity) has two mirror-image branches of
 equal energy; only ``+v`` is followed there and the result says so.
 
-The node nearest the net's centroid is clamped (all six DOF): it removes the rigid motions
-and, with ``--gravity``, is where the part is held.
+The node nearest the net's centroid is clamped (all six DOF; one per part of a net in pieces):
+it removes the rigid motions and, with ``--gravity``, is where the part is held.
 
 Modules: :mod:`.newton` (the damped Newton solver), :mod:`.buckling` (the flat net's first
 buckling mode), :mod:`.start` (a start laid on the target, an optional extra candidate).
@@ -34,7 +34,7 @@ import numpy as np
 
 from .buckling import buckle, is_flat, oop_block
 from .model import RodModel
-from .newton import GTOL, RAMP_GTOL, Problem, State, clamp_node, newton  # noqa: F401  (re-exported)
+from .newton import GTOL, RAMP_GTOL, Problem, State, clamp_node, clamp_nodes, newton  # noqa: F401
 from .rods import matrix_to_rotvec
 from .start import state_on_target  # noqa: F401  (re-exported)
 
@@ -113,7 +113,7 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
     equilibrium Newton reaches at full actuation from that state.
     """
     t0 = time.perf_counter()
-    clamp = [clamp_node(model)] if clamped is None else list(clamped)
+    clamp = clamp_nodes(model) if clamped is None else list(clamped)
     prob = Problem(model, clamp, node_force_n)
     prob.set_force_scale(model.rest(1.0))
     s = State(model.nodes.copy(), np.tile(np.eye(3), (len(model.nodes), 1, 1)))

@@ -21,6 +21,10 @@ DEBUG = False
 
 MAX_TURN_RAD = 0.5
 
+# A Newton step whose energy drop is this close to the quadratic model's is in the fast regime:
+# the next steps reuse its factorisation.
+CHORD_RATIO = 0.9
+
 # Equilibrium: the out-of-balance forces below this fraction of what the actuation puts on the
 # flat start, with the energy no longer falling.
 GTOL = 1e-6
@@ -108,16 +112,40 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
     tol_u = tol * prob.size
     mu = 0.0
     E = prob.total_energy(s, rest)
+    reuse = None  # a factorisation that has just given a near-quadratic step
+    gprev, chords = np.inf, 0
     for it in range(1, max_iter + 1):
         E, g, K = prob.assemble(s, rest)
         if not np.any(g):
             return s, E, True, it
+        gnorm = float(np.linalg.norm(g))
+        # Reuse only while the forces fall fast (the Newton regime), and twice at most in a row.
+        if reuse is not None and (gnorm > 0.25 * gprev or chords >= 2):
+            reuse = None
+        gprev = gnorm
+        if reuse is not None:
+            # Chord step: the last factorisation again (a solve instead of a factorisation), kept
+            # only while the energy falls as the quadratic model says.
+            chord = _chord_step(prob, s, rest, E, g, K, reuse)
+            if chord is not None:
+                dq, trial, E_try, good = chord
+                reuse, chords = (reuse if good else None), chords + 1
+                drop = E - E_try
+                s, E = trial, E_try
+                if _small_step(prob, dq, tol_u, tol) or _balanced(prob, gnorm, drop, E, gtol):
+                    return s, E, True, it
+                continue
+            reuse = None
+        chords = 0
         diag = np.abs(K.diagonal())
         diag[diag == 0] = 1.0
         D = sp.diags(diag, format="csc")
         accepted = False
         for _ in range(12):
-            dq = _solve(K if mu == 0.0 else (K + mu * D).tocsc(), g)
+            lu = _factor(K if mu == 0.0 else (K + mu * D).tocsc())
+            dq = None if lu is None else lu.solve(-g)
+            if dq is not None and not np.all(np.isfinite(dq)):
+                dq = None
             if dq is not None:
                 slope = float(g @ dq)
                 pred = -(slope + 0.5 * float(dq @ (K @ dq)))
@@ -139,6 +167,8 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
                         if alpha < alpha0:  # backtracked: the model was too optimistic
                             mu = max(10 * mu, 1e-5)
                         elif alpha0 == 1.0 and (E - E_try) >= 0.5 * pred:
+                            if mu == 0.0 and (E - E_try) >= CHORD_RATIO * pred:
+                                reuse = lu
                             mu = 0.0 if mu < 1e-5 else mu / 10.0
                         break
             mu = max(10.0 * mu, 1e-5)
@@ -148,13 +178,19 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
         s, E = trial, E_try
         if alpha == 1.0 and _small_step(prob, dq, tol_u, tol):
             return s, E, True, it
-        # A soft mode (a flex of the net its bending barely resists) lets the steps stay long while
-        # the forces and the energy no longer change: that is equilibrium too.
-        if prob.g_ref and np.linalg.norm(g) <= (gtol or GTOL) * prob.g_ref and drop <= 1e-8 * max(abs(E), 1e-12):
-            return s, E, True, it
-        if gtol is not None and prob.g_ref and np.linalg.norm(g) <= gtol * prob.g_ref:
+        if _balanced(prob, gnorm, drop, E, gtol):
             return s, E, True, it
     return s, E, False, max_iter
+
+
+def _balanced(prob: Problem, gnorm: float, drop: float, E: float, gtol: float | None) -> bool:
+    """Equilibrium by the forces. A soft mode (a flex of the net its bending barely resists) lets
+    the steps stay long while the forces and the energy no longer change: that is equilibrium too."""
+    if not prob.g_ref:
+        return False
+    if gnorm <= (gtol or GTOL) * prob.g_ref and drop <= 1e-8 * max(abs(E), 1e-12):
+        return True
+    return gtol is not None and gnorm <= gtol * prob.g_ref
 
 
 def _max_turn(prob: Problem, dq: np.ndarray) -> float:
@@ -170,12 +206,27 @@ def _small_step(prob: Problem, dq: np.ndarray, tol_u: float, tol_r: float) -> bo
     return bool(np.abs(full[:, :3]).max(initial=0) <= tol_u and np.abs(full[:, 3:]).max(initial=0) <= tol_r)
 
 
-def _solve(A, g):
+def _factor(A):
     try:
-        dq = lu_factor(A).solve(-g)
+        return lu_factor(A)
     except RuntimeError:  # singular
         return None
-    return dq if np.all(np.isfinite(dq)) else None
+
+
+def _chord_step(prob: Problem, s: State, rest, E, g, K, lu):
+    """A full step with an older factorisation, if the energy confirms it: (dq, state, E, good)."""
+    dq = lu.solve(-g)
+    if not np.all(np.isfinite(dq)):
+        return None
+    slope = float(g @ dq)
+    pred = -(slope + 0.5 * float(dq @ (K @ dq)))
+    if not (slope < 0 and pred > 0) or _max_turn(prob, dq) > MAX_TURN_RAD:
+        return None
+    trial = prob.step_state(s, dq)
+    E_try = prob.total_energy(trial, rest)
+    if not E_try <= E + 1e-4 * slope + 1e-13 * abs(E) + 1e-15:
+        return None
+    return dq, trial, E_try, (E - E_try) >= CHORD_RATIO * pred
 
 
 def lu_factor(A):
@@ -185,5 +236,24 @@ def lu_factor(A):
 
 def clamp_node(model: RodModel) -> int:
     """The pattern vertex nearest the centroid of the vertices."""
-    v = model.nodes[:model.n_vertices]
-    return int(np.argmin(np.linalg.norm(v - v.mean(axis=0), axis=1)))
+    return clamp_nodes(model)[0]
+
+
+def clamp_nodes(model: RodModel) -> list[int]:
+    """One node per connected part of the net, nearest its centroid (the biggest part first):
+    each part's rigid motion is removed, and a part that does not touch the others stays put."""
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(model.nodes)
+    conn = model.el.conn
+    graph = sp.coo_matrix((np.ones(len(conn)), (conn[:, 0], conn[:, 1])), shape=(n, n))
+    count, label = connected_components(graph, directed=False)
+    sizes = np.bincount(label, minlength=count)
+    out = []
+    for part in np.argsort(-sizes, kind="stable"):
+        members = np.flatnonzero(label == part)
+        verts = members[members < model.n_vertices]
+        pick = verts if len(verts) else members
+        centre = model.nodes[pick].mean(axis=0)
+        out.append(int(pick[np.argmin(np.linalg.norm(model.nodes[pick] - centre, axis=1))]))
+    return out

@@ -39,7 +39,7 @@ def cap_pattern(rings: int, profile):
                              profile=profile)
 
 
-def laplacian_solve_s(n_unknowns: int, repeat: int = 3) -> float:
+def laplacian_solve_s(n_unknowns: int, repeat: int = 5) -> float:
     k = max(2, int(round(np.sqrt(n_unknowns))))
     d = sp.diags([-np.ones(k - 1), 2 * np.ones(k), -np.ones(k - 1)], [-1, 0, 1])
     lap = (sp.kron(sp.identity(k), d) + sp.kron(d, sp.identity(k))).tocsc()
@@ -55,12 +55,16 @@ def laplacian_solve_s(n_unknowns: int, repeat: int = 3) -> float:
 @pytest.mark.bench
 def test_bench_morph_and_load_test_growth():
     profile = load_profile("stacker_s4")
+    simulate_input(from_pattern(cap_pattern(3, profile)), Material())  # warm-up: imports, first calls
     rows = []
     for target, rings in RINGS.items():
         pat = from_pattern(cap_pattern(rings, profile))
+        dof = 6 * (len(pat.vertices) + 1 * len(pat.edges)) - 6  # two elements per beam: one inner node
+        before = laplacian_solve_s(dof)
         res = simulate_input(pat, Material(), support="corners", load_n=10.0, at="center")
         dof = 6 * len(res.model_nodes_mm) - 6
-        ref = laplacian_solve_s(dof)
+        # The machine is shared: the reference is the best of solves just before and just after.
+        ref = min(before, laplacian_solve_s(dof))
         rows.append((len(pat.edges), len(res.model_elements), dof, res.timings["morph"], res.morph.newton_iterations,
                      res.timings["load_test"], ref, res.fit.mean_pct, res.fit.max_pct, res.morph.converged))
     print("\nbeams  elements    DOF   morph_s  Newton  load_s   ref_s  morph/ref  load/ref  dev_mean%  dev_max%")
