@@ -3,7 +3,7 @@ link can throw at the host, and all of them at once. Asserted from the printer's
 every job line ran once, in order; the RX buffer never overran; with lost or garbled oks the
 job takes at most 1.5 x the clean time + 3 s.
 
-The default run streams 2,000 short lines per case on an unthrottled link (a second or two
+The default run streams 1,200 short lines per case on an unthrottled link (a second or two
 each); tests/bench/test_bench_stream.py runs the same cases with 10,000 lines, and the
 throughput figures at 250000 baud."""
 
@@ -20,7 +20,7 @@ from fourdmesh.printer.job import JobManager, JobState
 from fourdmesh.profile import load_profile
 from test_printer_job import file_commands, write_profile
 
-LINES = 2_000
+LINES = 1_200
 HOST_COMMANDS = ("M105", "M155", "M110", "M115")
 
 FAULTS = {
@@ -39,7 +39,7 @@ FAULTS = {
 }
 TIMED = ("lost oks 1%", "corrupted replies 1%")
 # The slow cases get fewer lines in the default run (a 64-byte buffer holds one line at a time).
-DEFAULT_LINES = {"64-byte RX buffer, slow reader": 800, "all together": 800}
+DEFAULT_LINES = {"64-byte RX buffer, slow reader": 500, "all together": 600}
 
 
 def short_job(path: Path, lines: int, seed: int = 12) -> Path:

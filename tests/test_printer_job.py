@@ -316,7 +316,7 @@ def test_pause_during_a_heating_wait_takes_effect_at_once(fake_printer_factory, 
     import time
 
     gcode = write_gcode(tmp_path / "job.gcode", 300)   # waits for the bed (M190) then the hotend
-    printer = fake_printer_factory(heat_rate=40)        # about 6 s of heating in all
+    printer = fake_printer_factory(heat_rate=80)        # about 3 s of heating in all
     job, rec = start_job(printer, profile, gcode)
     asked = {}
 

@@ -1,8 +1,8 @@
 """The job screen: one print's progress, temperatures, printer messages and controls.
 
 Nothing here decides anything about the print. A thread worker opens the job (``open_job``:
-:func:`fourdmesh.printer.session.open_print`, the print session ``fourdmesh print`` uses) and lets the :class:`JobManager` run in its own
-thread; every event it emits is posted to the app as a :class:`JobEvent` message and
+:func:`fourdmesh.printer.session.open_print`, the print session ``fourdmesh print`` uses) and
+lets the :class:`JobManager` run in its own thread; every event it emits is posted to the app as a :class:`JobEvent` message and
 rendered on the UI thread. Keys call the manager's public methods (``pause``, ``resume``,
 ``cancel``, ``emergency_stop``), after a confirmation for the ones that end a print.
 
