@@ -1,13 +1,12 @@
 """Designs in pieces: a chair seat larger than the Stacker S4's bed, both methods."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from fourdmesh import samples
+from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.gcodeparse import limits_from_profile, scan_safety
 from fourdmesh.joins import read_label, tally, top_layer_marks
@@ -167,7 +166,7 @@ def test_edge_pieces_gives_loose_edges_to_one_piece():
     assert own[5, 1] and own[6, 1]
 
 
-def test_outputs_and_cli(tmp_path, s4):
+def test_outputs_and_cli(tmp_path, s4, capsys):
     out = tmp_path / "seat"
     surface = chair_seat(n=10)
     mesh = tmp_path / "seat.stl"
@@ -176,11 +175,11 @@ def test_outputs_and_cli(tmp_path, s4):
     trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(mesh)
     (out).mkdir()
     (out / "pattern.gcode").write_text("stale\n")
-    cmd = [sys.executable, "-m", "fourdmesh", "design", str(mesh), "--beam-height", str(THIN),
-           "--max-piece", "400x250", "--edge-length", "60", "-o", str(out), "--json"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    rep = json.loads(proc.stdout)["report"]
+    rc = main(["design", str(mesh), "--beam-height", str(THIN), "--max-piece", "400x250", "--edge-length", "60",
+               "-o", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    rep = json.loads(captured.out)["report"]
     assert rep["pieces"] >= 2 and rep["feasibility"]["feasible"]
     pj = json.loads((out / "pieces.json").read_text())
     assert [p["folder"] for p in pj["pieces"]] == [f"piece-{i + 1}" for i in range(rep["pieces"])]
@@ -201,19 +200,16 @@ def test_outputs_and_cli(tmp_path, s4):
     flat_mesh = tmp_path / "small.stl"
     small_plane = samples.plane(size_mm=80.0, n=3)
     trimesh.Trimesh(small_plane.vertices, small_plane.faces, process=False).export(flat_mesh)
-    small = subprocess.run([sys.executable, "-m", "fourdmesh", "design", str(flat_mesh), "--beam-height",
-                            str(THIN), "-o", str(out)], capture_output=True, text=True, timeout=240)
-    assert small.returncode == 0, small.stderr
+    assert main(["design", str(flat_mesh), "--beam-height", str(THIN), "-o", str(out)]) == 0
     assert not (out / "pieces.json").exists() and (out / "pattern.gcode").exists()
 
 
 @pytest.mark.parametrize("args, msg", [(["--pieces", "0"], "--pieces 0"), (["--max-piece", "3x"], "--max-piece"),
                                        (["--pieces", "99"], "--pieces 99")])
-def test_bad_piece_options(tmp_path, args, msg):
-    proc = subprocess.run([sys.executable, "-m", "fourdmesh", "design", "sample:plane", "-o", str(tmp_path / "o"),
-                           "--beam-height", str(THIN), *args], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert msg in proc.stderr and "Traceback" not in proc.stderr
+def test_bad_piece_options(tmp_path, args, msg, capsys):
+    assert main(["design", "sample:plane", "-o", str(tmp_path / "o"), "--beam-height", str(THIN), *args]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
 
