@@ -168,7 +168,7 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     from fourdmesh.surface import Surface
 
     v, f = surface.vertices, surface.faces
-    loop = np.asarray(igl.boundary_loop(f), dtype=np.int64)
+    loop = _Topology(f, len(v)).boundary_loops()[0]  # one disk: one loop, running as its faces do
     step = float(np.linalg.norm(v[np.roll(loop, -1)] - v[loop], axis=1).mean())
     normals = np.nan_to_num(igl.per_vertex_normals(v, f)[loop])
     top = v[loop] + 4.0 * step * normals

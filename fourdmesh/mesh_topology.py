@@ -101,12 +101,26 @@ class _Topology:
         return np.unique(labels[be[:, 0]], return_inverse=True)[1].ravel()
 
     def boundary_loops(self) -> list[np.ndarray]:
-        """Boundary loops as ordered vertex index arrays (libigl walks them; manifold vertices only)."""
-        if len(self.boundary_edges) == 0:
+        """Boundary loops as ordered vertex index arrays, each running the way its faces do.
+
+        libigl walks each loop's own edges (``edges_to_path``, under a millisecond), not the
+        whole mesh (``boundary_loop_all`` builds the face adjacency first: 0.15 s at 100k faces).
+        """
+        lab = self.boundary_loop_labels()
+        if len(lab) == 0:
             return []
         import igl
 
-        return [np.asarray(loop, dtype=np.int64) for loop in igl.boundary_loop_all(self.faces)]
+        order = np.argsort(lab, kind="stable")
+        splits = np.flatnonzero(np.diff(lab[order])) + 1
+        directed = set(zip(*self.half_edges[self.edge_face_count[self.half_edge_to_edge] == 1].T.tolist()))
+        loops = []
+        for idx in np.split(order, splits):
+            path = np.asarray(igl.edges_to_path(self.boundary_edges[idx])[0], dtype=np.int64)[:-1]  # closed: drop repeat
+            if (int(path[0]), int(path[1])) not in directed:
+                path = path[::-1]
+            loops.append(path)
+        return loops
 
 
 # Both methods need it: the conformal map a boundary to free, the Chebyshev net an outline to trim to.
