@@ -150,6 +150,10 @@ _LETTER_COL = np.full(256, -1, np.int8)
 for _i, _c in enumerate(COLUMNS):
     _LETTER_COL[ord(_c)] = _i
 _LETTER_COL[ord("G")] = len(COLUMNS)
+_LETTERS = COLUMNS + "G" + "".join(c for c in "ABCDHKLMNOPQSTUVW" if c not in COLUMNS)  # by column
+for _i, _c in enumerate(_LETTERS[len(COLUMNS) + 1:], len(COLUMNS) + 1):
+    _LETTER_COL[ord(_c)] = _i
+_CODE_COLS = (_LETTERS.index("G"), _LETTERS.index("M"), _LETTERS.index("T"))
 _LAYER_COMMENT = re.compile(rb";[ \t]*LAYER(_CHANGE|:)")
 CHUNK_LINES = 65536  # lines of a chunk from an iterable of lines
 CHUNK_BYTES = 1 << 18  # bytes of a chunk from a file (cache-sized: the arrays of a chunk stay near the core)
@@ -271,6 +275,39 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     return values, bad, negative, dotted
 
 
+def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs):
+    """Commands from the tokens already read -- an integer G/M/T code and good words
+    (``M204 P800``, ``G92 E0``), as :func:`parse_line` gives them (their ``code`` is -3 until
+    the parser has read the rest, the lines still at -1)."""
+    todo = np.flatnonzero(code == -1)
+    if not len(todo):
+        return []
+    first = ft[todo]
+    ok = np.isin(col[first], _CODE_COLS) & ~bad[first] & ~dotted[first] & ~negative[first]
+    line_bad_word = np.bincount(tl[word & bad], minlength=len(code)) > 0
+    ok &= ~line_bad_word[todo]
+    todo, first = todo[ok], first[ok]
+    if not len(todo):
+        return []
+    n_words = np.bincount(tl[word], minlength=len(code))[todo]
+    toks = np.repeat(first, n_words) + (np.arange(int(n_words.sum())) - np.repeat(np.cumsum(n_words) - n_words, n_words))
+    letters = [_LETTERS[c] for c in col[toks].tolist()]
+    nums = values[toks].tolist()
+    out = []
+    k = 0
+    for i, n, a, b in zip(todo.tolist(), n_words.tolist(), line_starts[todo].tolist(),
+                          np.minimum(nl[todo], cs[todo]).tolist()):
+        name = letters[k] + str(int(nums[k]))
+        if name in _FREE_TEXT:
+            k += n
+            continue
+        params = {letters[j]: nums[j] for j in range(k + 1, k + n)}
+        k += n
+        out.append((i, Command(name, params, data[a:b].decode("ascii").strip())))
+        code[i] = -3
+    return out
+
+
 def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
     """One chunk of newline-terminated lines (bytes) -> :class:`Chunk`.
 
@@ -311,8 +348,8 @@ def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
     tok_first = np.zeros(n_tok, bool)
     tok_first[ft[has_word]] = True
     other = word & ~tok_first
-    line_bad = np.bincount(tl[other & (bad | (col == g))], minlength=n_lines) > 0
-    pair = tl[other] * (g + 1) + np.maximum(col[other], 0)
+    line_bad = np.bincount(tl[other & (bad | (col >= g))], minlength=n_lines) > 0  # G or another letter
+    pair = tl[other] * (g + 1) + np.clip(col[other], 0, g)
     repeated = np.bincount(pair, minlength=n_lines * (g + 1)).reshape(n_lines, g + 1) > 1
     line_bad |= repeated.any(axis=1)
     plain = is_g & ~line_bad
@@ -322,14 +359,16 @@ def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
     keep = other & plain[tl]
     words[tl[keep] * g + col[keep]] = values[keep]
     words = words.reshape(n_lines, g)
-    commands = []
     line_starts = np.concatenate([[0], nl[:-1] + 1])
-    for i in np.flatnonzero(code == -1).tolist():
+    commands = _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs)
+    for i in np.flatnonzero(code == -1).tolist():  # what the words above do not cover: the full parser
         cmd = parse_line(data[line_starts[i]:nl[i]].decode("utf-8", "replace"))
         if cmd is None:  # only a ( ) comment
             code[i] = -2
         else:
             commands.append((i, cmd))
+    commands.sort(key=lambda c: c[0])
+    code[code == -3] = -1
     change = colon = np.zeros(0, np.int64)
     if len(semis):  # a layer comment counts after the first ';' of its line only
         found = [(m.start(), m.group(1) == b"_CHANGE") for m in _LAYER_COMMENT.finditer(data)]

@@ -123,7 +123,10 @@ def test_chunk_tokeniser_reads_what_parse_line_reads():
     lines = ["G1 X1.5 Y-2 E.25 F5000 ; c", "g1 x1", "G1 X1 X2", "G0 F9000 X10 Y10 Z.2", "G1 X1e3", "G1 X-0 Y+1",
              "G2 X1 Y2 I-.5 J.5 E.1", "", "  ;LAYER:3", "G1 X1 ;LAYER_CHANGE", "M104 S200", "G28 X", "N10 G1 X1*33",
              "G1 X12.", "G1 X.", "G1 X-", "G01 X3", "G1.5 X3", "G1 X1234567890123456", "G1 X123456789012345",
-             "G1 (c) X1", "G1 X1 Y2\r", "T0", "G4 P100", "X10 Y5", "G1X5", "G1 X5;c", "\tG1\tY4", "G3 R5 X1"]
+             "G1 (c) X1", "G1 X1 Y2\r", "T0", "G4 P100", "X10 Y5", "G1X5", "G1 X5;c", "\tG1\tY4", "G3 R5 X1",
+             "M204 P800 T1500 ; accel", "M106 S255", "G92 E0", "M117 Hello X99", "M104 S-5", "G29", "T1",
+             "M862.3 P \"MK3\"", "M73 P50 R10", "M220 S105.5", "G28 X Y", "M204 P800 P900", "G4 S1.5", "G1 X1 S0",
+             "M107", "G90", "M83", "G21", "M140 S60.0"]
     for v in rng.uniform(-600, 600, 400):
         digits = int(rng.integers(0, 6))
         lines.append(f"G1 X{v:.{digits}f} E{rng.uniform(-2, 2):.5f} F{rng.integers(1, 20000)}")
