@@ -25,9 +25,11 @@ its homing; before that a relative move cannot be checked.
 
 :func:`read_program` tokenises text in chunks with numpy: a plain move line -- ``G0``..``G3``
 with X Y Z E F I J R words of plain numbers -- becomes a row of numbers without any
-per-line Python; every other line goes through :func:`parse_line`. The numbers are exact:
-a word's digits form an integer mantissa divided by a power of ten, which is how ``float()``
-rounds too (up to 15 digits; longer words are read by :func:`parse_line`).
+per-line Python; a command of plain words (``M204 P800``) is built from the same tokens;
+every other line goes through :func:`parse_line`, the grammar all of them follow (tests hold
+the two to the same results). The numbers are exact: a word's digits form an integer
+mantissa divided by a power of ten, which is how ``float()`` rounds too (up to 15 digits;
+longer words are read by :func:`parse_line`).
 """
 
 from __future__ import annotations
