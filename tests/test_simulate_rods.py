@@ -183,3 +183,14 @@ def test_small_loads_on_a_random_3d_rod_network_match_the_linear_space_frame():
     lin = solve_frame(fm).displacements[:, :3]
     got = res.x - nodes
     assert np.abs(got - lin).max() <= 1e-3 * np.abs(lin).max()
+
+
+def test_a_net_in_two_parts_holds_each_part_and_each_shrinks():
+    pat = PatternInput(method="shrinkage", vertices=np.array([[0, 0], [50, 0], [0, 30], [50, 30.0]]),
+                       edges=np.array([[0, 1], [2, 3]]),
+                       segments=[[Segment("passive", 0, 20), Segment("actuator", 20, 30), Segment("passive", 30, 50)]] * 2,
+                       beam_width_mm=W, beam_height_mm=H, alpha=0.78)
+    res = solve_morph(build_model(pat))
+    assert res.converged
+    for a, b in ((0, 1), (2, 3)):
+        assert np.linalg.norm(res.x[b] - res.x[a]) == pytest.approx(50 - 0.22 * 10, rel=1e-9)

@@ -81,7 +81,7 @@ def _figure_png(res: SimulationResult, values: np.ndarray, label: str, title: st
 
     from .fit import flat_triangles
 
-    fig = Figure(figsize=(11, 5.2), dpi=110)
+    fig = Figure(figsize=(11, 5.2), dpi=90)
     FigureCanvasAgg(fig)
     p = res.predicted_mm
     segs = p[res.edges]
@@ -96,7 +96,7 @@ def _figure_png(res: SimulationResult, values: np.ndarray, label: str, title: st
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         if len(tri):
             t = res.target_mm
-            ax.plot_trisurf(t[:, 0], t[:, 1], t[:, 2], triangles=tri, color="0.6", alpha=0.25, linewidth=0)
+            ax.plot_trisurf(t[:, 0], t[:, 1], t[:, 2], triangles=tri, color="0.6", alpha=0.25, linewidth=0, shade=False)
         lc = Line3DCollection(segs, cmap=cmap, norm=norm, linewidths=2.0)
         lc.set_array(values)
         ax.add_collection3d(lc)
