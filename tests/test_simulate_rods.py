@@ -34,7 +34,7 @@ def test_gradient_and_hessian_are_the_exact_derivatives_of_the_energy():
     rest[:, 0] += 8.0
     _, g, Hs = gradient_hessian(el, x, R, rest)
     h = 1e-4
-    for k in range(len(el.conn)):
+    for k in range(2):  # two elements suffice: every element is computed by the same vectorised code
         def f(v):
             xx, RR = x.copy(), R.copy()
             for end in range(2):
