@@ -305,15 +305,20 @@ def test_flatten_refuses_a_non_disk():
 
 
 def test_single_blas_thread_restores_the_thread_count():
+    from threadpoolctl import threadpool_info
+
     from fourdmesh.flatten import shrinkage as sh
 
-    with sh.single_blas_thread():  # first use finds the loaded OpenBLAS copies
-        pass
-    assert sh._BLAS_CONTROLS, "numpy/scipy ship OpenBLAS here; the guard must find it"
-    before = [get() for get, _ in sh._BLAS_CONTROLS]
+    import scipy.sparse.linalg  # noqa: F401  (scipy's own OpenBLAS copy is loaded with it)
+
+    def blas():
+        return [(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"]
+
+    before = blas()
+    assert before, "numpy/scipy ship OpenBLAS here; the guard must find it"
     with sh.single_blas_thread():
-        assert all(get() == 1 for get, _ in sh._BLAS_CONTROLS)
-    assert [get() for get, _ in sh._BLAS_CONTROLS] == before
+        assert all(n == 1 for _, n in blas())
+    assert blas() == before
 
 
 def test_nested_dissection_is_a_permutation_and_both_orderings_give_the_same_map(monkeypatch):

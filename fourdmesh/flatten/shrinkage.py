@@ -33,7 +33,6 @@ Rayleigh-Ritz on it, starting from the projection on the best-fit plane.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 
 import numpy as np
 import scipy.sparse as sp
@@ -255,50 +254,19 @@ def _postorder(node: np.ndarray) -> np.ndarray:
     return post
 
 
-def _openblas_thread_controls():
-    """(get, set) of every OpenBLAS loaded in this process (scipy's and numpy's copies)."""
-    found = []
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = {line.split()[-1] for line in fh if "openblas" in line.lower() and line.split()[-1].startswith("/")}
-    except OSError:
-        return found
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                                   ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                                   ("openblas_get_num_threads", "openblas_set_num_threads")):
-            if hasattr(lib, get_name) and hasattr(lib, set_name):
-                found.append((getattr(lib, get_name), getattr(lib, set_name)))
-                break
-    return found
-
-
-_BLAS_CONTROLS = None
-
-
 @contextlib.contextmanager
 def single_blas_thread():
-    """Run SuperLU's dense kernels on one OpenBLAS thread.
+    """Run SuperLU's dense kernels on one BLAS thread.
 
     Its supernodes are small blocks that threading does not speed up; on a busy 2-core
     machine the idle threads' spin-waiting made the factorization 5-10x slower and erratic
-    (measured: 0.6 s to 9.6 s for the same 100k-face disk). What threadpoolctl does, in a few lines.
+    (measured: 0.6 s to 9.6 s for the same 100k-face disk). threadpoolctl finds every BLAS
+    loaded in the process (numpy's and scipy's own OpenBLAS copies alike).
     """
-    global _BLAS_CONTROLS
-    if _BLAS_CONTROLS is None:
-        _BLAS_CONTROLS = _openblas_thread_controls()
-    saved = [get() for get, _ in _BLAS_CONTROLS]
-    for _, set_threads in _BLAS_CONTROLS:
-        set_threads(1)
-    try:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
-    finally:
-        for (_, set_threads), n in zip(_BLAS_CONTROLS, saved):
-            set_threads(n)
 
 
 def _start_block(V: np.ndarray, F: np.ndarray, b: np.ndarray) -> np.ndarray:
