@@ -35,8 +35,11 @@ def demo_like_job(path, layers: int = 24, per_layer: int = 500, seed: int = 4):
     return path
 
 
-def eta_errors(tmp_path, gcode, time_scale: float) -> tuple[list, list, float]:
-    """Print ``gcode`` on the demo's simulated printer; (progress events, checked samples, seconds)."""
+def eta_errors(tmp_path, gcode, time_scale: float, min_left_s: float = 1.5) -> tuple[list, list, float]:
+    """Print ``gcode`` on the demo's simulated printer; (progress events, checked samples, seconds).
+
+    Samples are those after the first 10 % with at least ``min_left_s`` still to go (the
+    screen shows whole seconds: a second is already 20 % of five)."""
     session = open_print(gcode, port="fake", profile=demo.DEMO_PROFILE, journal=str(tmp_path / "j.json"),
                          fake_args=demo.fake_printer_args(time_scale))
     seen = []
@@ -51,16 +54,21 @@ def eta_errors(tmp_path, gcode, time_scale: float) -> tuple[list, list, float]:
     checked = []
     for e in seen:
         real_left = end - e.elapsed_s
-        if e.fraction >= 0.10 and real_left >= 1.5 and e.eta_s is not None:
+        if e.fraction >= 0.10 and real_left >= min_left_s and e.eta_s is not None:
             checked.append((e.fraction, e.eta_s, real_left))
     return seen, checked, took
 
 
 def report(what: str, checked: list, took: float) -> float:
-    worst = max(abs(eta - real) / real for _, eta, real in checked)
+    errors = [(abs(eta - real) / real, f, eta, real) for f, eta, real in checked]
+    worst = max(errors)
     print(f"\nETA, {what}: {len(checked)} samples after the first 10 % of a {took:.1f} s print; "
-          f"worst error {100 * worst:.1f} % of the real remaining time")
-    return worst
+          f"worst error {100 * worst[0]:.1f} % of the real remaining time (at {100 * worst[1]:.0f} %: "
+          f"shown {worst[2]:.1f} s, real {worst[3]:.1f} s)")
+    for i in range(0, len(checked), max(1, len(checked) // 8)):
+        f, eta, real = checked[i]
+        print(f"  at {100 * f:4.0f} %: ETA {eta:6.1f} s, real {real:6.1f} s")
+    return worst[0]
 
 
 def test_the_eta_of_a_simulated_print_follows_the_simulated_clock(tmp_path):

@@ -89,6 +89,7 @@ class JobManager(PauseControl, JobReporting):
         self._t0 = time.monotonic()
         self._streaming_s, self._since_state_t = 0.0, self._t0
         self._pace_origin: tuple[int, float, float] | None = None
+        self._pace_samples: deque[tuple[int, float, float]] = deque()
         self._modal = dataclasses.replace(self.start_point.modal)
         self._state = JobState.CONNECTING
 

@@ -87,8 +87,10 @@ _CLEAN: dict = {}
 def test_bench_demo_eta_at_the_demos_time_scale(tmp_path):
     from fourdmesh import demo
 
-    gcode = demo_like_job(tmp_path / "demo.gcode", layers=60, per_layer=600)
-    seen, checked, took = eta_errors(tmp_path, gcode, demo.DEFAULT_TIME_SCALE)
+    # About a minute of printing, as the demo's (2-3 min); the last 5 s are under the screen's
+    # one-second resolution.
+    gcode = demo_like_job(tmp_path / "demo.gcode", layers=120, per_layer=600)
+    seen, checked, took = eta_errors(tmp_path, gcode, demo.DEFAULT_TIME_SCALE, min_left_s=5.0)
     worst = report(f"the demo's simulated printer (time scale {demo.DEFAULT_TIME_SCALE:g}, link-bound)",
                    checked, took)
     assert worst <= 0.20
