@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, durations
 from .emit import Body, emit_body, extrusion_per_mm, fmt_num  # noqa: F401 - gcode.extrusion_per_mm
 from .errors import GcodeError, UserError  # noqa: F401 - gcode.UserError
 from .estimate import Estimate, EstimateStream
@@ -80,21 +80,6 @@ def weight_g(profile, filament_mm: float) -> float:
     return volume_cm3 * profile.material.density_g_cm3
 
 
-def _duration(seconds: float) -> str:
-    """PrusaSlicer's style: 1d 2h 3m 4s, leading zero units left out."""
-    s = int(round(seconds))
-    d, s = divmod(s, 86400)
-    h, s = divmod(s, 3600)
-    m, s = divmod(s, 60)
-    parts = [f"{d}d"] if d else []
-    if d or h:
-        parts.append(f"{h}h")
-    if d or h or m:
-        parts.append(f"{m}m")
-    parts.append(f"{s}s")
-    return " ".join(parts)
-
-
 def _header(profile, title: str, meta: dict, est: Estimate, extent, layers: int, height_mm: float) -> list[str]:
     x0, y0, x1, y1, top = extent
     filament_mm = est.filament_mm
@@ -110,8 +95,8 @@ def _header(profile, title: str, meta: dict, est: Estimate, extent, layers: int,
         f";LAYER_COUNT:{layers}",
         f";MINX:{fmt_num(x0)}", f";MINY:{fmt_num(y0)}", ";MINZ:0",
         f";MAXX:{fmt_num(x1)}", f";MAXY:{fmt_num(y1)}", f";MAXZ:{fmt_num(top)}",
-        f"; estimated printing time (normal mode) = {_duration(est.time_s)}",
-        f"; estimated heat-up time = {_duration(est.heat_up_s)}",
+        f"; estimated printing time (normal mode) = {durations.slicer(est.time_s)}",
+        f"; estimated heat-up time = {durations.slicer(est.heat_up_s)}",
         f"; filament used [mm] = {filament_mm:.2f}",
         f"; filament used [cm3] = {filament_mm * math.pi * profile.filament_diameter_mm ** 2 / 4 / 1000:.3f}",
         f"; filament used [g] = {grams:.2f}",

@@ -12,6 +12,7 @@ from collections import Counter
 
 import numpy as np
 
+from .durations import hms  # noqa: F401  (fourdmesh.report.hms: callers import it from here)
 from .gcode import weight_g
 from .pattern import BlockKind
 
@@ -21,15 +22,6 @@ MAX_LISTED_EDGES = 30
 
 def c_to_f(temp_c: float) -> float:
     return temp_c * 9.0 / 5.0 + 32.0
-
-
-
-
-def hms(time_s: float) -> str:
-    total = int(round(time_s))
-    h, rem = divmod(total, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}h {m:02d}min {s:02d}s" if h else f"{m}min {s:02d}s"
 
 
 def trigger_recipe(profile) -> dict:
