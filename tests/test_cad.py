@@ -160,18 +160,15 @@ def _design(*jobs: tuple[Path, Path]) -> list[dict]:
 
 
 @needs_gmsh
-def test_design_a_step_and_an_inch_iges_end_to_end(tmp_path):
-    step = write_occ(tmp_path / "part.step")
-    iges = write_occ(tmp_path / "part_in.iges", 1 / 25.4)
-    set_iges_unit(iges, "in")
-    a, b = _design((step, tmp_path / "out_step"), (iges, tmp_path / "out_iges"))
-    assert a["title"].startswith("part (") and a["surface"].endswith("part.step")
-    # A flat pattern of the 240 x 180 mm patch: the size of the part, not 25.4x off.
-    for rep in (a, b):
-        flat = sorted([rep["size_mm"]["x"], rep["size_mm"]["y"]])
-        assert 0.9 * H < flat[0] < 1.5 * H and 0.9 * W < flat[1] < 1.5 * W, flat
-    np.testing.assert_allclose(sorted([a["size_mm"]["x"], a["size_mm"]["y"]]),
-                               sorted([b["size_mm"]["x"], b["size_mm"]["y"]]), rtol=0.05)
+def test_design_a_step_in_inches_end_to_end(tmp_path):
+    """`fourdmesh design part.step`: the file says inches, the pattern comes out the part's size in mm."""
+    step = write_occ(tmp_path / "part.step", 1 / 25.4)
+    set_step_unit(step, "in")
+    (rep,) = _design((step, tmp_path / "out"))
+    assert rep["title"].startswith("part (") and rep["surface"].endswith("part.step")
+    # A flat pattern of the 240 x 180 mm patch: the size of the part, not 25.4x smaller.
+    flat = sorted([rep["size_mm"]["x"], rep["size_mm"]["y"]])
+    assert 0.9 * H < flat[0] < 1.5 * H and 0.9 * W < flat[1] < 1.5 * W, flat
 
 
 @needs_gmsh
