@@ -73,8 +73,7 @@ def inner_normals(flat, cut: np.ndarray) -> np.ndarray:
         return out
     from .split import face_edges
 
-    _, side = face_edges(flat.faces)
-    edges_of_faces, _ = face_edges(flat.faces)
+    edges_of_faces, side = face_edges(flat.faces)
     # face_edges numbers the faces' own edges; match them to flat.edges by vertex pair.
     n = len(flat.vertices)
     key_flat = {int(min(a, b)) * n + int(max(a, b)): e for e, (a, b) in enumerate(flat.edges)}

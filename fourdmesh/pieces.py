@@ -307,8 +307,6 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
     if len(F) == 0:
         raise UserError(f"{surface.source or 'surface'}: the net has no whole cells to cut along; "
                         "try a smaller --net-spacing")
-    holder = {}
-
     loose = loose_edges(whole.edges, F)
 
     def fits(idx):
@@ -316,7 +314,6 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
 
     part = partition(V3, F, pieces=pieces, fits=None if pieces else fits)
     owner = edge_pieces(len(whole.vertices), F, part.labels, whole.edges, part.n_pieces)
-    holder["owner"] = owner
 
     def piece_flat(idx):
         p = int(part.labels[idx[0]])
