@@ -155,3 +155,25 @@ def test_farm_screen_one_row_per_printer(fake_printer_factory, tmp_path):
     assert sorted(bed for r in farm.rows for bed in r.done) == ["bed-1", "bed-2", "bed-3"]
     runs = moves_run(a) + moves_run(b)
     assert sorted(runs) == sorted(bed_moves(1, 20) + bed_moves(2, 20) + bed_moves(3, 20))
+
+
+def test_ctrl_c_cancels_every_printer(fake_printer_factory, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    a, b = fake_printer_factory(time_scale=1.0), fake_printer_factory(time_scale=1.0)  # slow: real-time moves
+    out = make_outdir(tmp_path, 2, n=400)
+    proc = subprocess.Popen([sys.executable, "-m", "fourdmesh", "print", str(out), "--port", a.port, "--port", b.port,
+                             "--yes"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (moves_run(a) and moves_run(b)):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 130, err
+    assert "cancelled: 0 of 2 beds" in err
+    for printer in (a, b):
+        assert 0 < len(moves_run(printer)) < 400  # stopped part way, on both printers

@@ -102,14 +102,22 @@ class Farm:
         self.options["profile"] = profile
         for b in self.beds:  # refuse a bad bed before any printer starts
             check_sendable(b.gcode, profile, force=self.options["force"])
-        threads = [threading.Thread(target=self._worker, args=(i,), name=f"farm-{i}", daemon=True)
-                   for i in range(len(self.ports))]
-        for t in threads:
+        self.threads = [threading.Thread(target=self._worker, args=(i,), name=f"farm-{i}", daemon=True)
+                        for i in range(len(self.ports))]
+        for t in self.threads:
             t.start()
-        for t in threads:
-            while t.is_alive():
-                t.join(0.2)
+        self.wait()
         return self.rows
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Until every printer's worker has ended (True) or ``timeout_s`` has passed (False)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        for t in getattr(self, "threads", []):
+            while t.is_alive():
+                if deadline is not None and time.monotonic() > deadline:
+                    return False
+                t.join(0.2)  # short joins: Ctrl-C reaches the main thread
+        return True
 
     def stop(self) -> None:
         """Cancel every running job and take no further beds."""
@@ -275,8 +283,13 @@ def run_farm_command(outdir, ports: list[str], *, profile=None, baud=None, fake_
     try:
         rows = run_farm_tui(farm) if tui else farm.run()
     except KeyboardInterrupt:
+        # Every printer's job is cancelled (parked, heaters off, journal kept) before leaving.
+        print("\ncancelling every printer's job...", file=sys.stderr)
         farm.stop()
-        raise
+        farm.wait(60)
+        done = [b for r in farm.rows for b in r.done]
+        print(f"cancelled: {len(done)} of {len(beds)} beds were printed ({', '.join(done) or 'none'})", file=sys.stderr)
+        return 130
     done = [b for r in rows for b in r.done]
     failed = [(r.port, r.failed, r.message) for r in rows if r.failed]
     left = farm.remaining
