@@ -64,6 +64,8 @@ class DesignOptions:
     # Fidelity bound: "2%" of the surface's bounding-box diagonal, or a number of mm; None is the
     # method's default (fourdmesh.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 15 % bending).
     max_deviation: str | float | None = None
+    # Predict the triggered shape (fourdmesh.simulate) and put its deviation in the report.
+    simulate: bool = True
 
     def check(self, profile) -> None:
         """Refuse options no stage could use, before any work is done."""
@@ -110,6 +112,7 @@ class DesignResult:
     stage_info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     verdict: object = None  # fourdmesh.density.DensityVerdict: which limit decided the density
+    simulation: object = None  # fourdmesh.simulate.SimulationResult, unless --no-simulate
 
     @property
     def feasible(self) -> bool:
@@ -193,7 +196,8 @@ class _Stages:
 def stage_names(method: str) -> list[str]:
     # Calibration right after loading: a bad calibration file is refused before the slow stages.
     middle = ["decimate", "flatten"] if method == "shrinkage" else ["chebyshev net"]
-    return ["load", "calibration", *middle, "actuate", "fidelity", "toolpaths", "place", "gcode + estimate"]
+    return ["load", "calibration", *middle, "actuate", "fidelity", "toolpaths", "place", "gcode + estimate",
+            "simulate"]
 
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
@@ -221,11 +225,34 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
 
         raise TooLarge(str(exc)) from None
     toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface), info)
+    simulation = None
+    if options.simulate:
+        with st.stage("simulate"):
+            simulation = predict_morph(pattern, profile, info)
     st.done()
     return DesignResult(options=options, profile=profile, title=_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
                         toolpaths=toolpaths, gcode=lines, estimate=est, calibration=cal,
-                        timings=st.timings, stage_info=info, verdict=verdict)
+                        timings=st.timings, stage_info=info, verdict=verdict, simulation=simulation)
+
+
+def predict_morph(pattern: Pattern, profile, info: dict):
+    """The triggered shape as the simulation predicts it, with the default load test.
+
+    A design is only worth printing if it becomes the surface, so every design says how far its
+    predicted shape lands. A failure of the prediction must not cost the user a valid design:
+    it is recorded (with its cause) in the report, and ``fourdmesh simulate OUTDIR --debug``
+    reproduces it with the traceback.
+    """
+    from .simulate.run import simulate_pattern
+
+    try:
+        return simulate_pattern(pattern, profile, load_test=True)
+    except UserError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - see the docstring
+        info["simulation_error"] = f"{type(exc).__name__}: {exc}"
+        return None
 
 
 def _title(options: DesignOptions, surface) -> str:
@@ -500,8 +527,19 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
     }
     if with_gcode:
         contents["pattern.gcode"] = "\n".join(result.gcode) + "\n"
+    contents.update(simulation_files(result))
     # pieces.json would say OUTDIR holds an earlier design in pieces (fourdmesh print reads it first).
     return _publish(outdir, contents, remove=("pieces.json",) if with_gcode else ("pattern.gcode", "pieces.json"))
+
+
+def simulation_files(result: DesignResult) -> dict[str, str]:
+    """simulation.json and predicted.obj of a design (the pictures are ``fourdmesh simulate``'s:
+    drawing them costs more than the prediction itself)."""
+    if result.simulation is None:
+        return {}
+    from .simulate.output import output_files
+
+    return output_files(result.simulation, pictures=False)
 
 
 def _publish(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Path]:

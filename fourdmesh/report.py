@@ -92,6 +92,7 @@ def build_report(result) -> dict:
         "room": room_summary(pattern),
         "fidelity": fidelity_summary(result.stage_info),
         "layout": result.stage_info.get("layout"),
+        "simulation": simulation_summary(result),
         "feasibility": {
             "feasible": bool(pattern.feasible.all()),
             "infeasible_count": int((~pattern.feasible).sum()),
@@ -135,6 +136,16 @@ def room_summary(pattern) -> dict:
     if pattern.flat.method == "bending":
         out["reachable_curvature_per_mm"] = pattern.params.get("reachable_curvature_per_mm")
     return out
+
+
+def simulation_summary(result) -> dict | None:
+    sim = getattr(result, "simulation", None)
+    if sim is not None:
+        return sim.summary()
+    error = result.stage_info.get("simulation_error")
+    if error:
+        return {"error": error}
+    return None  # --no-simulate
 
 
 def fidelity_summary(info: dict) -> dict | None:
@@ -331,7 +342,30 @@ def _room_lines(rep: dict) -> list[str]:
         lines.append(f"fidelity: {what} {fid['max_mm']:.2f} mm = {fid['max_pct_of_diagonal']:.2f} % of the "
                      f"diagonal ({fid['diagonal_mm']:.0f} mm), mean {fid['mean_mm']:.2f} mm; bound "
                      f"{_fmt(fid['bound_mm'], '.2f')} mm (--max-deviation); decided by {fid['decided_by']}")
+    lines.extend(_simulation_lines(rep.get("simulation")))
     return lines
+
+
+def _simulation_lines(sim: dict | None) -> list[str]:
+    if sim is None:
+        return ["predicted shape: not simulated (--no-simulate); `fourdmesh simulate OUTDIR` predicts it"]
+    if "error" in sim:
+        return [f"predicted shape: the simulation failed ({sim['error']}); "
+                "run `fourdmesh simulate OUTDIR --debug` and report it"]
+    out = []
+    dev, pct = sim.get("deviation_mm"), sim.get("deviation_pct_of_diagonal")
+    if dev:
+        conv = "" if sim.get("converged") else " (NOT converged: treat as a rough guess)"
+        out.append(f"predicted shape after triggering: {dev['mean']:.2f} mm mean, {dev['max']:.2f} mm max from the "
+                   f"surface ({pct['mean']:.2f} / {pct['max']:.2f} % of the diagonal) after the best rigid fit"
+                   f"{', mirrored' if sim.get('mirrored') else ''}{conv}")
+    lt = sim.get("load_test")
+    if lt:
+        out.append(f"load test: {lt['load_n']:g} N at the {lt['at']} on {lt['support']} supports moves it "
+                   f"{lt['max_displacement_mm']:.2f} mm, highest stress {lt['max_stress_mpa']:.2f} MPa, "
+                   f"safety factor {lt['safety_factor']:.1f} (`fourdmesh simulate` for other loads)")
+    return out
+
 
 
 def _feasibility_lines(f: dict) -> list[str]:

@@ -21,7 +21,10 @@ from fourdmesh.gcodeparse import strip_comment
 # A small cap with thin beams: a design of about a second and a G-code of a few thousand lines.
 SMALL = ["--beam-height", "0.4", "--edge-length", "30"]
 # The same cap with beams too short for their actuators (joints take a fixed length at each end).
-INFEASIBLE = ["--beam-height", "0.4", "--edge-length", "10"]
+# A cap of 74 degrees needs flat edges up to phi/sin(phi) = 1.35x their length on the surface: more
+# than the 1/alpha = 1.28 any layout can shrink back, at any beam length, in one piece (in pieces it
+# is feasible: the design would split it, so one piece is asked for).
+INFEASIBLE = ["--beam-height", "0.4", "--edge-length", "12", "--no-simulate", "--pieces", "1"]
 
 
 @pytest.fixture(scope="module")
@@ -81,10 +84,20 @@ def test_design_and_print_in_one_command(tmp_path, cap_stl, fake_printer_factory
     assert reports[0] == reports[1]
 
 
-def test_an_infeasible_design_opens_no_port(tmp_path, cap_stl, fake_printer_factory, capsys):
+@pytest.fixture(scope="module")
+def deep_cap_stl(tmp_path_factory):
+    import trimesh
+
+    cap = samples.spherical_cap(radius_mm=40.0, half_angle_rad=1.3, n=16)
+    path = tmp_path_factory.mktemp("surface") / "deep_cap.stl"
+    trimesh.Trimesh(cap.vertices, cap.faces, process=False).export(path)
+    return path
+
+
+def test_an_infeasible_design_opens_no_port(tmp_path, deep_cap_stl, fake_printer_factory, capsys):
     printer = fake_printer_factory(time_scale=0, baud=0)
     out = tmp_path / "out"
-    rc = cli.main(["design", str(cap_stl), *INFEASIBLE, "-o", str(out), "--port", printer.port])
+    rc = cli.main(["design", str(deep_cap_stl), *INFEASIBLE, "-o", str(out), "--port", printer.port])
     err = capsys.readouterr().err
     assert rc == 2 and "cannot reach their target" in err and len(err.strip().splitlines()) == 1, err
     assert not (out / "pattern.gcode").exists() and (out / "report.txt").is_file()

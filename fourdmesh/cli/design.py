@@ -48,6 +48,9 @@ def register(sub) -> None:
                    help="fidelity bound: the most the beams may stray from the surface, in mm (3.5) or in %% of "
                         "its bounding-box diagonal (2%%); default 2%% (shrinkage: Hausdorff to the triangle mesh), "
                         "15%% (bending: farthest surface point from a beam). The beam-length search keeps within it")
+    p.add_argument("--no-simulate", dest="simulate", action="store_false",
+                   help="skip the prediction of the triggered shape (simulation.json, predicted.obj and the "
+                        "predicted deviation in the report); `fourdmesh simulate OUTDIR` runs it later")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="use calibration curves beyond their measured range")
     p.add_argument("--pieces", type=int, metavar="N",
@@ -99,7 +102,7 @@ def run(args) -> int:
                             beam_height_mm=args.beam_height, units=args.units,
                             allow_infeasible=args.allow_infeasible, calibration=args.calibration,
                             material=args.material, allow_extrapolation=args.allow_extrapolation,
-                            max_deviation=args.max_deviation)
+                            max_deviation=args.max_deviation, simulate=args.simulate)
     check_outdir(args.outdir)
     from ._design_print import check_port_option, print_design
 
