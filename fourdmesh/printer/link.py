@@ -20,7 +20,6 @@ import shlex
 import subprocess
 import sys
 import threading
-import time
 from typing import Callable
 
 import serial
