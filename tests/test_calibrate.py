@@ -691,3 +691,32 @@ def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
     assert max(layer_tops) == pytest.approx(21 * 0.2)
     assert cal.record_target(load_profile("stacker_s4"), "bending", path=env_dir / "calibration" /
                              "stacker_s4-pla.yaml").description.endswith("(session 1: printed, not yet measured)")
+
+
+def test_coupons_not_written_when_the_calibration_file_is_broken(tmp_path, capsys):
+    """A coupon set the calibration cannot record would be unmeasurable: no G-code before the file is checked."""
+    from fourdmesh import cli
+
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("name: [unclosed\n")
+    out = tmp_path / "coupons.gcode"
+    assert cli.main(["calibrate", "shrinkage", "--calibration", str(broken), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"fourdmesh: {broken}") and "YAML" in err
+    assert not out.exists() and {p.name for p in tmp_path.iterdir()} - {"data"} == {"broken.yaml"}
+
+
+@pytest.mark.parametrize("where", ["under_a_file", "a_folder"])
+def test_unwritable_coupon_output_is_one_line(tmp_path, capsys, where):
+    from fourdmesh import cli
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    (tmp_path / "a_folder").mkdir()
+    target = blocker / "c.gcode" if where == "under_a_file" else tmp_path / "a_folder"
+    assert cli.main(["calibrate", "shrinkage", "-o", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"fourdmesh: {target}: cannot write it")
+    assert ("is a file, not a folder" in err) == (where == "under_a_file")
+    assert {p.name for p in tmp_path.iterdir()} - {"data"} == {"a_file", "a_folder"}
+    assert not list((tmp_path / "a_folder").iterdir())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 
@@ -94,6 +95,19 @@ def _ints(text: str) -> list[int]:
         raise UserError(f"{text!r}: give comma-separated whole numbers, e.g. 2,4,6") from None
 
 
+@contextlib.contextmanager
+def _writing(path, flag: str):
+    """An output that cannot be written (its folder is a file, it is a folder, no permission) is the user's to fix."""
+    try:
+        yield
+    except OSError as exc:
+        from pathlib import Path
+
+        blocker = next((p for p in Path(path).parents if p.exists() and not p.is_dir()), None)
+        why = f"{blocker} is a file, not a folder" if blocker else (exc.strerror or str(exc)).lower()
+        raise UserError(f"{path}: cannot write it ({why}); give {flag} a file in a writable folder") from None
+
+
 def run_coupons(args) -> int:
     profile = load_profile(args.profile)
     geometry = dict(copies=args.copies, length_mm=args.length_mm, width_mm=args.width_mm,
@@ -109,7 +123,11 @@ def run_coupons(args) -> int:
         gcode_path = state_dir() / f"calibration-{args.kind}-coupons.gcode"
     else:
         gcode_path = args.output
-    summary, shift = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
+    # A calibration file that cannot take the coupon set is refused before any G-code is written:
+    # coupons whose set is not recorded could never be measured.
+    cal._open_for_update(profile, args.material, args.calibration)
+    with _writing(gcode_path, "-o FILE"):
+        summary, shift = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
     cal_path = cal.add_coupon_session(profile, coupon_set, path=args.calibration, material=args.material)
     print(cal.coupon_map_text(coupon_set, shift))
     size = " x ".join(f"{v:.1f}" for v in summary.size_mm)
@@ -232,6 +250,7 @@ def run_show(args) -> int:
     profile = load_profile(args.profile)
     print(cal.calibration_report(profile, path=args.calibration, material=args.material))
     if args.plot:
-        png = cal.plot_calibration(args.plot, profile, path=args.calibration, material=args.material)
+        with _writing(args.plot, "--plot PNG"):
+            png = cal.plot_calibration(args.plot, profile, path=args.calibration, material=args.material)
         print(f"wrote {png}")
     return 0
