@@ -482,9 +482,9 @@ def pattern_json(result: DesignResult) -> dict:
 
 
 def _plain(value):
-    from .report import _jsonable
+    from .report import jsonable
 
-    return _jsonable(value)
+    return jsonable(value)
 
 
 def check_outdir(outdir) -> None:

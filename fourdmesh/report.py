@@ -100,7 +100,7 @@ def build_report(result) -> dict:
         },
         "trigger": trigger_recipe(profile),
         "stages_s": {k: round(v, 4) for k, v in result.timings.items()},
-        "stage_info": _jsonable(result.stage_info),
+        "stage_info": jsonable(result.stage_info),
         "notes": list(pattern.notes) + list(result.notes),
     }
 
@@ -245,11 +245,11 @@ def _parameters(result) -> dict:
     return out
 
 
-def _jsonable(value):
+def jsonable(value):
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
         return value.tolist() if value.size <= 64 else f"array{value.shape}"
     if isinstance(value, (np.floating, np.integer, np.bool_)):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cheb_query import MeshQuery, _dot, _unit
+from .cheb_query import MeshQuery, row_dot, unit_rows
 
 
 @dataclass
@@ -41,7 +41,7 @@ def arcs_between(query: MeshQuery, a: np.ndarray, b: np.ndarray, *, smooth: bool
         return EdgeArcs(z, z, z, np.zeros((0, 3)), np.zeros(0, dtype=bool))
     _, fa, na, _ = query.project(a)
     _, fb, nb, _ = query.project(b)
-    axis = _unit(na + nb)
+    axis = unit_rows(na + nb)
     mid = 0.5 * (a + b)
     chord = np.linalg.norm(b - a, axis=1)
     p, hit = query.ray_nearest(mid, axis, reach_mm=np.maximum(chord, 1e-9))
@@ -55,8 +55,8 @@ def arcs_between(query: MeshQuery, a: np.ndarray, b: np.ndarray, *, smooth: bool
         sa, sb, sp = a, b, p
     u, v = sa - sp, sb - sp
     # Inscribed angle at p; the arc a -> p -> b subtends 2 (pi - gamma) at the centre.
-    gamma = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), _dot(u, v))
+    gamma = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), row_dot(u, v))
     theta = 2.0 * (np.pi - gamma)
     length = chord / np.sinc(theta / (2 * np.pi))  # R theta with chord = 2 R sin(theta / 2)
-    sign = np.sign(_dot(sp - 0.5 * (sa + sb), axis))  # midpoint above the chord: centre below, convex
+    sign = np.sign(row_dot(sp - 0.5 * (sa + sb), axis))  # midpoint above the chord: centre below, convex
     return EdgeArcs(length, sign * theta, chord, sp, hit)

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from fourdmesh.errors import SurfaceError, UserError
 from fourdmesh.surface import Surface
-from .cheb_query import ExtendedSurface, MIN_FIT_POINTS, MeshQuery, _dot, _size_mm, _unit, quadric_fit
+from .cheb_query import ExtendedSurface, MIN_FIT_POINTS, MeshQuery, row_dot, size_mm, unit_rows, quadric_fit
 
 
 def _boundary_frames(surface: Surface, query: MeshQuery) -> tuple[np.ndarray, ...]:
@@ -26,17 +26,17 @@ def _boundary_frames(surface: Surface, query: MeshQuery) -> tuple[np.ndarray, ..
     loop = np.asarray(loops[0], dtype=np.int64)
     p = surface.vertices[loop]
     n = query.vertex_normals[loop]
-    edge = _unit(np.roll(p, -1, axis=0) - p)  # edge i runs from vertex i to i + 1
-    tangent = _unit(edge + np.roll(edge, 1, axis=0))
-    conormal = _unit(np.cross(tangent, n))
-    edge_out = _unit(np.cross(edge, _unit(n + np.roll(n, -1, axis=0))))
+    edge = unit_rows(np.roll(p, -1, axis=0) - p)  # edge i runs from vertex i to i + 1
+    tangent = unit_rows(edge + np.roll(edge, 1, axis=0))
+    conormal = unit_rows(np.cross(tangent, n))
+    edge_out = unit_rows(np.cross(edge, unit_rows(n + np.roll(n, -1, axis=0))))
     # Which side is outside: the third vertex of each boundary edge's face is inside.
     third = _boundary_third_vertices(surface.faces, loop)
-    vote = _dot(edge_out, p - surface.vertices[third]).sum()
+    vote = row_dot(edge_out, p - surface.vertices[third]).sum()
     if vote < 0:
         conormal, edge_out = -conormal, -edge_out
     # Mitre so that the offset keeps a corner's shape; capped for very sharp tips.
-    cos_half = np.clip(_dot(conormal, edge_out), 0.5, 1.0)
+    cos_half = np.clip(row_dot(conormal, edge_out), 0.5, 1.0)
     return loop, p, tangent, conormal, n, 1.0 / cos_half
 
 
@@ -71,9 +71,9 @@ def boundary_fit(surface: Surface, loop: np.ndarray, tangent: np.ndarray, conorm
     slope_u, slope_v = coef[:, 3:4], coef[:, 4:5]
     t_u = tangent + slope_u * normal
     t_v = conormal + slope_v * normal
-    n_fit = _unit(np.cross(t_u, t_v))
-    n_fit *= np.sign(_dot(n_fit, normal))[:, None]
-    c_fit = _unit(t_v - _dot(t_v, n_fit)[:, None] * n_fit)
+    n_fit = unit_rows(np.cross(t_u, t_v))
+    n_fit *= np.sign(row_dot(n_fit, normal))[:, None]
+    c_fit = unit_rows(t_v - row_dot(t_v, n_fit)[:, None] * n_fit)
     kappa = 2.0 * coef[:, 2] / (1.0 + slope_v[:, 0] ** 2) ** 1.5
     # Light smoothing along the loop: one-sided fits are noisy at mesh scale.
     for _ in range(3):
@@ -138,9 +138,9 @@ def _drop_folds(V: np.ndarray, band: np.ndarray, frame_n: np.ndarray) -> np.ndar
     tri = V[band]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
-    facing = _dot(cross, frame_n[band].sum(axis=1))
+    facing = row_dot(cross, frame_n[band].sum(axis=1))
     side = np.sign(np.median(facing))  # the winding's side, set by _orient_like
-    return band[(area > 1e-12 * _size_mm(V) ** 2) & (side * facing > 0.5 * 2 * area)]
+    return band[(area > 1e-12 * size_mm(V) ** 2) & (side * facing > 0.5 * 2 * area)]
 
 
 def _merge_crossings(pos, c, n, kappa, mitre, ref):
@@ -149,7 +149,7 @@ def _merge_crossings(pos, c, n, kappa, mitre, ref):
     k = len(pos)
     for _ in range(k):
         j = (np.arange(k) + 1) % k
-        crossed = np.flatnonzero(_dot(pos[j] - pos, ref) < 0)
+        crossed = np.flatnonzero(row_dot(pos[j] - pos, ref) < 0)
         if len(crossed) == 0:
             break
         a, b = crossed, (crossed + 1) % k
@@ -157,8 +157,8 @@ def _merge_crossings(pos, c, n, kappa, mitre, ref):
             arr[a] = arr[b] = 0.5 * (arr[a] + arr[b])
         for arr in (kappa, mitre):
             arr[a] = arr[b] = 0.5 * (arr[a] + arr[b])
-        c[a] = c[b] = _unit(c[a])
-        n[a] = n[b] = _unit(n[a])
+        c[a] = c[b] = unit_rows(c[a])
+        n[a] = n[b] = unit_rows(n[a])
     return pos, c, n, kappa, mitre
 
 
@@ -178,5 +178,5 @@ def _orient_like(V: np.ndarray, band: np.ndarray, surface: Surface, loop: np.nda
     tri = V[first]
     band_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     vn = np.nan_to_num(igl.per_vertex_normals(surface.vertices, surface.faces))
-    agree = _dot(band_n, vn[first[:, 0]]).sum()
+    agree = row_dot(band_n, vn[first[:, 0]]).sum()
     return band if agree >= 0 else band[:, [0, 2, 1]]

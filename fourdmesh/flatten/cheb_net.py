@@ -10,7 +10,7 @@ import numpy as np
 
 from fourdmesh.errors import UserError
 from fourdmesh.surface import Surface
-from .cheb_query import MAX_GRID_NODES, MeshQuery, ON_SURFACE_REL_TOL, _dot, _unit
+from .cheb_query import MAX_GRID_NODES, MeshQuery, ON_SURFACE_REL_TOL, row_dot, unit_rows
 
 
 def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray, e1: np.ndarray,
@@ -42,9 +42,9 @@ def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray
         keep = ~landed
         active, face, cp, ph = active[keep], face[keep], cp[keep], ph[keep]
         nf = query.face_normals[face]
-        a = radius[active] * _dot(nf, e1[active])
-        b = radius[active] * _dot(nf, e2[active])
-        c0 = _dot(nf, centre[active] - cp)
+        a = radius[active] * row_dot(nf, e1[active])
+        b = radius[active] * row_dot(nf, e2[active])
+        c0 = row_dot(nf, centre[active] - cp)
         rho = np.hypot(a, b)
         beta = np.arctan2(b, a)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -70,8 +70,8 @@ def _smooth_newton(query: MeshQuery, centre, radius, e1, e2, phi, face, cp) -> n
     x = centre + radius[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
     dx = radius[:, None] * (-np.sin(phi)[:, None] * e1 + np.cos(phi)[:, None] * e2)
     n = query.normals_at(cp, face)
-    f = _dot(x - cp, n)
-    slope = _dot(dx, n)
+    f = row_dot(x - cp, n)
+    slope = row_dot(dx, n)
     with np.errstate(invalid="ignore", divide="ignore"):
         step = np.where(np.abs(slope) > 1e-12 * radius, -f / slope, 0.0)
     return phi + np.clip(step, -0.25, 0.25)
@@ -98,7 +98,7 @@ def net_frame(surface: Surface, query: MeshQuery | None = None) -> tuple[np.ndar
     if w[2] < 1.1 * w[1]:
         axis = np.array([1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         major = axis
-    d1 = _unit(major - (major @ nrm) * nrm)
+    d1 = unit_rows(major - (major @ nrm) * nrm)
     if d1[np.argmax(np.abs(d1))] < 0:  # deterministic sign
         d1 = -d1
     d2 = np.cross(nrm, d1)
@@ -157,18 +157,18 @@ def seed_curves(query: MeshQuery, centre: np.ndarray, directions: np.ndarray, sp
     for step in range(1, n_steps + 1):
         p = out[alive, step - 1]
         _, _, nrm, _ = query.project(p)
-        t = _unit(heading[alive] - _dot(heading[alive], nrm)[:, None] * nrm)
+        t = unit_rows(heading[alive] - row_dot(heading[alive], nrm)[:, None] * nrm)
         radius = np.full(len(alive), spacing_mm)
         x, ok = circle_surface_root(query, p, radius, t, nrm, tol_mm=tol_mm)
         alive = alive[ok]
         out[alive, step] = x[ok]
-        heading[alive] = _unit(x[ok] - p[ok])
+        heading[alive] = unit_rows(x[ok] - p[ok])
         if len(alive) == 0:
             break
     return out
 
 
-def _diagonal(k: int, ci: int, cj: int, n_i: int, n_j: int) -> tuple[np.ndarray, ...]:
+def anti_diagonal(k: int, ci: int, cj: int, n_i: int, n_j: int) -> tuple[np.ndarray, ...]:
     """Grid indices of the nodes at L1 distance k from the centre off the seed axes, with
     their neighbours nearer the centre: X, A (one step back in i), B (in j), D (both)."""
     parts = []
@@ -200,7 +200,7 @@ def chebyshev_net(ext_surface, spacing_mm: float, centre: np.ndarray, directions
     # seeds meet at the angle the 3D seeds do.
     cp, _, nrm, _ = query.project(np.asarray(centre, dtype=np.float64).reshape(1, 3))
     centre, nrm = cp[0], nrm[0]
-    d1, d2 = (_unit(np.asarray(d, dtype=np.float64) - (np.asarray(d, dtype=np.float64) @ nrm) * nrm)
+    d1, d2 = (unit_rows(np.asarray(d, dtype=np.float64) - (np.asarray(d, dtype=np.float64) @ nrm) * nrm)
               for d in directions)
     if not (np.linalg.norm(d1) > 0 and np.linalg.norm(d2) > 0 and np.linalg.norm(np.cross(d1, d2)) > 1e-6):
         raise UserError("the two seed directions must be distinct and not along the surface normal")
@@ -230,7 +230,7 @@ def _min_quad_angle_deg(pts: np.ndarray) -> float:
     a, b, d = pts[:-1, :-1], pts[1:, :-1], pts[:-1, 1:]
     u, v = b - a, d - a
     with np.errstate(invalid="ignore"):
-        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), _dot(u, v)))
+        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), row_dot(u, v)))
     ang = ang[np.isfinite(ang)]
     return float(np.minimum(ang, 180.0 - ang).min()) if len(ang) else float("nan")
 
@@ -243,7 +243,7 @@ def _grow_quadrants(query: MeshQuery, pts: np.ndarray, c: int, spacing: float, t
     n_i, n_j = pts.shape[:2]
     total = 0
     for k in range(2, n_i + n_j):
-        I, J, IA, JA, IB, JB, ID, JD = _diagonal(k, c, c, n_i, n_j)
+        I, J, IA, JA, IB, JB, ID, JD = anti_diagonal(k, c, c, n_i, n_j)
         A, B, D = pts[IA, JA], pts[IB, JB], pts[ID, JD]
         ready = np.isfinite(A[:, 0]) & np.isfinite(B[:, 0]) & np.isfinite(D[:, 0])
         if not ready.any():
@@ -260,13 +260,13 @@ def compass_step(query: MeshQuery, A: np.ndarray, B: np.ndarray, D: np.ndarray, 
     """Surface points at ``spacing_mm`` from both A and B, on the side of AB away from D."""
     ab = B - A
     dist = np.linalg.norm(ab, axis=1)
-    u = _unit(ab)
+    u = unit_rows(ab)
     mid = 0.5 * (A + B)
     with np.errstate(invalid="ignore"):
         r = np.sqrt(spacing_mm**2 - 0.25 * dist**2)
     away = mid - D
-    away = away - _dot(away, u)[:, None] * u
-    e1 = _unit(away)
+    away = away - row_dot(away, u)[:, None] * u
+    e1 = unit_rows(away)
     e2 = np.cross(u, e1)
     good = np.isfinite(r) & (np.linalg.norm(away, axis=1) > 1e-9 * spacing_mm) & (dist > 0)
     x = np.full_like(A, np.nan)

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from .cheb_net import _diagonal
-from .cheb_query import _dot
+from .cheb_net import anti_diagonal
+from .cheb_query import row_dot
 
 
 def flat_net(length_i: np.ndarray, length_j: np.ndarray, centre_index: tuple[int, int],
@@ -33,7 +33,7 @@ def flat_net(length_i: np.ndarray, length_j: np.ndarray, centre_index: tuple[int
     _seed_line(xy[ci, cj:], length_j[ci, cj:], dir_j)
     _seed_line(xy[ci, cj::-1], length_j[ci, cj - 1::-1] if cj > 0 else length_j[ci, :0], -dir_j)
     for k in range(2, n_i + n_j):
-        I, J, IA, JA, IB, JB, ID, JD = _diagonal(k, ci, cj, n_i, n_j)
+        I, J, IA, JA, IB, JB, ID, JD = anti_diagonal(k, ci, cj, n_i, n_j)
         la = length_i[np.minimum(I, IA), J]
         lb = length_j[I, np.minimum(J, JB)]
         x, ok = circle_circle(xy[IA, JA], xy[IB, JB], la, lb, xy[ID, JD])
@@ -60,7 +60,7 @@ def circle_circle(A: np.ndarray, B: np.ndarray, ra: np.ndarray, rb: np.ndarray,
         x = (ra**2 - rb**2 + d**2) / (2 * d)
         h = np.sqrt(ra**2 - x**2)
     perp = np.column_stack([-u[:, 1], u[:, 0]])
-    side_d = _dot(D - A, perp)
+    side_d = row_dot(D - A, perp)
     sign = np.where(side_d > 0, -1.0, 1.0)
     p = A + x[:, None] * u + (sign * h)[:, None] * perp
     ok = np.isfinite(p).all(axis=1) & (d > 0)

@@ -27,17 +27,17 @@ MIN_FIT_POINTS = 20
 FIT_NEIGHBOURS = 16
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def unit_rows(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, v / n, 0.0)
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...k,...k->...", a, b)
 
 
-def _size_mm(vertices: np.ndarray) -> float:
+def size_mm(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
 
 
@@ -47,7 +47,7 @@ def quadric_fit(vertices: np.ndarray, origin: np.ndarray, t1: np.ndarray, t2: np
     row: (u, v, h) are the coordinates of ``vertices[idx[r]]`` in the frame (t1, t2, normal)
     at ``origin[r]``. Returns (m, 6) coefficients (a, b, c, d, e, g); NaN rows where singular."""
     d = vertices[idx] - origin[:, None, :]
-    u, v, h = _dot(d, t1[:, None]), _dot(d, t2[:, None]), _dot(d, normal[:, None])
+    u, v, h = row_dot(d, t1[:, None]), row_dot(d, t2[:, None]), row_dot(d, normal[:, None])
     A = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
     Aw = A * weight[..., None]
     AtA = np.einsum("nki,nkj->nij", Aw, A, optimize=True)
@@ -75,12 +75,12 @@ def fitted_vertex_frames(vertices: np.ndarray, normals: np.ndarray, faces: np.nd
     P, N = vertices[used], normals[used]  # vertices no face uses must not bend the fits
     dist, idx = cKDTree(P).query(P, k=min(k, len(P)))
     helper = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    t1 = _unit(np.cross(N, helper))
+    t1 = unit_rows(np.cross(N, helper))
     t2 = np.cross(N, t1)
     w = 1.0 / (1.0 + (dist / (dist[:, -1:] + 1e-300)) ** 2)  # nearer vertices count more
     coef = quadric_fit(P, P, t1, t2, N, idx, w)
-    fitted = _unit(N - coef[:, 3:4] * t1 - coef[:, 4:5] * t2)
-    ok = np.isfinite(fitted).all(axis=1) & (_dot(fitted, N) > math.cos(math.radians(30)))
+    fitted = unit_rows(N - coef[:, 3:4] * t1 - coef[:, 4:5] * t2)
+    ok = np.isfinite(fitted).all(axis=1) & (row_dot(fitted, N) > math.cos(math.radians(30)))
     out = normals.copy()
     out[used] = np.where(ok[:, None], fitted, N)
     # Principal curvatures: eigenvalues of the Hessian [[2a, b], [b, 2c]] over the metric
@@ -115,13 +115,13 @@ class MeshQuery:
         if up_sign is None:
             up_sign = -1.0 if cross.sum(axis=0)[2] < 0 else 1.0
         self.up_sign = float(up_sign)
-        self.face_normals = self.up_sign * _unit(cross)
+        self.face_normals = self.up_sign * unit_rows(cross)
         vn = self.up_sign * np.nan_to_num(igl.per_vertex_normals(self.V, self.F))
         self.vertex_curvature = np.full(len(self.V), np.nan)  # max |principal curvature|, 1/mm
         if fit_normals:
             vn, self.vertex_curvature = fitted_vertex_frames(self.V, vn, self.F)
         self.vertex_normals = vn
-        self.size_mm = _size_mm(self.V)
+        self.size_mm = size_mm(self.V)
 
     @classmethod
     def of(cls, surface) -> "MeshQuery":
@@ -147,7 +147,7 @@ class MeshQuery:
             np.ascontiguousarray(points_on_faces), np.ascontiguousarray(tri[:, 0]),
             np.ascontiguousarray(tri[:, 1]), np.ascontiguousarray(tri[:, 2]))
         n = np.einsum("pk,pkd->pd", w, self.vertex_normals[self.F[face]])
-        n = _unit(n)
+        n = unit_rows(n)
         bad = np.linalg.norm(n, axis=1) < 0.5
         n[bad] = self.face_normals[face[bad]]
         return n
@@ -169,7 +169,7 @@ class MeshQuery:
             np.ascontiguousarray(points_on_faces), np.ascontiguousarray(tri[:, 0]),
             np.ascontiguousarray(tri[:, 1]), np.ascontiguousarray(tri[:, 2]))
         vn = self.vertex_normals[self.F[face]]
-        off = _dot(points_on_faces[:, None, :] - tri, vn)  # (p, 3)
+        off = row_dot(points_on_faces[:, None, :] - tri, vn)  # (p, 3)
         return points_on_faces - 0.5 * np.einsum("pk,pk,pkd->pd", w, off, vn)
 
     def ray_nearest(self, origins: np.ndarray, directions: np.ndarray,
@@ -180,7 +180,7 @@ class MeshQuery:
         can miss it). Returns (points, hit mask); points are NaN where the line misses.
         """
         o = np.ascontiguousarray(origins, dtype=np.float64)
-        d = np.ascontiguousarray(_unit(directions), dtype=np.float64)
+        d = np.ascontiguousarray(unit_rows(directions), dtype=np.float64)
         h = np.asarray(reach_mm, dtype=np.float64)[:, None]
         fa, ta, _ = self.tree.intersect_ray_first(self.V, self.F, np.ascontiguousarray(o - h * d), d)
         fb, tb, _ = self.tree.intersect_ray_first(self.V, self.F, np.ascontiguousarray(o + h * d),

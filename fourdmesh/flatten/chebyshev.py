@@ -45,9 +45,9 @@ from .cheb_query import (  # noqa: F401 - the stages' names, as before the split
     MeshQuery,
     ON_SURFACE_REL_TOL,
     STRAIGHT_RAD,
-    _dot,
-    _size_mm,
-    _unit,
+    row_dot,
+    size_mm,
+    unit_rows,
     fitted_vertex_frames,
     quadric_fit,
 )
@@ -64,7 +64,7 @@ from .cheb_extend import (  # noqa: F401 - the stages' names, as before the spli
 )
 from .cheb_net import (  # noqa: F401 - the stages' names, as before the split
     ChebyshevNet,
-    _diagonal,
+    anti_diagonal,
     _grow_quadrants,
     _min_quad_angle_deg,
     _reach_mm,
@@ -222,7 +222,7 @@ def _trimmed_flat_positions(trimmed: TrimmedNet, xy_grid: np.ndarray, arc_length
     moved = np.flatnonzero(trimmed.cut)
     inner = xy[trimmed.edges[moved, 0]]
     outer_grid = xy_grid[trimmed.edge_grid[moved, 1]]
-    xy[trimmed.edges[moved, 1]] = inner + arc_length[moved, None] * _unit(outer_grid - inner)
+    xy[trimmed.edges[moved, 1]] = inner + arc_length[moved, None] * unit_rows(outer_grid - inner)
     return xy
 
 

@@ -219,7 +219,7 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
     from dataclasses import replace
 
     from ..actuate import beam_room
-    from .shrinkage import _min_ratio_scale
+    from .shrinkage import min_ratio_scale
 
     l1 = np.asarray(flat.target_length_mm, dtype=float)
     xy, first, stats = flat.vertices, None, None
@@ -231,7 +231,7 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
         xy, stats = optimise_layout(xy, flat.vertices_3d, faces, flat.edges, l1, lost, alpha,
                                     angle_bound_deg=angle_bound_deg)
         first = first or stats
-    scale = _min_ratio_scale(xy, flat.edges, l1)
+    scale = min_ratio_scale(xy, flat.edges, l1)
     xy = xy * scale
     # The figures of what is returned, its joints measured anew.
     final = replace(flat, vertices=xy)

@@ -340,7 +340,7 @@ def flatten_shrinkage(surface: Surface) -> FlatMesh:
     l1 = np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1)
     # Area-matched first, so that `scale` says how much the pattern grows over the surface.
     uv *= np.sqrt(_area(V, F) / _flat_area(uv, F).sum())
-    scale = _min_ratio_scale(uv, edges, l1)
+    scale = min_ratio_scale(uv, edges, l1)
     uv *= scale
     flat = FlatMesh(method="shrinkage", vertices=uv, edges=edges, target_length_mm=l1,
                     bend_angle_rad=np.zeros(len(edges)), vertices_3d=V.copy(), faces=F.copy(), scale=scale)
@@ -363,7 +363,7 @@ def _principal_frame(uv: np.ndarray) -> np.ndarray:
     return c @ R
 
 
-def _min_ratio_scale(uv: np.ndarray, edges: np.ndarray, l1: np.ndarray) -> float:
+def min_ratio_scale(uv: np.ndarray, edges: np.ndarray, l1: np.ndarray) -> float:
     """Factor that makes min(l0 / l1) == 1, nudged so that rounding never leaves it below 1."""
 
     def min_ratio(scale: float) -> float:

@@ -58,7 +58,7 @@ def height_field_net(spacing: float, n: int) -> np.ndarray:
     pts[n, n:] = _seed_hf(spacing, n, 0.0, 1.0)
     pts[n, n::-1] = _seed_hf(spacing, n, 0.0, -1.0)
     for k in range(2, 2 * n + 1):
-        I, J, IA, JA, IB, JB, ID, JD = ch._diagonal(k, n, n, m, m)
+        I, J, IA, JA, IB, JB, ID, JD = ch.anti_diagonal(k, n, n, m, m)
         A, B, D = pts[IA, JA], pts[IB, JB], pts[ID, JD]
         ab = B - A
         dist = np.linalg.norm(ab, axis=1)
