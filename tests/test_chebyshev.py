@@ -287,7 +287,7 @@ def test_every_node_lies_on_the_surface_and_trimmed_nodes_on_the_outline(flats, 
     ext = ch.extend_surface(s, 1.0)  # only for its outline polyline
     moved_ends = f.valence == 1
     assert moved_ends.sum() > 0
-    d_outline = ch._outline_distance(ext, f.vertices_3d[moved_ends])[0]
+    d_outline = ch.outline_distance(ext, f.vertices_3d[moved_ends])[0]
     assert d_outline.max() < 1e-6 * size
     assert f.info["outline_nodes"] >= moved_ends.sum()
 

@@ -33,11 +33,11 @@ class TrimmedNet:
 def inside_outline(ext: ExtendedSurface, query: MeshQuery, points: np.ndarray) -> np.ndarray:
     """True where a point on the extended surface lies on the original surface (outline included)."""
     _, face, _ = query.closest(points)
-    on_line = _outline_distance(ext, points)[0] <= ON_SURFACE_REL_TOL * 100 * query.size_mm
+    on_line = outline_distance(ext, points)[0] <= ON_SURFACE_REL_TOL * 100 * query.size_mm
     return ext.is_original_face(face) | on_line
 
 
-def _outline_distance(ext: ExtendedSurface, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def outline_distance(ext: ExtendedSurface, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     sq, _, cp = igl.point_mesh_squared_distance(np.ascontiguousarray(points, dtype=np.float64),
                                                 np.ascontiguousarray(ext.outline), ext.outline_segments)
     return np.sqrt(np.maximum(sq, 0)), cp
@@ -57,7 +57,7 @@ def outline_crossing(ext: ExtendedSurface, query: MeshQuery, p_in: np.ndarray, p
         lo = np.where(inside, t, lo)
         hi = np.where(inside, hi, t)
     _, _, q = query.closest(p_in + (0.5 * (lo + hi))[:, None] * (p_out - p_in))
-    return _outline_distance(ext, q)[1]
+    return outline_distance(ext, q)[1]
 
 
 def trim_net(net: ChebyshevNet, ext: ExtendedSurface, query: MeshQuery | None = None) -> TrimmedNet:
@@ -91,7 +91,7 @@ def trim_net(net: ChebyshevNet, ext: ExtendedSurface, query: MeshQuery | None = 
     e_cross = np.column_stack([new_of[cross[:, 0]], n_kept + np.arange(len(q))])
     on_outline = np.zeros(len(nodes), dtype=bool)
     on_outline[n_kept:] = True
-    on_outline[:n_kept] = _outline_distance(ext, nodes[:n_kept])[0] <= 1e-7 * query.size_mm
+    on_outline[:n_kept] = outline_distance(ext, nodes[:n_kept])[0] <= 1e-7 * query.size_mm
     info = {"kept_edges": len(keep), "trimmed_edges": len(cross), "deleted_edges": int((n_in == 0).sum()),
             "stub_edges": int(stub.sum()), "open_edges": _open_edges(net.placed, inside.reshape(net.placed.shape)),
             "inside_nodes": int(inside.sum())}

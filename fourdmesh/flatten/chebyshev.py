@@ -52,24 +52,12 @@ from .cheb_query import (  # noqa: F401 - the stages' names, as before the split
     quadric_fit,
 )
 from .cheb_extend import (  # noqa: F401 - the stages' names, as before the split
-    _band_faces,
-    _boundary_frames,
-    _boundary_third_vertices,
-    _drop_folds,
-    _march_rings,
-    _merge_crossings,
-    _orient_like,
     boundary_fit,
     extend_surface,
 )
 from .cheb_net import (  # noqa: F401 - the stages' names, as before the split
     ChebyshevNet,
     anti_diagonal,
-    _grow_quadrants,
-    _min_quad_angle_deg,
-    _reach_mm,
-    _smooth_newton,
-    _wrap,
     chebyshev_net,
     circle_surface_root,
     compass_step,
@@ -79,10 +67,8 @@ from .cheb_net import (  # noqa: F401 - the stages' names, as before the split
 )
 from .cheb_trim import (  # noqa: F401 - the stages' names, as before the split
     TrimmedNet,
-    _full_quads,
-    _open_edges,
-    _outline_distance,
     inside_outline,
+    outline_distance,
     outline_crossing,
     trim_net,
 )
@@ -92,7 +78,6 @@ from .cheb_arcs import (  # noqa: F401 - the stages' names, as before the split
     edge_arcs,
 )
 from .cheb_planar import (  # noqa: F401 - the stages' names, as before the split
-    _seed_line,
     circle_circle,
     flat_net,
     grid_lengths,
