@@ -6,11 +6,15 @@ So a beam on a cut is printed twice, once in each piece, each time only the half
 width on that piece's side of the centre line; glued side by side the two halves make the
 whole beam again. Joints at the cut's vertices are cut the same way.
 
-Both halves carry the join's number as marks on an extra top layer over their passive
-ends, read like tally marks: a bar (two dots long) is five, a dot is one -- the coupons'
-dots (calibration_coupons) with bars so that numbers into the tens still fit a passive end.
-Marks stay a line width clear of the actuator (the toolpath stage overlaps blocks there),
-and never sit on the actuator, which must shrink or bend freely.
+Both halves carry the join's number as marks on an extra top layer, read like tally marks:
+a bar (two dots long) is five, a dot is one -- the coupons' dots (calibration_coupons) with
+bars so that numbers into the tens still fit. Marks go on the passive ends first, a line
+width clear of the actuator (the toolpath stage overlaps blocks there); a shrinkage beam's
+marks that do not fit there go on its actuator, rastered along the beam like it (a top
+layer that shrinks with the layers under it bends nothing). A bending actuator's curve
+depends on its layers, so its marks stay on the passive ends. A number that does not fit
+whole is not printed (half a number reads as another one); pieces.json and assembly.svg
+still have it.
 """
 
 from __future__ import annotations
@@ -197,7 +201,8 @@ def _clip_to(outline, region) -> np.ndarray | None:
 
 def add_labels(pattern: Pattern, labels: dict[int, int], profile) -> tuple[Pattern, dict[int, bool]]:
     """Marks for each cut edge e -> label on one extra top layer; returns the pattern and, per
-    edge, whether all its marks found room on the passive ends."""
+    edge, whether its marks found room (passive ends first; shrinkage: then the actuator). A
+    label that does not fit whole is not printed at all."""
     if not labels:
         return pattern, {}
     flat = pattern.flat
@@ -211,16 +216,25 @@ def add_labels(pattern: Pattern, labels: dict[int, int], profile) -> tuple[Patte
         u = (p1 - p0) / max(np.hypot(*(p1 - p0)), 1e-300)
         inward = normals[e]
         across = pattern.beam_width_mm / 4  # the middle of the half beam
-        ends = _passive_spans(pattern, e, p0, u)
+        spans = [(s0, s1, near, BlockKind.PASSIVE) for s0, s1, near in _passive_spans(pattern, e, p0, u)]
+        if flat.method == "shrinkage":
+            # Marks that do not fit the passive ends go on the actuator, rastered along the beam like
+            # it: a top layer that shrinks as the layers under it do bends nothing (a bending
+            # actuator's curvature depends on its layers, so there the passive ends only).
+            spans += [(s0, s1, True, BlockKind.ACTUATOR) for s0, s1 in _actuator_spans(pattern, e, p0, u)]
         marks = tally(label)
-        placed = _place_marks(marks, ends, g)
+        placed = _place_marks(marks, spans, g)
         fitted[e] = len(placed) == len(marks)
-        for kind, s0, s1 in placed:
+        if not fitted[e]:
+            placed = []  # a part of a number reads as another number: none rather than that
+        for _kind, s0, s1, _under in placed:
             c0, c1 = across - g["dot"] / 2, across + g["dot"] / 2
             a, b = p0 + s0 * u, p0 + s1 * u
             poly = np.array([a + c0 * inward, b + c0 * inward, b + c1 * inward, a + c1 * inward])
             if _area(poly) < 0:
                 poly = poly[::-1]
+            # Rastered along the beam wherever it lies (over an actuator it shrinks with it); a
+            # PASSIVE block of the label layer whatever is under it, so no count of actuators changes.
             extra.append(Block(BlockKind.PASSIVE, poly, (n, n + 1), math.atan2(u[1], u[0]), 1.0, e))
     if not extra:
         return pattern, fitted
@@ -247,19 +261,29 @@ def _passive_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float, 
     return out
 
 
-def _place_marks(marks: list[str], spans, g) -> list[tuple[str, float, float]]:
-    """Marks in order along the passive spans; each span keeps a margin at its ends and a line
-    width more where it meets the actuator."""
+def _actuator_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float]]:
+    n = pattern.n_layers
+    out = []
+    for blk in pattern.blocks:
+        if blk.edge == e and blk.kind == BlockKind.ACTUATOR and blk.layers == (0, n):
+            s = (np.asarray(blk.outline) - p0) @ u
+            out.append((float(s.min()), float(s.max())))
+    return out
+
+
+def _place_marks(marks: list[str], spans, g) -> list[tuple[str, float, float, BlockKind]]:
+    """Marks in order along the spans (passive ends first); each span keeps a margin at its ends
+    and a line width more where it meets another kind of block."""
     placed = []
     i = 0
-    for s0, s1, near_act in spans:
+    for s0, s1, near_act, under in spans:
         lo, hi = s0 + g["margin"] + (g["clear"] if near_act else 0.0), s1 - g["margin"] - (g["clear"] if near_act else 0.0)
         pos = lo
         while i < len(marks):
             size = g[marks[i]]
             if pos + size > hi + 1e-9:
                 break
-            placed.append((marks[i], pos, pos + size))
+            placed.append((marks[i], pos, pos + size, under))
             pos += size + g["gap"]
             i += 1
     return placed
@@ -276,8 +300,9 @@ def length_after_mm(pattern: Pattern, e: int, alpha: float | None, width_mm: flo
     l0 = float(flat.flat_length_mm[e])
     if alpha is None:
         return l0
+    marks = pattern.params.get("label_layer", pattern.n_layers)  # the label layer is not the beam
     area = sum(abs(polygon_area(np.asarray(b.outline, float))) for b in pattern.blocks
-               if b.edge == e and b.kind == BlockKind.ACTUATOR)
+               if b.edge == e and b.kind == BlockKind.ACTUATOR and b.layers[0] < marks)
     return l0 - (1.0 - alpha) * area / width_mm
 
 

@@ -82,6 +82,7 @@ def test_a_cap_too_curved_for_one_piece_is_feasible_in_pieces(s4):
     assert res.partition.n_pieces >= 2 and res.feasible
     assert res.fidelity.max_mm <= res.bound_mm
     assert res.max_mismatch < 0.005
+    assert sum(sum(p.label_fits.values()) for p in res.pieces) >= 0.8 * sum(len(p.labels) for p in res.pieces)
     # One piece at the very beam length the pieces use: edges that cannot reach their target.
     one = run_design(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=res.length_mm, allow_infeasible=True),
                      s4)
@@ -133,10 +134,10 @@ def test_labels_read_back_from_the_gcode(chair, s4):
         marks = top_layer_marks(pc.result.gcode, z)
         offset = np.array(pc.result.stage_info["placement"]["offset_mm"])
         for e, label in pc.labels.items():
-            if not pc.label_fits[e]:
-                continue
             p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
-            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2) == label, (pc.name, e)
+            # A label that did not fit whole is not printed at all: nothing to misread.
+            want = label if pc.label_fits[e] else 0
+            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2) == want, (pc.name, e)
         assert sum(pc.label_fits.values()) >= 0.8 * len(pc.labels)
 
 
