@@ -102,6 +102,13 @@ def test_the_bed_is_cleared_between_beds(fake_printer_factory, tmp_path):
     assert moves_run(printer) == bed_moves(1, 20) + bed_moves(2, 20)
 
 
+def test_a_one_piece_outdir_prints_its_pattern(fake_printer_factory, tmp_path, capsys):
+    printer = fake_printer_factory()
+    (tmp_path / "pattern.gcode").write_text("\n".join(_bed_lines(7, 30)) + "\n")
+    assert main(["print", str(tmp_path), "--port", printer.port, "--yes"]) == 0
+    assert moves_run(printer) == bed_moves(7, 30)
+
+
 def test_a_folder_that_is_not_a_design_in_pieces(tmp_path, capsys):
     assert main(["print", str(tmp_path), "--port", "fake", "--yes"]) == 2
     err = capsys.readouterr().err

@@ -52,6 +52,8 @@ def load_beds(outdir) -> list[Bed]:
     """The beds of a design in pieces, in order; one clear line for a folder that is not one."""
     outdir = Path(outdir)
     index = outdir / "pieces.json"
+    if not index.is_file() and (outdir / "pattern.gcode").is_file():  # a one-piece design's OUTDIR
+        return [Bed("bed-1", outdir / "pattern.gcode", ())]
     if not index.is_file():
         raise UserError(f"{outdir}: a folder without pieces.json; give a G-code file, or the OUTDIR of a "
                         "design in pieces")
