@@ -44,8 +44,8 @@ from .calibration_coupons import (  # re-exported: the names callers know as fou
 from .calibration_data import (  # re-exported: the names callers know as fourdmesh.calibrate.*
     ENV_CALIBRATION, Kind, KINDS, ALPHA_MIN_PLAUSIBLE, ARC_GROWTH_TOLERANCE, LENGTH_RESOLUTION_MM,
     ANGLE_RESOLUTION_DEG, DEFAULT_SOURCE, CouponSpec, CouponSet, Coupon, Measurement, Session,
-    CalibrationFile, profile_stem, material_key, calibration_path, _explicit, _describe, load_calibration,
-    calibration_to_yaml, save_calibration, _open_for_update, _check_owner, _now, alpha_of, arc_angle_deg,
+    CalibrationFile, profile_stem, material_key, calibration_path, load_calibration,
+    calibration_to_yaml, save_calibration, open_for_update, calibration_in_force, alpha_of, arc_angle_deg,
     arc_length_mm, bend_angle_deg, theta_of, check_measurement, Status,
 )
 from .calibration_record import (  # re-exported: the names callers know as fourdmesh.calibrate.*
@@ -54,7 +54,7 @@ from .calibration_record import (  # re-exported: the names callers know as four
     add_coupon_session, Recorder,
 )
 from .calibration_fit import (  # re-exported: the names callers know as fourdmesh.calibrate.*
-    CurvePoint, CurveFit, x_label, _pava, _pooled_std, fit_curve,
+    CurvePoint, CurveFit, x_label, pava, fit_curve,
 )
 from .errors import UserError
 from .fsutil import atomic_writer
@@ -172,16 +172,6 @@ class BendingCurve:
     warnings: tuple[str, ...] = ()
 
 
-def _read_if_any(profile, material, path) -> tuple[Path, CalibrationFile | None]:
-    """The calibration in force; None when there is none. An explicit path must exist."""
-    cal_path = calibration_path(profile, material=material, path=path)
-    if not cal_path.exists() and not _explicit(path):
-        return cal_path, None
-    cal = load_calibration(cal_path)
-    _check_owner(cal_path, cal, profile, material)
-    return cal_path, cal
-
-
 def shrinkage_choice(profile, *, path=None, material=None, allow_extrapolation: bool = False,
                      layer_height_mm: float | None = None) -> ShrinkageChoice:
     """The layer thickness with the smallest shrinkage ratio and its alpha (the paper's choice).
@@ -190,7 +180,7 @@ def shrinkage_choice(profile, *, path=None, material=None, allow_extrapolation: 
     it is refused unless ``allow_extrapolation``. Without a calibration: the documented
     defaults, ``calibrated=False``.
     """
-    cal_path, cal = _read_if_any(profile, material, path)
+    cal_path, cal = calibration_in_force(profile, material, path)
     fit = shrinkage_fit(cal, path=cal_path)
     calibrated = fit is not None
     if fit is None:
@@ -221,7 +211,7 @@ def bending_curve(profile, *, path=None, material=None) -> BendingCurve:
     Calibrated: the monotone fit's values at the measured layer counts, so a larger count
     never bends less. Without a calibration: the documented defaults, ``calibrated=False``.
     """
-    cal_path, cal = _read_if_any(profile, material, path)
+    cal_path, cal = calibration_in_force(profile, material, path)
     found = bending_fit(cal, path=cal_path)
     if found is None:
         fit = default_bending_fit()
@@ -270,7 +260,7 @@ def fit_text(fit: CurveFit, unit: str, scale: float = 1.0) -> list[str]:
 
 def calibration_report(profile, *, path=None, material=None) -> str:
     """What `calibrate show` prints: sessions, fits with their quality, the parameters in use."""
-    cal_path, cal = _read_if_any(profile, material, path)
+    cal_path, cal = calibration_in_force(profile, material, path)
     lines = [f"calibration file: {cal_path}" + ("" if cal else " (none yet)")]
     if cal:
         lines += sessions_text(cal)
@@ -297,7 +287,7 @@ def plot_calibration(png_path, profile, *, path=None, material=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cal_path, cal = _read_if_any(profile, material, path)
+    cal_path, cal = calibration_in_force(profile, material, path)
     shrink = shrinkage_fit(cal, path=cal_path) or default_shrinkage_fit()
     bend = bending_fit(cal, path=cal_path)
     bend_fit = bend[0] if bend else default_bending_fit()

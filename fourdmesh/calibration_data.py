@@ -274,7 +274,7 @@ def _explicit(path) -> bool:
 # -- load and save ---------------------------------------------------------------------
 
 
-def _describe(exc: ValidationError) -> str:
+def describe_validation_error(exc: ValidationError) -> str:
     # A misspelt field is both unknown and (under its right name) missing: name the spelling.
     err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
     where = ".".join(str(p) for p in err["loc"])
@@ -315,7 +315,7 @@ def load_calibration(path) -> CalibrationFile:
     try:
         return CalibrationFile.model_validate(data)
     except ValidationError as exc:
-        raise ProfileError(f"{path}: {_describe(exc)}; fix or remove the file") from None
+        raise ProfileError(f"{path}: {describe_validation_error(exc)}; fix or remove the file") from None
 
 
 def calibration_to_yaml(cal: CalibrationFile) -> str:
@@ -333,13 +333,23 @@ def save_calibration(path, cal: CalibrationFile) -> Path:
     return path
 
 
-def _open_for_update(profile, material, path) -> tuple[Path, CalibrationFile]:
+def open_for_update(profile, material, path) -> tuple[Path, CalibrationFile]:
     cal_path = calibration_path(profile, material=material, path=path)
     if cal_path.exists():
         cal = load_calibration(cal_path)
         _check_owner(cal_path, cal, profile, material)
     else:
         cal = CalibrationFile(profile=profile_stem(profile), material=material_key(profile, material))
+    return cal_path, cal
+
+
+def calibration_in_force(profile, material, path) -> tuple[Path, CalibrationFile | None]:
+    """The calibration in force; None when there is none. An explicit path must exist."""
+    cal_path = calibration_path(profile, material=material, path=path)
+    if not cal_path.exists() and not _explicit(path):
+        return cal_path, None
+    cal = load_calibration(cal_path)
+    _check_owner(cal_path, cal, profile, material)
     return cal_path, cal
 
 
@@ -350,7 +360,7 @@ def _check_owner(cal_path: Path, cal: CalibrationFile, profile, material) -> Non
                            f"{want[0]} with {want[1]}; pick the right --calibration file or --profile")
 
 
-def _now() -> dt.datetime:
+def utc_now() -> dt.datetime:
     return dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
 
 

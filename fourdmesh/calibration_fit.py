@@ -94,7 +94,7 @@ def x_label(x_name: str, x: float) -> str:
     return f"{x:g} mm layers" if x_name == "layer_height_mm" else f"{x:g} actuator layers"
 
 
-def _pava(y: np.ndarray, w: np.ndarray) -> np.ndarray:
+def pava(y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted least-squares non-decreasing fit (pool adjacent violators)."""
     blocks: list[list[float]] = []  # [value, weight, count]
     for yi, wi in zip(y, w):
@@ -122,8 +122,8 @@ def fit_curve(samples: dict[float, list[float]], *, quantity: str, x_name: str, 
     means = np.array([np.mean(samples[x]) for x in xs])
     stds = np.array([np.std(samples[x], ddof=1) if len(samples[x]) > 1 else 0.0 for x in xs])
     counts = np.array([len(samples[x]) for x in xs], dtype=float)
-    up = _pava(means, counts)
-    down = -_pava(-means, counts)
+    up = pava(means, counts)
+    down = -pava(-means, counts)
     sse_up, sse_down = float(np.sum(counts * (means - up) ** 2)), float(np.sum(counts * (means - down) ** 2))
     increasing = sse_up < sse_down - 1e-15 or (abs(sse_up - sse_down) <= 1e-15 and expect_increasing)
     fitted = up if increasing else down

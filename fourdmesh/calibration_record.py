@@ -28,8 +28,8 @@ from pydantic import ValidationError
 
 from .calibration_coupons import bending_coupons, shrinkage_coupons
 from .calibration_data import (
-    KINDS, Coupon, CouponSet, Measurement, Session, _describe, _now, _open_for_update, bend_angle_deg,
-    calibration_path, check_measurement, id_list, load_calibration, save_calibration,
+    KINDS, Coupon, CouponSet, Measurement, Session, describe_validation_error, utc_now, open_for_update,
+    bend_angle_deg, calibration_path, check_measurement, id_list, load_calibration, save_calibration,
 )
 from .errors import UserError
 
@@ -277,10 +277,10 @@ def store_values(profile, kind: str, coupon_set: CouponSet, measurements: Mappin
     skipped = list(skipped)
     cal_path = calibration_path(profile, material=material, path=path)
     with _locked(cal_path):
-        cal_path, cal = _open_for_update(profile, material, path)
+        cal_path, cal = open_for_update(profile, material, path)
         sessions = list(cal.sessions)
         index = _session_to_join(sessions, kind, coupon_set, number, set(measurements) | set(skipped), cal_path)
-        fields = {"measured": now or _now()} if measurements else {}
+        fields = {"measured": now or utc_now()} if measurements else {}
         try:
             if index is None:
                 # No status given: the model sets it from the coupons measured or skipped.
@@ -295,7 +295,7 @@ def store_values(profile, kind: str, coupon_set: CouponSet, measurements: Mappin
                     "skipped": [*sessions[index].skipped, *skipped]})
                 added = True
         except ValidationError as exc:
-            raise UserError(f"measurements: {_describe(exc)}; nothing stored") from None
+            raise UserError(f"measurements: {describe_validation_error(exc)}; nothing stored") from None
         saved = save_calibration(cal_path, cal.model_copy(update={"sessions": sessions}))
     return Recorded(saved, index + 1, added, sessions[index])
 
@@ -318,8 +318,8 @@ def add_coupon_session(profile, coupon_set: CouponSet, *, path=None, material=No
     """Remember a coupon set that was just made, so `record` knows what it measures."""
     cal_path = calibration_path(profile, material=material, path=path)
     with _locked(cal_path):
-        cal_path, cal = _open_for_update(profile, material, path)
-        session = Session(kind=coupon_set.kind, printed=now or _now(), coupon_set=coupon_set)
+        cal_path, cal = open_for_update(profile, material, path)
+        session = Session(kind=coupon_set.kind, printed=now or utc_now(), coupon_set=coupon_set)
         return save_calibration(cal_path, cal.model_copy(update={"sessions": [*cal.sessions, session]}))
 
 

@@ -323,7 +323,7 @@ def test_isotonic_fit_pools_violators():
 def test_isotonic_fit_is_monotone_and_keeps_the_weighted_mean(samples):
     y = np.array([v for v, _ in samples])
     w = np.array([n for _, n in samples], dtype=float)
-    fitted = cal._pava(y, w)
+    fitted = cal.pava(y, w)
     assert np.all(np.diff(fitted) >= -1e-9)
     assert np.sum(w * fitted) == pytest.approx(np.sum(w * y), abs=1e-6)
     # No monotone sequence does better than the fit: try the sorted data and the constant mean.

@@ -125,7 +125,7 @@ def run_coupons(args) -> int:
         gcode_path = args.output
     # A calibration file that cannot take the coupon set is refused before any G-code is written:
     # coupons whose set is not recorded could never be measured.
-    cal._open_for_update(profile, args.material, args.calibration)
+    cal.open_for_update(profile, args.material, args.calibration)
     with _writing(gcode_path, "-o FILE"):
         summary, shift = cal.write_coupons(gcode_path, patterns, coupon_set, profile)
     cal_path = cal.add_coupon_session(profile, coupon_set, path=args.calibration, material=args.material)
