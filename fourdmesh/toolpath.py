@@ -83,8 +83,12 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
     built: dict[tuple, list[ToolPath]] = {}
     ends: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
     here = np.zeros(2)
+    # Every raster of every layer at once: a few numpy/GEOS calls over all blocks instead of
+    # a dozen small ones per block.
+    candidates = [planner.candidate_keys(k) for k in range(n_layers)]
+    planner.build([key for keys in candidates for key in keys])
     for k in range(n_layers):
-        keys = planner.layer_keys(k)
+        keys = [key for key in candidates[k] if planner.raster(key) is not None]  # empty blocks skipped
         sig = tuple(keys)
         if sig not in orders:
             orders[sig] = _nearest_neighbour_order([planner.raster(key) for key in keys], here)
@@ -163,6 +167,9 @@ class _BlockRasterizer:
         self.neighbours = self._find_neighbours()
         self.steady = [tuple(n) if all(_covers(blocks[j], blocks[i]) for j in n) else None
                        for i, n in enumerate(self.neighbours)]
+        self.first = np.array([b.layers[0] for b in blocks], dtype=int)
+        self.stop = np.array([b.layers[1] for b in blocks], dtype=int)
+        self.porous = [b.density < 1 for b in blocks]
         self.cache: dict[tuple, _Raster | None] = {}
         self.regions: dict[tuple, object] = {}
 
@@ -175,47 +182,52 @@ class _BlockRasterizer:
                 out[a].append(int(b))
         return out
 
-    def layer_keys(self, k: int) -> list[tuple]:
-        """Keys of the rasters printed on layer k, in pattern order; empty blocks skipped."""
+    def candidate_keys(self, k: int) -> list[tuple]:
+        """Keys of the rasters of the blocks on layer k, in pattern order (empty rasters included)."""
         keys = []
-        for i, block in enumerate(self.blocks):
-            if not block.layers[0] <= k < block.layers[1]:
-                continue
+        for i in np.flatnonzero((self.first <= k) & (k < self.stop)).tolist():
             nbrs = self.steady[i]
             if nbrs is None:  # some neighbour covers only part of this block's layers
-                nbrs = tuple(j for j in self.neighbours[i] if self.blocks[j].layers[0] <= k < self.blocks[j].layers[1])
-            parity = k % 2 if block.density < 1 else 0
-            key = (i, nbrs, parity)
-            if self.raster(key) is not None:
-                keys.append(key)
+                nbrs = tuple(j for j in self.neighbours[i] if self.first[j] <= k < self.stop[j])
+            keys.append((i, nbrs, k % 2 if self.porous[i] else 0))
         return keys
 
     def raster(self, key: tuple) -> _Raster | None:
         if key not in self.cache:
-            self.cache[key] = self._make(*key)
+            self.build([key])
         return self.cache[key]
 
-    def _make(self, i: int, nbrs: tuple[int, ...], parity: int) -> _Raster | None:
-        block = self.blocks[i]
-        angle = block.raster_angle_rad + parity * math.pi / 2
-        spacing = self.width / block.density
-        inset = self._convex_region(i, nbrs) if self.convex[i] else None
-        if inset is not None:
-            rings, region = [inset], None  # convex: every link between rows stays inside
-        else:
-            if (i, nbrs) not in self.regions:  # both angle parities of a porous block share it
-                self.regions[(i, nbrs)] = self._fill_region(i, nbrs)
-            region = self.regions[(i, nbrs)]
-            rings = _rings(region)
-        if not rings:
-            # Narrower than a line: one line down the middle, clipped to the block itself.
-            rings, region, spacing = [self.rings[i]], self.polys[i], math.inf
-        polylines = _serpentine(rings, region, angle, spacing, block.density >= 1)
-        if not polylines:
-            return None
-        if region is None and len(polylines) == 1:
-            return _Raster(((polylines[0],), (_mirrored(polylines[0]),)))
-        return _Raster((tuple(polylines),))
+    def build(self, keys) -> None:
+        """Raster every key not yet rastered, all in one batch."""
+        keys = [key for key in dict.fromkeys(keys) if key not in self.cache]
+        insets = {}
+        for i, nbrs, _ in keys:
+            if (i, nbrs) not in insets:
+                insets[(i, nbrs)] = self._convex_region(i, nbrs) if self.convex[i] else None
+        # Both angle parities of a porous block share its region.
+        self._fill_regions([pair for pair, inset in insets.items() if inset is None and pair not in self.regions])
+        jobs, solids = [], []
+        for i, nbrs, parity in keys:
+            block = self.blocks[i]
+            angle = block.raster_angle_rad + parity * math.pi / 2
+            spacing = self.width / block.density
+            inset = insets[(i, nbrs)]
+            if inset is not None:
+                rings, region = [inset], None  # convex: every link between rows stays inside
+            else:
+                region = self.regions[(i, nbrs)]
+                rings = _rings(region)
+            if not rings:
+                # Narrower than a line: one line down the middle, clipped to the block itself.
+                rings, region, spacing = [self.rings[i]], self.polys[i], math.inf
+            jobs.append((rings, region, angle, spacing, block.density >= 1))
+        for key, (_, region, *_), polylines in zip(keys, jobs, _serpentines(jobs)):
+            if not polylines:
+                self.cache[key] = None
+            elif region is None and len(polylines) == 1:
+                self.cache[key] = _Raster(((polylines[0],), (_mirrored(polylines[0]),)))
+            else:
+                self.cache[key] = _Raster((tuple(polylines),))
 
     def _interface_edges(self, i: int, nbrs: tuple[int, ...], ring, d, length) -> np.ndarray:
         """Which edges of block i lie against a neighbour (tested a hair outside their midpoints)."""
@@ -262,17 +274,24 @@ class _BlockRasterizer:
             return None  # an edge flipped: the inset lost a side (or vanished)
         return pts
 
-    def _fill_region(self, i: int, nbrs: tuple[int, ...]):
-        """Where line centres may go: the block grown into its neighbours, inset by half a line."""
+    def _fill_regions(self, pairs: list[tuple[int, tuple[int, ...]]]) -> None:
+        """Where line centres may go: each block grown into its neighbours, inset by half a line."""
+        if not pairs:
+            return
+        parts = np.full((len(pairs), 1 + max(len(n) for _, n in pairs)), None, dtype=object)
+        for r, (i, nbrs) in enumerate(pairs):
+            parts[r, 0] = self.fused[i]
+            parts[r, 1:1 + len(nbrs)] = self.fused[list(nbrs)]
+        polys = self.polys[[i for i, _ in pairs]]
         # GEOS warns (divide by zero / invalid value) when a mitre buffer meets a sliver or a
         # collapsed part of the intersection; the result is still the right (possibly empty)
-        # region, and an empty one falls back to a single centre line in _make.
+        # region, and an empty one falls back to a single centre line in build.
         with np.errstate(divide="ignore", invalid="ignore"):
-            union = shapely.union_all([self.fused[i], *(self.fused[j] for j in nbrs)])
-            grown = (shapely.buffer(self.polys[i], self.grow, join_style="mitre")
-                     if self.grow > 0 else self.polys[i])
+            union = shapely.union_all(parts, axis=1)  # None padding is ignored
+            grown = shapely.buffer(polys, self.grow, join_style="mitre") if self.grow > 0 else polys
             material = shapely.intersection(grown, union)
-            return shapely.buffer(material, -(self.width / 2 + _TOUCH_MM), join_style="mitre")
+            regions = shapely.buffer(material, -(self.width / 2 + _TOUCH_MM), join_style="mitre")
+        self.regions.update(zip(pairs, regions))
 
 
 @functools.lru_cache(maxsize=64)
@@ -313,63 +332,113 @@ def _layers_meet(a: Block, b: Block) -> bool:
 
 # -- rastering one region ----------------------------------------------------------------
 
-def _serpentine(rings: list[np.ndarray], region, angle_rad: float, spacing_mm: float,
-                solid: bool = True) -> list[np.ndarray]:
-    """Raster lines across the rings' area joined boustrophedon-wise.
+def _serpentines(jobs: list[tuple]) -> list[list[np.ndarray]]:
+    """Raster lines across each job's rings joined boustrophedon-wise, all jobs in one batch.
 
-    Consecutive lines are linked when the link stays inside: always for a convex region
-    (``region`` None), otherwise checked against ``region``.
+    A job is (rings, region, angle_rad, spacing_mm, solid). Consecutive lines are linked
+    when the link stays inside: always for a convex region (``region`` None), otherwise
+    checked against ``region``.
     """
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    to_frame = np.array([[c, s], [-s, c]])  # rows: the raster direction and its normal
-    segs = _scan_segments(rings, to_frame, spacing_mm, solid)  # (m, 2, 2), serpentine order
-    if not len(segs):
-        return []
-    ordered = (segs.reshape(-1, 2) @ to_frame).reshape(-1, 2, 2)  # back to the pattern frame
-    if region is None or len(ordered) == 1:
-        return [ordered.reshape(-1, 2)]
-    links = shapely.linestrings(np.stack([ordered[:-1, 1], ordered[1:, 0]], axis=1))
-    joined = shapely.covers(shapely.buffer(region, _TOUCH_MM), links)
-    cuts = np.flatnonzero(~joined) + 1
-    return [part.reshape(-1, 2) for part in np.split(ordered, cuts)]
+    frames = []
+    for _, _, angle_rad, _, _ in jobs:
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        frames.append(np.array([[c, s], [-s, c]]))  # rows: the raster direction and its normal
+    segs = _scan_segments([(job[0], f, job[3], job[4]) for job, f in zip(jobs, frames)])
+    ordered = [(sg.reshape(-1, 2) @ f).reshape(-1, 2, 2) for sg, f in zip(segs, frames)]  # pattern frame
+    checked = [n for n, (job, o) in enumerate(zip(jobs, ordered)) if job[1] is not None and len(o) > 1]
+    joined = {}
+    if checked:
+        links = np.concatenate([np.stack([ordered[n][:-1, 1], ordered[n][1:, 0]], axis=1) for n in checked])
+        regions = np.array([jobs[n][1] for n in checked], dtype=object)
+        inside = shapely.buffer(regions, _TOUCH_MM)
+        ok = shapely.covers(np.repeat(inside, [len(ordered[n]) - 1 for n in checked]), shapely.linestrings(links))
+        joined = dict(zip(checked, np.split(ok, np.cumsum([len(ordered[n]) - 1 for n in checked])[:-1])))
+    out = []
+    for n, o in enumerate(ordered):
+        if not len(o):
+            out.append([])
+        elif n not in joined:
+            out.append([o.reshape(-1, 2)])
+        else:
+            cuts = np.flatnonzero(~joined[n]) + 1
+            out.append([part.reshape(-1, 2) for part in np.split(o, cuts)])
+    return out
 
 
-def _scan_segments(rings: list[np.ndarray], to_frame: np.ndarray, spacing_mm: float, solid: bool) -> np.ndarray:
-    """(m, 2, 2) raster segments [start, end] in the raster frame, in serpentine order.
+# Padded cells per batch of _scan_segments (rows x edges x jobs): big enough that numpy's
+# per-call cost vanishes, small enough that a few long blocks do not pad every other one.
+_SCAN_CELLS = 1 << 18
+
+
+def _scan_segments(jobs: list[tuple]) -> list[np.ndarray]:
+    """Per job (rings, to_frame, spacing_mm, solid): (m, 2, 2) raster segments [start, end]
+    in the raster frame, in serpentine order.
 
     An even-odd scanline over every ring's edges, all rows at once: exact for any polygon
-    with holes, and a few numpy operations per block instead of a clip per line. Rows go
-    bottom to top; every other row runs right to left.
+    with holes. Jobs are batched (padded with edges and rows that never cross), so a whole
+    pattern costs a few numpy operations. Rows go bottom to top; every other row runs
+    right to left.
     """
-    frame = [ring @ to_frame.T for ring in rings]
-    edges = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
-    x1, y1, x2, y2 = edges.T
-    y_lo, y_hi = float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max()))
-    tol = 1e-6 * max(1.0, y_hi - y_lo)
-    level = (np.abs(y1 - y2) <= tol) & (np.abs(x1 - x2) > tol)
-    flat_lo = bool(np.any(level & (np.abs(y1 - y_lo) <= tol)))
-    flat_hi = bool(np.any(level & (np.abs(y1 - y_hi) <= tol)))
-    ys = _row_positions(y_lo, y_hi, spacing_mm, solid, flat_lo=flat_lo, flat_hi=flat_hi)
+    edges, rows = [], []
+    for rings, to_frame, spacing_mm, solid in jobs:
+        frame = [ring @ to_frame.T for ring in rings]
+        e = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
+        x1, y1, x2, y2 = e.T
+        y_lo, y_hi = float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max()))
+        tol = 1e-6 * max(1.0, y_hi - y_lo)
+        level = (np.abs(y1 - y2) <= tol) & (np.abs(x1 - x2) > tol)
+        flat_lo = bool(np.any(level & (np.abs(y1 - y_lo) <= tol)))
+        flat_hi = bool(np.any(level & (np.abs(y1 - y_hi) <= tol)))
+        edges.append(e)
+        rows.append(_row_positions(y_lo, y_hi, spacing_mm, solid, flat_lo=flat_lo, flat_hi=flat_hi))
+    out: list[np.ndarray] = [np.empty((0, 2, 2))] * len(jobs)
+    order = sorted(range(len(jobs)), key=lambda n: (len(rows[n]), len(edges[n])))
+    start = 0
+    while start < len(order):
+        stop, n_edges = start + 1, len(edges[order[start]])
+        while stop < len(order):
+            e_next = max(n_edges, len(edges[order[stop]]))
+            if (stop + 1 - start) * len(rows[order[stop]]) * e_next > _SCAN_CELLS:
+                break
+            stop, n_edges = stop + 1, e_next
+        batch = order[start:stop]
+        for n, segs in zip(batch, _scan_batch([edges[n] for n in batch], [rows[n] for n in batch])):
+            out[n] = segs
+        start = stop
+    return out
+
+
+def _scan_batch(edges: list[np.ndarray], rows: list[np.ndarray]) -> list[np.ndarray]:
+    k_n, e_n, r_n = len(edges), max(len(e) for e in edges), max(len(r) for r in rows)
+    pad = np.zeros((k_n, e_n, 4))
+    pad[:, :, 1] = pad[:, :, 3] = np.inf  # padding edges lie at y = inf: never crossed
+    ys = np.full((k_n, r_n), np.nan)  # padding rows cross nothing
+    for k, (e, r) in enumerate(zip(edges, rows)):
+        pad[k, :len(e)], ys[k, :len(r)] = e, r
+    x1, y1, x2, y2 = (pad[:, :, c][:, None, :] for c in range(4))
+    y = ys[:, :, None]
     lo, hi = np.minimum(y1, y2), np.maximum(y1, y2)
-    hit = (lo[None, :] <= ys[:, None]) & (ys[:, None] < hi[None, :])
-    dy = np.where(y2 != y1, y2 - y1, 1.0)  # level edges never hit (half-open test above)
-    t = (ys[:, None] - y1[None, :]) / dy[None, :]
-    xs = np.sort(np.where(hit, x1[None, :] + t * (x2 - x1)[None, :], np.inf), axis=1)
-    counts = hit.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # padding: inf - inf, nan rows
+        hit = (lo <= y) & (y < hi)
+        dy = np.where(y2 != y1, y2 - y1, 1.0)  # level edges never hit (half-open test above)
+        t = (y - y1) / dy
+        xs = np.sort(np.where(hit, x1 + t * (x2 - x1), np.inf), axis=2)
+    counts = hit.sum(axis=2)
     n_pairs = int(counts.max(initial=0)) // 2
     if n_pairs == 0:
-        return np.empty((0, 2, 2))
-    xa, xb = xs[:, 0:2 * n_pairs:2], xs[:, 1:2 * n_pairs:2]  # (rows, pairs)
+        return [np.empty((0, 2, 2)) for _ in edges]
+    xa, xb = xs[:, :, 0:2 * n_pairs:2], xs[:, :, 1:2 * n_pairs:2]  # (jobs, rows, pairs)
     with np.errstate(invalid="ignore"):  # inf - inf where a row has fewer crossings
-        valid = (np.arange(n_pairs)[None, :] * 2 + 1 < counts[:, None]) & (xb - xa >= _MIN_SEGMENT_MM)
-    rank = np.cumsum(valid.any(axis=1)) - 1  # serpentine parity counts only rows that print
-    r, j = np.nonzero(valid)
-    odd = (rank[r] % 2).astype(bool)
-    order = np.lexsort((np.where(odd, -j, j), r))  # odd rows: right to left
-    r, j, odd = r[order], j[order], odd[order]
-    a, b, y = xa[r, j], xb[r, j], ys[r]
+        valid = (np.arange(n_pairs) * 2 + 1 < counts[:, :, None]) & (xb - xa >= _MIN_SEGMENT_MM)
+    rank = np.cumsum(valid.any(axis=2), axis=1) - 1  # serpentine parity counts only rows that print
+    k, r, j = np.nonzero(valid)
+    odd = (rank[k, r] % 2).astype(bool)
+    order = np.lexsort((np.where(odd, -j, j), r, k))  # odd rows: right to left
+    k, r, j, odd = k[order], r[order], j[order], odd[order]
+    a, b, yy = xa[k, r, j], xb[k, r, j], ys[k, r]
     start_x, end_x = np.where(odd, b, a), np.where(odd, a, b)
-    return np.stack([np.stack([start_x, y], axis=1), np.stack([end_x, y], axis=1)], axis=1)
+    segs = np.stack([np.stack([start_x, yy], axis=1), np.stack([end_x, yy], axis=1)], axis=1)
+    return np.split(segs, np.cumsum(np.bincount(k, minlength=k_n))[:-1])
 
 
 def _row_positions(y_lo: float, y_hi: float, spacing_mm: float, solid: bool, *,
