@@ -26,6 +26,9 @@ from .errors import UserError
 
 # Beam lengths (net spacings) tried, as factors of the surface's default length, fine to coarse.
 SEARCH_FACTORS = (1.0, 1.1, 1.2, 1.3, 1.45, 1.6, 1.75, 1.9, 2.1, 2.3, 2.5)
+# Shorter beams, coarse to fine, tried only when the default length is feasible but strays beyond
+# the fidelity bound (never below two beam widths: the holes of the net at least a beam wide).
+FINER_FACTORS = (0.85, 0.7, 0.6, 0.5, 0.4)
 
 
 @dataclass(frozen=True)
@@ -87,20 +90,29 @@ def _worst_and_needed(pattern) -> tuple[float, float | None]:
 
 
 def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: float, *, method: str,
-                   diagonal_mm: float, given: bool = False):
+                   diagonal_mm: float, given: bool = False, finer=()):
     """Try ``lengths`` fine to coarse: ``try_one(L) -> (pattern, *rest)``, ``measure(out) -> Fidelity``.
+
+    When a length is feasible but strays beyond the bound, ``finer`` lengths (coarse to fine, all
+    shorter than ``lengths[0]``) are tried next: shorter beams follow the surface better, and a
+    refusal saying no length is both feasible and faithful must have tried them.
 
     Returns ``(out, fidelity, verdict)``: the chosen try, or when the verdict is not ok the try
     within the bound with the fewest infeasible edges (the first try if none is within it).
     """
-    tries, chosen, fallback, needed_dev = [], None, None, None
-    for length in lengths:
+    tries, chosen, fallback, needed_dev, needed_len = [], None, None, None, None
+
+    def attempt(length):
         out = try_one(length)
         pattern = out[0]
         fid = measure(out)
         bad = int((~pattern.feasible).sum())
         worst, need = _worst_and_needed(pattern)
         tries.append(DensityTry(float(length), int(len(pattern.flat.edges)), bad, fid.max_mm, fid.max_pct, worst, need))
+        return out, fid, bad
+
+    for length in lengths:
+        out, fid, bad = attempt(length)
         within = fid.max_mm <= bound_mm or given
         if within and bad == 0:
             chosen = (out, fid)
@@ -108,16 +120,23 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
         if within and (fallback is None or bad < fallback[2]):
             fallback = (out, fid, bad)
         if not within and bad == 0:
-            needed_dev = fid.max_mm  # feasible, but only this far from the surface
+            needed_dev, needed_len = fid.max_mm, tries[-1].length_mm  # feasible, but only this far from the surface
             fallback = fallback or (out, fid, bad)
             break
         fallback = fallback or (out, fid, bad)
+    if chosen is None and needed_dev is not None and not given:
+        for length in finer:
+            out, fid, bad = attempt(length)
+            if fid.max_mm <= bound_mm and bad == 0:
+                chosen = (out, fid)
+                break
     unit = "beam length" if method == "shrinkage" else "net spacing"
     pct = lambda mm: 100.0 * mm / diagonal_mm if diagonal_mm > 0 else float("nan")  # noqa: E731
     if chosen is not None:
         (out, fid), t = chosen, tries[-1]
         # Bending starts at the finest spacing the actuator room allows; shrinkage at the default length.
-        decided = "given" if given else ("actuator room" if len(tries) > 1 or method == "bending" else "shortest beam")
+        decided = "given" if given else ("fidelity bound" if needed_dev is not None else
+                                         "actuator room" if len(tries) > 1 or method == "bending" else "shortest beam")
         msg = (f"{unit} {t.length_mm:.1f} mm: every edge feasible (worst ratio {t.worst_ratio:.3f}), "
                f"deviation {fid.max_mm:.2f} mm = {fid.max_pct:.2f} % of the diagonal "
                f"(bound {bound_mm:.2f} mm); decided by {decided}")
@@ -129,7 +148,7 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
     if needed_dev is not None:
         decided = "fidelity bound"
         msg = (f"no {unit} is both feasible and within --max-deviation {bound_mm:.2f} mm "
-               f"({pct(bound_mm):.1f} % of the diagonal): the finest feasible one, {tries[-1].length_mm:.1f} mm, "
+               f"({pct(bound_mm):.1f} % of the diagonal): the finest feasible one, {needed_len:.1f} mm, "
                f"strays {needed_dev:.2f} mm ({pct(needed_dev):.1f} %) from the surface -- allow "
                f"--max-deviation {pct(needed_dev) + 0.05:.1f}% or split the surface into pieces")
     else:
