@@ -206,18 +206,19 @@ def _check_safe_moves(before: list[str], moves, after: list[str], lines: list[st
     _, *xyz, _, _ = moves
     stand_in = []
     if len(xyz[0]):
-        if not all(np.isfinite(a[~np.isnan(a)]).all() for a in xyz):
+        given = [a[~np.isnan(a)] for a in xyz]  # the numbers the moves write, per axis
+        if not all(np.isfinite(g).all() for g in given):
             _check_safe(lines, profile, title)
-        for pick in (np.nanmin, np.nanmax, _last_number):
-            words = [f"{axis}{float(pick(a))!r}" for axis, a in zip("XYZ", xyz) if (~np.isnan(a)).any()]
+        for pick in (np.min, np.max, _last):
+            words = [f"{axis}{float(pick(g))!r}" for axis, g in zip("XYZ", given) if len(g)]
             stand_in.append("G1 " + " ".join(words))
     if next(iter(scan_safety(before + stand_in + after, limits_from_profile(profile), max_violations=1)), None):
         _check_safe(lines, profile, title)
         raise GcodeError(f"{title}: refusing to write G-code for '{profile.name}': a move leaves the build volume")
 
 
-def _last_number(a: np.ndarray) -> float:
-    return a[~np.isnan(a)][-1]
+def _last(a: np.ndarray) -> float:
+    return a[-1]
 
 
 def _check_safe(lines: list[str], profile, title: str) -> None:
