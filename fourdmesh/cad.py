@@ -258,7 +258,7 @@ def _grid_surface(srf) -> tuple[np.ndarray, np.ndarray]:
     points that coincide (a pole, a closed seam) are merged and the triangles that collapse
     there dropped, so a closed surface is refused by the disk check as what it is.
     """
-    from fourdmesh.mesh_io import _merge_vertices
+    from fourdmesh.mesh_io import merge_vertices
 
     du, dv = srf.Domain(0), srf.Domain(1)
 
@@ -277,6 +277,6 @@ def _grid_surface(srf) -> tuple[np.ndarray, np.ndarray]:
     ids = np.arange(nu * nv).reshape(nv, nu)
     a, b, c, d = ids[:-1, :-1].ravel(), ids[:-1, 1:].ravel(), ids[1:, 1:].ravel(), ids[1:, :-1].ravel()
     faces = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
-    v, f = _merge_vertices(pts, faces)
+    v, f = merge_vertices(pts, faces)
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
     return v, f[keep]

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
-from fourdmesh.mesh_topology import _Topology, check_open_disk
+from fourdmesh.mesh_topology import Topology, check_open_disk
 
 # Shortest edge that still prints as a beam with a joint at each end and room for an
 # actuator between them: about 3.5 beam widths of the default 7.3 mm beam.
@@ -30,7 +32,7 @@ def surface_area_mm2(surface: Surface) -> float:
 def mesh_quality(surface: Surface) -> dict:
     """Edge lengths and the smallest triangle angle: what the beams and the flattening will see."""
     v, f = surface.vertices, surface.faces
-    e = _Topology(f, len(v)).edges
+    e = Topology(f, len(v)).edges
     lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
     tri = v[f]
     angles = []
@@ -48,18 +50,20 @@ def mesh_quality(surface: Surface) -> dict:
     }
 
 
-def decimate(surface: Surface, *, edge_length_mm: float | None = None,
-             faces: int | None = None) -> tuple[Surface, dict]:
+def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: int | None = None,
+             prepared: DecimationInput | None = None) -> tuple[Surface, dict]:
     """Quadric edge collapse (pymeshlab) down to the beam density, keeping one disk and its outline.
 
     ``faces`` wins over ``edge_length_mm``; with neither, :func:`default_edge_length_mm`.
     A mesh already at or below the target is returned unchanged (nothing is refined).
+    ``prepared`` (from :func:`prepare_decimation` on this same surface) carries the work that does
+    not depend on the target from one call to the next; without it every call starts afresh.
     """
-    from fourdmesh.surface import Surface
-
-    entry = _input_entry(surface)
+    entry = prepare_decimation(surface) if prepared is None else prepared
+    if entry.surface is not surface:
+        raise ValueError("decimate: `prepared` was made for another surface")
     where = surface.source or "surface"
-    target = _target_faces(surface, edge_length_mm, faces, entry["area_mm2"])
+    target = target_faces(surface, edge_length_mm, faces, entry.area_mm2)
     info = {"faces_before": int(len(surface.faces)), "target_faces": target,
             "edge_length_target_mm": None if faces is not None else
             float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))}
@@ -74,7 +78,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
             if aim < 2 or (tries and tries[0][0] >= _GOOD_ANGLE):
                 continue
             try:
-                tries.append(_final(start, aim, target, entry["area_mm2"], surface.source))
+                tries.append(_final(start, aim, target, entry.area_mm2, surface.source))
             except SurfaceError as exc:
                 failure = failure or exc
         if not tries:
@@ -85,7 +89,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None,
         info["final_tries"] = len(tries)
     info.update(faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)))
     info.update(mesh_quality(out))
-    info["outline_deviation_mm"] = _polyline_deviation(entry["outline"], _boundary_polyline(out))
+    info["outline_deviation_mm"] = _polyline_deviation(entry.outline, _boundary_polyline(out))
     return out, info
 
 
@@ -105,8 +109,8 @@ def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
 
 
 # `design` decimates the same input several times (it tries longer beams until the actuators
-# fit). What does not depend on the target is kept for the next call on the same input,
-# keyed by its content: that it passed the disk check, its area and outline, and an
+# fit). What does not depend on the target is kept, by the caller, in a DecimationInput for
+# the next call on the same input: that it passed the disk check, its area and outline, and an
 # intermediate mesh. A dense input is first collapsed to about _MID_FACTOR times the target
 # (never below _MID_MIN_FACES faces): almost all of QECD's time on a 100k-face mesh goes into
 # those first collapses, and the final collapse from the intermediate gives the same outline
@@ -117,37 +121,37 @@ def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
 _MID_FACTOR = 10
 _MID_MIN_FACES = 4000
 _FAST_FACTOR = 3
-_INPUT_CACHE: dict = {}
 
 
-def _input_entry(surface: Surface) -> dict:
-    import hashlib
+@dataclass
+class DecimationInput:
+    """One input, checked to be one disk, with what every decimation of it needs whatever the target."""
 
-    digest = hashlib.blake2b(surface.vertices.tobytes(), digest_size=16)
-    digest.update(surface.faces.tobytes())
-    key = digest.hexdigest()
-    entry = _INPUT_CACHE.get(key)
-    if entry is None:
-        check_open_disk(surface)
-        entry = {"area_mm2": surface_area_mm2(surface), "outline": _boundary_polyline(surface), "mid": None}
-        _INPUT_CACHE.clear()  # one input at a time: a memo for repeated calls, not a store
-        _INPUT_CACHE[key] = entry
-    return entry
+    surface: Surface
+    area_mm2: float
+    outline: np.ndarray  # (k, 2, 3) boundary segments, to measure each result's outline against
+    mid: Surface | None = None  # the intermediate mesh of the last call that needed one
 
 
-def _intermediate(surface: Surface, entry: dict, target: int) -> tuple[Surface, int | None]:
+def prepare_decimation(surface: Surface) -> DecimationInput:
+    """Check ``surface`` once and measure it, for several :func:`decimate` calls on it."""
+    check_open_disk(surface)
+    return DecimationInput(surface, surface_area_mm2(surface), _boundary_polyline(surface))
+
+
+def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tuple[Surface, int | None]:
     from fourdmesh.surface import Surface
 
     need = max(_MID_FACTOR * target, _MID_MIN_FACES)
     if len(surface.faces) <= 3 * need:
         return surface, None
-    mid = entry["mid"]
+    mid = entry.mid
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
         v, f = surface.vertices, surface.faces
         if len(f) > 2 * _FAST_FACTOR * need:
             v, f = _fast_collapse(surface, _FAST_FACTOR * need)
-        mid = Surface(*_qecd(v, f, need, entry["area_mm2"], relax_iterations=0, preserve_normal=False)[:2])
-        entry["mid"] = mid
+        mid = Surface(*_qecd(v, f, need, entry.area_mm2, relax_iterations=0, preserve_normal=False)[:2])
+        entry.mid = mid
     return mid, int(len(mid.faces))
 
 
@@ -168,7 +172,7 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     from fourdmesh.surface import Surface
 
     v, f = surface.vertices, surface.faces
-    loop = _Topology(f, len(v)).boundary_loops()[0]  # one disk: one loop, running as its faces do
+    loop = Topology(f, len(v)).boundary_loops()[0]  # one disk: one loop, running as its faces do
     step = float(np.linalg.norm(v[np.roll(loop, -1)] - v[loop], axis=1).mean())
     normals = np.nan_to_num(igl.per_vertex_normals(v, f)[loop])
     top = v[loop] + 4.0 * step * normals
@@ -180,7 +184,7 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     keep = target + len(skirt)
     vo, fo = fast_simplification.simplify(vs, fs, target_reduction=1.0 - keep / len(fs), agg=7)
     on_border = np.zeros(len(vo), dtype=bool)
-    on_border[_Topology(fo, len(vo)).boundary_edges.ravel()] = True
+    on_border[Topology(fo, len(vo)).boundary_edges.ravel()] = True
     fo = fo[~on_border[fo].any(axis=1)]
     used = np.flatnonzero(np.bincount(fo.ravel(), minlength=len(vo)))
     remap = np.full(len(vo), -1, dtype=np.int64)
@@ -193,7 +197,9 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     return out_v, out_f
 
 
-def _target_faces(surface: Surface, edge_length_mm, faces, area_mm2: float | None = None) -> int:
+def target_faces(surface: Surface, edge_length_mm, faces, area_mm2: float | None = None) -> int:
+    """The face count a decimation aims at: ``faces``, or the count of equilateral triangles of side
+    ``edge_length_mm`` (default :func:`default_edge_length_mm`) that cover the surface."""
     where = surface.source or "surface"
     if faces is not None:
         if int(faces) < 2:
@@ -257,7 +263,7 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
 
 def _boundary_polyline(surface: Surface) -> np.ndarray:
     """(k, 2, 3) segments of the boundary (one disk: one loop)."""
-    loop = _Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
+    loop = Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
     p = surface.vertices[loop]
     return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
 
@@ -305,7 +311,7 @@ def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple
     v0, f0 = v, f
     v, f, done = v.copy(), f.copy(), 0
     while True:
-        topo = _Topology(f, len(v))
+        topo = Topology(f, len(v))
         e = topo.edges
         lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
         on_boundary = np.zeros(len(v), dtype=bool)

@@ -301,18 +301,23 @@ def _shrinkage_front(surface, options, profile, st, info):
     from .fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
     from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
-    from .surface import decimate, default_edge_length_mm, outline_deviation_mm
+    from .surface import decimate, default_edge_length_mm, outline_deviation_mm, prepare_decimation
 
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)
     auto = options.edge_length_mm is None and options.faces is None
     base = default_edge_length_mm(surface)
     first: list = []  # the first try's mesh and the input's face count
+    prepared: dict = {}  # per input (the surface, the first try's mesh): what decimating it again reuses
 
     def try_one(length):
         with st.stage("decimate"):
             # Longer beams are decimated from the first try's mesh, not the (large) input again.
-            mesh, dec = decimate(first[0] if first else surface, edge_length_mm=length, faces=options.faces)
+            coarser = bool(first)
+            source = first[0] if coarser else surface
+            if coarser not in prepared:
+                prepared[coarser] = prepare_decimation(source)
+            mesh, dec = decimate(source, edge_length_mm=length, faces=options.faces, prepared=prepared[coarser])
             if not first:
                 first.extend((mesh, dec["faces_before"]))
             else:

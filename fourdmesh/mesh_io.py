@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
-from fourdmesh.mesh_topology import _check_arrays, _Topology
+from fourdmesh.mesh_topology import check_arrays, Topology
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 MESH_FORMATS = ("stl", "obj", "ply", "off", "glb")
@@ -118,13 +118,13 @@ def _clean(vertices: np.ndarray, faces: np.ndarray, source: str) -> Surface:
 
     if len(faces) == 0:
         raise SurfaceError(f"{source}: the mesh is empty (no triangles)")
-    _check_arrays(source, vertices, faces)
-    v, f = _merge_vertices(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    check_arrays(source, vertices, faces)
+    v, f = merge_vertices(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
     f = _orient_consistently(f, len(v))
     return Surface(v, f, source)
 
 
-def _merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices equal to 8 decimals (as trimesh's merge_vertices) and drop unused ones.
 
     STL stores each triangle's corners separately (float32 rounding, so equal corners are
@@ -144,7 +144,7 @@ def _merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _orient_consistently(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """Flip faces so that neighbours agree (BFS over edge-adjacency); leave non-manifold alone."""
-    topo = _Topology(faces, n_vertices)
+    topo = Topology(faces, n_vertices)
     if topo.non_manifold_edges or topo.consistent:
         return faces
     import trimesh

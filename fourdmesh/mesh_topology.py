@@ -12,7 +12,7 @@ import numpy as np
 from fourdmesh.errors import SurfaceError
 
 
-def _check_arrays(where: str, v: np.ndarray, f: np.ndarray) -> None:
+def check_arrays(where: str, v: np.ndarray, f: np.ndarray) -> None:
     """Finite coordinates and face indices that exist (faces non-empty)."""
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v).all(axis=1)).sum())
@@ -21,7 +21,7 @@ def _check_arrays(where: str, v: np.ndarray, f: np.ndarray) -> None:
         raise SurfaceError(f"{where}: faces refer to vertices that do not exist; the file is corrupt")
 
 
-class _Topology:
+class Topology:
     """Edge/vertex incidence of a triangle list, computed once (vectorised)."""
 
     def __init__(self, faces: np.ndarray, n_vertices: int):
@@ -136,12 +136,12 @@ def check_open_disk(surface: Surface) -> None:
             raise SurfaceError(f"{where}: this is a point cloud ({len(v)} points, no triangles); "
                                "export the surface as a mesh")
         raise SurfaceError(f"{where}: the mesh is empty (no triangles)")
-    _check_arrays(where, v, f)
+    check_arrays(where, v, f)
     unused = int((np.bincount(f.ravel(), minlength=len(v)) == 0).sum())
     if unused:
         raise SurfaceError(f"{where}: {unused} vertices belong to no triangle; remove them (load_surface does)")
     _check_degenerate(where, v, f)
-    topo = _Topology(f, len(v))
+    topo = Topology(f, len(v))
     if topo.non_manifold_edges:
         a, b = topo.edges[np.flatnonzero(topo.edge_face_count > 2)[0]]
         raise SurfaceError(f"{where}: {topo.non_manifold_edges} non-manifold edges (shared by more than "
@@ -172,7 +172,7 @@ def _check_degenerate(where: str, v: np.ndarray, f: np.ndarray) -> None:
                            f"{int(np.flatnonzero(zero)[0])}; clean the mesh before exporting it")
 
 
-def _check_disk_topology(where: str, v: np.ndarray, topo: _Topology) -> None:
+def _check_disk_topology(where: str, v: np.ndarray, topo: Topology) -> None:
     loops = topo.boundary_loop_labels()
     n_loops = int(loops.max()) + 1 if len(loops) else 0
     chi = topo.euler_characteristic

@@ -17,18 +17,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from fourdmesh.decimation import (  # noqa: F401 - re-exported
-    _INPUT_CACHE,
     MIN_PRINTABLE_EDGE_MM,
-    _boundary_polyline,
-    _target_faces,
+    DecimationInput,
     decimate,
     default_edge_length_mm,
     mesh_quality,
     outline_deviation_mm,
+    prepare_decimation,
     surface_area_mm2,
 )
 from fourdmesh.mesh_io import FORMATS, UNITS_TO_MM, load_surface  # noqa: F401 - re-exported
-from fourdmesh.mesh_topology import _Topology, check_open_disk  # noqa: F401 - re-exported
+from fourdmesh.mesh_topology import Topology, check_open_disk  # noqa: F401 - re-exported
 
 
 @dataclass

@@ -22,13 +22,13 @@ from fourdmesh.flatten.shrinkage import (
     spectral_conformal_map,
     surviving_b_norm,
 )
-from fourdmesh.surface import Surface, _Topology, decimate, load_surface
+from fourdmesh.surface import Surface, Topology, decimate, load_surface
 
 DATA = Path(__file__).parent / "data"
 
 
 def _edge_ratio(s: Surface, uv: np.ndarray) -> np.ndarray:
-    e = _Topology(s.faces, len(s.vertices)).edges
+    e = Topology(s.faces, len(s.vertices)).edges
     l3 = np.linalg.norm(s.vertices[e[:, 1]] - s.vertices[e[:, 0]], axis=1)
     l2 = np.linalg.norm(uv[e[:, 1]] - uv[e[:, 0]], axis=1)
     return l2 / l3
@@ -325,7 +325,7 @@ def test_nested_dissection_is_a_permutation_and_both_orderings_give_the_same_map
     from fourdmesh.flatten import shrinkage as sh
 
     s = samples.leaf_lampshade(spacing_mm=4.0)
-    edges = _Topology(s.faces, len(s.vertices)).edges
+    edges = Topology(s.faces, len(s.vertices)).edges
     p = sh.nested_dissection_order(s.vertices, edges, leaf=16)
     np.testing.assert_array_equal(np.sort(p), np.arange(len(s.vertices)))
     maps = {}

@@ -12,7 +12,7 @@ from fourdmesh import samples
 from fourdmesh.errors import SurfaceError, UserError
 from fourdmesh.surface import (
     Surface,
-    _Topology,
+    Topology,
     check_open_disk,
     decimate,
     default_edge_length_mm,
@@ -35,7 +35,7 @@ ALL_SAMPLES = {
 
 
 def _boundary_vertex_count(s: Surface) -> int:
-    return len(np.unique(_Topology(s.faces, len(s.vertices)).boundary_edges))
+    return len(np.unique(Topology(s.faces, len(s.vertices)).boundary_edges))
 
 
 def _signed_area_z(s: Surface) -> np.ndarray:
@@ -103,7 +103,7 @@ def test_stl_soup_vertices_are_merged():
     raw = trimesh.load(DATA / "bunny_patch.stl", process=False)
     assert len(raw.vertices) == 3 * len(raw.faces)  # an STL stores every corner
     s = load_surface(DATA / "bunny_patch.stl")
-    topo = _Topology(s.faces, len(s.vertices))
+    topo = Topology(s.faces, len(s.vertices))
     assert len(s.vertices) < len(raw.vertices) / 2
     assert topo.euler_characteristic == 1
 
@@ -306,23 +306,26 @@ def test_outline_deviation_measures_a_known_offset():
 
 
 def test_dense_input_goes_through_a_reused_intermediate_mesh():
-    import fourdmesh.surface as surface_mod
+    from fourdmesh.surface import prepare_decimation
 
     cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces
-    out1, info1 = decimate(cap, edge_length_mm=25.0)
+    prepared = prepare_decimation(cap)
+    out1, info1 = decimate(cap, edge_length_mm=25.0, prepared=prepared)
     assert 3600 <= info1["intermediate_faces"] <= 4400
-    mid = next(iter(surface_mod._INPUT_CACHE.values()))["mid"]
-    out2, info2 = decimate(cap, edge_length_mm=35.0)
-    assert next(iter(surface_mod._INPUT_CACHE.values()))["mid"] is mid  # reused, not recomputed
+    mid = prepared.mid
+    out2, info2 = decimate(cap, edge_length_mm=35.0, prepared=prepared)
+    assert prepared.mid is mid  # reused, not recomputed
     for out, info in ((out1, info1), (out2, info2)):
         check_open_disk(out)
         assert info["outline_deviation_mm"] < 0.15 * info["edge_length_target_mm"]
         assert info["min_angle_deg"] > 20.0
-    # A changed input is a different key: no stale intermediate.
+    # A call without `prepared` starts afresh; one prepared for another surface is refused.
     moved = Surface(cap.vertices * 1.1, cap.faces, "scaled")
     _, info3 = decimate(moved, edge_length_mm=25.0)
-    assert next(iter(surface_mod._INPUT_CACHE.values()))["mid"] is not mid
     assert info3["faces_after"] > info1["faces_after"]  # 1.21x the area at the same edge length
+    assert prepared.mid is mid
+    with pytest.raises(ValueError, match="another surface"):
+        decimate(moved, edge_length_mm=25.0, prepared=prepared)
 
 
 @pytest.mark.parametrize("make", [
@@ -415,7 +418,7 @@ def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
     check_open_disk(Surface(v2, f2))
     assert _min_angle(v2, f2) > before
     assert np.linalg.norm(v2 - [-50.0, -50.0, 0.0], axis=1).min() < 1e-12  # the corner stayed put
-    lengths = np.linalg.norm(np.diff(v2[_Topology(f2, len(v2)).edges], axis=1)[:, 0], axis=1)
+    lengths = np.linalg.norm(np.diff(v2[Topology(f2, len(v2)).edges], axis=1)[:, 0], axis=1)
     assert lengths.min() > 0.3 * 25.0
     # Nothing shorter than the limit: the mesh comes back as it was, the same arrays.
     v3, f3, n3 = _collapse_short_edges(plate.vertices, plate.faces, 0.3 * 25.0)

@@ -40,7 +40,7 @@ import scipy.sparse.linalg as spla
 
 from fourdmesh.errors import SurfaceError
 from fourdmesh.pattern import FlatMesh
-from fourdmesh.surface import Surface, _Topology, check_open_disk
+from fourdmesh.surface import Surface, Topology, check_open_disk
 
 
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
@@ -65,7 +65,7 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
 
 def boundary_half_edges(F: np.ndarray, n: int) -> np.ndarray:
     """Boundary edges (i, j) in the direction the faces run them: the boundary is CCW for CCW faces."""
-    topo = _Topology(F, n)
+    topo = Topology(F, n)
     he = topo.half_edges
     on_boundary = topo.edge_face_count[topo.half_edge_to_edge] == 1
     return he[on_boundary]
@@ -131,7 +131,7 @@ def spectral_conformal_map(V, F, *, tol: float = 1e-10, max_iter: int = 100, inf
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     n = len(V)
-    topo = _Topology(F, n)
+    topo = Topology(F, n)
     bedges = topo.half_edges[topo.edge_face_count[topo.half_edge_to_edge] == 1]
     if len(bedges) == 0:
         raise SurfaceError("the surface has no boundary; a conformal flat map needs an open disk")
@@ -336,7 +336,7 @@ def flatten_shrinkage(surface: Surface) -> FlatMesh:
     uv = spectral_conformal_map(V, F, info=solver)
     uv = _orient_ccw(uv, F)
     uv = _principal_frame(uv)
-    edges = _Topology(F, len(V)).edges
+    edges = Topology(F, len(V)).edges
     l1 = np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1)
     # Area-matched first, so that `scale` says how much the pattern grows over the surface.
     uv *= np.sqrt(_area(V, F) / _flat_area(uv, F).sum())

@@ -13,7 +13,7 @@ import pytest
 
 from fourdmesh import samples
 from fourdmesh.flatten.shrinkage import spectral_conformal_map
-from fourdmesh.surface import Surface, _Topology, check_open_disk, decimate, load_surface
+from fourdmesh.surface import Surface, Topology, check_open_disk, decimate, load_surface
 
 pytestmark = pytest.mark.bench
 
@@ -48,7 +48,7 @@ def _call_lscm(igl, V, F, pinned):
 
 
 def _spread(s: Surface, uv: np.ndarray) -> float:
-    e = _Topology(s.faces, len(s.vertices)).edges
+    e = Topology(s.faces, len(s.vertices)).edges
     r = np.linalg.norm(uv[e[:, 1]] - uv[e[:, 0]], axis=1) / np.linalg.norm(
         s.vertices[e[:, 1]] - s.vertices[e[:, 0]], axis=1)
     return float(r.max() / r.min())
@@ -89,15 +89,13 @@ def test_load_check_decimate_100k(tmp_path):
     trimesh.Trimesh(src.vertices, src.faces, process=False).export(path)  # a binary STL soup
     t_load, s = _best_of(lambda: load_surface(path))
     t_check, _ = _best_of(lambda: check_open_disk(s))
-    import fourdmesh.surface as surface_mod
+    from fourdmesh.surface import prepare_decimation
 
-    def cold():
-        surface_mod._INPUT_CACHE.clear()  # the first call on an input: no memo
-        return decimate(s)
-
-    t_dec, (out, info) = _best_of(cold)
+    t_dec, (out, info) = _best_of(lambda: decimate(s))  # no `prepared`: every call starts afresh
     # design's edge-length search: later calls on the same input, longer beams.
-    t_warm, _ = _best_of(lambda: decimate(s, edge_length_mm=1.25 * info["edge_length_target_mm"]))
+    prepared = prepare_decimation(s)
+    decimate(s, prepared=prepared)
+    t_warm, _ = _best_of(lambda: decimate(s, edge_length_mm=1.25 * info["edge_length_target_mm"], prepared=prepared))
     t_trimesh, _ = _best_of(lambda: trimesh.load(path))  # reference: trimesh's own load + process
     print(f"\n[bench surface] {len(s.faces)} faces ({path.stat().st_size / 1e6:.1f} MB STL) | "
           f"load {t_load:.3f} s (trimesh.load alone {t_trimesh:.3f} s) | check {t_check:.3f} s | "
