@@ -106,7 +106,8 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
         out = try_one(length)
         pattern = out[0]
         fid = measure(out)
-        bad = int((~pattern.feasible).sum())
+        # A try that keeps no beam is no design, however "feasible" its empty edge list is.
+        bad = int((~pattern.feasible).sum()) if len(pattern.flat.edges) else 1
         worst, need = _worst_and_needed(pattern)
         tries.append(DensityTry(float(length), int(len(pattern.flat.edges)), bad, fid.max_mm, fid.max_pct, worst, need))
         return out, fid, bad
@@ -143,7 +144,7 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
         return out, fid, DensityVerdict(method, True, decided, t.length_mm, bound_mm, diagonal_mm, msg, tries,
                                         searched=not given)
     out, fid, _ = fallback
-    best = min((t for t in tries if t.deviation_mm <= bound_mm or given), key=lambda t: t.infeasible, default=tries[0])
+    best = min((t for t in tries if t.deviation_mm <= bound_mm or given), key=lambda t: (t.edges == 0, t.infeasible), default=tries[0])
     kw = {}
     if needed_dev is not None:
         decided = "fidelity bound"
@@ -159,7 +160,8 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
 
 def _material_limit(pattern, best: DensityTry, unit: str, bound_mm: float, pct, kw: dict) -> tuple[str, str]:
     lead = (f"no {unit} within --max-deviation {bound_mm:.2f} mm ({pct(bound_mm):.1f} %) is feasible: at best "
-            f"({best.length_mm:.1f} mm) {best.infeasible} of {best.edges} edges cannot reach their target")
+            f"({best.length_mm:.1f} mm) " + (f"{best.infeasible} of {best.edges} edges cannot reach their target"
+                                             if best.edges else "the net keeps no beam on the surface"))
     if pattern.flat.method == "shrinkage":
         alpha = pattern.params["alpha"]
         if best.needed is not None:

@@ -150,6 +150,9 @@ def bending_fidelity(surface, flat, *, samples: int = _SAMPLES) -> Fidelity:
     from scipy.spatial import cKDTree
 
     v3 = flat.vertices_3d
+    if len(flat.edges) == 0:  # a net too coarse to keep one beam on the surface follows none of it
+        return Fidelity(max_mm=math.inf, mean_mm=math.inf, diagonal_mm=diagonal_mm(surface.vertices),
+                        measure="surface to beam")
     s, e = v3[flat.edges[:, 0]], v3[flat.edges[:, 1]]
     mid = flat.info.get("arc_midpoints_3d")
     mid = (s + e) / 2 if mid is None or len(mid) != len(s) else np.asarray(mid, dtype=float)

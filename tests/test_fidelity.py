@@ -119,3 +119,23 @@ def test_arc_points_lie_on_the_circle_through_the_three_points():
     seg = fidelity.arc_points(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([[2.0, 0, 0]]), step_mm=0.5)
     np.testing.assert_allclose(seg[:, 1:], 0.0)
     assert seg[0, 0] == 0.0 and seg[-1, 0] == 2.0
+
+
+def test_a_net_that_keeps_no_beam_is_infinitely_far_and_never_chosen():
+    """QA: a curved CAD patch (fandisk) at the widest spacing kept no beam; measuring it was an internal
+    error (np.concatenate of nothing) instead of a refusal."""
+    from types import SimpleNamespace
+
+    from fourdmesh.density import search_density
+
+    surface = samples.plane(100.0, n=4)
+    empty = SimpleNamespace(vertices_3d=np.zeros((0, 3)), edges=np.zeros((0, 2), dtype=int), info={},
+                            method="bending")
+    fid = fidelity.bending_fidelity(surface, empty)
+    assert math.isinf(fid.max_mm) and fid.measure == "surface to beam"
+    pattern = SimpleNamespace(flat=empty, feasible=np.zeros(0, bool), required_mm=np.zeros(0),
+                              available_mm=np.zeros(0), params={"theta_rad_per_mm": 0.0175})
+    out, got, verdict = search_density([90.0], lambda s: (pattern,), lambda out: fid, 30.0, method="bending",
+                                       diagonal_mm=141.0)
+    assert not verdict.ok and verdict.tries[0].infeasible == 1 and verdict.tries[0].edges == 0
+    assert "keeps no beam" in verdict.message and "\n" not in verdict.message
