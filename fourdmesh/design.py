@@ -297,7 +297,7 @@ def _density_info(info: dict, fid, verdict, pattern) -> None:
 def _shrinkage_front(surface, options, profile, st, info):
     from dataclasses import asdict
 
-    from .density import SEARCH_FACTORS, search_density
+    from .density import FINER_FACTORS, SEARCH_FACTORS, search_density
     from .fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
     from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
@@ -313,14 +313,15 @@ def _shrinkage_front(surface, options, profile, st, info):
     def try_one(length):
         with st.stage("decimate"):
             # Longer beams are decimated from the first try's mesh, not the (large) input again.
-            coarser = bool(first)
+            # Shorter ones (the fidelity bound's finer tries) start again from the input.
+            coarser = bool(first) and length >= first[2]
             source = first[0] if coarser else surface
             if coarser not in prepared:
                 prepared[coarser] = prepare_decimation(source)
             mesh, dec = decimate(source, edge_length_mm=length, faces=options.faces, prepared=prepared[coarser])
             if not first:
-                first.extend((mesh, dec["faces_before"]))
-            else:
+                first.extend((mesh, dec["faces_before"], length))
+            elif coarser:
                 dec.update(faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
         with st.stage("flatten"):
             # SCP, then the layout that spends the shrink budget where each edge has room.
@@ -337,8 +338,9 @@ def _shrinkage_front(surface, options, profile, st, info):
 
     bound = max_deviation_mm(options.max_deviation, "shrinkage", surface.vertices)
     lengths = [base * f for f in SEARCH_FACTORS] if auto else [options.edge_length_mm or 0.0]
+    finer = [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
     out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
-                                       diagonal_mm=diagonal_mm(surface.vertices), given=not auto)
+                                       diagonal_mm=diagonal_mm(surface.vertices), given=not auto, finer=finer)
     pattern, info["decimate"], info["turned_on_bed_rad"], _, layout = out
     flat = pattern.flat
     info["flatten"] = dict(flat.info)

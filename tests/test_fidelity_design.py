@@ -107,3 +107,18 @@ def test_the_report_says_room_margin_fidelity_and_the_deciding_limit(profile, tm
     text = (out / "report.txt").read_text()
     for words in ("actuator room:", "worst margin", "shrink-budget layout:", "fidelity: Hausdorff", "decided by"):
         assert words in text
+
+
+def test_a_default_length_too_coarse_for_the_bound_searches_shorter_beams(profile):
+    """bunny_back at the default 25 mm beams is feasible but 3.1 % off; shorter beams are both feasible
+    and within 2 %, so a refusal saying no length is both would be false (QA sweep, issue 15)."""
+    from pathlib import Path
+
+    path = Path(__file__).parent / "data" / "bunny_back.stl"
+    res = run_design(str(path), DesignOptions(simulate=False), profile)
+    tries = res.verdict.tries
+    assert res.feasible and res.verdict.ok and res.verdict.decided_by == "fidelity bound"
+    assert tries[0].infeasible == 0 and tries[0].deviation_pct > 2.0  # the default length alone is refused
+    assert tries[-1].length_mm < tries[0].length_mm and tries[-1].deviation_pct <= 2.0
+    fid = res.stage_info["fidelity"]
+    assert fid["max_pct_of_diagonal"] <= 2.0 and fid["max_mm"] == pytest.approx(tries[-1].deviation_mm)
