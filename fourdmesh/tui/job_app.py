@@ -395,33 +395,30 @@ class JobApp(App[JobOutcome]):
         job.resume()
 
     def action_cancel_job(self) -> None:
-        job = self._job()
-        if job is None or self._refuse_if_final("cancel"):
-            return
+        def cancel(job) -> None:
+            self._log("cancel requested: the profile's cancel G-code runs (heaters off, park)", "cyan")
+            job.cancel()
 
-        def answered(yes: bool | None) -> None:
-            if yes:
-                self._log("cancel requested: the profile's cancel G-code runs (heaters off, park)", "cyan")
-                job.cancel()
-
-        self.push_screen(ConfirmScreen("Cancel this print? The printer stops, turns its heaters off and "
-                                       "parks; the job cannot be resumed where it stopped.",
-                                       yes="Cancel the print", no="Keep printing", danger=True), answered)
+        self._confirm_then("cancel", ConfirmScreen("Cancel this print? The printer stops, turns its heaters "
+                                                   "off and parks; the job cannot be resumed where it stopped.",
+                                                   yes="Cancel the print", no="Keep printing", danger=True), cancel)
 
     def action_emergency_stop(self) -> None:
+        def stop(job) -> None:
+            self._log("EMERGENCY STOP: M112 sent", "bold red")
+            # The write goes out at once on the link, ahead of the job's queue; off the UI thread.
+            self.run_worker(job.emergency_stop, thread=True, group="estop", exit_on_error=False)
+
+        self._confirm_then("stop", ConfirmScreen("EMERGENCY STOP? M112 halts the printer at once; it must then "
+                                                 "be reset (power cycle or M999) before it prints again.",
+                                                 yes="STOP NOW", no="Back", danger=True), stop)
+
+    def _confirm_then(self, what: str, question: ConfirmScreen, act) -> None:
+        """Ask ``question`` about the running job and, on yes, ``act(job)``; nothing once it is over."""
         job = self._job()
-        if job is None or self._refuse_if_final("stop"):
+        if job is None or self._refuse_if_final(what):
             return
-
-        def answered(yes: bool | None) -> None:
-            if yes:
-                self._log("EMERGENCY STOP: M112 sent", "bold red")
-                # The write goes out at once on the link, ahead of the job's queue; off the UI thread.
-                self.run_worker(job.emergency_stop, thread=True, group="estop", exit_on_error=False)
-
-        self.push_screen(ConfirmScreen("EMERGENCY STOP? M112 halts the printer at once; it must then be "
-                                       "reset (power cycle or M999) before it prints again.",
-                                       yes="STOP NOW", no="Back", danger=True), answered)
+        self.push_screen(question, lambda yes: act(job) if yes else None)
 
     def _refuse_if_final(self, what: str) -> bool:
         if self.job_state is not None and self.job_state.final:
