@@ -346,7 +346,7 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
 
 def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal, *, alpha, target,
               owner=None, limits=None) -> PiecesResult:
-    from .design import DesignResult, _title
+    from .design import DesignResult, _title, predict_morph
     from .joins import add_labels, halve_cut_beams, length_after_mm
 
     if owner is None:
@@ -374,6 +374,8 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
         res = DesignResult(options=options, profile=profile, title=f"{title} {name}",
                            surface_source=surface.source, flat=flat, pattern=pattern, toolpaths=toolpaths,
                            gcode=lines, estimate=est, calibration=cal, timings={}, stage_info=info)
+        if options.simulate:  # every design says where its shape lands; a piece is a design of its own
+            res.simulation = predict_morph(pattern, profile, info)
         missing = [labels[e] for e, ok in label_fits.items() if not ok]
         if missing:
             res.notes.append(f"join label(s) {', '.join(map(str, sorted(missing)))} did not fit on their half "

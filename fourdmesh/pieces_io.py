@@ -26,8 +26,9 @@ import numpy as np
 
 from .errors import UserError
 
-ONE_PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg")
-PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json")
+ONE_PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "simulation.json", "predicted.obj")
+PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json", "simulation.json",
+               "predicted.obj")
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2")
 
 
@@ -167,7 +168,7 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
     G-code (every piece's) only when every piece is feasible or infeasible edges are allowed,
     as for one piece. Stale one-piece outputs and piece folders beyond the count are removed.
     """
-    from .design import check_outdir, pattern_json
+    from .design import check_outdir, pattern_json, simulation_files
     from .preview import svg_text
     from .report import format_report
 
@@ -186,6 +187,7 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
         contents[f"{pc.name}/report.json"] = json.dumps(rep, indent=2) + "\n"
         if with_gcode:
             contents[f"{pc.name}/pattern.gcode"] = "\n".join(pc.result.gcode) + "\n"
+        contents.update({f"{pc.name}/{k}": v for k, v in simulation_files(pc.result).items()})
     if with_gcode and shared_beds(result):
         for b in beds_of(result):
             lines = b.gcode if b.gcode is not None else result.pieces[b.pieces[0]].result.gcode

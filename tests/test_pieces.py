@@ -185,8 +185,12 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
     pj = json.loads((out / "pieces.json").read_text())
     assert [p["folder"] for p in pj["pieces"]] == [f"piece-{i + 1}" for i in range(rep["pieces"])]
     for p in pj["pieces"]:
-        for name in ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json"):
+        for name in ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json",
+                     "simulation.json", "predicted.obj"):
             assert (out / p["folder"] / name).is_file()
+        # Each piece says where its own shape lands after triggering.
+        piece_rep = json.loads((out / p["folder"] / "report.json").read_text())
+        assert piece_rep["simulation"]["deviation_mm"]["max"] >= 0
         flat = json.loads((out / p["folder"] / "pattern.json").read_text())
         from fourdmesh.split import fits_rectangle
 
