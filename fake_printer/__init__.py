@@ -5,7 +5,8 @@ fourdmesh never imports this package: it is the other end of the wire.
 """
 
 from .config import PrinterConfig
-from .firmware import Firmware, checksum
+from .firmware import Firmware
+from .lines import checksum
 from .server import FakePrinter
 
 __all__ = ["FakePrinter", "Firmware", "PrinterConfig", "checksum"]
