@@ -113,8 +113,7 @@ def design(surface_or_path, options, profile, *, pieces: int | None = None, max_
             result = run_design(surface_or_path, options, profile, progress=progress)
         except TooLarge as exc:
             if pieces == 1:
-                text = str(exc).replace("splitting comes later: ", "drop --pieces 1 to design it in pieces, or ")
-                raise TooLarge(text) from None
+                raise
             reason = str(exc).split(";")[0]
         except UserError as exc:
             # No density of one piece is feasible within the fidelity bound (density.DesignRefused):

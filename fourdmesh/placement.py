@@ -112,13 +112,14 @@ def _too_large(size_x: float, size_y: float, profile, *, about: bool) -> UserErr
     if about:
         return UserError(
             f"the pattern is about {size_x:.0f} x {size_y:.0f} mm but {profile.name} prints at most "
-            f"{px1 - px0:g} x {py1 - py0:g} mm (bed less a {profile.bed_margin_mm:g} mm margin); splitting comes "
-            "later: design a smaller surface (check --units) or use a larger printer")
+            f"{px1 - px0:g} x {py1 - py0:g} mm (bed less a {profile.bed_margin_mm:g} mm margin); let `design` cut it "
+            "into pieces (drop --pieces 1; --max-piece WxH sets their size), design a smaller surface (check --units) "
+            "or use a larger printer")
     return UserError(
         f"the pattern is {size_x:.1f} x {size_y:.1f} mm but {profile.name} prints at most "
         f"{px1 - px0:g} x {py1 - py0:g} mm (bed {profile.build_volume.x_mm:g} x {profile.build_volume.y_mm:g} mm "
-        f"less a {profile.bed_margin_mm:g} mm margin); splitting comes later: design a smaller surface "
-        f"or use a larger printer")
+        f"less a {profile.bed_margin_mm:g} mm margin); let `design` cut it into pieces (drop --pieces 1; "
+        f"--max-piece WxH sets their size), design a smaller surface or use a larger printer")
 
 
 def fits(size_x: float, size_y: float, profile, *, tolerance_mm: float = 0.0) -> bool:

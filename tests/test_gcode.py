@@ -243,7 +243,7 @@ def test_too_big_pattern_is_refused_with_both_sizes(profile):
     with pytest.raises(UserError) as err:
         gcode.place_on_bed(plan_toolpaths(big, profile), profile)
     msg = str(err.value)
-    assert "600.0 x 7.3 mm" in msg and "500 x 300 mm" in msg and "splitting comes later" in msg
+    assert "600.0 x 7.3 mm" in msg and "500 x 300 mm" in msg and "into pieces" in msg
     assert "\n" not in msg
 
 
