@@ -176,9 +176,9 @@ def test_layers_without_comments_are_counted_from_z(profile):
 
 def test_streams_in_constant_memory(profile, tmp_path, monkeypatch):
     """Memory is bounded by the chunk and the batches, not by the file: shrunk here to show it."""
-    from fourdmesh import estimate, machine, planner
+    from fourdmesh import estimate, gcode_tokens, planner
 
-    monkeypatch.setattr(machine, "CHUNK_BYTES", 1 << 14)
+    monkeypatch.setattr(gcode_tokens, "CHUNK_BYTES", 1 << 14)
     monkeypatch.setattr(planner, "_BATCH", 1024)
     monkeypatch.setattr(estimate, "_PUSH_MOVES", 1024)
 

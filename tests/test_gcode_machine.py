@@ -149,15 +149,15 @@ def test_chunk_tokeniser_reads_what_parse_line_reads():
 @given(st.text(alphabet="GMTXYZEFSPN0123456789.-+eE ;()\tgx_*", max_size=24))
 def test_parse_line_fast_path_reads_what_the_grammar_reads(line):
     """parse_line's split-based path (plain upper-case lines) against its regular grammar."""
-    from fourdmesh import machine
+    from fourdmesh import gcode_tokens as tokens
 
-    fast = machine._parse_plain(line) if ";" not in line and "(" not in line else None
+    fast = tokens._parse_plain(line) if ";" not in line and "(" not in line else None
     if fast is None:
         return
-    text = machine.strip_comment(line)
-    code = machine._CODE.match(text)
+    text = tokens.strip_comment(line)
+    code = tokens._CODE.match(text)
     assert code and fast.text == text
-    slow = machine._params(text[code.end():])
+    slow = tokens._params(text[code.end():])
     assert fast.params.keys() == slow.keys()
     assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(fast.params.values(), slow.values()))
 
