@@ -12,6 +12,7 @@ import json
 import sys
 import time
 
+from ..durations import clock
 from ..errors import GcodeError, PrinterError, UserError
 from ..gcodeparse import limits_from_profile, scan_safety
 from ..printer import job as jobmod
@@ -142,11 +143,11 @@ class PlainDisplay:
     def _progress_text(self, e: jobmod.Progress) -> str:
         total = f"/{e.lines_total}" if e.lines_total else ""
         layers = f"/{e.layers_total}" if e.layers_total else ""
-        eta = f"  ETA {_hms(e.eta_s)}" if e.eta_s is not None else ""
+        eta = f"  ETA {clock(e.eta_s)}" if e.eta_s is not None else ""
         if e.eta_printer_s is not None and e.eta_s is not None and abs(e.eta_printer_s - e.eta_s) > 60:
-            eta += f" (printer clock {_hms(e.eta_printer_s)})"
+            eta += f" (printer clock {clock(e.eta_printer_s)})"
         return (f"{self.state:9s} {e.lines_acked}{total} lines  layer {e.layer}{layers}  "
-                f"{100 * e.fraction:5.1f}%  elapsed {_hms(e.elapsed_s)}{eta}  {self.temps}")
+                f"{100 * e.fraction:5.1f}%  elapsed {clock(e.elapsed_s)}{eta}  {self.temps}")
 
     def _status(self, text: str) -> None:
         pad = " " * max(0, self._last_len - len(text))
@@ -168,13 +169,6 @@ def _temps_text(e: jobmod.Temperatures) -> str:
             return ""
         return f"{name} {actual:.0f}/{target or 0:.0f}C"
     return " ".join(t for t in (one("hotend", e.hotend_c, e.hotend_target_c), one("bed", e.bed_c, e.bed_target_c)) if t)
-
-
-def _hms(seconds: float | None) -> str:
-    if seconds is None:
-        return "-"
-    s = int(seconds)
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
 def json_display(event: jobmod.Event) -> None:

@@ -27,6 +27,7 @@ from textual.message import Message
 from textual.widget import Widget
 from textual.widgets import Footer, Header, ProgressBar, RichLog, Static
 
+from ..durations import clock
 from ..errors import UserError
 from ..printer.job import (Event, JobManager, JobState, OkTimeout, PrinterMessage, Progress,
                            ResendRequested, StateChanged, Temperatures)
@@ -79,13 +80,6 @@ class JobOpenFailed(Message):
     def __init__(self, message: str):
         super().__init__()
         self.message = message
-
-
-def clock(seconds: float | None) -> str:
-    if seconds is None:
-        return "--:--:--"
-    s = max(0, int(round(seconds)))
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
 def times_text(elapsed_s: float, eta_s: float | None, eta_printer_s: float | None, *,
