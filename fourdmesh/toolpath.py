@@ -200,18 +200,16 @@ class _BlockRasterizer:
     def build(self, keys) -> None:
         """Raster every key not yet rastered, all in one batch."""
         keys = [key for key in dict.fromkeys(keys) if key not in self.cache]
-        insets = {}
-        for i, nbrs, _ in keys:
-            if (i, nbrs) not in insets:
-                insets[(i, nbrs)] = self._convex_region(i, nbrs) if self.convex[i] else None
+        pairs = list(dict.fromkeys((i, nbrs) for i, nbrs, _ in keys))
+        insets = self._convex_regions([pair for pair in pairs if self.convex[pair[0]]])
         # Both angle parities of a porous block share its region.
-        self._fill_regions([pair for pair, inset in insets.items() if inset is None and pair not in self.regions])
-        jobs, solids = [], []
+        self._fill_regions([pair for pair in pairs if insets.get(pair) is None and pair not in self.regions])
+        jobs = []
         for i, nbrs, parity in keys:
             block = self.blocks[i]
             angle = block.raster_angle_rad + parity * math.pi / 2
             spacing = self.width / block.density
-            inset = insets[(i, nbrs)]
+            inset = insets.get((i, nbrs))
             if inset is not None:
                 rings, region = [inset], None  # convex: every link between rows stays inside
             else:
@@ -229,50 +227,56 @@ class _BlockRasterizer:
             else:
                 self.cache[key] = _Raster((tuple(polylines),))
 
-    def _interface_edges(self, i: int, nbrs: tuple[int, ...], ring, d, length) -> np.ndarray:
-        """Which edges of block i lie against a neighbour (tested a hair outside their midpoints)."""
-        shared = np.zeros(len(ring), dtype=bool)
-        if not nbrs:
+    def _interface_edges(self, group: list[tuple], ring, d, length) -> np.ndarray:
+        """Which edges of each block lie against a neighbour (tested a hair outside their midpoints)."""
+        shared = np.zeros(length.shape, dtype=bool)
+        tests = [(b, j) for b, (_, nbrs) in enumerate(group) for j in nbrs]
+        if not tests:
             return shared
-        normal_out = np.stack([d[:, 1], -d[:, 0]], axis=1) / length[:, None]
+        normal_out = np.stack([d[..., 1], -d[..., 0]], axis=-1) / length[..., None]
         probe = (ring + d / 2) + normal_out * (_TOUCH_MM / 2)
-        for j in nbrs:
-            shared |= shapely.contains_xy(self.fused[j], probe[:, 0], probe[:, 1])
+        rows, nbr = np.array(tests).T
+        at = probe[rows]  # (tests, n, 2)
+        hit = shapely.contains_xy(np.repeat(self.fused[nbr], at.shape[1]), at[..., 0].ravel(), at[..., 1].ravel())
+        np.logical_or.at(shared, rows, hit.reshape(len(tests), -1))
         return shared
 
-    def _convex_region(self, i: int, nbrs: tuple[int, ...]) -> np.ndarray | None:
-        """The convex block's edges moved in by half a line, interfaces out by half the overlap.
+    def _convex_regions(self, pairs: list[tuple]) -> dict[tuple, np.ndarray | None]:
+        """Each convex block's edges moved in by half a line, interfaces out by half the overlap.
 
         Exact (no buffering) while the line centres stay inside the block and the block's
         corners each touch the outline; None otherwise, and the general shapely path
-        takes over.
+        takes over. Blocks with as many corners are done together.
         """
-        ring = self.rings[i]
-        nxt = _NEXT(len(ring))
-        d = ring[nxt] - ring
-        length = np.hypot(d[:, 0], d[:, 1])
-        if np.any(length < 1e-9):
-            return None
-        shared = self._interface_edges(i, nbrs, ring, d, length)
-        if np.any(shared & shared[_PREV(len(ring))]) or self.grow > self.width / 2:
-            # Two interfaces meet at a corner: it may be a notch of the pattern's outline
-            # (where two beams touch at a joint), which an edge-by-edge inset cannot see.
-            return None
-        offset = np.where(shared, self.width / 2 - self.grow, self.width / 2)
-        n_in = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]  # CCW ring: interior on the left
-        c = np.einsum("ij,ij->i", n_in, ring) + offset  # edge k: n_in[k] . p = c[k]
-        prev = _PREV(len(ring))
-        # Vertex k joins edge k-1 and edge k: Cramer's rule on the two offset lines.
-        a1, b1, c1 = n_in[prev, 0], n_in[prev, 1], c[prev]
-        a2, b2, c2 = n_in[:, 0], n_in[:, 1], c
-        det = a1 * b2 - a2 * b1
-        if np.any(np.abs(det) < 1e-9):
-            return None
-        pts = np.stack([(c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det], axis=1)
-        nd = pts[nxt] - pts
-        if np.any(np.einsum("ij,ij->i", nd, d) <= 1e-9 * length):
-            return None  # an edge flipped: the inset lost a side (or vanished)
-        return pts
+        by_size: dict[int, list[tuple]] = {}
+        for pair in pairs:
+            by_size.setdefault(len(self.rings[pair[0]]), []).append(pair)
+        out: dict[tuple, np.ndarray | None] = {}
+        for n, group in by_size.items():
+            ring = np.stack([self.rings[i] for i, _ in group])  # (blocks, n, 2)
+            nxt, prev = _NEXT(n), _PREV(n)
+            d = ring[:, nxt] - ring
+            length = np.hypot(d[..., 0], d[..., 1])
+            bad = np.any(length < 1e-9, axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):  # the bad ones are dropped below
+                shared = self._interface_edges(group, ring, d, length)
+                # Two interfaces meeting at a corner may be a notch of the pattern's outline
+                # (where two beams touch at a joint), which an edge-by-edge inset cannot see.
+                bad |= np.any(shared & shared[:, prev], axis=1) | (self.grow > self.width / 2)
+                offset = np.where(shared, self.width / 2 - self.grow, self.width / 2)
+                n_in = np.stack([-d[..., 1], d[..., 0]], axis=-1) / length[..., None]  # CCW: interior on the left
+                c = np.einsum("bij,bij->bi", n_in, ring) + offset  # edge k: n_in[k] . p = c[k]
+                # Vertex k joins edge k-1 and edge k: Cramer's rule on the two offset lines.
+                a1, b1, c1 = n_in[:, prev, 0], n_in[:, prev, 1], c[:, prev]
+                a2, b2, c2 = n_in[..., 0], n_in[..., 1], c
+                det = a1 * b2 - a2 * b1
+                bad |= np.any(np.abs(det) < 1e-9, axis=1)
+                pts = np.stack([(c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det], axis=-1)
+                nd = pts[:, nxt] - pts
+                # An edge flipped: the inset lost a side (or vanished).
+                bad |= np.any(np.einsum("bij,bij->bi", nd, d) <= 1e-9 * length, axis=1)
+            out.update((pair, None if no else p) for pair, p, no in zip(group, pts, bad.tolist()))
+        return out
 
     def _fill_regions(self, pairs: list[tuple[int, tuple[int, ...]]]) -> None:
         """Where line centres may go: each block grown into its neighbours, inset by half a line."""
@@ -379,18 +383,28 @@ def _scan_segments(jobs: list[tuple]) -> list[np.ndarray]:
     pattern costs a few numpy operations. Rows go bottom to top; every other row runs
     right to left.
     """
-    edges, rows = [], []
-    for rings, to_frame, spacing_mm, solid in jobs:
-        frame = [ring @ to_frame.T for ring in rings]
-        e = np.vstack([np.concatenate([f, f[_NEXT(len(f))]], axis=1) for f in frame])
-        x1, y1, x2, y2 = e.T
-        y_lo, y_hi = float(min(y1.min(), y2.min())), float(max(y1.max(), y2.max()))
-        tol = 1e-6 * max(1.0, y_hi - y_lo)
-        level = (np.abs(y1 - y2) <= tol) & (np.abs(x1 - x2) > tol)
-        flat_lo = bool(np.any(level & (np.abs(y1 - y_lo) <= tol)))
-        flat_hi = bool(np.any(level & (np.abs(y1 - y_hi) <= tol)))
-        edges.append(e)
-        rows.append(_row_positions(y_lo, y_hi, spacing_mm, solid, flat_lo=flat_lo, flat_hi=flat_hi))
+    if not jobs:
+        return []
+    # Every ring of every job in one array: edge k runs from point k to the next of its ring.
+    frame = [ring @ to_frame.T for rings, to_frame, _, _ in jobs for ring in rings]
+    sizes = np.array([len(f) for f in frame])
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    pts = np.concatenate(frame)
+    e_all = np.concatenate([pts, pts[first + (np.arange(len(pts)) - first + 1) % np.repeat(sizes, sizes)]], axis=1)
+    per_job = np.add.reduceat(sizes, np.cumsum([0] + [len(job[0]) for job in jobs[:-1]]))
+    starts = np.cumsum(per_job) - per_job
+    job = np.repeat(np.arange(len(jobs)), per_job)
+    x1, y1, x2, y2 = e_all.T
+    y_lo = np.minimum.reduceat(np.minimum(y1, y2), starts)
+    y_hi = np.maximum.reduceat(np.maximum(y1, y2), starts)
+    tol = 1e-6 * np.maximum(1.0, y_hi - y_lo)
+    level = (np.abs(y1 - y2) <= tol[job]) & (np.abs(x1 - x2) > tol[job])
+    flat_lo = np.logical_or.reduceat(level & (np.abs(y1 - y_lo[job]) <= tol[job]), starts)
+    flat_hi = np.logical_or.reduceat(level & (np.abs(y1 - y_hi[job]) <= tol[job]), starts)
+    edges = np.split(e_all, starts[1:])
+    rows = [_row_positions(lo, hi, spacing_mm, solid, flat_lo=f_lo, flat_hi=f_hi)
+            for (_, _, spacing_mm, solid), lo, hi, f_lo, f_hi
+            in zip(jobs, y_lo.tolist(), y_hi.tolist(), flat_lo.tolist(), flat_hi.tolist())]
     out: list[np.ndarray] = [np.empty((0, 2, 2))] * len(jobs)
     order = sorted(range(len(jobs)), key=lambda n: (len(rows[n]), len(edges[n])))
     start = 0
