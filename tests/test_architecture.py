@@ -1,0 +1,158 @@
+"""The import rules of ARCHITECTURE.md, checked on the source (ast; nothing is imported or run)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "fourdmesh"
+
+FACES = ("cli", "tui")
+PRINTER = ("printer",)
+
+
+def _modules():
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(ROOT).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        yield path, parts
+
+
+def _imports(path: Path, parts: list[str]):
+    """(absolute dotted module, imported names) for every import in the file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    package = parts if path.name == "__init__.py" else parts[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, []
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            yield mod, [a.name for a in node.names]
+
+
+# Known breaches, each to be fixed by the module's owner (an entry that no longer occurs fails the test,
+# so the list only shrinks). Both are in the multi-piece design, still being edited when the rules
+# were first checked:
+KNOWN_FACE_IMPORTS = {
+    # The farm runner starts its TUI itself; the CLI should build the TUI and hand the farm a callback.
+    "fourdmesh/printer/farm.py imports fourdmesh.tui.farm_app",
+}
+KNOWN_PRIVATE_IMPORTS = {
+    # pieces builds each piece with the single design's helpers; design should make them public.
+    "fourdmesh/pieces.py: from fourdmesh.design import _actuate_shrinkage",
+    "fourdmesh/pieces.py: from fourdmesh.design import _title",
+}
+
+
+def _top(parts: list[str]) -> str:
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_fourdmesh_never_imports_fake_printer():
+    bad = [f"{p.relative_to(ROOT)}: {m}" for p, parts in _modules() for m, _ in _imports(p, parts)
+           if m.split(".")[0] == "fake_printer"]
+    assert not bad, bad
+
+
+def test_the_pipeline_does_not_import_the_printer_or_the_faces_and_the_printer_not_the_pipeline():
+    bad = []
+    for path, parts in _modules():
+        top = _top(parts)
+        for mod, _ in _imports(path, parts):
+            m = mod.split(".")
+            if m[0] != "fourdmesh" or len(m) < 2:
+                continue
+            target = m[1]
+            if top in FACES or parts[1:] in (["demo"], ["__main__"]):
+                continue  # the faces (and the demo, a face of its own) call both halves
+            if top in PRINTER:
+                if target not in PRINTER + ("errors", "fsutil", "profile", "gcodeparse", "machine", "estimate",
+                                            "planner", "durations", "pieces_io"):
+                    bad.append(f"{path.relative_to(ROOT)} imports {mod}")
+            elif target in FACES + PRINTER:
+                bad.append(f"{path.relative_to(ROOT)} imports {mod}")
+    assert sorted(set(bad) - KNOWN_FACE_IMPORTS) == [], "\n".join(sorted(set(bad) - KNOWN_FACE_IMPORTS))
+    assert KNOWN_FACE_IMPORTS <= set(bad), f"fixed, drop from KNOWN_FACE_IMPORTS: {KNOWN_FACE_IMPORTS - set(bad)}"
+
+
+def test_no_module_imports_another_modules_private_names():
+    bad = []
+    for path, parts in _modules():
+        for mod, names in _imports(path, parts):
+            if not mod.startswith("fourdmesh"):
+                continue
+            for name in names:
+                if name.startswith("_") and not name.startswith("__"):
+                    bad.append(f"{path.relative_to(ROOT)}: from {mod} import {name}")
+    assert sorted(set(bad) - KNOWN_PRIVATE_IMPORTS) == [], "\n".join(sorted(set(bad) - KNOWN_PRIVATE_IMPORTS))
+    assert KNOWN_PRIVATE_IMPORTS <= set(bad), f"fixed, drop from KNOWN_PRIVATE_IMPORTS: {KNOWN_PRIVATE_IMPORTS - set(bad)}"
+
+
+def _module_aliases(tree: ast.AST, parts: list[str], path: Path) -> dict[str, str]:
+    """Local name -> fourdmesh module, for ``import fourdmesh.x as y`` and ``from fourdmesh import x``."""
+    known = {".".join(p) for _, p in _modules()}
+    package = parts if path.name == "__init__.py" else parts[:-1]
+    out = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("fourdmesh") and a.asname:
+                    out[a.asname] = a.name
+        elif isinstance(node, ast.ImportFrom):
+            base = (".".join(package[: len(package) - (node.level - 1)] + ([node.module] if node.module else []))
+                    if node.level else node.module or "")
+            for a in node.names:
+                if f"{base}.{a.name}" in known:
+                    out[a.asname or a.name] = f"{base}.{a.name}"
+    return out
+
+
+def test_no_module_reaches_into_another_modules_private_names():
+    """``from fourdmesh import calibrate as cal; cal._open_for_update(...)`` is the same breach as importing it."""
+    bad = []
+    for path, parts in _modules():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        aliases = _module_aliases(tree, parts, path)
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                    and node.attr.startswith("_") and not node.attr.startswith("__")):
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {aliases[node.value.id]}.{node.attr}")
+    assert not bad, "\n".join(bad)
+
+
+# toolpath's two lru_caches (memoised raster geometry) are the toolpath owner's to replace.
+KNOWN_CACHES = {"fourdmesh/toolpath.py"}
+
+
+def test_no_module_keeps_state_in_module_globals():
+    """No memo decorators, no `global` rebinding, no module-level empty dict/list/set (a cache's start)."""
+    bad = []
+    for path, parts in _modules():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        rel = str(path.relative_to(ROOT))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Global):
+                bad.append(f"{rel}:{node.lineno}: global {', '.join(node.names)}")
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and rel not in KNOWN_CACHES:
+                for d in node.decorator_list:
+                    name = ast.unparse(d.func if isinstance(d, ast.Call) else d)
+                    if name.split(".")[-1] in ("lru_cache", "cache"):
+                        bad.append(f"{rel}:{node.lineno}: @{name} on {node.name}")
+        for node in tree.body:
+            value = node.value if isinstance(node, (ast.Assign, ast.AnnAssign)) else None
+            empty = (isinstance(value, (ast.Dict, ast.List, ast.Set)) and not getattr(value, "keys", None)
+                     and not getattr(value, "elts", None)) or (
+                isinstance(value, ast.Call) and ast.unparse(value.func) in ("dict", "list", "set", "OrderedDict",
+                                                                            "defaultdict", "deque")
+                and not value.args)
+            if empty:
+                bad.append(f"{rel}:{node.lineno}: {ast.unparse(node).split('=')[0].strip()} starts empty at module level")
+    assert not bad, "\n".join(bad)
