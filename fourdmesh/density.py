@@ -89,6 +89,13 @@ def _worst_and_needed(pattern) -> tuple[float, float | None]:
     return worst, need if np.isfinite(need) else None
 
 
+def _mean_edge_mm(flat) -> float | None:
+    v, e = getattr(flat, "vertices_3d", None), flat.edges
+    if v is None or not len(e):
+        return None
+    return float(np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1).mean())
+
+
 def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: float, *, method: str,
                    diagonal_mm: float, given: bool = False, finer=()):
     """Try ``lengths`` fine to coarse: ``try_one(L) -> (pattern, *rest)``, ``measure(out) -> Fidelity``.
@@ -109,6 +116,10 @@ def search_density(lengths, try_one: Callable, measure: Callable, bound_mm: floa
         # A try that keeps no beam is no design, however "feasible" its empty edge list is.
         bad = int((~pattern.feasible).sum()) if len(pattern.flat.edges) else 1
         worst, need = _worst_and_needed(pattern)
+        if given or not length:
+            # A length the user gave (or --faces, which gives none) is reported as the beams came out:
+            # --edge-length 1e9 does not print beams a kilometre long.
+            length = _mean_edge_mm(pattern.flat) or length
         tries.append(DensityTry(float(length), int(len(pattern.flat.edges)), bad, fid.max_mm, fid.max_pct, worst, need))
         return out, fid, bad
 

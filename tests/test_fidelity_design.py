@@ -122,3 +122,15 @@ def test_a_default_length_too_coarse_for_the_bound_searches_shorter_beams(profil
     assert tries[-1].length_mm < tries[0].length_mm and tries[-1].deviation_pct <= 2.0
     fid = res.stage_info["fidelity"]
     assert fid["max_pct_of_diagonal"] <= 2.0 and fid["max_mm"] == pytest.approx(tries[-1].deviation_mm)
+
+
+@pytest.mark.parametrize("opts", [{"faces": 2}, {"edge_length_mm": 1e9}])
+def test_a_given_density_reports_the_beams_it_made_not_the_number_typed(opts, profile):
+    """QA: --faces 2 was reported as 'beam length 0.0 mm', --edge-length 1e9 as 1000000000.0 mm."""
+    cap = samples.spherical_cap(100.0, math.radians(40), n=12)
+    res = run_design(cap, DesignOptions(simulate=False, **opts), profile)
+    flat = res.flat
+    mean = float(np.linalg.norm(flat.vertices_3d[flat.edges[:, 1]] - flat.vertices_3d[flat.edges[:, 0]], axis=1).mean())
+    assert res.verdict.decided_by == "given" and res.verdict.chosen_mm == pytest.approx(mean)
+    assert f"beam length {mean:.1f} mm" in res.verdict.message
+    assert 10.0 < mean < 200.0
