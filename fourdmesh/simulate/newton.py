@@ -8,6 +8,7 @@ solver only ever goes downhill -- also where the Hessian is indefinite, past a b
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +18,7 @@ from scipy.sparse.linalg import splu
 from .model import RodModel
 from .rods import energy, gradient_hessian, rotvec_to_matrix
 
-DEBUG = False
+_log = logging.getLogger(__name__)  # the iterations at DEBUG level (only the faces print)
 
 MAX_TURN_RAD = 0.5
 
@@ -162,8 +163,8 @@ def newton(prob: Problem, s: State, rest, *, max_iter: int = 40, tol: float = 1e
                             break
                         alpha *= 0.5
                     if accepted:
-                        if DEBUG:
-                            print("  it", it, "E", E, "|g|", np.linalg.norm(g), "mu", mu, "alpha", alpha)
+                        if _log.isEnabledFor(logging.DEBUG):
+                            _log.debug("it %d E %g |g| %g mu %g alpha %g", it, E, np.linalg.norm(g), mu, alpha)
                         if alpha < alpha0:  # backtracked: the model was too optimistic
                             mu = max(10 * mu, 1e-5)
                         elif alpha0 == 1.0 and (E - E_try) >= 0.5 * pred:
