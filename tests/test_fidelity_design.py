@@ -134,3 +134,11 @@ def test_a_given_density_reports_the_beams_it_made_not_the_number_typed(opts, pr
     assert res.verdict.decided_by == "given" and res.verdict.chosen_mm == pytest.approx(mean)
     assert f"beam length {mean:.1f} mm" in res.verdict.message
     assert 10.0 < mean < 200.0
+
+
+def test_the_summary_says_how_far_the_beams_are_and_when_beyond_the_bound(tmp_path, capsys):
+    rc, out, _ = run_cli(["design", "sample:cap", "--faces", "2", "-o", str(tmp_path / "o")], capsys)
+    rep = json.loads((tmp_path / "o" / "report.json").read_text())["fidelity"]
+    assert rc == 0 and rep["max_mm"] > rep["bound_mm"]
+    assert f"beams {rep['max_mm']:.2f} mm ({rep['max_pct_of_diagonal']:.2f} % of the diagonal) from the surface -- " \
+           f"BEYOND --max-deviation {rep['bound_mm']:.2f} mm" in out

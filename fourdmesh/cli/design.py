@@ -156,5 +156,11 @@ def print_summary(report: dict, written: dict) -> None:
     print(f"{what} at {par['layer_height_mm']:g} mm layers ({cal})")
     bad = report["feasibility"]["infeasible_count"]
     print("all edges feasible" if not bad else f"{bad} INFEASIBLE edges (listed in report.txt)")
+    fid = report.get("fidelity")
+    if fid:  # every design says how far its beams are from the surface, loudest when beyond the bound
+        beyond = fid.get("bound_mm") is not None and fid["max_mm"] > fid["bound_mm"]
+        print(f"beams {fid['max_mm']:.2f} mm ({fid['max_pct_of_diagonal']:.2f} % of the diagonal) from the surface"
+              + (f" -- BEYOND --max-deviation {fid['bound_mm']:.2f} mm" if beyond else
+                 f" (bound {fid['bound_mm']:.2f} mm)" if fid.get("bound_mm") is not None else ""))
     for name, path in written.items():
         print(f"wrote {path}")
