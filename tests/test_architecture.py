@@ -156,3 +156,25 @@ def test_no_module_keeps_state_in_module_globals():
             if empty:
                 bad.append(f"{rel}:{node.lineno}: {ast.unparse(node).split('=')[0].strip()} starts empty at module level")
     assert not bad, "\n".join(bad)
+
+
+# The farm runner prints its rows and reads the clear-the-bed answer itself (PIECES); it belongs in cli/.
+KNOWN_TERMINAL = {"fourdmesh/printer/farm.py"}
+
+
+def test_only_the_faces_print_or_read_the_keyboard():
+    bad = []
+    for path, parts in _modules():
+        rel = str(path.relative_to(ROOT))
+        if _top(parts) in FACES or parts[1:] in (["demo"], ["__main__"]) or rel in KNOWN_TERMINAL:
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        # Flushing before a C library writes to the file descriptors (cad's OpenCASCADE) is not output.
+        flushed = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Attribute) and n.attr == "flush"}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("print", "input"):
+                bad.append(f"{rel}:{node.lineno}: {node.func.id}()")
+            elif (isinstance(node, ast.Attribute) and ast.unparse(node) in ("sys.stdout", "sys.stderr", "sys.stdin")
+                  and id(node) not in flushed):
+                bad.append(f"{rel}:{node.lineno}: {ast.unparse(node)}")
+    assert not bad, "\n".join(bad)
