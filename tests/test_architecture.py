@@ -178,3 +178,10 @@ def test_only_the_faces_print_or_read_the_keyboard():
                   and id(node) not in flushed):
                 bad.append(f"{rel}:{node.lineno}: {ast.unparse(node)}")
     assert not bad, "\n".join(bad)
+
+
+def test_simulate_reads_patterns_and_never_writes_gcode():
+    allowed = {"errors", "fsutil", "pattern", "profile", "defaults", "simulate"}
+    bad = [f"{p.relative_to(ROOT)} imports {m}" for p, parts in _modules() if _top(parts) == "simulate"
+           for m, _ in _imports(p, parts) if m.startswith("fourdmesh.") and m.split(".")[1] not in allowed]
+    assert not bad, "\n".join(bad)
