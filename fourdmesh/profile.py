@@ -278,6 +278,9 @@ def available_profiles() -> dict[str, Path]:
 def _locate(name_or_path: str | Path) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.parent != Path("."):
+        if p.is_dir():
+            raise ProfileError(f"{p}: is a folder, not a profile; give a .yaml file or a profile name "
+                               "(`fourdmesh profiles` lists them)")
         if not p.is_file():
             raise ProfileError(f"{p}: no such profile file")
         return p

@@ -94,6 +94,7 @@ CASES = [
     ("design-profile-binary", _design("--profile", "{d}/garbage.yaml"), "not a text file"),
     ("design-profile-empty", _design("--profile", "{d}/empty.yaml"), "empty"),
     ("design-profile-syntax", _design("--profile", "{d}/bad.yaml"), "YAML syntax error"),
+    ("design-profile-folder", _design("--profile", "{d}/dir.stl"), "is a folder, not a profile"),
     ("design-calibration-missing", _design("--calibration", "{d}/missing.yaml"), "no such calibration"),
     ("design-calibration-binary", _design("--calibration", "{d}/garbage.yaml"), "not a text file"),
     ("design-calibration-list", _design("--calibration", "{d}/list.yaml"), "mapping"),
