@@ -536,7 +536,8 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
         contents["pattern.gcode"] = "\n".join(result.gcode) + "\n"
     contents.update(simulation_files(result))
     # pieces.json would say OUTDIR holds an earlier design in pieces (fourdmesh print reads it first).
-    return _publish(outdir, contents, remove=("pieces.json",) if with_gcode else ("pattern.gcode", "pieces.json"))
+    return publish_outputs(outdir, contents,
+                           remove=("pieces.json",) if with_gcode else ("pattern.gcode", "pieces.json"))
 
 
 def simulation_files(result: DesignResult) -> dict[str, str]:
@@ -549,7 +550,10 @@ def simulation_files(result: DesignResult) -> dict[str, str]:
     return output_files(result.simulation, pictures=False)
 
 
-def _publish(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Path]:
+def publish_outputs(outdir: Path, contents: dict[str, str], remove=(), last=()) -> dict[str, Path]:
+    """Write ``contents`` (name -> text; a name may hold a subfolder) into ``outdir`` all or nothing:
+    every file staged and synced next to it first, then moved in (the names in ``last`` after
+    the others); the names in ``remove`` are deleted, and their folders when that empties them."""
     parent = outdir.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -558,18 +562,22 @@ def _publish(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Pat
         raise UserError(f"{outdir}: cannot write outputs there ({exc.strerror})") from None
     try:
         for name, text in contents.items():
+            (stage / name).parent.mkdir(parents=True, exist_ok=True)
             with open(stage / name, "w", encoding="utf-8", newline="\n") as fh:
                 fh.write(text)
                 fh.flush()
                 os.fsync(fh.fileno())
-        outdir.mkdir(parents=True, exist_ok=True)
         written = {}
-        for name in contents:
+        for name in sorted(contents, key=lambda n: n in last):  # stable: otherwise in the given order
+            (outdir / name).parent.mkdir(parents=True, exist_ok=True)
             os.replace(stage / name, outdir / name)
             written[name] = outdir / name
         for name in remove:
             with contextlib.suppress(FileNotFoundError):
                 (outdir / name).unlink()
+            with contextlib.suppress(OSError):
+                if "/" in name:
+                    (outdir / name).parent.rmdir()  # only when empty
         return written
     except OSError as exc:
         raise UserError(f"{outdir}: cannot write outputs ({exc.strerror or exc})") from None
