@@ -401,13 +401,13 @@ class JobManager(PauseControl, JobReporting):
         if win.stalled(now) and win.resending:
             data = b"".join(win.take_resends(now, force_first=True))
             self.link.write(data)
-            self._timeout(now - win._last_ok_t, "resent the line the printer asked for")
+            self._timeout(win.stalled_for_s(now), "resent the line the printer asked for")
             win.restart_stall_clock(now)
         elif win.stalled(now):
             since = win.probe_in_flight_since()
             lost = since is not None and now - since > max(REPROBE_AFTER_S, 10 * win.stall_s())
             if since is None or lost:
-                waited = now - win._last_ok_t
+                waited = win.stalled_for_s(now)
                 if lost:
                     win.give_up_probes()
                 data = win.offer(Outgoing("probe", "M105"), now, force=lost)

@@ -320,5 +320,9 @@ class SendWindow:
             return False
         return now - self._last_ok_t > self.stall_s()
 
+    def stalled_for_s(self, now: float) -> float:
+        """Seconds since the stall clock last restarted (an ok, a busy, or the job's restart); 0 before any."""
+        return 0.0 if self._last_ok_t is None else now - self._last_ok_t
+
     def restart_stall_clock(self, now: float) -> None:
         self._last_ok_t = now
