@@ -141,14 +141,14 @@ CASES = [
     ("profiles-list", ["profiles", "show", "{d}/list.yaml"], "mapping"),
     # calibrate
     *[(f"calibrate-layer-heights-{v}", ["calibrate", "shrinkage", f"--layer-heights={v}", "-o", "{out}"], "")
-      for v in ("a,b", "-0.1", "0", "nan", "", "100", "inf")],
+      for v in ("a,b", "-0.1", "0", "nan", "", "100", "inf", "0.1,,0.2", "0.1,")],
     *[(f"calibrate-copies-{v}", ["calibrate", "shrinkage", f"--copies={v}", "-o", "{out}"], "copies")
       for v in ("0", "-1", "x", "100000")],
     *[(f"calibrate-length-{v}", ["calibrate", "shrinkage", f"--length={v}", "-o", "{out}"], "")
       for v in ("0", "-5", "nan", "1e6", "inf")],
     *[(f"calibrate-height-{v}", ["calibrate", "shrinkage", f"--height={v}", "-o", "{out}"], "") for v in ("0", "nan", "1e6")],
     *[(f"calibrate-actuator-layers-{v}", ["calibrate", "bending", f"--actuator-layers={v}", "-o", "{out}"], "")
-      for v in ("0", "-2", "a", "2.5", "")],
+      for v in ("0", "-2", "a", "2.5", "", "2,,4")],
     ("calibrate-out-under-a-file", ["calibrate", "shrinkage", "-o", "{d}/a_file/c.gcode"], "is a file, not a folder"),
     ("calibrate-out-is-a-folder", ["calibrate", "shrinkage", "-o", "{d}/dir.stl"], "cannot write"),
     ("calibrate-plot-under-a-file", ["calibrate", "show", "--plot", "{d}/a_file/p.png"], "is a file, not a folder"),

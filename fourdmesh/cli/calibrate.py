@@ -81,16 +81,22 @@ def register(sub) -> None:
     w.set_defaults(func=run_show)
 
 
+def _items(text: str) -> list[str]:
+    items = [v.strip() for v in text.split(",")]
+    # An empty item is a typo ("0.1,,0.2"), not a value to skip; an empty list is refused downstream.
+    return [] if items == [""] else [v or "<empty>" for v in items]
+
+
 def _floats(text: str) -> list[float]:
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in _items(text)]
     except ValueError:
         raise UserError(f"{text!r}: give comma-separated numbers, e.g. 0.1,0.15,0.2") from None
 
 
 def _ints(text: str) -> list[int]:
     try:
-        return [int(v) for v in text.split(",") if v.strip()]
+        return [int(v) for v in _items(text)]
     except ValueError:
         raise UserError(f"{text!r}: give comma-separated whole numbers, e.g. 2,4,6") from None
 
