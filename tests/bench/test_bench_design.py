@@ -28,7 +28,7 @@ from fourdmesh.surface import load_surface
 pytestmark = pytest.mark.bench
 
 GOAL = 1.0
-REPEATS = 2
+REPEATS = 3  # min of each: the machine is shared and noisy
 
 
 def _write(folder, name, surface, ascii_stl):
@@ -79,9 +79,11 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     for k in range(REPEATS):  # interleaved, so machine load hits both alike
         t_ref = min(t_ref, _reference(path, target))
         t = time.perf_counter()
-        result = run_design(path, options, profile)
-        write_outputs(result, tmp_path / f"out{k}")
-        t_design = min(t_design, time.perf_counter() - t)
+        run = run_design(path, options, profile)
+        write_outputs(run, tmp_path / f"out{k}")
+        took = time.perf_counter() - t
+        if took < t_design:  # the stage times printed are the fastest run's, the one quoted
+            t_design, result = took, run
         t = time.perf_counter()
         load_surface(path)
         t_load = min(t_load, time.perf_counter() - t)
@@ -91,13 +93,17 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     ratio = t_design / t_ref
     front = result.timings.get("load", 0.0) + result.timings.get("decimate", 0.0)
     stages = ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items())
+    rest = t_design - sum(result.timings.values())
     print(f"\n[bench design] {name}: {len(surface.faces)} faces -> {len(result.flat.edges)} beams, "
           f"{len(result.gcode)} G-code lines")
     print(f"  design {t_design:.2f} s | pymeshlab load + QECD to {target} faces {t_ref:.2f} s | "
           f"ratio {ratio:.2f} (goal <= {GOAL:g}{'' if ratio <= GOAL else ': NOT MET'})")
     print(f"  load + decimate stages {front:.2f} s: ratio {front / t_ref:.2f} to the same reference | "
           f"load_surface alone {t_load:.2f} s")
-    print(f"  stages (s): {stages}")
+    print(f"  stages (s) of that run: {stages}, outputs written + other {rest:.2f}")
+    sim = result.timings.get("simulate", 0.0)
+    print(f"  after load + decimate: {t_design - front:.2f} s, of which simulate {sim:.2f} s "
+          f"(design --no-simulate would be ~{(t_design - sim) / t_ref:.2f} x the reference)")
     print(f"  decimate alone: {t_fast:.2f} s with the fast first pass, {t_slow:.2f} s QECD only")
     for label, info in (("before (QECD only)", before), ("after (fast pass)", after)):
         print(f"  quality {label}: {info['faces_after']} faces, min angle {info['min_angle_deg']:.1f} deg, "
