@@ -350,3 +350,55 @@ def test_any_quad_is_filled_inside_its_outline_without_gaps(profile, values, ras
     spacing = w / density
     worst = max(ink.distance(p) for p in probes) if probes else 0.0
     assert worst <= (0.75 if solid else 1.0) * spacing + 0.1
+
+
+def _random_rings(rng):
+    """A random polygon with holes as rings: a blob (buffered random points) minus a few discs."""
+    import shapely
+
+    pts = rng.uniform(-15, 15, (int(rng.integers(2, 6)), 2))
+    blob = shapely.buffer(shapely.multipoints(pts), float(rng.uniform(3, 9)), quad_segs=int(rng.integers(1, 5)))
+    holes = shapely.buffer(shapely.multipoints(rng.uniform(-12, 12, (int(rng.integers(0, 3)), 2))), 1.5)
+    poly = blob.difference(holes) if not holes.is_empty else blob
+    polys = getattr(poly, "geoms", [poly])
+    rings = [np.asarray(r.coords)[:-1] for p in polys for r in (p.exterior, *p.interiors)]
+    return rings, poly
+
+
+def test_batched_scanline_matches_one_job_at_a_time_and_a_shapely_clip():
+    """The batch pads jobs with edges and rows that never cross: each job's segments must be exactly
+    what it gets alone, and its rows must cover what shapely's clip of the same row lines covers."""
+    import shapely
+
+    from fourdmesh.scanline import scan_segments
+
+    rng = np.random.default_rng(7)
+    jobs, polys = [], []
+    for _ in range(40):
+        rings, poly = _random_rings(rng)
+        a = float(rng.uniform(0, math.pi))
+        frame = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+        jobs.append((rings, frame, float(rng.choice([0.4, 0.8, 1.7])), bool(rng.integers(0, 2))))
+        polys.append(poly)
+    together = scan_segments(jobs, 0.05)
+    for job, poly, segs in zip(jobs, polys, together):
+        alone = scan_segments([job], 0.05)[0]
+        assert np.array_equal(segs, alone)
+        rings, frame, spacing, solid = job
+        in_frame = shapely.affinity.affine_transform(poly, [*frame[0], *frame[1], 0, 0])
+        ys = np.unique(segs[:, 0, 1])
+        lo, hi = in_frame.bounds[1], in_frame.bounds[3]
+        assert len(ys) and ys.min() >= lo and ys.max() <= hi
+        if not solid:  # sparse rows sit exactly a spacing apart (a row may be empty between two parts)
+            steps = np.diff(ys) / spacing
+            assert np.allclose(steps, np.round(steps), atol=1e-6) and steps.min() > 0.5
+        x0, x1 = in_frame.bounds[0] - 1, in_frame.bounds[2] + 1
+        for y in ys:
+            row = segs[segs[:, 0, 1] == y]
+            mine = float(np.abs(row[:, 1, 0] - row[:, 0, 0]).sum())
+            clip = in_frame.intersection(shapely.LineString([(x0, y), (x1, y)]))
+            pieces = [g.length for g in getattr(clip, "geoms", [clip]) if g.length >= 0.05]
+            assert mine == pytest.approx(sum(pieces), abs=1e-6)
+        # Serpentine: consecutive rows run in opposite directions.
+        dirs = [np.sign(segs[segs[:, 0, 1] == y][0, 1, 0] - segs[segs[:, 0, 1] == y][0, 0, 0]) for y in ys]
+        assert all(a != b for a, b in zip(dirs, dirs[1:]))
