@@ -399,35 +399,42 @@ def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list
                 owner.append(i), variant.append(v), reverse.append(rev), entry.append(a), exit_.append(b)
     owner = np.array(owner)
     pts, exits = np.array(entry), np.array(exit_)
-    alive = np.ones(n, dtype=bool)
+    # A raster's entry points are contiguous: live (per point) is cleared a slice at a time.
+    count = np.bincount(owner, minlength=n)
+    first = (np.cumsum(count) - count).tolist()
+    count = count.tolist()
+    live = np.ones(len(pts), dtype=bool)
+    exits = [tuple(e) for e in exits.tolist()]
     ids = np.arange(len(pts))
     tree = cKDTree(pts)
     dead = 0
-    cur = np.asarray(origin, dtype=float)
+    cur = tuple(np.asarray(origin, dtype=float).tolist())
     order: list[tuple[int, int, bool]] = []
-    for _ in range(n):
-        pick = _nearest_alive(tree, ids, alive, owner, cur)
+    for left in range(n - 1, -1, -1):
+        pick = _nearest_alive(tree, ids, live, cur)
         b = int(owner[pick])
-        alive[b] = False
+        live[first[b]:first[b] + count[b]] = False
         order.append((b, variant[pick], reverse[pick]))
         cur = exits[pick]
-        dead += int(np.count_nonzero(owner[ids] == b)) if len(ids) < 64 else 4
-        if alive.any() and dead > len(ids) // 2:
-            ids = ids[alive[owner[ids]]]
+        # Every point of b is in ids (ids keeps whole rasters); past 64 points, 4 is near enough.
+        dead += count[b] if len(ids) < 64 else 4
+        if left and dead > len(ids) // 2:
+            ids = ids[live[ids]]
             tree = cKDTree(pts[ids])
             dead = 0
     return order
 
 
-def _nearest_alive(tree: cKDTree, ids: np.ndarray, alive: np.ndarray, owner: np.ndarray, cur: np.ndarray) -> int:
+def _nearest_alive(tree: cKDTree, ids: np.ndarray, live: np.ndarray, cur) -> int:
     k = 8
     while True:
         kk = min(k, len(ids))
         _, j = tree.query(cur, k=kk)
-        cand = ids[np.atleast_1d(j)]
-        ok = alive[owner[cand]]
-        if ok.any():
-            return int(cand[np.argmax(ok)])
+        cand = ids[j] if kk > 1 else ids[[j]]
+        ok = live[cand]
+        at = int(ok.argmax())
+        if ok[at]:
+            return int(cand[at])
         if kk == len(ids):
             raise RuntimeError("nearest-neighbour tour ran out of blocks")  # cannot happen: n steps, n blocks
         k *= 4
