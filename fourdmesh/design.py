@@ -535,9 +535,14 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
     if with_gcode:
         contents["pattern.gcode"] = "\n".join(result.gcode) + "\n"
     contents.update(simulation_files(result))
-    # pieces.json would say OUTDIR holds an earlier design in pieces (fourdmesh print reads it first).
-    return publish_outputs(outdir, contents,
-                           remove=("pieces.json",) if with_gcode else ("pattern.gcode", "pieces.json"))
+    # Whatever OUTDIR holds from an earlier design and this one does not rewrite would describe that
+    # design: pieces.json (fourdmesh print reads it first), its G-code, its prediction and pictures.
+    stale = [name for name in ("pattern.gcode", "simulation.json", "predicted.obj") if name not in contents]
+    return publish_outputs(outdir, contents, remove=("pieces.json", *stale, *SIMULATE_PICTURES))
+
+
+# Drawn by ``fourdmesh simulate`` only; a new design makes an earlier drawing stale.
+SIMULATE_PICTURES = ("predicted.png", "load_test.png")
 
 
 def simulation_files(result: DesignResult) -> dict[str, str]:

@@ -37,3 +37,11 @@ class GcodeError(UserError):
 
 class PrinterError(UserError):
     """The printer or port cannot be used (no such port, not a printer, halted)."""
+
+
+class OutputError(UserError, OSError):
+    """A file fourdmesh writes cannot be written there (a folder in the way, no permission, disk full).
+
+    Also an OSError, so that a caller that carries on when a side file cannot be written (a running
+    job's journal) still catches it as before.
+    """

@@ -17,22 +17,40 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", *, fsync: bool = Tru
     so a reader never sees a half-written output.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise _output_error(path, exc) from None
     # mkstemp makes the file private (0600); an output file gets the usual umask mode.
     os.chmod(tmp, 0o666 & ~_umask())
     try:
         kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": "\n"}
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
-            fh.flush()
-            if fsync:
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
+            try:
+                fh.flush()
+                if fsync:
+                    os.fsync(fh.fileno())
+            except OSError as exc:
+                raise _output_error(path, exc) from None
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise _output_error(path, exc) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def _output_error(path: Path, exc: OSError):
+    from .errors import OutputError
+
+    why = exc.strerror or str(exc)
+    if isinstance(exc, (FileExistsError, NotADirectoryError)):
+        why = f"{why}: a file stands where a folder of the path should be"
+    return OutputError(f"{path}: cannot write it ({why}); choose another place or free it")
 
 
 def _umask() -> int:

@@ -181,7 +181,8 @@ def test_write_outputs_writes_a_consistent_set(profile, tmp_path):
     out = tmp_path / "out"
     written = write_outputs(res, out, gcode=True)
     assert sorted(p.name for p in out.iterdir()) == sorted(written) == sorted(
-        ["pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json"])
+        ["pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json", "simulation.json",
+         "predicted.obj"])
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no staging folder left behind
     pj = json.loads((out / "pattern.json").read_text())
     assert len(pj["vertices"]) == len(res.flat.vertices)
@@ -362,7 +363,9 @@ def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_pat
     rc, stdout, err = run_cli([*args, str(out)], capsys)
     assert rc == 2
     assert "cannot reach their target" in err and len(err.strip().splitlines()) == 1
-    assert sorted(p.name for p in out.iterdir()) == ["pattern.json", "preview.svg", "report.json", "report.txt"]
+    # An infeasible design is predicted too (its actuators at what they can reach): how far off it lands.
+    assert sorted(p.name for p in out.iterdir()) == ["pattern.json", "predicted.obj", "preview.svg", "report.json",
+                                                     "report.txt", "simulation.json"]
     assert "INFEASIBLE" in (out / "report.txt").read_text()
     rep = json.loads((out / "report.json").read_text())
     row = rep["feasibility"]["infeasible_edges"][0]

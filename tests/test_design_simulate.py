@@ -43,3 +43,12 @@ def test_no_simulate_writes_no_prediction_and_says_so(tmp_path):
     assert not (out / "simulation.json").exists() and not (out / "predicted.obj").exists()
     assert json.loads((out / "report.json").read_text())["simulation"] is None
     assert "not simulated (--no-simulate)" in (out / "report.txt").read_text()
+
+
+def test_a_new_design_leaves_no_prediction_of_an_earlier_one(tmp_path):
+    out = tmp_path / "out"
+    assert main(["design", "sample:cap", "-o", str(out), "--beam-height", "1.0"]) == 0
+    (out / "predicted.png").write_bytes(b"an earlier `fourdmesh simulate` drawing")
+    assert main(["design", "sample:cap", "-o", str(out), "--beam-height", "1.0", "--no-simulate"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert "simulation.json" not in names and "predicted.obj" not in names and "predicted.png" not in names

@@ -46,3 +46,23 @@ def test_user_folders_follow_the_override_then_the_platform(tmp_path, monkeypatc
         assert fsutil.state_dir() == tmp_path / "state" / "fourdmesh"
     monkeypatch.setenv("FOURDMESH_STATE_DIR", str(tmp_path / "mine"))
     assert fsutil.state_dir() == tmp_path / "mine"
+
+
+@pytest.mark.parametrize("where", ["under_a_file", "onto_a_folder"])
+def test_an_unwritable_place_is_one_user_error_that_is_also_an_oserror(tmp_path, where):
+    from fourdmesh.errors import OutputError, UserError
+
+    blocker = tmp_path / "thing"
+    if where == "under_a_file":
+        blocker.write_text("a file, not a folder\n")
+        target = blocker / "sub" / "out.txt"
+    else:
+        blocker.mkdir()
+        (blocker / "inside").write_text("keep\n")
+        target = blocker  # os.replace cannot put a file over a non-empty folder
+    with pytest.raises(OutputError) as err:
+        write_text_atomic(target, "new\n")
+    assert isinstance(err.value, UserError) and isinstance(err.value, OSError)
+    assert str(target) in str(err.value) and "\n" not in str(err.value)
+    leftovers = sorted(p.name for p in tmp_path.rglob("*"))
+    assert not [n for n in leftovers if n.endswith(".tmp")]  # no half-written temporary left
