@@ -163,17 +163,18 @@ CASES = [
     ("demo-time-scale-negative", ["demo", "--no-tui", "--time-scale=-1", "--out", "{out}"], "time-scale"),
     ("demo-time-scale-nan", ["demo", "--no-tui", "--time-scale=nan", "--out", "{out}"], "time-scale"),
     ("demo-layers-text", ["demo", "--no-tui", "--layers=x", "--out", "{out}"], "layers"),
+    ("demo-layers-zero", ["demo", "--no-tui", "--layers=0", "--out", "{out}"], "layers"),
+    ("demo-layers-negative", ["demo", "--no-tui", "--layers=-1", "--out", "{out}"], "layers"),
+    ("demo-time-scale-inf", ["demo", "--no-tui", "--time-scale", "inf", "--out", "{out}"], "time-scale"),
+    ("print-baud-negative", ["print", "{d}/ok.gcode", "--port", "fake", "--baud", "-9600"], "baud"),
+    ("print-baud-zero", ["print", "{d}/ok.gcode", "--port", "fake", "--baud", "0"], "baud"),
+    ("print-baud-text", ["print", "{d}/ok.gcode", "--port", "fake", "--baud", "fast"], "baud"),
+    ("print-journal-under-a-file", ["print", "{d}/ok.gcode", "--port", "fake", "--journal", "{d}/a_file/j.json"],
+     "a_file/j.json: cannot write it"),
 ]
 
 # Known bugs in files owned elsewhere this wave (see the QA report): strict, so a fix shows up.
-KNOWN = {
-    "print-baud-negative": (["print", "{d}/ok.gcode", "--port", "fake", "--baud", "-9600"], "baud",
-                            "STREAM cli/printing.py: internal error 'I/O operation on closed file'"),
-    "print-baud-zero": (["print", "{d}/ok.gcode", "--port", "fake", "--baud", "0"], "baud",
-                        "STREAM cli/printing.py: baud 0 is accepted and the job printed"),
-    "print-journal-under-a-file": (["print", "{d}/ok.gcode", "--port", "fake", "--journal", "{d}/a_file/j.json"],
-                                   "journal", "STREAM/fsutil: internal error FileExistsError"),
-}
+KNOWN: dict = {}  # bugs found in files owned elsewhere; empty once they are fixed (see the QA report)
 
 
 def _run(argv, corpus, out, capsys):

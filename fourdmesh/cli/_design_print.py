@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 from ..errors import PrinterError, UserError
+from ._types import baud_rate
 
 
 def add_arguments(p) -> None:
@@ -34,7 +35,7 @@ def add_arguments(p) -> None:
                    help="print the design as soon as it is written, as `fourdmesh print` does: a device "
                         "(/dev/ttyUSB0), socket://host:port, or 'fake' (a simulated printer); a design in "
                         "pieces: once per printer")
-    p.add_argument("--baud", type=int, help="with --port: baud rate (default: the profile's)")
+    p.add_argument("--baud", type=baud_rate, help="with --port: baud rate (default: the profile's)")
     p.add_argument("--fake-args", default="", help="with --port fake: options for 'python -m fake_printer'")
     p.add_argument("--tui", action="store_true", help="with --port: the full-screen job view")
     p.add_argument("--yes", action="store_true", help="with --port and a design in pieces: do not ask for the "

@@ -9,6 +9,7 @@ import sys
 from .. import calibrate as cal
 from ..errors import UserError
 from ..profile import load_profile
+from ._types import baud_rate
 
 ORDER = 70
 
@@ -32,7 +33,7 @@ def _output(p) -> None:
     where.add_argument("-o", "--output", metavar="FILE", help="write the coupon G-code here")
     where.add_argument("--port", help="print the coupons straight away: a device (/dev/ttyUSB0), "
                                       "socket://host:port, or 'fake' (a simulated printer)")
-    p.add_argument("--baud", type=int, default=None, help="with --port: baud rate (default: the profile's)")
+    p.add_argument("--baud", type=baud_rate, default=None, help="with --port: baud rate (default: the profile's)")
 
 
 def register(sub) -> None:

@@ -6,6 +6,9 @@ import os
 import sys
 from pathlib import Path
 
+from ._types import non_negative_float
+
+
 ORDER = 10
 
 
@@ -18,7 +21,7 @@ def register(sub) -> None:
                                    "(python -m fake_printer) in the job screen on a terminal, with plain "
                                    "progress otherwise. Nothing to plug in.")
     p.add_argument("--out", default=DEMO_DIR, metavar="DIR", help=f"output folder (default ./{DEMO_DIR})")
-    p.add_argument("--time-scale", type=float, default=DEFAULT_TIME_SCALE, metavar="F",
+    p.add_argument("--time-scale", type=non_negative_float("--time-scale"), default=DEFAULT_TIME_SCALE, metavar="F",
                    help=f"simulated printer: real seconds per simulated second (default {DEFAULT_TIME_SCALE:g}; "
                         f"0 = instant, 1 = real time)")
     p.add_argument("--layers", type=_layers, default=DEFAULT_LAYERS, metavar="N|all",
@@ -34,9 +37,12 @@ def _layers(text: str) -> int | None:
     if text.strip().lower() == "all":
         return None
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise UserError(f"--layers {text!r}: give a number of layers or 'all'") from None
+        value = 0
+    if value < 1:
+        raise UserError(f"--layers {text!r}: give a number of layers (1 or more) or 'all'")
+    return value
 
 
 def run(args) -> int:

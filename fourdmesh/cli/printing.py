@@ -21,6 +21,7 @@ from ..printer.journal import load_journal
 from ..printer.link import Link
 from ..printer.session import PrintSession, open_print, open_resume
 from ..profile import load_profile
+from ._types import baud_rate
 
 ORDER = 40
 
@@ -51,7 +52,7 @@ def register(sub) -> None:
     s.add_argument("commands", nargs="+", metavar="COMMAND")
     s.add_argument("--port", required=True, help="device, pyserial URL (socket://host:port) or 'fake'")
     s.add_argument("--profile", default="stacker_s4", help="printer profile name or .yaml path")
-    s.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
+    s.add_argument("--baud", type=baud_rate, help="baud rate (default: the profile's)")
     s.add_argument("--force", action="store_true", help="send even moves outside the build volume")
     s.add_argument("--fake-args", default="", help="options for 'python -m fake_printer' with --port fake")
     s.set_defaults(func=run_send)
@@ -72,7 +73,7 @@ def _common_parent():
     common.add_argument("--port", action=_Ports, help="device (/dev/ttyUSB0), pyserial URL (socket://host:port) "
                         "or 'fake' (a simulated printer); for a design in pieces, once per printer")
     common.add_argument("--profile", help="printer profile name or .yaml path (default: stacker_s4)")
-    common.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
+    common.add_argument("--baud", type=baud_rate, help="baud rate (default: the profile's)")
     common.add_argument("--json", action="store_true", help="print events as JSON lines")
     common.add_argument("--fake-args", default="", help="options for 'python -m fake_printer' with --port fake")
     common.add_argument("--tui", action="store_true", help="full-screen job view (keys: pause, resume, cancel, "

@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import PrinterError, UserError
+from ._types import baud_rate
 
 ORDER = 50
 
@@ -23,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("file", nargs="?", help="G-code file")
     p.add_argument("--port", help="device (/dev/ttyUSB0), pyserial URL (socket://host:port) or 'fake'")
     p.add_argument("--profile", help="printer profile name or .yaml path (default: stacker_s4)")
-    p.add_argument("--baud", type=int, help="baud rate (default: the profile's)")
+    p.add_argument("--baud", type=baud_rate, help="baud rate (default: the profile's)")
     p.add_argument("--force", action="store_true", help="send even if the file leaves the build volume "
                                                         "or exceeds the temperature limits")
     p.add_argument("--journal", help="journal file (default: in the user state folder)")
