@@ -224,13 +224,13 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         from .pieces import TooLarge
 
         raise TooLarge(str(exc)) from None
-    toolpaths, lines, est = _back_end(pattern, profile, st, _title(options, surface), info)
+    toolpaths, lines, est = _back_end(pattern, profile, st, design_title(options, surface), info)
     simulation = None
     if options.simulate:
         with st.stage("simulate"):
             simulation = predict_morph(pattern, profile, info)
     st.done()
-    return DesignResult(options=options, profile=profile, title=_title(options, surface),
+    return DesignResult(options=options, profile=profile, title=design_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
                         toolpaths=toolpaths, gcode=lines, estimate=est, calibration=cal,
                         timings=st.timings, stage_info=info, verdict=verdict, simulation=simulation)
@@ -255,7 +255,8 @@ def predict_morph(pattern: Pattern, profile, info: dict):
         return None
 
 
-def _title(options: DesignOptions, surface) -> str:
+def design_title(options: DesignOptions, surface) -> str:
+    """--title, else a name made from the surface's source."""
     if options.title:
         return options.title
     from .surface import FORMATS
@@ -329,7 +330,7 @@ def _shrinkage_front(surface, options, profile, st, info):
                                          profile)
             flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
         with st.stage("actuate"):
-            pattern = _actuate_shrinkage(flat, cal, options, profile)
+            pattern = actuate_with_calibration(flat, cal, options, profile)
         return pattern, dec, turn, mesh, layout
 
     def measure(out):
@@ -354,7 +355,8 @@ def _shrinkage_front(surface, options, profile, st, info):
     return flat, cal, pattern, verdict
 
 
-def _actuate_shrinkage(flat, cal, options, profile) -> Pattern:
+def actuate_with_calibration(flat, cal, options, profile) -> Pattern:
+    """Shrinkage actuators for ``flat`` with the calibration's alpha; its source and warnings on the pattern."""
     from .actuate import actuate_shrinkage
 
     pattern = actuate_shrinkage(flat, alpha=cal.alpha, layer_height_mm=cal.layer_height_mm,

@@ -158,7 +158,7 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
     from .density import SEARCH_FACTORS
     from .design import resolve_surface
     from .fidelity import max_deviation_mm
-    from .surface import check_open_disk, default_edge_length_mm
+    from .surface import check_open_disk, default_edge_length_mm, prepare_decimation
 
     options.check(profile)
     t0 = time.perf_counter()
@@ -169,7 +169,10 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         given = options.edge_length_mm is not None or options.faces is not None
         base = default_edge_length_mm(surface)
         lengths = [options.edge_length_mm] if given else [base * f for f in SEARCH_FACTORS]
-        build = _shrinkage_try
+        prepared = prepare_decimation(surface)  # checked and measured once for every length tried
+
+        def build(*args):
+            return _shrinkage_try(*args, prepared=prepared)
     else:
         given = options.net_spacing_mm is not None
         lengths = [options.net_spacing_mm] if given else _spacings(surface, options, profile, SEARCH_FACTORS)
@@ -233,15 +236,16 @@ def _fit_margin(options, profile) -> float:
 
 # -- shrinkage ---------------------------------------------------------------------------------------
 
-def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound) -> PiecesResult | None:
-    from .design import _actuate_shrinkage, shrinkage_parameters
+def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound, *,
+                   prepared=None) -> PiecesResult | None:
+    from .design import actuate_with_calibration, shrinkage_parameters
     from .fidelity import shrinkage_fidelity
     from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
     from .surface import Surface, decimate
 
     cal = shrinkage_parameters(profile, options)
-    mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces)
+    mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces, prepared=prepared)
     fid = shrinkage_fidelity(surface, mesh)  # the pieces joined are this mesh
     if bound is not None and fid.max_mm > bound:
         return None
@@ -261,7 +265,7 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound) 
         return cache[key]
 
     def actuate(flat):
-        return _actuate_shrinkage(flat, cal, options, profile)
+        return actuate_with_calibration(flat, cal, options, profile)
 
     def fits(idx: np.ndarray) -> bool:
         flat, _ = flat_of(idx)
@@ -345,14 +349,14 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
 
 def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal, *, alpha, target,
               owner=None, limits=None) -> PiecesResult:
-    from .design import DesignResult, _title, predict_morph
+    from .design import DesignResult, design_title, predict_morph
     from .joins import add_labels, halve_cut_beams, length_after_mm
 
     if owner is None:
         owner = edge_pieces(len(V), F, part.labels, edges, part.n_pieces)
     cut_whole = owner.sum(axis=1) == 2
     labels_whole = _number_cuts(V, edges, cut_whole, owner)
-    title = _title(options, surface)
+    title = design_title(options, surface)
     pieces: list[Piece] = []
     timings: dict[str, float] = {}
     for p in range(part.n_pieces):

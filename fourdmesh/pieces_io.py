@@ -15,11 +15,7 @@ the mesh the pieces were cut from (the decimated surface, or the bending method'
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -168,7 +164,7 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
     G-code (every piece's) only when every piece is feasible or infeasible edges are allowed,
     as for one piece. Stale one-piece outputs and piece folders beyond the count are removed.
     """
-    from .design import check_outdir, pattern_json, simulation_files
+    from .design import check_outdir, pattern_json, publish_outputs, simulation_files
     from .preview import svg_text
     from .report import format_report
 
@@ -209,38 +205,5 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
     while (outdir / f"piece-{k}").is_dir():  # an earlier design with more pieces
         remove += [f"piece-{k}/{n}" for n in PIECE_FILES]
         k += 1
-    return publish_tree(outdir, contents, remove)
-
-
-def publish_tree(outdir: Path, contents: dict[str, str], remove=()) -> dict[str, Path]:
-    """design._publish for files in subfolders: all staged and synced first, then moved in."""
-    parent = outdir.absolute().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", suffix=".tmp", dir=parent))
-    except OSError as exc:
-        raise UserError(f"{outdir}: cannot write outputs there ({exc.strerror})") from None
-    try:
-        for name, text in contents.items():
-            (stage / name).parent.mkdir(parents=True, exist_ok=True)
-            with open(stage / name, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-        written = {}
-        # Piece files first, pieces.json last: a reader that sees the new pieces.json sees its pieces.
-        for name in sorted(contents, key=lambda n: (n == "pieces.json", n)):
-            (outdir / name).parent.mkdir(parents=True, exist_ok=True)
-            os.replace(stage / name, outdir / name)
-            written[name] = outdir / name
-        for name in remove:
-            with contextlib.suppress(FileNotFoundError):
-                (outdir / name).unlink()
-            with contextlib.suppress(OSError):
-                if "/" in name:
-                    (outdir / name).parent.rmdir()  # only when empty
-        return written
-    except OSError as exc:
-        raise UserError(f"{outdir}: cannot write outputs ({exc.strerror or exc})") from None
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+    # Piece files first, pieces.json last: a reader that sees the new pieces.json sees its pieces.
+    return publish_outputs(outdir, contents, remove, last=("pieces.json",))

@@ -38,20 +38,6 @@ def _imports(path: Path, parts: list[str]):
             yield mod, [a.name for a in node.names]
 
 
-# Known breaches, each to be fixed by the module's owner (an entry that no longer occurs fails the test,
-# so the list only shrinks). Both are in the multi-piece design, still being edited when the rules
-# were first checked:
-KNOWN_FACE_IMPORTS = {
-    # The farm runner starts its TUI itself; the CLI should build the TUI and hand the farm a callback.
-    "fourdmesh/printer/farm.py imports fourdmesh.tui.farm_app",
-}
-KNOWN_PRIVATE_IMPORTS = {
-    # pieces builds each piece with the single design's helpers; design should make them public.
-    "fourdmesh/pieces.py: from fourdmesh.design import _actuate_shrinkage",
-    "fourdmesh/pieces.py: from fourdmesh.design import _title",
-}
-
-
 def _top(parts: list[str]) -> str:
     return parts[1] if len(parts) > 1 else ""
 
@@ -79,8 +65,7 @@ def test_the_pipeline_does_not_import_the_printer_or_the_faces_and_the_printer_n
                     bad.append(f"{path.relative_to(ROOT)} imports {mod}")
             elif target in FACES + PRINTER:
                 bad.append(f"{path.relative_to(ROOT)} imports {mod}")
-    assert sorted(set(bad) - KNOWN_FACE_IMPORTS) == [], "\n".join(sorted(set(bad) - KNOWN_FACE_IMPORTS))
-    assert KNOWN_FACE_IMPORTS <= set(bad), f"fixed, drop from KNOWN_FACE_IMPORTS: {KNOWN_FACE_IMPORTS - set(bad)}"
+    assert not bad, "\n".join(bad)
 
 
 def test_no_module_imports_another_modules_private_names():
@@ -92,8 +77,7 @@ def test_no_module_imports_another_modules_private_names():
             for name in names:
                 if name.startswith("_") and not name.startswith("__"):
                     bad.append(f"{path.relative_to(ROOT)}: from {mod} import {name}")
-    assert sorted(set(bad) - KNOWN_PRIVATE_IMPORTS) == [], "\n".join(sorted(set(bad) - KNOWN_PRIVATE_IMPORTS))
-    assert KNOWN_PRIVATE_IMPORTS <= set(bad), f"fixed, drop from KNOWN_PRIVATE_IMPORTS: {KNOWN_PRIVATE_IMPORTS - set(bad)}"
+    assert not bad, "\n".join(bad)
 
 
 def _module_aliases(tree: ast.AST, parts: list[str], path: Path) -> dict[str, str]:
@@ -158,15 +142,12 @@ def test_no_module_keeps_state_in_module_globals():
     assert not bad, "\n".join(bad)
 
 
-# The farm runner prints its rows and reads the clear-the-bed answer itself (PIECES); it belongs in cli/.
-KNOWN_TERMINAL = {"fourdmesh/printer/farm.py"}
-
 
 def test_only_the_faces_print_or_read_the_keyboard():
     bad = []
     for path, parts in _modules():
         rel = str(path.relative_to(ROOT))
-        if _top(parts) in FACES or parts[1:] in (["demo"], ["__main__"]) or rel in KNOWN_TERMINAL:
+        if _top(parts) in FACES or parts[1:] in (["demo"], ["__main__"]):
             continue
         tree = ast.parse(path.read_text(encoding="utf-8"))
         # Flushing before a C library writes to the file descriptors (cad's OpenCASCADE) is not output.

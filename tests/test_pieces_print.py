@@ -6,7 +6,8 @@ import json
 import pytest
 
 from fourdmesh.cli import main
-from fourdmesh.printer.farm import Farm, load_beds, prompt_clear
+from fourdmesh.cli._farm import prompt_clear
+from fourdmesh.printer.farm import Farm, load_beds
 
 
 def _bed_lines(k: int, n: int) -> list[str]:

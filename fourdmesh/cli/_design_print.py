@@ -116,7 +116,7 @@ def print_pieces(outdir, ports: list[str], args, profile) -> int:
                         f"(leave out --tui); the design is kept in {outdir}")
     if not args.json:
         print(f"printing the beds of {outdir} on {', '.join(ports)}", file=sys.stderr)
-    from ..printer.farm import run_farm_command
+    from ._farm import run_farm_command
 
     try:
         return run_farm_command(outdir, ports, profile=profile, baud=args.baud, fake_args=args.fake_args,

@@ -239,7 +239,7 @@ def run_print(args) -> int:
     from pathlib import Path
 
     if Path(args.file).is_dir():  # the OUTDIR of a design in pieces: every bed, on every --port
-        from ..printer.farm import run_farm_command
+        from ._farm import run_farm_command
 
         return run_farm_command(args.file, getattr(args, "ports", None) or ([args.port] if args.port else []),
                                 profile=args.profile, baud=args.baud, fake_args=args.fake_args, force=args.force,
