@@ -64,17 +64,13 @@ def dual_links(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     v = np.asarray(vertices, dtype=float)
     f = np.asarray(faces, dtype=np.int64)
     edges, side = face_edges(f)
-    owner = np.repeat(np.arange(len(f)), f.shape[1])
-    flat_side = side.reshape(-1)
-    order = np.argsort(flat_side, kind="stable")
-    s = flat_side[order]
-    pair = np.flatnonzero(s[1:] == s[:-1])
-    fa, fb, e = owner[order[pair]], owner[order[pair + 1]], s[pair]
+    pairs, e = _face_pairs(side)
+    fa, fb = pairs.T
     length = np.linalg.norm(v[edges[e, 1]] - v[edges[e, 0]], axis=1)
     n = face_normals(v, f)
     dihedral = np.arccos(np.clip((n[fa] * n[fb]).sum(axis=1), -1.0, 1.0))
     cost = length * (1.0 + CURVATURE_WEIGHT * dihedral)
-    return np.column_stack([fa, fb]), e, cost
+    return pairs, e, cost
 
 
 def face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -108,17 +104,17 @@ def is_disk(faces: np.ndarray) -> bool:
     deg = np.bincount(bnd.reshape(-1), minlength=int(f.max()) + 1)
     if (deg[deg > 0] != 2).any():  # a pinch: two boundary loops touching at a vertex
         return False
-    return _components(len(f), _face_pairs(f)) == 1 and _loop_count(bnd) == 1
+    return _components(len(f), _face_pairs(side)[0]) == 1 and _loop_count(bnd) == 1
 
 
-def _face_pairs(f: np.ndarray) -> np.ndarray:
-    _, side = face_edges(f)
-    owner = np.repeat(np.arange(len(f)), f.shape[1])
+def _face_pairs(side: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 2) faces sharing an edge and that edge, from face_edges' ``side`` (face, corner) -> edge."""
     flat = side.reshape(-1)
     order = np.argsort(flat, kind="stable")
     s = flat[order]
     pair = np.flatnonzero(s[1:] == s[:-1])
-    return np.column_stack([owner[order[pair]], owner[order[pair + 1]]])
+    n_corners = side.shape[1]
+    return np.column_stack([order[pair] // n_corners, order[pair + 1] // n_corners]), s[pair]
 
 
 def _labels_of(n: int, pairs: np.ndarray) -> np.ndarray:
