@@ -112,10 +112,6 @@ def test_no_module_reaches_into_another_modules_private_names():
     assert not bad, "\n".join(bad)
 
 
-# toolpath's two lru_caches (memoised raster geometry) are the toolpath owner's to replace.
-KNOWN_CACHES = {"fourdmesh/toolpath.py"}
-
-
 def test_no_module_keeps_state_in_module_globals():
     """No memo decorators, no `global` rebinding, no module-level empty dict/list/set (a cache's start)."""
     bad = []
@@ -125,7 +121,7 @@ def test_no_module_keeps_state_in_module_globals():
         for node in ast.walk(tree):
             if isinstance(node, ast.Global):
                 bad.append(f"{rel}:{node.lineno}: global {', '.join(node.names)}")
-            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and rel not in KNOWN_CACHES:
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 for d in node.decorator_list:
                     name = ast.unparse(d.func if isinstance(d, ast.Call) else d)
                     if name.split(".")[-1] in ("lru_cache", "cache"):
