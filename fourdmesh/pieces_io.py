@@ -164,7 +164,7 @@ def write_pieces(result, outdir, *, gcode: bool | None = None) -> dict[str, Path
     G-code (every piece's) only when every piece is feasible or infeasible edges are allowed,
     as for one piece. Stale one-piece outputs and piece folders beyond the count are removed.
     """
-    from .design import check_outdir, pattern_json, publish_outputs, simulation_files
+    from .outputs import check_outdir, pattern_json, publish_outputs, simulation_files
     from .preview import svg_text
     from .report import format_report
 
