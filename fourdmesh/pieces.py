@@ -199,9 +199,12 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         if given and error is not None:
             raise error
         shown = tried if len(tried) <= 3 else [tried[0], "...", tried[-1]]
+        # The one-piece verdict (what alpha or deviation one piece would need) is the user's other
+        # way out: keep it in the line rather than replace it.
+        one_piece = f"; {reason}" if reason else ""
         raise UserError(f"no beam length within the fidelity bound ({bound:.2f} mm) cuts the surface into pieces "
                         f"that each fit and are feasible ({'; '.join(shown)}); give --pieces N, a larger "
-                        "--max-piece or --max-deviation, or a larger printer")
+                        f"--max-piece or --max-deviation, or a larger printer{one_piece}")
     out = best[1]
     out.reason, out.bound_mm = reason, bound
     if len(tried) > 1:

@@ -8,6 +8,7 @@ import pytest
 from fourdmesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, run_design
+from fourdmesh.errors import UserError
 from fourdmesh.gcodeparse import limits_from_profile, scan_safety
 from fourdmesh.joins import read_label, tally, top_layer_marks
 from fourdmesh.pieces import TooLarge, bookkeeping, design, edge_pieces
@@ -255,3 +256,17 @@ def test_small_pieces_share_a_bed(tmp_path, s4):
     assert pj["beds"] == [{"name": "bed-1", "gcode": "bed-1.gcode", "pieces": ["piece-1", "piece-2"],
                            "extent_mm": pj["beds"][0]["extent_mm"]}]
     assert (tmp_path / "o" / "bed-1.gcode").read_text().splitlines() == bed
+
+
+def test_a_refusal_in_pieces_keeps_what_one_piece_would_need(s4, monkeypatch):
+    # When no length cuts the surface into feasible pieces, the one-piece verdict (the alpha or the
+    # deviation one piece would need) is still the user's other way out: the line must keep it.
+    import fourdmesh.pieces as pieces_mod
+
+    monkeypatch.setattr(pieces_mod, "_shrinkage_try", lambda *a, **k: None)  # every length beyond the bound
+    reason = "one piece is refused (material): the design would need a shrinkage ratio alpha <= 0.663"
+    with pytest.raises(UserError) as err:
+        pieces_mod.design_pieces(samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12),
+                                 DesignOptions(beam_height_mm=THIN), s4, reason=reason)
+    text = str(err.value)
+    assert "cuts the surface into pieces" in text and "alpha <= 0.663" in text and "\n" not in text
