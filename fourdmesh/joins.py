@@ -311,34 +311,19 @@ def length_after_mm(pattern: Pattern, e: int, alpha: float | None, width_mm: flo
 def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list[np.ndarray]:
     """Extruded segments printed at height z, grouped into marks (touching segments): each an (k, 2)
     array of segment end points in bed coordinates."""
-    from .gcodeparse import parse_line
+    from .machine import Machine, parse_line
 
-    x = y = z = e = 0.0
-    relative_e = False
+    machine = Machine()  # the one model of G90/G91, M82/M83, G92, G20/G21 (issue 13)
+    pos = machine.pos
     segs = []
     for raw in lines:
-        # Only moves on the wanted layer matter (and what sets the height or the E mode): the
-        # rest of a big program is skipped unparsed.
-        if abs(z - z_mm) >= tol_mm and "Z" not in raw and "M8" not in raw and "G92" not in raw:
+        cmd = parse_line(raw)  # every line: a move off the layer still sets where the next one starts
+        if cmd is None or machine.apply(cmd.code, cmd.params) or cmd.code not in ("G0", "G1"):
             continue
-        cmd = parse_line(raw)
-        if cmd is None:
-            continue
-        if cmd.code == "M83":
-            relative_e = True
-        elif cmd.code == "M82":
-            relative_e = False
-        elif cmd.code == "G92":
-            e = cmd.get("E", e)
-        elif cmd.code in ("G0", "G1"):
-            nx, ny, nz = cmd.get("X", x), cmd.get("Y", y), cmd.get("Z", z)
-            ne = cmd.get("E")
-            de = 0.0 if ne is None else (ne if relative_e else ne - e)
-            if ne is not None and not relative_e:
-                e = ne
-            if de > 0 and abs(nz - z_mm) < tol_mm and (nx, ny) != (x, y):
-                segs.append(((x, y), (nx, ny)))
-            x, y, z = nx, ny, nz
+        x, y = pos["X"], pos["Y"]
+        _, _, _, de = machine.move(cmd.params)
+        if de > 0 and abs(pos["Z"] - z_mm) < tol_mm and (pos["X"], pos["Y"]) != (x, y):
+            segs.append(((x, y), (pos["X"], pos["Y"])))
     return _group(segs)
 
 

@@ -26,13 +26,6 @@ from fourdmesh.surface import load_surface
 DATA = Path(__file__).parent / "data"
 
 
-@pytest.fixture(autouse=True)
-def no_user_calibration(tmp_path_factory, monkeypatch):
-    # Designs must not pick up a calibration from the user's data folder.
-    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
-    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
-
-
 @pytest.fixture(scope="module")
 def profile():
     return load_profile("stacker_s4")

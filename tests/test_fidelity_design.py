@@ -16,12 +16,6 @@ from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.profile import load_profile
 
 
-@pytest.fixture(autouse=True)
-def no_user_calibration(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
-    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
-
-
 @pytest.fixture(scope="module")
 def profile():
     return load_profile("stacker_s4")

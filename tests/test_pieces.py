@@ -270,3 +270,13 @@ def test_a_refusal_in_pieces_keeps_what_one_piece_would_need(s4, monkeypatch):
                                  DesignOptions(beam_height_mm=THIN), s4, reason=reason)
     text = str(err.value)
     assert "cuts the surface into pieces" in text and "alpha <= 0.663" in text and "\n" not in text
+
+
+def test_label_marks_follow_the_machines_modes():
+    # Read with the one G-code machine: relative moves, inches and M83 land where the printer puts them.
+    prog = ["G21", "G90", "M83", "G1 Z0.2 F600", "G1 X10 Y10", "G1 X20 Y10 E1", "G1 Z0.4", "G91",
+            "G1 X5 E0.5", "G90", "G20", "G1 X1 Y1", "G1 X2 Y1 E0.1", "G21"]
+    low = top_layer_marks(prog, 0.2)
+    high = top_layer_marks(prog, 0.4)
+    assert [m.tolist() for m in low] == [[[10.0, 10.0], [20.0, 10.0]]]
+    assert sorted(m.tolist() for m in high) == [[[20.0, 10.0], [25.0, 10.0]], [[25.4, 25.4], [50.8, 25.4]]]

@@ -14,12 +14,6 @@ from fourdmesh.profile import load_profile
 from fourdmesh.simulate.frame import FrameModel, solve_frame
 
 
-@pytest.fixture(autouse=True)
-def no_user_calibration(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
-    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
-
-
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("design") / "cyl"

@@ -20,12 +20,6 @@ from fourdmesh.simulate.model import Material, build_model
 from fourdmesh.simulate.run import simulate_input, simulate_pattern
 
 
-@pytest.fixture(autouse=True)
-def no_user_calibration(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
-    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
-
-
 @pytest.fixture(scope="module")
 def profile():
     return load_profile("stacker_s4")

@@ -33,12 +33,6 @@ def profile():
     return load_profile("stacker_s4")
 
 
-@pytest.fixture(autouse=True)
-def no_user_calibration(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path_factory.mktemp("data")))
-    monkeypatch.setenv("FOURDMESH_CONFIG_DIR", str(tmp_path_factory.mktemp("config")))
-
-
 def figures(name, surface, profile, **opts):
     """Design one surface at the defaults; print one line; return (result or None, line)."""
     opts.setdefault("beam_height_mm", 1.0)  # the geometry does not depend on it; the G-code is shorter
