@@ -51,7 +51,7 @@ class DemoJob:
 def design_demo(outdir, profile, *, progress=None) -> DemoDesign:
     """Design the built-in leaf lampshade with the shrinkage method and write every output."""
     from .design import DesignOptions, run_design, write_outputs
-    from .samples import leaf_lampshade
+    from .mesh.samples import leaf_lampshade
 
     options = DesignOptions(method="shrinkage", title="leaf lampshade (fourdmesh demo)")
     result = run_design(leaf_lampshade(), options, profile, progress=progress)

@@ -11,9 +11,9 @@ anything. :func:`write_outputs` (:mod:`fourdmesh.outputs`) writes every output i
 beside OUTDIR and then moves each file into place, so a failure leaves OUTDIR as it was.
 
 Without ``--edge-length`` or ``--faces`` (``--net-spacing`` for bending) the beam length is
-searched (:mod:`fourdmesh.density`): the finest that is feasible within ``--max-deviation``;
+searched (:mod:`fourdmesh.pattern.density`): the finest that is feasible within ``--max-deviation``;
 the report lists the tries and which limit decided. When none is both, the design is refused
-(:class:`fourdmesh.density.DesignRefused`, exit 2) with one line saying what would be needed.
+(:class:`fourdmesh.pattern.density.DesignRefused`, exit 2) with one line saying what would be needed.
 
 An infeasible pattern (an edge whose actuator does not fit) is still designed to the end:
 the report and the preview show what is wrong. Its G-code is written only when the user
@@ -39,8 +39,10 @@ from .errors import UserError
 from .outputs import (  # noqa: F401 - the files a design writes: fourdmesh.design's names too
     SIMULATE_PICTURES, check_outdir, pattern_json, publish_outputs, simulation_files, write_outputs,
 )
-from .pattern import FlatMesh, Pattern, Toolpaths
-from .placement import bed_extent as _bead_extent, orient_for_bed, refuse_oversize  # noqa: F401 - design's names
+from .pattern.model import FlatMesh, Pattern, Toolpaths
+from .fabrication.placement import (  # noqa: F401 - design's names
+    bed_extent as _bead_extent, orient_for_bed, refuse_oversize,
+)
 
 METHODS = ("shrinkage", "bending")
 
@@ -62,7 +64,7 @@ class DesignOptions:
     allow_extrapolation: bool = False
     title: str | None = None
     # Fidelity bound: "2%" of the surface's bounding-box diagonal, or a number of mm; None is the
-    # method's default (fourdmesh.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 15 % bending).
+    # method's default (fourdmesh.pattern.fidelity.DEFAULT_MAX_DEVIATION_PCT: 2 % shrinkage, 15 % bending).
     max_deviation: str | float | None = None
     # Predict the triggered shape (fourdmesh.simulate) and put its deviation in the report.
     simulate: bool = True
@@ -83,7 +85,7 @@ class DesignOptions:
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise UserError(f"--{name[:-3].replace('_', '-')} must be a positive number of mm (got {value})")
         if self.max_deviation is not None:
-            from .fidelity import parse_max_deviation
+            from .pattern.fidelity import parse_max_deviation
 
             parse_max_deviation(self.max_deviation)
         if self.faces is not None and self.faces < 2:
@@ -106,12 +108,12 @@ class DesignResult:
     pattern: Pattern
     toolpaths: Toolpaths  # on the bed
     gcode: list[str]
-    estimate: object  # fourdmesh.estimate.Estimate
+    estimate: object  # fourdmesh.fabrication.estimate.Estimate
     calibration: object  # ShrinkageChoice | BendingCurve
     timings: dict[str, float] = field(default_factory=dict)
     stage_info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-    verdict: object = None  # fourdmesh.density.DensityVerdict: which limit decided the density
+    verdict: object = None  # fourdmesh.pattern.density.DensityVerdict: which limit decided the density
     simulation: object = None  # fourdmesh.simulate.SimulationResult, unless --no-simulate
 
     @property
@@ -127,7 +129,7 @@ class DesignResult:
 # -- surfaces -----------------------------------------------------------------------
 
 def _samples() -> dict[str, Callable]:
-    from . import samples
+    from .mesh import samples
 
     return {
         "leaf": samples.leaf_lampshade,
@@ -141,7 +143,7 @@ def _samples() -> dict[str, Callable]:
 
 def resolve_surface(surface_or_path, units: str = "mm"):
     """A Surface, a mesh file path, or ``sample:NAME`` for a built-in sample."""
-    from .surface import Surface, load_surface
+    from .mesh.surface import Surface, load_surface
 
     if isinstance(surface_or_path, Surface):
         return surface_or_path
@@ -160,14 +162,14 @@ def resolve_surface(surface_or_path, units: str = "mm"):
 # -- calibration ----------------------------------------------------------------------
 
 def shrinkage_parameters(profile, options: DesignOptions):
-    from .calibrate import shrinkage_choice
+    from .calibration import shrinkage_choice
 
     return shrinkage_choice(profile, path=options.calibration, material=options.material,
                             allow_extrapolation=options.allow_extrapolation)
 
 
 def bending_parameters(profile, options: DesignOptions):
-    from .calibrate import bending_curve
+    from .calibration import bending_curve
 
     return bending_curve(profile, path=options.calibration, material=options.material)
 
@@ -202,7 +204,7 @@ def stage_names(method: str) -> list[str]:
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
     """Design the flat pattern for a surface and its G-code; nothing is written to disk."""
-    from .surface import check_open_disk
+    from .mesh.surface import check_open_disk
 
     options.check(profile)
     st = _Stages(stage_names(options.method), progress)
@@ -215,13 +217,13 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
     front = _shrinkage_front if options.method == "shrinkage" else _bending_front
     flat, cal, pattern, verdict = front(surface, options, profile, st, info)
     if not verdict.ok and verdict.searched and not options.allow_infeasible:
-        from .density import DesignRefused
+        from .pattern.density import DesignRefused
 
         raise DesignRefused(verdict)  # one line: which limit, and what would be needed
     try:
         refuse_oversize(pattern, profile)
     except UserError as exc:  # fourdmesh.pieces.design splits a design that does not fit
-        from .pieces import TooLarge
+        from .pieces.design import TooLarge
 
         raise TooLarge(str(exc)) from None
     toolpaths, lines, est = _back_end(pattern, profile, st, design_title(options, surface), info)
@@ -259,7 +261,7 @@ def design_title(options: DesignOptions, surface) -> str:
     """--title, else a name made from the surface's source."""
     if options.title:
         return options.title
-    from .surface import FORMATS
+    from .mesh.surface import FORMATS
 
     # A mesh file is named by its stem ("cap.stl" and "/x/cap.stl" alike); a sample by its description.
     src = Path(surface.source or "")
@@ -267,7 +269,7 @@ def design_title(options: DesignOptions, surface) -> str:
     return f"{name or 'surface'} ({options.method})"
 
 
-# Without --edge-length/--faces (shrinkage) or --net-spacing (bending), fourdmesh.density
+# Without --edge-length/--faces (shrinkage) or --net-spacing (bending), fourdmesh.pattern.density
 # searches the beam length: the finest that is feasible within the fidelity bound.
 # (The earlier "lengthen until feasible" factors, kept for callers that still use them.)
 AUTO_EDGE_FACTORS = (1.0, 1.25, 1.5, 1.8, 2.2)
@@ -298,11 +300,11 @@ def _density_info(info: dict, fid, verdict, pattern) -> None:
 def _shrinkage_front(surface, options, profile, st, info):
     from dataclasses import asdict
 
-    from .density import FINER_FACTORS, SEARCH_FACTORS, search_density
-    from .fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
+    from .pattern.density import FINER_FACTORS, SEARCH_FACTORS, search_density
+    from .pattern.fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
     from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
-    from .surface import decimate, default_edge_length_mm, outline_deviation_mm, prepare_decimation
+    from .mesh.surface import decimate, default_edge_length_mm, outline_deviation_mm, prepare_decimation
 
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)
@@ -357,7 +359,7 @@ def _shrinkage_front(surface, options, profile, st, info):
 
 def actuate_with_calibration(flat, cal, options, profile) -> Pattern:
     """Shrinkage actuators for ``flat`` with the calibration's alpha; its source and warnings on the pattern."""
-    from .actuate import actuate_shrinkage
+    from .pattern.actuate import actuate_shrinkage
 
     pattern = actuate_shrinkage(flat, alpha=cal.alpha, layer_height_mm=cal.layer_height_mm,
                                 beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
@@ -368,9 +370,9 @@ def actuate_with_calibration(flat, cal, options, profile) -> Pattern:
 
 
 def _bending_front(surface, options, profile, st, info):
-    from .actuate import actuate_bending
-    from .density import SEARCH_FACTORS, search_density
-    from .fidelity import bending_fidelity, diagonal_mm, max_deviation_mm
+    from .pattern.actuate import actuate_bending
+    from .pattern.density import SEARCH_FACTORS, search_density
+    from .pattern.fidelity import bending_fidelity, diagonal_mm, max_deviation_mm
     from .flatten.chebyshev import flatten_bending, spacing_range_mm
 
     with st.stage("calibration"):
@@ -419,9 +421,9 @@ def _bending_front(surface, options, profile, st, info):
 
 
 def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
-    from .gcode import build_gcode
-    from .placement import place_on_bed
-    from .toolpath import plan_toolpaths
+    from .fabrication.gcode import build_gcode
+    from .fabrication.placement import place_on_bed
+    from .fabrication.toolpath import plan_toolpaths
 
     with st.stage("toolpaths"):
         local = plan_toolpaths(pattern, profile)
@@ -432,7 +434,7 @@ def _back_end(pattern: Pattern, profile, st: _Stages, title: str, info: dict):
         info["placement"] = {"offset_mm": [round(float(v), 4) for v in offset],
                              "bed_extent_mm": _bead_extent(placed)}
     with st.stage("gcode + estimate"):
-        # build_gcode estimates the program for its header and M73 lines (fourdmesh.estimate);
+        # build_gcode estimates the program for its header and M73 lines (fourdmesh.fabrication.estimate);
         # that estimate is the design's: estimating the same lines again would only cost time.
         meta = {"method": pattern.flat.method, "edges": int(len(pattern.flat.edges)),
                 "infeasible_edges": int((~pattern.feasible).sum())}

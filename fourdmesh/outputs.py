@@ -31,7 +31,7 @@ def pattern_json(result: DesignResult) -> dict:
             by_edge.setdefault(b.edge, []).append(entry)
         else:
             at_vertices.append({"vertex": int(b.vertex), **entry})
-    from .actuate import room_mm
+    from .pattern.actuate import room_mm
 
     l0 = flat.flat_length_mm
     room = room_mm(p)
@@ -90,7 +90,7 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
 
     ``gcode`` defaults to: the pattern is feasible, or infeasible edges are allowed.
     """
-    from .preview import svg_text
+    from .pattern.preview import svg_text
     from .report import format_report
 
     outdir = Path(outdir)

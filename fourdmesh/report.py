@@ -13,8 +13,8 @@ from collections import Counter
 import numpy as np
 
 from .durations import hms  # noqa: F401  (fourdmesh.report.hms: callers import it from here)
-from .gcode import weight_g
-from .pattern import BlockKind
+from .fabrication.gcode import weight_g
+from .pattern.model import BlockKind
 
 # Listed in this many lines at most in report.txt; report.json keeps them all.
 MAX_LISTED_EDGES = 30
@@ -60,7 +60,7 @@ def build_report(result) -> dict:
     kinds = Counter(b.kind.value for b in pattern.blocks)
     placed = result.stage_info.get("placement", {}).get("bed_extent_mm")
     if placed is None:
-        from .gcode import part_extent
+        from .fabrication.gcode import part_extent
 
         placed = part_extent(result.toolpaths)
     x0, y0, x1, y1 = placed[:4]  # bead edges, as the G-code header says
@@ -108,10 +108,10 @@ def build_report(result) -> dict:
 def room_summary(pattern) -> dict:
     """Each edge's room for its actuator, the pattern's room fraction and the worst margin.
 
-    Room: the beam's mean lengthwise length less its passive ends (fourdmesh.actuate); the
+    Room: the beam's mean lengthwise length less its passive ends (fourdmesh.pattern.actuate); the
     margin is available less required shrink (mm) or bend (rad), < 0 where infeasible.
     """
-    from .actuate import room_mm
+    from .pattern.actuate import room_mm
 
     room = room_mm(pattern)
     l0 = pattern.flat.flat_length_mm

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from fourdmesh import actuate, defaults
-from fourdmesh.pattern import BlockKind, FlatMesh
+from fourdmesh.pattern import actuate
+from fourdmesh import defaults
+from fourdmesh.pattern.model import BlockKind, FlatMesh
 from fourdmesh.profile import load_profile
 
 W = 7.3
@@ -56,7 +57,7 @@ def area(poly):
 
 def mitred_lost_mm(gap_left_rad, gap_right_rad, core_mm, half=W / 2, n=200001):
     """Mean length a beam end loses to a mitre, integrated across the beam (independent of
-    fourdmesh.joints): at offset y the end is at max(core, |y| / tan(gap / 2)) on that side."""
+    fourdmesh.pattern.joints): at offset y the end is at max(core, |y| / tan(gap / 2)) on that side."""
     y = np.linspace(0.0, half, n)
     lost = 0.0
     for gap in (gap_left_rad, gap_right_rad):
@@ -389,7 +390,7 @@ def test_every_mitred_block_is_rastered_once(profile):
     import shapely
     from shapely.geometry import Polygon
 
-    from fourdmesh.toolpath import plan_toolpaths
+    from fourdmesh.fabrication.toolpath import plan_toolpaths
 
     ang = np.radians([0.0, 55.0, 130.0, 200.0, 290.0])
     verts = np.vstack([[0, 0], 45 * np.c_[np.cos(ang), np.sin(ang)]])

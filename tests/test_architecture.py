@@ -48,6 +48,17 @@ def test_fourdmesh_never_imports_fake_printer():
     assert not bad, bad
 
 
+# The G-code knowledge the printer side shares with the pipeline (a file is checked and estimated before it
+# is streamed), and the plain files both sides read. Dotted prefixes of fourdmesh modules.
+PRINTER_MAY_IMPORT = ("printer", "errors", "fsutil", "profile", "durations", "fabrication.safety",
+                      "fabrication.machine", "fabrication.tokens", "fabrication.estimate", "fabrication.planner",
+                      "pieces.outputs")
+
+
+def _within(dotted: str, prefixes) -> bool:
+    return any(dotted == p or dotted.startswith(p + ".") for p in prefixes)
+
+
 def test_the_pipeline_does_not_import_the_printer_or_the_faces_and_the_printer_not_the_pipeline():
     bad = []
     for path, parts in _modules():
@@ -56,16 +67,24 @@ def test_the_pipeline_does_not_import_the_printer_or_the_faces_and_the_printer_n
             m = mod.split(".")
             if m[0] != "fourdmesh" or len(m) < 2:
                 continue
-            target = m[1]
+            target = ".".join(m[1:])
             if top in FACES or parts[1:] in (["demo"], ["__main__"]):
                 continue  # the faces (and the demo, a face of its own) call both halves
             if top in PRINTER:
-                if target not in PRINTER + ("errors", "fsutil", "profile", "gcodeparse", "machine", "estimate",
-                                            "planner", "durations", "pieces_io"):
+                if not _within(target, PRINTER_MAY_IMPORT):
                     bad.append(f"{path.relative_to(ROOT)} imports {mod}")
-            elif target in FACES + PRINTER:
+            elif m[1] in FACES + PRINTER:
                 bad.append(f"{path.relative_to(ROOT)} imports {mod}")
     assert not bad, "\n".join(bad)
+
+
+def test_every_package_is_listed_in_pyproject():
+    """setuptools is given an explicit list: a package left off it is missing from a wheel."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in PKG.rglob("__init__.py")}
+    assert found - listed == set(), f"packages missing from pyproject.toml: {sorted(found - listed)}"
 
 
 def test_no_module_imports_another_modules_private_names():
@@ -158,7 +177,7 @@ def test_only_the_faces_print_or_read_the_keyboard():
 
 
 def test_simulate_reads_patterns_and_never_writes_gcode():
-    allowed = {"errors", "fsutil", "pattern", "profile", "defaults", "simulate"}
+    allowed = ("errors", "fsutil", "pattern.model", "profile", "defaults", "simulate")
     bad = [f"{p.relative_to(ROOT)} imports {m}" for p, parts in _modules() if _top(parts) == "simulate"
-           for m, _ in _imports(p, parts) if m.startswith("fourdmesh.") and m.split(".")[1] not in allowed]
+           for m, _ in _imports(p, parts) if m.startswith("fourdmesh.") and not _within(m[len("fourdmesh."):], allowed)]
     assert not bad, "\n".join(bad)

@@ -20,7 +20,7 @@ import pytest
 
 from fourdmesh import cli
 from fourdmesh.errors import SurfaceError
-from fourdmesh.surface import check_open_disk, load_surface, surface_area_mm2
+from fourdmesh.mesh.surface import check_open_disk, load_surface, surface_area_mm2
 
 
 def _loads(module: str) -> bool:
@@ -225,7 +225,7 @@ def test_3dm_nurbs_surface_is_evaluated_on_a_grid(tmp_path, unit, scale, as_brep
 def test_3dm_mesh_object_and_unitless_file(tmp_path):
     import rhino3dm
 
-    from fourdmesh import samples
+    from fourdmesh.mesh import samples
 
     ref = samples.saddle(120.0, 20.0, 9)
     model = rhino3dm.File3dm()

@@ -12,10 +12,10 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fourdmesh import calibrate as cal
+from fourdmesh import calibration as cal
 from fourdmesh import defaults
 from fourdmesh.errors import ProfileError, UserError
-from fourdmesh.pattern import BlockKind, FlatMesh
+from fourdmesh.pattern.model import BlockKind, FlatMesh
 from fourdmesh.profile import load_profile
 
 
@@ -286,7 +286,7 @@ def test_a_failed_write_keeps_the_old_file(s4, monkeypatch):
     def broken(_cal):
         raise OSError("disk full")
 
-    from fourdmesh import calibration_data  # where save_calibration looks it up
+    from fourdmesh.calibration import data as calibration_data  # where save_calibration looks it up
 
     monkeypatch.setattr(calibration_data, "calibration_to_yaml", broken)
     with pytest.raises(OSError):
@@ -502,7 +502,7 @@ def _two_beams(method: str) -> FlatMesh:
 
 
 def test_shrinkage_design_follows_the_new_alpha(s4):
-    from fourdmesh.actuate import actuate_shrinkage
+    from fourdmesh.pattern.actuate import actuate_shrinkage
 
     def design():
         choice = cal.shrinkage_choice(s4)
@@ -524,7 +524,7 @@ def test_shrinkage_design_follows_the_new_alpha(s4):
 
 
 def test_bending_design_follows_the_new_theta(s4):
-    from fourdmesh.actuate import actuate_bending
+    from fourdmesh.pattern.actuate import actuate_bending
 
     def design():
         curve = cal.bending_curve(s4)
@@ -551,7 +551,7 @@ def test_bending_design_follows_the_new_theta(s4):
 
 def _extrusions(path) -> list[dict]:
     """Every extruding move of a G-code file: ends, z, layer height and ;TYPE."""
-    from fourdmesh.gcodeparse import parse_line
+    from fourdmesh.fabrication.safety import parse_line
 
     out, x, y, z, height, kind = [], None, None, 0.0, None, None
     for line in path.read_text().splitlines():
@@ -593,7 +593,7 @@ def shrinkage_gcode(s4, tmp_path_factory):
 
 
 def test_shrinkage_gcode_dimensions_layers_and_rasters(s4, shrinkage_gcode):
-    from fourdmesh.gcodeparse import check_gcode_file
+    from fourdmesh.fabrication.safety import check_gcode_file
 
     path, coupon_set, shift = shrinkage_gcode
     check_gcode_file(path, s4)  # inside the build volume, temperatures within limits
@@ -680,7 +680,7 @@ def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
     assert r.returncode == 0, r.stderr
     assert "done" in r.stdout + r.stderr
     gcode = tmp_path / "state" / "calibration-bending-coupons.gcode"
-    from fourdmesh.gcodeparse import strip_comment
+    from fourdmesh.fabrication.safety import strip_comment
 
     sent = [strip_comment(line) for line in gcode.read_text().splitlines() if strip_comment(line)]
     ran = [entry for entry in printer.log() if entry["n"] is not None]

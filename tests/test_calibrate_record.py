@@ -17,7 +17,7 @@ import time
 import pytest
 import yaml
 
-from fourdmesh import calibrate as cal
+from fourdmesh import calibration as cal
 from fourdmesh.errors import ProfileError
 from fourdmesh.profile import load_profile
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.errors import SurfaceError, UserError
 from fourdmesh.flatten import chebyshev as ch
-from fourdmesh.surface import Surface
+from fourdmesh.mesh.surface import Surface
 
 
 def _plane_query(size_mm=200.0, n=4):

@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outputs
-from fourdmesh.gcodeparse import parse_line
-from fourdmesh.pattern import BlockKind
+from fourdmesh.fabrication.safety import parse_line
+from fourdmesh.pattern.model import BlockKind
 from fourdmesh.profile import load_profile
-from fourdmesh.surface import load_surface
+from fourdmesh.mesh.surface import load_surface
 
 DATA = Path(__file__).parent / "data"
 
@@ -49,7 +49,7 @@ def real_patch(path, fraction=0.5):
     """
     import trimesh
 
-    from fourdmesh.surface import Surface
+    from fourdmesh.mesh.surface import Surface
 
     s = load_surface(path)
     centres = s.vertices[s.faces].mean(axis=1)
@@ -216,12 +216,12 @@ def test_a_failure_while_writing_leaves_outdir_as_it_was(profile, tmp_path, monk
     out = tmp_path / "out"
     out.mkdir()
     (out / "report.txt").write_text("old report\n")
-    import fourdmesh.preview
+    import fourdmesh.pattern.preview
 
     def broken(*a, **k):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(fourdmesh.preview, "svg_text", broken)
+    monkeypatch.setattr(fourdmesh.pattern.preview, "svg_text", broken)
     with pytest.raises(OSError):
         write_outputs(res, out)
     assert [p.name for p in out.iterdir()] == ["report.txt"]
@@ -502,7 +502,7 @@ def test_progress_bar_draws_on_a_terminal_only():
 
 
 def test_a_recorded_calibration_drives_the_design_and_the_report(profile):
-    from fourdmesh import calibrate as cal
+    from fourdmesh import calibration as cal
     from fourdmesh.report import format_report
 
     measured = {0.1: 0.80, 0.15: 0.76, 0.2: 0.84, 0.25: 0.88, 0.3: 0.91}  # best at 0.15 mm here
@@ -553,7 +553,7 @@ def test_no_area_is_printed_twice(case, profile):
 
 
 def test_the_reported_estimate_is_the_estimate_of_the_written_gcode(profile):
-    from fourdmesh.estimate import estimate_lines
+    from fourdmesh.fabrication.estimate import estimate_lines
 
     make, opts = SHRINK_CASES["cap"]
     res = design("cap", make(), profile, **opts)
@@ -564,7 +564,7 @@ def test_the_reported_estimate_is_the_estimate_of_the_written_gcode(profile):
 
 
 def test_bed_extent_matches_the_gcode_part_extent(profile):
-    from fourdmesh.gcode import part_extent
+    from fourdmesh.fabrication.gcode import part_extent
 
     make, opts = SHRINK_CASES["saddle"]
     res = design("saddle", make(), profile, **opts)
@@ -573,7 +573,7 @@ def test_bed_extent_matches_the_gcode_part_extent(profile):
 
 def test_orient_for_bed_turns_a_pattern_that_only_fits_turned(profile):
     from fourdmesh.design import orient_for_bed
-    from fourdmesh.pattern import FlatMesh
+    from fourdmesh.pattern.model import FlatMesh
 
     # A 480 x 60 mm strip at 35 degrees: 417 x 324 mm as laid, too tall for the 300 mm bed.
     t = np.radians(35.0)

@@ -9,8 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from fourdmesh import actuate, preview, report
-from fourdmesh.pattern import Layer, Toolpaths, ToolPath, BlockKind, FlatMesh
+from fourdmesh.pattern import actuate, preview
+from fourdmesh import report
+from fourdmesh.pattern.model import Layer, Toolpaths, ToolPath, BlockKind, FlatMesh
 from fourdmesh.profile import load_profile
 
 SVG = "{http://www.w3.org/2000/svg}"

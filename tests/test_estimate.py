@@ -10,7 +10,7 @@ import pytest
 
 from fourdmesh.cli import main
 from fourdmesh.errors import GcodeError
-from fourdmesh.estimate import (
+from fourdmesh.fabrication.estimate import (
     AMBIENT_C, BED_HEAT_C_PER_S, HOTEND_HEAT_C_PER_S, estimate_file, estimate_lines, trapezoid_time_s,
 )
 from fourdmesh.profile import load_profile
@@ -176,7 +176,7 @@ def test_layers_without_comments_are_counted_from_z(profile):
 
 def test_streams_in_constant_memory(profile, tmp_path, monkeypatch):
     """Memory is bounded by the chunk and the batches, not by the file: shrunk here to show it."""
-    from fourdmesh import estimate, gcode_tokens, planner
+    from fourdmesh.fabrication import estimate, tokens as gcode_tokens, planner
 
     monkeypatch.setattr(gcode_tokens, "CHUNK_BYTES", 1 << 14)
     monkeypatch.setattr(planner, "_BATCH", 1024)

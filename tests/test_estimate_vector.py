@@ -12,9 +12,9 @@ from collections import deque
 import numpy as np
 import pytest
 
-from fourdmesh.estimate import estimate_lines
-from fourdmesh.planner import MotionLimits, Planner
-from fourdmesh.planner import trapezoid_time_s as planner_trapezoid_s
+from fourdmesh.fabrication.estimate import estimate_lines
+from fourdmesh.fabrication.planner import MotionLimits, Planner
+from fourdmesh.fabrication.planner import trapezoid_time_s as planner_trapezoid_s
 from fourdmesh.profile import load_profile
 
 
@@ -315,7 +315,7 @@ def test_one_long_move_is_its_closed_form(profile):
 
 def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
     """The batches (planner runs, reader pushes, file chunks) never change a number."""
-    from fourdmesh import estimate, machine, planner
+    from fourdmesh.fabrication import estimate, machine, planner
 
     rng = np.random.default_rng(11)
     dx, dy, dz, de, feed = raster_moves(rng, 3000)
@@ -335,9 +335,9 @@ def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
 
 
 def test_numeric_moves_in_any_slice_size_equal_the_text(profile, monkeypatch):
-    from fourdmesh import estimate
-    from fourdmesh.estimate import EstimateStream
-    from fourdmesh.machine import parse_line
+    from fourdmesh.fabrication import estimate
+    from fourdmesh.fabrication.estimate import EstimateStream
+    from fourdmesh.fabrication.machine import parse_line
 
     rng = np.random.default_rng(12)
     body = []

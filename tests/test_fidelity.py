@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from fourdmesh import fidelity, samples
+from fourdmesh.pattern import fidelity
+from fourdmesh.mesh import samples
 from fourdmesh.errors import UserError
-from fourdmesh.pattern import FlatMesh
-from fourdmesh.surface import Surface, decimate
+from fourdmesh.pattern.model import FlatMesh
+from fourdmesh.mesh.surface import Surface, decimate
 
 
 @pytest.mark.parametrize("text, expected", [("2%", (2.0, "%")), (" 2.5 % ", (2.5, "%")), ("3.5", (3.5, "mm")),
@@ -126,7 +127,7 @@ def test_a_net_that_keeps_no_beam_is_infinitely_far_and_never_chosen():
     error (np.concatenate of nothing) instead of a refusal."""
     from types import SimpleNamespace
 
-    from fourdmesh.density import search_density
+    from fourdmesh.pattern.density import search_density
 
     surface = samples.plane(100.0, n=4)
     empty = SimpleNamespace(vertices_3d=np.zeros((0, 3)), edges=np.zeros((0, 2), dtype=int), info={},

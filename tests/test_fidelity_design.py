@@ -9,9 +9,10 @@ import re
 import numpy as np
 import pytest
 
-from fourdmesh import actuate, samples
+from fourdmesh.pattern import actuate
+from fourdmesh.mesh import samples
 from fourdmesh.cli import main
-from fourdmesh.density import DesignRefused
+from fourdmesh.pattern.density import DesignRefused
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.profile import load_profile
 

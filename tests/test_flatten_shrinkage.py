@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.errors import SurfaceError
 from fourdmesh.flatten.shrinkage import (
     boundary_half_edges,
@@ -22,7 +22,7 @@ from fourdmesh.flatten.shrinkage import (
     spectral_conformal_map,
     surviving_b_norm,
 )
-from fourdmesh.surface import Surface, Topology, decimate, load_surface
+from fourdmesh.mesh.surface import Surface, Topology, decimate, load_surface
 
 DATA = Path(__file__).parent / "data"
 

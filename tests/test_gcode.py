@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from test_toolpath import beam_blocks, make_pattern, rect
 
-from fourdmesh import gcode
+from fourdmesh.fabrication import gcode
 from fourdmesh.errors import GcodeError, UserError
-from fourdmesh.estimate import estimate_lines
-from fourdmesh.gcodeparse import limits_from_profile, parse_line, scan_safety
-from fourdmesh.pattern import Block, BlockKind
+from fourdmesh.fabrication.estimate import estimate_lines
+from fourdmesh.fabrication.safety import limits_from_profile, parse_line, scan_safety
+from fourdmesh.pattern.model import Block, BlockKind
 from fourdmesh.profile import load_profile
-from fourdmesh.toolpath import plan_toolpaths
+from fourdmesh.fabrication.toolpath import plan_toolpaths
 
 
 @pytest.fixture(scope="module")
@@ -339,7 +339,7 @@ def test_constraint_layers_on_top_or_bottom_read_back(profile):
 def test_the_body_is_a_pure_function_of_the_toolpaths(profile):
     """emit_body: the same toolpaths give the same lines and numbers, and nothing else in
     the program (header, templates, M73) comes from it."""
-    from fourdmesh.emit import emit_body
+    from fourdmesh.fabrication.emit import emit_body
 
     tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
     first, again = emit_body(tp, profile), emit_body(tp, profile)

@@ -14,11 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fourdmesh import __version__, emit, gcode
-from fourdmesh.estimate import EstimateStream, estimate_lines
+from fourdmesh import __version__
+from fourdmesh.fabrication import emit, gcode
+from fourdmesh.fabrication.estimate import EstimateStream, estimate_lines
 from fourdmesh.errors import GcodeError
-from fourdmesh.gcodeparse import limits_from_profile, scan_safety
-from fourdmesh.pattern import BlockKind, Layer, ToolPath, Toolpaths
+from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
+from fourdmesh.pattern.model import BlockKind, Layer, ToolPath, Toolpaths
 
 DATA = Path(__file__).parent / "data_gcode"
 _spec = importlib.util.spec_from_file_location("make_golden", DATA / "make_golden.py")

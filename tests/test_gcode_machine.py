@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fourdmesh.estimate import estimate_lines
-from fourdmesh.gcodeparse import SafetyLimits, check_gcode_file, scan_safety
-from fourdmesh.machine import COLUMNS, Machine, parse_line, read_program
+from fourdmesh.fabrication.estimate import estimate_lines
+from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, scan_safety
+from fourdmesh.fabrication.machine import COLUMNS, Machine, parse_line, read_program
 from fourdmesh.printer.journal import ModalState
 from fourdmesh.profile import load_profile
 
@@ -149,7 +149,7 @@ def test_chunk_tokeniser_reads_what_parse_line_reads():
 @given(st.text(alphabet="GMTXYZEFSPN0123456789.-+eE ;()\tgx_*", max_size=24))
 def test_parse_line_fast_path_reads_what_the_grammar_reads(line):
     """parse_line's split-based path (plain upper-case lines) against its regular grammar."""
-    from fourdmesh import gcode_tokens as tokens
+    from fourdmesh.fabrication import tokens
 
     fast = tokens._parse_plain(line) if ";" not in line and "(" not in line else None
     if fast is None:

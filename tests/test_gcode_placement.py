@@ -1,4 +1,4 @@
-"""fourdmesh.placement: the one home of orienting, extent, fit checks and translation."""
+"""fourdmesh.fabrication.placement: the one home of orienting, extent, fit checks and translation."""
 
 from __future__ import annotations
 
@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from test_toolpath import beam_blocks, make_pattern
 
-from fourdmesh import design, gcode, placement
+from fourdmesh import design
+from fourdmesh.fabrication import gcode, placement
 from fourdmesh.errors import UserError
-from fourdmesh.pattern import Toolpaths
+from fourdmesh.pattern.model import Toolpaths
 from fourdmesh.profile import load_profile
-from fourdmesh.toolpath import plan_toolpaths
+from fourdmesh.fabrication.toolpath import plan_toolpaths
 
 
 @pytest.fixture(scope="module")

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from fourdmesh import actuate, samples
+from fourdmesh.pattern import actuate
+from fourdmesh.mesh import samples
 from fourdmesh.flatten import layout
 from fourdmesh.flatten.shrinkage import flatten_shrinkage
 from fourdmesh.profile import load_profile
-from fourdmesh.surface import decimate
+from fourdmesh.mesh.surface import decimate
 
 ALPHA = 0.78
 W = 7.3

@@ -5,16 +5,16 @@ import json
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.errors import UserError
-from fourdmesh.gcodeparse import limits_from_profile, scan_safety
-from fourdmesh.joins import read_label, tally, top_layer_marks
-from fourdmesh.pieces import TooLarge, bookkeeping, design, edge_pieces
-from fourdmesh.pieces_io import write_pieces
+from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
+from fourdmesh.pieces.joins import read_label, tally, top_layer_marks
+from fourdmesh.pieces.design import TooLarge, bookkeeping, design, edge_pieces
+from fourdmesh.pieces.outputs import write_pieces
 from fourdmesh.profile import load_profile
-from fourdmesh.surface import Surface
+from fourdmesh.mesh.surface import Surface
 
 THIN = 0.4  # mm beam height: two layers keep the G-code small; the geometry is the same
 
@@ -66,7 +66,7 @@ def test_chair_is_designed_in_feasible_pieces_on_the_bed(chair, s4):
 
 
 def test_the_pieces_together_are_within_the_fidelity_bound(chair):
-    from fourdmesh.fidelity import max_deviation_mm
+    from fourdmesh.pattern.fidelity import max_deviation_mm
 
     bound = max_deviation_mm(None, chair.method, chair_seat().vertices)  # the whole surface's
     assert chair.bound_mm == pytest.approx(bound)
@@ -76,7 +76,7 @@ def test_the_pieces_together_are_within_the_fidelity_bound(chair):
 def test_a_cap_too_curved_for_one_piece_is_feasible_in_pieces(s4):
     """sample cap R 100 mm, 1.2 rad: one piece needs alpha <= 0.63 (the S4 gives 0.78) at every
     length within the bound (density.DesignRefused); two pieces, each with its own map, fit."""
-    from fourdmesh.pieces import design_pieces
+    from fourdmesh.pieces.design import design_pieces
 
     cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
     res = design_pieces(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=25.0), s4)  # the search's pick
@@ -193,7 +193,7 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
         piece_rep = json.loads((out / p["folder"] / "report.json").read_text())
         assert piece_rep["simulation"]["deviation_mm"]["max"] >= 0
         flat = json.loads((out / p["folder"] / "pattern.json").read_text())
-        from fourdmesh.split import fits_rectangle
+        from fourdmesh.pieces.split import fits_rectangle
 
         assert fits_rectangle(np.array(flat["vertices"]), 400.0, 250.0)  # --max-piece, at some turn
     for j in pj["joins"]:
@@ -220,7 +220,7 @@ def test_bad_piece_options(tmp_path, args, msg, capsys):
 
 
 def test_pack_on_beds_keeps_parts_apart_and_inside(s4):
-    from fourdmesh.placement import pack_on_beds
+    from fourdmesh.fabrication.placement import pack_on_beds
 
     rng = np.random.default_rng(7)
     x0, y0, x1, y1 = s4.printable_xy_mm
@@ -261,7 +261,7 @@ def test_small_pieces_share_a_bed(tmp_path, s4):
 def test_a_refusal_in_pieces_keeps_what_one_piece_would_need(s4, monkeypatch):
     # When no length cuts the surface into feasible pieces, the one-piece verdict (the alpha or the
     # deviation one piece would need) is still the user's other way out: the line must keep it.
-    import fourdmesh.pieces as pieces_mod
+    import fourdmesh.pieces.design as pieces_mod
 
     monkeypatch.setattr(pieces_mod, "_shrinkage_try", lambda *a, **k: None)  # every length beyond the bound
     reason = "one piece is refused (material): the design would need a shrinkage ratio alpha <= 0.663"

@@ -116,7 +116,7 @@ def test_cli_profiles_show_bad_file_exits_2():
 
 
 def test_passive_ends_come_from_the_profile(tmp_path):
-    from fourdmesh.actuate import passive_end_mm
+    from fourdmesh.pattern.actuate import passive_end_mm
 
     generic = load_profile("generic_marlin")  # unset: one line width
     assert generic.process.passive_end_mm is None

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, run_design, write_outputs
 from fourdmesh.profile import load_profile

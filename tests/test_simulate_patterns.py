@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.profile import load_profile
 from fourdmesh.simulate.fit import best_fit

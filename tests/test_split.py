@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.errors import UserError
-from fourdmesh.split import face_edges, fits_rectangle, is_disk, parse_size, partition
+from fourdmesh.pieces.split import face_edges, fits_rectangle, is_disk, parse_size, partition
 
 
 def _check_partition(surface, part, n):

@@ -8,16 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.errors import SurfaceError, UserError
-from fourdmesh.surface import (
-    Surface,
-    Topology,
-    check_open_disk,
-    decimate,
-    default_edge_length_mm,
-    load_surface,
-    mesh_quality,
+from fourdmesh.mesh.surface import (
+    Surface, Topology, check_open_disk, decimate, default_edge_length_mm, load_surface, mesh_quality,
     outline_deviation_mm,
 )
 
@@ -306,7 +300,7 @@ def test_outline_deviation_measures_a_known_offset():
 
 
 def test_dense_input_goes_through_a_reused_intermediate_mesh():
-    from fourdmesh.surface import prepare_decimation
+    from fourdmesh.mesh.surface import prepare_decimation
 
     cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces
     prepared = prepare_decimation(cap)
@@ -334,7 +328,7 @@ def test_dense_input_goes_through_a_reused_intermediate_mesh():
     lambda: samples.saddle(120.0, 20.0, 125),
 ], ids=["plate", "leaf", "saddle"])
 def test_fast_first_collapse_keeps_the_outline_and_the_disk(make):
-    from fourdmesh.decimation import _fast_collapse
+    from fourdmesh.mesh.decimation import _fast_collapse
 
     s = make()
     assert len(s.faces) > 24_000  # dense enough that decimate takes the fast pass first
@@ -405,7 +399,7 @@ def test_odd_stl_files_fall_back_to_trimesh_or_one_line(tmp_path):
 
 
 def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
-    from fourdmesh.decimation import _collapse_short_edges, _min_angle
+    from fourdmesh.mesh.decimation import _collapse_short_edges, _min_angle
 
     plate = samples.plane(100.0, 4)  # 25 mm grid, corners at (+-50, +-50)
     v = plate.vertices.copy()

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from fourdmesh.errors import UserError
-from fourdmesh.pattern import Block, BlockKind, FlatMesh, Pattern
+from fourdmesh.pattern.model import Block, BlockKind, FlatMesh, Pattern
 from fourdmesh.profile import load_profile
-from fourdmesh.toolpath import plan_toolpaths
+from fourdmesh.fabrication.toolpath import plan_toolpaths
 
 W = 7.3  # beam width, mm
 H = 4.0  # beam height, mm
@@ -271,7 +271,7 @@ def test_actuated_mesh_beads_stay_inside_the_pattern_and_every_block_prints(prof
     from shapely.geometry import LineString, Polygon
     from shapely.ops import unary_union
 
-    from fourdmesh import actuate
+    from fourdmesh.pattern import actuate
 
     ang = np.radians([0, 70, 150, 215, 290])
     verts = np.vstack([[0.0, 0.0], 60 * np.c_[np.cos(ang), np.sin(ang)]])
@@ -370,7 +370,7 @@ def test_batched_scanline_matches_one_job_at_a_time_and_a_shapely_clip():
     what it gets alone, and its rows must cover what shapely's clip of the same row lines covers."""
     import shapely
 
-    from fourdmesh.scanline import scan_segments
+    from fourdmesh.fabrication.scanline import scan_segments
 
     rng = np.random.default_rng(7)
     jobs, polys = [], []

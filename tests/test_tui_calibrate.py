@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from fourdmesh import calibrate as cal
+from fourdmesh import calibration as cal
 from fourdmesh.profile import load_profile
 from fourdmesh.tui.calibrate_app import CalibrationApp
 from fourdmesh.tui.dialogs import ConfirmScreen

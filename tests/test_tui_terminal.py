@@ -64,7 +64,7 @@ def test_the_job_screen_runs_a_job_full_screen_and_reports_on_exit(fake_printer_
 
 
 def test_calibrate_record_tui_stores_what_was_typed(tmp_path):
-    from fourdmesh import calibrate as cal
+    from fourdmesh import calibration as cal
 
     cal_path = tmp_path / "cal.yaml"
     master, slave = os.openpty()

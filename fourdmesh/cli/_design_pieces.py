@@ -1,4 +1,4 @@
-"""The summary and exit status of ``fourdmesh design`` for a design in pieces (fourdmesh.pieces)."""
+"""The summary and exit status of ``fourdmesh design`` for a design in pieces (fourdmesh.pieces.design)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 
 def report_pieces(result, args) -> int:
     from ..errors import UserError
-    from ..pieces_io import totals_report, write_pieces
+    from ..pieces.outputs import totals_report, write_pieces
 
     written = write_pieces(result, args.outdir)
     totals = totals_report(result)

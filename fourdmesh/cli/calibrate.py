@@ -6,7 +6,7 @@ import contextlib
 import math
 import sys
 
-from .. import calibrate as cal
+from .. import calibration as cal
 from ..errors import UserError
 from ..profile import load_profile
 from ._types import baud_rate

@@ -109,7 +109,7 @@ def run(args) -> int:
     ports = check_port_option(args)  # before the slow design, without opening it (see _design_print)
     bar = ProgressBar()
     try:
-        from ..pieces import design as design_in_pieces
+        from ..pieces.design import design as design_in_pieces
 
         result = design_in_pieces(args.surface, options, profile, pieces=getattr(args, "pieces", None),
                                   max_piece=getattr(args, "max_piece", None), progress=bar)

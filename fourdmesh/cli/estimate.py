@@ -21,9 +21,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..estimate import estimate_file
+    from ..fabrication.estimate import estimate_file
     from ..report import hms
-    from ..gcode import weight_g
+    from ..fabrication.gcode import weight_g
     from ..profile import load_profile
 
     profile = load_profile(args.profile)

@@ -14,7 +14,7 @@ import time
 
 from ..durations import clock
 from ..errors import GcodeError, PrinterError, UserError
-from ..gcodeparse import limits_from_profile, scan_safety
+from ..fabrication.safety import limits_from_profile, scan_safety
 from ..printer import job as jobmod
 from ..printer.handshake import connect
 from ..printer.journal import load_journal

@@ -140,7 +140,7 @@ def report_outcome(outcome) -> int:
 def run_record_tui(args) -> int:
     """`fourdmesh calibrate record KIND --tui`: type the measurements into a table."""
     require_terminal("calibrate record --tui")
-    from .. import calibrate as cal
+    from .. import calibration as cal
     from ..profile import load_profile
     from ..tui.calibrate_app import CalibrationApp
     from .calibrate import report_recorded

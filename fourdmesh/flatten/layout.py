@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-# A joint is a porous block two line widths across (fourdmesh.joints); the paper lets its
+# A joint is a porous block two line widths across (fourdmesh.pattern.joints); the paper lets its
 # plasticity absorb what the flat pattern gets wrong ("deviations ... are absorbed by the
 # plasticity of the material"). The bound is what the best shrink-only layout of a 60-degree
 # cap needs: its equidistant layout (radial lengths kept, the rim stretched by phi / sin phi,
@@ -218,7 +218,7 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
     """
     from dataclasses import replace
 
-    from ..actuate import beam_room
+    from ..pattern.actuate import beam_room
     from .shrinkage import min_ratio_scale
 
     l1 = np.asarray(flat.target_length_mm, dtype=float)

@@ -39,8 +39,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from fourdmesh.errors import SurfaceError
-from fourdmesh.pattern import FlatMesh
-from fourdmesh.surface import Surface, Topology, check_open_disk
+from fourdmesh.pattern.model import FlatMesh
+from fourdmesh.mesh.surface import Surface, Topology, check_open_disk
 
 
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:

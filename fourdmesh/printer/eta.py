@@ -1,6 +1,6 @@
 """How long a print has left, on the wall clock and on the printer's clock.
 
-The estimator (:func:`fourdmesh.estimate.estimate_file`) says how long the printer's motion and
+The estimator (:func:`fourdmesh.fabrication.estimate.estimate_file`) says how long the printer's motion and
 heating take: that is the printer's clock (a simulated printer's simulated seconds). The wall
 clock is what the user waits: a real printer follows its motion, a simulated one (or a slow
 link) may be bound by the serial exchange instead. So once a little of the job has run, the

@@ -24,8 +24,8 @@ from typing import Iterator
 
 from ..errors import UserError
 from ..fsutil import atomic_writer, state_dir
-from ..gcodeparse import parse_line, strip_comment
-from ..machine import INCH_MM, MOVE_CODES, Machine
+from ..fabrication.safety import parse_line, strip_comment
+from ..fabrication.machine import INCH_MM, MOVE_CODES, Machine
 
 FORMAT = "fourdmesh-journal/1"
 RESUMABLE_STATES = ("printing", "paused", "failed", "stopped", "interrupted")
@@ -36,7 +36,7 @@ class ModalState:
     """Printer state a G-code stream sets and a resume must restore (logical coordinates, mm).
 
     Position, modes and feedrate are followed by the one G-code machine
-    (:class:`fourdmesh.machine.Machine`, as the safety scan and the estimator follow them);
+    (:class:`fourdmesh.fabrication.machine.Machine`, as the safety scan and the estimator follow them);
     the fields mirror it after every command. ``inches``: the job left the printer in G20
     (positions and feedrate here are still mm).
     """

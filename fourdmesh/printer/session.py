@@ -57,7 +57,7 @@ def resolve_profile(profile):
 
 def check_sendable(path, profile, *, force: bool = False) -> None:
     """Refuse a missing, binary, empty or (unless ``force``) unsafe file before a byte is sent."""
-    from ..gcodeparse import check_gcode_file
+    from ..fabrication.safety import check_gcode_file
 
     try:
         check_gcode_file(path, profile)
@@ -184,7 +184,7 @@ def estimate_eta(path, profile):
 
 def estimate_points(path: str, profile) -> tuple[list[tuple[int, float]], float]:
     """``(checkpoints, total seconds)`` of ``path``: the last checkpoint is the file's end."""
-    from ..estimate import estimate_file
+    from ..fabrication.estimate import estimate_file
 
     estimate = estimate_file(path, profile, checkpoint_every=200)
     with open(path, "rb") as fh:

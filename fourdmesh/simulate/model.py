@@ -16,7 +16,7 @@ is fastened rigidly to its joint node's frame.
   (the calibrated shrinkage ratio), so a feasible edge's rest length is ``l0 - (1 - alpha) l =
   l1``. An infeasible edge enters with its printed (clipped) actuator span: what it can reach.
 * Bending actuators: the actuator span gets the rest curvature ``theta`` (calibrated rad/mm),
-  convex seen from above when its constraint layers are on top (fourdmesh/actuate.py), concave
+  convex seen from above when its constraint layers are on top (fourdmesh/pattern/actuate.py), concave
   when they are at the bottom; the arc keeps its length. Porous beams are rods of density ``rho``.
 """
 

@@ -1,6 +1,6 @@
 """The calibration screen: type each coupon's measurement, see the fitted curve, store the session.
 
-Every check and every number comes from :mod:`fourdmesh.calibrate`: a value is accepted exactly
+Every check and every number comes from :mod:`fourdmesh.calibration`: a value is accepted exactly
 when ``parse_measurement`` (what the CLI prompt uses) accepts it, the curve is ``session_fit``
 of the values so far, and storing is a ``Recorder`` as at the prompt. A value is stored at once
 when it is entered (Enter, or leaving its field), so closing the terminal or killing the
@@ -17,7 +17,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Footer, Header, Input, Label, Static
 
-from .. import calibrate as cal
+from .. import calibration as cal
 from ..errors import UserError
 from .dialogs import ConfirmScreen
 from .plot import curve_plot

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from fourdmesh import samples
+from fourdmesh.mesh import samples
 from fourdmesh.flatten import chebyshev as ch
 
 SIZE_MM, HEIGHT_MM = 300.0, 40.0

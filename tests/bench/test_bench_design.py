@@ -20,10 +20,10 @@ import time
 import numpy as np
 import pytest
 
-from fourdmesh import decimation, samples
+from fourdmesh.mesh import decimation, samples
 from fourdmesh.design import DesignOptions, run_design, write_outputs
 from fourdmesh.profile import load_profile
-from fourdmesh.surface import load_surface
+from fourdmesh.mesh.surface import load_surface
 
 pytestmark = pytest.mark.bench
 

@@ -32,7 +32,7 @@ import time
 import numpy as np
 import pytest
 
-from fourdmesh.estimate import estimate_file, estimate_lines
+from fourdmesh.fabrication.estimate import estimate_file, estimate_lines
 from fourdmesh.profile import load_profile
 
 pytestmark = pytest.mark.bench

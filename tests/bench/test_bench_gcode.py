@@ -16,11 +16,11 @@ import time
 import pytest
 from test_bench_toolpath import grid_pattern
 
-from fourdmesh import gcode
-from fourdmesh.estimate import estimate_lines
-from fourdmesh.gcodeparse import limits_from_profile, scan_safety
+from fourdmesh.fabrication import gcode
+from fourdmesh.fabrication.estimate import estimate_lines
+from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
 from fourdmesh.profile import load_profile
-from fourdmesh.toolpath import plan_toolpaths
+from fourdmesh.fabrication.toolpath import plan_toolpaths
 
 pytestmark = pytest.mark.bench
 

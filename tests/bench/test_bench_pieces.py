@@ -25,9 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from test_pieces import chair_seat  # noqa: E402
 
-from fourdmesh import samples  # noqa: E402
+from fourdmesh.mesh import samples  # noqa: E402
 from fourdmesh.design import DesignOptions, run_design  # noqa: E402
-from fourdmesh.pieces import bookkeeping, design  # noqa: E402
+from fourdmesh.pieces.design import bookkeeping, design  # noqa: E402
 from fourdmesh.profile import load_profile  # noqa: E402
 
 pytestmark = pytest.mark.bench
@@ -77,8 +77,8 @@ def test_bench_cap_too_curved_for_one_piece():
 
 def test_bench_print_designed_pieces(fake_printer_factory, tmp_path):
     from fourdmesh.cli import main
-    from fourdmesh.gcodeparse import strip_comment
-    from fourdmesh.pieces_io import write_pieces
+    from fourdmesh.fabrication.safety import strip_comment
+    from fourdmesh.pieces.outputs import write_pieces
 
     s4 = load_profile("stacker_s4")
     res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=0.4, edge_length_mm=30.0), s4, max_piece="100x100")

@@ -20,8 +20,8 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
-from fourdmesh import samples
-from fourdmesh.actuate import actuate_shrinkage
+from fourdmesh.mesh import samples
+from fourdmesh.pattern.actuate import actuate_shrinkage
 from fourdmesh.flatten.shrinkage import flatten_shrinkage
 from fourdmesh.profile import load_profile
 from fourdmesh.simulate.inputs import from_pattern

@@ -17,12 +17,13 @@ import numpy as np
 import pytest
 import shapely
 
-from fourdmesh import actuate, gcode
-from fourdmesh.estimate import estimate_lines
-from fourdmesh.gcodeparse import limits_from_profile, scan_safety
-from fourdmesh.pattern import FlatMesh
+from fourdmesh.pattern import actuate
+from fourdmesh.fabrication import gcode
+from fourdmesh.fabrication.estimate import estimate_lines
+from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
+from fourdmesh.pattern.model import FlatMesh
 from fourdmesh.profile import load_profile
-from fourdmesh.toolpath import plan_toolpaths
+from fourdmesh.fabrication.toolpath import plan_toolpaths
 
 pytestmark = pytest.mark.bench
 

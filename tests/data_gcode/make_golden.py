@@ -18,10 +18,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "bench"))
 
-from fourdmesh import gcode  # noqa: E402
-from fourdmesh.pattern import BlockKind, Layer, ToolPath, Toolpaths  # noqa: E402
+from fourdmesh.fabrication import gcode  # noqa: E402
+from fourdmesh.pattern.model import BlockKind, Layer, ToolPath, Toolpaths  # noqa: E402
 from fourdmesh.profile import load_profile  # noqa: E402
-from fourdmesh.toolpath import plan_toolpaths  # noqa: E402
+from fourdmesh.fabrication.toolpath import plan_toolpaths  # noqa: E402
 
 # (name, profile, process changes, grid nx, ny)
 CASES = [

@@ -1,0 +1,195 @@
+"""The G-code machine: one tokeniser and one model of the modal state a program sets.
+
+Everything that follows a program -- the pre-send safety scan (:mod:`fourdmesh.fabrication.safety`),
+the estimator (:mod:`fourdmesh.fabrication.estimate`), the job's journal and resume
+(:class:`fourdmesh.printer.journal.ModalState`) and the emitter's check of its start template
+(:mod:`fourdmesh.fabrication.gcode`) -- reads words with :func:`parse_line` / :func:`read_program` and
+keeps position and modes in a :class:`Machine`, the way Klipper's ``gcode_move`` owns the
+modal state for the rest of the host. So G20 (inches), G91, M83, G92 and partial G28 mean
+the same thing to all of them.
+
+The modal state, as Marlin keeps it:
+
+* G90/G91 absolute/relative XYZ -- and E, as Marlin's G90/G91 also set the extruder mode;
+  M82/M83 the extruder alone;
+* G20/G21 inches/millimetres: every linear word (XYZ, E, I/J/R and F) is scaled by 25.4, as
+  Marlin's ``linear_unit_factor`` does;
+* G92 sets the logical position; the machine position stays (the offset between them is
+  kept, so the scan knows where the nozzle really is);
+* G28 homes the named axes (all when none is named) to 0, clearing their offsets;
+* F, the feedrate (mm/min), modal; Marlin ignores F that is not positive, and so does this.
+
+Positions are logical millimetres. A :class:`Machine` made with ``known=False`` (the scan's)
+does not assume where the nozzle starts: an axis becomes known on its first absolute move or
+its homing; before that a relative move cannot be checked.
+
+The words are read by the one tokeniser, :mod:`fourdmesh.fabrication.tokens` (its names are
+importable from here too).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .tokens import (
+    CHUNK_BYTES, CHUNK_LINES, COLUMNS, Chunk, Command, parse_line, read_program, strip_comment, strip_line_number,
+    tokenise_chunk,
+)
+
+INCH_MM = 25.4
+AXES = "XYZE"
+MOVE_CODES = ("G0", "G1", "G2", "G3")
+
+
+# -- the modal state ----------------------------------------------------------------------------
+
+
+class Machine:
+    """Position (logical mm), modes and feedrate, followed command by command or in runs."""
+
+    def __init__(self, *, known: bool = True):
+        self.pos = {a: 0.0 for a in AXES}  # logical position, mm
+        self.offset = {a: 0.0 for a in "XYZ"}  # machine = logical + offset (G92 shifts them)
+        self.known = {a: known for a in "XYZ"}  # whether the machine position is known
+        self.absolute = True  # G90 / G91 (XYZ)
+        self.absolute_e = True  # M82 / M83; Marlin boots in M82
+        self.scale = 1.0  # mm per program unit: 25.4 after G20
+        self.feed_mm_min: float | None = None
+
+    @property
+    def inches(self) -> bool:
+        return self.scale != 1.0
+
+    def machine_mm(self, axis: str) -> float | None:
+        """Where the nozzle is on a linear axis in machine coordinates, None when unknown."""
+        return self.pos[axis] + self.offset[axis] if self.known[axis] else None
+
+    def apply(self, code: str, p: dict[str, float]) -> bool:
+        """Follow a modal command; False when ``code`` is not one (moves included)."""
+        if code == "G90":
+            self.absolute = self.absolute_e = True
+        elif code == "G91":
+            self.absolute = self.absolute_e = False
+        elif code == "M82":
+            self.absolute_e = True
+        elif code == "M83":
+            self.absolute_e = False
+        elif code == "G20":
+            self.scale = INCH_MM
+        elif code == "G21":
+            self.scale = 1.0
+        elif code == "G92":
+            for axis in AXES:
+                v = p.get(axis)
+                if v is None or not math.isfinite(v):
+                    continue
+                v *= self.scale
+                if axis != "E" and self.known[axis]:
+                    self.offset[axis] += self.pos[axis] - v  # the nozzle does not move
+                self.pos[axis] = v
+        elif code == "G28":
+            for axis in [a for a in "XYZ" if a in p] or ["X", "Y", "Z"]:
+                self.pos[axis] = self.offset[axis] = 0.0
+                self.known[axis] = True
+        else:
+            return False
+        return True
+
+    def move(self, p: dict[str, float]) -> tuple[float, float, float, float]:
+        """Follow one G0-G3 (non-finite words are ignored); returns (dx, dy, dz, de) in mm."""
+        f = p.get("F")
+        if f is not None and f > 0 and math.isfinite(f):
+            self.feed_mm_min = f * self.scale
+        pos, s = self.pos, self.scale
+        deltas = []
+        for axis in AXES:
+            v = p.get(axis)
+            old = pos[axis]
+            if v is not None and math.isfinite(v):
+                if axis == "E" and not self.absolute_e:
+                    pos[axis] = old + v * s
+                elif axis != "E" and not self.absolute:
+                    pos[axis] = old + v * s
+                else:
+                    pos[axis] = v * s
+                    if axis != "E":
+                        self.known[axis] = True
+            deltas.append(pos[axis] - old)
+        return deltas[0], deltas[1], deltas[2], deltas[3]
+
+    def run(self, words: np.ndarray, resets=()) -> "Run":
+        """Follow a run of moves given as word rows (:data:`COLUMNS`, NaN: no such word).
+
+        ``resets``: ``(p, G92 words)`` -- a G92 after the first ``p`` moves, in order (the
+        estimator's shortcut for slicers' per-layer ``G92 E0``; it does not interrupt the run).
+        """
+        s = self.scale
+        n = len(words)
+        run = Run({}, {}, None, {})
+        for k, axis in enumerate(AXES):
+            v = words[:, k] * s if s != 1.0 else words[:, k]
+            absolute = self.absolute_e if axis == "E" else self.absolute
+            cuts = [(p, g[axis] * s) for p, g in resets if axis in g and math.isfinite(g[axis])]
+            start = self.pos[axis]
+            if absolute:
+                if cuts:  # a G92 is an absolute position with no motion: a row, then dropped
+                    at = [p for p, _ in cuts]
+                    a = _fill_forward(np.concatenate([[start], np.insert(v, at, [c for _, c in cuts])]))
+                    rows = np.ones(len(a) - 1, bool)
+                    rows[np.asarray(at) + np.arange(len(at))] = False
+                    run.after[axis], run.delta[axis] = a[1:][rows], np.diff(a)[rows]
+                    before = a[:-1][~rows]
+                else:
+                    a = _fill_forward(np.concatenate([[start], v]))
+                    run.after[axis], run.delta[axis] = a[1:], np.diff(a)
+                end = float(a[-1])
+            else:
+                step = np.where(np.isnan(v), 0.0, v)
+                afters, deltas, before, prev = [], [], [], 0
+                for p, c in cuts + [(n, None)]:  # sums restart at each G92, as the printer's
+                    a = np.cumsum(np.concatenate([[start], step[prev:p]]))
+                    afters.append(a[1:])
+                    deltas.append(np.diff(a))
+                    if c is not None:
+                        before.append(a[-1])
+                    start, prev = (a[-1] if c is None else c), p
+                run.after[axis] = np.concatenate(afters) if len(afters) > 1 else afters[0]
+                run.delta[axis] = np.concatenate(deltas) if len(deltas) > 1 else deltas[0]
+                end = float(start)
+            if axis != "E":
+                seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(n, bool)
+                run.known[axis] = seen | self.known[axis]
+                if n:
+                    self.known[axis] = bool(run.known[axis][-1])
+                if cuts and self.known[axis]:
+                    for (_, c), b in zip(cuts, np.asarray(before).tolist()):
+                        self.offset[axis] += b - c
+            self.pos[axis] = end
+        f = words[:, 4]
+        f = np.where(f > 0, f * s if s != 1.0 else f, np.nan)
+        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
+        if n and not math.isnan(run.feed[-1]):
+            self.feed_mm_min = float(run.feed[-1])
+        return run
+
+
+@dataclass
+class Run:
+    """What a run of moves did: per axis the logical position after each move and each
+    move's delta (mm), the feedrate (mm/min, NaN before any F), and for X/Y/Z whether the
+    machine position is known after each move."""
+
+    after: dict
+    delta: dict
+    feed: np.ndarray | None
+    known: dict
+
+
+def _fill_forward(a: np.ndarray) -> np.ndarray:
+    """Each NaN replaced by the last number before it (NaN before the first number)."""
+    idx = np.where(np.isnan(a), 0, np.arange(len(a)))
+    np.maximum.accumulate(idx, out=idx)
+    return a[idx]

@@ -1,0 +1,1 @@
+"""The target surface: mesh files and CAD in, the open-disk check, decimation, built-in samples."""

@@ -1,0 +1,154 @@
+"""Reading a triangle mesh file into a :class:`~fourdmesh.mesh.surface.Surface` in millimetres."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh.topology import check_arrays, Topology
+
+UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+MESH_FORMATS = ("stl", "obj", "ply", "off", "glb")
+# STEP, IGES and Rhino files are read by fourdmesh.mesh.cad (the optional [cad] extra).
+FORMATS = MESH_FORMATS + ("step", "stp", "iges", "igs", "3dm")
+
+
+def load_surface(path, units: str = "mm") -> Surface:
+    """Read a triangle mesh (STL, OBJ, PLY, OFF, GLB) or a CAD surface (STEP, IGES, 3DM: see
+    :mod:`fourdmesh.mesh.cad`) and convert it to millimetres.
+
+    Duplicate vertices of STL triangle soups are merged, unused vertices dropped and the
+    winding made consistent where it can be; everything else is left to
+    :func:`check_open_disk` so that the user hears what is wrong rather than a repaired mesh.
+    """
+    import trimesh
+    from pathlib import Path
+
+    p = Path(path)
+    if units not in UNITS_TO_MM:
+        raise SurfaceError(f"unknown units {units!r}; use one of {', '.join(UNITS_TO_MM)}")
+    if p.is_dir():
+        raise SurfaceError(f"{p}: is a folder, not a mesh file; give the STL/OBJ/PLY/OFF/GLB file itself")
+    if not p.exists():
+        raise SurfaceError(f"{p}: no such file")
+    if not p.is_file():
+        raise SurfaceError(f"{p}: not a regular file; give a mesh file")
+    ext = p.suffix.lower().lstrip(".")
+    if ext not in FORMATS:
+        raise SurfaceError(f"{p}: unsupported format {p.suffix or '(no extension)'!r}; "
+                           f"use one of {', '.join('.' + f for f in FORMATS)}")
+    if p.stat().st_size == 0:
+        raise SurfaceError(f"{p}: the file is empty")
+    if ext not in MESH_FORMATS:
+        from fourdmesh.mesh.cad import load_cad
+
+        return _clean(*load_cad(p, units), str(p))
+    arrays = _read_stl(p) if ext == "stl" else None
+    if arrays is None:
+        try:
+            loaded = trimesh.load(str(p), file_type=ext, process=False)
+        except Exception as exc:  # trimesh raises many types for garbage input
+            raise SurfaceError(f"{p}: cannot read it as {ext.upper()} ({type(exc).__name__}: {exc})") from None
+        arrays = _mesh_arrays(loaded, p)
+    vertices, faces = arrays
+    return _clean(vertices * UNITS_TO_MM[units], faces, str(p))
+
+
+_STL_RECORD = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
+    """STL as a triangle soup, read in C rather than trimesh's Python (None: let trimesh try).
+
+    Binary STL is a fixed record layout (numpy reads it in place); ASCII STL goes through
+    MeshLab's reader, about 4x faster than trimesh's on a 100k-face file. Anything odd
+    (truncated, not really STL) returns None so that trimesh's reader gives the message.
+    """
+    size = p.stat().st_size
+    with open(p, "rb") as fh:
+        head = fh.read(84)
+    if size >= 84 and 84 + 50 * int(np.frombuffer(head[80:84], "<u4")[0]) == size:
+        records = np.fromfile(p, dtype=_STL_RECORD, offset=84)
+        if len(records) == 0:
+            return None
+        corners = records["corners"].astype(np.float64).reshape(-1, 3)
+        return corners, np.arange(len(corners), dtype=np.int64).reshape(-1, 3)
+    if not head.lstrip().lower().startswith(b"solid"):
+        return None
+    import pymeshlab
+
+    try:
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(p))
+        m = ms.current_mesh()
+    except Exception:  # pymeshlab.PyMeshLabException and its kin: trimesh words the refusal
+        return None
+    if m.face_number() == 0:
+        return None
+    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+
+
+def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    if isinstance(loaded, trimesh.Scene):
+        geoms = list(loaded.dump()) if loaded.geometry else []
+        meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
+        if not meshes and any(isinstance(g, trimesh.PointCloud) for g in geoms):
+            raise SurfaceError(f"{p}: this is a point cloud (no triangles); export the surface as a mesh")
+        if not meshes:
+            raise SurfaceError(f"{p}: no triangle mesh could be read from it (unreadable or not a mesh file)")
+        loaded = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+    if isinstance(loaded, trimesh.PointCloud):
+        raise SurfaceError(f"{p}: this is a point cloud ({len(loaded.vertices)} points, no triangles); "
+                           "export the surface as a mesh")
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise SurfaceError(f"{p}: no triangle mesh could be read from it ({type(loaded).__name__})")
+    v = np.asarray(loaded.vertices, dtype=np.float64)
+    f = np.asarray(loaded.faces, dtype=np.int64)
+    if len(f) == 0 and len(v) > 0:
+        raise SurfaceError(f"{p}: this is a point cloud ({len(v)} points, no triangles); "
+                           "export the surface as a mesh")
+    return v, f
+
+
+def _clean(vertices: np.ndarray, faces: np.ndarray, source: str) -> Surface:
+    """Merge coincident vertices, drop unused ones, orient faces consistently."""
+    from fourdmesh.mesh.surface import Surface
+
+    if len(faces) == 0:
+        raise SurfaceError(f"{source}: the mesh is empty (no triangles)")
+    check_arrays(source, vertices, faces)
+    v, f = merge_vertices(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    f = _orient_consistently(f, len(v))
+    return Surface(v, f, source)
+
+
+def merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices equal to 8 decimals (as trimesh's merge_vertices) and drop unused ones.
+
+    STL stores each triangle's corners separately (float32 rounding, so equal corners are
+    bit-equal). A lexsort of the rounded rows is about twice as fast as trimesh's merge.
+    """
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))  # np.unique (hashing) is 10x slower
+    key = np.round(v[used], 8) + 0.0  # + 0.0: -0.0 and 0.0 are one vertex
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
+    first = np.ones(len(ks), dtype=bool)
+    first[1:] = (ks[1:] != ks[:-1]).any(axis=1)
+    group = np.cumsum(first) - 1
+    new_id = np.full(len(v), -1, dtype=np.int64)
+    new_id[used[order]] = group
+    return v[used[order[first]]], new_id[f]
+
+
+def _orient_consistently(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Flip faces so that neighbours agree (BFS over edge-adjacency); leave non-manifold alone."""
+    topo = Topology(faces, n_vertices)
+    if topo.non_manifold_edges or topo.consistent:
+        return faces
+    import trimesh
+
+    m = trimesh.Trimesh(np.zeros((n_vertices, 3)), faces, process=False, validate=False)
+    trimesh.repair.fix_winding(m)
+    return np.asarray(m.faces, dtype=np.int64)

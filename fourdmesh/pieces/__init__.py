@@ -1,0 +1,1 @@
+"""Designs in several pieces: the split, each piece's design and bed, the joins, their files."""
