@@ -143,7 +143,8 @@ def _samples() -> dict[str, Callable]:
 
 def resolve_surface(surface_or_path, units: str = "mm"):
     """A Surface, a mesh file path, or ``sample:NAME`` for a built-in sample."""
-    from .mesh.surface import Surface, load_surface
+    from .mesh.io import load_surface
+    from .mesh.surface import Surface
 
     if isinstance(surface_or_path, Surface):
         return surface_or_path
@@ -204,7 +205,7 @@ def stage_names(method: str) -> list[str]:
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
     """Design the flat pattern for a surface and its G-code; nothing is written to disk."""
-    from .mesh.surface import check_open_disk
+    from .mesh.topology import check_open_disk
 
     options.check(profile)
     st = _Stages(stage_names(options.method), progress)
@@ -261,7 +262,7 @@ def design_title(options: DesignOptions, surface) -> str:
     """--title, else a name made from the surface's source."""
     if options.title:
         return options.title
-    from .mesh.surface import FORMATS
+    from .mesh.io import FORMATS
 
     # A mesh file is named by its stem ("cap.stl" and "/x/cap.stl" alike); a sample by its description.
     src = Path(surface.source or "")
@@ -304,7 +305,7 @@ def _shrinkage_front(surface, options, profile, st, info):
     from .pattern.fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
     from .flatten.layout import budget_layout
     from .flatten.shrinkage import flatten_shrinkage
-    from .mesh.surface import decimate, default_edge_length_mm, outline_deviation_mm, prepare_decimation
+    from .mesh.decimation import decimate, default_edge_length_mm, outline_deviation_mm, prepare_decimation
 
     with st.stage("calibration"):
         cal = shrinkage_parameters(profile, options)

@@ -20,7 +20,9 @@ import pytest
 
 from fourdmesh import cli
 from fourdmesh.errors import SurfaceError
-from fourdmesh.mesh.surface import check_open_disk, load_surface, surface_area_mm2
+from fourdmesh.mesh.decimation import surface_area_mm2
+from fourdmesh.mesh.io import load_surface
+from fourdmesh.mesh.topology import check_open_disk
 
 
 def _loads(module: str) -> bool:

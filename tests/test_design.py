@@ -21,7 +21,7 @@ from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outp
 from fourdmesh.fabrication.safety import parse_line
 from fourdmesh.pattern.model import BlockKind
 from fourdmesh.profile import load_profile
-from fourdmesh.mesh.surface import load_surface
+from fourdmesh.mesh.io import load_surface
 
 DATA = Path(__file__).parent / "data"
 

@@ -11,7 +11,8 @@ from fourdmesh.pattern import fidelity
 from fourdmesh.mesh import samples
 from fourdmesh.errors import UserError
 from fourdmesh.pattern.model import FlatMesh
-from fourdmesh.mesh.surface import Surface, decimate
+from fourdmesh.mesh.decimation import decimate
+from fourdmesh.mesh.surface import Surface
 
 
 @pytest.mark.parametrize("text, expected", [("2%", (2.0, "%")), (" 2.5 % ", (2.5, "%")), ("3.5", (3.5, "mm")),

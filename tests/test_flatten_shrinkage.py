@@ -22,7 +22,10 @@ from fourdmesh.flatten.shrinkage import (
     spectral_conformal_map,
     surviving_b_norm,
 )
-from fourdmesh.mesh.surface import Surface, Topology, decimate, load_surface
+from fourdmesh.mesh.decimation import decimate
+from fourdmesh.mesh.io import load_surface
+from fourdmesh.mesh.surface import Surface
+from fourdmesh.mesh.topology import Topology
 
 DATA = Path(__file__).parent / "data"
 

@@ -12,7 +12,7 @@ from fourdmesh.mesh import samples
 from fourdmesh.flatten import layout
 from fourdmesh.flatten.shrinkage import flatten_shrinkage
 from fourdmesh.profile import load_profile
-from fourdmesh.mesh.surface import decimate
+from fourdmesh.mesh.decimation import decimate
 
 ALPHA = 0.78
 W = 7.3

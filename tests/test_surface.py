@@ -10,10 +10,10 @@ import trimesh
 
 from fourdmesh.mesh import samples
 from fourdmesh.errors import SurfaceError, UserError
-from fourdmesh.mesh.surface import (
-    Surface, Topology, check_open_disk, decimate, default_edge_length_mm, load_surface, mesh_quality,
-    outline_deviation_mm,
-)
+from fourdmesh.mesh.decimation import decimate, default_edge_length_mm, mesh_quality, outline_deviation_mm
+from fourdmesh.mesh.io import load_surface
+from fourdmesh.mesh.surface import Surface
+from fourdmesh.mesh.topology import Topology, check_open_disk
 
 DATA = Path(__file__).parent / "data"
 BAD = DATA / "bad"
@@ -300,7 +300,7 @@ def test_outline_deviation_measures_a_known_offset():
 
 
 def test_dense_input_goes_through_a_reused_intermediate_mesh():
-    from fourdmesh.mesh.surface import prepare_decimation
+    from fourdmesh.mesh.decimation import prepare_decimation
 
     cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces
     prepared = prepare_decimation(cap)
@@ -417,3 +417,33 @@ def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
     # Nothing shorter than the limit: the mesh comes back as it was, the same arrays.
     v3, f3, n3 = _collapse_short_edges(plate.vertices, plate.faces, 0.3 * 25.0)
     assert n3 == 0 and v3 is plate.vertices and f3 is plate.faces
+
+
+def test_every_mesh_name_is_imported_from_the_module_that_defines_it():
+    # surface.py used to re-export decimation/io/topology names; a caller importing through a
+    # module that merely imports a name ties itself to that module's imports, not its job.
+    import ast
+
+    root = Path(__file__).parent.parent
+    defined: dict[str, set[str]] = {}
+    for mod in (root / "fourdmesh" / "mesh").glob("*.py"):
+        names = set()
+        for node in ast.parse(mod.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+                names.add(node.name)
+            elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+                for t in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                    names |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+        defined[mod.stem] = names
+    assert defined["surface"] >= {"Surface"} and "load_surface" not in defined["surface"]
+    wrong = []
+    for path in [*(root / "fourdmesh").rglob("*.py"), *(root / "tests").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or not node.module:
+                continue
+            parts = node.module.split(".")
+            if len(parts) >= 2 and parts[-2] == "mesh" and parts[-1] in defined \
+                    and (node.level or parts[0] == "fourdmesh"):
+                wrong += [f"{path.relative_to(root)}:{node.lineno} {a.name} from {node.module}"
+                          for a in node.names if a.name not in defined[parts[-1]]]
+    assert not wrong, wrong

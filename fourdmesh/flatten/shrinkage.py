@@ -40,7 +40,8 @@ import scipy.sparse.linalg as spla
 
 from fourdmesh.errors import SurfaceError
 from fourdmesh.pattern.model import FlatMesh
-from fourdmesh.mesh.surface import Surface, Topology, check_open_disk
+from fourdmesh.mesh.surface import Surface
+from fourdmesh.mesh.topology import Topology, check_open_disk
 
 
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:

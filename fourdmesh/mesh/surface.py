@@ -6,8 +6,8 @@ manifold. Everything here works in millimetres.
 
 The work is split by concept: reading files (:mod:`fourdmesh.mesh.io`, CAD files in
 :mod:`fourdmesh.mesh.cad`), the open-disk check (:mod:`fourdmesh.mesh.topology`) and decimation
-(:mod:`fourdmesh.mesh.decimation`); this module holds :class:`Surface` and re-exports their
-public names, so ``from fourdmesh.mesh.surface import ...`` keeps working.
+(:mod:`fourdmesh.mesh.decimation`); this module holds only :class:`Surface`, the data they share.
+Import each name from the module that defines it.
 """
 
 from __future__ import annotations
@@ -15,13 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from fourdmesh.mesh.decimation import (
-    MIN_PRINTABLE_EDGE_MM, DecimationInput, decimate, default_edge_length_mm, mesh_quality, outline_deviation_mm,
-    prepare_decimation, surface_area_mm2,
-)
-from fourdmesh.mesh.io import FORMATS, UNITS_TO_MM, load_surface  # noqa: F401 - re-exported
-from fourdmesh.mesh.topology import Topology, check_open_disk  # noqa: F401 - re-exported
 
 
 @dataclass

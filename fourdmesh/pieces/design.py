@@ -158,7 +158,8 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
     from ..pattern.density import SEARCH_FACTORS
     from ..design import resolve_surface
     from ..pattern.fidelity import max_deviation_mm
-    from ..mesh.surface import check_open_disk, default_edge_length_mm, prepare_decimation
+    from ..mesh.decimation import default_edge_length_mm, prepare_decimation
+    from ..mesh.topology import check_open_disk
 
     options.check(profile)
     t0 = time.perf_counter()
@@ -245,7 +246,8 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound, 
     from ..pattern.fidelity import shrinkage_fidelity
     from ..flatten.layout import budget_layout
     from ..flatten.shrinkage import flatten_shrinkage
-    from ..mesh.surface import Surface, decimate
+    from ..mesh.decimation import decimate
+    from ..mesh.surface import Surface
 
     cal = shrinkage_parameters(profile, options)
     mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces, prepared=prepared)

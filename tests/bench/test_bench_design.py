@@ -23,7 +23,7 @@ import pytest
 from fourdmesh.mesh import decimation, samples
 from fourdmesh.design import DesignOptions, run_design, write_outputs
 from fourdmesh.profile import load_profile
-from fourdmesh.mesh.surface import load_surface
+from fourdmesh.mesh.io import load_surface
 
 pytestmark = pytest.mark.bench
 

@@ -23,7 +23,7 @@ from fourdmesh.mesh import samples
 from fourdmesh.pattern.density import DesignRefused
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.profile import load_profile
-from fourdmesh.mesh.surface import load_surface
+from fourdmesh.mesh.io import load_surface
 
 pytestmark = pytest.mark.bench
 DATA = Path(__file__).parent.parent / "data"
@@ -115,7 +115,7 @@ def test_a_dome_of_radius_40_is_refused_by_both_methods(profile):
 def test_layout_of_a_thousand_edges_well_under_a_second(profile):
     from fourdmesh.flatten.layout import optimise_layout
     from fourdmesh.flatten.shrinkage import flatten_shrinkage
-    from fourdmesh.mesh.surface import decimate
+    from fourdmesh.mesh.decimation import decimate
 
     # R = 200 mm: a thousand edges of about 25 mm, each with room for an actuator.
     mesh, _ = decimate(samples.spherical_cap(200.0, math.radians(55), n=40), faces=660)

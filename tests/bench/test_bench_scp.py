@@ -13,7 +13,10 @@ import pytest
 
 from fourdmesh.mesh import samples
 from fourdmesh.flatten.shrinkage import spectral_conformal_map
-from fourdmesh.mesh.surface import Surface, Topology, check_open_disk, decimate, load_surface
+from fourdmesh.mesh.decimation import decimate
+from fourdmesh.mesh.io import load_surface
+from fourdmesh.mesh.surface import Surface
+from fourdmesh.mesh.topology import Topology, check_open_disk
 
 pytestmark = pytest.mark.bench
 
@@ -89,7 +92,7 @@ def test_load_check_decimate_100k(tmp_path):
     trimesh.Trimesh(src.vertices, src.faces, process=False).export(path)  # a binary STL soup
     t_load, s = _best_of(lambda: load_surface(path))
     t_check, _ = _best_of(lambda: check_open_disk(s))
-    from fourdmesh.mesh.surface import prepare_decimation
+    from fourdmesh.mesh.decimation import prepare_decimation
 
     t_dec, (out, info) = _best_of(lambda: decimate(s))  # no `prepared`: every call starts afresh
     # design's edge-length search: later calls on the same input, longer beams.
