@@ -10,7 +10,7 @@ from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.errors import UserError
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
-from fourdmesh.pieces.joins import read_label, tally, top_layer_marks
+from fourdmesh.pieces.labels import read_label, tally, top_layer_marks
 from fourdmesh.pieces.design import TooLarge, bookkeeping, design, edge_pieces
 from fourdmesh.pieces.outputs import write_pieces
 from fourdmesh.profile import load_profile

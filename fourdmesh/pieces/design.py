@@ -28,7 +28,8 @@ import numpy as np
 
 from ..errors import UserError
 from .beds import BedPlan, back_end, pack_beds
-from .split import NoCut, Partition, edge_pieces, face_edges, fits_rectangle, loose_edges, partition, reach_vertices
+from .search import Plan
+from .split import Partition, edge_pieces, face_edges, fits_rectangle, loose_edges, partition, reach_vertices
 
 
 # Cutting for feasibility (not size) stops at this many pieces: past it the cause is rarely the
@@ -50,6 +51,7 @@ class Piece:
     labels: dict[int, int] = field(default_factory=dict)  # piece edge -> join label
     label_fits: dict[int, bool] = field(default_factory=dict)
     bed: int = 1
+    fidelity: object = None  # fourdmesh.pattern.fidelity.Fidelity of its beams to its part of the surface
 
 
 @dataclass
@@ -86,6 +88,7 @@ class PiecesResult:
     fidelity: object = None  # fourdmesh.pattern.fidelity.Fidelity of the whole mesh / net the pieces make
     bound_mm: float | None = None  # the fidelity bound (--max-deviation) it is held to
     length_mm: float = 0.0  # the beam length (net spacing) chosen
+    tried: list[str] = field(default_factory=list)  # the lengths the search tried, and what each gave
 
     @property
     def feasible(self) -> bool:
@@ -152,10 +155,11 @@ def _split_for_feasibility(result) -> str:
 
 def design_pieces(surface_or_path, options, profile, *, pieces: int | None = None, max_piece=None,
                   reason: str = "") -> PiecesResult:
-    """The fewest (or ``pieces``) pieces that fit, at the finest beam length (net spacing) whose
-    whole mesh (net) is within the fidelity bound and whose pieces are all feasible: lengths
-    from fine to coarse as density.search_density tries them for one piece."""
-    from ..pattern.density import SEARCH_FACTORS
+    """The fewest (or ``pieces``) pieces that fit and are feasible, at a beam length (net spacing)
+    whose whole mesh (net) is within the fidelity bound: :mod:`fourdmesh.pieces.search` says
+    which lengths are tried and which wins."""
+    from ..pattern.density import FINER_FACTORS, SEARCH_FACTORS
+    from .search import search_lengths
     from ..design import resolve_surface
     from ..pattern.fidelity import max_deviation_mm
     from ..mesh.decimation import default_edge_length_mm, prepare_decimation
@@ -170,33 +174,23 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         given = options.edge_length_mm is not None or options.faces is not None
         base = default_edge_length_mm(surface)
         lengths = [options.edge_length_mm] if given else [base * f for f in SEARCH_FACTORS]
+        finer = [] if given else [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
         prepared = prepare_decimation(surface)  # checked and measured once for every length tried
 
-        def build(*args):
-            return _shrinkage_try(*args, prepared=prepared)
+        def plan_at(length, cap):
+            return _shrinkage_try(surface, length, options, profile, pieces, max_piece, None if given else bound,
+                                  prepared=prepared, max_pieces=cap)
     else:
         given = options.net_spacing_mm is not None
         lengths = [options.net_spacing_mm] if given else _spacings(surface, options, profile, SEARCH_FACTORS)
-        build = _bending_try
-    best, tried, error = None, [], None
-    for length in lengths:
-        try:
-            out = build(surface, length, options, profile, pieces, max_piece, None if given else bound)
-        except NoCut as exc:  # no cut found at this length: a coarser one has fewer, longer edges
-            error = exc
-            tried.append(f"{length:.1f} mm -> no cut")
-            continue
-        if out is None:  # beyond the fidelity bound: coarser lengths only deviate more
-            tried.append(f"{length:.1f} mm -> beyond the fidelity bound {bound:.2f} mm")
-            break
-        bad = sum(int((~p.result.pattern.feasible).sum()) for p in out.pieces)
-        tried.append(f"{length:.1f} mm -> {out.partition.n_pieces} pieces, {bad} infeasible, "
-                     f"deviation {out.fidelity.max_mm:.2f} mm")
-        if best is None or bad < best[0]:
-            best = (bad, out)
-        if bad == 0:
-            break
-    if best is None:
+        finer = []
+
+        def plan_at(length, cap):
+            return _bending_try(surface, length, options, profile, pieces, max_piece, None if given else bound)
+    cap = MAX_FEASIBILITY_PIECES if (pieces is None and options.method == "shrinkage") else None
+    found = search_lengths(lengths, finer, plan_at, bound, coarsest=options.method == "shrinkage", max_pieces=cap)
+    tried, error = found.tried, found.error
+    if found.plan is None:
         if given and error is not None:
             raise error
         shown = tried if len(tried) <= 3 else [tried[0], "...", tried[-1]]
@@ -206,10 +200,17 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         raise UserError(f"no beam length within the fidelity bound ({bound:.2f} mm) cuts the surface into pieces "
                         f"that each fit and are feasible ({'; '.join(shown)}); give --pieces N, a larger "
                         f"--max-piece or --max-deviation, or a larger printer{one_piece}")
-    out = best[1]
+    out = found.plan.build()
     out.reason, out.bound_mm = reason, bound
+    from .fidelity import piece_info
+
+    for pc in out.pieces:  # each piece's report says how far its beams are from its part of the surface
+        pc.result.stage_info.update(piece_info(pc.fidelity, out.fidelity, bound, pc.name, len(out.pieces)))
     if len(tried) > 1:
-        out.notes.append("beam length searched fine to coarse within the fidelity bound: " + "; ".join(tried))
+        out.notes.append("beam length searched within the fidelity bound (fewest pieces, then the "
+                         + ("coarsest" if options.method == "shrinkage" else "finest") + " feasible length): "
+                         + "; ".join(tried) + f"; chose {out.length_mm:.1f} mm")
+    out.tried = tried
     out.timings["total"] = time.perf_counter() - t0
     return out
 
@@ -241,17 +242,19 @@ def _fit_margin(options, profile) -> float:
 # -- shrinkage ---------------------------------------------------------------------------------------
 
 def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound, *,
-                   prepared=None) -> PiecesResult | None:
+                   prepared=None, max_pieces=MAX_FEASIBILITY_PIECES):
     from ..design import actuate_with_calibration, shrinkage_parameters
-    from ..pattern.fidelity import shrinkage_fidelity
     from ..flatten.layout import budget_layout
     from ..flatten.shrinkage import flatten_shrinkage
     from ..mesh.decimation import decimate
     from ..mesh.surface import Surface
 
     cal = shrinkage_parameters(profile, options)
+    from .fidelity import ShrinkageMeasure
+
     mesh, _ = decimate(surface, edge_length_mm=length, faces=options.faces, prepared=prepared)
-    fid = shrinkage_fidelity(surface, mesh)  # the pieces joined are this mesh
+    measure = ShrinkageMeasure(surface, mesh)  # the pieces joined are this mesh
+    fid = measure.whole
     if bound is not None and fid.max_mm > bound:
         return None
     V, F = mesh.vertices, mesh.faces
@@ -276,9 +279,11 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound, 
         flat, _ = flat_of(idx)
         return fits_rectangle(flat.vertices, W, H, margin) and bool(actuate(flat).feasible.all())
 
-    part = partition(V, F, pieces=pieces, fits=None if pieces else fits,
-                     max_pieces=MAX_FEASIBILITY_PIECES if pieces is None else None)
+    part = partition(V, F, pieces=pieces, fits=None if pieces else fits, max_pieces=None if pieces else max_pieces)
     edges, _ = face_edges(F)
+    # With fits every piece is feasible; a forced count is counted here, before anything is built.
+    bad = 0 if not pieces else sum(int((~actuate(flat_of(np.flatnonzero(part.labels == p))[0]).feasible).sum())
+                                   for p in range(part.n_pieces))
 
     def piece_flat(idx):
         flat, used = flat_of(idx)
@@ -288,16 +293,21 @@ def _shrinkage_try(surface, length, options, profile, pieces, max_piece, bound, 
         of_whole = np.array([key[int(min(a, b)) * n + int(max(a, b))] for a, b in g], dtype=np.int64)
         return flat, of_whole
 
-    out = _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
-                    alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1),
-                    limits=(W, H))
-    out.fidelity, out.length_mm = fid, float(length or 0.0)
-    return out
+    def build() -> PiecesResult:
+        out = _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal,
+                        alpha=cal.alpha, target=np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1),
+                        limits=(W, H))
+        for pc, piece_fid in zip(out.pieces, measure.pieces(part.labels, part.n_pieces)):
+            pc.fidelity = piece_fid
+        out.fidelity, out.length_mm = fid, float(length or 0.0)
+        return out
+
+    return Plan(float(length or 0.0), part.n_pieces, bad, fid.max_mm, build)
 
 
 # -- bending -----------------------------------------------------------------------------------------
 
-def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -> PiecesResult | None:
+def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound):
     from ..design import bending_parameters
     from ..pattern.fidelity import bending_fidelity
     from ..flatten.chebyshev import flatten_bending
@@ -332,7 +342,7 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
         flat = replace(whole, vertices=whole.vertices[used], edges=remap[whole.edges[of_whole]],
                        target_length_mm=whole.target_length_mm[of_whole],
                        bend_angle_rad=whole.bend_angle_rad[of_whole], vertices_3d=V3[used],
-                       faces=remap[F[idx]], info=dict(whole.info))
+                       faces=remap[F[idx]], info=whole.info)
         return flat, of_whole
 
     def actuate(flat):
@@ -346,8 +356,14 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
 
     out = _assemble(surface, options, profile, V3, F, whole.edges, part, piece_flat, actuate, cal,
                     alpha=None, target=np.asarray(whole.target_length_mm, float), owner=owner, limits=(W, H))
+    from .fidelity import bending_pieces
+
+    _, piece_fids = bending_pieces(surface, whole, [np.flatnonzero(owner[:, p]) for p in range(part.n_pieces)])
+    for pc, piece_fid in zip(out.pieces, piece_fids):
+        pc.fidelity = piece_fid
     out.fidelity, out.length_mm = fid, float(spacing)
-    return out
+    bad = sum(int((~p.result.pattern.feasible).sum()) for p in out.pieces)
+    return Plan(float(spacing), part.n_pieces, bad, fid.max_mm, lambda: out)
 
 
 # -- both methods --------------------------------------------------------------------------------------
@@ -355,7 +371,8 @@ def _bending_try(surface, spacing, options, profile, pieces, max_piece, bound) -
 def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate, cal, *, alpha, target,
               owner=None, limits=None) -> PiecesResult:
     from ..design import DesignResult, design_title, predict_morph
-    from .joins import add_labels, halve_cut_beams, length_after_mm
+    from .joins import halve_cut_beams, length_after_mm
+    from .labels import add_labels
 
     if owner is None:
         owner = edge_pieces(len(V), F, part.labels, edges, part.n_pieces)
@@ -368,11 +385,11 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
         t0 = time.perf_counter()
         idx = np.flatnonzero(part.labels == p)
         flat, of_whole = piece_flat(idx)
-        flat, turn = _turn_for_bed(flat, options, profile, limits)
+        flat, turn, box = _turn_for_bed(flat, options, profile, limits)
         cut = cut_whole[of_whole]
         pattern = halve_cut_beams(actuate(flat), cut, profile)
         labels = {int(e): int(labels_whole[of_whole[e]]) for e in np.flatnonzero(cut)}
-        pattern, label_fits = add_labels(pattern, labels, profile)
+        pattern, label_fits = add_labels(pattern, labels, profile, box=box)
         name = f"piece-{p + 1}"
         info = {"surface": {"vertices": int(len(flat.vertices)), "faces": int(len(idx))},
                 "turned_on_bed_rad": turn, "piece": {"name": name, "of": part.n_pieces}}
@@ -410,7 +427,9 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
 
 def _turn_for_bed(flat, options, profile, limits):
     """Turn a piece to the rotation split found it fits at (placement.orient_for_bed tries only
-    the hull's directions and may miss it); the bed's own orientation when it fits nowhere."""
+    the hull's directions and may miss it); the bed's own orientation when it fits nowhere.
+    Returns the turned flat, the turn and the (W, H) box it must keep in its own frame (the bed's
+    printable area, or --max-piece), which label tabs may not push it out of."""
     from ..design import orient_for_bed
     from .split import fit_turn, turn_points
 
@@ -420,8 +439,8 @@ def _turn_for_bed(flat, options, profile, limits):
         W, H = H, W
     angle = fit_turn(flat.vertices, W, H, _fit_margin(options, profile))
     if angle is None:
-        return orient_for_bed(flat, profile, options.beam_width_mm)
-    return replace(flat, vertices=turn_points(flat.vertices, angle)), angle
+        return (*orient_for_bed(flat, profile, options.beam_width_mm), (W, H))
+    return replace(flat, vertices=turn_points(flat.vertices, angle)), angle, (W, H)
 
 
 def _number_cuts(V, edges, cut, owner) -> np.ndarray:

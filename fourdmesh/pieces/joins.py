@@ -1,4 +1,4 @@
-"""Joins between pieces: half beams along a cut, their labels, and reading labels back.
+"""Joins between pieces: half beams along a cut, and their lengths after triggering.
 
 The paper splits "the connection elements by the center line" (shrinkage: joined after
 triggering, the conformal pieces share their interface lengths; bending: joined before).
@@ -6,15 +6,7 @@ So a beam on a cut is printed twice, once in each piece, each time only the half
 width on that piece's side of the centre line; glued side by side the two halves make the
 whole beam again. Joints at the cut's vertices are cut the same way.
 
-Both halves carry the join's number as marks on an extra top layer, read like tally marks:
-a bar (two dots long) is five, a dot is one -- the coupons' dots (calibration_coupons) with
-bars so that numbers into the tens still fit. Marks go on the passive ends first, a line
-width clear of the actuator (the toolpath stage overlaps blocks there); a shrinkage beam's
-marks that do not fit there go on its actuator, rastered along the beam like it (a top
-layer that shrinks with the layers under it bends nothing). A bending actuator's curve
-depends on its layers, so its marks stay on the passive ends. A number that does not fit
-whole is not printed (half a number reads as another one); pieces.json and assembly.svg
-still have it.
+Both halves carry the join's number (:mod:`fourdmesh.pieces.labels`).
 """
 
 from __future__ import annotations
@@ -25,25 +17,6 @@ from dataclasses import replace
 import numpy as np
 
 from ..pattern.model import Block, BlockKind, Pattern
-
-BAR_VALUE = 5
-
-
-def mark_geometry(profile) -> dict[str, float]:
-    line = profile.process.line_width_mm
-    dot = 2 * line  # as the coupons' dots
-    return {"dot": dot, "bar": 2 * dot + line, "gap": line, "margin": line / 2, "clear": line}
-
-
-def tally(label: int) -> list[str]:
-    """A label as marks: bars of five, then dots (13 -> bar bar dot dot dot)."""
-    if label < 1:
-        raise ValueError("join labels start at 1")
-    return ["bar"] * (label // BAR_VALUE) + ["dot"] * (label % BAR_VALUE)
-
-
-def read_tally(kinds: list[str]) -> int:
-    return BAR_VALUE * kinds.count("bar") + kinds.count("dot")
 
 
 # -- clipping ----------------------------------------------------------------------------------
@@ -197,98 +170,6 @@ def _clip_to(outline, region) -> np.ndarray | None:
     return ring if _area(ring) > 0 else ring[::-1]
 
 
-# -- labels ------------------------------------------------------------------------------------
-
-def add_labels(pattern: Pattern, labels: dict[int, int], profile) -> tuple[Pattern, dict[int, bool]]:
-    """Marks for each cut edge e -> label on one extra top layer; returns the pattern and, per
-    edge, whether its marks found room (passive ends first; shrinkage: then the actuator). A
-    label that does not fit whole is not printed at all."""
-    if not labels:
-        return pattern, {}
-    flat = pattern.flat
-    g = mark_geometry(profile)
-    n = pattern.n_layers
-    normals = inner_normals(flat, np.isin(np.arange(len(flat.edges)), list(labels)))
-    extra, fitted = [], {}
-    for e, label in labels.items():
-        p0 = flat.vertices[flat.edges[e, 0]]
-        p1 = flat.vertices[flat.edges[e, 1]]
-        u = (p1 - p0) / max(np.hypot(*(p1 - p0)), 1e-300)
-        inward = normals[e]
-        across = pattern.beam_width_mm / 4  # the middle of the half beam
-        spans = [(s0, s1, near, BlockKind.PASSIVE) for s0, s1, near in _passive_spans(pattern, e, p0, u)]
-        if flat.method == "shrinkage":
-            # Marks that do not fit the passive ends go on the actuator, rastered along the beam like
-            # it: a top layer that shrinks as the layers under it do bends nothing (a bending
-            # actuator's curvature depends on its layers, so there the passive ends only).
-            spans += [(s0, s1, True, BlockKind.ACTUATOR) for s0, s1 in _actuator_spans(pattern, e, p0, u)]
-        marks = tally(label)
-        placed = _place_marks(marks, spans, g)
-        fitted[e] = len(placed) == len(marks)
-        if not fitted[e]:
-            placed = []  # a part of a number reads as another number: none rather than that
-        for _kind, s0, s1, _under in placed:
-            c0, c1 = across - g["dot"] / 2, across + g["dot"] / 2
-            a, b = p0 + s0 * u, p0 + s1 * u
-            poly = np.array([a + c0 * inward, b + c0 * inward, b + c1 * inward, a + c1 * inward])
-            if _area(poly) < 0:
-                poly = poly[::-1]
-            # Rastered along the beam wherever it lies (over an actuator it shrinks with it); a
-            # PASSIVE block of the label layer whatever is under it, so no count of actuators changes.
-            extra.append(Block(BlockKind.PASSIVE, poly, (n, n + 1), math.atan2(u[1], u[0]), 1.0, e))
-    if not extra:
-        return pattern, fitted
-    params = dict(pattern.params, label_layer=n)
-    return replace(pattern, blocks=list(pattern.blocks) + extra, n_layers=n + 1, params=params), fitted
-
-
-def _passive_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float, bool]]:
-    """(start, stop, actuator_after) along the beam of each full-height passive part of edge e."""
-    n = pattern.n_layers
-    spans, act = [], []
-    for blk in pattern.blocks:
-        if blk.edge != e:
-            continue
-        s = (np.asarray(blk.outline) - p0) @ u
-        if blk.kind in (BlockKind.ACTUATOR, BlockKind.CONSTRAINT):
-            act.append((float(s.min()), float(s.max())))
-        elif blk.kind in (BlockKind.PASSIVE, BlockKind.POROUS) and blk.layers == (0, n):
-            spans.append((float(s.min()), float(s.max())))
-    out = []
-    for s0, s1 in sorted(spans):
-        near_act = [a for a in act if abs(a[0] - s1) < 1e-6 or abs(a[1] - s0) < 1e-6]
-        out.append((s0, s1, bool(near_act)))
-    return out
-
-
-def _actuator_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float]]:
-    n = pattern.n_layers
-    out = []
-    for blk in pattern.blocks:
-        if blk.edge == e and blk.kind == BlockKind.ACTUATOR and blk.layers == (0, n):
-            s = (np.asarray(blk.outline) - p0) @ u
-            out.append((float(s.min()), float(s.max())))
-    return out
-
-
-def _place_marks(marks: list[str], spans, g) -> list[tuple[str, float, float, BlockKind]]:
-    """Marks in order along the spans (passive ends first); each span keeps a margin at its ends
-    and a line width more where it meets another kind of block."""
-    placed = []
-    i = 0
-    for s0, s1, near_act, under in spans:
-        lo, hi = s0 + g["margin"] + (g["clear"] if near_act else 0.0), s1 - g["margin"] - (g["clear"] if near_act else 0.0)
-        pos = lo
-        while i < len(marks):
-            size = g[marks[i]]
-            if pos + size > hi + 1e-9:
-                break
-            placed.append((marks[i], pos, pos + size, under))
-            pos += size + g["gap"]
-            i += 1
-    return placed
-
-
 def length_after_mm(pattern: Pattern, e: int, alpha: float | None, width_mm: float) -> float:
     """Beam length after triggering from what is printed: l0 - (1 - alpha) * l, with l the mean
     lengthwise line length of the printed actuator (its area / the beam's width, as the actuate
@@ -304,59 +185,3 @@ def length_after_mm(pattern: Pattern, e: int, alpha: float | None, width_mm: flo
     area = sum(abs(polygon_area(np.asarray(b.outline, float))) for b in pattern.blocks
                if b.edge == e and b.kind == BlockKind.ACTUATOR and b.layers[0] < marks)
     return l0 - (1.0 - alpha) * area / width_mm
-
-
-# -- reading labels back from G-code -------------------------------------------------------------
-
-def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list[np.ndarray]:
-    """Extruded segments printed at height z, grouped into marks (touching segments): each an (k, 2)
-    array of segment end points in bed coordinates."""
-    from ..fabrication.machine import Machine, parse_line
-
-    machine = Machine()  # the one model of G90/G91, M82/M83, G92, G20/G21 (issue 13)
-    pos = machine.pos
-    segs = []
-    for raw in lines:
-        cmd = parse_line(raw)  # every line: a move off the layer still sets where the next one starts
-        if cmd is None or machine.apply(cmd.code, cmd.params) or cmd.code not in ("G0", "G1"):
-            continue
-        x, y = pos["X"], pos["Y"]
-        _, _, _, de = machine.move(cmd.params)
-        if de > 0 and abs(pos["Z"] - z_mm) < tol_mm and (pos["X"], pos["Y"]) != (x, y):
-            segs.append(((x, y), (pos["X"], pos["Y"])))
-    return _group(segs)
-
-
-def _group(segs, join_mm: float = 1.0) -> list[np.ndarray]:
-    if not segs:
-        return []
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(segs, dtype=float)  # (s, 2, 2)
-    ends = pts.reshape(-1, 2)
-    tree = cKDTree(ends)
-    pairs = tree.query_pairs(join_mm, output_type="ndarray")
-    rows = np.r_[pairs[:, 0] // 2, np.arange(len(segs))] if len(pairs) else np.arange(len(segs))
-    cols = np.r_[pairs[:, 1] // 2, np.arange(len(segs))] if len(pairs) else np.arange(len(segs))
-    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(segs),) * 2)
-    _, lab = connected_components(g, directed=False)
-    return [pts[lab == k].reshape(-1, 2) for k in range(int(lab.max()) + 1)]
-
-
-def read_label(marks: list[np.ndarray], p0: np.ndarray, p1: np.ndarray, profile, half_width_mm: float) -> int:
-    """The tally read from the marks lying along the beam p0 -> p1 (bed coordinates): a mark
-    longer along the beam than 1.5 dots is a bar."""
-    g = mark_geometry(profile)
-    d = p1 - p0
-    L = float(np.hypot(*d))
-    u = d / max(L, 1e-300)
-    nrm = np.array([-u[1], u[0]])
-    kinds = []
-    for m in marks:
-        s, t = (m - p0) @ u, (m - p0) @ nrm
-        if s.min() >= -1e-6 and s.max() <= L + 1e-6 and np.abs(t).max() <= half_width_mm + 1e-6:
-            span = float(s.max() - s.min()) + profile.process.line_width_mm  # bead edges, not centres
-            kinds.append("bar" if span > 1.5 * g["dot"] else "dot")
-    return read_tally(kinds)

@@ -1,0 +1,84 @@
+"""The beam length (net spacing) of a design in pieces: which lengths are tried, which one wins.
+
+Shrinkage, as the one-piece density search (pattern.density) goes: lengths from fine to coarse,
+never one whose beam mesh strays beyond the fidelity bound; when even the first (the surface's
+default length) strays beyond it, shorter ones (coarse to fine, at least two beam widths) are
+tried. Each length is cut into the fewest pieces that fit and are feasible; the winner is the
+length with the **fewest pieces**, and among those the **coarsest** (the most actuator room per
+beam and the shortest print, all of them within the bound). A length that cannot be cut into
+as few pieces as the best so far is not cut further (``max_pieces``), so the search gets
+cheaper as it goes. Only the winner is built (toolpaths, G-code, prediction).
+
+Bending: the pieces are cut for size only (a net's curvature limit is the same in any piece),
+so, as for one piece, the finest spacing whose pieces are all feasible wins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from .split import NoCut
+
+
+@dataclass
+class Plan:
+    """One length tried: its cut, how many of its edges are infeasible, and how to build it."""
+
+    length_mm: float
+    n_pieces: int
+    infeasible: int
+    deviation_mm: float
+    build: Callable[[], object]  # -> PiecesResult
+
+
+@dataclass
+class Search:
+    plan: Plan | None
+    tried: list[str]
+    error: Exception | None
+
+
+def search_lengths(lengths, finer, plan_at: Callable, bound_mm: float, *, coarsest: bool,
+                   max_pieces: int | None) -> Search:
+    """``plan_at(length, max_pieces) -> Plan | None`` (None: beyond the fidelity bound; NoCut:
+    no cut into at most ``max_pieces`` pieces that fit)."""
+    plans, tried, error = [], [], None
+    cap = max_pieces
+
+    def attempt(length) -> str:
+        nonlocal cap, error
+        try:
+            plan = plan_at(length, cap)
+        except NoCut as exc:  # at this length no cut does as well: a coarser one has longer beams
+            error = exc
+            tried.append(f"{length:.1f} mm -> no cut" + (f" into at most {cap} pieces" if cap else ""))
+            return "nocut"
+        if plan is None:
+            tried.append(f"{length:.1f} mm -> beyond the fidelity bound {bound_mm:.2f} mm")
+            return "beyond"
+        plans.append(plan)
+        tried.append(f"{length:.1f} mm -> {plan.n_pieces} pieces, {plan.infeasible} infeasible, "
+                     f"deviation {plan.deviation_mm:.2f} mm")
+        if plan.infeasible == 0:
+            if not coarsest:
+                return "done"
+            cap = plan.n_pieces if cap is None else min(cap, plan.n_pieces)
+        return "ok"
+
+    first = None
+    for length in lengths:
+        state = attempt(length)
+        first = state if first is None else first
+        if state in ("beyond", "done"):  # coarser lengths only stray further
+            break
+    if first == "beyond":  # even the default length strays: shorter beams follow the surface better
+        for length in finer:
+            if attempt(length) in ("ok", "done") and plans[-1].infeasible == 0:
+                break
+    feasible = [p for p in plans if p.infeasible == 0]
+    if feasible:
+        key = (lambda p: (p.n_pieces, -p.length_mm)) if coarsest else (lambda p: (p.n_pieces, p.length_mm))
+        return Search(min(feasible, key=key), tried, error)
+    best = min(plans, key=lambda p: (p.infeasible, p.n_pieces, -p.length_mm), default=None)
+    return Search(best, tried, error)
