@@ -40,6 +40,7 @@ from .outputs import (  # noqa: F401 - the files a design writes: fourdmesh.desi
     SIMULATE_PICTURES, check_outdir, pattern_json, publish_outputs, simulation_files, write_outputs,
 )
 from .pattern.model import FlatMesh, Pattern, Toolpaths
+from .overlap import Background
 from .fabrication.placement import (  # noqa: F401 - design's names
     bed_extent as _bead_extent, orient_for_bed, refuse_oversize,
 )
@@ -227,11 +228,14 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
         from .pieces.design import TooLarge
 
         raise TooLarge(str(exc)) from None
-    toolpaths, lines, est = _back_end(pattern, profile, st, design_title(options, surface), info)
-    simulation = None
-    if options.simulate:
-        with st.stage("simulate"):
-            simulation = predict_morph(pattern, profile, info)
+    # The prediction needs only the pattern: it runs on the second core beside toolpaths and G-code.
+    with Background(_predict, pattern, profile) if options.simulate else contextlib.nullcontext() as sim:
+        toolpaths, lines, est = _back_end(pattern, profile, st, design_title(options, surface), info)
+        simulation = None
+        if sim is not None:
+            with st.stage("simulate"):  # what the design waits for it, not its own time
+                simulation, more = sim.result()
+                info.update(more)
     st.done()
     return DesignResult(options=options, profile=profile, title=design_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
@@ -256,6 +260,12 @@ def predict_morph(pattern: Pattern, profile, info: dict):
     except Exception as exc:  # noqa: BLE001 - see the docstring
         info["simulation_error"] = f"{type(exc).__name__}: {exc}"
         return None
+
+
+def _predict(pattern: Pattern, profile) -> tuple[object, dict]:
+    """predict_morph, with what it records in ``info`` returned (it may run in a child process)."""
+    info: dict = {}
+    return predict_morph(pattern, profile, info), info
 
 
 def design_title(options: DesignOptions, surface) -> str:
@@ -409,11 +419,11 @@ def _bending_front(surface, options, profile, st, info):
                                        diagonal_mm=diagonal_mm(surface.vertices), given=not auto)
     pattern, spacing, info["turned_on_bed_rad"] = out
     flat = pattern.flat
-    info["chebyshev"] = {"spacing_mm": spacing, **{k: v for k, v in flat.info.items() if k != "arc_midpoints_3d"}}
+    info["chebyshev"] = flat.info.as_report()  # flat.info: the net's BendingStats, spacing_mm the one tried
     _density_info(info, fid, verdict, pattern)
     pattern.params.update(source=cal.source, calibrated=cal.calibrated)
     pattern.notes.extend(getattr(cal, "warnings", ()))
-    pattern.notes.extend(flat.info.get("notes", ()))  # the net's own warnings (curvature, unplaced)
+    pattern.notes.extend(flat.info.notes)  # the net's own warnings (curvature, unplaced)
     if auto:
         info["net_spacing_search"] = _search_rows(verdict)
         if len(verdict.tries) > 1:

@@ -190,7 +190,7 @@ def test_trim_net_keeps_moves_and_deletes_by_the_rules():
     outline_pts = t.nodes[t.on_outline]
     assert np.isclose(np.abs(outline_pts[:, :2]).max(axis=1), 50.0).all()
     assert len(t.faces) == 8 * 8
-    assert t.info["trimmed_edges"] == 4 * 9 and t.info["open_edges"] == 0
+    assert t.stats.trimmed_edges == 4 * 9 and t.stats.open_edges == 0
 
 
 def test_edge_arcs_on_a_sphere_have_central_angle_chord_over_r():
@@ -234,7 +234,7 @@ def test_plane_gives_a_square_grid_with_no_bending(flats):
     np.testing.assert_allclose(f.target_length_mm[inner], 12.0, rtol=1e-9)
     grid = f.vertices[np.abs(f.vertices).max(axis=1) < 49.0]
     np.testing.assert_allclose(grid / 12.0, np.round(grid / 12.0), atol=1e-9)
-    assert len(f.faces) == 64 and f.info["unplaced_nodes"] == 0
+    assert len(f.faces) == 64 and f.info.flat.unplaced_nodes == 0
 
 
 def test_cylinder_bends_one_way_along_its_curve_only(flats):
@@ -253,10 +253,10 @@ def test_cylinder_bends_one_way_along_its_curve_only(flats):
 def test_sphere_cap_bends_all_one_way(flats):
     _, f = flats["cap"]
     assert (f.bend_angle_rad > 0).all()
-    assert f.info["concave_edges"] == 0 and f.info["convex_edges"] == len(f.edges)
+    assert f.info.arcs.concave_edges == 0 and f.info.arcs.convex_edges == len(f.edges)
     k = f.bend_angle_rad / f.target_length_mm
     np.testing.assert_allclose(k, 1 / 100.0, rtol=0.01)  # short edges at the outline too
-    assert not f.info["exceeds_curvature_limit"]
+    assert not f.info.exceeds_curvature_limit
 
 
 def test_saddle_has_convex_and_concave_edges_by_direction(flats):
@@ -266,13 +266,13 @@ def test_saddle_has_convex_and_concave_edges_by_direction(flats):
     # z = h (x^2 - y^2): along x it curves up (concave, -), along y down (convex, +).
     assert (f.bend_angle_rad[along_x] < 0).all()
     assert (f.bend_angle_rad[~along_x] > 0).all()
-    assert f.info["convex_edges"] > 0 and f.info["concave_edges"] > 0
+    assert f.info.arcs.convex_edges > 0 and f.info.arcs.concave_edges > 0
 
 
 @pytest.mark.parametrize("name", ["plane", "cylinder", "cap", "saddle"])
 def test_flat_edge_lengths_equal_arc_lengths(flats, name):
     _, f = flats[name]
-    assert f.info["unplaced_nodes"] == 0
+    assert f.info.flat.unplaced_nodes == 0
     rel = np.abs(f.flat_length_mm - f.target_length_mm) / f.target_length_mm
     assert rel.max() < 1e-6
     assert (f.target_length_mm >= np.linalg.norm(
@@ -289,24 +289,44 @@ def test_every_node_lies_on_the_surface_and_trimmed_nodes_on_the_outline(flats, 
     assert moved_ends.sum() > 0
     d_outline = ch.outline_distance(ext, f.vertices_3d[moved_ends])[0]
     assert d_outline.max() < 1e-6 * size
-    assert f.info["outline_nodes"] >= moved_ends.sum()
+    assert f.info.flat.outline_nodes >= moved_ends.sum()
 
 
 def test_flatten_bending_reports_its_figures(flats):
-    _, f = flats["saddle"]
-    for key in ("nodes", "net_nodes", "trimmed_edges", "unplaced_nodes", "max_principal_curvature_per_mm",
-                "curvature_limit_per_mm", "timings_s", "flat_length_max_rel_error"):
-        assert key in f.info
-    assert f.info["max_principal_curvature_per_mm"] == pytest.approx(2 * 30.0 / 100.0**2, rel=0.02)
-    assert set(f.info["timings_s"]) >= {"extend_s", "net_s", "trim_s", "arcs_s", "flat_s"}
-    assert f.info["notes"] == []  # a gentle saddle on a fine mesh: nothing to warn about
+    s, f = flats["saddle"]
+    st = f.info
+    assert isinstance(st, ch.BendingStats)
+    assert st.max_principal_curvature_per_mm == pytest.approx(2 * 30.0 / 100.0**2, rel=0.02)
+    assert st.notes == ()  # a gentle saddle on a fine mesh: nothing to warn about
+    # Each figure is what the FlatMesh itself shows.
+    assert st.flat.nodes == len(f.vertices) and st.flat.unplaced_edges == 0
+    theta = f.bend_angle_rad
+    assert (st.arcs.convex_edges, st.arcs.concave_edges, st.arcs.straight_edges) == (
+        int((theta >= ch.STRAIGHT_RAD).sum()), int((theta <= -ch.STRAIGHT_RAD).sum()),
+        int((np.abs(theta) < ch.STRAIGHT_RAD).sum()))
+    assert st.arcs.max_bend_angle_rad == np.abs(theta).max()
+    assert st.arcs.max_arc_curvature_per_mm == pytest.approx((np.abs(theta) / f.target_length_mm).max())
+    assert st.flat.flat_length_max_rel_error == pytest.approx(
+        (np.abs(f.flat_length_mm - f.target_length_mm) / f.target_length_mm).max(), abs=1e-15)
+    size = np.linalg.norm(np.ptp(s.vertices, axis=0))
+    on_outline = ch.outline_distance(ch.extend_surface(s, 1.0), f.vertices_3d)[0] < 1e-6 * size
+    assert st.flat.outline_nodes == int(on_outline.sum()) >= int((f.valence == 1).sum())
+    # Grown nodes inside the outline hold every kept grid node (the rest: one moved end per trimmed edge).
+    assert st.net.nodes >= st.trim.inside_nodes >= st.flat.nodes - st.trim.trimmed_edges
+    assert st.trim.kept_edges + st.trim.trimmed_edges == len(f.edges) + st.flat.unplaced_edges
+    assert st.net.grid_shape[0] * st.net.grid_shape[1] >= st.net.nodes
+    assert st.extend.extension_mm == pytest.approx(3 * st.spacing_mm) and st.extend.band_faces > 0
+    assert all(t >= 0 for t in vars(st.timings).values())
+    assert st.arc_midpoints_3d.shape == (len(f.edges), 3)
+    with pytest.raises(AttributeError):
+        st.spacing_mm = 1.0  # frozen: a stage's figures are read, not edited downstream
 
 
 def test_tight_sphere_is_flagged_beyond_the_curvature_limit():
     f = ch.flatten_bending(samples.spherical_cap(35.0, 0.8, n=20), spacing_mm=5.0)
-    assert f.info["exceeds_curvature_limit"]
-    assert f.info["max_arc_curvature_per_mm"] > 0.022
-    assert any("0.022/mm" in note for note in f.info["notes"])
+    assert f.info.exceeds_curvature_limit
+    assert f.info.arcs.max_arc_curvature_per_mm > 0.022
+    assert any("0.022/mm" in note for note in f.info.notes)
 
 
 @pytest.mark.parametrize("spacing", [0.0, -3.0, float("nan"), float("inf"), "10", True])
@@ -358,7 +378,7 @@ def test_concave_outline_is_trimmed_to_the_notch():
     P = f.vertices_3d
     assert not ((P[:, 0] > 1e-9) & (P[:, 1] > 1e-9)).any()  # nothing left in the cut-away quadrant
     assert _rigid_residual_mm(f.vertices, P[:, :2]) < 1e-8  # the flat net is the plane's net, moved
-    assert (f.bend_angle_rad == 0).all() and f.info["unplaced_nodes"] == 0
+    assert (f.bend_angle_rad == 0).all() and f.info.flat.unplaced_nodes == 0
     ends = P[f.valence == 1]
     # The notch's own corner (0, 0) lies on the outline too: an end may be trimmed to exactly there
     # (it is, with libigl 2.6's closest-point query).
@@ -394,7 +414,7 @@ def test_leaf_lampshade_bends_as_its_analytic_surface():
     full = f.target_length_mm > 5.0
     np.testing.assert_allclose(k[full], k_true[full], rtol=0.05)
     assert np.abs(k - k_true).max() < 0.25 * k_true.max()
-    assert f.info["concave_edges"] == 0
+    assert f.info.arcs.concave_edges == 0
 
 
 def test_extension_of_a_coarse_irregular_mesh_does_not_fold():
@@ -423,7 +443,7 @@ def test_flat_targets_are_the_per_edge_arcs_of_the_trimmed_net(flats):
     arcs = ch.edge_arcs(Net, ext)
     np.testing.assert_allclose(f.target_length_mm, arcs.length_mm, rtol=1e-9)
     np.testing.assert_allclose(f.bend_angle_rad, arcs.bend_angle_rad, rtol=1e-6, atol=1e-9)
-    assert 60.0 < f.info["net"]["min_net_angle_deg"] <= 90.0  # a gentle saddle barely shears the net
+    assert 60.0 < f.info.net.min_net_angle_deg <= 90.0  # a gentle saddle barely shears the net
 
 
 def test_chebyshev_net_starts_on_the_surface_in_its_tangent_plane():
@@ -447,9 +467,9 @@ def test_u_outline_reports_where_the_net_cannot_reach():
     faces = s.faces[~((np.abs(cen[:, 0]) < 50) & (cen[:, 1] > -40))]
     used, inverse = np.unique(faces, return_inverse=True)
     f = ch.flatten_bending(Surface(s.vertices[used], inverse.reshape(-1, 3), "u_shape"), spacing_mm=10.0)
-    assert f.info["open_edges"] > 0
-    assert any("cannot cross a gap" in note for note in f.info["notes"])
-    assert f.info["unplaced_nodes"] == 0 and f.info["flat_length_max_rel_error"] < 1e-6
+    assert f.info.trim.open_edges > 0
+    assert any("cannot cross a gap" in note for note in f.info.notes)
+    assert f.info.flat.unplaced_nodes == 0 and f.info.flat.flat_length_max_rel_error < 1e-6
 
 
 @pytest.mark.parametrize("make", [lambda: samples.spherical_cap(40.0, 0.5, n=10),
@@ -471,3 +491,47 @@ def test_the_automatic_spacing_range_never_exceeds_what_the_net_accepts(make):
     chebyshev._check_spacing_fits(surface, centre, d1, d2, widest)  # does not raise
     with pytest.raises(UserError, match="too large"):
         chebyshev._check_spacing_fits(surface, centre, d1, d2, widest * 1.01)
+
+
+# ---------------------------------------------------------------- the report's bending section
+
+
+def _same_json(got, want, path="") -> list[str]:
+    """Where two JSON trees differ: keys and their order, types, values (floats to 1e-9; times only by key)."""
+    if isinstance(want, dict):
+        if not isinstance(got, dict) or list(got) != list(want):
+            return [f"{path}: keys {list(got) if isinstance(got, dict) else got!r} != {list(want)}"]
+        return [d for k in want for d in ([] if want[k] is None and k.endswith("_s") else
+                                          _same_json(got[k], want[k], f"{path}/{k}"))]
+    if isinstance(want, list):
+        if not isinstance(got, list) or len(got) != len(want):
+            return [f"{path}: {got!r} != {want!r}"]
+        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _same_json(g, w, f"{path}[{i}]")]
+    if type(got) is not type(want) or (got != pytest.approx(want, rel=1e-9, abs=1e-15) if isinstance(want, float)
+                                       else got != want):
+        return [f"{path}: {got!r} != {want!r}"]
+    return []
+
+
+@pytest.mark.parametrize("case", ["saddle", "tight_cap"])
+def test_report_bending_sections_are_what_the_string_keyed_stats_wrote(case):
+    # The typed stats must not change report.json: the stage_info.chebyshev and geometry sections
+    # of two bending designs (one within the curvature limit, one beyond it, with a note), key
+    # for key and in order, against the file the dict-based stages wrote before the change.
+    import json
+    from pathlib import Path
+
+    from fourdmesh.design import DesignOptions, run_design
+    from fourdmesh.profile import load_profile
+    from fourdmesh.report import jsonable
+
+    want = json.loads((Path(__file__).parent / "data" / "bending_report_sections.json").read_text())[case]
+    surface, spacing = {"saddle": (samples.saddle(size_mm=100.0, height_mm=12.0, n=40), 25.0),
+                        "tight_cap": (samples.spherical_cap(35.0, 0.8, n=20), 12.0)}[case]
+    res = run_design(surface, DesignOptions(method="bending", net_spacing_mm=spacing, simulate=False),
+                     load_profile("stacker_s4"))
+    rep = jsonable(res.report())
+    assert isinstance(res.flat.info, ch.BendingStats)
+    got = {"chebyshev": rep["stage_info"]["chebyshev"], "geometry": rep["geometry"]}
+    assert _same_json(got, want) == []
+    assert json.loads(json.dumps(got)) == got  # plain JSON: the report writes it as it is

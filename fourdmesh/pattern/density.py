@@ -181,10 +181,9 @@ def _material_limit(pattern, best: DensityTry, unit: str, bound_mm: float, pct, 
                                 f"calibration gives {alpha:.3f}) -- split the surface or use --method bending")
         return "material", f"{lead}; no alpha would do (no room for an actuator) -- split the surface"
     too = pattern.params.get("too_curved_edges") or []
-    limit = pattern.flat.info.get("curvature_limit_per_mm")
-    if too or pattern.flat.info.get("exceeds_curvature_limit"):
-        k = max(pattern.flat.info.get("max_arc_curvature_per_mm", 0.0),
-                pattern.flat.info.get("max_principal_curvature_per_mm", 0.0))
+    net = pattern.flat.info  # the net's BendingStats (flatten.chebyshev); a hand-made flat has none
+    if too or getattr(net, "exceeds_curvature_limit", False):
+        k, limit = net.max_curvature_per_mm, net.curvature_limit_per_mm
         return "curvature limit", (f"{lead}: the surface curves up to {k:.4f}/mm, beyond the material's "
                                    f"{limit:g}/mm (profile material.max_bending_curvature_per_mm) -- "
                                    "no net can bend that far; flatten the design or use a stronger material")

@@ -154,7 +154,7 @@ def bending_fidelity(surface, flat, *, samples: int = _SAMPLES) -> Fidelity:
         return Fidelity(max_mm=math.inf, mean_mm=math.inf, diagonal_mm=diagonal_mm(surface.vertices),
                         measure="surface to beam")
     s, e = v3[flat.edges[:, 0]], v3[flat.edges[:, 1]]
-    mid = flat.info.get("arc_midpoints_3d")
+    mid = getattr(flat.info, "arc_midpoints_3d", None)  # BendingStats; a hand-made net has none
     mid = (s + e) / 2 if mid is None or len(mid) != len(s) else np.asarray(mid, dtype=float)
     tree = cKDTree(arc_points(s, mid, e))
     d, _ = tree.query(surface_samples(surface.vertices, surface.faces, samples))

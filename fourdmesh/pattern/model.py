@@ -70,7 +70,7 @@ class FlatMesh:
     vertices_3d: np.ndarray | None = None  # (n, 3) where each flat vertex goes, mm
     faces: np.ndarray | None = None  # (f, 3) triangles or (f, 4) quads, for previews
     scale: float = 1.0  # the scale-up applied after flattening (shrinkage method)
-    info: dict = field(default_factory=dict)  # stage figures for the report
+    info: object = field(default_factory=dict)  # stage figures: a dict (shrinkage), a chebyshev.BendingStats (bending)
 
     @property
     def flat_length_mm(self) -> np.ndarray:

@@ -93,15 +93,16 @@ def test_bench_bending_flatten_saddle_300mm_at_15mm():
         run = ch.flatten_bending(surface, spacing_mm=15.0)
         if time.perf_counter() - t0 < wall:
             wall, flat = time.perf_counter() - t0, run
-    tm = flat.info["timings_s"]
+    st = flat.info
+    tm = vars(st.timings)
     print(f"\nbending flatten, saddle {SIZE_MM:.0f} x {SIZE_MM:.0f} mm (h {HEIGHT_MM:.0f} mm, "
           f"{len(surface.faces)} faces), 15 mm net: {wall:.3f} s wall")
     print("  stages: " + ", ".join(f"{k[:-2]} {v * 1000:.0f} ms" for k, v in tm.items()))
-    print(f"  net nodes {flat.info['net_nodes']} (grown on the extended surface), pattern nodes "
-          f"{flat.info['nodes']}, edges {len(flat.edges)} ({flat.info['convex_edges']} convex, "
-          f"{flat.info['concave_edges']} concave), trimmed {flat.info['trimmed_edges']}, unplaced "
-          f"{flat.info['unplaced_nodes']}, flat length error {flat.info['flat_length_max_rel_error']:.1e}")
-    assert flat.info["unplaced_nodes"] == 0 and flat.info["flat_length_max_rel_error"] < 1e-6
+    print(f"  net nodes {st.net.nodes} (grown on the extended surface), pattern nodes "
+          f"{st.flat.nodes}, edges {len(flat.edges)} ({st.arcs.convex_edges} convex, "
+          f"{st.arcs.concave_edges} concave), trimmed {st.trim.trimmed_edges}, unplaced "
+          f"{st.flat.unplaced_nodes}, flat length error {st.flat.flat_length_max_rel_error:.1e}")
+    assert st.flat.unplaced_nodes == 0 and st.flat.flat_length_max_rel_error < 1e-6
 
 
 @pytest.mark.bench
@@ -137,7 +138,7 @@ def test_bench_compass_nodes_per_second_mesh_vs_height_field():
     print(f"  height-field reference: {hf[..., 0].size} nodes in {t_hf:.2f} s = {rate_hf:,.0f} nodes/s")
     print(f"  mesh ({len(surface.faces)} faces, igl AABB): {placed.sum()} nodes in {t_mesh:.2f} s = "
           f"{rate_mesh:,.0f} nodes/s  (ratio mesh/reference {rate_mesh / rate_hf:.2f}; last run: "
-          f"seeds {net.info['seed_time_s']:.2f} s, growth {net.info['grow_time_s']:.2f} s)")
+          f"seeds {net.stats.seed_time_s:.2f} s, growth {net.stats.grow_time_s:.2f} s)")
     print(f"  mesh net vs height-field net: max node offset {dev.max():.3f} mm over the part, "
           f"{np.linalg.norm(net.points[both & core] - hf[both & core], axis=1).max():.4f} mm within 20 cells "
           f"of the centre (facets vs the smooth saddle)")

@@ -12,16 +12,17 @@ The paper's method two ("METHOD TWO: BENDING-BASED FLATTENING", Steps 1-2; issue
 5. :func:`flat_net` -- the same net on the plane by the compass method with each edge's own
    length, so the flat edges have exactly the arc lengths.
 
-:func:`flatten_bending` runs them and returns a :class:`~fourdmesh.pattern.model.FlatMesh`.
+:func:`flatten_bending` runs them and returns a :class:`~fourdmesh.pattern.model.FlatMesh` whose
+``info`` is a :class:`~.stats.BendingStats` (each stage's typed figures, :mod:`.stats`).
 
 Net indexing: grid node ``(i, j)`` lives at ``points[i, j]``; the centre is ``centre_index``.
 An "i-edge" joins ``(i, j)`` and ``(i + 1, j)``, a "j-edge" ``(i, j)`` and ``(i, j + 1)``.
 Every node off the seed curves is placed from its two neighbours nearer the centre, so
 every edge is a constructing edge of exactly one node: its end farther from the centre.
 
-The stages live in sibling modules -- :mod:`.cheb_query` (closest points, fitted normals),
-:mod:`.cheb_extend`, :mod:`.cheb_net`, :mod:`.cheb_trim`, :mod:`.cheb_arcs`, :mod:`.cheb_planar` --
-and every name is importable from here as before.
+The stages live in sibling modules -- :mod:`.query` (closest points, fitted normals),
+:mod:`.extend`, :mod:`.net`, :mod:`.trim`, :mod:`.arcs`, :mod:`.planar` -- and their figures in
+:mod:`.stats`; every public name is importable from here.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -49,6 +51,7 @@ from .net import (
 from .trim import TrimmedNet, inside_outline, outline_distance, outline_crossing, trim_net
 from .arcs import EdgeArcs, arcs_between, edge_arcs
 from .planar import circle_circle, flat_net, grid_lengths
+from .stats import ArcStats, BendingStats, ExtendStats, FlatStats, NetStats, StageTimings, TrimStats
 
 
 def max_principal_curvature_per_mm(query: MeshQuery, vertices: np.ndarray | None = None) -> float:
@@ -107,11 +110,11 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     """Chebyshev net on the surface, trimmed to its outline, laid flat with arc lengths.
 
     Returns a FlatMesh (method "bending") whose edges' flat lengths equal their arc lengths;
-    ``info`` holds the stage figures (node and edge counts, trimmed / unplaced, curvature
+    ``info`` is its :class:`BendingStats` (node and edge counts, trimmed / unplaced, curvature
     against the bending method's limit, timings).
     """
     _check_inputs(surface, spacing_mm, extension_cells)
-    timings = {}
+    timings = {}  # seconds by StageTimings field
     t = time.perf_counter()
     original = MeshQuery(surface.vertices, surface.faces, fit_normals=False)  # frames only; fits below
     centre, d1, d2 = net_frame(surface, original)
@@ -140,16 +143,17 @@ def flatten_bending(surface: Surface, *, spacing_mm: float, extension_cells: int
     xy_grid, _ = flat_net(li, lj, net.centre_index, net.seed_angle_rad)
     xy = _trimmed_flat_positions(trimmed, xy_grid.reshape(-1, 2), arcs.length_mm)
     timings["flat_s"] = time.perf_counter() - t
-    flat = _assemble(surface, trimmed, arcs, xy, net, spacing_mm, ext)
-    flat.info["max_principal_curvature_per_mm"] = max_principal_curvature_per_mm(
-        query, np.arange(len(surface.vertices)))
+    flat, ok_edge, flat_stats = _assemble(trimmed, arcs, xy)
+    arc_stats = arcs.stats(ok_edge)
+    k_surface = max_principal_curvature_per_mm(query, np.arange(len(surface.vertices)))
     # The limit is the printer + material's (profile); the paper measured 0.022/mm.
-    flat.info["curvature_limit_per_mm"] = curvature_limit_per_mm
-    flat.info["exceeds_curvature_limit"] = bool(
-        flat.info["max_arc_curvature_per_mm"] > curvature_limit_per_mm
-        or flat.info["max_principal_curvature_per_mm"] > curvature_limit_per_mm)
-    flat.info["notes"] = _notes(flat.info)
-    flat.info["timings_s"] = timings
+    exceeds = bool(arc_stats.max_arc_curvature_per_mm > curvature_limit_per_mm or k_surface > curvature_limit_per_mm)
+    stats = BendingStats(spacing_mm=float(spacing_mm), extend=ext.stats, net=net.stats, trim=trimmed.stats,
+                         arcs=arc_stats, flat=flat_stats, mesh_edge_mm=_median_edge_mm(surface),
+                         max_principal_curvature_per_mm=k_surface, curvature_limit_per_mm=curvature_limit_per_mm,
+                         exceeds_curvature_limit=exceeds, notes=(), timings=StageTimings(**timings),
+                         arc_midpoints_3d=arcs.midpoint[ok_edge])  # with vertices_3d: each beam's arc (fidelity)
+    flat.info = replace(stats, notes=_notes(stats))
     return flat
 
 
@@ -178,8 +182,8 @@ def _trimmed_flat_positions(trimmed: TrimmedNet, xy_grid: np.ndarray, arc_length
     return xy
 
 
-def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndarray, net: ChebyshevNet,
-              spacing_mm: float, ext: ExtendedSurface) -> FlatMesh:
+def _assemble(trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndarray) -> tuple[FlatMesh, np.ndarray, FlatStats]:
+    """The FlatMesh of the trimmed net's nodes that were laid flat, which edges it kept, and its figures."""
     ok_node = np.isfinite(xy).all(axis=1)
     new_of = np.full(len(xy), -1, dtype=np.int64)
     new_of[ok_node] = np.arange(ok_node.sum())
@@ -190,52 +194,29 @@ def _assemble(surface: Surface, trimmed: TrimmedNet, arcs: EdgeArcs, xy: np.ndar
     length = arcs.length_mm[ok_edge]
     flat = FlatMesh("bending", xy[ok_node], edges, length, theta, vertices_3d=trimmed.nodes[ok_node],
                     faces=new_of[trimmed.faces[ok_face]] if len(trimmed.faces) else np.zeros((0, 4), np.int64))
-    arc_k = arcs.curvature_per_mm[ok_edge]
-    straight = np.abs(theta) < STRAIGHT_RAD
-    info = {
-        "spacing_mm": float(spacing_mm),
-        "extension_mm": ext.distance_mm,
-        "net_nodes": net.info["nodes"],
-        "nodes": int(ok_node.sum()),
-        "outline_nodes": int(trimmed.on_outline[ok_node].sum()),
-        "unplaced_nodes": int((~ok_node).sum()),
-        "unplaced_edges": int((~ok_edge).sum()),
-        "convex_edges": int(((theta > 0) & ~straight).sum()),
-        "concave_edges": int(((theta < 0) & ~straight).sum()),
-        "straight_edges": int(straight.sum()),
-        "max_bend_angle_rad": float(np.abs(theta).max()) if len(theta) else 0.0,
-        "max_arc_curvature_per_mm": float(arc_k.max()) if len(arc_k) else 0.0,
-        "curvature_limit_per_mm": MAX_BENDING_CURVATURE_PER_MM,
-        "exceeds_curvature_limit": bool(len(arc_k) and arc_k.max() > MAX_BENDING_CURVATURE_PER_MM),
-        "flat_length_max_rel_error": _max_rel_error(flat),
-        "midpoint_ray_misses": int((~arcs.ray_hit[ok_edge]).sum()),
-        "arc_midpoints_3d": arcs.midpoint[ok_edge],  # with vertices_3d: each beam's arc (fidelity)
-        "mesh_edge_mm": _median_edge_mm(surface),
-        **{k: v for k, v in trimmed.info.items()},
-        "net": {k: v for k, v in net.info.items()},
-    }
-    flat.info.update(info)
-    return flat
+    stats = FlatStats(nodes=int(ok_node.sum()), outline_nodes=int(trimmed.on_outline[ok_node].sum()),
+                      unplaced_nodes=int((~ok_node).sum()), unplaced_edges=int((~ok_edge).sum()),
+                      flat_length_max_rel_error=_max_rel_error(flat))
+    return flat, ok_edge, stats
 
 
-def _notes(info: dict) -> list[str]:
+def _notes(s: BendingStats) -> tuple[str, ...]:
     """One-line warnings for the report."""
     notes = []
-    k = max(info["max_principal_curvature_per_mm"], info["max_arc_curvature_per_mm"])
-    if info["exceeds_curvature_limit"]:
-        notes.append(f"the surface curves up to {k:.4f}/mm, beyond the bending method's "
-                     f"{info['curvature_limit_per_mm']:g}/mm (profile): those beams cannot bend far enough")
-    if info["unplaced_nodes"]:
-        notes.append(f"{info['unplaced_nodes']} net nodes could not be laid flat (their edge circles do "
+    if s.exceeds_curvature_limit:
+        notes.append(f"the surface curves up to {s.max_curvature_per_mm:.4f}/mm, beyond the bending method's "
+                     f"{s.curvature_limit_per_mm:g}/mm (profile): those beams cannot bend far enough")
+    if s.flat.unplaced_nodes:
+        notes.append(f"{s.flat.unplaced_nodes} net nodes could not be laid flat (their edge circles do "
                      "not meet); their beams are left out")
-    if info["open_edges"]:
-        notes.append(f"the net stopped short of the outline in {info['open_edges']} places: a Chebyshev "
+    if s.trim.open_edges:
+        notes.append(f"the net stopped short of the outline in {s.trim.open_edges} places: a Chebyshev "
                      "net grows from one centre and cannot cross a gap in the surface (a C or U outline) "
                      "or shear flat; split the part or raise the extension")
-    if info["mesh_edge_mm"] > info["spacing_mm"]:
-        notes.append(f"mesh edges ({info['mesh_edge_mm']:.1f} mm) are long for a {info['spacing_mm']:g} mm net: "
+    if s.mesh_edge_mm > s.spacing_mm:
+        notes.append(f"mesh edges ({s.mesh_edge_mm:.1f} mm) are long for a {s.spacing_mm:g} mm net: "
                      "bend angles come from fitted normals; a finer export measures them better")
-    return notes
+    return tuple(notes)
 
 
 def _max_rel_error(flat: FlatMesh) -> float:

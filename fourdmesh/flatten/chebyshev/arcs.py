@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .query import MeshQuery, row_dot, unit_rows
+from .query import STRAIGHT_RAD, MeshQuery, row_dot, unit_rows
+from .stats import ArcStats
 
 
 @dataclass
@@ -24,6 +25,12 @@ class EdgeArcs:
     def curvature_per_mm(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(self.length_mm > 0, np.abs(self.bend_angle_rad) / self.length_mm, 0.0)
+
+    def stats(self, keep: np.ndarray | None = None) -> ArcStats:
+        """The figures of the arcs ``keep`` selects (default all); bends under STRAIGHT_RAD count as straight."""
+        sel = slice(None) if keep is None else keep
+        hit = np.ones(len(self.length_mm), dtype=bool) if self.ray_hit is None else self.ray_hit
+        return ArcStats.of(self.bend_angle_rad[sel], self.curvature_per_mm[sel], hit[sel], STRAIGHT_RAD)
 
 
 def edge_arcs(net, surface) -> EdgeArcs:

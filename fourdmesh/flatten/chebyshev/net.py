@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from fourdmesh.errors import UserError
 from fourdmesh.mesh.surface import Surface
 from .query import MAX_GRID_NODES, MeshQuery, ON_SURFACE_REL_TOL, row_dot, unit_rows
+from .stats import NetStats
 
 
 def circle_surface_root(query: MeshQuery, centre: np.ndarray, radius: np.ndarray, e1: np.ndarray,
@@ -113,7 +114,7 @@ class ChebyshevNet:
     centre_index: tuple[int, int]
     spacing_mm: float
     directions: np.ndarray  # (2, 3) seed tangent directions at the centre
-    info: dict = field(default_factory=dict)
+    stats: NetStats
 
     @property
     def placed(self) -> np.ndarray:
@@ -218,11 +219,10 @@ def chebyshev_net(ext_surface, spacing_mm: float, centre: np.ndarray, directions
     t_seed = time.perf_counter() - t0
     placed_interior = _grow_quadrants(query, pts, c, spacing, tol)
     # The centre starts all four seeds: count it once.
-    info = {"seed_nodes": int(np.isfinite(seeds[..., 0]).sum() - 3), "interior_nodes": placed_interior,
-            "grid_shape": (n, n), "seed_time_s": t_seed, "grow_time_s": time.perf_counter() - t0 - t_seed}
-    info["nodes"] = int(np.isfinite(pts[..., 0]).sum())
-    info["min_net_angle_deg"] = _min_quad_angle_deg(pts)
-    return ChebyshevNet(pts, (c, c), spacing, np.array([d1, d2]), info)
+    stats = NetStats(seed_nodes=int(np.isfinite(seeds[..., 0]).sum() - 3), interior_nodes=placed_interior,
+                     grid_shape=(n, n), seed_time_s=t_seed, grow_time_s=time.perf_counter() - t0 - t_seed,
+                     nodes=int(np.isfinite(pts[..., 0]).sum()), min_net_angle_deg=_min_quad_angle_deg(pts))
+    return ChebyshevNet(pts, (c, c), spacing, np.array([d1, d2]), stats)
 
 
 def _min_quad_angle_deg(pts: np.ndarray) -> float:

@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fourdmesh.mesh.surface import Surface
+from .stats import ExtendStats
 
 
 # Grids larger than this are a mistake (a spacing far too small for the part), not a design.
@@ -206,6 +207,10 @@ class ExtendedSurface:
 
     def is_original_face(self, face: np.ndarray) -> np.ndarray:
         return np.asarray(face) < self.n_original_faces
+
+    @property
+    def stats(self) -> ExtendStats:
+        return ExtendStats(extension_mm=self.distance_mm, band_faces=len(self.surface.faces) - self.n_original_faces)
 
     @property
     def outline_segments(self) -> np.ndarray:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import igl
 import numpy as np
 
 from .net import ChebyshevNet
 from .query import ExtendedSurface, MeshQuery, ON_SURFACE_REL_TOL
+from .stats import TrimStats
 
 
 @dataclass
@@ -22,7 +23,7 @@ class TrimmedNet:
     edge_grid: np.ndarray  # (m, 2) grid ids of the untrimmed edge (inner end first for trimmed edges)
     on_outline: np.ndarray  # (n,) bool
     source_edge: np.ndarray  # (m,) index of the untrimmed edge in ``ChebyshevNet.edges``
-    info: dict = field(default_factory=dict)
+    stats: TrimStats
 
     @property
     def cut(self) -> np.ndarray:
@@ -92,13 +93,14 @@ def trim_net(net: ChebyshevNet, ext: ExtendedSurface, query: MeshQuery | None = 
     on_outline = np.zeros(len(nodes), dtype=bool)
     on_outline[n_kept:] = True
     on_outline[:n_kept] = outline_distance(ext, nodes[:n_kept])[0] <= 1e-7 * query.size_mm
-    info = {"kept_edges": len(keep), "trimmed_edges": len(cross), "deleted_edges": int((n_in == 0).sum()),
-            "stub_edges": int(stub.sum()), "open_edges": _open_edges(net.placed, inside.reshape(net.placed.shape)),
-            "inside_nodes": int(inside.sum())}
+    stats = TrimStats(kept_edges=len(keep), trimmed_edges=len(cross), deleted_edges=int((n_in == 0).sum()),
+                      stub_edges=int(stub.sum()),
+                      open_edges=_open_edges(net.placed, inside.reshape(net.placed.shape)),
+                      inside_nodes=int(inside.sum()))
     faces = _full_quads(net.placed.shape, inside, new_of)
     return TrimmedNet(nodes, np.vstack([e_keep, e_cross]).astype(np.int64), faces, grid_id,
                       np.vstack([keep, cross]).astype(np.int64), on_outline,
-                      np.concatenate([keep_at, cross_at]).astype(np.int64), info)
+                      np.concatenate([keep_at, cross_at]).astype(np.int64), stats)
 
 
 def _open_edges(placed: np.ndarray, inside: np.ndarray) -> int:
