@@ -1,0 +1,124 @@
+"""One independent stage on the second core while the caller carries on (``run_design``'s overlap).
+
+The design's later stages are Python and C code that holds the GIL (libigl's distance queries,
+the rod simulation's assembly), so a thread would only take turns with the caller. A forked
+child runs the stage on its own core from the same memory (nothing is copied until written)
+and sends its result back pickled through a pipe; the caller collects it when it needs it.
+
+The result is the one the same call would give in the caller: the child runs the same code on
+the same data. It falls back to running the call in the caller -- same result, only later --
+where forking is not safe or not useful: not Linux, one usable core, other Python threads
+alive (the TUI's workers: a child of a threaded process may inherit a held lock), or
+``FOURDMESH_NO_FORK`` set. A child that dies without an answer is also replaced by a call in
+the caller. An exception in the child is raised by :meth:`Background.result`, as the call
+would have raised it.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import sys
+import threading
+from typing import Any, Callable
+
+
+def can_fork() -> bool:
+    """Whether :class:`Background` forks here (else it runs the call in :meth:`~Background.result`)."""
+    if not sys.platform.startswith("linux") or os.environ.get("FOURDMESH_NO_FORK"):
+        return False
+    if threading.active_count() > 1:
+        return False
+    try:
+        return len(os.sched_getaffinity(0)) > 1
+    except OSError:
+        return (os.cpu_count() or 1) > 1
+
+
+class Background:
+    """``fn(*args)`` started now (in a child when :func:`can_fork`); :meth:`result` waits for it.
+
+    Call :meth:`result` or :meth:`cancel` exactly once; a ``with`` block cancels on the way out
+    if neither was called (an exception in the caller must not leave the child running).
+    """
+
+    def __init__(self, fn: Callable[..., Any], *args: Any):
+        self._fn, self._args = fn, args
+        self._pid: int | None = None
+        self._fd: int | None = None
+        self._done = False
+        if can_fork():
+            self._start()
+
+    def _start(self) -> None:
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: compute, answer, leave without running the parent's exit handlers
+            code = 0
+            try:
+                os.close(r)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child with the parent
+                try:
+                    answer = ("ok", self._fn(*self._args))
+                except BaseException as exc:  # noqa: BLE001 - handed to the parent to raise
+                    answer = ("raise", exc)
+                try:
+                    data = pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL)
+                except Exception:  # noqa: BLE001 - an unpicklable answer: the parent computes it itself
+                    data = b""
+                with os.fdopen(w, "wb") as fh:
+                    fh.write(data)
+            except BaseException:  # noqa: BLE001 - whatever happens, the child must not return
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(w)
+        self._pid, self._fd = pid, r
+
+    @property
+    def forked(self) -> bool:
+        return self._pid is not None
+
+    def result(self) -> Any:
+        """The call's return value (or its exception, raised here)."""
+        if self._done:
+            raise RuntimeError("Background.result: already collected")
+        self._done = True
+        if self._pid is None:
+            return self._fn(*self._args)
+        chunks = []
+        with os.fdopen(self._fd, "rb") as fh:
+            while chunk := fh.read(1 << 20):
+                chunks.append(chunk)
+        os.waitpid(self._pid, 0)
+        self._pid = None
+        data = b"".join(chunks)
+        if not data:  # the child died or could not pickle its answer: compute it here
+            return self._fn(*self._args)
+        try:
+            status, value = pickle.loads(data)
+        except Exception:  # noqa: BLE001 - e.g. an exception class that does not unpickle
+            return self._fn(*self._args)
+        if status == "raise":
+            raise value
+        return value
+
+    def cancel(self) -> None:
+        """Stop the child (if any) without waiting for its answer."""
+        self._done = True
+        if self._pid is not None:
+            try:
+                os.kill(self._pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            os.waitpid(self._pid, 0)
+            os.close(self._fd)
+            self._pid = None
+
+    def __enter__(self) -> Background:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self._done:
+            self.cancel()
