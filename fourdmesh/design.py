@@ -337,30 +337,33 @@ def _shrinkage_front(surface, options, profile, st, info):
                 first.extend((mesh, dec["faces_before"], length))
             elif coarser:
                 dec.update(faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
-        with st.stage("flatten"):
-            # SCP, then the layout that spends the shrink budget where each edge has room.
-            laid, layout = budget_layout(flatten_shrinkage(mesh), mesh.faces, cal.alpha, options.beam_width_mm,
-                                         profile)
-            flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
-        with st.stage("actuate"):
-            pattern = actuate_with_calibration(flat, cal, options, profile)
-        return pattern, dec, turn, mesh, layout
+        # The fidelity of this mesh needs nothing of what follows: on the second core meanwhile.
+        fidelity = Background(shrinkage_fidelity, surface, mesh)
+        with fidelity:  # cancelled if flattening or actuating fails
+            with st.stage("flatten"):
+                # SCP, then the layout that spends the shrink budget where each edge has room.
+                laid, layout = budget_layout(flatten_shrinkage(mesh), mesh.faces, cal.alpha, options.beam_width_mm,
+                                             profile)
+                flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
+            with st.stage("actuate"):
+                pattern = actuate_with_calibration(flat, cal, options, profile)
+            with st.stage("fidelity"):  # what the design waits for it
+                fid = fidelity.result()
+        return pattern, dec, turn, mesh, layout, fid
 
     def measure(out):
-        with st.stage("fidelity"):
-            return shrinkage_fidelity(surface, out[3])
+        return out[5]
 
     bound = max_deviation_mm(options.max_deviation, "shrinkage", surface.vertices)
     lengths = [base * f for f in SEARCH_FACTORS] if auto else [options.edge_length_mm or 0.0]
     finer = [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
     out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
                                        diagonal_mm=diagonal_mm(surface.vertices), given=not auto, finer=finer)
-    pattern, info["decimate"], info["turned_on_bed_rad"], _, layout = out
+    pattern, info["decimate"], info["turned_on_bed_rad"], _, layout, _ = out
     flat = pattern.flat
-    info["flatten"] = dict(flat.info)
+    info["flatten"] = flat.info.as_report()  # flat.info: the flattening's ShrinkageStats
     info["layout"] = asdict(layout)
     _density_info(info, fid, verdict, pattern)
-    pattern.notes.extend(flat.info.get("notes", ()))
     if auto:
         info["edge_length_search"] = _search_rows(verdict)
         if len(verdict.tries) > 1:

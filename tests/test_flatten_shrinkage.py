@@ -246,10 +246,10 @@ def test_flat_mesh_only_shrinks_and_is_counter_clockwise(name):
     ratio = flat.flat_length_mm / flat.target_length_mm
     assert ratio.min() >= 1.0  # never stretched
     assert ratio.min() == pytest.approx(1.0, abs=1e-12)  # and the tightest edge needs no shrink
-    assert flat.info["min_length_ratio"] == ratio.min()
-    assert flat.info["max_length_ratio"] == pytest.approx(ratio.max())
+    assert flat.info.min_length_ratio == ratio.min()
+    assert flat.info.max_length_ratio == pytest.approx(ratio.max())
     assert (_signed_areas(flat.vertices, flat.faces) > 0).all()
-    assert flat.info["flipped_faces"] == 0
+    assert flat.info.flipped_faces == 0
 
 
 def test_flat_mesh_fields():
@@ -265,11 +265,11 @@ def test_flat_mesh_fields():
     np.testing.assert_allclose(flat.vertices.mean(axis=0), 0.0, atol=1e-9)
     # Longest extent along x, and the cap's flat pattern bigger than its 3D area by the
     # scale-up: a pattern that only shrinks.
-    w, h = flat.info["flat_size_mm"]
+    w, h = flat.info.flat_size_mm
     assert w >= h
-    assert flat.scale > 1.0 and flat.info["flat_area_over_3d"] > 1.0
-    assert flat.info["max_length_ratio"] == pytest.approx(1.0 / np.cos(0.5) ** 2, rel=0.02)
-    assert flat.info["max_shrink_fraction"] == pytest.approx(1 - 1 / flat.info["max_length_ratio"])
+    assert flat.scale > 1.0 and flat.info.flat_area_over_3d > 1.0
+    assert flat.info.max_length_ratio == pytest.approx(1.0 / np.cos(0.5) ** 2, rel=0.02)
+    assert flat.info.max_shrink_fraction == pytest.approx(1 - 1 / flat.info.max_length_ratio)
 
 
 def test_clockwise_input_still_gives_a_counter_clockwise_pattern():
@@ -297,8 +297,8 @@ def test_scale_makes_the_minimum_ratio_exactly_one_for_any_input_size():
 def test_decimated_demo_flattens_gently():
     coarse, _ = decimate(samples.leaf_lampshade())
     flat = flatten_shrinkage(coarse)
-    assert 1.005 < flat.info["max_length_ratio"] < 1.1  # gently non-developable
-    w, h = flat.info["flat_size_mm"]
+    assert 1.005 < flat.info.max_length_ratio < 1.1  # gently non-developable
+    w, h = flat.info.flat_size_mm
     assert w == pytest.approx(300.0, rel=0.06) and h == pytest.approx(150.0, rel=0.08)
 
 
@@ -347,7 +347,7 @@ def test_nested_dissection_is_a_permutation_and_both_orderings_give_the_same_map
 
 def test_real_meshes_stretch_as_recorded_in_the_data_readme():
     # make_test_meshes.py documents these figures; the design tests rely on the gentle one.
-    ratio = {name: flatten_shrinkage(load_surface(DATA / name)).info["max_length_ratio"]
+    ratio = {name: flatten_shrinkage(load_surface(DATA / name)).info.max_length_ratio
              for name in ("bunny_back.stl", "bunny_patch.stl", "cow_flank.obj")}
     assert ratio["bunny_back.stl"] == pytest.approx(1.12, abs=0.02)
     assert ratio["bunny_patch.stl"] == pytest.approx(1.82, abs=0.05)

@@ -247,8 +247,8 @@ def budget_layout(flat, faces: np.ndarray, alpha: float, beam_width_mm: float, p
                     conformal_weight=stats.conformal_weight or first.conformal_weight)
     out = replace(flat, vertices=xy)  # scale stays the conformal map's scale-up
     ratio = out.flat_length_mm / l1
-    out.info = dict(flat.info, conformal_max_length_ratio=flat.info.get("max_length_ratio"),
-                    max_length_ratio=float(ratio.max()), min_length_ratio=float(ratio.min()),
-                    max_shrink_fraction=float(1.0 - 1.0 / ratio.max()),
-                    flipped_faces=int((_signed_areas(xy, faces) <= 0).sum()))
+    out.info = replace(flat.info, conformal_max_length_ratio=flat.info.max_length_ratio,  # ShrinkageStats
+                       max_length_ratio=float(ratio.max()), min_length_ratio=float(ratio.min()),
+                       max_shrink_fraction=float(1.0 - 1.0 / ratio.max()),
+                       flipped_faces=int((_signed_areas(xy, faces) <= 0).sum()))
     return out, stats

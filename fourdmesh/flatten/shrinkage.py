@@ -33,6 +33,7 @@ Rayleigh-Ritz on it, starting from the projection on the best-fit plane.
 from __future__ import annotations
 
 import contextlib
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -390,23 +391,44 @@ def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
 
 
-def _figures(flat: FlatMesh, V: np.ndarray, F: np.ndarray, solver: dict) -> dict:
+@dataclass(frozen=True)
+class ShrinkageStats:
+    """What the flattening measured (``FlatMesh.info`` of the shrinkage method). Ratios are flat over
+    3D (edge lengths l0 / l1, triangle areas); after the scale-up the smallest length ratio is 1."""
+
+    edges: int
+    min_length_ratio: float
+    max_length_ratio: float
+    max_shrink_fraction: float  # the largest shrink an edge needs, as a fraction of its flat length: 1 - l1/l0
+    scale: float  # the scale-up after the area-matched conformal map
+    min_area_ratio: float
+    max_area_ratio: float
+    flat_area_over_3d: float  # area-weighted mean of the triangles' ratios
+    flat_size_mm: tuple[float, float]  # the flat map's extent along x and y, mm
+    flipped_faces: int  # flat triangles turned over (area <= 0)
+    eigenvalue: float | None  # SCP's generalised eigenvalue and how its solve went
+    solver_iterations: int | None
+    solver_residual: float | None
+    # The conformal map's own max_length_ratio, once the shrink-budget layout (flatten.layout) moved it.
+    conformal_max_length_ratio: float | None = None
+
+    def as_report(self) -> dict:
+        """The report's ``flatten`` section (conformal_max_length_ratio only once a layout set it)."""
+        out = asdict(self)
+        if self.conformal_max_length_ratio is None:
+            del out["conformal_max_length_ratio"]
+        return out
+
+
+def _figures(flat: FlatMesh, V: np.ndarray, F: np.ndarray, solver: dict) -> ShrinkageStats:
     ratio = flat.flat_length_mm / flat.target_length_mm
     area_ratio = _flat_area(flat.vertices, F) / _face_areas(V, F)
     lo, hi = flat.vertices.min(axis=0), flat.vertices.max(axis=0)
-    return {
-        "edges": int(len(flat.edges)),
-        "min_length_ratio": float(ratio.min()),
-        "max_length_ratio": float(ratio.max()),
-        # The largest shrink an edge needs, as a fraction of its flat length: 1 - l1/l0.
-        "max_shrink_fraction": float(1.0 - 1.0 / ratio.max()),
-        "scale": float(flat.scale),
-        "min_area_ratio": float(area_ratio.min()),
-        "max_area_ratio": float(area_ratio.max()),
-        "flat_area_over_3d": float(area_ratio @ _face_areas(V, F) / _face_areas(V, F).sum()),
-        "flat_size_mm": (float(hi[0] - lo[0]), float(hi[1] - lo[1])),
-        "flipped_faces": int((area_ratio <= 0).sum()),
-        "eigenvalue": solver.get("eigenvalue"),
-        "solver_iterations": solver.get("iterations"),
-        "solver_residual": solver.get("residual"),
-    }
+    return ShrinkageStats(
+        edges=int(len(flat.edges)), min_length_ratio=float(ratio.min()), max_length_ratio=float(ratio.max()),
+        max_shrink_fraction=float(1.0 - 1.0 / ratio.max()), scale=float(flat.scale),
+        min_area_ratio=float(area_ratio.min()), max_area_ratio=float(area_ratio.max()),
+        flat_area_over_3d=float(area_ratio @ _face_areas(V, F) / _face_areas(V, F).sum()),
+        flat_size_mm=(float(hi[0] - lo[0]), float(hi[1] - lo[1])), flipped_faces=int((area_ratio <= 0).sum()),
+        eigenvalue=solver.get("eigenvalue"), solver_iterations=solver.get("iterations"),
+        solver_residual=solver.get("residual"))

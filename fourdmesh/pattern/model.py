@@ -70,7 +70,7 @@ class FlatMesh:
     vertices_3d: np.ndarray | None = None  # (n, 3) where each flat vertex goes, mm
     faces: np.ndarray | None = None  # (f, 3) triangles or (f, 4) quads, for previews
     scale: float = 1.0  # the scale-up applied after flattening (shrinkage method)
-    info: object = field(default_factory=dict)  # stage figures: a dict (shrinkage), a chebyshev.BendingStats (bending)
+    info: object = field(default_factory=dict)  # stage figures: shrinkage.ShrinkageStats, chebyshev.BendingStats
 
     @property
     def flat_length_mm(self) -> np.ndarray:

@@ -394,7 +394,7 @@ def _assemble(surface, options, profile, V, F, edges, part, piece_flat, actuate,
         info = {"surface": {"vertices": int(len(flat.vertices)), "faces": int(len(idx))},
                 "turned_on_bed_rad": turn, "piece": {"name": name, "of": part.n_pieces}}
         if flat.method == "shrinkage":
-            info["flatten"] = dict(flat.info)
+            info["flatten"] = flat.info.as_report()
         toolpaths, lines, est = back_end(pattern, profile, f"{title} {name}", info)
         res = DesignResult(options=options, profile=profile, title=f"{title} {name}",
                            surface_source=surface.source, flat=flat, pattern=pattern, toolpaths=toolpaths,

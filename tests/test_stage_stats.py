@@ -1,5 +1,6 @@
-"""The bending method's figures (fourdmesh.flatten.chebyshev.stats): typed per stage, true to the
-FlatMesh they describe, and written into report.json exactly as the string-keyed dicts were."""
+"""The flattening stages' figures (flatten.chebyshev.stats for bending, flatten.shrinkage.ShrinkageStats):
+typed, true to the FlatMesh they describe, and written into report.json exactly as the string-keyed
+dicts were (tests/data/stage_report_sections.json holds what those wrote)."""
 
 from __future__ import annotations
 
@@ -62,19 +63,23 @@ def test_the_curvature_verdict_takes_the_larger_of_surface_and_arcs_and_skips_a_
     assert replace(st, max_principal_curvature_per_mm=2 * arc).max_curvature_per_mm == 2 * arc
 
 
-def _same_json(got, want, path="") -> list[str]:
-    """Where two JSON trees differ: keys and their order, types, values (floats to 1e-9; times only by key)."""
+BEFORE = Path(__file__).parent / "data" / "stage_report_sections.json"
+
+
+def _same_json(got, want, path="", *, values=True) -> list[str]:
+    """Where two JSON trees differ: keys and their order, types, and (``values``) values -- floats to
+    1e-9, times only by key."""
     if isinstance(want, dict):
         if not isinstance(got, dict) or list(got) != list(want):
             return [f"{path}: keys {list(got) if isinstance(got, dict) else got!r} != {list(want)}"]
         return [d for k in want for d in ([] if want[k] is None and k.endswith("_s") else
-                                          _same_json(got[k], want[k], f"{path}/{k}"))]
+                                          _same_json(got[k], want[k], f"{path}/{k}", values=values))]
     if isinstance(want, list):
         if not isinstance(got, list) or len(got) != len(want):
             return [f"{path}: {got!r} != {want!r}"]
-        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _same_json(g, w, f"{path}[{i}]")]
-    if type(got) is not type(want) or (got != pytest.approx(want, rel=1e-9, abs=1e-15) if isinstance(want, float)
-                                       else got != want):
+        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _same_json(g, w, f"{path}[{i}]", values=values)]
+    if type(got) is not type(want) or values and (
+            got != pytest.approx(want, rel=1e-9, abs=1e-15) if isinstance(want, float) else got != want):
         return [f"{path}: {got!r} != {want!r}"]
     return []
 
@@ -84,7 +89,7 @@ def test_report_bending_sections_are_what_the_string_keyed_stats_wrote(case):
     # The typed stats must not change report.json: the stage_info.chebyshev and geometry sections
     # of two bending designs (one within the curvature limit, one beyond it, with a note), key
     # for key and in order, against the file the dict-based stages wrote before the change.
-    want = json.loads((Path(__file__).parent / "data" / "bending_report_sections.json").read_text())[case]
+    want = json.loads(BEFORE.read_text())[case]
     surface, spacing = {"saddle": (samples.saddle(size_mm=100.0, height_mm=12.0, n=40), 25.0),
                         "tight_cap": (samples.spherical_cap(35.0, 0.8, n=20), 12.0)}[case]
     res = run_design(surface, DesignOptions(method="bending", net_spacing_mm=spacing, simulate=False),
@@ -94,3 +99,31 @@ def test_report_bending_sections_are_what_the_string_keyed_stats_wrote(case):
     got = {"chebyshev": rep["stage_info"]["chebyshev"], "geometry": rep["geometry"]}
     assert _same_json(got, want) == []
     assert json.loads(json.dumps(got)) == got  # plain JSON: the report writes it as it is
+
+
+def test_report_shrinkage_sections_keep_their_keys_and_say_what_the_flat_mesh_shows():
+    # Keys, order and types as the dict-based flattening wrote them (the values there were the same
+    # to the last digit when the stats became typed); the values are checked against the FlatMesh
+    # itself, so a change of the numerics (SPEED's) does not need this file rewritten.
+    from fourdmesh.flatten.shrinkage import ShrinkageStats
+
+    want = json.loads(BEFORE.read_text())["shrinkage_cap"]
+    res = run_design(samples.spherical_cap(100.0, 0.6, n=20),
+                     DesignOptions(method="shrinkage", edge_length_mm=30.0, simulate=False), load_profile("stacker_s4"))
+    rep = jsonable(res.report())
+    got = {"flatten": rep["stage_info"]["flatten"], "geometry": rep["geometry"]}
+    assert _same_json(got, want, values=False) == []
+    flat, fl = res.flat, got["flatten"]
+    assert isinstance(flat.info, ShrinkageStats)
+    ratio = flat.flat_length_mm / flat.target_length_mm
+    assert fl["edges"] == len(flat.edges) and fl["scale"] == flat.scale
+    assert fl["max_length_ratio"] == pytest.approx(ratio.max(), rel=1e-12)
+    assert fl["min_length_ratio"] == pytest.approx(ratio.min(), rel=1e-12) and ratio.min() >= 1.0
+    assert fl["max_shrink_fraction"] == pytest.approx(1 - 1 / ratio.max(), rel=1e-12)
+    tri = flat.vertices[flat.faces]
+    u, v = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    assert fl["flipped_faces"] == int((area <= 0).sum()) == 0
+    assert fl["conformal_max_length_ratio"] >= 1.0 and fl["solver_iterations"] >= 1
+    assert got["geometry"]["max_length_ratio"] == fl["max_length_ratio"]
+    assert got["geometry"]["conformal_max_length_ratio"] == fl["conformal_max_length_ratio"]
