@@ -1,0 +1,96 @@
+"""fourdmesh.overlap.Background: a stage in a forked child, or in the caller where that is not safe."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+
+from fourdmesh.overlap import Background, can_fork
+
+needs_fork = pytest.mark.skipif(not can_fork(), reason="forking is off here (not Linux, one core or threads)")
+
+
+def _pid_and(x):
+    return os.getpid(), x * 2
+
+
+def _boom(text):
+    raise ValueError(f"bad {text}")
+
+
+def _die_in_child(parent_pid):
+    if os.getpid() != parent_pid:
+        os._exit(3)  # a child that ends without an answer
+    return "computed in the caller"
+
+
+def _unpicklable():
+    return lambda: None
+
+
+@needs_fork
+def test_the_child_computes_it_and_the_caller_gets_the_value():
+    job = Background(_pid_and, 21)
+    assert job.forked
+    pid, value = job.result()
+    assert value == 42 and pid != os.getpid()
+
+
+@needs_fork
+def test_an_exception_in_the_child_is_raised_by_result():
+    job = Background(_boom, "input")
+    with pytest.raises(ValueError, match="bad input"):
+        job.result()
+
+
+@needs_fork
+def test_a_child_that_dies_or_cannot_answer_is_replaced_by_the_call_in_the_caller():
+    assert Background(_die_in_child, os.getpid()).result() == "computed in the caller"
+    assert callable(Background(_unpicklable).result())
+
+
+@needs_fork
+def test_cancel_stops_the_child_at_once_and_reaps_it():
+    job = Background(time.sleep, 30)
+    pid = job._pid
+    t = time.perf_counter()
+    job.cancel()
+    assert time.perf_counter() - t < 5
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # already reaped: no zombie left
+
+
+@needs_fork
+def test_leaving_a_with_block_on_an_error_cancels_the_child():
+    with pytest.raises(RuntimeError):
+        with Background(time.sleep, 30) as job:
+            pid = job._pid
+            raise RuntimeError("the caller failed")
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+
+
+def test_no_fork_when_told_or_when_other_threads_run(monkeypatch):
+    monkeypatch.setenv("FOURDMESH_NO_FORK", "1")
+    job = Background(_pid_and, 1)
+    assert not job.forked and job.result() == (os.getpid(), 2)
+    monkeypatch.delenv("FOURDMESH_NO_FORK")
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        job = Background(_pid_and, 2)
+        assert not job.forked and job.result() == (os.getpid(), 4)
+    finally:
+        stop.set()
+        other.join()
+
+
+def test_result_is_collected_once():
+    job = Background(_pid_and, 3)
+    job.result()
+    with pytest.raises(RuntimeError):
+        job.result()
