@@ -21,7 +21,6 @@ the text, so the result is the one :func:`estimate_lines` gives on the text.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Iterable
@@ -48,6 +47,7 @@ _IN_RUN = ("G92", "M204", "M220")
 # What the reader follows; any other code (M73, M106, T0, ...) changes nothing it estimates.
 _FOLLOWED = frozenset(("G0", "G1", "G2", "G3", "G4", "G90", "G91", "M82", "M83", "G20", "G21", "M104", "M109",
                        "M140", "M190", *_STOPS, *_SETTINGS))
+_WANTED = _FOLLOWED | frozenset(_IN_RUN)  # the tokeniser does not parse the other codes
 
 
 @dataclass
@@ -102,8 +102,18 @@ class _Heaters:
         return max(0.0, target - temp) / self.rate[name]
 
 
+_MODES = frozenset(("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28"))
+_STOP_CODES = frozenset(("G4", "M400", "G28", "G29", "M109", "M190"))
+
+
 class _Reader:
-    """Follows the program with a :class:`Machine` and feeds the planner its moves, in batches."""
+    """Follows the program with a :class:`Machine` and feeds the planner a chunk at a time.
+
+    Within a chunk the modal commands (G90/G91, M82/M83, G20/G21, G92, G28), the stops (G4,
+    M400, G28, G29, M109, M190), M204/M220 and the heaters' commands travel with the moves
+    as arrays; only M201/M203/M205 that change a limit cut the chunk (the planner reads those
+    limits when it takes moves).
+    """
 
     def __init__(self, profile, window: int | None):
         self.limits = MotionLimits.from_profile(profile)
@@ -112,6 +122,8 @@ class _Reader:
         self.heaters = _Heaters()
         self.heat_s = 0.0
         self.heat_waits = 0
+        self.heat_events: list[tuple] = []  # (code, target, clock key), in order, until their times are known
+        self.clocks = 0
         self.dwell_s = 0.0
         self.filament = 0.0
         self.moves = 0
@@ -120,101 +132,123 @@ class _Reader:
         self.commands = 0
         self.max_z_extruded = -math.inf
         self.z_layers = 0
-        self.batch: list[tuple] = []  # (dx, dy, dz, de, feed mm/s, z) arrays of moves not yet planned
-        self.batch_moves = 0
-        self.batch_marks: list[tuple[int, int]] = []  # (line index, moves of the batch before it)
-        self.singles: list[tuple] = []  # moves read one by one, not yet in the batch
 
-    @property
-    def now(self) -> float:
-        self.push()
-        return self.planner.time_s + self.heat_s
+    # -- a chunk ------------------------------------------------------------------------
+    def chunk(self, chunk: Chunk, marks: np.ndarray) -> None:
+        """Follow the chunk's lines; ``marks``: chunk lines that get a checkpoint, sorted."""
+        n0 = chunk.first
+        code, words = chunk.code, chunk.words
+        events: list[tuple[int, str, dict]] = []  # (chunk line, code, params) the run carries
+        self.commands += int(np.count_nonzero(code >= 0)) + int(np.count_nonzero(code == -4))
+        for i, cmd in chunk.commands:
+            self._classify(i, cmd, n0, code, words, events)
+        start = e0 = 0
+        for j, (i, c, p) in enumerate(events):
+            if c in _SETTINGS and self._changes(c, p):  # the moves before go with the limits before
+                self._segment(chunk, start, i, i + 1, marks, events[e0:j])
+                self._setting(c, p)
+                start, e0 = i + 1, j + 1
+        self._segment(chunk, start, chunk.n_lines, chunk.n_lines, marks, events[e0:])
+        self._heat_resolved()
 
-    # -- moves ------------------------------------------------------------------------
-    def mark(self, line_index: int) -> None:
-        self._singles_to_batch()
-        self.batch_marks.append((line_index, self.batch_moves))
+    def _classify(self, i, cmd: Command, n0, code, words, events) -> None:
+        c, p = cmd.code, cmd.params
+        if not c:
+            if cmd.text[:1] in ("N", "n"):  # a numbered line from a host log
+                numbered = parse_line(strip_line_number(cmd.text))
+                if numbered is not None and numbered.text[:1] not in ("N", "n"):
+                    self._classify(i, numbered, n0, code, words, events)
+                return
+            # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
+            if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in p.values()):
+                c = "G1"
+            else:
+                return
+        self.commands += 1
+        if c in ("G0", "G1", "G2", "G3"):  # a move the tokeniser left to the parser: a row after all
+            for value in p.values():
+                if value != value or value in (math.inf, -math.inf):
+                    raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({cmd.text})")
+            code[i] = int(c[1])
+            words[i] = [p.get(k, math.nan) for k in COLUMNS]
+        elif c in _FOLLOWED or c in _IN_RUN:
+            events.append((i, c, p))
 
-    def run(self, words: np.ndarray, codes: np.ndarray, marks=(), events=()) -> None:
-        """Plain moves: word rows (machine.COLUMNS), their codes 0..3; ``marks`` (line, p);
-        ``events`` (p, command): G92, M204 or M220 after the first p moves."""
-        self._singles_to_batch()
-        run = self.machine.run(words, [(p, cmd.params) for p, cmd in events if cmd.code == "G92"])
+    def _changes(self, c: str, p: dict) -> bool:
+        lim = self.limits
+        before = (dict(lim.max_accel), dict(lim.max_feed), lim.junction_dev, dict(lim.jerk or {}))
+        probe = MotionLimits(dict(lim.max_feed), dict(lim.max_accel), lim.print_accel, lim.travel_accel,
+                             lim.retract_accel, lim.junction_dev, dict(lim.jerk) if lim.jerk else None, lim.feed_percent)
+        _apply_setting(probe, c, p)
+        return before != (probe.max_accel, probe.max_feed, probe.junction_dev, dict(probe.jerk or {}))
+
+    def _segment(self, chunk: Chunk, lo: int, hi: int, mark_hi: int, marks: np.ndarray, events) -> None:
+        """The moves of chunk lines lo..hi-1, their ``events`` and the checkpoints of lines
+        lo..mark_hi-1, to the planner in one call."""
+        n0, code = chunk.first, chunk.code
+        move_lines = np.flatnonzero(code[lo:hi] >= 0) + lo
+        words, codes = chunk.words[move_lines], code[move_lines]
+        ev_lines = np.array([e[0] for e in events], np.int64)
+        ev_p = np.searchsorted(move_lines, ev_lines).tolist()  # moves before each event
+        modal, stops, clocks, settings_at = [], [], [], []
+        stop_lines = []
+        for (i, c, p), q in zip(events, ev_p):
+            if c in _MODES:
+                modal.append((q, c, p))
+            if c in _SETTINGS:
+                self._setting(c, p)  # changes nothing the planner has (else it cut the chunk)
+            heat = c in ("M104", "M140", "M109", "M190")
+            target = p.get("S", p.get("R")) if heat else None
+            if heat and (target is None or math.isnan(target)):
+                continue  # a heater command without a temperature does nothing
+            if c in _STOP_CODES:
+                dwell = 0.0
+                if c == "G4":
+                    dwell = max(0.0, p.get("S", 0.0) if "S" in p else p.get("P", 0.0) / 1000.0)
+                    self.dwell_s += dwell
+                stops.append((q, dwell))
+                stop_lines.append(i)
+            if heat:
+                self.clocks += 1
+                clocks.append((self.clocks, q, len(stops)))  # after its own stop, for M109/M190
+                self.heat_events.append((c, target, self.clocks))
+                self.heat_waits += c in ("M109", "M190")
+            elif c in ("M204", "M220"):
+                before = self._settings()
+                self._setting(c, p)
+                settings_at.append((q, before, self._settings()))
+        run = self.machine.program(words, modal)
         feed = np.where(np.isnan(run.feed), DEFAULT_FEED_MM_MIN, run.feed)  # no F yet: Marlin's default
         dx, dy, dz, de = (run.delta[a] for a in "XYZE")
         arcs = (codes >= 2) & ~(np.isnan(words[:, 5]) & np.isnan(words[:, 6]) & np.isnan(words[:, 7]))
         if arcs.any():
             dx, dy = dx.copy(), dy.copy()
-            dx[arcs], dy[arcs] = _arcs_as_chords(codes[arcs], words[arcs], dx[arcs], dy[arcs], self.machine.scale)
+            scale = run.scale if np.ndim(run.scale) == 0 else run.scale[arcs][:, None]
+            dx[arcs], dy[arcs] = _arcs_as_chords(codes[arcs], words[arcs], dx[arcs], dy[arcs], scale)
         feed, z = feed / 60.0, run.after["Z"]
-        marks = list(marks)  # (line, p), p increasing
-        at = [q for _, q in marks]
-        prev = taken = 0
-        for p, cmd in [e for e in events if e[1].code != "G92"] + [(len(dx), None)]:
-            # Settings apply from their place in the run on: the moves before go as they were.
-            if p > prev or cmd is None:
-                upto = len(marks) if cmd is None else bisect.bisect_left(at, p, taken)
-                mine = [(line, q - prev) for line, q in marks[taken:upto]]
-                self._to_batch(dx[prev:p], dy[prev:p], dz[prev:p], de[prev:p], feed[prev:p], z[prev:p], mine)
-                prev, taken = p, upto
-            if cmd is not None:
-                self._setting(cmd.code, cmd.params)
-
-    def move(self, code: str, p: dict[str, float], line_no: int, text: str) -> None:
-        for value in p.values():
-            if value != value or value in (math.inf, -math.inf):
-                raise GcodeError(f"line {line_no}: a move with a missing or invalid number ({text})")
-        dx, dy, dz, de = self.machine.move(p)
-        if code in ("G2", "G3") and ("I" in p or "J" in p or "R" in p):
-            words = np.array([[p.get(c, math.nan) for c in COLUMNS]])
-            ax, ay = _arcs_as_chords(np.array([int(code[1])]), words, np.array([dx]), np.array([dy]),
-                                     self.machine.scale)
-            dx, dy = float(ax[0]), float(ay[0])
-        feed = self.machine.feed_mm_min if self.machine.feed_mm_min is not None else DEFAULT_FEED_MM_MIN
-        self.singles.append((dx, dy, dz, de, feed / 60.0, self.machine.pos["Z"]))
-        if len(self.singles) >= 4096:
-            self._singles_to_batch()
-
-    def _singles_to_batch(self) -> None:
-        if self.singles:
-            cols = np.array(self.singles, dtype=float).T
-            self.singles = []
-            self._to_batch(*cols)
-
-    def _settings(self) -> tuple[float, float, float, float]:
-        lim = self.limits
-        return lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
-
-    def _to_batch(self, dx, dy, dz, de, feed_mm_s, z, marks=()) -> None:
-        base = self.batch_moves
-        self.batch_marks.extend((line, base + q) for line, q in marks)
-        self.batch.append((dx, dy, dz, de, feed_mm_s, z, self._settings()))
-        self.batch_moves += len(dx)
-        if self.batch_moves >= _PUSH_MOVES:
-            self.push()
-
-    def push(self) -> None:
-        """Plan the moves gathered so far (before anything that reads or changes the planner)."""
-        self._singles_to_batch()
-        if not self.batch:
-            for line, _ in self.batch_marks:
-                self.planner.mark(line)
-            self.batch_marks = []
-            return
-        parts = self.batch
-        dx, dy, dz, de, feed, z = (np.concatenate(c) for c in list(zip(*parts))[:6])
         settings = None
-        if any(part[6] != parts[0][6] for part in parts) or parts[0][6] != self._settings():
-            sizes = [len(part[0]) for part in parts]
-            settings = [np.repeat([part[6][k] for part in parts], sizes) for k in range(4)]
-        self.batch, self.batch_moves = [], 0
+        if settings_at:  # the accelerations and feed percent in force at each move
+            at = np.array([q for q, _, _ in settings_at], np.int64)
+            table = np.array([settings_at[0][1]] + [after for _, _, after in settings_at])
+            settings = list(table[np.searchsorted(at, np.arange(len(dx)), side="right")].T)
+        # Checkpoints of these lines: before the line's command, after the stops of lines before it.
+        m0, m1 = np.searchsorted(marks, [lo, mark_hi])
+        here = marks[m0:m1]
+        mark_p = np.searchsorted(move_lines, here)
+        mark_k = np.searchsorted(np.asarray(stop_lines, np.int64), here)  # stops on lines before the mark
+        # Moves that go nowhere are not the planner's.
         moving = (dx != 0) | (dy != 0) | (dz != 0) | (de != 0)
-        at = np.concatenate([[0], np.cumsum(moving)])
-        marks = [(line, int(at[p])) for line, p in self.batch_marks]
-        self.batch_marks = []
+        kept = np.concatenate([[0], np.cumsum(moving)])
         dx, dy, dz, de, z, feed = (a[moving] for a in (dx, dy, dz, de, z, feed))
         if settings is not None:
             settings = [a[moving] for a in settings]
+        self._sums(dx, dy, dz, de, z)
+        kept_l = kept.tolist()
+        self.planner.add(dx, dy, dz, de, feed,
+                         [(n0 + int(m), kept_l[p], int(k)) for m, p, k in zip(here, mark_p, mark_k)], settings,
+                         [(kept_l[q], d) for q, d in stops], [(key, kept_l[q], k) for key, q, k in clocks])
+
+    def _sums(self, dx, dy, dz, de, z) -> None:
         self.moves += int(len(dx))
         # Running sums in order, as adding each move in turn would give.
         self.filament = float(np.cumsum(np.concatenate([[self.filament], de]))[-1])
@@ -225,99 +259,63 @@ class _Reader:
         z_print = z[printing]
         if len(z_print):
             runs = z_print[np.concatenate([[True], z_print[1:] != z_print[:-1]])]
-            for z_mm in runs.tolist():
+            for z_mm in runs[runs > self.max_z_extruded + 1e-6].tolist():
                 if z_mm > self.max_z_extruded + 1e-6:
                     self.max_z_extruded = z_mm
                     self.z_layers += 1
-        # To the planner in slices: its arrays stay cache-sized however long the batch.
-        step = _PUSH_MOVES
-        m = 0
-        for lo in range(0, max(len(dx), 1), step):
-            hi = min(lo + step, len(dx))
-            last = hi == len(dx)
-            mine = []
-            while m < len(marks) and (marks[m][1] < hi or last):
-                mine.append((marks[m][0], marks[m][1] - lo))
-                m += 1
-            part = None if settings is None else [a[lo:hi] for a in settings]
-            self.planner.add(dx[lo:hi], dy[lo:hi], dz[lo:hi], de[lo:hi], feed[lo:hi], mine, part)
 
-    # -- other commands -------------------------------------------------------------------
-    def command(self, cmd: Command, line_no: int) -> None:
-        code, p = cmd.code, cmd.params
-        if not code:
-            if cmd.text[:1] in ("N", "n"):  # a numbered line from a host log
-                numbered = parse_line(strip_line_number(cmd.text))
-                if numbered is not None and numbered.text[:1] not in ("N", "n"):
-                    self.command(numbered, line_no)
-                return
-            # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
-            if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in p.values()):
-                self.commands += 1
-                self.move("G1", p, line_no, cmd.text)
-            return
-        self.commands += 1
-        if code in ("G0", "G1", "G2", "G3"):
-            self.move(code, p, line_no, cmd.text)
-        elif code in _STOPS:
-            self.push()
-            self.planner.flush()
-            self.machine.apply(code, p)
-        elif self.machine.apply(code, p):
-            pass
-        elif code == "G4":
-            self.push()
-            dwell = max(0.0, p.get("S", 0.0) if "S" in p else p.get("P", 0.0) / 1000.0)
-            self.dwell_s += dwell
-            self.planner.dwell(dwell)
-        elif code in ("M104", "M140", "M109", "M190"):
-            self._heat(code, p)
-        elif code in ("M204", "M220"):  # recorded with each move: no need to plan what came before
-            self._singles_to_batch()
-            self._setting(code, p)
-        elif code in _SETTINGS:
-            self.push()
-            self._setting(code, p)
+    def _heat_resolved(self) -> None:
+        """Heater commands whose time the planner knows now, in order (each wait delays the next)."""
+        times = self.planner.clock_times
+        done = 0
+        for c, target, key in self.heat_events:
+            if key not in times:
+                break
+            now = times.pop(key) + self.heat_s
+            name = "hotend" if c in ("M104", "M109") else "bed"
+            if c in ("M104", "M140"):
+                self.heaters.set(name, target, now)
+            else:
+                self.heat_s += self.heaters.wait(name, target, now)
+            done += 1
+        del self.heat_events[:done]
 
-    def _heat(self, code: str, p: dict[str, float]) -> None:
-        name = "hotend" if code in ("M104", "M109") else "bed"
-        target = p.get("S", p.get("R"))
-        if target is None or math.isnan(target):
-            return
-        if code in ("M104", "M140"):
-            self.heaters.set(name, target, self.now)
-            return
-        self.push()
+    def finish(self) -> None:
         self.planner.flush()
-        wait = self.heaters.wait(name, target, self.now)
-        self.heat_s += wait
-        self.heat_waits += 1
+        self._heat_resolved()
+
+    def _settings(self) -> tuple[float, float, float, float]:
+        lim = self.limits
+        return lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
 
     def _setting(self, code: str, p: dict[str, float]) -> None:
-        lim = self.limits
-        if code == "M204":
-            if "S" in p:
-                lim.print_accel = lim.travel_accel = p["S"]
-            lim.print_accel = p.get("P", lim.print_accel)
-            lim.travel_accel = p.get("T", lim.travel_accel)
-            lim.retract_accel = p.get("R", lim.retract_accel)
-        elif code == "M201":
+        _apply_setting(self.limits, code, p)
+
+
+def _apply_setting(lim: MotionLimits, code: str, p: dict[str, float]) -> None:
+    if code == "M204":
+        if "S" in p:
+            lim.print_accel = lim.travel_accel = p["S"]
+        lim.print_accel = p.get("P", lim.print_accel)
+        lim.travel_accel = p.get("T", lim.travel_accel)
+        lim.retract_accel = p.get("R", lim.retract_accel)
+    elif code == "M201":
+        for axis in "XYZE":
+            if axis in p and p[axis] > 0:
+                lim.max_accel[axis] = p[axis]
+    elif code == "M203":
+        for axis in "XYZE":
+            if axis in p and p[axis] > 0:
+                lim.max_feed[axis] = p[axis]
+    elif code == "M205":
+        if "J" in p and p["J"] > 0:
+            lim.junction_dev = p["J"]
+        if lim.jerk is not None:
             for axis in "XYZE":
                 if axis in p and p[axis] > 0:
-                    lim.max_accel[axis] = p[axis]
-        elif code == "M203":
-            for axis in "XYZE":
-                if axis in p and p[axis] > 0:
-                    lim.max_feed[axis] = p[axis]
-        elif code == "M205":
-            if "J" in p and p["J"] > 0:
-                lim.junction_dev = p["J"]
-            if lim.jerk is not None:
-                for axis in "XYZE":
-                    if axis in p and p[axis] > 0:
-                        lim.jerk[axis] = p[axis]
-        elif code == "M220" and "S" in p and p["S"] > 0:
-            lim.feed_percent = p["S"]
+                    lim.jerk[axis] = p[axis]
+    elif code == "M220" and "S" in p and p["S"] > 0:
+        lim.feed_percent = p["S"]
 
 
 def _arcs_as_chords(codes, words, dx, dy, scale: float):
@@ -366,7 +364,7 @@ class EstimateStream:
         self.n = 0  # lines read so far
 
     def lines(self, lines: Iterable[str]) -> None:
-        for chunk in read_program(lines):
+        for chunk in read_program(lines, _WANTED):
             chunk.first = self.n
             self._chunk(chunk)
             self.n += chunk.n_lines
@@ -379,43 +377,11 @@ class EstimateStream:
         return list(range(first - n0, n_lines, self.every))
 
     def _chunk(self, chunk: Chunk) -> None:
-        reader, n0 = self.reader, chunk.first
         self.layer_change += len(chunk.layer_change)
         self.layer_colon += len(chunk.layer_colon)
         marks = np.sort(np.concatenate([chunk.layer_change, chunk.layer_colon,
-                                        np.asarray(self._every(n0, chunk.n_lines), np.int64)]), kind="stable")
-        code = chunk.code
-        move_lines = np.flatnonzero(code >= 0)
-        reader.commands += len(move_lines)
-        start = 0  # first chunk line not yet followed
-        # Commands that cut the moves into runs; G92, M204 and M220 travel inside a run; the
-        # rest changes nothing the estimate follows.
-        cutting, events = [], []
-        for i, cmd in chunk.commands:
-            if cmd.code in _IN_RUN:
-                events.append((i, cmd))
-            elif not cmd.code or cmd.code in _FOLLOWED:
-                cutting.append((i, cmd))
-        reader.commands += len(chunk.commands) - len(cutting)  # the cutting ones count themselves
-        event_lines = np.array([i for i, _ in events], np.int64)
-        for i, cmd in cutting + [(chunk.n_lines, None)]:
-            # The plain moves before line i, and the checkpoints up to line i (before its command).
-            a, b = np.searchsorted(move_lines, [start, i])
-            m0, m1 = np.searchsorted(marks, [start, i + 1])
-            e0, e1 = np.searchsorted(event_lines, [start, i])
-            here = marks[m0:m1]
-            lines = move_lines[a:b]
-            if b > a or e1 > e0:
-                p = np.searchsorted(lines, here)
-                at = np.searchsorted(lines, event_lines[e0:e1]).tolist()
-                reader.run(chunk.words[lines], code[lines], [(n0 + int(m), int(q)) for m, q in zip(here, p)],
-                           [(q, events[e0 + k][1]) for k, q in enumerate(at)])
-            else:
-                for m in here.tolist():
-                    reader.mark(n0 + m)
-            if cmd is not None:
-                reader.command(cmd, n0 + i + 1)
-            start = i + 1
+                                        np.asarray(self._every(chunk.first, chunk.n_lines), np.int64)]), kind="stable")
+        self.reader.chunk(chunk, marks)
 
     @property
     def takes_moves(self) -> bool:
@@ -448,9 +414,8 @@ class EstimateStream:
 
     def finish(self) -> Estimate:
         reader = self.reader
-        reader.push()
+        reader.finish()
         planner = reader.planner
-        planner.flush()
         if reader.commands == 0:
             raise GcodeError(f"{self.source}: no G-code commands found (is it a G-code file?)")
         layers = max(self.layer_change, self.layer_colon) or reader.z_layers

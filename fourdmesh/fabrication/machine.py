@@ -108,16 +108,17 @@ class Machine:
         for axis in AXES:
             v = p.get(axis)
             old = pos[axis]
+            delta = 0.0
             if v is not None and math.isfinite(v):
-                if axis == "E" and not self.absolute_e:
+                if not (self.absolute_e if axis == "E" else self.absolute):
                     pos[axis] = old + v * s
-                elif axis != "E" and not self.absolute:
-                    pos[axis] = old + v * s
+                    delta = v * s  # a relative move moves by its word (as Machine.run)
                 else:
                     pos[axis] = v * s
+                    delta = pos[axis] - old
                     if axis != "E":
                         self.known[axis] = True
-            deltas.append(pos[axis] - old)
+            deltas.append(delta)
         return deltas[0], deltas[1], deltas[2], deltas[3]
 
     def run(self, words: np.ndarray, resets=()) -> "Run":
@@ -128,7 +129,7 @@ class Machine:
         """
         s = self.scale
         n = len(words)
-        run = Run({}, {}, None, {})
+        run = Run({}, {}, None, {}, s)
         for k, axis in enumerate(AXES):
             v = words[:, k] * s if s != 1.0 else words[:, k]
             absolute = self.absolute_e if axis == "E" else self.absolute
@@ -152,7 +153,7 @@ class Machine:
                 for p, c in cuts + [(n, None)]:  # sums restart at each G92, as the printer's
                     a = np.cumsum(np.concatenate([[start], step[prev:p]]))
                     afters.append(a[1:])
-                    deltas.append(np.diff(a))
+                    deltas.append(step[prev:p])  # a relative move moves by its word, whatever the sum
                     if c is not None:
                         before.append(a[-1])
                     start, prev = (a[-1] if c is None else c), p
@@ -176,6 +177,106 @@ class Machine:
         return run
 
 
+    def program(self, words: np.ndarray, events=()) -> "Run":
+        """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
+        params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
+        order -- followed where they stand without cutting the run.
+
+        Positions are sums from the last absolute position, so after relative moves they may
+        differ from :meth:`move`'s one-by-one sums in the last bits; a relative move's delta
+        is its word itself.
+        """
+        if not events:
+            return self.run(words)
+        n, k = len(words), len(events)
+        at = np.array([p for p, _, _ in events], np.int64)
+        # Modes after each event, followed in order (events are few: a Python loop).
+        modes = np.empty((k + 1, 3))  # absolute XYZ, absolute E, scale; row 0: before the run
+        modes[0] = (self.absolute, self.absolute_e, self.scale)
+        for j, (_, code, _) in enumerate(events):
+            a, ae, sc = modes[j]
+            if code == "G90":
+                a = ae = 1.0
+            elif code == "G91":
+                a = ae = 0.0
+            elif code == "M82":
+                ae = 1.0
+            elif code == "M83":
+                ae = 0.0
+            elif code == "G20":
+                sc = INCH_MM
+            elif code == "G21":
+                sc = 1.0
+            modes[j + 1] = (a, ae, sc)
+        seg = np.searchsorted(at, np.arange(n), side="right")  # events before each move
+        absolute, absolute_e, scale = (modes[seg, c] for c in range(3))
+        # Rows: the moves, and each event after its p moves; event j at row p_j + j.
+        rows = n + k
+        ev_row = at + np.arange(k)
+        is_move = np.ones(rows, bool)
+        is_move[ev_row] = False
+        move_row = np.flatnonzero(is_move)
+        run = Run({}, {}, None, {}, scale)
+        for c, axis in enumerate(AXES):
+            v = words[:, c] * scale
+            has = ~np.isnan(v)
+            absolute_axis = (absolute_e if axis == "E" else absolute) > 0
+            is_set = np.zeros(rows + 1, bool)
+            set_val = np.zeros(rows + 1)
+            add = np.zeros(rows + 1)
+            is_set[0], set_val[0] = True, self.pos[axis]
+            sets = has & absolute_axis
+            is_set[1 + move_row] = sets
+            set_val[1 + move_row] = np.where(sets, v, 0.0)
+            add[1 + move_row] = np.where(has & ~absolute_axis, v, 0.0)
+            homed = []
+            for j, (_, code, params) in enumerate(events):
+                r = 1 + ev_row[j]
+                if code == "G92":
+                    g = params.get(axis)
+                    if g is not None and math.isfinite(g):
+                        is_set[r], set_val[r] = True, g * modes[j, 2]
+                elif code == "G28" and axis != "E" and (axis in params or not any(a in params for a in "XYZ")):
+                    is_set[r], set_val[r] = True, 0.0
+                    homed.append(j)
+            last = np.where(is_set, np.arange(rows + 1), 0)
+            np.maximum.accumulate(last, out=last)
+            total = np.cumsum(add)
+            pos = set_val[last] + (total - total[last])
+            after = pos[1:][move_row]
+            prev = pos[:-1][move_row]
+            # A relative move moves by its word (not by a difference of sums, which would depend
+            # on where the run began).
+            relative = has & ~absolute_axis
+            run.after[axis] = after
+            run.delta[axis] = np.where(relative, np.where(relative, v, 0.0), after - prev)
+            if axis != "E":
+                # Known after an absolute move or a homing; G92 shifts the offset only where known.
+                known_row = np.zeros(rows + 1, bool)
+                known_row[0] = self.known[axis]
+                known_row[1 + move_row] = sets
+                for j in homed:
+                    known_row[1 + ev_row[j]] = True
+                known_row = np.logical_or.accumulate(known_row)
+                run.known[axis] = known_row[1:][move_row]
+                for j, (_, code, params) in enumerate(events):
+                    r = 1 + ev_row[j]
+                    if j in homed:
+                        self.offset[axis] = 0.0
+                    elif code == "G92" and is_set[r] and known_row[r - 1]:
+                        self.offset[axis] += float(pos[r - 1]) - float(set_val[r])
+                self.known[axis] = bool(known_row[-1])
+            self.pos[axis] = float(pos[-1])
+        self.absolute, self.absolute_e = bool(modes[-1, 0]), bool(modes[-1, 1])
+        self.scale = float(modes[-1, 2])
+        f = words[:, 4]
+        f = np.where(f > 0, f * scale, np.nan)
+        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
+        if n and not math.isnan(run.feed[-1]):
+            self.feed_mm_min = float(run.feed[-1])
+        return run
+
+
 @dataclass
 class Run:
     """What a run of moves did: per axis the logical position after each move and each
@@ -186,6 +287,7 @@ class Run:
     delta: dict
     feed: np.ndarray | None
     known: dict
+    scale: float | np.ndarray = 1.0  # mm per program unit at each move (one number when it did not change)
 
 
 def _fill_forward(a: np.ndarray) -> np.ndarray:

@@ -33,6 +33,8 @@ import numpy as np
 _MIN_PLANNER_SPEED = 0.05  # mm/s (Marlin MINIMUM_PLANNER_SPEED)
 _BATCH = 1 << 15  # blocks queued before a run: big enough that numpy's per-call cost vanishes
 _COLS = ("length", "accel", "v_nom", "v_junction")
+_QCOLS = _COLS + ("pad", "dwell")  # a pad: the zero-length block of a stop, no speed crosses it
+_PAD = {"length": 0.0, "accel": 1.0, "v_nom": 1.0, "v_junction": 0.0}
 
 
 @dataclass
@@ -91,6 +93,10 @@ class Planner:
         self.prev: tuple | None = None  # (unit (4,), v_nom, jerk-safe speed) of the last block added
         self.pending: deque[tuple[int, int]] = deque()  # (line index, blocks added before it)
         self.checkpoints: list[tuple[int, float]] = []
+        self.added_real = 0  # blocks added, stops' pads not counted
+        self.stop_real = self.stop_padded = 0  # blocks (real, all) added up to the last stop
+        self.pending_clocks: deque[tuple] = deque()  # (key, blocks executed when it is read)
+        self.clock_times: dict = {}
 
     @property
     def time_s(self) -> float:
@@ -113,42 +119,92 @@ class Planner:
         self.flush()
         self._time_s += max(0.0, seconds)
 
-    def add(self, dx, dy, dz, de, feed_mm_s, marks: Iterable[tuple[int, int]] = (), settings=None) -> None:
+    def add(self, dx, dy, dz, de, feed_mm_s, marks: Iterable[tuple] = (), settings=None,
+            stops: Iterable[tuple[int, float]] = (), clocks: Iterable[tuple] = ()) -> None:
         """Queue moves by their axis deltas (mm) at their feedrates (mm/s): arrays (or numbers).
 
-        ``marks`` are ``(line index, p)``: a :meth:`mark` made after the first ``p`` of these moves.
-        ``settings``: per-move (print, travel, retract accel, feed percent), see :func:`_blocks`.
+        ``marks`` are ``(line index, p)`` or ``(line index, p, k)``: a :meth:`mark` made after
+        the first ``p`` of these moves and the first ``k`` stops (default: the stops before
+        move ``p``). ``settings``: per-move (print, travel, retract accel, feed percent), see
+        :func:`_blocks`. ``stops`` are ``(p, dwell s)``: a stop (as :meth:`flush`, then a
+        dwell) after the first ``p`` moves, in order -- planned inside the arrays, as a
+        zero-length block that no speed crosses. ``clocks`` are ``(key, p, k)``: the time the
+        firmware has executed when it reads a command there (:meth:`clock`), into
+        :attr:`clock_times` once known.
         """
         moves = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (dx, dy, dz, de, feed_mm_s))
         keep, blk = _blocks(self.limits, *moves, settings=settings)
-        marks = list(marks)
-        if marks:
-            before = np.concatenate([[0], np.cumsum(keep)])  # blocks made before move p
-            for line, p in marks:
-                self._mark_at(line, self.added + int(before[p]))
+        stops = list(stops)
+        before = np.concatenate([[0], np.cumsum(keep)])  # blocks made before move p
+        stop_at = [int(before[p]) for p, _ in stops]  # real blocks of this add before each stop
         n = len(blk["length"])
-        if not n:
-            return
         lim = self.limits
-        if lim.junction_dev is not None:
-            blk["v_junction"] = _jd_junctions(lim.junction_dev, blk, self.prev)
-            safe = None
-        else:
-            blk["v_junction"], safe = _jerk_junctions(lim.jerk, blk, self.prev)
-        last = n - 1
-        self.prev = (tuple(float(blk[u][last]) for u in ("ux", "uy", "uz", "ue")), float(blk["v_nom"][last]),
-                     float(safe[last]) if safe is not None else 0.0)
-        self.queue.append({k: blk[k] for k in _COLS})
-        self.queued += n
-        self.added += n
+        if n:
+            if lim.junction_dev is not None:
+                blk["v_junction"] = _jd_junctions(lim.junction_dev, blk, self.prev)
+                safe = None
+            else:
+                blk["v_junction"], safe = _jerk_junctions(lim.jerk, blk, self.prev)
+            for b in stop_at:  # the block after a stop starts as after flush(): no previous block
+                if b < n:
+                    blk["v_junction"][b] = 0.0 if safe is None else safe[b]
+            last = n - 1
+            self.prev = (tuple(float(blk[u][last]) for u in ("ux", "uy", "uz", "ue")), float(blk["v_nom"][last]),
+                         float(safe[last]) if safe is not None else 0.0)
+        if stop_at and stop_at[-1] >= n:
+            self.prev = None
+        cols = {k: blk[k] for k in _COLS if n} if n else {k: np.zeros(0) for k in _COLS}
+        cols["pad"] = np.zeros(n, bool)
+        cols["dwell"] = np.zeros(n)
+        if stops:
+            at = np.asarray(stop_at, np.int64)
+            for k, value in _PAD.items():
+                cols[k] = np.insert(cols[k], at, value)
+            cols["pad"] = np.insert(cols["pad"], at, True)
+            cols["dwell"] = np.insert(cols["dwell"], at, [max(0.0, float(d)) for _, d in stops])
+        # Where marks and clocks fall among the blocks and pads of this add.
+        base, base_real = self.added, self.added_real
+        stop_padded = [base + b + j + 1 for j, b in enumerate(stop_at)]  # just after each pad
+        stop_real = [base_real + b for b in stop_at]
+        for mark in marks:
+            line, p = mark[0], mark[1]
+            k = mark[2] if len(mark) > 2 else sum(1 for q, _ in stops if q < p)
+            self._mark_at(line, base + int(before[p]) + k)
+        for key, p, k in clocks:
+            q_real = base_real + int(before[p])
+            last_real, last_padded = (stop_real[k - 1], stop_padded[k - 1]) if k else (self.stop_real, self.stop_padded)
+            run = q_real - self.window  # the firmware runs a block once `window` newer ones are queued
+            at = last_padded if run <= last_real else run + (last_padded - last_real)
+            if self.executed >= at:
+                self.clock_times[key] = self._time_at(at)
+            else:
+                self.pending_clocks.append((key, at))
+        if stops:
+            self.stop_real, self.stop_padded = stop_real[-1], stop_padded[-1]
+        total = len(cols["length"])
+        if not total:
+            return
+        self.queue.append(cols)
+        self.queued += total
+        self.added += total
+        self.added_real += n
         if self.queued >= _BATCH:
             self._run(self.window)
+
+    def clock(self, key) -> None:
+        """What :meth:`add`'s ``clocks`` record, here: the executed time as a command read now sees it."""
+        self.add(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), clocks=[(key, 0, 0)])
+
+    def _time_at(self, at: int) -> float:
+        # Only the last executed time is kept; a clock is resolved at or before it executes.
+        return self._time_s
 
     def flush(self) -> None:
         """Run everything queued and come to a stop (dwell, M400, heating, end of file)."""
         self._run(0)
         self.v_exec_exit = math.inf
         self.prev = None
+        self.stop_real, self.stop_padded = self.added_real, self.added
 
     def _run(self, keep: int) -> None:
         """Execute all but the newest ``keep`` queued blocks."""
@@ -156,8 +212,9 @@ class Planner:
         if n_exec <= 0:
             return
         w = self.window
-        pad = {"length": np.zeros(w), "accel": np.ones(w), "v_nom": np.ones(w), "v_junction": np.zeros(w)}
-        cols = {k: np.concatenate([q[k] for q in self.queue] + [pad[k]]) for k in _COLS}
+        pad = {"length": np.zeros(w), "accel": np.ones(w), "v_nom": np.ones(w), "v_junction": np.zeros(w),
+               "pad": np.zeros(w, bool), "dwell": np.zeros(w)}
+        cols = {k: np.concatenate([q[k] for q in self.queue] + [pad[k]]) for k in _QCOLS}
         times, exits = _execute_window(cols, n_exec, w, self.v_exec_exit)
         cum = np.cumsum(np.concatenate([[self._time_s], times]))
         executed0 = self.executed
@@ -167,9 +224,12 @@ class Planner:
         while self.pending and self.pending[0][1] <= self.executed:
             line, added = self.pending.popleft()
             self.checkpoints.append((line, float(cum[added - executed0])))
+        while self.pending_clocks and self.pending_clocks[0][1] <= self.executed:
+            key, at = self.pending_clocks.popleft()
+            self.clock_times[key] = float(cum[at - executed0])
         total = self.queued
         self.queued = total - n_exec
-        self.queue = [{k: cols[k][n_exec:total] for k in _COLS}] if self.queued else []
+        self.queue = [{k: cols[k][n_exec:total] for k in _QCOLS}] if self.queued else []
 
 
 def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s, settings=None):
@@ -257,15 +317,23 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     vb = np.where(vb > v_junction[:n_exec], v_junction[:n_exec], vb)
     vn, r2 = v_nom[:n_exec], reach2[:n_exec]
 
+    pads = cols["pad"][:n_exec]
+    any_pad = bool(pads.any())
+
     def exit_of(idx, prev_exit):
         entry = np.where(prev_exit < vb[idx], prev_exit, vb[idx])
         reach = np.sqrt(entry * entry + r2[idx])
         out = np.where(reach < y[idx], reach, y[idx])
-        return entry, np.where(vn[idx] < out, vn[idx], out)
+        out = np.where(vn[idx] < out, vn[idx], out)
+        if any_pad:  # after a stop's pad the next block may start at its own limit, as after flush()
+            out = np.where(pads[idx], math.inf, out)
+        return entry, out
 
     # Each exit depends on the one before (through the entry); iterate from the upper bound
     # (no acceleration limit) down to the fixed point, recomputing only after a change.
     exits = np.where(vn < y, vn, y)
+    if any_pad:
+        exits[pads] = math.inf
     idx = f
     while idx.size:
         prev_exit = np.where(idx == 0, v_exit_before, exits[np.maximum(idx - 1, 0)])
@@ -275,7 +343,10 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
         idx = changed + 1
         idx = idx[idx < n_exec]
     entry, _ = exit_of(f, np.concatenate([[v_exit_before], exits[:-1]]))
-    return _trapezoid_times(length[:n_exec], entry, exits, vn, accel[:n_exec]), exits
+    times = _trapezoid_times(length[:n_exec], entry, exits, vn, accel[:n_exec])
+    if any_pad:
+        times = np.where(pads, cols["dwell"][:n_exec], times)
+    return times, exits
 
 
 def _trapezoid_times(length, v_entry, v_exit, v_cruise, accel) -> np.ndarray:

@@ -142,8 +142,9 @@ class Chunk:
 
     ``first`` is the 0-based index of the chunk's first line in the program. Line ``i`` of the
     chunk is one of: a plain move (``code[i]`` 0..3, its words in ``words[i]``, NaN for a word
-    left out), another command (``code[i]`` -1, parsed in ``commands``) or nothing to do
-    (``code[i]`` -2: blank or comment only).
+    left out), another command (``code[i]`` -1, parsed in ``commands``), nothing to do
+    (``code[i]`` -2: blank or comment only) or a command of a code the reader was not asked
+    for (``code[i]`` -4, not parsed).
     """
 
     first: int
@@ -192,11 +193,15 @@ def _chunks_of_text(lines) -> Iterator[bytes]:
         yield text.encode("utf-8", "surrogateescape")
 
 
-def read_program(lines: Iterable[str]) -> Iterator[Chunk]:
-    """Tokenise a program (a text file or an iterable of lines), a chunk at a time."""
+def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None) -> Iterator[Chunk]:
+    """Tokenise a program (a text file or an iterable of lines), a chunk at a time.
+
+    ``wanted``: the codes (``"M104"``) the caller follows; lines of other G/M/T codes are
+    not parsed (``code`` -4), which saves the per-line work on M73, M117, M106 and the like.
+    """
     first = 0
     for data in _chunks_of_text(lines):
-        chunk = tokenise_chunk(data, first)
+        chunk = tokenise_chunk(data, first, wanted)
         first += chunk.n_lines
         yield chunk
 
@@ -285,7 +290,16 @@ def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotte
     return out
 
 
-def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
+def _code_keys(codes) -> np.ndarray:
+    """Integer keys (letter column, number) of G/M/T codes such as ``"M104"``."""
+    out = []
+    for code in codes:
+        if len(code) > 1 and code[0] in "GMT" and code[1:].isdigit():
+            out.append(int(_LETTER_COL[ord(code[0])]) * 100_000 + int(code[1:]))
+    return np.array(sorted(out), np.int64)
+
+
+def tokenise_chunk(data: bytes, first: int = 0, wanted: frozenset[str] | None = None) -> Chunk:
     """One chunk of newline-terminated lines (bytes) -> :class:`Chunk`.
 
     Works on tokens -- runs of bytes that are not blanks -- so that no per-byte array wider
@@ -337,6 +351,13 @@ def tokenise_chunk(data: bytes, first: int = 0) -> Chunk:
     words[tl[keep] * g + col[keep]] = values[keep]
     words = words.reshape(n_lines, g)
     line_starts = np.concatenate([[0], nl[:-1] + 1])
+    if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
+        todo = np.flatnonzero(code == -1)
+        first_tok = ft[todo]
+        good = (np.isin(col[first_tok], _CODE_COLS) & ~bad[first_tok] & ~dotted[first_tok] & ~negative[first_tok]
+                & (values[first_tok] < 100_000))
+        keys = col[first_tok] * 100_000 + np.where(good, values[first_tok], 0).astype(np.int64)
+        code[todo[good & ~np.isin(keys, _code_keys(wanted))]] = -4
     commands = _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs)
     for i in np.flatnonzero(code == -1).tolist():  # what the words above do not cover: the full parser
         cmd = parse_line(data[line_starts[i]:nl[i]].decode("utf-8", "replace"))
