@@ -137,8 +137,13 @@ def test_bending_saddle_forms_with_both_signs_right(profile):
 
 
 def test_shrinkage_saddle_is_a_saddle(profile):
-    """Opposite principal curvatures. Its axes are free: a shallow saddle's metric fixes its
-    Gaussian curvature, not which way it faces, and the net's bending picks the orientation."""
+    """Opposite principal curvatures, but turned and shallower than the target (~30 deg, ~83 %).
+
+    Not multistability: Newton from the ramp, from the target and from the target turned by any
+    angle reaches the same equilibrium. Shrinkage encodes only the edge lengths (the metric,
+    which fixes the Gaussian curvature); the 44-beam net's B - 3 = 10 flex modes are then set by
+    the bending and twist of its flat-rest beams, which prefer a saddle whose principal
+    directions lie along its beams. See the next test: encoding the bends pins it."""
     res = simulated("saddle", profile)
     a, b, c = quadratic(res.predicted_mm)
     k = np.linalg.eigvalsh([[a, c / 2], [c / 2, b]])
@@ -231,3 +236,89 @@ def test_a_start_on_the_target_is_one_more_candidate_and_the_lowest_energy_wins(
     assert res.morph.energy_mj == pytest.approx(min(energies.values()))
     assert res.morph.branch == min(energies, key=energies.get)
     print(f"\ncap branches (mJ): {energies}")
+
+
+def target_bends(pat) -> np.ndarray:
+    """Per pattern edge, the bend of the target surface along it (rad): the turn of its normal
+    in the beam's plane, positive convex seen from the flat net's top."""
+    from fourdmesh.simulate.fit import vertex_normals
+
+    v3, e = pat.vertices_3d, pat.edges
+    nrm = vertex_normals(pat.vertices, v3, e)
+    chord = v3[e[:, 1]] - v3[e[:, 0]]
+    chord /= np.linalg.norm(chord, axis=1)[:, None]
+    return np.einsum("ij,ij->i", nrm[e[:, 1]] - nrm[e[:, 0]], chord)
+
+
+def test_the_shrinkage_saddle_forms_once_its_beams_also_carry_the_target_bends(profile):
+    """A finding for the design side: the same net, its beams also given the target's bend along
+    them (what constraint layers give a bending actuator), forms the saddle within 1 % / 3 %
+    -- half that bend already pins it. Pure shrinkage cannot choose the saddle's orientation."""
+    from fourdmesh.simulate.morph import solve_morph
+
+    pat = from_pattern(design("saddle", profile).pattern)
+    n = len(pat.vertices)
+    bends = target_bends(pat)
+    for share, goal in ((0.0, None), (0.5, (1.0, 3.0)), (1.0, (1.0, 3.0))):
+        model = build_model(pat)
+        has = model.edge >= 0
+        beam_len = np.bincount(model.edge[has], weights=model.arc_mm[has], minlength=len(pat.edges))
+        model.rest_bend_rad = np.where(has, share * bends[model.edge] * model.arc_mm / beam_len[model.edge], 0.0)
+        res = solve_morph(model)
+        fit = best_fit(res.x[:n], pat.vertices_3d)
+        print(f"\nshrinkage saddle with {share:.1f} of the target bends: {fit.mean_pct:.2f} / {fit.max_pct:.2f} %")
+        assert res.converged
+        if goal is None:
+            assert fit.max_pct > 3.0  # shrinkage alone: turned (the test above)
+        else:
+            assert fit.mean_pct <= goal[0] and fit.max_pct <= goal[1]
+
+
+def test_the_bending_saddle_forms_if_its_joints_turn_freely_in_plane(profile):
+    """A finding for the design side: the bending saddle's flat net must shear at its joints
+    (up to ~14 deg) to take the saddle's Chebyshev angles; its printed crossings -- the beams'
+    mitred ends fused on the bisectors round a 1.8 mm porous core -- resist that like the
+    beams themselves, so it forms ~55 % of the curvature. Made free to turn in plane (joint
+    zones of 1/1000 the in-plane stiffness), the same net forms it within 1 % / 3 %."""
+    from fourdmesh.simulate.morph import solve_morph
+
+    pat = from_pattern(design("bending saddle", profile).pattern)
+    n = len(pat.vertices)
+    hinged = replace(pat, segments=[[replace(s, kind="porous") if s.kind == "joint" else s for s in segs]
+                                    for segs in pat.segments])  # a joint zone as an element of its own
+    model = build_model(hinged)
+    joint = model.density < 1
+    assert joint.any()
+    model.el.k_bend_b[joint] *= 1e-3
+    res = solve_morph(model)
+    fit = best_fit(res.x[:n], pat.vertices_3d)
+    print(f"\nbending saddle, joints free in plane: {fit.mean_pct:.2f} / {fit.max_pct:.2f} %")
+    assert res.converged and fit.mean_pct <= 1.0 and fit.max_pct <= 3.0
+    assert simulated("bending saddle", profile).fit.mean_pct > 1.5  # as printed
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 45.0])
+def test_the_turned_shrinkage_saddle_is_the_one_equilibrium_not_a_branch_choice(profile, turn_deg):
+    """Newton started on the target itself, and on the target saddle turned by 45 deg in the net,
+    ends in the equilibrium the ramp found: the turned saddle is what the net forms, not a
+    branch the ramp happened to take."""
+    from fourdmesh.simulate.morph import state_on_target
+    from fourdmesh.simulate.newton import Problem, clamp_nodes, newton
+
+    res = simulated("saddle", profile)
+    pat = from_pattern(design("saddle", profile).pattern)
+    model = build_model(pat)
+    v3 = pat.vertices_3d - pat.vertices_3d.mean(axis=0)
+    x, y, z = v3.T
+    coef = np.linalg.lstsq(np.column_stack([x * x, y * y, x * y, np.ones_like(x)]), z, rcond=None)[0]
+    c, s = np.cos(np.radians(turn_deg)), np.sin(np.radians(turn_deg))
+    u, v = c * x - s * y, s * x + c * y
+    start = np.column_stack([x, y, np.column_stack([u * u, v * v, u * v, np.ones_like(u)]) @ coef])
+    prob = Problem(model, clamp_nodes(model))
+    prob.set_force_scale(model.rest(1.0))
+    st, energy, conv, _ = newton(prob, state_on_target(model, start), model.rest(1.0), max_iter=200)
+    assert conv
+    assert energy == pytest.approx(res.morph.energy_mj, rel=1e-6)
+    n = len(pat.vertices)
+    same = best_fit(st.x[:n], res.morph.x[:n])
+    assert same.max_mm <= 1e-3 * same.diagonal_mm

@@ -194,3 +194,57 @@ def test_a_net_in_two_parts_holds_each_part_and_each_shrinks():
     assert res.converged
     for a, b in ((0, 1), (2, 3)):
         assert np.linalg.norm(res.x[b] - res.x[a]) == pytest.approx(50 - 0.22 * 10, rel=1e-9)
+
+
+def test_derivatives_are_exact_for_stepped_elements_too():
+    """A stepped element's end stiffness is a general symmetric 2x2 (K11 != K22): same exactness."""
+    rng = np.random.default_rng(11)
+    el, x, R, rest = random_elements(rng)
+    m = len(el.conn)
+    for k in (el.k_bend_n, el.k_bend_b):
+        k[:] = np.column_stack([rng.uniform(2, 6, m), rng.uniform(0.5, 1.5, m), rng.uniform(2, 6, m)])
+    rest[:, 0] += 8.0
+    _, g, Hs = gradient_hessian(el, x, R, rest)
+    h = 1e-4
+    eye = np.eye(12) * h
+    for k in range(2):
+        def f(v):
+            xx, RR = x.copy(), R.copy()
+            for end in range(2):
+                node = el.conn[k, end]
+                xx[node] += v[6 * end:6 * end + 3]
+                RR[node] = rotvec_to_matrix(v[None, 6 * end + 3:6 * end + 6])[0] @ R[node]
+            return energy(el, xx, RR, rest)[k]
+        g_fd = np.array([(f(eye[a]) - f(-eye[a])) / (2 * h) for a in range(12)])
+        H_fd = np.array([[(f(eye[a] + eye[b]) - f(eye[a] - eye[b]) - f(eye[b] - eye[a]) + f(-eye[a] - eye[b]))
+                          / (4 * h * h) for b in range(12)] for a in range(12)])
+        assert np.abs(g_fd - g[k]).max() <= 1e-6 * np.abs(g[k]).max()
+        assert np.abs(H_fd - Hs[k]).max() <= 1e-5 * np.abs(Hs[k]).max()
+
+
+@pytest.mark.parametrize("rho,zone", [(0.5, 1.8), (0.25, 6.0), (0.5, 15.0)])
+def test_a_cantilever_with_a_soft_root_zone_in_one_element_deflects_as_the_stepped_beam(rho, zone):
+    """A porous joint zone at the clamped end, merged into one element with the passive beam:
+    tip deflection P/E int (L - s)^2 / I(s) ds of the stepped beam, out of plane and in plane,
+    and the twist T/G int ds / J(s), within 0.5 % (the smeared mean compliance is off by more)."""
+    L, P, T = 30.0, 1e-3, 1e-3
+    pat = PatternInput(method="shrinkage", vertices=np.array([[0.0, 0.0], [L, 0.0]]), edges=np.array([[0, 1]]),
+                       segments=[[Segment("joint", 0.0, zone, rho), Segment("passive", zone, L)]],
+                       beam_width_mm=W, beam_height_mm=H, alpha=0.78)
+    model = build_model(pat)
+    assert len(model.arc_mm) == 1 or zone >= 6.0  # a short zone shares its element
+    _, i_n, i_b, j = section(W, H)
+    E, G = Material().e_mpa, Material().g_mpa
+    moment = ((L**3 - (L - zone) ** 3) / rho + (L - zone) ** 3) / 3.0  # int (L - s)^2 / rho(s) ds
+    smeared = L**3 / 3.0 / (L / (zone / rho + L - zone))
+    for axis, inertia in ((2, i_n), (1, i_b)):
+        force = np.zeros((len(model.nodes), 3))
+        force[1, axis] = P
+        res = solve_morph(model, node_force_n=force, clamped=[0], steps=1)
+        want = P * moment / (E * inertia)
+        assert res.x[1, axis] == pytest.approx(want, rel=5e-3)
+        if zone < 6.0:
+            assert abs(P * smeared / (E * inertia) / want - 1) > 0.01  # what the old smearing gave
+    if len(model.arc_mm) == 1:  # axial and twist compliances of the zones in series
+        assert model.el.k_twist[0] == pytest.approx(G * j / (zone / rho + L - zone), rel=1e-12)
+        assert model.el.k_axial[0] == pytest.approx(E * W * H / (zone / rho + L - zone), rel=1e-12)

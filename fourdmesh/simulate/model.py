@@ -7,11 +7,15 @@ vertices are the joint nodes (model nodes ``0..n-1``, in pattern.json order); ev
 is fastened rigidly to its joint node's frame.
 
 * Joints: the part of each beam inside its joint block (from the vertex to where the beam's
-  own blocks start) is an element of the joint's infill density ``rho`` (profile
+  own blocks start) is a zone of the joint's infill density ``rho`` (profile
   ``process.joint_density``, 0.5 by default), with ``E`` and ``G`` scaled by ``rho`` -- the
   rule of mixtures of a rectilinear infill (a deliberate simplification: it makes porous
   joints and porous beams softer in proportion to their material, not by a lattice law).
   Vertices joined by two beams carry a solid corner block, so there ``rho = 1``.
+  A zone too short for an element of its own shares one with its neighbour, and that element
+  is a *stepped* beam: its axial and twist compliances add (``L / rho``), and its end-rotation
+  stiffness is the exact one of the stepped section (:mod:`.rods`), so a soft zone at a beam's
+  end keeps the partial hinge it is -- smearing its compliance along the element would not.
 * Shrinkage actuators: the printed actuator span ``l`` is given the rest length ``alpha l``
   (the calibrated shrinkage ratio), so a feasible edge's rest length is ``l0 - (1 - alpha) l =
   l1``. An infeasible edge enters with its printed (clipped) actuator span: what it can reach.
@@ -114,13 +118,14 @@ class RodModel:
     edge: np.ndarray  # (m,) pattern edge of each element, -1 for none
     width_mm: np.ndarray  # (m,)
     height_mm: np.ndarray  # (m,)
-    density: np.ndarray  # (m,) infill fraction
+    density: np.ndarray  # (m,) infill fraction, as stiffness sees it (L / sum of L_k / rho_k)
     n_vertices: int  # model nodes 0..n_vertices-1 are the pattern's vertices
     material: Material = field(default_factory=Material)
     node_edge: np.ndarray | None = None  # (N,) the edge an inner beam node lies on, -1 at vertices
     node_frac: np.ndarray | None = None  # (N,) where along that edge, 0..1 from its first vertex
     node_rest_frac: np.ndarray | None = None  # (N,) the same at full actuation (rest lengths)
     pattern_edges: np.ndarray | None = None  # (E, 2) the pattern's edges (vertex nodes)
+    solid_fraction: np.ndarray | None = None  # (m,) material per volume (sum of L_k rho_k / L): weight
 
     def rest(self, lam: float) -> np.ndarray:
         """(m, 6) rest values of the raw strains at actuation fraction ``lam`` in [0, 1]."""
@@ -159,7 +164,7 @@ def build_chain_model(points, width_mm, height_mm, *, up=(0.0, 0.0, 1.0), materi
     arc = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
     m = len(conn)
     return _assemble(pts, conn, arc, arc * shrink_to, arc * rest_bend_rad_per_mm, -np.ones(m, int),
-                     np.full(m, float(width_mm)), np.full(m, float(height_mm)), np.ones(m),
+                     np.full(m, float(width_mm)), np.full(m, float(height_mm)), [[(a, 1.0)] for a in arc],
                      np.tile(np.asarray(up, float), (m, 1)), len(pts), material or Material())
 
 
@@ -192,18 +197,18 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
             run = np.cumsum([q[1] for q in pieces])
             rest_frac.append(run[:-1] / run[-1])
             count += len(inner)
-        for k, (length, rest, bnd, rho) in enumerate(pieces):
+        for k, (length, rest, bnd, parts) in enumerate(pieces):
             conn.append((ids[k], ids[k + 1]))
             arc.append(cuts[k + 1] - cuts[k])
             rest_len.append(rest * (cuts[k + 1] - cuts[k]) / length)
             bend.append(bnd)
             edge.append(e)
-            dens.append(rho)
+            dens.append(parts)
     x = np.vstack(nodes)
     conn = np.asarray(conn, dtype=np.int64).reshape(-1, 2)
     m = len(conn)
     model = _assemble(x, conn, np.asarray(arc), np.asarray(rest_len), np.asarray(bend), np.asarray(edge),
-                      np.full(m, pat.beam_width_mm), np.full(m, pat.beam_height_mm), np.asarray(dens),
+                      np.full(m, pat.beam_width_mm), np.full(m, pat.beam_height_mm), dens,
                       np.tile([0.0, 0.0, 1.0], (m, 1)), len(v2), material)
     model.node_edge = np.concatenate(node_edge)
     model.node_frac = np.concatenate(node_frac)
@@ -213,17 +218,30 @@ def build_model(pat: PatternInput, material: Material | None = None, *,
 
 
 def _series(a, b, min_len: float = 0.0):
-    """Two consecutive pieces as one: lengths, rest lengths and bends add, so do compliances L / rho."""
+    """Two consecutive pieces as one: lengths, rest lengths and bends add; the zones (length,
+    density) follow one another, so the element is a stepped beam (see _assemble)."""
     length = a[0] + b[0]
-    return [length, a[1] + b[1], a[2] + b[2], length / (a[0] / a[3] + b[0] / b[3]), length < min_len]
+    return [length, a[1] + b[1], a[2] + b[2], a[3] + b[3], length < min_len]
+
+
+def _slice_parts(parts, lo: float, hi: float):
+    """The zones of a piece between lo and hi mm from its start."""
+    out, s = [], 0.0
+    for length, rho in parts:
+        a, b = max(s, lo), min(s + length, hi)
+        if b > a + 1e-12:
+            out.append((b - a, rho))
+        s += length
+    return out
 
 
 def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: float, min_len: float,
             pieces_per_beam: int = 3):
-    """The elements of one beam: (length, rest length, rest bend, density) each, in order.
+    """The elements of one beam: (length, rest length, rest bend, zones) each, in order; zones are
+    (length, density) along the element.
 
-    A joint region joins the piece next to it (in series: lengths and rest changes add, the
-    compliances ``L / rho`` add), as does any piece under ``min_len`` (a sliver of a block
+    A joint region joins the piece next to it (in series: lengths and rest changes add, its
+    zone stays at the end it is printed at), as does any piece under ``min_len`` (a sliver of a block
     would make one element far stiffer than the rest and the Newton systems ill-conditioned).
     Bending actuators are then cut so that no element carries more than ``max_rad`` of bend.
     """
@@ -235,9 +253,9 @@ def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: floa
         rest = length * (pat.alpha if seg.kind == "actuator" and pat.method == "shrinkage" else 1.0)
         bnd = (length * pat.theta_rad_per_mm * seg.bend_sign
                if seg.kind == "actuator" and pat.method == "bending" and pat.theta_rad_per_mm else 0.0)
-        raw.append([length, rest, bnd, float(seg.density), seg.kind == "joint" or length < min_len])
+        raw.append([length, rest, bnd, [(length, float(seg.density))], seg.kind == "joint" or length < min_len])
     if not raw:  # nothing printed (a stub): the beam is part of its joints
-        return [(l0, l0, 0.0, 1.0)]
+        return [(l0, l0, 0.0, [(l0, 1.0)])]
     while len(raw) > 1 and any(q[4] for q in raw):
         i = next(k for k, q in enumerate(raw) if q[4])
         j = i + 1 if i + 1 < len(raw) and (i == 0 or not raw[i + 1][4] or raw[i - 1][4]) else i - 1
@@ -247,24 +265,65 @@ def _pieces(pat: PatternInput, segments: list[Segment], l0: float, max_rad: floa
     if pieces_per_beam == 2 and len(raw) == 3 and not any(q[2] for q in raw):
         # Passive | actuator | passive as two elements, each with half the actuator (in series).
         a = raw[1]
-        half = [a[0] / 2, a[1] / 2, 0.0, a[3], False]
+        half = [a[0] / 2, a[1] / 2, 0.0, _slice_parts(a[3], 0.0, a[0] / 2), False]
         raw = [_series(raw[0], half), _series(half, raw[2])]
     out = []
-    for length, rest, bnd, rho, _ in raw:
+    for length, rest, bnd, parts, _ in raw:
         n = max(1, math.ceil(abs(bnd) / max_rad - 1e-9))
-        out.extend([(length / n, rest / n, bnd / n, rho)] * n)
+        step = length / n
+        out.extend((step, rest / n, bnd / n, _slice_parts(parts, k * step, (k + 1) * step)) for k in range(n))
     return out
 
 
-def _assemble(x, conn, arc, rest_len, bend, edge, width, height, dens, up, n_vertices, material) -> RodModel:
+def _stepped(parts_per_element, arc):
+    """Per element: compliance factor sum(L_k / rho_k) / L, solid fraction, and the flexibility
+    integrals of its end rotations, each zone's weighted by 1 / rho (see rods.py)."""
+    m = len(parts_per_element)
+    idx, lo, hi, inv_rho, rho = [], [], [], [], []
+    for i, parts in enumerate(parts_per_element):
+        total = sum(p[0] for p in parts)
+        s = 0.0
+        for length, r in parts:
+            idx.append(i)
+            lo.append(s / total)
+            s += length
+            hi.append(s / total)
+            inv_rho.append(1.0 / r)
+            rho.append(r)
+    idx, lo, hi, w, rho = (np.asarray(v) for v in (idx, lo, hi, inv_rho, rho))
+    dx = hi - lo
+    f11 = ((1 - lo) ** 3 - (1 - hi) ** 3) / 3
+    f22 = (hi**3 - lo**3) / 3
+    f12 = -((hi**2 - lo**2) / 2 - (hi**3 - lo**3) / 3)
+    comp = np.bincount(idx, weights=w * dx, minlength=m)
+    solid = np.bincount(idx, weights=rho * dx, minlength=m)
+    flex = np.stack([np.bincount(idx, weights=w * f, minlength=m) for f in (f11, f12, f22)], axis=1)
+    return comp, solid, flex
+
+
+def _end_stiffness(ei_over_l, flex):
+    """Inverse of the 2x2 flexibility (L/EI) [[f11, f12], [f12, f22]]: K11, K12, K22."""
+    f11, f12, f22 = flex.T
+    det = f11 * f22 - f12**2
+    return ei_over_l[:, None] * np.column_stack([f22 / det, -f12 / det, f11 / det])
+
+
+def _assemble(x, conn, arc, rest_len, bend, edge, width, height, parts, up, n_vertices, material) -> RodModel:
+    """``parts``: per element, its zones (length, density) from its first node to its second, or
+    one density per element (uniform elements)."""
+    if isinstance(parts, np.ndarray):
+        parts = [[(a, float(r))] for a, r in zip(arc, parts)]
     d = x[conn[:, 1]] - x[conn[:, 0]]
     t = d / np.linalg.norm(d, axis=1)[:, None]
     n = up - np.einsum("ij,ij->i", up, t)[:, None] * t
     n /= np.linalg.norm(n, axis=1)[:, None]
     b = np.cross(t, n)
     a_, i_n, i_b, j = section(width, height)
-    E, G = material.e_mpa * dens, material.g_mpa * dens
+    comp, solid, flex = _stepped(parts, arc)
+    E, G = material.e_mpa / comp, material.g_mpa / comp  # zones in series: compliances add
     el = ElementData(conn, np.stack([n, n], axis=1), np.stack([b, b], axis=1),
-                     E * a_ / arc, E * i_n / arc, E * i_b / arc, G * j / arc)
+                     E * a_ / arc, _end_stiffness(material.e_mpa * i_n / arc, flex),
+                     _end_stiffness(material.e_mpa * i_b / arc, flex), G * j / arc)
     return RodModel(nodes=x, el=el, arc_mm=arc, rest_len_mm=rest_len, rest_bend_rad=bend, edge=edge,
-                    width_mm=width, height_mm=height, density=dens, n_vertices=n_vertices, material=material)
+                    width_mm=width, height_mm=height, density=1.0 / comp, n_vertices=n_vertices,
+                    material=material, solid_fraction=solid)

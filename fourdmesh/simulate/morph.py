@@ -60,7 +60,8 @@ def gravity_forces(model: RodModel, bath_density_g_cm3: float) -> np.ndarray:
 
     A porous block's voids fill with the bath: only its solid fraction weighs and displaces.
     """
-    net = (model.material.density_g_cm3 - bath_density_g_cm3) * model.density * 1e-6 * 9.81  # N / mm^3
+    frac = model.density if model.solid_fraction is None else model.solid_fraction
+    net = (model.material.density_g_cm3 - bath_density_g_cm3) * frac * 1e-6 * 9.81  # N / mm^3
     w = net * model.width_mm * model.height_mm * model.arc_mm
     f = np.zeros((len(model.nodes), 3))
     np.add.at(f[:, 2], model.el.conn[:, 0], -0.5 * w)

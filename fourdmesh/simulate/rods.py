@@ -16,8 +16,12 @@ direction), fixed in the node's frame. The six element strains are
 * twist ``atan2(b_i.n_j - n_i.b_j, n_i.n_j + b_i.b_j)``, the relative rotation of the two end
   sections about the axis (the twist of the swing-twist split of their relative rotation).
 
-The energy is the linear beam's, ``1/2 EA/L e^2 + EI/L (2 s_i^2 + 2 s_i s_j + 2 s_j^2)`` per
-bending plane ``+ 1/2 GJ/L psi^2`` (Hermite cubic), on these strains less their rest values --
+The energy is the linear beam's, ``1/2 EA/L e^2 + 1/2 [s_i s_j] K [s_i s_j]^T`` per bending
+plane ``+ 1/2 GJ/L psi^2``, on these strains less their rest values. ``K`` is the end-rotation
+stiffness of the beam between the ends: ``EI/L [[4, 2], [2, 4]]`` for a uniform one (Hermite
+cubic), and for a stepped one (a porous joint zone, a passive block and half an actuator in
+one element) the inverse of its flexibility ``int [(1-x)^2, -x(1-x); -x(1-x), x^2] L dx / EI(x)``
+-- exact for a beam loaded at its ends, so a soft zone stays where it is printed --
 a rest curvature (bending actuator) is a pair of rest slopes, a shrinkage a rest length. It is
 objective (all strains are dot products of vectors that turn together) and exact for rigid
 motions of any size; each element must only stay moderately bent, which the subdivision of the
@@ -81,9 +85,18 @@ class ElementData:
         self.n_loc = np.asarray(n_loc, dtype=float)  # (m, 2, 3): height director per end, node frame
         self.b_loc = np.asarray(b_loc, dtype=float)  # (m, 2, 3): width director per end
         self.k_axial = np.asarray(k_axial, dtype=float)  # EA / L0
-        self.k_bend_n = np.asarray(k_bend_n, dtype=float)  # EI / L0 for bending along n (out of plane)
-        self.k_bend_b = np.asarray(k_bend_b, dtype=float)  # EI / L0 for bending along b (in plane)
+        # End-rotation stiffness per bending plane, (m, 3): K11, K12, K22 (see the module's text);
+        # a (m,) array is EI / L0 of a uniform beam.
+        self.k_bend_n = _end_stiffness(k_bend_n)  # bending along n (out of plane)
+        self.k_bend_b = _end_stiffness(k_bend_b)  # bending along b (in plane)
         self.k_twist = np.asarray(k_twist, dtype=float)  # GJ / L0
+
+
+def _end_stiffness(k) -> np.ndarray:
+    k = np.asarray(k, dtype=float)
+    if k.ndim == 1:
+        return np.column_stack([4 * k, 2 * k, 4 * k])
+    return k.reshape(-1, 3)
 
 
 def strains(el: ElementData, x: np.ndarray, R: np.ndarray):
@@ -108,10 +121,11 @@ def _stress(el: ElementData, r: np.ndarray) -> np.ndarray:
     """K r per element: the generalised stresses conjugate to the strain deviations r (m, 6)."""
     s = np.empty_like(r)
     s[:, 0] = el.k_axial * r[:, 0]
-    s[:, 1] = el.k_bend_n * (4 * r[:, 1] + 2 * r[:, 2])
-    s[:, 2] = el.k_bend_n * (2 * r[:, 1] + 4 * r[:, 2])
-    s[:, 3] = el.k_bend_b * (4 * r[:, 3] + 2 * r[:, 4])
-    s[:, 4] = el.k_bend_b * (2 * r[:, 3] + 4 * r[:, 4])
+    kn, kb = el.k_bend_n, el.k_bend_b
+    s[:, 1] = kn[:, 0] * r[:, 1] + kn[:, 1] * r[:, 2]
+    s[:, 2] = kn[:, 1] * r[:, 1] + kn[:, 2] * r[:, 2]
+    s[:, 3] = kb[:, 0] * r[:, 3] + kb[:, 1] * r[:, 4]
+    s[:, 4] = kb[:, 1] * r[:, 3] + kb[:, 2] * r[:, 4]
     s[:, 5] = el.k_twist * r[:, 5]
     return s
 
@@ -252,8 +266,9 @@ def _stress_rows(el: ElementData, J, row):
         return el.k_twist[:, None] * J[:, 5]
     k = el.k_bend_n if row in (1, 2) else el.k_bend_b
     first = 1 if row in (1, 2) else 3
-    mine, other = row, (first + 1 if row == first else first)
-    return k[:, None] * (4 * J[:, mine] + 2 * J[:, other])
+    if row == first:
+        return k[:, 0, None] * J[:, first] + k[:, 1, None] * J[:, first + 1]
+    return k[:, 1, None] * J[:, first] + k[:, 2, None] * J[:, first + 1]
 
 
 def _add_dd(H, hdd):

@@ -53,6 +53,7 @@ def laplacian_solve_s(n_unknowns: int, repeat: int = 5) -> float:
 
 
 @pytest.mark.bench
+@pytest.mark.timeout(1200)  # the 4,000-beam case takes minutes on a loaded machine
 def test_bench_morph_and_load_test_growth():
     profile = load_profile("stacker_s4")
     simulate_input(from_pattern(cap_pattern(3, profile)), Material())  # warm-up: imports, first calls
