@@ -339,11 +339,11 @@ def _room_lines(rep: dict) -> list[str]:
     if fid:
         what = "Hausdorff distance to the beam mesh" if fid["measure"] == "hausdorff" else \
             "farthest surface point from a beam"
-        if fid.get("part"):  # a piece of a design in pieces: its beams against its part of the surface
-            what += f" ({fid['part']})"
         lines.append(f"fidelity: {what} {fid['max_mm']:.2f} mm = {fid['max_pct_of_diagonal']:.2f} % of the "
                      f"diagonal ({fid['diagonal_mm']:.0f} mm), mean {fid['mean_mm']:.2f} mm; bound "
                      f"{_fmt(fid['bound_mm'], '.2f')} mm (--max-deviation); decided by {fid['decided_by']}")
+        if fid.get("part"):  # a piece of a design in pieces: its beams against its part of the surface
+            lines.append(f"  {fid['part']}")
     lines.extend(_simulation_lines(rep.get("simulation")))
     return lines
 

@@ -17,6 +17,9 @@ from fourdmesh.profile import load_profile
 from fourdmesh.mesh.surface import Surface
 
 THIN = 0.4  # mm beam height: two layers keep the G-code small; the geometry is the same
+# The prediction of the shape is tested on its own (tests/test_simulate*.py) and, for pieces, by
+# test_small_pieces_share_a_bed; elsewhere here it would cost more than everything else.
+NO_SIM = {"simulate": False}
 
 
 def chair_seat(width_mm=420.0, depth_mm=400.0, rise_mm=30.0, dip_mm=20.0, n=16) -> Surface:
@@ -40,13 +43,24 @@ def chair(request, s4):
     # runs the searches); given, the test skips the one-piece search before the split.
     spacing = {"net_spacing_mm": 45.0} if request.param == "bending" else {"edge_length_mm": 48.5}
     height = THIN if request.param == "shrinkage" else 2 * THIN  # a bending beam needs constraint layers
-    options = DesignOptions(method=request.param, beam_height_mm=height, **spacing)
-    return design(chair_seat(), options, s4)
+    options = DesignOptions(method=request.param, beam_height_mm=height, **spacing, **NO_SIM)
+    return design(chair_seat(), options, s4)  # one piece first: refused as too large, then the split
 
 
-def test_one_piece_is_refused_as_too_large(s4):
+@pytest.fixture(scope="module")
+def fine_net(s4):
+    """A bending net as fine as the chair's (14.6 mm): every cut beam is all actuator, so no label
+    fits on it and they go on tabs. A smaller seat of the same curvature keeps it quick."""
+    seat = chair_seat(width_mm=200.0, depth_mm=150.0, rise_mm=7.0, dip_mm=3.0, n=10)
+    return design(seat, DesignOptions(method="bending", beam_height_mm=2 * THIN, net_spacing_mm=14.6, **NO_SIM),
+                  s4, pieces=2)
+
+
+def test_one_piece_is_refused_as_too_large(chair):
+    assert "prints at most" in chair.reason  # the one-piece design's TooLarge, as design() caught it
     with pytest.raises(TooLarge, match="prints at most"):
-        run_design(chair_seat(), DesignOptions(beam_height_mm=THIN, edge_length_mm=48.5), s4)
+        run_design(chair_seat(width_mm=600.0, depth_mm=400.0, n=4), DesignOptions(beam_height_mm=THIN,
+                   edge_length_mm=80.0, **NO_SIM), load_profile("stacker_s4"))
 
 
 def test_chair_is_designed_in_feasible_pieces_on_the_bed(chair, s4):
@@ -79,14 +93,18 @@ def test_a_cap_too_curved_for_one_piece_is_feasible_in_pieces(s4):
     from fourdmesh.pieces.design import design_pieces
 
     cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
-    res = design_pieces(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=25.0), s4)  # the search's pick
+    # A tight bound: the first length tried (the default, 25 mm, 0.78 % off) strays beyond it, so the
+    # search must go on to shorter beams (what one length per search missed on a cow's head).
+    res = design_pieces(cap, DesignOptions(beam_height_mm=THIN, max_deviation="0.7%", **NO_SIM), s4)
+    assert "beyond the fidelity bound" in res.tried[0] and res.tried[0].startswith("25.0 mm")
+    assert res.length_mm < 25.0 and len(res.tried) >= 2
     assert res.partition.n_pieces >= 2 and res.feasible
-    assert res.fidelity.max_mm <= res.bound_mm
+    assert res.fidelity.max_mm <= res.bound_mm == pytest.approx(0.007 * np.linalg.norm(np.ptp(cap.vertices, axis=0)))
     assert res.max_mismatch < 0.005
-    assert sum(sum(p.label_fits.values()) for p in res.pieces) >= 0.8 * sum(len(p.labels) for p in res.pieces)
+    assert all(all(p.label_fits.values()) for p in res.pieces)
     # One piece at the very beam length the pieces use: edges that cannot reach their target.
-    one = run_design(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=res.length_mm, allow_infeasible=True),
-                     s4)
+    one = run_design(cap, DesignOptions(beam_height_mm=THIN, edge_length_mm=res.length_mm, allow_infeasible=True,
+                                        **NO_SIM), s4)
     assert (~one.pattern.feasible).sum() > 0.1 * len(one.pattern.flat.edges)
 
 
@@ -128,28 +146,127 @@ def test_half_beams_lie_on_the_pieces_side_of_the_centre_line(chair):
             assert (offs * side >= -1e-6).all() and (offs * side).max() <= pat.beam_width_mm / 2 + 1e-6
 
 
-def test_labels_read_back_from_the_gcode(chair, s4):
-    for pc in chair.pieces:
+def _read_labels_back(res, s4) -> int:
+    """Every join label read from the G-code, on its half beam or its tab; returns how many tabs."""
+    tabs = 0
+    for pc in res.pieces:
         pat = pc.result.pattern
         z = (pat.params["label_layer"] + 1) * pat.layer_height_mm
         marks = top_layer_marks(pc.result.gcode, z)
         offset = np.array(pc.result.stage_info["placement"]["offset_mm"])
+        on_tabs = pat.params.get("label_tabs", {})
+        tabs += len(on_tabs)
+        assert pc.labels and all(pc.label_fits.values()), pc.name  # every label printed
         for e, label in pc.labels.items():
             p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
-            # A label that did not fit whole is not printed at all: nothing to misread.
-            want = label if pc.label_fits[e] else 0
-            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2) == want, (pc.name, e)
-        assert sum(pc.label_fits.values()) >= 0.8 * len(pc.labels)
+            tab = np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else None
+            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, tab=tab) == label, (pc.name, e)
+        # Nothing else is printed on the label layer: every mark read belongs to one label.
+        assert len(marks) == sum(len(tally(lab)) for lab in pc.labels.values())
+    return tabs
+
+
+def test_labels_read_back_from_the_gcode(chair, s4):
+    _read_labels_back(chair, s4)
+
+
+def test_labels_on_a_fine_bending_net_go_on_tabs(fine_net, s4):
+    from shapely.geometry import Polygon
+
+    from fourdmesh.calibration.coupons import dot_size_mm
+
+    assert fine_net.feasible
+    assert _read_labels_back(fine_net, s4) >= 0.8 * sum(len(p.labels) for p in fine_net.pieces)
+    line = s4.process.line_width_mm
+    limits = limits_from_profile(s4)
+    x0, y0, x1, y1 = s4.printable_xy_mm
+    for pc in fine_net.pieces:
+        pat = pc.result.pattern
+        assert list(scan_safety(pc.result.gcode, limits)) == []
+        bx0, by0, bx1, by1 = pc.result.stage_info["placement"]["bed_extent_mm"]
+        assert x0 - 1e-6 <= bx0 and bx1 <= x1 + 1e-6 and y0 - 1e-6 <= by0 and by1 <= y1 + 1e-6
+        others = [Polygon(b.outline) for b in pat.blocks if b.edge >= 0 or b.vertex >= 0]
+        tab_blocks = [b for b in pat.blocks if b.edge < 0 and b.vertex < 0]
+        plates = {e: Polygon(p) for e, p in pat.params["label_tabs"].items()}
+        for e, plate in plates.items():
+            # A line width clear of every beam and joint, its own beam included...
+            assert min(plate.distance(o) for o in others) >= 0.99 * line, (pc.name, e)
+            # ... held to its own half beam by a neck that touches both,
+            own = [Polygon(b.outline) for b in pat.blocks if b.edge == int(e)]
+            necks = [Polygon(b.outline) for b in tab_blocks if b.layers[0] == 0 and not Polygon(b.outline).equals(plate)
+                     and Polygon(b.outline).distance(plate) < 1e-6 and min(Polygon(b.outline).distance(o) for o in own) < 1e-6]
+            assert len(necks) == 1, (pc.name, e)
+            # ... apart from every other tab,
+            assert all(plate.distance(q) > line for f, q in plates.items() if f != e)
+        # ... and its marks the coupons' dot size at least, each on the tab's top.
+        for b in tab_blocks:
+            if b.layers[0] == pat.params["label_layer"]:
+                mark = Polygon(b.outline)
+                ring = np.asarray(b.outline, float)
+                sides = np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)
+                assert sides.min() >= dot_size_mm(s4) - 1e-6 and mark.area >= dot_size_mm(s4) ** 2 - 1e-6
+                assert any(p.buffer(1e-6).contains(mark) for p in plates.values())
 
 
 def test_tally():
     assert tally(1) == ["dot"] and tally(5) == ["bar"] and tally(13) == ["bar", "bar", "dot", "dot", "dot"]
 
 
+def test_tab_rows_keep_every_mark_and_the_row_length():
+    from fourdmesh.pieces.labels import mark_geometry, tab_rows
+
+    g = mark_geometry(load_profile("stacker_s4"))
+    for label in range(1, 60):
+        for row_mm in (g["bar"], 2 * g["bar"] + g["gap"], 12.0):
+            rows = tab_rows(tally(label), row_mm, g)
+            assert [m for r in rows for m in r] == tally(label)
+            assert all(sum(g[m] for m in r) + g["gap"] * (len(r) - 1) <= row_mm + 1e-9 for r in rows)
+    assert tab_rows(["bar"], g["bar"] - 0.1, g) == []
+
+
+def test_each_piece_reports_its_fidelity(chair):
+    """Each piece: its beams against its part of the surface, in mm and % of the whole's diagonal;
+    the largest over the pieces is the whole's (QA saw a piece 2.08 % off under a whole of 1.998 %)."""
+    from fourdmesh.pieces.outputs import format_totals, totals_report
+    from fourdmesh.report import format_report
+
+    whole = chair.fidelity
+    fids = [pc.fidelity for pc in chair.pieces]
+    assert max(f.max_mm for f in fids) == pytest.approx(whole.max_mm, rel=1e-12)
+    totals = totals_report(chair)
+    for pc, f, row in zip(chair.pieces, fids, totals["per_piece"]):
+        assert 0 < f.max_mm <= whole.max_mm and f.diagonal_mm == whole.diagonal_mm
+        rep = pc.result.report()
+        assert rep["fidelity"]["max_mm"] == round(f.max_mm, 3) and rep["fidelity"]["bound_mm"] == chair.bound_mm
+        assert rep["fidelity"]["max_pct_of_diagonal"] == round(100 * f.max_mm / whole.diagonal_mm, 3)
+        text = format_report(rep)
+        assert f"{pc.name} of {len(chair.pieces)}: measured on its part of the surface" in text
+        shown = f"{rep['fidelity']['max_mm']:.2f} mm = {rep['fidelity']['max_pct_of_diagonal']:.2f} %"
+        assert f"fidelity: Hausdorff distance to the beam mesh {shown} of the diagonal" in text or \
+            f"fidelity: farthest surface point from a beam {shown} of the diagonal" in text
+        assert row["fidelity"]["max_mm"] == rep["fidelity"]["max_mm"]
+        assert f"{shown} from its part of the surface" in format_totals(totals)
+    if chair.method == "shrinkage":
+        # Independently (MeshLab's Hausdorff filter, not libigl): each piece's beam mesh is no farther
+        # from the input surface than that piece reports.
+        import pymeshlab
+
+        seat = chair_seat()
+        for pc, f in zip(chair.pieces, fids):
+            ms = pymeshlab.MeshSet()
+            ms.add_mesh(pymeshlab.Mesh(chair.vertices_3d, chair.faces[pc.faces].astype(np.int32)))
+            ms.add_mesh(pymeshlab.Mesh(seat.vertices, seat.faces.astype(np.int32)))
+            out = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=True,
+                                            sampleface=True, samplenum=20000)
+            # Both are sampled estimates (MeshLab also samples the edges): as QA found for one piece,
+            # they agree within 0.08 % of the diagonal.
+            assert out["max"] <= f.max_mm + 0.0008 * whole.diagonal_mm, (pc.name, out["max"], f.max_mm)
+
+
 def test_pieces_are_flatter_than_the_whole(s4):
     """Each shrinkage piece has its own conformal map: its worst stretch is below the whole's."""
     seat = chair_seat(width_mm=300, depth_mm=250, rise_mm=40, dip_mm=30, n=12)
-    opts = DesignOptions(beam_height_mm=THIN, edge_length_mm=40.0)
+    opts = DesignOptions(beam_height_mm=THIN, edge_length_mm=40.0, **NO_SIM)
     whole = run_design(seat, opts, s4)
     split = design(seat, opts, s4, pieces=2)
 
@@ -178,7 +295,7 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
     (out).mkdir()
     (out / "pattern.gcode").write_text("stale\n")
     rc = main(["design", str(mesh), "--beam-height", str(THIN), "--max-piece", "400x250", "--edge-length", "60",
-               "-o", str(out), "--json"])
+               "-o", str(out), "--json", "--no-simulate"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     rep = json.loads(captured.out)["report"]
@@ -186,12 +303,11 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
     pj = json.loads((out / "pieces.json").read_text())
     assert [p["folder"] for p in pj["pieces"]] == [f"piece-{i + 1}" for i in range(rep["pieces"])]
     for p in pj["pieces"]:
-        for name in ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json",
-                     "simulation.json", "predicted.obj"):
+        for name in ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json"):
             assert (out / p["folder"] / name).is_file()
-        # Each piece says where its own shape lands after triggering.
         piece_rep = json.loads((out / p["folder"] / "report.json").read_text())
-        assert piece_rep["simulation"]["deviation_mm"]["max"] >= 0
+        assert piece_rep["simulation"] is None  # --no-simulate reaches every piece
+        assert piece_rep["fidelity"]["max_mm"] <= rep["fidelity"]["max_mm"]
         flat = json.loads((out / p["folder"] / "pattern.json").read_text())
         from fourdmesh.pieces.split import fits_rectangle
 
@@ -206,7 +322,7 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
     flat_mesh = tmp_path / "small.stl"
     small_plane = samples.plane(size_mm=80.0, n=3)
     trimesh.Trimesh(small_plane.vertices, small_plane.faces, process=False).export(flat_mesh)
-    assert main(["design", str(flat_mesh), "--beam-height", str(THIN), "-o", str(out)]) == 0
+    assert main(["design", str(flat_mesh), "--beam-height", str(THIN), "-o", str(out), "--no-simulate"]) == 0
     assert not (out / "pieces.json").exists() and (out / "pattern.gcode").exists()
 
 
@@ -245,13 +361,19 @@ def _extrusions(lines):
 
 
 def test_small_pieces_share_a_bed(tmp_path, s4):
-    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=THIN), s4, pieces=2)
+    # 30 mm: the length the search picks for --pieces 2 (given, the search is skipped).
+    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=THIN, edge_length_mm=30.0), s4, pieces=2)
     assert len(res.beds) == 1 and res.beds[0].pieces == [0, 1]
     bed = res.beds[0].gcode
     assert list(scan_safety(bed, limits_from_profile(s4))) == []
     # The shared bed prints every extrusion of both pieces, once.
     assert _extrusions(bed) == sum(_extrusions(p.result.gcode) for p in res.pieces)
     written = write_pieces(res, tmp_path / "o")
+    for pc in res.pieces:  # each piece says where its own shape lands after triggering
+        assert (tmp_path / "o" / pc.name / "simulation.json").is_file()
+        assert (tmp_path / "o" / pc.name / "predicted.obj").is_file()
+        piece_rep = json.loads((tmp_path / "o" / pc.name / "report.json").read_text())
+        assert piece_rep["simulation"]["deviation_mm"]["max"] >= 0
     pj = json.loads(written["pieces.json"].read_text())
     assert pj["beds"] == [{"name": "bed-1", "gcode": "bed-1.gcode", "pieces": ["piece-1", "piece-2"],
                            "extent_mm": pj["beds"][0]["extent_mm"]}]
@@ -280,3 +402,47 @@ def test_label_marks_follow_the_machines_modes():
     high = top_layer_marks(prog, 0.4)
     assert [m.tolist() for m in low] == [[[10.0, 10.0], [20.0, 10.0]]]
     assert sorted(m.tolist() for m in high) == [[[20.0, 10.0], [25.0, 10.0]], [[25.4, 25.4], [50.8, 25.4]]]
+
+
+def test_the_length_search_goes_on_past_a_failing_length():
+    """pieces.search: fewest pieces first, then the coarsest feasible length within the bound; a
+    length that cannot be cut into as few pieces is skipped; shorter ones when the first strays."""
+    from fourdmesh.pieces.search import Plan, search_lengths
+    from fourdmesh.pieces.split import NoCut
+
+    def run(outcomes, lengths, finer=(), coarsest=True, cap=6):
+        asked = []
+
+        def plan_at(length, max_pieces):
+            asked.append((length, max_pieces))
+            got = outcomes[length]
+            if got == "nocut":
+                raise NoCut("no cut")
+            if got == "beyond":
+                return None
+            n, bad = got
+            if max_pieces is not None and n > max_pieces:
+                raise NoCut("more pieces than allowed")
+            return Plan(length, n, bad, 1.0, lambda: length)
+
+        found = search_lengths(lengths, finer, plan_at, 5.0, coarsest=coarsest, max_pieces=cap)
+        return (None if found.plan is None else found.plan.build()), asked, found.tried
+
+    # The first length has no cut; 3 pieces, then 2, then 2 again, then 2 with an infeasible edge, then beyond.
+    out = {10: "nocut", 11: (3, 0), 12: (2, 0), 13: (2, 0), 14: (2, 3), 15: "beyond", 16: (1, 0)}
+    chosen, asked, tried = run(out, [10, 11, 12, 13, 14, 15, 16])
+    assert chosen == 13  # the coarsest of the fewest-piece feasible lengths
+    assert [a for a, _ in asked] == [10, 11, 12, 13, 14, 15]  # never past the bound
+    assert [c for _, c in asked] == [6, 6, 3, 2, 2, 2]  # later lengths are not cut into more pieces
+    assert tried[0] == "10.0 mm -> no cut into at most 6 pieces" and "beyond" in tried[-1]
+    # Bending: the finest feasible, as for one piece.
+    chosen, asked, _ = run(out, [10, 11, 12, 13], coarsest=False, cap=None)
+    assert chosen == 11 and [a for a, _ in asked] == [10, 11]
+    # The first length strays: shorter ones, coarse to fine, until one is feasible within the bound.
+    chosen, asked, _ = run({20: "beyond", 17: "beyond", 14: (2, 1), 12: (2, 0), 10: (2, 0)}, [20, 22], [17, 14, 12, 10])
+    assert chosen == 12 and [a for a, _ in asked] == [20, 17, 14, 12]
+    # Nothing feasible: the fewest infeasible edges, to be reported.
+    chosen, _, _ = run({1: (2, 5), 2: (2, 1), 3: "beyond"}, [1, 2, 3])
+    assert chosen == 2
+    chosen, _, tried = run({1: "beyond"}, [1])
+    assert chosen is None and len(tried) == 1

@@ -4,8 +4,9 @@ The whole's figure is :mod:`fourdmesh.pattern.fidelity`'s, from the same samples
 is then given to one piece, so that every piece's largest distance is at most the whole's and
 the largest over the pieces *is* the whole's (a piece cannot be reported nearer than it is):
 
-* shrinkage (Hausdorff): a point of the input surface belongs to the piece whose face of the
-  beam mesh is nearest to it; a point of the beam mesh to the piece whose face it lies on;
+* shrinkage (Hausdorff): a point of the input surface belongs to the piece(s) whose faces of
+  the beam mesh are nearest to it; a point of the beam mesh to the piece(s) it lies on (a cut's
+  vertices are both pieces');
 * bending (farthest surface point from a beam): a point of the surface belongs to the piece
   whose beam is nearest (both, on a cut beam: its halves are the same beam).
 
@@ -30,14 +31,14 @@ def _mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> tuple[np.ndar
 
 class ShrinkageMeasure:
     """The Hausdorff distance between the input surface and the beam mesh, kept per sample so
-    that it can be split among the pieces once the cut is known."""
+    that it can be shared out among the pieces once the cut is known."""
 
     def __init__(self, surface, mesh):
-        a = surface_samples(surface.vertices, surface.faces)
-        b = surface_samples(mesh.vertices, mesh.faces, seed=1)  # as pattern.fidelity.shrinkage_fidelity
-        self.to_beams, self.face_a = _mesh_distance(a, mesh.vertices, mesh.faces)
-        self.to_surface, _ = _mesh_distance(b, surface.vertices, surface.faces)
-        _, self.face_b = _mesh_distance(b, mesh.vertices, mesh.faces)  # the face each point lies on
+        self.a = surface_samples(surface.vertices, surface.faces)
+        self.b = surface_samples(mesh.vertices, mesh.faces, seed=1)  # as pattern.fidelity.shrinkage_fidelity
+        self.to_beams, _ = _mesh_distance(self.a, mesh.vertices, mesh.faces)
+        self.to_surface, _ = _mesh_distance(self.b, surface.vertices, surface.faces)
+        self.mesh = mesh
         self.diagonal = diagonal_mm(surface.vertices)
 
     @property
@@ -46,11 +47,18 @@ class ShrinkageMeasure:
                         mean_mm=float(self.to_beams.mean()), diagonal_mm=self.diagonal, measure="hausdorff")
 
     def pieces(self, face_piece: np.ndarray, n_pieces: int) -> list[Fidelity]:
+        """A point of the surface is a piece's when that piece's beams are (one of) the nearest; a
+        point of the beam mesh when it lies on the piece (on a cut, both pieces have it)."""
         face_piece = np.asarray(face_piece)
-        pa, pb = face_piece[self.face_a], face_piece[self.face_b]
+        V, F = self.mesh.vertices, self.mesh.faces
+        tol = 1e-9 * max(self.diagonal, 1.0)
         out = []
         for p in range(n_pieces):
-            near, on = self.to_beams[pa == p], self.to_surface[pb == p]
+            faces = F[face_piece == p]
+            to_piece, _ = _mesh_distance(self.a, V, faces)
+            on_piece, _ = _mesh_distance(self.b, V, faces)
+            near = self.to_beams[to_piece <= self.to_beams + tol]
+            on = self.to_surface[on_piece <= tol]
             worst = max(near.max(initial=0.0), on.max(initial=0.0))
             out.append(Fidelity(max_mm=float(worst), mean_mm=float(near.mean()) if len(near) else 0.0,
                                 diagonal_mm=self.diagonal, measure="hausdorff"))
@@ -87,10 +95,10 @@ def bending_pieces(surface, net, piece_edges: list[np.ndarray]) -> tuple[Fidelit
 
 def piece_info(piece_fid: Fidelity, whole: Fidelity, bound_mm: float | None, name: str, n_pieces: int) -> dict:
     """stage_info entries for a piece's report (report.fidelity_summary reads them)."""
-    part = (f"{name} of {n_pieces}: its part of the surface; the pieces together {whole.max_mm:.2f} mm = "
-            f"{whole.max_pct:.2f} %")
+    part = (f"{name} of {n_pieces}: measured on its part of the surface; the pieces together "
+            f"{whole.max_mm:.2f} mm = {whole.max_pct:.2f} %")
     fid = {**piece_fid.as_dict(), "part": part}
-    density = {"max_deviation_mm": bound_mm, "decided_by": "the search over the whole (pieces.json's report)",
+    density = {"max_deviation_mm": bound_mm, "decided_by": "the pieces' search (the top report.txt)",
                "message": f"{name}: {piece_fid.max_mm:.2f} mm = {piece_fid.max_pct:.2f} % of the whole's diagonal; "
                           + part}
     return {"fidelity": fid, "density": density}

@@ -85,7 +85,9 @@ def totals_report(result) -> dict:
         "per_piece": [{"name": p.name, "bed": p.bed, "size_mm": r["size_mm"], "edges": r["counts"]["edges"],
                        "cut_edges": int(p.cut.sum()), "infeasible": r["feasibility"]["infeasible_count"],
                        "time": r["estimate"]["time"],
-                       "max_stretch": r.get("geometry", {}).get("max_stretch")}
+                       "max_stretch": r.get("geometry", {}).get("max_stretch"),
+                       "fidelity": None if p.fidelity is None else p.fidelity.as_dict(),
+                       "label_tabs": len(p.result.pattern.params.get("label_tabs", {}))}
                       for p, r in zip(result.pieces, reps)],
         "timings_s": {k: round(v, 3) for k, v in result.timings.items()},
         "notes": list(result.notes),
@@ -109,11 +111,16 @@ def format_totals(rep: dict) -> str:
         s = p["size_mm"]
         lines.append(f"  {p['name']} (bed {p['bed']}): {s['x']:.1f} x {s['y']:.1f} x {s['z']:.2f} mm, "
                      f"{p['edges']} beams ({p['cut_edges']} half beams on cuts), {p['infeasible']} infeasible, "
-                     f"{p['time']}")
+                     f"{p['time']}" + (f"; {p['fidelity']['max_mm']:.2f} mm = {p['fidelity']['max_pct_of_diagonal']:.2f} % "
+                                       "from its part of the surface" if p.get("fidelity") else ""))
     if rep["join_labels_not_printed"]:
         lines.append(f"{rep['join_labels_not_printed']} half beams carry no label (no room): see assembly.svg")
     lines += ["", "Join the halves with the same label (tally: a bar is 5, a dot 1) side by side: "
               + ("after triggering (shrinkage)." if rep["method"] == "shrinkage" else "before triggering (bending).")]
+    tabs = sum(p.get("label_tabs", 0) for p in rep["per_piece"])
+    if tabs:
+        lines.append(f"{tabs} labels are on tabs beside their half beams (no room on the beam): match the halves, "
+                     "then snap each tab off at its neck before joining them.")
     lines += [f"note: {n}" for n in rep["notes"]]
     return "\n".join(lines) + "\n"
 
