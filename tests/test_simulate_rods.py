@@ -248,3 +248,62 @@ def test_a_cantilever_with_a_soft_root_zone_in_one_element_deflects_as_the_stepp
     if len(model.arc_mm) == 1:  # axial and twist compliances of the zones in series
         assert model.el.k_twist[0] == pytest.approx(G * j / (zone / rho + L - zone), rel=1e-12)
         assert model.el.k_axial[0] == pytest.approx(E * W * H / (zone / rho + L - zone), rel=1e-12)
+
+
+def test_stepped_elements_of_a_net_match_pynite_with_every_zone_a_member():
+    """Independent check: a flat net whose beams have porous joint zones at both ends, each beam
+    one stepped element here, against PyNite with each zone its own member (E, G scaled by rho),
+    under small out-of-plane and in-plane loads."""
+    Pynite = pytest.importorskip("Pynite")
+    from fourdmesh.simulate.frame import local_axes
+
+    rho, zone = 0.5, 1.8
+    v = np.array([[0.0, 0.0], [40.0, 0.0], [15.0, 32.0], [55.0, 30.0]])
+    e = np.array([[0, 1], [1, 2], [2, 0], [1, 3], [2, 3]])
+    lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+    segs = [[Segment("joint", 0.0, zone, rho), Segment("passive", zone, L - zone), Segment("joint", L - zone, L, rho)]
+            for L in lengths]
+    pat = PatternInput(method="shrinkage", vertices=v, edges=e, segments=segs, beam_width_mm=W, beam_height_mm=H,
+                       alpha=0.78)
+    model = build_model(pat)
+    assert len(model.arc_mm) == len(e)  # one stepped element per beam
+    force = np.zeros((len(v), 3))
+    force[3] = (2e-4, -1e-4, 3e-4)
+    force[2] = (0.0, 1e-4, -2e-4)
+    res = solve_morph(model, node_force_n=force, clamped=[0], steps=1)
+    got = res.x - model.nodes
+
+    mat = Material()
+    fe = Pynite.FEModel3D()
+    fe.add_material("solid", mat.e_mpa, mat.g_mpa, mat.nu, 1.24e-6)
+    fe.add_material("porous", rho * mat.e_mpa, rho * mat.g_mpa, mat.nu, 1.24e-6)
+    fe.add_section("beam", *section(W, H))
+    p3 = np.column_stack([v, np.zeros(len(v))])
+    for i, p in enumerate(p3):
+        fe.add_node(f"N{i}", *map(float, p))
+    for k, (a, b) in enumerate(e):
+        u = (p3[b] - p3[a]) / lengths[k]
+        cuts = [f"N{a}", f"E{k}a", f"E{k}b", f"N{b}"]
+        fe.add_node(cuts[1], *map(float, p3[a] + zone * u))
+        fe.add_node(cuts[2], *map(float, p3[b] - zone * u))
+        for s, (n0, n1) in enumerate(zip(cuts, cuts[1:])):
+            name = f"M{k}{s}"
+            fe.add_member(name, n0, n1, "solid" if s == 1 else "porous", "beam")
+            axes = fe.members[name].T()[:3, :3]
+            up = local_axes(p3[a][None], p3[b][None], np.array([[0.0, 0.0, 1.0]]))[0, 2]
+            angle = math.degrees(math.atan2(np.cross(axes[2], up) @ axes[0], axes[2] @ up))
+            for sense in (1, -1):
+                fe.delete_member(name)
+                fe.add_member(name, n0, n1, "solid" if s == 1 else "porous", "beam", rotation=sense * angle)
+                if fe.members[name].T()[2, :3] @ up > 0.999999:
+                    break
+            assert fe.members[name].T()[2, :3] @ up == pytest.approx(1.0, abs=1e-6)
+    fe.def_support("N0", True, True, True, True, True, True)
+    for i, f in enumerate(force):
+        for axis, value in zip("XYZ", f):
+            if value:
+                fe.add_node_load(f"N{i}", f"F{axis}", float(value))
+    fe.analyze_linear(check_statics=False)
+    theirs = np.array([[fe.nodes[f"N{i}"].DX["Combo 1"], fe.nodes[f"N{i}"].DY["Combo 1"],
+                        fe.nodes[f"N{i}"].DZ["Combo 1"]] for i in range(len(v))])
+    assert np.abs(got - theirs).max() <= 2e-3 * np.abs(theirs).max()
