@@ -309,7 +309,7 @@ def _density_info(info: dict, fid, verdict, pattern) -> None:
 
 
 def _shrinkage_front(surface, options, profile, st, info):
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from .pattern.density import FINER_FACTORS, SEARCH_FACTORS, search_density
     from .pattern.fidelity import diagonal_mm, max_deviation_mm, shrinkage_fidelity
@@ -334,9 +334,9 @@ def _shrinkage_front(surface, options, profile, st, info):
                 prepared[coarser] = prepare_decimation(source)
             mesh, dec = decimate(source, edge_length_mm=length, faces=options.faces, prepared=prepared[coarser])
             if not first:
-                first.extend((mesh, dec["faces_before"], length))
-            elif coarser:
-                dec.update(faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
+                first.extend((mesh, dec.faces_before, length))
+            elif coarser:  # DecimationStats of the input, not of the first try's mesh
+                dec = replace(dec, faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
         # The fidelity of this mesh needs nothing of what follows: on the second core meanwhile.
         fidelity = Background(shrinkage_fidelity, surface, mesh)
         with fidelity:  # cancelled if flattening or actuating fails
@@ -359,7 +359,8 @@ def _shrinkage_front(surface, options, profile, st, info):
     finer = [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
     out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
                                        diagonal_mm=diagonal_mm(surface.vertices), given=not auto, finer=finer)
-    pattern, info["decimate"], info["turned_on_bed_rad"], _, layout, _ = out
+    pattern, dec, info["turned_on_bed_rad"], _, layout, _ = out
+    info["decimate"] = dec.as_report()
     flat = pattern.flat
     info["flatten"] = flat.info.as_report()  # flat.info: the flattening's ShrinkageStats
     info["layout"] = asdict(layout)

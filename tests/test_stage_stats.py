@@ -101,17 +101,22 @@ def test_report_bending_sections_are_what_the_string_keyed_stats_wrote(case):
     assert json.loads(json.dumps(got)) == got  # plain JSON: the report writes it as it is
 
 
-def test_report_shrinkage_sections_keep_their_keys_and_say_what_the_flat_mesh_shows():
+@pytest.fixture(scope="module")
+def shrinkage_cap():
+    res = run_design(samples.spherical_cap(100.0, 0.6, n=20),
+                     DesignOptions(method="shrinkage", edge_length_mm=30.0, simulate=False), load_profile("stacker_s4"))
+    return res, jsonable(res.report())
+
+
+def test_report_shrinkage_sections_keep_their_keys_and_say_what_the_flat_mesh_shows(shrinkage_cap):
     # Keys, order and types as the dict-based flattening wrote them (the values there were the same
     # to the last digit when the stats became typed); the values are checked against the FlatMesh
     # itself, so a change of the numerics (SPEED's) does not need this file rewritten.
     from fourdmesh.flatten.shrinkage import ShrinkageStats
 
     want = json.loads(BEFORE.read_text())["shrinkage_cap"]
-    res = run_design(samples.spherical_cap(100.0, 0.6, n=20),
-                     DesignOptions(method="shrinkage", edge_length_mm=30.0, simulate=False), load_profile("stacker_s4"))
-    rep = jsonable(res.report())
-    got = {"flatten": rep["stage_info"]["flatten"], "geometry": rep["geometry"]}
+    res, rep = shrinkage_cap
+    got = {"flatten": rep["stage_info"]["flatten"], "geometry": rep["geometry"], "decimate": rep["stage_info"]["decimate"]}
     assert _same_json(got, want, values=False) == []
     flat, fl = res.flat, got["flatten"]
     assert isinstance(flat.info, ShrinkageStats)
@@ -127,3 +132,30 @@ def test_report_shrinkage_sections_keep_their_keys_and_say_what_the_flat_mesh_sh
     assert fl["conformal_max_length_ratio"] >= 1.0 and fl["solver_iterations"] >= 1
     assert got["geometry"]["max_length_ratio"] == fl["max_length_ratio"]
     assert got["geometry"]["conformal_max_length_ratio"] == fl["conformal_max_length_ratio"]
+
+
+def test_report_decimate_section_says_what_the_decimated_mesh_is(shrinkage_cap):
+    from fourdmesh.mesh.decimation import DecimationStats, decimate
+
+    res, rep = shrinkage_cap
+    dec, flat = rep["stage_info"]["decimate"], res.flat
+    # The shrinkage FlatMesh is the decimated mesh laid flat: its 3D vertices, faces and edges.
+    V, F, l1 = flat.vertices_3d, flat.faces, flat.target_length_mm
+    assert (dec["faces_before"], dec["faces_after"], dec["vertices_after"], dec["edges"]) == (
+        len(samples.spherical_cap(100.0, 0.6, n=20).faces), len(F), len(V), len(flat.edges))
+    assert (dec["mean_edge_length_mm"], dec["min_edge_length_mm"], dec["max_edge_length_mm"]) == pytest.approx(
+        (l1.mean(), l1.min(), l1.max()), rel=1e-12)
+    tri = V[F]
+    cos = [np.einsum("ij,ij->i", tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k])
+           / np.linalg.norm(tri[:, (k + 1) % 3] - tri[:, k], axis=1) / np.linalg.norm(tri[:, (k + 2) % 3] - tri[:, k], axis=1)
+           for k in range(3)]
+    assert dec["min_angle_deg"] == pytest.approx(np.degrees(np.arccos(np.clip(cos, -1, 1))).min(), rel=1e-9)
+    assert dec["edge_length_target_mm"] == 30.0 and dec["final_tries"] >= 1
+    # Nothing to collapse: the same surface back, and no collapse fields in the report.
+    coarse = samples.spherical_cap(100.0, 0.6, n=3)
+    out, st = decimate(coarse, faces=10**6)
+    assert out is coarse and isinstance(st, DecimationStats) and not st.collapsed
+    assert list(st.as_report()) == ["faces_before", "target_faces", "edge_length_target_mm", "faces_after",
+                                    "vertices_after", "edges", "mean_edge_length_mm", "min_edge_length_mm",
+                                    "max_edge_length_mm", "min_angle_deg", "outline_deviation_mm"]
+    assert st.faces_after == st.faces_before == len(coarse.faces) and st.outline_deviation_mm < 1e-9

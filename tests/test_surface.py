@@ -72,8 +72,8 @@ def test_leaf_lampshade_is_about_300_by_150_mm_and_irregular():
     assert ext[1] == pytest.approx(150.0, rel=0.05)
     assert 10.0 < ext[2] < 60.0  # gently curved
     q = mesh_quality(s)
-    assert q["max_edge_length_mm"] > 2.5 * q["min_edge_length_mm"], "CAD-like irregular triangles"
-    assert q["min_angle_deg"] > 5.0  # irregular, not broken
+    assert q.max_edge_length_mm > 2.5 * q.min_edge_length_mm, "CAD-like irregular triangles"
+    assert q.min_angle_deg > 5.0  # irregular, not broken
 
 
 def test_surface_refuses_quads_rather_than_reshaping_them():
@@ -252,12 +252,12 @@ def test_decimate_to_edge_length_keeps_one_disk_and_its_outline():
     cap = samples.spherical_cap(100.0, 0.8, 30)
     out, info = decimate(cap, edge_length_mm=20.0)
     check_open_disk(out)
-    assert info["faces_before"] == len(cap.faces) == 5400
-    assert info["faces_after"] == len(out.faces)
-    assert 0.75 * info["target_faces"] < info["faces_after"] < 1.3 * info["target_faces"]
-    assert info["mean_edge_length_mm"] == pytest.approx(20.0, rel=0.2)
-    assert info["min_angle_deg"] > 20.0
-    assert info["outline_deviation_mm"] < 0.15 * 20.0
+    assert info.faces_before == len(cap.faces) == 5400
+    assert info.faces_after == len(out.faces)
+    assert 0.75 * info.target_faces < info.faces_after < 1.3 * info.target_faces
+    assert info.quality.mean_edge_length_mm == pytest.approx(20.0, rel=0.2)
+    assert info.quality.min_angle_deg > 20.0
+    assert info.outline_deviation_mm < 0.15 * 20.0
     # Not frozen: boundary vertices were collapsed too (preserveboundary would keep all 180).
     assert _boundary_vertex_count(out) < 0.3 * _boundary_vertex_count(cap)
 
@@ -265,8 +265,8 @@ def test_decimate_to_edge_length_keeps_one_disk_and_its_outline():
 def test_decimate_to_a_face_count():
     out, info = decimate(samples.saddle(120.0, 20.0, 30), faces=200)
     check_open_disk(out)
-    assert 150 <= info["faces_after"] <= 260
-    assert info["edge_length_target_mm"] is None
+    assert 150 <= info.faces_after <= 260
+    assert info.edge_length_target_mm is None
 
 
 def test_decimate_the_real_meshes_and_the_demo():
@@ -274,16 +274,16 @@ def test_decimate_the_real_meshes_and_the_demo():
               samples.leaf_lampshade()):
         out, info = decimate(s)
         check_open_disk(out)
-        assert info["faces_after"] < info["faces_before"]
-        assert info["min_edge_length_mm"] > 3.0
-        assert info["outline_deviation_mm"] < 0.5 * default_edge_length_mm(s)
+        assert info.faces_after < info.faces_before
+        assert info.quality.min_edge_length_mm > 3.0
+        assert info.outline_deviation_mm < 0.5 * default_edge_length_mm(s)
 
 
 def test_decimate_never_refines_and_refuses_bad_targets():
     s = samples.plane(100.0, 2)
     out, info = decimate(s, edge_length_mm=5.0)
-    assert out is s and info["faces_after"] == info["faces_before"] == 8
-    assert info["outline_deviation_mm"] == pytest.approx(0.0, abs=1e-12)
+    assert out is s and info.faces_after == info.faces_before == 8
+    assert info.outline_deviation_mm == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(SurfaceError, match="--faces"):
         decimate(s, faces=1)
     with pytest.raises(SurfaceError, match="--edge-length"):
@@ -305,18 +305,18 @@ def test_dense_input_goes_through_a_reused_intermediate_mesh():
     cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces
     prepared = prepare_decimation(cap)
     out1, info1 = decimate(cap, edge_length_mm=25.0, prepared=prepared)
-    assert 3600 <= info1["intermediate_faces"] <= 4400
+    assert 3600 <= info1.intermediate_faces <= 4400
     mid = prepared.mid
     out2, info2 = decimate(cap, edge_length_mm=35.0, prepared=prepared)
     assert prepared.mid is mid  # reused, not recomputed
     for out, info in ((out1, info1), (out2, info2)):
         check_open_disk(out)
-        assert info["outline_deviation_mm"] < 0.15 * info["edge_length_target_mm"]
-        assert info["min_angle_deg"] > 20.0
+        assert info.outline_deviation_mm < 0.15 * info.edge_length_target_mm
+        assert info.quality.min_angle_deg > 20.0
     # A call without `prepared` starts afresh; one prepared for another surface is refused.
     moved = Surface(cap.vertices * 1.1, cap.faces, "scaled")
     _, info3 = decimate(moved, edge_length_mm=25.0)
-    assert info3["faces_after"] > info1["faces_after"]  # 1.21x the area at the same edge length
+    assert info3.faces_after > info1.faces_after  # 1.21x the area at the same edge length
     assert prepared.mid is mid
     with pytest.raises(ValueError, match="another surface"):
         decimate(moved, edge_length_mm=25.0, prepared=prepared)
@@ -339,10 +339,10 @@ def test_fast_first_collapse_keeps_the_outline_and_the_disk(make):
     # The fence keeps the outline where it was: corners included (without it: 1.5-2.4 mm off).
     assert outline_deviation_mm(s, fast) < 0.2
     out, info = decimate(s, edge_length_mm=25.0)
-    assert info["intermediate_faces"] is not None
+    assert info.intermediate_faces is not None
     check_open_disk(out)
-    assert info["min_angle_deg"] > 20.0
-    assert info["outline_deviation_mm"] < 0.1 * 25.0
+    assert info.quality.min_angle_deg > 20.0
+    assert info.outline_deviation_mm < 0.1 * 25.0
 
 
 def _same_triangles(a: Surface, v: np.ndarray, f: np.ndarray, tol: float) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -29,7 +29,47 @@ def surface_area_mm2(surface: Surface) -> float:
     return 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
 
 
-def mesh_quality(surface: Surface) -> dict:
+@dataclass(frozen=True)
+class MeshQuality:
+    """Edge lengths (mm) and the smallest triangle angle (degrees) of a mesh."""
+
+    edges: int
+    mean_edge_length_mm: float
+    min_edge_length_mm: float
+    max_edge_length_mm: float
+    min_angle_deg: float
+
+
+@dataclass(frozen=True)
+class DecimationStats:
+    """What :func:`decimate` did. The four fields after ``collapsed`` are set only when it collapsed
+    edges (the target was below the input's face count)."""
+
+    faces_before: int
+    target_faces: int
+    edge_length_target_mm: float | None  # None when a face count set the target
+    faces_after: int
+    vertices_after: int
+    quality: MeshQuality  # of the decimated mesh
+    outline_deviation_mm: float  # farthest the new outline strays from the input's
+    collapsed: bool = False
+    intermediate_faces: int | None = None  # after the fast first pass (None: no fast pass)
+    remeshed: bool | None = None  # the isotropic tidy pass kept (False: it would have broken the disk)
+    short_edges_collapsed: int | None = None
+    final_tries: int | None = None  # face counts QECD aimed at before the best was kept
+
+    def as_report(self) -> dict:
+        """The report's ``decimate`` section, key for key as the dict this replaced."""
+        out = {"faces_before": self.faces_before, "target_faces": self.target_faces,
+               "edge_length_target_mm": self.edge_length_target_mm}
+        if self.collapsed:
+            out.update(intermediate_faces=self.intermediate_faces, remeshed=self.remeshed,
+                       short_edges_collapsed=self.short_edges_collapsed, final_tries=self.final_tries)
+        return {**out, "faces_after": self.faces_after, "vertices_after": self.vertices_after,
+                **asdict(self.quality), "outline_deviation_mm": self.outline_deviation_mm}
+
+
+def mesh_quality(surface: Surface) -> MeshQuality:
     """Edge lengths and the smallest triangle angle: what the beams and the flattening will see."""
     v, f = surface.vertices, surface.faces
     e = Topology(f, len(v)).edges
@@ -41,17 +81,13 @@ def mesh_quality(surface: Surface) -> dict:
         b = tri[:, (k + 2) % 3] - tri[:, k]
         cos = (a * b).sum(axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
         angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    return {
-        "edges": int(len(e)),
-        "mean_edge_length_mm": float(lengths.mean()),
-        "min_edge_length_mm": float(lengths.min()),
-        "max_edge_length_mm": float(lengths.max()),
-        "min_angle_deg": float(np.min(angles)),
-    }
+    return MeshQuality(edges=int(len(e)), mean_edge_length_mm=float(lengths.mean()),
+                       min_edge_length_mm=float(lengths.min()), max_edge_length_mm=float(lengths.max()),
+                       min_angle_deg=float(np.min(angles)))
 
 
 def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: int | None = None,
-             prepared: DecimationInput | None = None) -> tuple[Surface, dict]:
+             prepared: DecimationInput | None = None) -> tuple[Surface, DecimationStats]:
     """Quadric edge collapse (pymeshlab) down to the beam density, keeping one disk and its outline.
 
     ``faces`` wins over ``edge_length_mm``; with neither, :func:`default_edge_length_mm`.
@@ -64,13 +100,13 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
         raise ValueError("decimate: `prepared` was made for another surface")
     where = surface.source or "surface"
     target = target_faces(surface, edge_length_mm, faces, entry.area_mm2)
-    info = {"faces_before": int(len(surface.faces)), "target_faces": target,
-            "edge_length_target_mm": None if faces is not None else
-            float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))}
+    length = None if faces is not None else \
+        float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))
+    collapse = {}  # DecimationStats' fields of the collapse, when there is one
     if target >= len(surface.faces):
         out = surface
     else:
-        start, info["intermediate_faces"] = _intermediate(surface, entry, target)
+        start, collapse["intermediate_faces"] = _intermediate(surface, entry, target)
         tries, failure = [], None
         # QECD's result shifts with the exact face count it aims at: a sliver at one count is often
         # gone at the next. Below _GOOD_ANGLE the neighbouring counts are tried too, the best kept.
@@ -85,12 +121,12 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
             raise SurfaceError(f"{where}: decimating to {target} faces broke the surface "
                                f"({str(failure).split(': ', 1)[-1].split(';')[0]}); ask for more faces "
                                "(--faces) or a shorter --edge-length") from None
-        _, out, info["remeshed"], info["short_edges_collapsed"] = max(tries, key=lambda t: t[0])
-        info["final_tries"] = len(tries)
-    info.update(faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)))
-    info.update(mesh_quality(out))
-    info["outline_deviation_mm"] = _polyline_deviation(entry.outline, _boundary_polyline(out))
-    return out, info
+        _, out, collapse["remeshed"], collapse["short_edges_collapsed"] = max(tries, key=lambda t: t[0])
+        collapse.update(collapsed=True, final_tries=len(tries))
+    return out, DecimationStats(
+        faces_before=int(len(surface.faces)), target_faces=target, edge_length_target_mm=length,
+        faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)), quality=mesh_quality(out),
+        outline_deviation_mm=_polyline_deviation(entry.outline, _boundary_polyline(out)), **collapse)
 
 
 _GOOD_ANGLE = 30.0  # degrees; the paper's meshes and QECD's good runs reach it

@@ -98,13 +98,13 @@ def test_load_check_decimate_100k(tmp_path):
     # design's edge-length search: later calls on the same input, longer beams.
     prepared = prepare_decimation(s)
     decimate(s, prepared=prepared)
-    t_warm, _ = _best_of(lambda: decimate(s, edge_length_mm=1.25 * info["edge_length_target_mm"], prepared=prepared))
+    t_warm, _ = _best_of(lambda: decimate(s, edge_length_mm=1.25 * info.edge_length_target_mm, prepared=prepared))
     t_trimesh, _ = _best_of(lambda: trimesh.load(path))  # reference: trimesh's own load + process
     print(f"\n[bench surface] {len(s.faces)} faces ({path.stat().st_size / 1e6:.1f} MB STL) | "
           f"load {t_load:.3f} s (trimesh.load alone {t_trimesh:.3f} s) | check {t_check:.3f} s | "
           f"decimate {t_dec:.3f} s (includes its two checks; again at 1.25x the edge length "
-          f"{t_warm:.3f} s) -> {info['faces_after']} faces, "
-          f"min angle {info['min_angle_deg']:.1f} deg, outline deviation {info['outline_deviation_mm']:.2f} mm | "
+          f"{t_warm:.3f} s) -> {info.faces_after} faces, "
+          f"min angle {info.quality.min_angle_deg:.1f} deg, outline deviation {info.outline_deviation_mm:.2f} mm | "
           f"total {t_load + t_check + t_dec:.3f} s")
-    assert info["faces_after"] < 500
+    assert info.faces_after < 500
     assert t_load + t_check + t_dec < 10.0
