@@ -11,7 +11,7 @@ from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.errors import UserError
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
 from fourdmesh.pieces.labels import read_label, tally, top_layer_marks
-from fourdmesh.pieces.design import TooLarge, bookkeeping, design, edge_pieces
+from fourdmesh.pieces.design import TooLarge, bookkeeping, design, design_pieces, edge_pieces
 from fourdmesh.pieces.outputs import write_pieces
 from fourdmesh.profile import load_profile
 from fourdmesh.mesh.surface import Surface
@@ -44,6 +44,8 @@ def chair(request, s4):
     spacing = {"net_spacing_mm": 45.0} if request.param == "bending" else {"edge_length_mm": 48.5}
     height = THIN if request.param == "shrinkage" else 2 * THIN  # a bending beam needs constraint layers
     options = DesignOptions(method=request.param, beam_height_mm=height, **spacing, **NO_SIM)
+    if request.param == "shrinkage":  # its one-piece refusal is test_one_piece_is_refused_as_too_large's
+        return design_pieces(chair_seat(), options, s4, reason="too large for the bed")
     return design(chair_seat(), options, s4)  # one piece first: refused as too large, then the split
 
 
@@ -57,7 +59,8 @@ def fine_net(s4):
 
 
 def test_one_piece_is_refused_as_too_large(chair):
-    assert "prints at most" in chair.reason  # the one-piece design's TooLarge, as design() caught it
+    if chair.method == "bending":
+        assert "prints at most" in chair.reason  # the one-piece design's TooLarge, as design() caught it
     with pytest.raises(TooLarge, match="prints at most"):
         run_design(chair_seat(width_mm=600.0, depth_mm=400.0, n=4), DesignOptions(beam_height_mm=THIN,
                    edge_length_mm=80.0, **NO_SIM), load_profile("stacker_s4"))
@@ -90,8 +93,6 @@ def test_the_pieces_together_are_within_the_fidelity_bound(chair):
 def test_a_cap_too_curved_for_one_piece_is_feasible_in_pieces(s4):
     """sample cap R 100 mm, 1.2 rad: one piece needs alpha <= 0.63 (the S4 gives 0.78) at every
     length within the bound (density.DesignRefused); two pieces, each with its own map, fit."""
-    from fourdmesh.pieces.design import design_pieces
-
     cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
     # A tight bound: the first length tried (the default, 25 mm, 0.78 % off) strays beyond it, so the
     # search must go on to shorter beams (what one length per search missed on a cow's head).
@@ -287,14 +288,14 @@ def test_edge_pieces_gives_loose_edges_to_one_piece():
 
 def test_outputs_and_cli(tmp_path, s4, capsys):
     out = tmp_path / "seat"
-    surface = chair_seat(n=10)
+    surface = chair_seat(width_mm=300.0, depth_mm=200.0, n=8)
     mesh = tmp_path / "seat.stl"
     import trimesh
 
     trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(mesh)
     (out).mkdir()
     (out / "pattern.gcode").write_text("stale\n")
-    rc = main(["design", str(mesh), "--beam-height", str(THIN), "--max-piece", "400x250", "--edge-length", "60",
+    rc = main(["design", str(mesh), "--beam-height", str(THIN), "--max-piece", "250x220", "--edge-length", "60",
                "-o", str(out), "--json", "--no-simulate"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
@@ -311,7 +312,7 @@ def test_outputs_and_cli(tmp_path, s4, capsys):
         flat = json.loads((out / p["folder"] / "pattern.json").read_text())
         from fourdmesh.pieces.split import fits_rectangle
 
-        assert fits_rectangle(np.array(flat["vertices"]), 400.0, 250.0)  # --max-piece, at some turn
+        assert fits_rectangle(np.array(flat["vertices"]), 250.0, 220.0)  # --max-piece, at some turn
     for j in pj["joins"]:
         a, b = j["length_after_mm"]
         assert abs(a - b) / min(a, b) < 0.005
@@ -361,8 +362,8 @@ def _extrusions(lines):
 
 
 def test_small_pieces_share_a_bed(tmp_path, s4):
-    # 30 mm: the length the search picks for --pieces 2 (given, the search is skipped).
-    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=THIN, edge_length_mm=30.0), s4, pieces=2)
+    # 40 mm given: the search is skipped (it picks 30 mm, at twice the time), the beams are fewer.
+    res = design(samples.saddle(n=10), DesignOptions(beam_height_mm=THIN, edge_length_mm=40.0), s4, pieces=2)
     assert len(res.beds) == 1 and res.beds[0].pieces == [0, 1]
     bed = res.beds[0].gcode
     assert list(scan_safety(bed, limits_from_profile(s4))) == []
