@@ -21,6 +21,25 @@ _PLAIN_OK = {
 }
 
 
+_PLAIN_NUMBER = frozenset("0123456789.-+")
+_PLAIN_LETTERS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+
+
+def _plain_words(params: str) -> dict[str, float] | None:
+    """parse_words for the usual ``X1.5 Y-2 E0.03 F2400`` (upper-case letters, a plain number
+    after each) without the regular expression; None when any word is not that plain."""
+    words = {}
+    for w in params.split():
+        number = w[1:]
+        if w[0] not in _PLAIN_LETTERS or not number or not _PLAIN_NUMBER.issuperset(number):
+            return None
+        try:
+            words[w[0]] = float(number)
+        except ValueError:   # "1.2.3", "1-2": the regular expression reads those its own way
+            return None
+    return words
+
+
 def parse_words(params: str) -> dict[str, float]:
     words = {}
     for letter, value in _WORD_RE.findall(params):
@@ -31,6 +50,11 @@ def parse_words(params: str) -> dict[str, float]:
 class CommandsMixin:
     def execute(self, cmd, t: float):
         self._cmd = cmd
+        head = cmd.text[:3]
+        if head == "G1 " or head == "G0 ":   # most of a job: straight to the move
+            words = _plain_words(cmd.text[3:])
+            if words is not None:
+                return self._gc_G1(words, t)
         m = _CODE_RE.match(cmd.text)
         if not cmd.text:
             return None

@@ -194,8 +194,7 @@ class Firmware(LinesMixin, CommandsMixin, FaultsMixin):
                 data, t_last = self.wire.take_until(min(t, t_timed))
                 if not data:
                     break  # rounding at a byte boundary: it is taken on the next call
-                for byte in data:
-                    self._arrive(byte, t_last)
+                self._arrive_run(data, t_last)
                 continue
             if t_timed <= t:
                 handler(t_timed)
@@ -211,20 +210,53 @@ class Firmware(LinesMixin, CommandsMixin, FaultsMixin):
             return float("inf"), None
         if self.state == "booting":
             return self.boot_at, self._boot_done
-        events = []
-        if self.block is not None:
-            events.append((self.block.until(t), self._unblock))
-            events.append((self.block.next_keepalive, self._keepalive))
-            events.append((self.block.next_report, self._wait_report))
-        if self.autoreport_s > 0:
-            events.append((self.next_autoreport, self._autoreport))
-        if not self._rx_open and self.rx:
-            events.append((self.next_rx_read, self._rx_tick))
-        if not events:
-            return float("inf"), None
-        return min(events, key=lambda e: e[0])
+        # The earliest, the first listed on a tie (this runs twice per line: no lists).
+        best_t, best = float("inf"), None
+        block = self.block
+        if block is not None:
+            best_t, best = block.until(t), self._unblock
+            if block.next_keepalive < best_t:
+                best_t, best = block.next_keepalive, self._keepalive
+            if block.next_report < best_t:
+                best_t, best = block.next_report, self._wait_report
+        if self.autoreport_s > 0 and (best is None or self.next_autoreport < best_t):
+            best_t, best = self.next_autoreport, self._autoreport
+        if not self._rx_open and self.rx and (best is None or self.next_rx_read < best_t):
+            best_t, best = self.next_rx_read, self._rx_tick
+        return best_t, best
 
     # ---- bytes in --------------------------------------------------------------------------
+    def _arrive_run(self, data: bytes, t: float) -> None:
+        """Bytes that arrived together, with at most one line end, as their last byte.
+
+        What `_arrive` does byte by byte, done for the bytes before the line end at once: none
+        of them can end a line, so none changes where the next one goes (straight through,
+        into the RX buffer, or lost)."""
+        last = data[-1]
+        body = data[:-1] if last in (10, 13) else data
+        if body and not (self.queue and self.block is None):
+            self.stats.rx_bytes += len(body)
+            ep = self._ep_line
+            if len(ep) < 24:
+                ep += body[:24 - len(ep)]
+            if self.state == "booting":
+                self.stats.rx_discarded_booting += len(body)
+            elif self.state != "running":
+                pass
+            elif self._rx_open and self.block is None and len(self.queue) < self.cfg.bufsize and not self.rx:
+                self._assemble_run(body)
+            else:
+                rx = self.rx
+                room = max(0, self.rx_capacity - len(rx))
+                rx += body[:room]
+                self.stats.rx_overruns += max(0, len(body) - room)
+                self.stats.max_rx_used = max(self.stats.max_rx_used, len(rx))
+        else:
+            for byte in body:
+                self._arrive(byte, t)
+        if len(body) < len(data):
+            self._arrive(last, t)
+
     def _arrive(self, byte: int, t: float) -> None:
         self.stats.rx_bytes += 1
         if self._emergency(byte, t):
@@ -258,8 +290,18 @@ class Firmware(LinesMixin, CommandsMixin, FaultsMixin):
         """Marlin's loop(): read lines while the queue has room, run the head, repeat."""
         while self.state == "running" and self.block is None:
             while self._rx_open and self.rx and len(self.queue) < self.cfg.bufsize and self.state == "running":
-                byte = self.rx[0]
-                del self.rx[0]
+                # A line at a time: the bytes before its end only assemble (see _arrive_run).
+                rx = self.rx
+                ends = [p for p in (rx.find(b"\n"), rx.find(b"\r")) if p >= 0]
+                if not ends:
+                    self._assemble_run(bytes(rx))
+                    rx.clear()
+                    break
+                end = min(ends)
+                body, byte = bytes(rx[:end]), rx[end]
+                del rx[:end + 1]
+                if body:
+                    self._assemble_run(body)
                 self._assemble(byte, t)
                 if self.block is not None:
                     return

@@ -79,6 +79,18 @@ class LinesMixin:
         if len(self.line) >= MAX_CMD_SIZE - 1:
             self._line_overflow = True
 
+    def _assemble_run(self, body: bytes) -> None:
+        """`_assemble` of bytes with no line end among them, at once."""
+        if self._in_comment or self._line_overflow:
+            return
+        semi = body.find(b";")
+        part = body if semi < 0 else body[:semi]
+        self.line += part[:MAX_CMD_SIZE - 1 - len(self.line)]
+        if len(self.line) >= MAX_CMD_SIZE - 1:
+            self._line_overflow = True
+        elif semi >= 0:
+            self._in_comment = True
+
     def _line_complete(self, line: bytes, t: float) -> None:
         line = line.lstrip(b" ")
         if not line:

@@ -114,9 +114,9 @@ class Motion:
             self.soft_endstop_clamps = 0
 
     def logical(self) -> dict:
-        pos = {a: self.native[a] + self.shift[a] for a in XYZ}
-        pos["e"] = self.native["e"]
-        return {a: round(v, 5) for a, v in pos.items()}
+        native, shift = self.native, self.shift
+        return {"x": round(native["x"] + shift["x"], 5), "y": round(native["y"] + shift["y"], 5),
+                "z": round(native["z"] + shift["z"], 5), "e": round(native["e"], 5)}
 
     def counts(self) -> dict:
         return {a: round(self.native[a] * self.cfg.steps_per_mm[a]) for a in XYZ}

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import ctypes
 import json
+import json.encoder
+import math
 import os
 import select
 import socket
@@ -23,6 +25,7 @@ from .firmware import Firmware
 _IDLE_CHECK_S = 0.05
 _STATS_EVERY_S = 1.0
 _TX_LIMIT_BYTES = 1 << 20  # a host that never reads loses output, as a UART would
+_json_str = json.encoder.encode_basestring_ascii   # what json.dumps uses for a str
 
 
 class FakePrinter:
@@ -37,8 +40,10 @@ class FakePrinter:
         cfg.validate()
         self.config = cfg
         self._lock = threading.RLock()
-        self._log_file = open(cfg.log_path, "a", buffering=1) if cfg.log_path else None
-        self.firmware = Firmware(cfg, time.monotonic(), log=self._write_log)
+        # Block-buffered, flushed once per loop turn (see _loop): a write per command would
+        # cost more than the command.
+        self._log_file = open(cfg.log_path, "a") if cfg.log_path else None
+        self.firmware = Firmware(cfg, time.monotonic(), log=self._write_log if cfg.log_path else None)
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -131,7 +136,7 @@ class FakePrinter:
 
     def _write_log(self, entry: dict) -> None:
         if self._log_file is not None:
-            self._log_file.write(json.dumps(entry) + "\n")
+            self._log_file.write(_log_line(entry))
 
     def _loop(self) -> None:
         link, fw = self._link, self.firmware
@@ -143,6 +148,8 @@ class FakePrinter:
             with self._lock:
                 self._service_link(link, now)
                 fw.advance(now)
+                if self._log_file is not None:
+                    self._log_file.flush()   # before the oks: a reader who has an ok finds its line
                 link.queue_output(fw.take_output())
                 link.flush()
                 if fw.want_disconnect:
@@ -197,6 +204,19 @@ class FakePrinter:
             os.close(fd)
         self._wake_r = self._wake_w = -1
         self.finished.set()
+
+
+def _log_line(entry: dict) -> str:
+    """``json.dumps(entry) + "\\n"`` for the executed-command record, written out by hand (a
+    line per command: json.dumps was most of the printer's time per line). Anything not of
+    the usual shape goes through json.dumps; tests/test_fake_printer.py checks both agree."""
+    n, cmd, pos, t = entry.get("n"), entry.get("cmd"), entry.get("pos"), entry.get("t")
+    if (len(entry) == 4 and (n is None or type(n) is int) and type(cmd) is str and type(t) is float
+            and type(pos) is dict and list(pos) == ["x", "y", "z", "e"]
+            and all(type(v) is float and math.isfinite(v) for v in pos.values()) and math.isfinite(t)):
+        return (f'{{"n": {"null" if n is None else n}, "cmd": {_json_str(cmd)}, "pos": {{"x": {pos["x"]!r}, '
+                f'"y": {pos["y"]!r}, "z": {pos["z"]!r}, "e": {pos["e"]!r}}}, "t": {t!r}}}\n')
+    return json.dumps(entry) + "\n"
 
 
 class _Link:

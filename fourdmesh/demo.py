@@ -31,6 +31,14 @@ DEFAULT_LAYERS = None  # the whole print; --layers N for a quick look
 # Heaters of the simulated printer, degrees per REAL second: a few seconds of "heating" on the
 # screen (a real hotend takes a minute or two), whatever the time scale.
 FAKE_HEAT_RATE_C_PER_S = 60.0
+# The simulated board's serial buffers: Marlin's largest documented RX_BUFFER_SIZE and a
+# BUFSIZE of 32 (Configuration_adv.h allows both; 32-bit boards often run so), instead of the
+# 128 bytes and 4 commands of a stock 8-bit board. Each read and write then carries tens of
+# lines, not three: the host and the simulated printer spend their time on lines, not on
+# waking each other, and the whole pattern prints in about a minute instead of three. Host and
+# printer agree on them (demo_profile), so every byte is still counted against the real buffer.
+FAKE_RX_BUFFER_BYTES = 2048
+FAKE_COMMAND_BUFFER = 32
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,16 @@ def demo_job(gcode_path, profile, out_path, *, layers: int | None = DEFAULT_LAYE
     return DemoJob(out_path, layers, len(starts), True)
 
 
+def demo_profile(profile=None):
+    """The demo's printer profile: the Stacker S4's, with the simulated board's serial buffers."""
+    from .profile import load_profile
+
+    profile = profile or load_profile(DEMO_PROFILE)
+    conn = profile.connection.model_copy(update=dict(rx_buffer_bytes=FAKE_RX_BUFFER_BYTES,
+                                                     command_buffer=FAKE_COMMAND_BUFFER))
+    return profile.model_copy(update=dict(connection=conn))
+
+
 def fake_printer_args(time_scale: float, *, log_path=None) -> str:
     """Options of the simulated printer the demo starts (``--fake-args`` of ``fourdmesh print``)."""
     if not time_scale >= 0:
@@ -104,7 +122,8 @@ def fake_printer_args(time_scale: float, *, log_path=None) -> str:
     # --baud 0: the simulated link runs as fast as the host feeds it. Emulating the Stacker's
     # 250000 baud would hold the demo to ~600 lines/s (7 min for the leaf) for no lesson;
     # `fourdmesh print --port fake` keeps the profile's baud for honest figures.
-    args = f"--baud 0 --time-scale {time_scale:g} --heat-rate {FAKE_HEAT_RATE_C_PER_S:g}"
+    args = (f"--baud 0 --time-scale {time_scale:g} --heat-rate {FAKE_HEAT_RATE_C_PER_S:g} "
+            f"--rx-buffer {FAKE_RX_BUFFER_BYTES} --bufsize {FAKE_COMMAND_BUFFER}")
     if log_path is not None:
         args += f" --log {Path(log_path)}"
     return args

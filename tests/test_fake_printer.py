@@ -541,3 +541,21 @@ def test_corrupt_ok_rate_garbles_oks_and_broken_resend_drops_the_refusals_ok(hos
     refusal = host.quiet_for(0.3)
     assert refusal[-1] == "Resend: 1" and not any(line and line.startswith(("ok", "oo", "kk")) for line in refusal)
     assert printer.stats()["oks_corrupted"] >= 1
+
+
+def test_the_log_line_is_what_json_dumps_writes():
+    import json
+    import random
+
+    from fake_printer.server import _log_line
+
+    rnd = random.Random(5)
+    for _ in range(5000):
+        entry = {"n": rnd.choice([None, rnd.randint(0, 10 ** 7)]),
+                 "cmd": rnd.choice(["G1 X1.5 Y2", 'M117 "quoted" \\ back', "M118 é ünïcode", "", "T0"]),
+                 "pos": {a: rnd.choice([round(rnd.uniform(-1e4, 1e4), 5), 0.0, -0.0, 1e-7, 1e22, 123456789.12345])
+                         for a in "xyze"},
+                 "t": round(rnd.uniform(0, 1e6), 6)}
+        assert _log_line(entry) == json.dumps(entry) + "\n"
+    odd = {"n": 1, "cmd": "G1", "pos": {"x": float("nan"), "y": 0.0, "z": 0.0, "e": 0.0}, "t": 1}
+    assert _log_line(odd) == json.dumps(odd) + "\n"

@@ -182,3 +182,101 @@ def test_m204_changes_acceleration_until_reset():
     assert log[-1]["t"] == pytest.approx(2.0)
     fw.reboot(1.0)
     assert fw.motion.accel_mm_s2 == 1000.0
+
+
+def _random_stream(rnd) -> bytes:
+    """Host bytes of every kind the line reader tells apart: numbered and plain lines, comments,
+    lines past Marlin's 96 bytes, bad checksums, wrong numbers, CR and CRLF ends, M108/M112/M410,
+    blank lines, odd words -- and a line cut in two by the end of the stream."""
+    out, n = [], 0
+    for _ in range(400):
+        kind = rnd.random()
+        cmd = rnd.choice(["G1 X1.5 Y-2 E0.03 F2400", "G0 X10 Y10", "G1 X1e2 Y.5", "G1 x3 Y4", "M105",
+                          "G4 P1", "M400", "G1 X" + "9" * 120, "M117 hi ;there", "G28", "M108", "M410",
+                          "G1 X1.2.3 Y-", "T0", "M114", "G92 E0", "M83", "G1 E1 F100"])
+        end = rnd.choice([b"\n", b"\r", b"\r\n", b"\n\n"])
+        if kind < 0.6:
+            n += 1
+            body = f"N{n} {cmd}"
+            cs = checksum(body.encode()) ^ (1 if rnd.random() < 0.05 else 0)
+            line = f"{body}*{cs}".encode()
+            if rnd.random() < 0.03:
+                line = f"N{n + 5} {cmd}*0".encode()
+        elif kind < 0.9:
+            line = cmd.encode()
+        else:
+            line = (cmd + " ; a comment; with *12 and N3").encode()
+        out.append(line + end)
+    if rnd.random() < 0.5:
+        out.append(b"N1 G1 X")                     # no line end yet
+    return b"".join(out)
+
+
+class _BytewiseFirmware(Firmware):
+    """The line reader as it was, a byte at a time (the oracle of the fast path)."""
+
+    def _arrive_run(self, data, t):
+        for byte in data:
+            self._arrive(byte, t)
+
+    def _pump(self, t):
+        while self.state == "running" and self.block is None:
+            while self._rx_open and self.rx and len(self.queue) < self.cfg.bufsize and self.state == "running":
+                byte = self.rx[0]
+                del self.rx[0]
+                self._assemble(byte, t)
+                if self.block is not None:
+                    return
+            if not self.queue or self.state != "running":
+                return
+            self._run_head(t)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("options", [dict(), dict(rx_buffer=64, time_scale=0.001), dict(slow_rx_ms=2, bufsize=2),
+                                     dict(lenient_checksum=True, reset_at_line=40), dict(require_checksum=True)])
+def test_bytes_taken_a_line_at_a_time_do_what_byte_by_byte_does(seed, options):
+    # The reader takes the bytes before a line end together; the firmware must say and do
+    # exactly what it did taking them one by one, whatever the bytes and the chunks.
+    import random
+
+    rnd = random.Random(seed)
+    data = _random_stream(rnd)
+    cuts = sorted(rnd.sample(range(1, len(data)), 60))
+    chunks = [data[a:b] for a, b in zip([0] + cuts, cuts + [len(data)])]
+    results = []
+    for cls in (Firmware, _BytewiseFirmware):
+        log = []
+        fw = cls(PrinterConfig(banner_on_connect=False, **options), 0.0, log=log.append)
+        out, t = [], 0.0
+        for k, chunk in enumerate(chunks):
+            fw.receive(chunk, t)
+            fw.advance(t)
+            out += fw.take_output().decode().splitlines()
+            t += 0.003 * (k % 3)
+        fw.advance(t + 100.0)
+        out += fw.take_output().decode().splitlines()
+        results.append((out, log, fw.stats_dict(), bytes(fw.line), bytes(fw.rx)))
+    fast, oracle = results
+    assert oracle[2]["lines_received"] > 50 and oracle[1] and oracle[0]   # it read, ran and answered
+    assert fast == oracle
+
+
+def test_plain_words_read_what_the_regular_expression_reads():
+    import random
+
+    from fake_printer.commands import _plain_words, parse_words
+
+    rnd = random.Random(7)
+    pieces = ["X", "Y", "Z", "E", "F", "S", "x", "1", "-", "+", ".", "5", "0", "e", "*", ";", " ", "  "]
+    fast_hits = 0
+    for _ in range(20000):
+        params = "".join(rnd.choice(pieces) for _ in range(rnd.randint(0, 14)))
+        if rnd.random() < 0.5:
+            params = " ".join(f"{rnd.choice('XYZEF')}{rnd.uniform(-500, 500):.{rnd.randint(0, 5)}f}"
+                              for _ in range(rnd.randint(1, 4)))
+        fast = _plain_words(params)
+        if fast is not None:
+            fast_hits += 1
+            assert fast == parse_words(params), params
+    assert fast_hits > 9000

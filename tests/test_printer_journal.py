@@ -116,3 +116,42 @@ def test_plan_resume_after_a_reboot_uses_the_ack_mark_newer_than_the_journal(tmp
     assert plan.start.modal.x_mm == 7
     journal.ack_path.write_bytes(b"12 999 12 deadbeef\n")   # a torn record is ignored
     assert plan_resume(load_journal(journal.path), profile, printer_last_line=0, reset_seen=True).start.index == 9
+
+
+def test_the_plain_move_reader_reads_what_parse_line_reads(monkeypatch):
+    # The job follows every acknowledged line; its plain-move reader must be the one tokeniser's
+    # reading of those lines, and must leave everything else to it.
+    import random
+
+    from fourdmesh.fabrication.tokens import parse_line
+    from fourdmesh.printer.journal import _plain_move_words
+
+    rnd = random.Random(11)
+    pieces = ["G1 ", "G0 ", "G01 ", "X", "Y", "Z", "E", "F", "S", "x", "1", "-", "+", ".", "5", "e", "nan", " ", ";"]
+    plain = 0
+    for _ in range(20000):
+        if rnd.random() < 0.5:
+            text = rnd.choice(["G1 ", "G0 "]) + " ".join(
+                f"{rnd.choice('XYZEF')}{rnd.uniform(-500, 500):.{rnd.randint(0, 5)}f}" for _ in range(rnd.randint(1, 5)))
+        else:
+            text = rnd.choice(["G1 ", "G0 ", "M104 "]) + "".join(rnd.choice(pieces) for _ in range(rnd.randint(0, 10)))
+        words = _plain_move_words(text)
+        if words is None:
+            continue
+        plain += 1
+        cmd = parse_line(text)
+        assert cmd is not None and cmd.code == text[:2] and cmd.params == words, text
+    assert plain > 9000
+    # A job's modal state is the same through either reader.
+    fast, slow = ModalState(), ModalState()
+    lines = ["G28", "G90", "M83", "G1 Z0.2 F600"] + [
+        f"G1 X{rnd.uniform(0, 300):.3f} Y{rnd.uniform(0, 300):.3f} E{rnd.uniform(0, 1):.4f}" for _ in range(300)] + [
+        "G91", "G1 Z0.2", "G90", "G20", "G1 X1 Y1 E0.01", "G21", "G1 X5 Y5 E0.2 F1200"]
+    for text in lines:
+        fast.apply(text)
+    from fourdmesh.printer import journal
+
+    monkeypatch.setattr(journal, "_plain_move_words", lambda text: None)   # parse_line alone
+    for text in lines:
+        slow.apply(text)
+    assert fast.to_dict() == slow.to_dict() and fast.layer == 1

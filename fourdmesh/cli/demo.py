@@ -28,6 +28,8 @@ def register(sub) -> None:
                    help="print only the first N layers (a quick look, a few seconds a layer) or all of "
                         "them (the default: a few minutes)")
     p.add_argument("--no-tui", action="store_true", help="plain progress lines even on a terminal")
+    p.add_argument("--json", action="store_true", help="the print's events as JSON lines (as `print --json`), "
+                                                       "with no job screen")
     p.set_defaults(func=run)
 
 
@@ -103,7 +105,7 @@ def _print(args, job_path: Path, outdir: Path, profile) -> tuple[int, float]:
     from .printing import run_job
     from .tui import report_outcome
 
-    options = dict(profile=demo.DEMO_PROFILE, journal=str(outdir / "demo.journal.json"),
+    options = dict(profile=demo.demo_profile(profile), journal=str(outdir / "demo.journal.json"),
                    fake_args=demo.fake_printer_args(args.time_scale,
                                                     log_path=outdir / "simulated-printer.log.jsonl"))
     elapsed = {"s": 0.0}  # from the job's events: not the time the finished screen stays open
@@ -113,6 +115,8 @@ def _print(args, job_path: Path, outdir: Path, profile) -> tuple[int, float]:
         session.job.subscribe(lambda event: elapsed.__setitem__("s", event.elapsed_s))
         return session
 
+    if getattr(args, "json", False):
+        return run_job(open_job(str(job_path), "fake"), as_json=True), elapsed["s"]
     if not args.no_tui and _full_screen_terminal():
         from ..tui.job_app import JobApp
 

@@ -108,6 +108,8 @@ class JobManager(PauseControl, JobReporting):
         self._estop_requested = False          # set by emergency_stop(), from any thread
         self._finish_then: Callable[[], None] | None = None
         self._ack_mark = AckMark(journal.ack_path) if journal is not None else None
+        self._ack_mark_due = False
+        self._acks_pending = False
 
     # -- public API ------------------------------------------------------------------------
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -161,7 +163,7 @@ class JobManager(PauseControl, JobReporting):
         """Run the job to a final state in the calling thread; returns that state."""
         self._t0 = self._since_state_t = time.monotonic()
         self.window.last_reply_t = self._t0
-        self.link.set_handlers(self._on_line, self._on_closed)
+        self.link.set_handlers(self._on_line, self._on_closed, on_lines=self._on_lines)
         try:
             self._begin()
             while not self._state.final:
@@ -172,10 +174,12 @@ class JobManager(PauseControl, JobReporting):
                         self._handle(self._inbox.get_nowait())
                     except queue.Empty:
                         break
+                self._mark_acked()
                 self._on_tick()
         except PrinterError as exc:
             self._fail(str(exc))
         finally:
+            self._mark_acked()
             self._write_journal(force=True)
             if self._ack_mark is not None:
                 self._ack_mark.close()
@@ -190,6 +194,19 @@ class JobManager(PauseControl, JobReporting):
 
     def _on_line(self, text: str, reply: protocol.Reply) -> None:
         self._inbox.put(("line", text, reply))
+
+    def _on_lines(self, replies: list[tuple[str, protocol.Reply]]) -> None:
+        # All the lines of one read in one message: one wake-up of the job thread per read,
+        # not per ok.
+        self._inbox.put(("lines", replies))
+
+    def _mark_acked(self) -> None:
+        """The AckMark, once per batch of replies rather than per ok. No line is sent between
+        the oks of one batch and this mark, so the lines that ran past the mark are still at
+        most those that were in flight: a resume after a killed host repeats no more."""
+        if self._ack_mark_due and self._ack_mark is not None and self._acked_line is not None:
+            self._ack_mark.mark(self._acked_line)
+        self._ack_mark_due = False
 
     def _on_closed(self, reason: str) -> None:
         self._inbox.put(("closed", reason))
@@ -214,7 +231,22 @@ class JobManager(PauseControl, JobReporting):
         if message is None:
             return
         kind = message[0]
-        if kind == "line":
+        if kind == "lines":
+            # The bookkeeping after oks (state, finishing, progress) once for a run of oks;
+            # before any other reply, so that it sees the state as it was after them.
+            for text, reply in message[1]:
+                if self._state.final:
+                    break
+                if isinstance(reply, protocol.Ok):
+                    self._on_ok(reply, time.monotonic(), batch=True)
+                    continue
+                if self._acks_pending:
+                    self._after_acks()
+                self._on_reply(text, reply)
+            if self._acks_pending and not self._state.final:
+                self._after_acks()
+            self._acks_pending = False
+        elif kind == "line":
             self._on_reply(message[1], message[2])
         elif kind == "closed":
             self._fail(f"{self.link.name}: the printer disconnected ({message[1]}); "
@@ -292,8 +324,7 @@ class JobManager(PauseControl, JobReporting):
             self._want_probe = True
 
     def _heating_now(self) -> bool:
-        live = self.window.live()
-        head = next((s for s in live if s.kind != "probe"), None)
+        head = self.window.head()
         return head is not None and head.kind == "job" and head.text[:4] in _HEAT_WAITS
 
     # -- replies -----------------------------------------------------------------------------
@@ -333,21 +364,23 @@ class JobManager(PauseControl, JobReporting):
             # A garbled reply may have been an ok: ask at once rather than wait for a stall.
             self._probe()
 
-    def _on_ok(self, reply: protocol.Ok, now: float) -> None:
+    def _on_ok(self, reply: protocol.Ok, now: float, *, batch: bool = False) -> None:
         if reply.temperatures is not None:
             self._emit_temperatures(reply.temperatures)
         if reply.buffer_free is not None and not self.ping_pong:
             self.window.max_lines = max(self.window.max_lines, reply.buffer_free)
         for item in self.window.ok(now, line_no=reply.line_no, temperatures=reply.temperatures is not None):
             self._acked(item)
-        self._after_acks()
+        if batch:
+            self._acks_pending = True
+        else:
+            self._after_acks()
 
     def _acked(self, item: Outgoing) -> None:
         if item.kind == "job":
             line = item.payload
             self._acked_line = line
-            if self._ack_mark is not None:
-                self._ack_mark.mark(line)
+            self._ack_mark_due = True
             self.status.lines_acked = line.index - self.start_point.index + 1
             self._journal_dirty = True
             if self._modal.apply(line.text):
@@ -358,6 +391,7 @@ class JobManager(PauseControl, JobReporting):
             item.on_ok()
 
     def _after_acks(self) -> None:
+        self._acks_pending = False
         if self._state in (JobState.PRINTING, JobState.HEATING):
             self._set_state(JobState.HEATING if self._heating_now() else JobState.PRINTING)
         if self.window.idle and not self._host_queue and not self._want_probe \

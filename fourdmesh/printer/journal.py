@@ -60,10 +60,15 @@ class ModalState:
 
     def apply(self, text: str) -> bool:
         """Follow one command; True when it started a new layer (first extrusion at a higher Z)."""
-        cmd = parse_line(text)
-        if cmd is None:
-            return False
-        code, p, m = cmd.code, cmd.params, self._machine
+        p = _plain_move_words(text)
+        if p is not None:
+            code = "G1" if text[1] == "1" else "G0"
+        else:
+            cmd = parse_line(text)
+            if cmd is None:
+                return False
+            code, p = cmd.code, cmd.params
+        m = self._machine
         # The fields are the record (a resume may set them); the machine reads the command.
         m.pos.update(X=self.x_mm, Y=self.y_mm, Z=self.z_mm, E=self.e_mm)
         m.absolute, m.absolute_e, m.feed_mm_min = self.absolute_xyz, self.absolute_e, self.feed_mm_min
@@ -102,6 +107,29 @@ class ModalState:
         if values.get("layer_z_mm") is None:
             values["layer_z_mm"] = -math.inf
         return cls(**values)
+
+
+_MOVE_LETTERS = frozenset("XYZEF")
+_NUMBER_CHARS = frozenset("0123456789.-+eE")
+
+
+def _plain_move_words(text: str) -> dict[str, float] | None:
+    """The words of a plain ``G0``/``G1 X.. Y.. E.. F..`` -- most of a job, and the job follows
+    every acknowledged line -- exactly as :func:`parse_line` reads them, without its general
+    path; None for anything else (then parse_line reads it). tests/test_printer_journal.py
+    checks the two agree."""
+    if text[:3] not in ("G1 ", "G0 "):
+        return None
+    words: dict[str, float] = {}
+    for w in text[3:].split():
+        number = w[1:]
+        if w[0] not in _MOVE_LETTERS or not number or not _NUMBER_CHARS.issuperset(number):
+            return None
+        try:
+            words[w[0]] = float(number)
+        except ValueError:
+            return None
+    return words
 
 
 def _num(value) -> bool:

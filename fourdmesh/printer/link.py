@@ -28,6 +28,7 @@ from ..errors import PrinterError
 from . import protocol
 
 LineCallback = Callable[[str, protocol.Reply], None]
+LinesCallback = Callable[[list[tuple[str, protocol.Reply]]], None]
 ClosedCallback = Callable[[str], None]
 
 # A board that resets on open prints "start" within this long (Marlin boots in ~1-2 s).
@@ -43,6 +44,7 @@ class Link:
         self._child = child
         self._write_lock = threading.Lock()
         self._on_line: LineCallback | None = None
+        self._on_lines: LinesCallback | None = None
         self._on_closed: ClosedCallback | None = None
         self._closing = False
         self._closed_reported = threading.Event()
@@ -54,9 +56,11 @@ class Link:
         self._on_line, self._on_closed = on_line, on_closed
         self._reader.start()
 
-    def set_handlers(self, on_line: LineCallback, on_closed: ClosedCallback) -> None:
-        """Route lines elsewhere (the greeting hands the link over to a job)."""
-        self._on_line, self._on_closed = on_line, on_closed
+    def set_handlers(self, on_line: LineCallback, on_closed: ClosedCallback, *,
+                     on_lines: LinesCallback | None = None) -> None:
+        """Route lines elsewhere (the greeting hands the link over to a job). ``on_lines``, when
+        given, takes all the lines of one read at once (in order) instead of ``on_line``."""
+        self._on_line, self._on_closed, self._on_lines = on_line, on_closed, on_lines
 
     @property
     def closed(self) -> bool:
@@ -77,6 +81,7 @@ class Link:
 
     def _read_loop(self) -> None:
         buffer = b""
+        parse = protocol.parse_reply
         while not self._closing:
             try:
                 chunk = self._port.read(max(1, getattr(self._port, "in_waiting", 0) or 1))
@@ -91,12 +96,25 @@ class Link:
                     return
                 continue
             buffer += chunk
-            while b"\n" in buffer:
-                raw, buffer = buffer.split(b"\n", 1)
+            if b"\n" not in chunk:
+                if len(buffer) > 4096:  # a device that never sends a newline is not a printer
+                    buffer = b""
+                continue
+            *raws, buffer = buffer.split(b"\n")
+            replies = []
+            for raw in raws:
                 text = raw.decode("ascii", "replace").strip("\r")
-                if text.strip() and self._on_line is not None:
-                    self._on_line(text, protocol.parse_reply(text))
-            if len(buffer) > 4096:  # a device that never sends a newline is not a printer
+                if text.strip():
+                    replies.append((text, parse(text)))
+            if not replies:
+                continue
+            on_lines, on_line = self._on_lines, self._on_line
+            if on_lines is not None:
+                on_lines(replies)
+            elif on_line is not None:
+                for text, reply in replies:
+                    on_line(text, reply)
+            if len(buffer) > 4096:
                 buffer = b""
 
     def _report_closed(self, reason: str) -> None:

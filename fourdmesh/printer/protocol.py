@@ -248,8 +248,13 @@ def _parse_echo(body: str) -> Reply:
     return Echo(stripped)
 
 
+_PLAIN_OK = Ok()
+
+
 def parse_reply(raw: str | bytes) -> Reply:
     """Type one line from the printer. Never raises; unknown text becomes :class:`Unknown`."""
+    if raw == "ok":
+        return _PLAIN_OK  # most of what a printer says: no parsing, no new object
     if isinstance(raw, (bytes, bytearray)):
         raw = bytes(raw).decode("ascii", "replace")
     text = raw.strip().strip("\0").strip()

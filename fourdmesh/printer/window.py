@@ -51,7 +51,7 @@ class Outgoing:
         return self.text.split(None, 1)[0].upper() == PROBE_TEXT if self.text else False
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class _Entry:
     item: Outgoing
     nbytes: int
@@ -103,12 +103,40 @@ class SendWindow:
         self.last_reply_t = 0.0
         self._last_ok_t: float | None = None
         self._gap_s = 0.0
+        # Running totals over _inflight (kept by _push/_pop/_kill/_zero), so that a wide window
+        # costs the same per line as a narrow one: the bytes, and the live non-probe entries.
+        self._nbytes = 0
+        self._nlive = 0
         self.reserve_bytes = len(self._frame_probe_bytes())
 
     # -- state --------------------------------------------------------------------------------
     @property
     def inflight_bytes(self) -> int:
-        return sum(e.nbytes for e in self._inflight)
+        return self._nbytes
+
+    def _push(self, entry: _Entry) -> None:
+        self._inflight.append(entry)
+        self._nbytes += entry.nbytes
+        if not entry.dead and entry.item.kind != "probe":
+            self._nlive += 1
+
+    def _pop(self, index: int = 0) -> _Entry:
+        entry = self._inflight.popleft() if index == 0 else self._inflight[index]
+        if index:
+            del self._inflight[index]
+        self._nbytes -= entry.nbytes
+        if not entry.dead and entry.item.kind != "probe":
+            self._nlive -= 1
+        return entry
+
+    def _kill(self, entry: _Entry) -> None:
+        if not entry.dead and entry.item.kind != "probe":
+            self._nlive -= 1
+        entry.dead = True
+
+    def _zero(self, entry: _Entry) -> None:
+        self._nbytes -= entry.nbytes
+        entry.nbytes = 0
 
     @property
     def idle(self) -> bool:
@@ -121,6 +149,13 @@ class SendWindow:
 
     def live(self) -> list[Outgoing]:
         return [e.item for e in self._inflight if not e.dead]
+
+    def head(self) -> Outgoing | None:
+        """The oldest live command that is not a probe (what the printer is working on)."""
+        for e in self._inflight:
+            if not e.dead and e.item.kind != "probe":
+                return e.item
+        return None
 
     def probe_in_flight_since(self) -> float | None:
         for e in reversed(self._inflight):
@@ -153,13 +188,12 @@ class SendWindow:
         return item.data
 
     def fits(self, nbytes: int, *, probe: bool = False) -> bool:
-        live = sum(1 for e in self._inflight if not e.dead and e.item.kind != "probe")
-        if not probe and live >= self.max_lines:
+        if not probe and self._nlive >= self.max_lines:
             return False
         if self.max_lines == 1 and self._inflight and not probe:
             return False
         room = self.rx_limit_bytes - (0 if probe else self.reserve_bytes)
-        return self.inflight_bytes + nbytes <= room
+        return self._nbytes + nbytes <= room
 
     def offer(self, item: Outgoing, now: float, *, force: bool = False) -> bytes | None:
         """Send ``item`` if it fits: the bytes to write now, or None (offer it again later)."""
@@ -193,7 +227,7 @@ class SendWindow:
     def _sent(self, item: Outgoing, data: bytes, now: float) -> None:
         if not self._inflight:
             self._last_ok_t = now       # gaps are measured while something is in flight
-        self._inflight.append(_Entry(item, len(data), now))
+        self._push(_Entry(item, len(data), now))
 
     # -- replies ------------------------------------------------------------------------------
     def ok(self, now: float, *, line_no: int | None = None, temperatures: bool = False) -> list[Outgoing]:
@@ -214,7 +248,25 @@ class SendWindow:
             acked = self._through(lambda e: not e.dead and e.item.n == line_no)
             if acked is not None:
                 return acked
-        return self._through(lambda e: not e.dead) or []
+        return self._through_first_live()
+
+    def _through_first_live(self) -> list[Outgoing]:
+        """A plain ok: the oldest live entry (and the dead ones before it) -- the common case,
+        so it is one pass with no predicate."""
+        inflight = self._inflight
+        for e in inflight:
+            if not e.dead:
+                break
+        else:
+            return []
+        while True:
+            entry = self._pop()
+            if not entry.dead:
+                break
+        self.counts.acked += 1
+        if self.resync is not None:
+            self._settle_resync()
+        return [entry.item]
 
     def _through(self, pred) -> list[Outgoing] | None:
         """Pop everything up to the first entry matching ``pred`` (FIFO: it all ran before it)."""
@@ -222,7 +274,7 @@ class SendWindow:
             return None
         acked = []
         while self._inflight:
-            entry = self._inflight.popleft()
+            entry = self._pop()
             if not entry.dead:
                 acked.append(entry.item)
             if pred(entry):
@@ -269,9 +321,9 @@ class SendWindow:
                               f"{self.oldest_kept()}..{self.max_sent_n} are kept")
         for entry in self._inflight:
             if entry.item.n is not None and entry.item.n >= line_no:
-                entry.dead = True
+                self._kill(entry)
             elif entry.item.n is not None:
-                entry.nbytes = 0        # the printer has it: read out of the RX buffer, ok to come
+                self._zero(entry)       # the printer has it: read out of the RX buffer, ok to come
         self._release_dead()            # the line whose refusal this is
         self.resync = ResyncState(line_no, sum(e.dead for e in self._inflight), from_error)
         self._resend = deque(kept)
@@ -285,7 +337,7 @@ class SendWindow:
         ``ok T:``, so the answer of the next probe acknowledges through that one."""
         for entry in self._inflight:
             if entry.item.kind == "probe":
-                entry.dead = True
+                self._kill(entry)
 
     def drop_resends(self) -> None:
         """Forget the lines still to resend (a cancel): the printer will not get them."""
@@ -294,7 +346,7 @@ class SendWindow:
     def _release_dead(self) -> None:
         for i, entry in enumerate(self._inflight):
             if entry.dead:
-                del self._inflight[i]
+                self._pop(i)
                 return
 
     def busy(self, now: float) -> None:

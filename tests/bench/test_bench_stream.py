@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import random
 import subprocess
 import sys
@@ -182,3 +183,109 @@ def test_bench_stream_memory_is_constant(tmp_path):
     assert r_small["state"] == r_big["state"] == "done"
     assert r_big["acked"] == r_big["lines"]
     assert ratio <= 1.1
+
+
+# -- the whole demo ------------------------------------------------------------------------------
+
+
+def _plain_loop_s(gcode: Path) -> tuple[int, int, float]:
+    """The least a host does per line, in this process: read it, clean it, frame it."""
+    from fourdmesh.printer import protocol
+    from fourdmesh.printer.journal import read_job_lines
+
+    t0 = time.perf_counter()
+    lines = nbytes = 0
+    for line in read_job_lines(gcode):
+        nbytes += len(protocol.frame(line.index, line.text))
+        lines += 1
+    return lines, nbytes, time.perf_counter() - t0
+
+
+def _raw_pty_s(nbytes: int) -> float:
+    """``nbytes`` through a raw pty, written in 4 KiB writes and read by another thread."""
+    import os
+    import threading
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    got = [0]
+
+    def read() -> None:
+        while got[0] < nbytes:
+            got[0] += len(os.read(slave, 65536))
+
+    reader = threading.Thread(target=read)
+    block = b"G1 X123.456 Y78.901 E0.01234*77\n" * 128
+    t0 = time.perf_counter()
+    reader.start()
+    left = nbytes
+    while left > 0:
+        left -= os.write(master, block[:min(left, len(block))])
+    reader.join()
+    took = time.perf_counter() - t0
+    os.close(master)
+    os.close(slave)
+    return took
+
+
+def _load() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+
+
+def demo_eta_errors(events: list[dict], min_left_s: float = 5.0) -> list[tuple[float, float, float]]:
+    """(fraction, ETA shown, real remaining) of the progress events after the first 10 %."""
+    progress = [e for e in events if e.get("event") == "progress"]
+    end = progress[-1]["elapsed_s"]
+    return [(e["fraction"], e["eta_s"], end - e["elapsed_s"]) for e in progress
+            if e["fraction"] >= 0.10 and end - e["elapsed_s"] >= min_left_s and e["eta_s"] is not None]
+
+
+@pytest.mark.bench
+@pytest.mark.timeout(1800)
+def test_bench_the_whole_demo(tmp_path):
+    """`fourdmesh demo` as a user runs it (a new process, the whole pattern, start to end); its
+    wall time against a plain loop over the same lines and a raw pty in the same run; and the
+    ETA its job screen shows against the real remaining time."""
+    from fourdmesh import demo
+
+    load_before = _load()
+    t0 = time.perf_counter()
+    run = subprocess.run([sys.executable, "-m", "fourdmesh", "demo", "--no-tui", "--json", "--out",
+                          str(tmp_path / "demo")], capture_output=True, text=True, cwd=tmp_path, timeout=1700)
+    wall_s = time.perf_counter() - t0
+    load_after = _load()
+    assert run.returncode == 0, run.stderr[-2000:]
+    events = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
+    out = tmp_path / "demo"
+    gcode = out / "pattern.gcode"
+    # Every line once, in order, on the simulated printer.
+    from fourdmesh.printer.journal import read_job_lines
+
+    ran = [json.loads(line) for line in (out / "simulated-printer.log.jsonl").read_text().splitlines()]
+    assert [e["cmd"] for e in ran if e["n"] is not None] == [line.text for line in read_job_lines(gcode)]
+    states = [e["state"] for e in events if e.get("event") == "state"]
+    assert states[-1] == "done"
+    printing_s = next(e for e in reversed(events) if e.get("event") == "progress")["elapsed_s"]
+    lines, nbytes, loop_s = _plain_loop_s(gcode)
+    pty_s = _raw_pty_s(nbytes)
+    print(f"\nthe whole demo: {wall_s:.1f} s from start to end (print {printing_s:.1f} s of it; "
+          f"{lines} lines, {nbytes / 1e6:.1f} MB framed; time scale {demo.DEFAULT_TIME_SCALE:g}); "
+          f"load average {load_before} before, {load_after} after")
+    print(f"  reference, same run: a plain read+clean+frame loop over the same lines {loop_s:.2f} s "
+          f"({1e6 * loop_s / lines:.1f} us/line) -> the print is {printing_s / loop_s:.1f}x it; "
+          f"those bytes through a raw pty {pty_s:.2f} s -> {printing_s / pty_s:.0f}x")
+    checked = demo_eta_errors(events)
+    assert len(checked) >= 50
+    errors = [(abs(eta - real) / real, f, eta, real) for f, eta, real in checked]
+    worst = max(errors)
+    print(f"  ETA after the first 10 %: {len(checked)} samples; worst error {100 * worst[0]:.1f} % "
+          f"(at {100 * worst[1]:.0f} %: shown {worst[2]:.1f} s, real {worst[3]:.1f} s); "
+          f"median {100 * sorted(errors)[len(errors) // 2][0]:.1f} %")
+    for i in range(0, len(checked), max(1, len(checked) // 8)):
+        f, eta, real = checked[i]
+        print(f"    at {100 * f:4.0f} %: ETA {eta:6.1f} s, real {real:6.1f} s")
+    if os.environ.get("FOURDMESH_BENCH_EVENTS"):   # keep the events, to study the ETA offline
+        Path(os.environ["FOURDMESH_BENCH_EVENTS"]).write_text(json.dumps(events))
+    assert wall_s <= 90.0, "issue 14: the whole demo in 90 s"
+    assert worst[0] <= 0.20, "issue 16: the ETA within 20 % after the first 10 %"
