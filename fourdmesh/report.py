@@ -75,7 +75,8 @@ def build_report(result) -> dict:
             "stub_edges": len(pattern.params.get("stub_edges", ())),  # shorter than the beam width: not printed
             "faces": int(len(flat.faces)) if flat.faces is not None else None,
             "joints": int(kinds.get(BlockKind.JOINT.value, 0)),
-            "corners": sum(1 for b in pattern.blocks if b.kind is BlockKind.PASSIVE and b.edge < 0),
+            # (a join label's tab is of no edge and no vertex: not a corner)
+            "corners": sum(1 for b in pattern.blocks if b.kind is BlockKind.PASSIVE and b.edge < 0 and b.vertex >= 0),
             "blocks": {k.value: int(kinds.get(k.value, 0)) for k in BlockKind},
         },
         "size_mm": {"x": round(x1 - x0, 2), "y": round(y1 - y0, 2),

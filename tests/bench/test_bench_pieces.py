@@ -33,20 +33,47 @@ from fourdmesh.profile import load_profile  # noqa: E402
 pytestmark = pytest.mark.bench
 
 
+def _labels_read(res, s4) -> tuple[int, int, int]:
+    """(labels printed, of which on tabs, read back right from the G-code)."""
+    from fourdmesh.pieces.labels import read_label, top_layer_marks
+
+    printed = tabs = right = 0
+    for pc in res.pieces:
+        pat = pc.result.pattern
+        if "label_layer" not in pat.params:
+            continue
+        marks = top_layer_marks(pc.result.gcode, (pat.params["label_layer"] + 1) * pat.layer_height_mm)
+        offset = np.array(pc.result.stage_info["placement"]["offset_mm"])
+        on_tabs = pat.params.get("label_tabs", {})
+        tabs += len(on_tabs)
+        for e, label in pc.labels.items():
+            printed += pc.label_fits[e]
+            p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
+            tab = np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else None
+            right += read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, tab=tab) == (label if pc.label_fits[e] else 0)
+    return printed, tabs, right
+
+
 def _figures(name, res, seconds):
-    fit = sum(sum(p.label_fits.values()) for p in res.pieces)
+    s4 = res.profile
+    printed, tabs, right = _labels_read(res, s4)
     labels = sum(len(p.labels) for p in res.pieces)
     book = bookkeeping(res)
     print(f"\n{name}: {res.partition.n_pieces} pieces ({res.reason}); beam {res.length_mm:.1f} mm; "
           f"cut {res.partition.cut_length_mm:.0f} mm, {len(res.joins)} joins, max mismatch "
-          f"{100 * res.max_mismatch:.5f} %; labels printed {fit}/{labels}; fidelity {res.fidelity.max_mm:.2f} mm "
+          f"{100 * res.max_mismatch:.5f} %; labels printed {printed}/{labels} ({tabs} on tabs), read back right "
+          f"{right}/{labels}; fidelity {res.fidelity.max_mm:.2f} mm = {res.fidelity.max_pct:.3f} % "
           f"<= bound {res.bound_mm:.2f} mm; edges {book['edges']} = {book['whole']} whole + {book['halves']} halves; "
           f"infeasible {sum(int((~p.result.pattern.feasible).sum()) for p in res.pieces)}; {seconds:.1f} s")
+    print("   lengths searched: " + ("; ".join(res.tried) if res.tried else "one, given"))
     for p in res.pieces:
         x0, y0, x1, y1 = p.result.stage_info["placement"]["bed_extent_mm"]
         f = p.result.pattern.flat
         print(f"   {p.name}: {x1 - x0:.0f} x {y1 - y0:.0f} mm on the bed, {len(f.edges)} beams, worst l0/l1 "
-              f"{float(np.max(f.flat_length_mm / f.target_length_mm)):.3f}, {len(p.result.gcode)} G-code lines")
+              f"{float(np.max(f.flat_length_mm / f.target_length_mm)):.3f}, {len(p.result.gcode)} G-code lines; "
+              f"fidelity {p.fidelity.max_mm:.2f} mm = {p.fidelity.max_pct:.3f} % (mean {p.fidelity.mean_mm:.2f} mm)")
+    assert max(p.fidelity.max_mm for p in res.pieces) == res.fidelity.max_mm
+    assert right == labels
 
 
 @pytest.mark.parametrize("method", ["shrinkage", "bending"])
@@ -66,13 +93,26 @@ def test_bench_chair_in_pieces(method):
     assert res.fidelity.max_mm <= res.bound_mm
 
 
-def test_bench_cap_too_curved_for_one_piece():
+@pytest.mark.parametrize("bound", [None, "0.7%"])
+def test_bench_cap_too_curved_for_one_piece(bound):
+    """Refused as one piece by the density search, feasible in pieces; with a 0.7 % bound the
+    first length (25 mm) strays beyond it and the search goes on to shorter beams."""
     s4 = load_profile("stacker_s4")
     cap = samples.spherical_cap(radius_mm=100.0, half_angle_rad=1.2, n=12)
     t0 = time.perf_counter()
-    res = design(cap, DesignOptions(beam_height_mm=0.8), s4)
-    _figures("cap R 100 mm, 1.2 rad", res, time.perf_counter() - t0)
+    res = design(cap, DesignOptions(beam_height_mm=0.8, max_deviation=bound), s4)
+    _figures(f"cap R 100 mm, 1.2 rad, bound {bound or 'default'}", res, time.perf_counter() - t0)
     assert hasattr(res, "pieces") and res.feasible and "refused" in res.reason
+
+
+def test_bench_fine_bending_net_in_pieces():
+    """The labels of a bending net as fine as the chair's (14.6 mm), none of which fits on its beam."""
+    s4 = load_profile("stacker_s4")
+    seat = chair_seat(width_mm=200.0, depth_mm=150.0, rise_mm=7.0, dip_mm=3.0, n=10)
+    t0 = time.perf_counter()
+    res = design(seat, DesignOptions(method="bending", beam_height_mm=0.8, net_spacing_mm=14.6), s4, pieces=2)
+    _figures("seat 200 x 150 (bending, 14.6 mm net, --pieces 2)", res, time.perf_counter() - t0)
+    assert res.feasible
 
 
 def test_bench_print_designed_pieces(fake_printer_factory, tmp_path):
