@@ -145,3 +145,20 @@ def test_verb_index_falls_back_to_importing_an_unreadable_module(tmp_path):
     helper = tmp_path / "helper.py"
     helper.write_text("def other():\n    pass\n")
     assert cli._read_verb_module("helper", helper) is None
+
+
+def test_a_given_length_beyond_a_given_bound_is_refused_unless_allowed(tmp_path):
+    """--edge-length and --max-deviation that conflict: one line, exit 2, no G-code; --allow-infeasible prints."""
+    import json
+
+    base = ["design", "sample:saddle", "--edge-length", "40", "--max-deviation", "0.1%", "--no-simulate"]
+    refused = _run(*base, "-o", str(tmp_path / "a"))
+    assert refused.returncode == 2, refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and "beyond --max-deviation" in refused.stderr
+    assert not (tmp_path / "a" / "pattern.gcode").exists()
+    fid = json.loads((tmp_path / "a" / "report.json").read_text())["fidelity"]
+    assert fid["max_mm"] > fid["bound_mm"]  # the report says by how much
+    allowed = _run(*base, "--allow-infeasible", "-o", str(tmp_path / "b"))
+    assert allowed.returncode == 0, allowed.stderr
+    assert "BEYOND --max-deviation" in allowed.stdout
+    assert (tmp_path / "b" / "pattern.gcode").stat().st_size > 0

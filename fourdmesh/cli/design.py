@@ -42,8 +42,9 @@ def register(sub) -> None:
     p.add_argument("--units", choices=["mm", "cm", "m", "in"], default="mm",
                    help="units of the mesh file (STEP, IGES and 3DM files carry their own)")
     p.add_argument("--allow-infeasible", action="store_true",
-                   help="write the G-code even when some edges cannot reach their target (without it such a "
-                        "design exits 2 and writes only the report, pattern.json and preview.svg)")
+                   help="write the G-code even when some edges cannot reach their target, or a given length "
+                        "strays beyond a given --max-deviation (without it such a design exits 2 and writes "
+                        "only the report, pattern.json and preview.svg)")
     p.add_argument("--max-deviation", metavar="MM|PCT%",
                    help="fidelity bound: the most the beams may stray from the surface, in mm (3.5) or in %% of "
                         "its bounding-box diagonal (2%%); default 2%% (shrinkage: Hausdorff to the triangle mesh), "
@@ -124,8 +125,14 @@ def run(args) -> int:
 
             return print_pieces(args.outdir, ports, args, profile)
         return status
-    written = write_outputs(result, args.outdir)
     report = result.report()
+    fid = report.get("fidelity") or {}
+    # A length the user gave that strays beyond the bound the user gave: the two asks conflict, and
+    # printing would make a part that does not become the surface they asked for.
+    beyond = (options.max_deviation is not None and fid.get("bound_mm") is not None
+              and fid["max_mm"] > fid["bound_mm"])
+    written = write_outputs(result, args.outdir,
+                            gcode=(result.feasible and not beyond) or options.allow_infeasible)
     if args.json:
         # With --port the print's events follow as JSON lines: the report is then the first line.
         print(json.dumps({"report": report, "outputs": {k: str(v) for k, v in written.items()}},
@@ -140,6 +147,12 @@ def run(args) -> int:
                         f"{written['report.txt']} and preview.svg); no G-code written -- try {longer} "
                         "(joints take a fixed length at each beam end), a narrower --beam-width, "
                         "or --allow-infeasible")
+    if beyond and not options.allow_infeasible:
+        finer = ("a smaller --net-spacing" if options.method == "bending"
+                 else "more --faces" if options.faces is not None else "a shorter --edge-length")
+        raise UserError(f"the beams stray {fid['max_mm']:.2f} mm from the surface, beyond --max-deviation "
+                        f"{fid['bound_mm']:.2f} mm (see {written['report.txt']}); no G-code written -- try {finer}, "
+                        "leave the length out to let the search choose it, or --allow-infeasible")
     if ports:  # only a design whose G-code was written gets here: a refused one opens no port
         return print_design(written["pattern.gcode"], ports, args, profile)
     return 0
