@@ -191,10 +191,9 @@ class Machine:
         n, k = len(words), len(events)
         at = np.array([p for p, _, _ in events], np.int64)
         # Modes after each event, followed in order (events are few: a Python loop).
-        modes = np.empty((k + 1, 3))  # absolute XYZ, absolute E, scale; row 0: before the run
-        modes[0] = (self.absolute, self.absolute_e, self.scale)
-        for j, (_, code, _) in enumerate(events):
-            a, ae, sc = modes[j]
+        a, ae, sc = float(self.absolute), float(self.absolute_e), self.scale
+        table = [(a, ae, sc)]  # absolute XYZ, absolute E, scale; row 0: before the run
+        for _, code, _ in events:
             if code == "G90":
                 a = ae = 1.0
             elif code == "G91":
@@ -207,7 +206,8 @@ class Machine:
                 sc = INCH_MM
             elif code == "G21":
                 sc = 1.0
-            modes[j + 1] = (a, ae, sc)
+            table.append((a, ae, sc))
+        modes = np.array(table)
         seg = np.searchsorted(at, np.arange(n), side="right")  # events before each move
         absolute, absolute_e, scale = (modes[seg, c] for c in range(3))
         # Rows: the moves, and each event after its p moves; event j at row p_j + j.
@@ -217,6 +217,22 @@ class Machine:
         is_move[ev_row] = False
         move_row = np.flatnonzero(is_move)
         run = Run({}, {}, None, {}, scale)
+        # The events' words once: G92 values (NaN: not set) and G28's homed axes.
+        nan = math.nan
+        g92_rows, home_rows = [], []
+        for _, code, params in events:
+            if code == "G92":
+                g92_rows.append([params.get(axis, nan) for axis in AXES])
+                home_rows.append((False, False, False))
+            else:
+                g92_rows.append((nan, nan, nan, nan))
+                named = (("X" in params, "Y" in params, "Z" in params) if code == "G28" else (False, False, False))
+                home_rows.append(named if code != "G28" or any(named) else (True, True, True))
+        g92 = np.array(g92_rows, float).reshape(k, 4)
+        g92[~np.isfinite(g92)] = np.nan
+        homes = np.array(home_rows, bool).reshape(k, 3)
+        g92 *= modes[1:, 2:3]
+        ev_index = 1 + ev_row
         for c, axis in enumerate(AXES):
             v = words[:, c] * scale
             has = ~np.isnan(v)
@@ -226,45 +242,37 @@ class Machine:
             add = np.zeros(rows + 1)
             is_set[0], set_val[0] = True, self.pos[axis]
             sets = has & absolute_axis
+            relative = has & ~absolute_axis
             is_set[1 + move_row] = sets
             set_val[1 + move_row] = np.where(sets, v, 0.0)
-            add[1 + move_row] = np.where(has & ~absolute_axis, v, 0.0)
-            homed = []
-            for j, (_, code, params) in enumerate(events):
-                r = 1 + ev_row[j]
-                if code == "G92":
-                    g = params.get(axis)
-                    if g is not None and math.isfinite(g):
-                        is_set[r], set_val[r] = True, g * modes[j, 2]
-                elif code == "G28" and axis != "E" and (axis in params or not any(a in params for a in "XYZ")):
-                    is_set[r], set_val[r] = True, 0.0
-                    homed.append(j)
+            add[1 + move_row] = np.where(relative, v, 0.0)
+            g92_set = ~np.isnan(g92[:, c])
+            homed = homes[:, c] if axis != "E" else np.zeros(k, bool)
+            is_set[ev_index] = g92_set | homed
+            set_val[ev_index] = np.where(g92_set, g92[:, c], 0.0)
             last = np.where(is_set, np.arange(rows + 1), 0)
             np.maximum.accumulate(last, out=last)
             total = np.cumsum(add)
             pos = set_val[last] + (total - total[last])
             after = pos[1:][move_row]
-            prev = pos[:-1][move_row]
             # A relative move moves by its word (not by a difference of sums, which would depend
             # on where the run began).
-            relative = has & ~absolute_axis
             run.after[axis] = after
-            run.delta[axis] = np.where(relative, np.where(relative, v, 0.0), after - prev)
+            run.delta[axis] = np.where(relative, v, after - pos[:-1][move_row])
             if axis != "E":
                 # Known after an absolute move or a homing; G92 shifts the offset only where known.
                 known_row = np.zeros(rows + 1, bool)
                 known_row[0] = self.known[axis]
                 known_row[1 + move_row] = sets
-                for j in homed:
-                    known_row[1 + ev_row[j]] = True
+                known_row[ev_index] |= homed
                 known_row = np.logical_or.accumulate(known_row)
                 run.known[axis] = known_row[1:][move_row]
-                for j, (_, code, params) in enumerate(events):
-                    r = 1 + ev_row[j]
-                    if j in homed:
-                        self.offset[axis] = 0.0
-                    elif code == "G92" and is_set[r] and known_row[r - 1]:
-                        self.offset[axis] += float(pos[r - 1]) - float(set_val[r])
+                shift = np.where(g92_set & ~homed & known_row[ev_index - 1],
+                                 pos[ev_index - 1] - set_val[ev_index], 0.0)
+                last_home = np.flatnonzero(homed)
+                offset = 0.0 if len(last_home) else self.offset[axis]
+                rest = shift[last_home[-1] + 1:] if len(last_home) else shift
+                self.offset[axis] = float(np.cumsum(np.concatenate([[offset], rest]))[-1])  # in order, as += would
                 self.known[axis] = bool(known_row[-1])
             self.pos[axis] = float(pos[-1])
         self.absolute, self.absolute_e = bool(modes[-1, 0]), bool(modes[-1, 1])

@@ -200,10 +200,14 @@ def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None) -> 
     not parsed (``code`` -4), which saves the per-line work on M73, M117, M106 and the like.
     """
     first = 0
+    keys = None if wanted is None else _code_keys(wanted)
     for data in _chunks_of_text(lines):
-        chunk = tokenise_chunk(data, first, wanted)
+        chunk = tokenise_chunk(data, first, keys)
         first += chunk.n_lines
         yield chunk
+
+
+_POW10 = 10.0 ** np.arange(23)  # exact powers of ten
 
 
 def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray):
@@ -212,48 +216,42 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     Returns (values, bad, negative, has a point); ``bad`` also for every token not in
     ``todo``. A number is ``-?digits[.digits]`` (or ``.digits``), 1 to 15 digits: the digits
     form an integer below 2^53 and one division by an exact power of ten rounds it, as
-    ``float()`` does. Tokens are taken by length, so each group is a dense byte matrix.
+    ``float()`` does. The tokens are one byte matrix, as wide as the longest.
     """
     n_tok = len(at)
     idx = np.flatnonzero(todo & (length >= 1) & (length <= 17))
-    lengths = length[idx]
-    order = np.argsort(lengths.astype(np.int8), kind="stable")  # a radix sort: small keys
-    idx, lengths = idx[order], lengths[order]
-    bounds = np.flatnonzero(np.diff(lengths)) + 1
-    parts = []
-    windows = np.lib.stride_tricks.sliding_window_view(b, 17) if len(b) >= 17 else None
-    for lo, hi in [] if not len(idx) else zip(np.concatenate([[0], bounds]).tolist(), np.concatenate([bounds, [len(idx)]]).tolist()):
-        n = int(lengths[lo])
-        starts = at[idx[lo:hi]]
-        if windows is not None and starts[-1] + 17 <= len(b):  # whole rows of bytes, no index arithmetic
-            rows = windows[starts, :n].T
-        else:
-            rows = b[starts + np.arange(n)[:, None]]
-        # rows: (n, tokens), one row per character
-        d = rows - np.uint8(48)  # wraps around below '0'
-        is_digit = d < 10
-        is_dot = rows == 46
-        neg = rows[0] == 45
-        dots = is_dot.sum(axis=0)
-        ok = is_digit | is_dot
-        ok[0] |= neg
-        n_digits = n - dots - neg
-        wrong = ~ok.all(axis=0) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
-        mantissa = np.zeros(hi - lo)
-        frac = np.zeros(hi - lo, np.int64)
-        for k in range(n):
-            np.copyto(mantissa, mantissa * 10 + d[k], where=is_digit[k])
-            np.copyto(frac, n - 1 - k, where=is_dot[k])
-        value = mantissa / 10.0 ** frac
-        value[neg] *= -1.0
-        parts.append((value, wrong, neg, dots > 0))
     values = np.zeros(n_tok)
     bad = np.ones(n_tok, bool)
     negative = np.zeros(n_tok, bool)
     dotted = np.zeros(n_tok, bool)
-    if parts:
-        for out, k in ((values, 0), (bad, 1), (negative, 2), (dotted, 3)):
-            out[idx] = np.concatenate([part[k] for part in parts])
+    if not len(idx):
+        return values, bad, negative, dotted
+    lengths = length[idx]
+    w = int(lengths.max())
+    padded = np.concatenate([b, np.zeros(w, np.uint8)])  # a row may run past the chunk's end
+    # (w, tokens): one row per character position, each a long contiguous array.
+    starts = at[idx]
+    rows = np.empty((w, len(idx)), np.uint8)
+    for k in range(w):
+        np.take(padded, starts + k, out=rows[k])
+    inside = np.arange(w)[:, None] < lengths
+    d = rows - np.uint8(48)  # wraps around below '0'
+    is_digit = (d < 10) & inside
+    is_dot = (rows == 46) & inside
+    neg = rows[0] == 45
+    n_digits = is_digit.sum(axis=0, dtype=np.int16)
+    dots = is_dot.sum(axis=0, dtype=np.int16)
+    stray = inside & ~(is_digit | is_dot)
+    stray[0] &= ~neg
+    wrong = stray.any(axis=0) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
+    mantissa = np.zeros(len(idx))
+    frac = np.zeros(len(idx), np.int64)
+    for k in range(w):  # Horner over the characters: exact integers below 2^53
+        np.copyto(mantissa, mantissa * 10 + d[k], where=is_digit[k])
+        np.copyto(frac, lengths - (k + 1), where=is_dot[k])  # digits after the point
+    value = mantissa / _POW10[np.minimum(frac, 22)]
+    value[neg] *= -1.0
+    values[idx], bad[idx], negative[idx], dotted[idx] = value, wrong, neg, dots > 0
     return values, bad, negative, dotted
 
 
@@ -275,18 +273,18 @@ def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotte
     toks = np.repeat(first, n_words) + (np.arange(int(n_words.sum())) - np.repeat(np.cumsum(n_words) - n_words, n_words))
     letters = [_LETTERS[c] for c in col[toks].tolist()]
     nums = values[toks].tolist()
+    text = data.decode("latin-1")  # the command parts are ASCII (any other byte made a word bad)
     out = []
+    done = []
     k = 0
     for i, n, a, b in zip(todo.tolist(), n_words.tolist(), line_starts[todo].tolist(),
                           np.minimum(nl[todo], cs[todo]).tolist()):
         name = letters[k] + str(int(nums[k]))
-        if name in _FREE_TEXT:
-            k += n
-            continue
-        params = {letters[j]: nums[j] for j in range(k + 1, k + n)}
+        if name not in _FREE_TEXT:
+            out.append((i, Command(name, dict(zip(letters[k + 1:k + n], nums[k + 1:k + n])), text[a:b].strip())))
+            done.append(i)
         k += n
-        out.append((i, Command(name, params, data[a:b].decode("ascii").strip())))
-        code[i] = -3
+    code[done] = -3
     return out
 
 
@@ -299,8 +297,10 @@ def _code_keys(codes) -> np.ndarray:
     return np.array(sorted(out), np.int64)
 
 
-def tokenise_chunk(data: bytes, first: int = 0, wanted: frozenset[str] | None = None) -> Chunk:
+def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
     """One chunk of newline-terminated lines (bytes) -> :class:`Chunk`.
+
+    ``wanted``: as :func:`read_program`'s (a set of codes, or their :func:`_code_keys`).
 
     Works on tokens -- runs of bytes that are not blanks -- so that no per-byte array wider
     than a bool is made: the machine is shared and a chunk is megabytes.
@@ -357,7 +357,10 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted: frozenset[str] | None = 
         good = (np.isin(col[first_tok], _CODE_COLS) & ~bad[first_tok] & ~dotted[first_tok] & ~negative[first_tok]
                 & (values[first_tok] < 100_000))
         keys = col[first_tok] * 100_000 + np.where(good, values[first_tok], 0).astype(np.int64)
-        code[todo[good & ~np.isin(keys, _code_keys(wanted))]] = -4
+        known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
+        spot = np.minimum(np.searchsorted(known, keys), max(len(known) - 1, 0))
+        asked = known[spot] == keys if len(known) else np.zeros(len(keys), bool)
+        code[todo[good & ~asked]] = -4
     commands = _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs)
     for i in np.flatnonzero(code == -1).tolist():  # what the words above do not cover: the full parser
         cmd = parse_line(data[line_starts[i]:nl[i]].decode("utf-8", "replace"))
