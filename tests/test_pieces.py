@@ -406,12 +406,13 @@ def test_label_marks_follow_the_machines_modes():
 
 
 def test_the_length_search_goes_on_past_a_failing_length():
-    """pieces.search: fewest pieces first, then the coarsest feasible length within the bound; a
-    length that cannot be cut into as few pieces is skipped; shorter ones when the first strays."""
-    from fourdmesh.pieces.search import Plan, search_lengths
+    """pieces.search: fewest pieces first, then the finest (or coarsest) feasible length within the
+    bound; past a feasible length coarser ones are only cut into fewer pieces; shorter lengths
+    when the first strays beyond the bound."""
+    from fourdmesh.pieces.search import PREFER, Plan, search_lengths
     from fourdmesh.pieces.split import NoCut
 
-    def run(outcomes, lengths, finer=(), coarsest=True, cap=6):
+    def run(outcomes, lengths, finer=(), mode="finest", cap=6):
         asked = []
 
         def plan_at(length, max_pieces):
@@ -426,18 +427,24 @@ def test_the_length_search_goes_on_past_a_failing_length():
                 raise NoCut("more pieces than allowed")
             return Plan(length, n, bad, 1.0, lambda: length)
 
-        found = search_lengths(lengths, finer, plan_at, 5.0, coarsest=coarsest, max_pieces=cap)
+        found = search_lengths(lengths, finer, plan_at, 5.0, mode=mode, max_pieces=cap)
         return (None if found.plan is None else found.plan.build()), asked, found.tried
 
-    # The first length has no cut; 3 pieces, then 2, then 2 again, then 2 with an infeasible edge, then beyond.
-    out = {10: "nocut", 11: (3, 0), 12: (2, 0), 13: (2, 0), 14: (2, 3), 15: "beyond", 16: (1, 0)}
-    chosen, asked, tried = run(out, [10, 11, 12, 13, 14, 15, 16])
-    assert chosen == 13  # the coarsest of the fewest-piece feasible lengths
-    assert [a for a, _ in asked] == [10, 11, 12, 13, 14, 15]  # never past the bound
-    assert [c for _, c in asked] == [6, 6, 3, 2, 2, 2]  # later lengths are not cut into more pieces
+    assert PREFER == "finest"  # as the one-piece density search
+    # No cut at the first length; then 3 pieces, 2, 2 again, 2 with an infeasible edge, 1 (only at a
+    # cap of 1), and beyond the bound.
+    out = {10: "nocut", 11: (3, 0), 12: (2, 0), 13: (2, 0), 14: (2, 3), 15: (1, 0), 16: "beyond", 17: (1, 0)}
+    lengths = [10, 11, 12, 13, 14, 16, 17]
+    chosen, asked, tried = run(out, lengths)
+    assert chosen == 12  # the finest of the fewest-piece feasible lengths
+    assert asked == [(10, 6), (11, 6), (12, 2), (13, 1), (14, 1), (16, 1)]  # then only fewer pieces; never past the bound
     assert tried[0] == "10.0 mm -> no cut into at most 6 pieces" and "beyond" in tried[-1]
-    # Bending: the finest feasible, as for one piece.
-    chosen, asked, _ = run(out, [10, 11, 12, 13], coarsest=False, cap=None)
+    chosen, asked, _ = run(out, [10, 11, 12, 13, 15, 16, 17])
+    assert chosen == 15 and asked[-1] == (15, 1)  # one piece is as few as it gets: the search stops
+    chosen, asked, _ = run(out, lengths, mode="coarsest")
+    assert chosen == 13 and [c for _, c in asked] == [6, 6, 3, 2, 2, 2]
+    # --pieces N and bending: the first feasible, as for one piece.
+    chosen, asked, _ = run(out, [10, 11, 12, 13], mode="first", cap=None)
     assert chosen == 11 and [a for a, _ in asked] == [10, 11]
     # The first length strays: shorter ones, coarse to fine, until one is feasible within the bound.
     chosen, asked, _ = run({20: "beyond", 17: "beyond", 14: (2, 1), 12: (2, 0), 10: (2, 0)}, [20, 22], [17, 14, 12, 10])

@@ -159,7 +159,7 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
     whose whole mesh (net) is within the fidelity bound: :mod:`fourdmesh.pieces.search` says
     which lengths are tried and which wins."""
     from ..pattern.density import FINER_FACTORS, SEARCH_FACTORS
-    from .search import search_lengths
+    from .search import PREFER, search_lengths
     from ..design import resolve_surface
     from ..pattern.fidelity import max_deviation_mm
     from ..mesh.decimation import default_edge_length_mm, prepare_decimation
@@ -188,7 +188,8 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
         def plan_at(length, cap):
             return _bending_try(surface, length, options, profile, pieces, max_piece, None if given else bound)
     cap = MAX_FEASIBILITY_PIECES if (pieces is None and options.method == "shrinkage") else None
-    found = search_lengths(lengths, finer, plan_at, bound, coarsest=options.method == "shrinkage", max_pieces=cap)
+    mode = PREFER if (pieces is None and options.method == "shrinkage") else "first"
+    found = search_lengths(lengths, finer, plan_at, bound, mode=mode, max_pieces=cap)
     tried, error = found.tried, found.error
     if found.plan is None:
         if given and error is not None:
@@ -207,9 +208,9 @@ def design_pieces(surface_or_path, options, profile, *, pieces: int | None = Non
     for pc in out.pieces:  # each piece's report says how far its beams are from its part of the surface
         pc.result.stage_info.update(piece_info(pc.fidelity, out.fidelity, bound, pc.name, len(out.pieces)))
     if len(tried) > 1:
-        out.notes.append("beam length searched within the fidelity bound (fewest pieces, then the "
-                         + ("coarsest" if options.method == "shrinkage" else "finest") + " feasible length): "
-                         + "; ".join(tried) + f"; chose {out.length_mm:.1f} mm")
+        rule = "the first feasible length" if mode == "first" else f"fewest pieces, then the {mode} feasible length"
+        out.notes.append(f"beam length searched within the fidelity bound ({rule}): " + "; ".join(tried)
+                         + f"; chose {out.length_mm:.1f} mm")
     out.tried = tried
     out.timings["total"] = time.perf_counter() - t0
     return out
