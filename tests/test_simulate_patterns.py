@@ -238,35 +238,22 @@ def test_a_start_on_the_target_is_one_more_candidate_and_the_lowest_energy_wins(
     print(f"\ncap branches (mJ): {energies}")
 
 
-def target_bends(pat) -> np.ndarray:
-    """Per pattern edge, the bend of the target surface along it (rad): the turn of its normal
-    in the beam's plane, positive convex seen from the flat net's top."""
-    from fourdmesh.simulate.fit import vertex_normals
-
-    v3, e = pat.vertices_3d, pat.edges
-    nrm = vertex_normals(pat.vertices, v3, e)
-    chord = v3[e[:, 1]] - v3[e[:, 0]]
-    chord /= np.linalg.norm(chord, axis=1)[:, None]
-    return np.einsum("ij,ij->i", nrm[e[:, 1]] - nrm[e[:, 0]], chord)
-
-
 def test_the_shrinkage_saddle_forms_once_its_beams_also_carry_the_target_bends(profile):
     """A finding for the design side: the same net, its beams also given the target's bend along
     them (what constraint layers give a bending actuator), forms the saddle within 1 % / 3 %
-    -- half that bend already pins it. Pure shrinkage cannot choose the saddle's orientation."""
+    -- half that bend already pins it; with the target's twist too, within 0.5 %. Pure shrinkage
+    cannot choose the saddle's orientation."""
+    from fourdmesh.simulate.encode import with_target_curvature
     from fourdmesh.simulate.morph import solve_morph
 
     pat = from_pattern(design("saddle", profile).pattern)
     n = len(pat.vertices)
-    bends = target_bends(pat)
-    for share, goal in ((0.0, None), (0.5, (1.0, 3.0)), (1.0, (1.0, 3.0))):
-        model = build_model(pat)
-        has = model.edge >= 0
-        beam_len = np.bincount(model.edge[has], weights=model.arc_mm[has], minlength=len(pat.edges))
-        model.rest_bend_rad = np.where(has, share * bends[model.edge] * model.arc_mm / beam_len[model.edge], 0.0)
+    for bend, twist, goal in ((0.0, 0.0, None), (0.5, 0.0, (1.0, 3.0)), (1.0, 0.0, (1.0, 3.0)), (1.0, 1.0, (0.5, 1.5))):
+        model = with_target_curvature(build_model(pat), pat, bend_share=bend, twist_share=twist)
         res = solve_morph(model)
         fit = best_fit(res.x[:n], pat.vertices_3d)
-        print(f"\nshrinkage saddle with {share:.1f} of the target bends: {fit.mean_pct:.2f} / {fit.max_pct:.2f} %")
+        print(f"\nshrinkage saddle with {bend:.1f} of the target bends, {twist:.1f} of its twists: "
+              f"{fit.mean_pct:.2f} / {fit.max_pct:.2f} %")
         assert res.converged
         if goal is None:
             assert fit.max_pct > 3.0  # shrinkage alone: turned (the test above)

@@ -126,6 +126,9 @@ class RodModel:
     node_rest_frac: np.ndarray | None = None  # (N,) the same at full actuation (rest lengths)
     pattern_edges: np.ndarray | None = None  # (E, 2) the pattern's edges (vertex nodes)
     solid_fraction: np.ndarray | None = None  # (m,) material per volume (sum of L_k rho_k / L): weight
+    # (m,) rest twist of each element about its axis (rad), none printed today: what a pattern
+    # would need to encode its target's geodesic torsion (see encode.py)
+    rest_twist_rad: np.ndarray | None = None
 
     def rest(self, lam: float) -> np.ndarray:
         """(m, 6) rest values of the raw strains at actuation fraction ``lam`` in [0, 1]."""
@@ -137,6 +140,8 @@ class RodModel:
         # Convex seen from above: the beam leaves its first end rising above the chord.
         rest[:, 1] = half
         rest[:, 2] = -half
+        if self.rest_twist_rad is not None:
+            rest[:, 5] = lam * self.rest_twist_rad
         return rest
 
     @property

@@ -118,7 +118,8 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
     prob = Problem(model, clamp, node_force_n)
     prob.set_force_scale(model.rest(1.0))
     s = State(model.nodes.copy(), np.tile(np.eye(3), (len(model.nodes), 1, 1)))
-    symmetric = (not np.any(model.rest_bend_rad) and not np.any(prob.force) and model.flat_in_plane)
+    symmetric = (not np.any(model.rest_bend_rad) and not np.any(prob.force) and model.flat_in_plane
+                 and (model.rest_twist_rad is None or not np.any(model.rest_twist_rad)))
     res = MorphResult(x=s.x, R=s.R, energy_mj=0.0, converged=True, newton_iterations=0, ramp_steps=0,
                       branch="none", clamped_node=clamp[0] if clamp else -1)
     k0 = None

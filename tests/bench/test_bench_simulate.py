@@ -85,3 +85,41 @@ def test_bench_morph_and_load_test_growth():
     # each Newton iteration is one factorisation plus the element work.
     assert max(r[3] / r[6] for r in rows) <= 400
     assert max(r[5] / r[6] for r in rows) <= 40
+
+
+@pytest.mark.bench
+def test_bench_lampshade_forms_rounder_unless_its_curvature_is_encoded():
+    """The lampshade (not in the default tests): pure shrinkage encodes its metric, and the net
+    settles on the least-bent shape of it -- a rounder dome of about the same Gaussian curvature.
+    Given the target's bends and twists as well, the same net forms the target."""
+    from fourdmesh.design import DesignOptions, run_design
+    from fourdmesh.simulate.encode import with_target_curvature
+    from fourdmesh.simulate.fit import best_fit
+    from fourdmesh.simulate.model import build_model
+    from fourdmesh.simulate.morph import solve_morph
+
+    profile = load_profile("stacker_s4")
+    d = run_design(samples.lampshade(), DesignOptions(allow_infeasible=True, simulate=False), profile)
+    pat = from_pattern(d.pattern)
+    n = len(pat.vertices)
+
+    def principal(p):
+        x, y, z = (p - p.mean(axis=0)).T
+        a, b, c = np.linalg.lstsq(np.column_stack([x * x, y * y, x * y, x, y, np.ones_like(x)]), z, rcond=None)[0][:3]
+        return 2 * np.linalg.eigvalsh([[a, c / 2], [c / 2, b]])
+
+    rows = {}
+    for bend, twist in ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)):
+        res = solve_morph(with_target_curvature(build_model(pat), pat, bend_share=bend, twist_share=twist))
+        fit = best_fit(res.x[:n], pat.vertices_3d)
+        rows[(bend, twist)] = (fit.mean_pct, fit.max_pct, principal(fit.fitted), res.converged)
+    tk = principal(pat.vertices_3d)
+    print(f"\nlampshade, {len(pat.edges)} beams; target principal curvatures {tk.round(5)} /mm, "
+          f"sqrt(K) {np.sqrt(tk.prod()):.5f}")
+    for (bend, twist), (mean, mx, k, conv) in rows.items():
+        print(f"  bends x{bend:.0f}, twists x{twist:.0f}: {mean:.2f} / {mx:.2f} % of the diagonal, "
+              f"principal {k.round(5)}{'' if conv else ' NOT CONVERGED'}")
+    pure, full = rows[(0.0, 0.0)], rows[(1.0, 1.0)]
+    assert pure[3] and full[3]
+    assert pure[0] > 2.0 and abs(pure[2][1] / pure[2][0]) > 0.6 > abs(tk[1] / tk[0])  # rounder than the target
+    assert full[0] <= 1.0 and full[1] <= 3.0
