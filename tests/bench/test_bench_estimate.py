@@ -3,13 +3,20 @@
     python3 -m pytest -m bench -s -q tests/bench/test_bench_estimate.py
 
 Issue 14's figure: the estimate of any file within 3x the reference, measured in the same run
-(the machine is shared and noisy), on two inputs written here:
+(the machine is shared and noisy), on these inputs:
 
+* ``pattern``: the pattern.gcode of ``fourdmesh design sample:leaf`` (436k lines);
 * ``raster``: 300k lines as fourdmesh writes them -- short serpentine rows, links, retracts,
   Z hops, layer comments and M73 progress;
 * ``sliced``: 300k lines as a slicer with arc fitting writes them (PrusaSlicer-like):
   ``;TYPE:``/``;WIDTH:`` comments, G2/G3 with I/J, moves with F first or last, ``G1 F`` alone,
-  M204 per feature, M106 fan and ``G92 E0`` with absolute E every layer.
+  M204 per feature, M106 fan and ``G92 E0`` with absolute E every layer;
+* ``cura``: Cura-like, CRLF line ends, ``;MESH:`` comments, ``G0 F.. X..`` travels with
+  trailing comments, M106/M107, tool changes, M117;
+* ``relative``: G91/M83 moves, G2/G3 by R and I/J, G92 X0 Y0 E0 resets, G4 dwells, M204 S,
+  M220 and G90 stretches -- a followed command every sixth line;
+* ``commands``: two lines in three not a move: M117 text, M73, M105, M106, M104, comments,
+  blank lines, host-log ``N.. *cs`` lines, lower-case and bare modal moves.
 
 And an independent check, when a Klipper checkout is at hand: the same moves through
 Klipper's own planner (``klippy.py`` in batch mode, a host-process MCU dictionary), with the
@@ -99,6 +106,115 @@ def sliced_file(path, n=N_LINES):
     path.write_text("\n".join(out[:n]) + "\n")
 
 
+def cura_file(path, n=N_LINES):
+    """Cura-like: CRLF, ;MESH/;TYPE comments, G0 with F first, inline comments, M106/M107 often, T0/T1."""
+    rng = np.random.default_rng(5)
+    out = [";FLAVOR:Marlin", ";Generated with Cura_SteamEngine 5.0", "M140 S60", "M105", "M190 S60", "M104 S200",
+           "M105", "M109 S200", "M82 ;absolute extrusion mode", "G28 ;Home",
+           "G1 Z15.0 F6000 ;Move the platform down 15mm", "G92 E0", "G1 F200 E3", "G92 E0", "M117 Printing...", "M107"]
+    e, layer, z = 0.0, 0, 0.3
+    while len(out) < n:
+        out += [f";LAYER:{layer}", "M107" if layer == 0 else "M106 S255",
+                f"G0 F6000 X{rng.uniform(50, 150):.3f} Y{rng.uniform(50, 150):.3f} Z{z:.2f}",
+                ";TYPE:WALL-OUTER", f";MESH:part_{layer % 3}.stl"]
+        if layer % 7 == 3:
+            out += ["T1", "M104 T1 S205", "G92 E0", "T0"]
+        x, y = 100.0, 100.0
+        for k in range(int(rng.integers(200, 600))):
+            r = rng.random()
+            if r < 0.75:
+                x, y = x + rng.uniform(-5, 5), y + rng.uniform(-5, 5)
+                e += 0.05 * rng.uniform(0.5, 2)
+                out.append(f"G1 X{x:.3f} Y{y:.3f} E{e:.5f}")
+            elif r < 0.85:
+                out.append(f"G0 X{x + rng.uniform(-20, 20):.3f} Y{y + rng.uniform(-20, 20):.3f}  ; travel")
+            elif r < 0.9:
+                out.append(f"G1 F{rng.choice([1500, 1800, 2700])} E{e - 6.5:.5f}")
+                out.append(f"G1 F{rng.choice([1500, 1800, 2700])} E{e:.5f}")
+            elif r < 0.95:
+                out.append(";TYPE:" + rng.choice(["FILL", "SKIN", "WALL-INNER", "SUPPORT"]))
+            else:
+                out.append(f"M106 S{int(rng.integers(0, 256))}")
+        layer, z = layer + 1, round(z + 0.2, 2)
+        out.append(f";TIME_ELAPSED:{layer * 37.5:.6f}")
+    out += ["M140 S0", "M107", "G91", "G1 E-2 F2700", "G1 E-2 Z0.2 F2400", "G1 X5 Y5 F3000", "G1 Z10", "G90", "M84",
+            "M82", "M104 S0"]
+    path.write_bytes(("\r\n".join(out[:n]) + "\r\n").encode())
+
+def relative_file(path, n=N_LINES):
+    rng = np.random.default_rng(7)
+    out = ["G28", "G21", "G91", "M83", "G1 Z5 F600"]
+    while len(out) < n:
+        r = rng.random()
+        if r < 0.6:
+            out.append(f"G1 X{rng.uniform(-3, 3):.4f} Y{rng.uniform(-3, 3):.4f} E{rng.uniform(0, 0.2):.5f}")
+        elif r < 0.7:
+            out.append(f"G2 X{rng.uniform(-3, 3):.3f} Y{rng.uniform(-3, 3):.3f} R{rng.uniform(3, 8):.3f} E0.1")
+        elif r < 0.75:
+            out.append(f"G3 X{rng.uniform(-3, 3):.3f} Y{rng.uniform(-3, 3):.3f} I{rng.uniform(-3, 3):.3f} "
+                       f"J{rng.uniform(-3, 3):.3f}")
+        elif r < 0.8:
+            out.append(f"G0 X{rng.uniform(-10, 10):.2f} Y{rng.uniform(-10, 10):.2f} F{rng.choice([3000, 6000, 9000])}")
+        elif r < 0.83:
+            out.append("G92 X0 Y0 E0")
+        elif r < 0.85:
+            out.append(f"G4 P{int(rng.integers(0, 50))}")
+        elif r < 0.9:
+            out.append(f"G1 Z{rng.uniform(-0.2, 0.2):.3f}")
+        elif r < 0.93:
+            out.append(f"M204 S{rng.choice([500, 1000, 1500])}")
+        elif r < 0.96:
+            out += ["G90", f"G1 X{rng.uniform(50, 200):.2f} Y{rng.uniform(50, 200):.2f}", "G91"]
+        else:
+            out.append(f"M220 S{rng.choice([80, 100, 120])}")
+    path.write_text("\n".join(out[:n]) + "\n")
+
+
+def commands_file(path, n=N_LINES):
+    rng = np.random.default_rng(9)
+    out = ["G28", "G90", "M82", "G92 E0"]
+    e, k = 0.0, 1
+    while len(out) < n:
+        r = rng.random()
+        if r < 0.35:
+            e += 0.03
+            out.append(f"G1 X{rng.uniform(10, 200):.3f} Y{rng.uniform(10, 200):.3f} E{e:.5f} F{rng.choice([1200, 3000])}")
+        elif r < 0.45:
+            out.append(f"M117 Layer {k} of many; 50%")
+        elif r < 0.55:
+            out.append(f"M73 P{k % 100} R{1000 - k % 1000}")
+        elif r < 0.65:
+            out.append("; " + "x" * int(rng.integers(5, 60)))
+        elif r < 0.7:
+            out.append("")
+        elif r < 0.75:
+            out.append(f"N{k} G1 X{rng.uniform(10, 200):.2f} Y{rng.uniform(10, 200):.2f}*{int(rng.integers(0, 255))}")
+        elif r < 0.8:
+            out.append("M105")
+        elif r < 0.85:
+            out.append(f"M106 S{int(rng.integers(0, 256))}")
+        elif r < 0.9:
+            out.append(f"G1 X{rng.uniform(10, 200):.3f} Y{rng.uniform(10, 200):.3f} ; comment after move")
+        elif r < 0.93:
+            out.append(f"M104 S{int(rng.integers(190, 220))}")
+        elif r < 0.96:
+            out.append(f"G1 x{rng.uniform(10, 200):.3f} y{rng.uniform(10, 200):.3f}")
+        else:
+            out.append(f"X{rng.uniform(10, 200):.3f} Y{rng.uniform(10, 200):.3f}")
+        k += 1
+    path.write_text("\n".join(out[:n]) + "\n")
+
+
+def pattern_file(path):
+    """Our own output: the built-in leaf's pattern.gcode, designed here."""
+    import shutil
+    import sys
+    out = path.parent / "leaf"
+    subprocess.run([sys.executable, "-m", "fourdmesh", "design", "sample:leaf", "-o", str(out)], check=True,
+                   capture_output=True)
+    shutil.copy(out / "pattern.gcode", path)
+
+
 def split_loop(path) -> int:
     words = 0
     with open(path) as fh:
@@ -116,11 +232,15 @@ def best_of(n, fn):
     return best, out
 
 
-@pytest.mark.parametrize("kind", ["raster", "sliced"])
+KINDS = {"pattern": pattern_file, "raster": raster_file, "sliced": sliced_file, "cura": cura_file,
+         "relative": relative_file, "commands": commands_file}
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
 def test_bench_estimate_against_a_split_loop(tmp_path, kind):
     profile = load_profile("stacker_s4")
     path = tmp_path / f"{kind}.gcode"
-    (raster_file if kind == "raster" else sliced_file)(path)
+    KINDS[kind](path)
     # Interleaved, best of several: the machine is shared, and the load hits numpy's memory
     # traffic harder than the reference's short loop, so take many.
     t_ref = t_est = math.inf
@@ -131,10 +251,11 @@ def test_bench_estimate_against_a_split_loop(tmp_path, kind):
         t, est = best_of(1, lambda: estimate_file(path, profile))
         t_est = min(t_est, t)
     ratio = t_est / t_ref
-    print(f"\n{kind}: {N_LINES} lines, {path.stat().st_size / 1e6:.1f} MB; estimate {t_est:.3f} s, split loop "
-          f"{t_ref:.3f} s: ratio {ratio:.2f} (target <= 3); print time {est.time_s / 3600:.2f} h, "
+    load = os.getloadavg()[0]
+    print(f"\n{kind}: {est.lines} lines, {path.stat().st_size / 1e6:.1f} MB; estimate {t_est:.3f} s, split loop "
+          f"{t_ref:.3f} s: ratio {ratio:.2f} (target <= 3), load {load:.1f}; print time {est.time_s / 3600:.2f} h, "
           f"{est.moves} moves, {est.layers} layers")
-    assert est.moves > 0.8 * N_LINES * (0.9 if kind == "raster" else 0.7)
+    assert est.moves > 0.3 * est.lines
     assert ratio <= 3.0
 
 
