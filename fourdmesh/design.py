@@ -158,7 +158,27 @@ def resolve_surface(surface_or_path, units: str = "mm"):
         if units != "mm":  # a sample has no file units; scaling it silently would surprise
             raise UserError(f"--units {units} applies to mesh files; built-in samples are in mm (drop --units)")
         return makers[name]()
-    return load_surface(text, units=units)
+    surface = load_surface(text, units=units)
+    check_scale(surface, units)
+    return surface
+
+
+# A printable 4DMesh part is tens to hundreds of mm across (the paper's largest, a chair, ~0.5 m, in pieces).
+# Far outside these, the file is almost surely in other units than it was read in.
+SMALLEST_DIAGONAL_MM = 1.0
+LARGEST_DIAGONAL_MM = 100_000.0
+
+
+def check_scale(surface, units: str = "mm") -> None:
+    """Refuse a surface whose size says its units are wrong, before any work is spent on it."""
+    v = surface.vertices
+    diagonal = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+    if SMALLEST_DIAGONAL_MM <= diagonal <= LARGEST_DIAGONAL_MM:
+        return
+    where = surface.source or "the surface"
+    size = "small" if diagonal < SMALLEST_DIAGONAL_MM else "large"
+    raise UserError(f"{where}: the surface is {diagonal:.3g} mm across (read in {units}), too {size} for a "
+                    "printed part: is the file in other units? give --units mm|cm|m|in")
 
 
 # -- calibration ----------------------------------------------------------------------
