@@ -121,6 +121,11 @@ class Material(_Strict):
     glass_transition_c: float = Field(65, gt=0)
     # The bending method's reach: the paper's largest principal curvature for PLA (0.022/mm).
     max_bending_curvature_per_mm: float = Field(0.022, gt=0, lt=1)
+    # The printed beams' elasticity and strength, for the morph prediction and the load test
+    # (fourdmesh simulate). The paper's space-frame FEA used PLA's E = 3.5 GPa and nu = 0.36.
+    youngs_modulus_mpa: float = Field(3500, gt=0, le=500_000, description="Young's modulus E of the printed beams")
+    poisson_ratio: float = Field(0.36, ge=0, lt=0.5)
+    tensile_strength_mpa: float = Field(50, gt=0, le=5_000, description="the load test's safety factor is against this")
 
 
 class Temperatures(_Strict):

@@ -39,7 +39,9 @@ process:
   passive_end_mm: null  # passive block at each beam end; null: one line width, 0: none
   extrusion_multiplier: 1.0
   fan_percent: 100
-material: {name: PLA, density_g_cm3: 1.24, glass_transition_c: 65}
+# E, nu and strength drive `fourdmesh simulate` (the paper's PLA: 3.5 GPa, 0.36; 50 MPa tensile).
+material: {name: PLA, density_g_cm3: 1.24, glass_transition_c: 65,
+           youngs_modulus_mpa: 3500, poisson_ratio: 0.36, tensile_strength_mpa: 50}
 temperatures:
   hotend_c: 210
   bed_c: 60

@@ -125,3 +125,19 @@ def test_passive_ends_come_from_the_profile(tmp_path):
     path = tmp_path / "ends.yaml"
     path.write_text("name: Ends\ninherits: generic_marlin\nprocess:\n  passive_end_mm: 1.5\n")
     assert passive_end_mm(load_profile(path)) == 1.5
+
+
+def test_the_material_gives_the_simulation_its_elasticity_and_strength(tmp_path):
+    """A PETG-like material in a user profile reaches the load test; an impossible Poisson ratio is one line."""
+    from fourdmesh.simulate.model import material_from_profile
+
+    shipped = material_from_profile(load_profile("stacker_s4"))
+    assert (shipped.e_mpa, shipped.nu, shipped.strength_mpa) == (3500.0, 0.36, 50.0)  # the paper's PLA
+    path = tmp_path / "petg.yaml"
+    path.write_text("inherits: stacker_s4\nname: S4 PETG\n"
+                    "material: {name: PETG, youngs_modulus_mpa: 2100, poisson_ratio: 0.4, tensile_strength_mpa: 45}\n")
+    mat = material_from_profile(load_profile(path))
+    assert (mat.e_mpa, mat.nu, mat.strength_mpa) == (2100.0, 0.4, 45.0) and "PETG" in mat.source
+    path.write_text("inherits: stacker_s4\nname: S4 odd\nmaterial: {poisson_ratio: 0.7}\n")
+    with pytest.raises(ProfileError, match="poisson_ratio"):
+        load_profile(path)
