@@ -236,3 +236,27 @@ def test_trapezoid_helper_is_symmetric_and_continuous():
     assert full == pytest.approx(2 * vc / a)
     assert trapezoid_time_s(10.0 - 1e-9, 0, 0, vc, a) == pytest.approx(full, rel=1e-6)
     assert trapezoid_time_s(5.0, 20, 60, vc, a) == pytest.approx(trapezoid_time_s(5.0, 60, 20, vc, a))
+
+
+def test_cli_warns_once_per_kind_of_unsafe_gcode_and_still_answers(tmp_path, capsys):
+    """What print refuses (outside the volume, over a temperature limit), estimate says in one
+    line per kind, with the count and the first line, and exits 0; a safe file gets no word."""
+    path = tmp_path / "unsafe.gcode"
+    path.write_text("G28\nG90\nM104 S999\nG1 X1e9 F3000\nG1 X10 Y10\nG1 X300\nM140 S200\nM109 S300\n"
+                    "G20\nG1 X100\nG21\nG91\nG1 Y-50\n")
+    assert main(["estimate", str(path)]) == 0  # stacker_s4: 520 x 320 mm, hotend 285 C, bed 100 C
+    captured = capsys.readouterr()
+    warnings = [l for l in captured.err.splitlines() if "warning" in l]
+    assert len(warnings) == 3 and "time:" in captured.out
+    volume, hotend, bed = warnings
+    assert "3 moves outside the build volume" in volume and "line 4: move to X1e+09" in volume
+    assert "2 hotend temperatures over the limit" in hotend and "line 3" in hotend and "999 C" in hotend
+    assert "1 bed temperature over the limit" in bed and "line 7" in bed
+    assert main(["estimate", str(path), "--json", "--profile", "generic_marlin"]) == 0  # 220 mm, X300 too
+    data = json.loads(capsys.readouterr().out)
+    assert len(data["warnings"]) == 3 and data["warnings"][0].startswith("4 moves outside the build volume")
+    safe = tmp_path / "safe.gcode"
+    safe.write_text("G28\nG90\nM104 S215\nM140 S60\nG1 X100 Y100 F3000\nG91\nG1 X-50\n")
+    assert main(["estimate", str(safe), "--json"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["warnings"] == [] and "warning" not in out.err

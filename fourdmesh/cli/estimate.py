@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 ORDER = 30
 
@@ -22,6 +23,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..fabrication.estimate import estimate_file
+    from ..fabrication.safety import open_gcode_text, safety_warnings
     from ..report import hms
     from ..fabrication.gcode import weight_g
     from ..profile import load_profile
@@ -29,8 +31,13 @@ def run(args) -> int:
     profile = load_profile(args.profile)
     est = estimate_file(args.file, profile)
     grams = weight_g(profile, est.filament_mm)
+    with open_gcode_text(args.file) as fh:  # an estimate still answers; it says what print would refuse
+        warnings = safety_warnings(fh, profile)
+    for line in warnings:
+        print(f"fourdmesh: warning: {args.file}: {line}", file=sys.stderr)
     if args.json:
-        data = {"file": args.file, "profile": profile.name, **est.as_dict(), "weight_g": round(grams, 2)}
+        data = {"file": args.file, "profile": profile.name, **est.as_dict(), "weight_g": round(grams, 2),
+                "warnings": warnings}
         print(json.dumps(data, indent=2))
         return 0
     print(f"file:      {args.file}")

@@ -36,6 +36,38 @@ class Violation:
     def __str__(self) -> str:
         return f"line {self.line_no}: {self.problem} ({self.text})"
 
+    @property
+    def kind(self) -> str:
+        """``volume``, ``hotend``, ``bed`` or ``number``: what sort of problem this is."""
+        if "build volume" in self.problem:
+            return "volume"
+        if self.problem.startswith(("hotend", "bed")):
+            return self.problem.split()[0]
+        return "number"
+
+
+_KIND_WORDS = {"volume": ("move outside the build volume", "moves outside the build volume"),
+               "hotend": ("hotend temperature over the limit", "hotend temperatures over the limit"),
+               "bed": ("bed temperature over the limit", "bed temperatures over the limit"),
+               "number": ("move without a valid number", "moves without a valid number")}
+
+
+def safety_warnings(lines: Iterable[str], profile) -> list[str]:
+    """One line per kind of problem the pre-send scan finds in ``lines`` (a file's text),
+    with how many and the first: what ``print`` would refuse, for commands that only read."""
+    first: dict[str, Violation] = {}
+    count: dict[str, int] = {}
+    for v in scan_safety(lines, limits_from_profile(profile), max_violations=math.inf):
+        first.setdefault(v.kind, v)
+        count[v.kind] = count.get(v.kind, 0) + 1
+    out = []
+    for kind, (one, many) in _KIND_WORDS.items():
+        if kind in count:
+            n = count[kind]
+            out.append(f"{n} {one if n == 1 else many} for '{profile.name}', the first at {first[kind]}; "
+                       f"fourdmesh print would refuse this file")
+    return out
+
 
 def limits_from_profile(profile) -> SafetyLimits:
     v = profile.build_volume
