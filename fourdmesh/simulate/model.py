@@ -12,6 +12,11 @@ is fastened rigidly to its joint node's frame.
   rule of mixtures of a rectilinear infill (a deliberate simplification: it makes porous
   joints and porous beams softer in proportion to their material, not by a lattice law).
   Vertices joined by two beams carry a solid corner block, so there ``rho = 1``.
+  As printed, the beams' mitred ends also meet each other on the bisectors and fuse there
+  (2.5 mm of seam a side at a bending net's crossing, 4-6 mm in a shrinkage net), so the
+  crossing is solid round its porous core: no free hinge in any direction. This model (a rigid
+  node, the core's zone at ``rho``, the rest of the beam solid) is, if anything, a little softer
+  than that crossing. A joint that turns freely is a different print (test_simulate_patterns).
   A zone too short for an element of its own shares one with its neighbour, and that element
   is a *stepped* beam: its axial and twist compliances add (``L / rho``), and its end-rotation
   stiffness is the exact one of the stepped section (:mod:`.rods`), so a soft zone at a beam's
