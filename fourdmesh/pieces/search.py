@@ -60,7 +60,8 @@ def search_lengths(lengths, finer, plan_at: Callable, bound_mm: float, *, mode: 
             plan = plan_at(length, cap)
         except NoCut as exc:  # at this length no cut does as well: a coarser one has longer beams
             error = exc
-            tried.append(f"{length:.1f} mm -> no cut" + (f" into at most {cap} pieces" if cap else ""))
+            tried.append(f"{length:.1f} mm -> no cut" + ("" if not cap else " into one piece" if cap == 1 else
+                                                      f" into at most {cap} pieces"))
             return "nocut"
         if plan is None:
             tried.append(f"{length:.1f} mm -> beyond the fidelity bound {bound_mm:.2f} mm")
