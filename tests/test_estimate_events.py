@@ -179,6 +179,6 @@ def test_the_tokeniser_leaves_unwanted_codes_unparsed():
              "M862.3 P \"MK3\"", "; c"]
     (all_,) = read_program(lines)
     (some,) = read_program(lines, frozenset({"G92", "M204", "G1"}))
-    assert some.code.tolist() == [-4, -4, -1, -1, 1, -4, -4, -1, -1, -1, -2]
-    assert [c for c in all_.commands if c[0] in (2, 3, 7, 8)] == some.commands[:4]
+    assert some.code.tolist() == [-4, -4, -1, -1, 1, -4, -4, 1, -1, -1, -2]  # "g1 x2": a plain move
+    assert [c for c in all_.commands if c[0] in (2, 3, 8, 9)] == some.commands
     assert all_.code[some.code != -4].tolist() == some.code[some.code != -4].tolist()

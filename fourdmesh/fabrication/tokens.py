@@ -130,6 +130,8 @@ _LETTER_COL[ord("G")] = len(COLUMNS)
 _LETTERS = COLUMNS + "G" + "".join(c for c in "ABCDHKLMNOPQSTUVW" if c not in COLUMNS)  # by column
 for _i, _c in enumerate(_LETTERS[len(COLUMNS) + 1:], len(COLUMNS) + 1):
     _LETTER_COL[ord(_c)] = _i
+for _c in _LETTERS:  # the parser reads "g1 x5" as "G1 X5": so do the arrays
+    _LETTER_COL[ord(_c.lower())] = _LETTER_COL[ord(_c)]
 _CODE_COLS = (_LETTERS.index("G"), _LETTERS.index("M"), _LETTERS.index("T"))
 _LAYER_COMMENT = re.compile(rb";[ \t]*LAYER(_CHANGE|:)")
 CHUNK_LINES = 65536  # lines of a chunk from an iterable of lines
@@ -244,11 +246,16 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     stray = inside & ~(is_digit | is_dot)
     stray[0] &= ~neg
     wrong = stray.any(axis=0) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
+    # Horner over the characters (a digit: times ten plus it; anything else: times one plus
+    # nothing): exact integers below 2^53.
+    step = np.where(is_digit, 10.0, 1.0)
+    digit = np.where(is_digit, d, np.uint8(0))
     mantissa = np.zeros(len(idx))
-    frac = np.zeros(len(idx), np.int64)
-    for k in range(w):  # Horner over the characters: exact integers below 2^53
-        np.copyto(mantissa, mantissa * 10 + d[k], where=is_digit[k])
-        np.copyto(frac, lengths - (k + 1), where=is_dot[k])  # digits after the point
+    for k in range(w):
+        mantissa *= step[k]
+        mantissa += digit[k]
+    # Digits after the point: the characters after the dot's position (else the word is bad).
+    frac = ((lengths - 1 - np.arange(w)[:, None]) * is_dot).sum(axis=0)
     value = mantissa / _POW10[np.minimum(frac, 22)]
     value[neg] *= -1.0
     values[idx], bad[idx], negative[idx], dotted[idx] = value, wrong, neg, dots > 0
