@@ -109,11 +109,17 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     target = decimation.target_faces(surface, None, None)
     _reference(path, target)  # warm-up: imports, file cache
     t_ref, t_design, t_load, result = np.inf, np.inf, np.inf, None
-    c_ref, c_design = np.inf, np.inf
+    c_ref, c_design, t_serial = np.inf, np.inf, np.inf
     load_avg = os.getloadavg()
     for k in range(REPEATS):  # interleaved, so machine load hits both alike
         wall, cpu = _reference(path, target)
         t_ref, c_ref = min(t_ref, wall), min(c_ref, cpu)
+        # Before the overlap: every stage in this process, one after the other (same outputs).
+        monkeypatch.setenv("FOURDMESH_NO_FORK", "1")
+        t = time.perf_counter()
+        write_outputs(run_design(path, options, profile), tmp_path / f"serial{k}")
+        t_serial = min(t_serial, time.perf_counter() - t)
+        monkeypatch.delenv("FOURDMESH_NO_FORK")
         t, c = time.perf_counter(), _cpu()
         run = run_design(path, options, profile)
         write_outputs(run, tmp_path / f"out{k}")
@@ -138,6 +144,8 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
           f"{load_avg[0]:.2f} {load_avg[1]:.2f} {load_avg[2]:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
     print(f"  CPU seconds: design {c_design:.2f} (with its children) | reference {c_ref:.2f} | "
           f"ratio {c_design / c_ref:.2f}")
+    print(f"  without the overlap (FOURDMESH_NO_FORK=1: every stage in turn, in this process): "
+          f"{t_serial:.2f} s, ratio {t_serial / t_ref:.2f}")
     print(f"  load + decimate stages {front:.2f} s: ratio {front / t_ref:.2f} to the same reference | "
           f"load_surface alone {t_load:.2f} s")
     print(f"  stages (s) of that run: {stages}, outputs written + other {rest:.2f} (fidelity and simulate: "
