@@ -176,11 +176,10 @@ def test_layers_without_comments_are_counted_from_z(profile):
 
 def test_streams_in_constant_memory(profile, tmp_path, monkeypatch):
     """Memory is bounded by the chunk and the batches, not by the file: shrunk here to show it."""
-    from fourdmesh.fabrication import estimate, tokens as gcode_tokens, planner
+    from fourdmesh.fabrication import planner, tokens as gcode_tokens
 
     monkeypatch.setattr(gcode_tokens, "CHUNK_BYTES", 1 << 14)
     monkeypatch.setattr(planner, "_BATCH", 1024)
-    monkeypatch.setattr(estimate, "_PUSH_MOVES", 1024)
 
     def peak(n):
         path = tmp_path / f"r{n}.gcode"

@@ -315,7 +315,7 @@ def test_one_long_move_is_its_closed_form(profile):
 
 def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
     """The batches (planner runs, reader pushes, file chunks) never change a number."""
-    from fourdmesh.fabrication import estimate, machine, planner
+    from fourdmesh.fabrication import planner, tokens
 
     rng = np.random.default_rng(11)
     dx, dy, dz, de, feed = raster_moves(rng, 3000)
@@ -327,8 +327,7 @@ def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
             lines += [";LAYER_CHANGE", "M204 P900 T1500", "G4 P50", "M106 S200", "G92 E0"]
     whole = estimate_lines(lines, profile, checkpoint_every=97)
     monkeypatch.setattr(planner, "_BATCH", 7)
-    monkeypatch.setattr(estimate, "_PUSH_MOVES", 13)
-    monkeypatch.setattr(machine, "CHUNK_LINES", 101)
+    monkeypatch.setattr(tokens, "CHUNK_LINES", 101)
     small = estimate_lines(lines, profile, checkpoint_every=97)
     assert (small.time_s, small.filament_mm, small.checkpoints, small.moves, small.layers) == \
         (whole.time_s, whole.filament_mm, whole.checkpoints, whole.moves, whole.layers)
@@ -362,7 +361,6 @@ def test_numeric_moves_in_any_slice_size_equal_the_text(profile, monkeypatch):
     text = estimate_lines(head + body + tail, profile, checkpoint_every=50)
     whole = numeric()
     monkeypatch.setattr(estimate, "CHUNK_LINES", 7)
-    monkeypatch.setattr(estimate, "_PUSH_MOVES", 11)
     sliced = numeric()
     for est in (whole, sliced):
         assert (est.time_s, est.filament_mm, est.checkpoints, est.layers) == \

@@ -12,6 +12,13 @@ the planner (M400, M109, M190, G28, G29) force a stop. Heating (M109/M190) is es
 apart from the motion time from assumed heating rates, because it depends on the machine
 and the room more than on the file.
 
+A chunk goes to the planner in one call, whatever commands it holds: the modal commands
+travel inside the machine's run (:meth:`Machine.program`), a stop is a zero-length block in
+the planner's arrays, M204/M220 are per-move settings, and a heater command reads the
+planner's clock where it stands (resolved once those blocks run). Only an M201/M203/M205
+that changes a limit cuts the chunk. So the per-line work is numpy's, not Python's, on any
+mix of commands (tests hold it to one command at a time).
+
 Streams: memory is bounded by a chunk and the planner's batch, whatever the file's length.
 
 A program generator that has its moves as numbers (:mod:`fourdmesh.fabrication.gcode`) feeds them to
@@ -40,7 +47,6 @@ DEFAULT_FEED_MM_MIN = 1500.0
 HOTEND_HEAT_C_PER_S = 2.0
 BED_HEAT_C_PER_S = 0.5
 AMBIENT_C = 25.0
-_PUSH_MOVES = 1 << 15  # moves gathered before they go to the planner
 _SETTINGS = ("M201", "M203", "M205")
 _STOPS = ("G28", "G29", "M400")
 _IN_RUN = ("G92", "M204", "M220")
