@@ -99,7 +99,7 @@ class CommandsMixin:
 
     # ---- motion ----------------------------------------------------------------------------
     def _gc_G1(self, words, t):
-        if "E" in words and self.hotend.temp_at(t) < self.cfg.extrude_min_c:
+        if "E" in words and self.cfg.extrude_min_c > 0 and self.hotend.temp_at(t) < self.cfg.extrude_min_c:
             words = self._cold_extrusion(words)
         duration_s = self.motion.linear_move(words)
         if duration_s <= 0:

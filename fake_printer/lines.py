@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 MAX_CMD_SIZE = 96  # Marlin's line buffer; the rest of a longer line is skipped
 _INT_RE = re.compile(rb"\s*([+-]?\d+)")
+_N_PREFIX_RE = re.compile(r"N[+-]?\d*\s*")
 _EMERGENCY_RE = re.compile(rb"^[ ]*(?:N[0-9 -]*)?M(108|112|410)(?![0-9])")
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
@@ -48,7 +49,7 @@ class LinesMixin:
             if len(self._ep_line) < 24:
                 self._ep_line.append(byte)
             return False
-        m = _EMERGENCY_RE.match(bytes(self._ep_line))
+        m = _EMERGENCY_RE.match(bytes(self._ep_line)) if b"M" in self._ep_line else None
         self._ep_line.clear()
         if not m or self.state != "running":
             return False
@@ -165,8 +166,7 @@ def _command_text(line: bytes) -> str:
     """The command without its N<n> prefix and *<checksum> suffix (GCodeParser::parse)."""
     text = line.decode("latin-1")
     if text.startswith("N"):
-        m = re.match(r"N[+-]?\d*\s*", text)
-        text = text[m.end() :]
+        text = text[_N_PREFIX_RE.match(text).end() :]
     star = text.rfind("*")
     if star >= 0:
         text = text[:star]

@@ -23,10 +23,13 @@ from .fsutil import atomic_writer
 
 DEMO_DIR = "fourdmesh-demo"
 DEMO_PROFILE = "stacker_s4"
-# Real seconds per simulated second. The pattern's layers take ~9 simulated minutes each;
-# at 0.002 their motion takes ~1 s of the ~12 s the serial exchange needs for them, so the
-# screen still shows heating and realistic pacing without making anyone wait for motion.
-DEFAULT_TIME_SCALE = 0.002
+# Real seconds per simulated second: the simulated printer's own motion for the whole pattern
+# (40,789 simulated seconds: it stops at every corner, as its model has no junction speeds)
+# then takes 20 s, under the time the serial exchange needs for the pattern's ~436k lines, so
+# the screen still shows heating and realistic pacing without making anyone wait for motion.
+# (At 0.002, the scale before the exchange got faster, motion alone took 82 s: more than the
+# exchange, and with the design and the heating more than the demo's 90 s.)
+DEFAULT_TIME_SCALE = 0.0005
 DEFAULT_LAYERS = None  # the whole print; --layers N for a quick look
 # Heaters of the simulated printer, degrees per REAL second: a few seconds of "heating" on the
 # screen (a real hotend takes a minute or two), whatever the time scale.

@@ -94,3 +94,55 @@ def test_pace_and_checkpoints():
     assert pace_remaining(10.0, 0.25) == pytest.approx(30.0)
     assert pace_remaining(0.3, 0.25) is None                 # too early to have a pace
     assert pace_remaining(5.0, 0.005) is None                # too little done to have a pace
+
+
+def _run_pace(rate_at, *, rebase_at=None, total_lines=100_000, dt=0.2, eta=None):
+    """Feed a WallPace samples of a job whose lines go at ``rate_at(fraction)`` lines per
+    streamed second; [(fraction, ETA, real remaining)] with the real remaining computed after."""
+    from fourdmesh.printer.eta import WallPace
+
+    pace, t, line, out = WallPace(), 0.0, 0, []
+    while line < total_lines:
+        f = line / total_lines
+        if rebase_at is not None and f >= rebase_at:
+            pace.rebase()
+            rebase_at = None
+        wall, _ = pace.sample(eta, line, f, t)
+        out.append((f, wall, t))
+        line = min(total_lines, line + int(rate_at(f) * dt))
+        t += dt
+    return [(f, wall, t - at) for f, wall, at in out]
+
+
+def test_wall_pace_measures_from_the_end_of_the_start_up_work():
+    # The first 15 % go at half speed (the host counted and estimated the file meanwhile); then
+    # the job says so: from 25 % on the ETA is the pace of the rest, not of the start.
+    samples = _run_pace(lambda f: 2500 if f < 0.15 else 5000, rebase_at=0.15)
+    late = [(f, eta, real) for f, eta, real in samples if f >= 0.25 and real >= 2]
+    assert late and max(abs(eta - real) / real for f, eta, real in late) < 0.05
+    # Without the word from the host the slow start weighs on the ETA much longer.
+    stale = _run_pace(lambda f: 2500 if f < 0.15 else 5000)
+    at_25 = next(eta / real for f, eta, real in stale if f >= 0.25)
+    assert at_25 > 1.15
+
+
+def test_wall_pace_ignores_a_rebase_before_its_origin_and_follows_a_change_of_pace():
+    # Told at once (a small file: the estimate was ready before the first 1 %): nothing moves.
+    samples = _run_pace(lambda f: 4000, rebase_at=0.0)
+    assert max(abs(eta - real) / real for f, eta, real in samples if f >= 0.10 and real >= 2) < 0.03
+    # The machine gets busier at 50 %: within a stretch the ETA moves most of the way.
+    samples = _run_pace(lambda f: 5000 if f < 0.5 else 3000)
+    err = [(f, abs(eta - real) / real) for f, eta, real in samples if real >= 2 and f >= 0.10]
+    assert max(e for f, e in err if f >= 0.65) < 0.20
+    # A stretch of one second at a third of the speed moves the ETA by at most half of it.
+    samples = _run_pace(lambda f: 1500 if 0.40 <= f < 0.41 else 4500)
+    assert max(abs(eta - real) / real for f, eta, real in samples if f >= 0.10 and real >= 2) < 0.20
+
+
+def test_wall_pace_takes_the_slower_of_bytes_and_the_estimators_time():
+    # The second half has twice the estimated seconds per line: a printer bound by its motion
+    # slows there, and the ETA (time measure) says so before the bytes could.
+    eta = CheckpointEta([(0, 0.0), (50_000, 100.0), (100_000, 300.0)], 300.0)
+    samples = _run_pace(lambda f: 5000 if f < 0.5 else 2500, eta=eta)
+    at_30 = next((eta_s, real) for f, eta_s, real in samples if f >= 0.30)
+    assert abs(at_30[0] - at_30[1]) / at_30[1] < 0.10

@@ -12,9 +12,13 @@ the seconds it spent streaming: heating waits and pauses are not pace.
 from __future__ import annotations
 
 import bisect
+from collections import deque
 
 PACE_AFTER_S = 0.5         # the pace is trusted after this many seconds ...
 PACE_AFTER_FRACTION = 0.01  # ... and this much of the job
+PACE_ORIGIN_FRACTION = 0.01  # the pace is measured from this share of the file on (homing, heating behind)
+RECENT_PACE_S = 5.0          # the pace of the last stretch too: at least this long,
+RECENT_PACE_SHARE = 0.25     # ... or this share of the time since the origin
 
 
 class CheckpointEta:
@@ -71,6 +75,68 @@ def pace_remaining(elapsed_s: float, fraction: float, start_fraction: float = 0.
         return max(0.0, by_bytes)
     by_time = elapsed_s * time_left_share / time_share
     return max(0.0, by_bytes, by_time)
+
+
+class WallPace:
+    """The wall-clock ETA of a running job from its pace, sample by sample (pure: no clock).
+
+    Each :meth:`sample` gives where the job is -- file line, share of the file's bytes
+    acknowledged, seconds spent streaming (heating waits and pauses left out) -- and returns
+    (wall seconds left, printer seconds left).
+
+    - **Origin.** The pace is measured from the first sample past ``PACE_ORIGIN_FRACTION`` of
+      the file (homing and the first heating are then behind). :meth:`rebase` moves it to the
+      next sample: the host calls it when the work it did alongside the first lines (counting
+      the file, the estimate) is over, as that work slows the first stretch of a print bound by
+      the host's own speed; the new origin takes over as soon as it gives a pace of its own.
+    - **The last stretch.** The ETA is the mean of the pace since the origin and the pace of
+      the last stretch (``RECENT_PACE_S``, or ``RECENT_PACE_SHARE`` of the time since the
+      origin): a print whose pace changes (a busier machine, a stretch bound by motion) is
+      followed within a stretch, and a passing slowdown moves it only half as far.
+    - Each pace is the slower of two measures of progress -- the file's bytes and the
+      estimator's seconds -- so that a print bound by the link and one bound by its motion are
+      both followed (:func:`pace_remaining`).
+    """
+
+    def __init__(self, start_line: int = 0, start_fraction: float = 0.0):
+        self.start = (start_line, start_fraction)
+        self.origin: tuple[int, float, float] | None = None
+        self._candidate: tuple[int, float, float] | None = None
+        self._rebase = False
+        self._recent: deque[tuple[int, float, float]] = deque()
+
+    def rebase(self) -> None:
+        self._rebase = True
+
+    def sample(self, eta, line_index: int, fraction: float, streamed_s: float) -> tuple[float | None, float | None]:
+        here = (line_index, fraction, streamed_s)
+        if self.origin is None and fraction - self.start[1] >= PACE_ORIGIN_FRACTION:
+            self.origin = here
+        if self._rebase:
+            # Before the origin, the origin to come is already after the start-up work.
+            self._rebase = False
+            if self.origin is not None:
+                self._candidate = here
+        base = self.origin or (self.start[0], fraction, streamed_s)
+        wall, printer = remaining_times(eta, line_index, streamed_s - base[2], fraction, base[:2])
+        if self._candidate is not None and self._candidate is not here:
+            c = self._candidate
+            moved, _ = remaining_times(eta, line_index, streamed_s - c[2], fraction, c[:2])
+            if moved is not None and fraction - c[1] >= PACE_ORIGIN_FRACTION:
+                self.origin, self._candidate, wall = c, None, moved
+                self._recent = deque(r for r in self._recent if r[2] >= c[2])
+        if self.origin is None:
+            return wall, printer
+        recent = self._recent
+        window = max(RECENT_PACE_S, RECENT_PACE_SHARE * (streamed_s - self.origin[2]))
+        while len(recent) > 2 and recent[1][2] <= streamed_s - window:
+            recent.popleft()
+        if recent and wall is not None and streamed_s - recent[0][2] >= RECENT_PACE_S / 2:
+            lately, _ = remaining_times(eta, line_index, streamed_s - recent[0][2], fraction, recent[0][:2])
+            if lately is not None:
+                wall = 0.5 * (wall + lately)
+        recent.append(here)
+        return wall, printer
 
 
 def remaining_times(eta, line_index: int, elapsed_s: float, fraction: float,

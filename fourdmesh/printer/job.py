@@ -88,8 +88,7 @@ class JobManager(PauseControl, JobReporting):
         self.finished = threading.Event()   # set when run() has returned
         self._t0 = time.monotonic()
         self._streaming_s, self._since_state_t = 0.0, self._t0
-        self._pace_origin: tuple[int, float, float] | None = None
-        self._pace_samples: deque[tuple[int, float, float]] = deque()
+        self._pace = None   # eta.WallPace, made at the first progress (it needs the file's size)
         self._modal = dataclasses.replace(self.start_point.modal)
         self._state = JobState.CONNECTING
 
@@ -110,6 +109,7 @@ class JobManager(PauseControl, JobReporting):
         self._ack_mark = AckMark(journal.ack_path) if journal is not None else None
         self._ack_mark_due = False
         self._acks_pending = False
+        self._startup_done = False
 
     # -- public API ------------------------------------------------------------------------
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -147,6 +147,11 @@ class JobManager(PauseControl, JobReporting):
     def cancel(self) -> None:
         """Stop feeding and run the profile's cancel template (heaters off, park)."""
         self._inbox.put(("control", "cancel"))
+
+    def startup_done(self) -> None:
+        """The work done alongside the first lines (counting, the estimate) is over: the ETA's
+        pace is measured from here on. Safe from any thread."""
+        self._startup_done = True
 
     def emergency_stop(self) -> None:
         """M112 now, from the calling thread, ahead of anything queued. The printer halts."""

@@ -11,13 +11,10 @@ import dataclasses
 import time
 
 from . import protocol
-from .eta import remaining_times
+from .eta import WallPace
 from .events import Event, JobState, PrinterMessage, Progress, StateChanged, Temperatures
 
 PROGRESS_EVERY_S = 0.2
-PACE_ORIGIN_FRACTION = 0.01  # the ETA's pace is measured from this share of the file on
-RECENT_PACE_S = 5.0          # ... and over the last stretch: at least this long,
-RECENT_PACE_SHARE = 0.25     # ... or this share of the time so far
 
 
 class JobReporting:
@@ -95,25 +92,13 @@ class JobReporting:
         offset = line.end_offset if line else self.start_point.offset
         file_line = line.file_line if line else self.start_point.file_line - 1
         fraction = min(1.0, offset / size)
-        streamed_s = self._streaming_elapsed(now)
-        if self._pace_origin is None and fraction - self.start_point.offset / size >= PACE_ORIGIN_FRACTION:
-            # The pace is measured from here: homing and the first heating are behind.
-            self._pace_origin = (max(0, file_line - 1), fraction, streamed_s)
-        origin = self._pace_origin or (max(0, self.start_point.file_line - 2), fraction, streamed_s)
-        here = (max(0, file_line - 1), fraction, streamed_s)
-        eta, eta_printer = remaining_times(self.eta, here[0], streamed_s - origin[2], fraction, origin[:2])
-        if self._pace_origin is not None:
-            # The pace of the last stretch too: a print that slowed down (a busier machine, a
-            # stretch bound by motion) is not promised the pace of its start.
-            recent = self._pace_samples
-            while len(recent) > 2 and recent[1][2] <= streamed_s - max(RECENT_PACE_S, RECENT_PACE_SHARE * streamed_s):
-                recent.popleft()
-            if recent and eta is not None and streamed_s - recent[0][2] >= RECENT_PACE_S / 2:
-                lately, _ = remaining_times(self.eta, here[0], streamed_s - recent[0][2], fraction,
-                                            recent[0][:2])
-                if lately is not None:
-                    eta = max(eta, lately)
-            recent.append(here)
+        if self._pace is None:
+            self._pace = WallPace(max(0, self.start_point.file_line - 2), self.start_point.offset / size)
+        if self._startup_done:
+            self._startup_done = False
+            self._pace.rebase()
+        eta, eta_printer = self._pace.sample(self.eta, max(0, file_line - 1), fraction,
+                                             self._streaming_elapsed(now))
         self._emit(Progress(self._elapsed(), self.status.lines_sent, self.status.lines_acked,
                             self.status.lines_total, self.status.layer, self.layers_total,
                             fraction, eta, file_line, eta_printer))

@@ -163,10 +163,13 @@ def _alongside(job: JobManager, path: Path, profile, *, counted: bool) -> None:
     """Count the lines of a big file and estimate the time while the job streams."""
 
     def work() -> None:
-        if not counted:
-            total, layers = count_job(path)
-            job.status.lines_total, job.layers_total = total, layers
-        job.eta = estimate_eta(path, profile)
+        try:
+            if not counted:
+                total, layers = count_job(path)
+                job.status.lines_total, job.layers_total = total, layers
+            job.eta = estimate_eta(path, profile)
+        finally:
+            job.startup_done()   # this work shared the host with the first lines: pace from here
 
     threading.Thread(target=work, name="fourdmesh-eta", daemon=True).start()
 
