@@ -4,6 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from shapely.geometry import Polygon
+from shapely.ops import unary_union
 
 from fourdmesh.mesh import samples
 from fourdmesh.cli import main
@@ -160,8 +162,11 @@ def _read_labels_back(res, s4) -> int:
         assert pc.labels and all(pc.label_fits.values()), pc.name  # every label printed
         for e, label in pc.labels.items():
             p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
-            tab = np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else None
-            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, tab=tab) == label, (pc.name, e)
+            # On its tab, or on its own half beam (a neighbour's marks near a joint are not its).
+            region = (np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else
+                      unary_union([Polygon(np.asarray(b.outline) + offset) for b in pat.blocks
+                                   if b.edge == e and b.layers[0] == 0]))
+            assert read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, region=region) == label, (pc.name, e)
         # Nothing else is printed on the label layer: every mark read belongs to one label.
         assert len(marks) == sum(len(tally(lab)) for lab in pc.labels.values())
     return tabs
@@ -172,8 +177,6 @@ def test_labels_read_back_from_the_gcode(chair, s4):
 
 
 def test_labels_on_a_fine_bending_net_go_on_tabs(fine_net, s4):
-    from shapely.geometry import Polygon
-
     from fourdmesh.calibration.coupons import dot_size_mm
 
     assert fine_net.feasible

@@ -89,9 +89,10 @@ def add_labels(pattern: Pattern, labels: dict[int, int], profile, *, box=None) -
         u = (p1 - p0) / max(np.hypot(*(p1 - p0)), 1e-300)
         inward = normals[e]
         across = pattern.beam_width_mm / 4  # the middle of the half beam
-        spans = [(s0, s1, near, BlockKind.PASSIVE) for s0, s1, near in _passive_spans(pattern, e, p0, u)]
+        band = (p0, u, inward, across - g["dot"] / 2, across + g["dot"] / 2)  # where the marks run
+        spans = [(s0, s1, near, BlockKind.PASSIVE) for s0, s1, near in _passive_spans(pattern, e, band)]
         if flat.method == "shrinkage":
-            spans += [(s0, s1, True, BlockKind.ACTUATOR) for s0, s1 in _actuator_spans(pattern, e, p0, u)]
+            spans += [(s0, s1, True, BlockKind.ACTUATOR) for s0, s1 in _actuator_spans(pattern, e, band)]
         marks = tally(label)
         placed = _place_marks(marks, spans, g)
         if len(placed) < len(marks):
@@ -121,9 +122,36 @@ def add_labels(pattern: Pattern, labels: dict[int, int], profile, *, box=None) -
     return replace(pattern, blocks=list(pattern.blocks) + extra, n_layers=n + 1, params=params), fitted
 
 
-def _passive_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float, bool]]:
-    """(start, stop, actuator_after) along the beam of each full-height passive part of edge e."""
+def _chord(st: np.ndarray, t: float) -> tuple[float, float] | None:
+    """The s-range where the line at height t crosses a convex polygon given in (s, t)."""
+    hits = []
+    k = len(st)
+    for i in range(k):
+        (s0, t0), (s1, t1) = st[i], st[(i + 1) % k]
+        if (t0 - t) * (t1 - t) <= 0 and t0 != t1:
+            hits.append(s0 + (t - t0) / (t1 - t0) * (s1 - s0))
+        elif t0 == t1 == t:
+            hits += [s0, s1]
+    return (min(hits), max(hits)) if hits else None
+
+
+def _band_range(outline, band) -> tuple[float, float] | None:
+    """The s-range over which a (convex) block covers the whole band the marks run in: a mitred
+    end is slanted, and a mark past its slant would lie on the neighbouring beam."""
+    p0, u, nrm, t_lo, t_hi = band
+    o = np.asarray(outline, float)
+    st = np.column_stack([(o - p0) @ u, (o - p0) @ nrm])
+    lo, hi = _chord(st, t_lo), _chord(st, t_hi)
+    if lo is None or hi is None or max(lo[0], hi[0]) >= min(lo[1], hi[1]):
+        return None
+    return max(lo[0], hi[0]), min(lo[1], hi[1])
+
+
+def _passive_spans(pattern: Pattern, e: int, band) -> list[tuple[float, float, bool]]:
+    """(start, stop, actuator_next_to_it) along the beam of each full-height passive part of edge e
+    (the part of it that covers the marks' band)."""
     n = pattern.n_layers
+    p0, u = band[0], band[1]
     spans, act = [], []
     for blk in pattern.blocks:
         if blk.edge != e:
@@ -132,21 +160,24 @@ def _passive_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float, 
         if blk.kind in (BlockKind.ACTUATOR, BlockKind.CONSTRAINT):
             act.append((float(s.min()), float(s.max())))
         elif blk.kind in (BlockKind.PASSIVE, BlockKind.POROUS) and blk.layers == (0, n):
-            spans.append((float(s.min()), float(s.max())))
+            spans.append((float(s.min()), float(s.max()), _band_range(blk.outline, band)))
     out = []
-    for s0, s1 in sorted(spans):
+    for s0, s1, covered in sorted(spans, key=lambda x: x[:2]):
+        if covered is None:
+            continue
         near_act = [a for a in act if abs(a[0] - s1) < 1e-6 or abs(a[1] - s0) < 1e-6]
-        out.append((s0, s1, bool(near_act)))
+        out.append((max(s0, covered[0]), min(s1, covered[1]), bool(near_act)))
     return out
 
 
-def _actuator_spans(pattern: Pattern, e: int, p0, u) -> list[tuple[float, float]]:
+def _actuator_spans(pattern: Pattern, e: int, band) -> list[tuple[float, float]]:
     n = pattern.n_layers
     out = []
     for blk in pattern.blocks:
         if blk.edge == e and blk.kind == BlockKind.ACTUATOR and blk.layers == (0, n):
-            s = (np.asarray(blk.outline) - p0) @ u
-            out.append((float(s.min()), float(s.max())))
+            covered = _band_range(blk.outline, band)
+            if covered is not None:
+                out.append(covered)
     return out
 
 
@@ -329,21 +360,22 @@ def _group(segs, join_mm: float = 1.0) -> list[np.ndarray]:
 
 
 def read_label(marks: list[np.ndarray], p0: np.ndarray, p1: np.ndarray, profile, half_width_mm: float,
-               tab=None) -> int:
-    """The tally read from the marks lying along the beam p0 -> p1 (bed coordinates), or, given
-    its plate outline ``tab`` (bed coordinates), on the beam's tab: a mark longer along the
-    beam than 1.5 dots is a bar."""
+               region=None) -> int:
+    """The tally read from the marks lying along the beam p0 -> p1 (bed coordinates), or those
+    inside ``region`` (an outline or a shapely polygon, bed coordinates: a tab's plate, or the
+    half beam's own blocks, which a neighbour's marks near a joint cannot reach): a mark longer
+    along the beam than 1.5 dots is a bar."""
     g = mark_geometry(profile)
     d = p1 - p0
     L = float(np.hypot(*d))
     u = d / max(L, 1e-300)
     nrm = np.array([-u[1], u[0]])
     plate = None
-    if tab is not None:
+    if region is not None:
         import shapely
         from shapely.geometry import Polygon
 
-        plate = Polygon(np.asarray(tab, float)).buffer(1e-6)
+        plate = (region if hasattr(region, "geom_type") else Polygon(np.asarray(region, float))).buffer(1e-6)
     kinds = []
     for m in marks:
         s, t = (m - p0) @ u, (m - p0) @ nrm

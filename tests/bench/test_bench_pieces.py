@@ -35,6 +35,9 @@ pytestmark = pytest.mark.bench
 
 def _labels_read(res, s4) -> tuple[int, int, int]:
     """(labels printed, of which on tabs, read back right from the G-code)."""
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
     from fourdmesh.pieces.labels import read_label, top_layer_marks
 
     printed = tabs = right = 0
@@ -49,8 +52,12 @@ def _labels_read(res, s4) -> tuple[int, int, int]:
         for e, label in pc.labels.items():
             printed += pc.label_fits[e]
             p0, p1 = pat.flat.vertices[pat.flat.edges[e]] + offset
-            tab = np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else None
-            right += read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, tab=tab) == (label if pc.label_fits[e] else 0)
+            # On its tab, or on its own half beam (a neighbour's marks near a joint are not its).
+            region = (np.asarray(on_tabs[str(e)]) + offset if str(e) in on_tabs else
+                      unary_union([Polygon(np.asarray(b.outline) + offset) for b in pat.blocks
+                                   if b.edge == e and b.layers[0] == 0]))
+            got = read_label(marks, p0, p1, s4, pat.beam_width_mm / 2, region=region)
+            right += got == (label if pc.label_fits[e] else 0)
     return printed, tabs, right
 
 
