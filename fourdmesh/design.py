@@ -116,6 +116,9 @@ class DesignResult:
     notes: list[str] = field(default_factory=list)
     verdict: object = None  # fourdmesh.pattern.density.DensityVerdict: which limit decided the density
     simulation: object = None  # fourdmesh.simulate.SimulationResult, unless --no-simulate
+    # (that simulation, the texts of its files) made beside the other stages; outputs.simulation_files
+    # uses them while ``simulation`` is still that object.
+    simulation_texts: tuple | None = None
 
     @property
     def feasible(self) -> bool:
@@ -251,16 +254,17 @@ def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Pr
     # The prediction needs only the pattern: it runs on the second core beside toolpaths and G-code.
     with Background(_predict, pattern, profile) if options.simulate else contextlib.nullcontext() as sim:
         toolpaths, lines, est = _back_end(pattern, profile, st, design_title(options, surface), info)
-        simulation = None
+        simulation, texts = None, None
         if sim is not None:
             with st.stage("simulate"):  # what the design waits for it, not its own time
-                simulation, more = sim.result()
+                simulation, more, texts = sim.result()
                 info.update(more)
     st.done()
     return DesignResult(options=options, profile=profile, title=design_title(options, surface),
                         surface_source=surface.source or str(surface_or_path), flat=flat, pattern=pattern,
                         toolpaths=toolpaths, gcode=lines, estimate=est, calibration=cal,
-                        timings=st.timings, stage_info=info, verdict=verdict, simulation=simulation)
+                        timings=st.timings, stage_info=info, verdict=verdict, simulation=simulation,
+                        simulation_texts=texts)
 
 
 def predict_morph(pattern: Pattern, profile, info: dict):
@@ -282,10 +286,19 @@ def predict_morph(pattern: Pattern, profile, info: dict):
         return None
 
 
-def _predict(pattern: Pattern, profile) -> tuple[object, dict]:
-    """predict_morph, with what it records in ``info`` returned (it may run in a child process)."""
+def _predict(pattern: Pattern, profile) -> tuple[object, dict, tuple | None]:
+    """predict_morph, with what it records in ``info`` and the texts of its files (it may run in a
+    child process, where they cost the design no time)."""
     info: dict = {}
-    return predict_morph(pattern, profile, info), info
+    simulation, texts = predict_morph(pattern, profile, info), None
+    if simulation is not None:
+        from .simulate.output import output_files
+
+        try:
+            texts = (simulation, output_files(simulation, pictures=False))
+        except Exception:  # noqa: BLE001 - write_outputs makes them again, and says what is wrong
+            texts = None
+    return simulation, info, texts
 
 
 def design_title(options: DesignOptions, surface) -> str:

@@ -121,6 +121,9 @@ def simulation_files(result: DesignResult) -> dict[str, str]:
     drawing them costs more than the prediction itself)."""
     if result.simulation is None:
         return {}
+    made = getattr(result, "simulation_texts", None)
+    if made is not None and made[0] is result.simulation:  # made beside the design's other stages
+        return dict(made[1])
     from .simulate.output import output_files
 
     return output_files(result.simulation, pictures=False)
