@@ -177,6 +177,24 @@ class Machine:
         return run
 
 
+    def _plain_axis(self, run: "Run", axis: str, words: np.ndarray, absolute: bool, s: float) -> None:
+        """One axis of a run no event touches: run()'s sums, into ``run``."""
+        v = words * s if s != 1.0 else words
+        start = self.pos[axis]
+        if absolute:
+            a = _fill_forward(np.concatenate([[start], v]))
+            run.after[axis], run.delta[axis] = a[1:], np.diff(a)
+        else:
+            step = np.where(np.isnan(v), 0.0, v)
+            a = np.cumsum(np.concatenate([[start], step]))
+            run.after[axis], run.delta[axis] = a[1:], step
+        if axis != "E":
+            seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(len(v), bool)
+            run.known[axis] = seen | self.known[axis]
+            if len(v):
+                self.known[axis] = bool(run.known[axis][-1])
+        self.pos[axis] = float(a[-1])
+
     def program(self, words: np.ndarray, events=()) -> "Run":
         """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
         params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
@@ -234,6 +252,12 @@ class Machine:
         g92 *= modes[1:, 2:3]
         ev_index = 1 + ev_row
         for c, axis in enumerate(AXES):
+            mode = modes[:, 1 if axis == "E" else 0]
+            if (np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
+                    and (mode == mode[0]).all() and (modes[:, 2] == modes[0, 2]).all()):
+                # No event touches this axis (a slicer's "G92 E0" leaves X, Y, Z alone).
+                self._plain_axis(run, axis, words[:, c], bool(mode[0]), float(modes[0, 2]))
+                continue
             v = words[:, c] * scale
             has = ~np.isnan(v)
             absolute_axis = (absolute_e if axis == "E" else absolute) > 0

@@ -221,19 +221,24 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     ``float()`` does. The tokens are one byte matrix, as wide as the longest.
     """
     n_tok = len(at)
-    idx = np.flatnonzero(todo & (length >= 1) & (length <= 17))
     values = np.zeros(n_tok)
     bad = np.ones(n_tok, bool)
     negative = np.zeros(n_tok, bool)
     dotted = np.zeros(n_tok, bool)
-    if not len(idx):
+    ok = todo & (length >= 1) & (length <= 17)
+    if not ok.any():
         return values, bad, negative, dotted
-    lengths = length[idx]
+    idx = np.flatnonzero(ok)
+    padded = np.concatenate([b, np.zeros(17, np.uint8)])  # a row may run past the chunk's end
+    values[idx], bad[idx], negative[idx], dotted[idx] = _read_numbers(padded, at[idx], length[idx])
+    return values, bad, negative, dotted
+
+
+def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
+    """_numbers for the tokens at ``starts``: (value, wrong, negative, dotted)."""
     w = int(lengths.max())
-    padded = np.concatenate([b, np.zeros(w, np.uint8)])  # a row may run past the chunk's end
     # (w, tokens): one row per character position, each a long contiguous array.
-    starts = at[idx]
-    rows = np.empty((w, len(idx)), np.uint8)
+    rows = np.empty((w, len(starts)), np.uint8)
     for k in range(w):
         np.take(padded, starts + k, out=rows[k])
     inside = np.arange(w)[:, None] < lengths
@@ -250,7 +255,7 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     # nothing): exact integers below 2^53.
     step = np.where(is_digit, 10.0, 1.0)
     digit = np.where(is_digit, d, np.uint8(0))
-    mantissa = np.zeros(len(idx))
+    mantissa = np.zeros(len(starts))
     for k in range(w):
         mantissa *= step[k]
         mantissa += digit[k]
@@ -258,8 +263,7 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     frac = ((lengths - 1 - np.arange(w)[:, None]) * is_dot).sum(axis=0)
     value = mantissa / _POW10[np.minimum(frac, 22)]
     value[neg] *= -1.0
-    values[idx], bad[idx], negative[idx], dotted[idx] = value, wrong, neg, dots > 0
-    return values, bad, negative, dotted
+    return value, wrong, neg, dots > 0
 
 
 def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs):
