@@ -129,8 +129,10 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
     while lam < 1.0 - 1e-12:
         target = next((v for v in schedule if v > lam + 1e-12), 1.0)
         stepped = []
-        # Steps on the way only need to keep to their branch: a looser balance saves iterations.
-        gtol = None if target >= 1.0 else RAMP_GTOL
+        # Steps on the way only need to keep to their branch: a looser balance saves iterations --
+        # relative to the forces of that step's own actuation (a fraction of the full one), or an
+        # early step's buckled branch is taken as settled while it is still far from it.
+        gtol = None if target >= 1.0 else RAMP_GTOL * target
         for b in branches:
             new, E, conv, its = newton(prob, _predict(b, target), model.rest(target), gtol=gtol)
             res.newton_iterations += its
@@ -163,7 +165,7 @@ def solve_morph(model: RodModel, *, steps=DEFAULT_RAMP, node_force_n: np.ndarray
                 res.buckling_lambda = lam
                 branches = []
                 for st, name in split:
-                    new, E, conv, its = newton(prob, st, model.rest(lam), max_iter=80, gtol=RAMP_GTOL)
+                    new, E, conv, its = newton(prob, st, model.rest(lam), max_iter=80, gtol=RAMP_GTOL * lam)
                     res.newton_iterations += its
                     if not conv:
                         res.converged = False
