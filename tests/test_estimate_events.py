@@ -150,7 +150,8 @@ def mixed_lines(rng: random.Random, n: int) -> list[str]:
                 "M205 X8 Y8", "M205 J0.02", "M201 X800 Y800", "M203 X150", "G20", "G21", ";LAYER_CHANGE",
                 f"G2 X{rng.uniform(10, 100):.2f} Y{rng.uniform(10, 100):.2f} I5 J0 E{e:.3f}",
                 f"G3 X{rng.uniform(-2, 2):.2f} Y1 R4", "M106 S128", "M117 hi X99", "M73 P5", "T0",
-                f"N{i} G1 X{rng.uniform(10, 50):.1f}*12", f"g1 x{rng.uniform(10, 50):.2f}", f"X{rng.uniform(10, 50):.2f}",
+                f"N{i} G1 X{rng.uniform(10, 50):.1f}*12", f"g1 x{rng.uniform(10, 50):.2f}",
+                f"X{rng.uniform(10, 50):.2f}",
                 f"G1 Z{rng.uniform(0.2, 5):.2f} ; hop", "G1 E-0.8 F2400", "", "; text"]))
     return out
 

@@ -184,7 +184,8 @@ class _Reader:
         lim = self.limits
         before = (dict(lim.max_accel), dict(lim.max_feed), lim.junction_dev, dict(lim.jerk or {}))
         probe = MotionLimits(dict(lim.max_feed), dict(lim.max_accel), lim.print_accel, lim.travel_accel,
-                             lim.retract_accel, lim.junction_dev, dict(lim.jerk) if lim.jerk else None, lim.feed_percent)
+                             lim.retract_accel, lim.junction_dev, dict(lim.jerk) if lim.jerk else None,
+                             lim.feed_percent)
         _apply_setting(probe, c, p)
         return before != (probe.max_accel, probe.max_feed, probe.junction_dev, dict(probe.jerk or {}))
 

@@ -178,7 +178,8 @@ def commands_file(path, n=N_LINES):
         r = rng.random()
         if r < 0.35:
             e += 0.03
-            out.append(f"G1 X{rng.uniform(10, 200):.3f} Y{rng.uniform(10, 200):.3f} E{e:.5f} F{rng.choice([1200, 3000])}")
+            out.append(f"G1 X{rng.uniform(10, 200):.3f} Y{rng.uniform(10, 200):.3f} E{e:.5f} "
+                       f"F{rng.choice([1200, 3000])}")
         elif r < 0.45:
             out.append(f"M117 Layer {k} of many; 50%")
         elif r < 0.55:
