@@ -88,9 +88,14 @@ class Background:
         if self._pid is None:
             return self._fn(*self._args)
         chunks = []
-        with os.fdopen(self._fd, "rb") as fh:
-            while chunk := fh.read(1 << 20):
-                chunks.append(chunk)
+        try:
+            with os.fdopen(self._fd, "rb") as fh:
+                self._fd = None
+                while chunk := fh.read(1 << 20):
+                    chunks.append(chunk)
+        except BaseException:  # e.g. Ctrl-C while waiting: the child goes too, and is reaped
+            self.cancel()
+            raise
         os.waitpid(self._pid, 0)
         self._pid = None
         data = b"".join(chunks)
@@ -113,7 +118,9 @@ class Background:
             except ProcessLookupError:
                 pass
             os.waitpid(self._pid, 0)
-            os.close(self._fd)
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
             self._pid = None
 
     def __enter__(self) -> Background:

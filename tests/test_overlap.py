@@ -94,3 +94,30 @@ def test_result_is_collected_once():
     job.result()
     with pytest.raises(RuntimeError):
         job.result()
+
+
+class _Interrupted(Exception):
+    pass
+
+
+@needs_fork
+def test_an_interrupt_while_waiting_stops_and_reaps_the_child():
+    import signal
+
+    def interrupt(*_):
+        raise _Interrupted
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        job = Background(time.sleep, 30)
+        pid = job._pid
+        signal.setitimer(signal.ITIMER_REAL, 0.3)
+        t = time.perf_counter()
+        with pytest.raises(_Interrupted):
+            job.result()
+        assert time.perf_counter() - t < 5
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
