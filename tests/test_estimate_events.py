@@ -183,3 +183,31 @@ def test_the_tokeniser_leaves_unwanted_codes_unparsed():
     assert some.code.tolist() == [-4, -4, -1, -1, 1, -4, -4, 1, -1, -1, -2]  # "g1 x2": a plain move
     assert [c for c in all_.commands if c[0] in (2, 3, 8, 9)] == some.commands
     assert all_.code[some.code != -4].tolist() == some.code[some.code != -4].tolist()
+
+
+def test_the_number_matrix_reads_every_length_as_float_does():
+    """Words of 1 to 17 characters, signs, points, and malformed ones, mixed in one chunk (so
+    one matrix holds short and long words): the plain moves' numbers are float()'s exactly,
+    and whatever the matrix refuses the parser reads."""
+    rng = random.Random(8)
+    lines, expect = [], []
+    for _ in range(4000):
+        words = {}
+        for axis in rng.sample("XYZEF", rng.randint(1, 4)):
+            a, b = rng.randint(0, 9), rng.choice([None, 0, 1, 3, 5, 8])
+            text = ("-" if rng.random() < 0.3 else "") + "".join(rng.choice("0123456789") for _ in range(a))
+            text += "" if b is None else "." + "".join(rng.choice("0123456789") for _ in range(b))
+            if rng.random() < 0.03:
+                text = rng.choice(["1..2", "--1", "1-", "-", ".", "1e3", "0x1", "+1"])
+            words[axis] = text
+        lines.append(f"G{rng.randint(0, 3)} " + " ".join(f"{k}{v}" for k, v in words.items()))
+        expect.append(words)
+    (chunk,) = read_program(lines)
+    assert (chunk.code >= 0).sum() > 3000
+    for i, line in enumerate(lines):
+        if chunk.code[i] < 0:
+            assert (i, tokens.parse_line(line)) in chunk.commands
+            continue
+        got = {c: v for c, v in zip(COLUMNS, chunk.words[i].tolist()) if not math.isnan(v)}
+        want = {k: float(v) for k, v in expect[i].items()}
+        assert got == want and all(math.copysign(1, got[k]) == math.copysign(1, want[k]) for k in got), line

@@ -241,16 +241,15 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
     rows = np.empty((w, len(starts)), np.uint8)
     for k in range(w):
         np.take(padded, starts + k, out=rows[k])
-    inside = np.arange(w)[:, None] < lengths
+    inside = np.arange(w, dtype=np.int8)[:, None] < lengths.astype(np.int8)
     d = rows - np.uint8(48)  # wraps around below '0'
     is_digit = (d < 10) & inside
     is_dot = (rows == 46) & inside
     neg = rows[0] == 45
     n_digits = is_digit.sum(axis=0, dtype=np.int16)
     dots = is_dot.sum(axis=0, dtype=np.int16)
-    stray = inside & ~(is_digit | is_dot)
-    stray[0] &= ~neg
-    wrong = stray.any(axis=0) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
+    # Every character a digit, the one point or a leading minus (counted, not searched).
+    wrong = (n_digits + dots + neg != lengths) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
     # Horner over the characters (a digit: times ten plus it; anything else: times one plus
     # nothing): exact integers below 2^53.
     step = np.where(is_digit, 10.0, 1.0)
@@ -260,8 +259,9 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
         mantissa *= step[k]
         mantissa += digit[k]
     # Digits after the point: the characters after the dot's position (else the word is bad).
-    frac = ((lengths - 1 - np.arange(w)[:, None]) * is_dot).sum(axis=0)
-    value = mantissa / _POW10[np.minimum(frac, 22)]
+    dot_at = (is_dot * np.arange(w, dtype=np.int16)[:, None]).sum(axis=0, dtype=np.int16)
+    frac = np.where(dots > 0, lengths - 1 - dot_at, 0)
+    value = mantissa / _POW10[np.clip(frac, 0, 22)]  # (out of range only for a bad word)
     value[neg] *= -1.0
     return value, wrong, neg, dots > 0
 
