@@ -144,3 +144,47 @@ def test_bench_print_designed_pieces(fake_printer_factory, tmp_path):
                  if c.startswith("G1 ")]
     print(f"\nprinted {len(res.beds)} beds of {res.partition.n_pieces} pieces: {len(ran)} moves in {seconds:.1f} s")
     assert ran == want
+
+
+def _sweep_cases():
+    return [
+        ("saddle, bending, 3 pieces", lambda: samples.saddle(n=12), {"method": "bending"}, 3),
+        ("cylinder patch, bending, 2 pieces", lambda: samples.cylinder_patch(n=12), {"method": "bending"}, 2),
+        ("dome, shrinkage, 3 pieces", lambda: samples.dome(n=10), {"beam_height_mm": 0.4}, 3),
+        ("cap, shrinkage 20 mm, 2 pieces", lambda: samples.spherical_cap(n=10),
+         {"beam_height_mm": 0.4, "edge_length_mm": 20.0}, 2),
+        ("lampshade, shrinkage, 3 pieces", samples.lampshade, {"beam_height_mm": 0.4}, 3),
+        ("seat 260 x 200, bending 18 mm, 4 pieces",
+         lambda: chair_seat(width_mm=260, depth_mm=200, rise_mm=10, dip_mm=5, n=10),
+         {"method": "bending", "net_spacing_mm": 18.0}, 4),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_sweep_cases())))
+def test_bench_labels_on_varied_inputs(case):
+    """Every join label printed (on its half beam or a tab), read back right from the G-code; every
+    tab a line width clear of every beam and joint; the G-code inside the bed."""
+    from shapely.geometry import Polygon
+
+    from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
+
+    name, make, kw, n = _sweep_cases()[case]
+    s4 = load_profile("stacker_s4")
+    kw = {"beam_height_mm": 0.8, **kw}
+    t0 = time.perf_counter()
+    res = design(make(), DesignOptions(simulate=False, **kw), s4, pieces=n)
+    seconds = time.perf_counter() - t0
+    printed, tabs, right = _labels_read(res, s4)
+    labels = sum(len(p.labels) for p in res.pieces)
+    line = s4.process.line_width_mm
+    clear = min((min(Polygon(p).distance(Polygon(b.outline)) for b in pc.result.pattern.blocks
+                     if b.edge >= 0 or b.vertex >= 0)
+                 for pc in res.pieces for p in pc.result.pattern.params.get("label_tabs", {}).values()),
+                default=float("inf"))
+    print(f"\n{name}: labels printed {printed}/{labels} ({tabs} on tabs), read back right {right}/{labels}; "
+          f"nearest tab to a beam or joint {clear:.2f} mm (line {line} mm); whole {res.fidelity.max_mm:.2f} mm, pieces "
+          f"{', '.join(f'{p.fidelity.max_mm:.2f}' for p in res.pieces)} mm; {seconds:.1f} s")
+    assert printed == right == labels and clear >= 0.99 * line
+    assert max(p.fidelity.max_mm for p in res.pieces) == res.fidelity.max_mm
+    for pc in res.pieces:
+        assert list(scan_safety(pc.result.gcode, limits_from_profile(s4))) == []
