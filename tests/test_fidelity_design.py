@@ -35,11 +35,13 @@ def _stl(surface, path):
     return str(path)
 
 
+# In one piece (shrinkage splits it into pieces by itself: tests/test_pieces.py covers that).
 @pytest.mark.parametrize("method, limit", [("shrinkage", r"max-deviation|alpha|fidelity bound"), ("bending", r"curves up to .*beyond")])
 def test_a_dome_of_radius_40_is_refused_by_both_methods_naming_the_limit(method, limit, tmp_path, capsys):
     path = _stl(samples.dome(radius_mm=40.0, height_mm=25.0, n=20), tmp_path / "dome40.stl")
     out = tmp_path / "out"
-    rc, _, err = run_cli(["design", path, "--method", method, "--beam-height", "1", "-o", str(out)], capsys)
+    rc, _, err = run_cli(["design", path, "--method", method, "--beam-height", "1", "--pieces", "1",
+                          "-o", str(out)], capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert re.search(limit, err), err
     assert not out.exists() or not any(out.iterdir())  # nothing half-written
