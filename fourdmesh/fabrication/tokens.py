@@ -252,8 +252,8 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
     wrong = (n_digits + dots + neg != lengths) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
     # Horner over the characters (a digit: times ten plus it; anything else: times one plus
     # nothing): exact integers below 2^53.
-    step = np.where(is_digit, 10.0, 1.0)
-    digit = np.where(is_digit, d, np.uint8(0))
+    step = is_digit * np.uint8(9) + np.uint8(1)  # small integers: a fraction of a float matrix's traffic
+    digit = d * is_digit
     mantissa = np.zeros(len(starts))
     for k in range(w):
         mantissa *= step[k]
