@@ -12,6 +12,7 @@ from collections import deque
 
 AXES = ("x", "y", "z", "e")
 XYZ = ("x", "y", "z")
+_KEYS = tuple((a, a.upper()) for a in AXES)
 
 
 def move_time_s(length_mm: float, feed_mm_s: float, accel_mm_s2: float) -> float:
@@ -125,19 +126,20 @@ class Motion:
         """Apply a G0/G1; returns its simulated duration in s."""
         if "F" in words and words["F"] > 0:
             self.feed_mm_s = words["F"] / 60.0
-        old = dict(self.native)
-        for axis in AXES:
-            key = axis.upper()
+        native = self.native
+        old = dict(native)
+        for axis, key in _KEYS:
             if key not in words:
                 continue
             relative = self.relative_e if axis == "e" else self.relative_xyz
             if relative:
-                self.native[axis] += words[key]
+                native[axis] += words[key]
             else:
-                self.native[axis] = words[key] - (self.shift[axis] if axis != "e" else 0.0)
-        self._apply_soft_endstops()
+                native[axis] = words[key] - (self.shift[axis] if axis != "e" else 0.0)
+        if self.cfg.build_volume_mm:
+            self._apply_soft_endstops()
         self._note_extents(old)
-        delta = {a: self.native[a] - old[a] for a in AXES}
+        delta = {a: native[a] - old[a] for a in AXES}
         return self._duration_s(delta)
 
     def _apply_soft_endstops(self) -> None:
@@ -153,10 +155,14 @@ class Motion:
                     self.native[axis] = clamped
 
     def _note_extents(self, old: dict) -> None:
+        native, extents = self.native, self.extents
         for axis in XYZ:
-            span = self.extents[axis]
-            span[0] = min(span[0], old[axis], self.native[axis])
-            span[1] = max(span[1], old[axis], self.native[axis])
+            span, a, b = extents[axis], old[axis], native[axis]
+            lo, hi = (a, b) if a <= b else (b, a)
+            if lo < span[0]:
+                span[0] = lo
+            if hi > span[1]:
+                span[1] = hi
 
     def extents_mm(self) -> dict:
         """Machine-coordinate range each axis has visited (None before any motion)."""

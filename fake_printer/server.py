@@ -10,7 +10,6 @@ from __future__ import annotations
 import ctypes
 import json
 import json.encoder
-import math
 import os
 import select
 import socket
@@ -26,6 +25,7 @@ _IDLE_CHECK_S = 0.05
 _STATS_EVERY_S = 1.0
 _TX_LIMIT_BYTES = 1 << 20  # a host that never reads loses output, as a UART would
 _json_str = json.encoder.encode_basestring_ascii   # what json.dumps uses for a str
+_XYZE = ("x", "y", "z", "e")
 
 
 class FakePrinter:
@@ -211,11 +211,13 @@ def _log_line(entry: dict) -> str:
     line per command: json.dumps was most of the printer's time per line). Anything not of
     the usual shape goes through json.dumps; tests/test_fake_printer.py checks both agree."""
     n, cmd, pos, t = entry.get("n"), entry.get("cmd"), entry.get("pos"), entry.get("t")
-    if (len(entry) == 4 and (n is None or type(n) is int) and type(cmd) is str and type(t) is float
-            and type(pos) is dict and list(pos) == ["x", "y", "z", "e"]
-            and all(type(v) is float and math.isfinite(v) for v in pos.values()) and math.isfinite(t)):
-        return (f'{{"n": {"null" if n is None else n}, "cmd": {_json_str(cmd)}, "pos": {{"x": {pos["x"]!r}, '
-                f'"y": {pos["y"]!r}, "z": {pos["z"]!r}, "e": {pos["e"]!r}}}, "t": {t!r}}}\n')
+    if len(entry) == 4 and type(pos) is dict and len(pos) == 4 and tuple(pos) == _XYZE:
+        x, y, z, e = pos["x"], pos["y"], pos["z"], pos["e"]
+        if (type(x) is float and type(y) is float and type(z) is float and type(e) is float
+                and type(t) is float and (n is None or type(n) is int) and type(cmd) is str
+                and x - x + y - y + z - z + e - e + t - t == 0.0):   # all finite (inf - inf is nan)
+            return (f'{{"n": {"null" if n is None else n}, "cmd": {_json_str(cmd)}, "pos": {{"x": {x!r}, '
+                    f'"y": {y!r}, "z": {z!r}, "e": {e!r}}}, "t": {t!r}}}\n')
     return json.dumps(entry) + "\n"
 
 

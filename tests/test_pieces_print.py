@@ -142,8 +142,10 @@ def test_farm_screen_one_row_per_printer(fake_printer_factory, tmp_path):
             while not questions.waiting and time.monotonic() < deadline:
                 await pilot.pause(0.05)
             i = next(iter(questions.waiting))
-            await pilot.pause(0.3)
             table = app.query_one("DataTable")
+            # The rows are redrawn on a timer, which a loaded machine runs late: wait for it.
+            while "CLEAR BED" not in str(table.get_row_at(i)[1]) and time.monotonic() < deadline:
+                await pilot.pause(0.05)
             assert table.row_count == 2
             assert "CLEAR BED" in str(table.get_row_at(i)[1])
             table.move_cursor(row=i)

@@ -26,7 +26,7 @@ def register(sub) -> None:
                         f"0 = instant, 1 = real time)")
     p.add_argument("--layers", type=_layers, default=DEFAULT_LAYERS, metavar="N|all",
                    help="print only the first N layers (a quick look, a few seconds a layer) or all of "
-                        "them (the default: a few minutes)")
+                        "them (the default: a minute or two)")
     p.add_argument("--no-tui", action="store_true", help="plain progress lines even on a terminal")
     p.add_argument("--json", action="store_true", help="the print's events as JSON lines (as `print --json`), "
                                                        "with no job screen")

@@ -203,7 +203,6 @@ def _plain_loop_s(gcode: Path) -> tuple[int, int, float]:
 
 def _raw_pty_s(nbytes: int) -> float:
     """``nbytes`` through a raw pty, written in 4 KiB writes and read by another thread."""
-    import os
     import threading
     import tty
 
@@ -249,11 +248,16 @@ def test_bench_the_whole_demo(tmp_path):
     ETA its job screen shows against the real remaining time."""
     from fourdmesh import demo
 
+    import resource
+
     load_before = _load()
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     run = subprocess.run([sys.executable, "-m", "fourdmesh", "demo", "--no-tui", "--json", "--out",
                           str(tmp_path / "demo")], capture_output=True, text=True, cwd=tmp_path, timeout=1700)
     wall_s = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     load_after = _load()
     assert run.returncode == 0, run.stderr[-2000:]
     events = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
@@ -271,6 +275,7 @@ def test_bench_the_whole_demo(tmp_path):
     pty_s = _raw_pty_s(nbytes)
     print(f"\nthe whole demo: {wall_s:.1f} s from start to end (print {printing_s:.1f} s of it; "
           f"{lines} lines, {nbytes / 1e6:.1f} MB framed; time scale {demo.DEFAULT_TIME_SCALE:g}); "
+          f"CPU {cpu_s:.0f} s (design, host and simulated printer); "
           f"load average {load_before} before, {load_after} after")
     print(f"  reference, same run: a plain read+clean+frame loop over the same lines {loop_s:.2f} s "
           f"({1e6 * loop_s / lines:.1f} us/line) -> the print is {printing_s / loop_s:.1f}x it; "
