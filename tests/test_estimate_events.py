@@ -211,3 +211,27 @@ def test_the_number_matrix_reads_every_length_as_float_does():
         got = {c: v for c, v in zip(COLUMNS, chunk.words[i].tolist()) if not math.isnan(v)}
         want = {k: float(v) for k, v in expect[i].items()}
         assert got == want and all(math.copysign(1, got[k]) == math.copysign(1, want[k]) for k in got), line
+
+
+@pytest.mark.parametrize("jerk", [False, True])
+def test_the_short_backward_pass_changes_no_bit(profile, monkeypatch, jerk):
+    """Chains that meet no junction cap near their block (a fine polygon, long straight runs)
+    are run over the whole window: any first depth gives the same times."""
+    from fourdmesh.fabrication import planner as planner_module
+
+    prof = jerk_profile(profile) if jerk else profile
+    k = np.arange(3000)
+    x, y = 100 * np.cos(k * 0.01), 100 * np.sin(k * 0.01)
+    dx, dy = np.diff(x, prepend=0.0), np.diff(y, prepend=0.0)
+    dx[1000:1400], dy[1000:1400] = 0.5, 0.0  # a straight run of short moves, then a stop
+    rng = np.random.default_rng(3)
+    dx[2000:2300], dy[2000:2300] = rng.uniform(-2, 2, 300), rng.uniform(-2, 2, 300)
+    cols = (dx, dy, np.zeros(3000), np.full(3000, 0.05), rng.choice([30.0, 80.0, 250.0], 3000))
+    times = []
+    for near in (1, 4, 16, 64):
+        monkeypatch.setattr(planner_module, "_NEAR", near)
+        planner = Planner(MotionLimits.from_profile(prof), 16)
+        planner.add(*cols, marks=[(i, p) for i, p in enumerate(range(0, 3000, 97))], stops=[(1400, 0.0)])
+        planner.flush()
+        times.append((planner.time_s, planner.checkpoints))
+    assert all(t == times[0] for t in times[1:]) and times[0][0] > 0

@@ -32,6 +32,7 @@ import numpy as np
 
 _MIN_PLANNER_SPEED = 0.05  # mm/s (Marlin MINIMUM_PLANNER_SPEED)
 _BATCH = 1 << 15  # blocks queued before a run: big enough that numpy's per-call cost vanishes
+_NEAR = 4  # blocks the backward pass looks at first (most chains meet a junction cap by then)
 _COLS = ("length", "accel", "v_nom", "v_junction")
 _QCOLS = _COLS + ("pad", "dwell")  # a pad: the zero-length block of a stop, no speed crosses it
 _PAD = {"length": 0.0, "accel": 1.0, "v_nom": 1.0, "v_junction": 0.0}
@@ -307,11 +308,26 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     f = np.arange(n_exec)
     v_next2 = np.zeros(n_exec)
     v = np.empty(n_exec)
-    for m in range(window, 0, -1):  # the backward pass from the newest block, all windows at once
+    # The backward pass from the newest block, all windows at once -- first over the nearest
+    # few blocks only. A chain that meets a junction cap there has the cap's exact value from
+    # that block on, whatever lies beyond it (the pass is monotone, and the full window only
+    # starts higher): only the chains that met none are run over the whole window.
+    near = min(window, _NEAR)
+    capped = np.zeros(n_exec, bool)
+    for m in range(near, 0, -1):
         np.add(v_next2, reach2[m:m + n_exec], out=v)
         np.sqrt(v, out=v)
+        capped |= v >= v_junction[m:m + n_exec]
         np.minimum(v, v_junction[m:m + n_exec], out=v)  # no NaN here: minimum is "vj if v > vj else v"
         np.multiply(v, v, out=v_next2)
+    if near < window and not capped.all():
+        sub = np.flatnonzero(~capped)
+        sub_next2 = np.zeros(len(sub))
+        for m in range(window, 0, -1):
+            at = sub + m
+            sub_v = np.minimum(np.sqrt(sub_next2 + reach2[at]), v_junction[at])
+            sub_next2 = sub_v * sub_v
+        v[sub], v_next2[sub] = sub_v, sub_next2
     y = v  # the next block's entry limit: this block's exit limit
     vb = np.sqrt(v_next2 + reach2[:n_exec])
     vb = np.where(vb > v_junction[:n_exec], v_junction[:n_exec], vb)
