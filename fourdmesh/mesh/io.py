@@ -75,10 +75,6 @@ def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
         return corners, np.arange(len(corners), dtype=np.int64).reshape(-1, 3)
     if not head.lstrip().lower().startswith(b"solid"):
         return None
-    if size >= _SPLIT_BYTES:
-        halves = _read_ascii_stl_halves(p)
-        if halves is not None:
-            return halves
     return _meshlab_stl(str(p))
 
 
@@ -94,39 +90,6 @@ def _meshlab_stl(path: str) -> tuple[np.ndarray, np.ndarray] | None:
     if m.face_number() == 0:
         return None
     return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
-
-
-# MeshLab's ASCII reader is a third of a 100k-face design: a large file is read as two halves,
-# cut after a facet, the first in a child process on the second core (fourdmesh.overlap; not a
-# thread: MeshLab's plugins are not known to be thread-safe). Each half's vertices are merged
-# by MeshLab, the seam's by merge_vertices (as every STL's are): the surface the whole file gives.
-_SPLIT_BYTES = 4 << 20
-
-
-def _read_ascii_stl_halves(p) -> tuple[np.ndarray, np.ndarray] | None:
-    import tempfile
-    from pathlib import Path
-
-    from fourdmesh.overlap import Background, can_fork
-
-    if not can_fork():
-        return None
-    data = p.read_bytes()
-    cut = data.find(b"endfacet", len(data) // 2)
-    cut = -1 if cut < 0 else data.find(b"\n", cut)
-    if cut < 0 or b"endsolid" in data[:cut] or data[cut + 1:].lstrip()[:5].lower() != b"facet":
-        return None  # not one plain solid cut at a facet: the whole file in one go
-    with tempfile.TemporaryDirectory(prefix="fourdmesh-stl.") as tmp:
-        first, second = Path(tmp) / "a.stl", Path(tmp) / "b.stl"
-        first.write_bytes(data[:cut + 1] + b"endsolid\n")
-        second.write_bytes(b"solid\n" + data[cut + 1:])
-        del data
-        with Background(_meshlab_stl, str(first)) as job:
-            b = _meshlab_stl(str(second))
-            a = job.result()
-    if a is None or b is None:
-        return None
-    return np.vstack([a[0], b[0]]), np.vstack([a[1], b[1] + len(a[0])])
 
 
 def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
