@@ -274,7 +274,7 @@ def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotte
     if not len(todo):
         return []
     first = ft[todo]
-    ok = np.isin(col[first], _CODE_COLS) & ~bad[first] & ~dotted[first] & ~negative[first]
+    ok = _is_code(col[first]) & ~bad[first] & ~dotted[first] & ~negative[first]
     line_bad_word = np.bincount(tl[word & bad], minlength=len(code)) > 0
     ok &= ~line_bad_word[todo]
     todo, first = todo[ok], first[ok]
@@ -297,6 +297,12 @@ def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotte
         k += n
     code[done] = -3
     return out
+
+
+def _is_code(col: np.ndarray) -> np.ndarray:
+    """Whether each column is G, M or T's (np.isin costs more on these short arrays)."""
+    g, m, t = _CODE_COLS
+    return (col == g) | (col == m) | (col == t)
 
 
 def _code_keys(codes) -> np.ndarray:
@@ -352,8 +358,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
     other = word & ~tok_first
     line_bad = np.bincount(tl[other & (bad | (col >= g))], minlength=n_lines) > 0  # G or another letter
     pair = tl[other] * (g + 1) + np.clip(col[other], 0, g)
-    repeated = np.bincount(pair, minlength=n_lines * (g + 1)).reshape(n_lines, g + 1) > 1
-    line_bad |= repeated.any(axis=1)
+    line_bad[np.flatnonzero(np.bincount(pair) > 1) // (g + 1)] = True  # a letter twice
     plain = is_g & ~line_bad
     code = np.where(has_word, -1, -2).astype(np.int8)
     code[plain] = values[ft[plain]].astype(np.int8)
@@ -365,7 +370,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
     if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
         todo = np.flatnonzero(code == -1)
         first_tok = ft[todo]
-        good = (np.isin(col[first_tok], _CODE_COLS) & ~bad[first_tok] & ~dotted[first_tok] & ~negative[first_tok]
+        good = (_is_code(col[first_tok]) & ~bad[first_tok] & ~dotted[first_tok] & ~negative[first_tok]
                 & (values[first_tok] < 100_000))
         keys = col[first_tok] * 100_000 + np.where(good, values[first_tok], 0).astype(np.int64)
         known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
