@@ -186,15 +186,22 @@ class Firmware(LinesMixin, CommandsMixin, FaultsMixin):
         t_timed, _ = self._next_timed(t)
         return min(t_timed, self.wire.next_eol_time())
 
-    def advance(self, t: float) -> None:
+    def advance(self, t: float, max_lines: int | None = None) -> None:
+        """Run to real time ``t``. ``max_lines``: stop after taking that many line ends (the
+        rest waits on the wire with its arrival times, for the next call), so that the link
+        can send the answers so far while the host still has lines to come."""
+        lines = 0
         while not self.want_disconnect:
             t_timed, handler = self._next_timed(t)
             t_byte = self.wire.next_time()
             if t_byte <= t and t_byte < t_timed:
+                if max_lines is not None and lines >= max_lines:
+                    break
                 data, t_last = self.wire.take_until(min(t, t_timed))
                 if not data:
                     break  # rounding at a byte boundary: it is taken on the next call
                 self._arrive_run(data, t_last)
+                lines += data[-1] in (10, 13)
                 continue
             if t_timed <= t:
                 handler(t_timed)

@@ -23,6 +23,9 @@ from .firmware import Firmware
 
 _IDLE_CHECK_S = 0.05
 _STATS_EVERY_S = 1.0
+# Lines taken per loop turn before the answers so far go out: the host refills its window
+# while the rest are read, instead of the two taking turns (one idle while the other works).
+_LINES_PER_TURN = 12
 _TX_LIMIT_BYTES = 1 << 20  # a host that never reads loses output, as a UART would
 _json_str = json.encoder.encode_basestring_ascii   # what json.dumps uses for a str
 _XYZE = ("x", "y", "z", "e")
@@ -147,7 +150,7 @@ class FakePrinter:
             now = time.monotonic()
             with self._lock:
                 self._service_link(link, now)
-                fw.advance(now)
+                fw.advance(now, max_lines=_LINES_PER_TURN)
                 if self._log_file is not None:
                     self._log_file.flush()   # before the oks: a reader who has an ok finds its line
                 link.queue_output(fw.take_output())
