@@ -84,3 +84,10 @@ def test_parser_never_crashes(line):
     cmd = parse_line(line)
     assert cmd is None or isinstance(cmd.params, dict)
     list(scan_safety([line], LIMITS))
+
+
+def test_scan_reads_the_command_of_a_host_logs_numbered_line():
+    limits = SafetyLimits(220, 220, 250, 275, 110)
+    found = [str(v) for v in scan_safety(["G28", "N5 M104 S999*7", "N6 G1 X9999*3", "N7 M140 S60*9"], limits)]
+    assert len(found) == 2 and found[0].startswith("line 2: hotend temperature 999 C")
+    assert found[1].startswith("line 3: move to X9999 leaves the build volume")

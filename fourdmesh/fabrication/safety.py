@@ -15,7 +15,9 @@ from typing import IO, Iterable, Iterator
 import numpy as np
 
 from ..errors import GcodeError
-from .machine import MOVE_CODES, Command, Machine, parse_line, read_program, strip_comment  # noqa: F401
+from .machine import (  # noqa: F401
+    MOVE_CODES, Command, Machine, parse_line, read_program, strip_comment, strip_line_number,
+)
 
 @dataclass
 class SafetyLimits:
@@ -93,6 +95,10 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
         # runs; temperatures are checked in place; anything else cannot leave the volume.
         cutting, problems = [], []
         for i, cmd in chunk.commands:
+            if not cmd.code and cmd.text[:1] in ("N", "n"):  # a host log's "N5 M104 S999*7": its command
+                numbered = parse_line(strip_line_number(cmd.text))
+                if numbered is not None and numbered.text[:1] not in ("N", "n"):
+                    cmd = numbered
             code = cmd.code
             if code in _TEMPERATURES:
                 problem = _command_violation(machine, cmd, limits, bounds)
