@@ -162,3 +162,12 @@ def test_a_given_length_beyond_a_given_bound_is_refused_unless_allowed(tmp_path)
     assert allowed.returncode == 0, allowed.stderr
     assert "BEYOND --max-deviation" in allowed.stdout
     assert (tmp_path / "b" / "pattern.gcode").stat().st_size > 0
+
+
+def test_a_design_in_pieces_beyond_a_given_bound_is_refused_too(tmp_path):
+    out = tmp_path / "p"
+    refused = _run("design", "sample:saddle", "--pieces", "2", "--edge-length", "40", "--max-deviation", "0.1%",
+                   "--no-simulate", "-o", str(out))
+    assert refused.returncode == 2 and "beyond --max-deviation" in refused.stderr, refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
+    assert (out / "pieces.json").exists() and not list(out.rglob("*.gcode"))

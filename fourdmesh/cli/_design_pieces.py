@@ -10,8 +10,12 @@ def report_pieces(result, args) -> int:
     from ..errors import UserError
     from ..pieces.outputs import totals_report, write_pieces
 
-    written = write_pieces(result, args.outdir)
+    from .design import beyond_bound_error, beyond_given_bound
+
     totals = totals_report(result)
+    opts = result.options
+    beyond = beyond_given_bound(opts, totals.get("fidelity") or {})
+    written = write_pieces(result, args.outdir, gcode=(result.feasible and not beyond) or opts.allow_infeasible)
     if args.json:
         print(json.dumps({"report": totals, "outputs": {k: str(v) for k, v in written.items()}}, indent=2))
     else:
@@ -28,4 +32,6 @@ def report_pieces(result, args) -> int:
     if bad and not result.options.allow_infeasible:
         raise UserError(f"{bad} edges of the pieces cannot reach their target (see each piece's report.txt); "
                         "no G-code written -- try more --pieces, a longer --edge-length, or --allow-infeasible")
+    if beyond and not opts.allow_infeasible:
+        raise beyond_bound_error(opts, totals["fidelity"], written["report.txt"])
     return 0

@@ -127,10 +127,7 @@ def run(args) -> int:
         return status
     report = result.report()
     fid = report.get("fidelity") or {}
-    # A length the user gave that strays beyond the bound the user gave: the two asks conflict, and
-    # printing would make a part that does not become the surface they asked for.
-    beyond = (options.max_deviation is not None and fid.get("bound_mm") is not None
-              and fid["max_mm"] > fid["bound_mm"])
+    beyond = beyond_given_bound(options, fid)
     written = write_outputs(result, args.outdir,
                             gcode=(result.feasible and not beyond) or options.allow_infeasible)
     if args.json:
@@ -148,14 +145,27 @@ def run(args) -> int:
                         "(joints take a fixed length at each beam end), a narrower --beam-width, "
                         "or --allow-infeasible")
     if beyond and not options.allow_infeasible:
-        finer = ("a smaller --net-spacing" if options.method == "bending"
-                 else "more --faces" if options.faces is not None else "a shorter --edge-length")
-        raise UserError(f"the beams stray {fid['max_mm']:.2f} mm from the surface, beyond --max-deviation "
-                        f"{fid['bound_mm']:.2f} mm (see {written['report.txt']}); no G-code written -- try {finer}, "
-                        "leave the length out to let the search choose it, or --allow-infeasible")
+        raise beyond_bound_error(options, fid, written["report.txt"])
     if ports:  # only a design whose G-code was written gets here: a refused one opens no port
         return print_design(written["pattern.gcode"], ports, args, profile)
     return 0
+
+
+def beyond_given_bound(options, fid: dict) -> bool:
+    """A length the user gave that strays beyond the bound the user gave: the two asks conflict, and
+    printing would make a part that does not become the surface they asked for."""
+    return (options.max_deviation is not None and bool(fid) and fid.get("bound_mm") is not None
+            and fid["max_mm"] > fid["bound_mm"])
+
+
+def beyond_bound_error(options, fid: dict, report_path):
+    from ..errors import UserError
+
+    finer = ("a smaller --net-spacing" if options.method == "bending"
+             else "more --faces" if options.faces is not None else "a shorter --edge-length")
+    return UserError(f"the beams stray {fid['max_mm']:.2f} mm from the surface, beyond --max-deviation "
+                     f"{fid['bound_mm']:.2f} mm (see {report_path}); no G-code written -- try {finer}, "
+                     "leave the length out to let the search choose it, or --allow-infeasible")
 
 
 def print_summary(report: dict, written: dict) -> None:
