@@ -142,7 +142,9 @@ def room_summary(pattern) -> dict:
 def simulation_summary(result) -> dict | None:
     sim = getattr(result, "simulation", None)
     if sim is not None:
-        return sim.summary()
+        summary = sim.summary()
+        skipped = result.stage_info.get("load_test_error")
+        return {**summary, "load_test": {"skipped": skipped}} if skipped and not summary.get("load_test") else summary
     error = result.stage_info.get("simulation_error")
     if error:
         return {"error": error}
@@ -363,7 +365,9 @@ def _simulation_lines(sim: dict | None) -> list[str]:
                    f"surface ({pct['mean']:.2f} / {pct['max']:.2f} % of the diagonal) after the best rigid fit"
                    f"{', mirrored' if sim.get('mirrored') else ''}{conv}")
     lt = sim.get("load_test")
-    if lt:
+    if lt and lt.get("skipped"):
+        out.append(f"load test: not run ({lt['skipped']}); `fourdmesh simulate OUTDIR` with other --support/--at")
+    elif lt:
         out.append(f"load test: {lt['load_n']:g} N at the {lt['at']} on {lt['support']} supports moves it "
                    f"{lt['max_displacement_mm']:.2f} mm, highest stress {lt['max_stress_mpa']:.2f} MPa, "
                    f"safety factor {lt['safety_factor']:.1f} (`fourdmesh simulate` for other loads)")

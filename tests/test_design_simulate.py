@@ -52,3 +52,15 @@ def test_a_new_design_leaves_no_prediction_of_an_earlier_one(tmp_path):
     assert main(["design", "sample:cap", "-o", str(out), "--beam-height", "1.0", "--no-simulate"]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert "simulation.json" not in names and "predicted.obj" not in names and "predicted.png" not in names
+
+
+def test_a_default_load_test_that_cannot_apply_does_not_cost_the_design(tmp_path, capsys):
+    """Review finding: two faces leave every node a support, and the default load test refused the
+    whole design (exit 2) though it was valid; now the shape is predicted and the load test is skipped."""
+    out = tmp_path / "o"
+    assert main(["design", "sample:leaf", "--faces", "2", "-o", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    sim = rep["simulation"]
+    assert sim["deviation_mm"]["max"] > 0 and "every node is supported" in sim["load_test"]["skipped"]
+    assert (out / "pattern.gcode").stat().st_size > 0 and (out / "predicted.obj").exists()
+    assert "load test: not run" in (out / "report.txt").read_text()
