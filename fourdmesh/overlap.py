@@ -36,11 +36,26 @@ def can_fork() -> bool:
         return (os.cpu_count() or 1) > 1
 
 
+def _die_with(parent: int) -> None:
+    """Have the kernel kill this child when its parent dies (SIGTERM, SIGKILL, a closed terminal),
+    so that no orphan keeps a core busy; and leave at once if the parent is already gone."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 class Background:
     """``fn(*args)`` started now (in a child when :func:`can_fork`); :meth:`result` waits for it.
 
     Call :meth:`result` or :meth:`cancel` exactly once; a ``with`` block cancels on the way out
     if neither was called (an exception in the caller must not leave the child running).
+    ``answered`` says, after :meth:`result`, whether the value came from the child.
     """
 
     def __init__(self, fn: Callable[..., Any], *args: Any):
@@ -48,10 +63,16 @@ class Background:
         self._pid: int | None = None
         self._fd: int | None = None
         self._done = False
+        self.answered = False
         if can_fork():
             self._start()
 
     def _start(self) -> None:
+        # Text still buffered at the fork would be written twice, once by each process.
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:
+                stream.flush()
+        parent = os.getpid()
         r, w = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: compute, answer, leave without running the parent's exit handlers
@@ -59,6 +80,7 @@ class Background:
             try:
                 os.close(r)
                 signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child with the parent
+                _die_with(parent)
                 try:
                     answer = ("ok", self._fn(*self._args))
                 except BaseException as exc:  # noqa: BLE001 - handed to the parent to raise
@@ -93,11 +115,11 @@ class Background:
                 self._fd = None
                 while chunk := fh.read(1 << 20):
                     chunks.append(chunk)
-        except BaseException:  # e.g. Ctrl-C while waiting: the child goes too, and is reaped
-            self.cancel()
+            os.waitpid(self._pid, 0)
+            self._pid = None
+        except BaseException:  # e.g. Ctrl-C while waiting (or reaping): the child goes too, and is reaped
+            self._stop_child()
             raise
-        os.waitpid(self._pid, 0)
-        self._pid = None
         data = b"".join(chunks)
         if not data:  # the child died or could not pickle its answer: compute it here
             return self._fn(*self._args)
@@ -105,6 +127,7 @@ class Background:
             status, value = pickle.loads(data)
         except Exception:  # noqa: BLE001 - e.g. an exception class that does not unpickle
             return self._fn(*self._args)
+        self.answered = True
         if status == "raise":
             raise value
         return value
@@ -112,16 +135,22 @@ class Background:
     def cancel(self) -> None:
         """Stop the child (if any) without waiting for its answer."""
         self._done = True
+        self._stop_child()
+
+    def _stop_child(self) -> None:
         if self._pid is not None:
             try:
                 os.kill(self._pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-            os.waitpid(self._pid, 0)
-            if self._fd is not None:
-                os.close(self._fd)
-                self._fd = None
+            try:
+                os.waitpid(self._pid, 0)
+            except ChildProcessError:
+                pass
             self._pid = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self) -> Background:
         return self

@@ -26,7 +26,21 @@ def test_forked_and_serial_designs_are_the_same(monkeypatch):
     profile = load_profile("stacker_s4")
     options = DesignOptions(method="shrinkage", allow_infeasible=True)
     surface = samples.spherical_cap(60.0, 0.7, 10)  # small: the G-code of a 60 mm cap
-    forked = run_design(surface, options, profile)
+    from fourdmesh.overlap import Background
+
+    answers, result = [], Background.result
+
+    def counted(self):
+        try:
+            return result(self)
+        finally:
+            answers.append(self.answered)
+
+    with monkeypatch.context() as m:
+        m.setattr(Background, "result", counted)
+        forked = run_design(surface, options, profile)
+    # The children answered: a broken child would be replaced by the call here, unseen by the comparison.
+    assert answers and all(answers), answers
     monkeypatch.setenv("FOURDMESH_NO_FORK", "1")
     serial = run_design(surface, options, profile)
     assert forked.gcode == serial.gcode

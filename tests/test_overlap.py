@@ -36,7 +36,7 @@ def test_the_child_computes_it_and_the_caller_gets_the_value():
     job = Background(_pid_and, 21)
     assert job.forked
     pid, value = job.result()
-    assert value == 42 and pid != os.getpid()
+    assert value == 42 and pid != os.getpid() and job.answered
 
 
 @needs_fork
@@ -48,7 +48,8 @@ def test_an_exception_in_the_child_is_raised_by_result():
 
 @needs_fork
 def test_a_child_that_dies_or_cannot_answer_is_replaced_by_the_call_in_the_caller():
-    assert Background(_die_in_child, os.getpid()).result() == "computed in the caller"
+    job = Background(_die_in_child, os.getpid())
+    assert job.result() == "computed in the caller" and not job.answered
     assert callable(Background(_unpicklable).result())
 
 
@@ -121,3 +122,63 @@ def test_an_interrupt_while_waiting_stops_and_reaps_the_child():
         signal.signal(signal.SIGALRM, old)
     with pytest.raises(ChildProcessError):
         os.waitpid(pid, os.WNOHANG)
+
+
+_ORPHAN = """
+import sys, time
+from fourdmesh.overlap import Background
+job = Background(time.sleep, 60)
+print(job._pid, flush=True)
+time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@needs_fork
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_the_child_dies_with_its_parent(sig):
+    """Review finding: a parent killed (not Ctrl-C) left its child running as an orphan."""
+    import signal
+    import subprocess
+    import sys
+
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    assert _alive(child)
+    parent.send_signal(getattr(signal, sig))
+    parent.wait(10)
+    deadline = time.monotonic() + 5
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
+
+
+_BUFFERED = """
+import os, sys
+from fourdmesh.overlap import Background
+def speak():
+    sys.stdout.write("child;")
+    sys.stdout.flush()
+    return os.getpid()
+sys.stdout.write("before the fork;")  # still in the buffer: stdout is a file
+job = Background(speak)
+assert job.forked and job.result() != os.getpid()
+"""
+
+
+@needs_fork
+def test_text_buffered_before_the_fork_is_written_once(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "out.txt"
+    with open(out, "w") as fh:
+        subprocess.run([sys.executable, "-c", _BUFFERED], stdout=fh, check=True, timeout=60)
+    assert out.read_text() == "before the fork;child;"
