@@ -16,6 +16,7 @@ would have raised it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import signal
@@ -69,9 +70,10 @@ class Background:
 
     def _start(self) -> None:
         # Text still buffered at the fork would be written twice, once by each process.
-        for stream in (sys.stdout, sys.stderr):
-            if stream is not None:
-                stream.flush()
+        with contextlib.suppress(AttributeError, OSError, ValueError):  # no stream, or a closed one
+            sys.stdout.flush()
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            sys.stderr.flush()
         parent = os.getpid()
         r, w = os.pipe()
         pid = os.fork()

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import sys
 
 import pytest
 
 from fourdmesh.design import DesignOptions, run_design
 from fourdmesh.mesh import samples
 from fourdmesh.outputs import pattern_json, simulation_files
-from fourdmesh.overlap import can_fork
 from fourdmesh.profile import load_profile
 
 
@@ -21,33 +22,57 @@ def _without_times(text: str) -> dict:
     return data
 
 
-@pytest.mark.skipif(not can_fork(), reason="forking is off here")
-def test_forked_and_serial_designs_are_the_same(monkeypatch):
+# The forked design runs in a fresh process: a test worker may have threads alive (a test runner's,
+# an earlier test's), and then Background rightly runs every stage in turn -- comparing nothing.
+_FORKED = r"""
+import pickle, sys
+from fourdmesh.design import DesignOptions, run_design
+from fourdmesh.mesh import samples
+from fourdmesh.outputs import pattern_json, simulation_files
+from fourdmesh.overlap import Background
+from fourdmesh.profile import load_profile
+
+answers, result = [], Background.result
+
+def counted(self):
+    forked = self.forked
+    try:
+        return result(self)
+    finally:
+        answers.append((forked, self.answered))
+
+Background.result = counted
+res = run_design(samples.spherical_cap(60.0, 0.7, 10), DesignOptions(method="shrinkage", allow_infeasible=True),
+                 load_profile("stacker_s4"))
+with open(sys.argv[1], "wb") as fh:
+    pickle.dump({"answers": answers, "gcode": res.gcode, "pattern": pattern_json(res),
+                 "fidelity": res.stage_info["fidelity"], "summary": res.simulation.summary(),
+                 "files": simulation_files(res)}, fh)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
+                    reason="a fresh process does not fork here")
+def test_forked_and_serial_designs_are_the_same(monkeypatch, tmp_path):
+    import pickle
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "FOURDMESH_NO_FORK"}
+    subprocess.run([sys.executable, "-c", _FORKED, str(tmp_path / "forked.pickle")], env=env, check=True,
+                   timeout=240)
+    forked = pickle.loads((tmp_path / "forked.pickle").read_bytes())
+    # Every stage forked and its child answered: a broken child would be replaced by the call in the
+    # parent, unseen by the comparison below.
+    assert forked["answers"] and all(f and a for f, a in forked["answers"]), forked["answers"]
+    monkeypatch.setenv("FOURDMESH_NO_FORK", "1")
     profile = load_profile("stacker_s4")
     options = DesignOptions(method="shrinkage", allow_infeasible=True)
-    surface = samples.spherical_cap(60.0, 0.7, 10)  # small: the G-code of a 60 mm cap
-    from fourdmesh.overlap import Background
-
-    answers, result = [], Background.result
-
-    def counted(self):
-        try:
-            return result(self)
-        finally:
-            answers.append(self.answered)
-
-    with monkeypatch.context() as m:
-        m.setattr(Background, "result", counted)
-        forked = run_design(surface, options, profile)
-    # The children answered: a broken child would be replaced by the call here, unseen by the comparison.
-    assert answers and all(answers), answers
-    monkeypatch.setenv("FOURDMESH_NO_FORK", "1")
-    serial = run_design(surface, options, profile)
-    assert forked.gcode == serial.gcode
-    assert pattern_json(forked) == pattern_json(serial)
-    assert forked.stage_info["fidelity"] == serial.stage_info["fidelity"]
-    assert forked.simulation.summary() | {"time_s": 0} == serial.simulation.summary() | {"time_s": 0}
-    a, b = simulation_files(forked), simulation_files(serial)
+    serial = run_design(samples.spherical_cap(60.0, 0.7, 10), options, profile)
+    assert forked["gcode"] == serial.gcode
+    assert forked["pattern"] == pattern_json(serial)
+    assert forked["fidelity"] == serial.stage_info["fidelity"]
+    assert forked["summary"] | {"time_s": 0} == serial.simulation.summary() | {"time_s": 0}
+    a, b = forked["files"], simulation_files(serial)
     assert a["predicted.obj"] == b["predicted.obj"]
     assert _without_times(a["simulation.json"]) == _without_times(b["simulation.json"])
 
