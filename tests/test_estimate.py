@@ -241,7 +241,7 @@ def test_cli_warns_once_per_kind_of_unsafe_gcode_and_still_answers(tmp_path, cap
     """What print refuses (outside the volume, over a temperature limit), estimate says in one
     line per kind, with the count and the first line, and exits 0; a safe file gets no word."""
     path = tmp_path / "unsafe.gcode"
-    path.write_text("G28\nG90\nM104 S999\nG1 X1e9 F3000\nG1 X10 Y10\nG1 X300\nM140 S200\nM109 S300\n"
+    path.write_text("G28\nG90\nM104 S999\nG1 X1000000000 F3000\nG1 X10 Y10\nG1 X300\nM140 S200\nM109 S300\n"
                     "G20\nG1 X100\nG21\nG91\nG1 Y-50\n")
     assert main(["estimate", str(path)]) == 0  # stacker_s4: 520 x 320 mm, hotend 285 C, bed 100 C
     captured = capsys.readouterr()

@@ -41,6 +41,8 @@ class Violation:
     @property
     def kind(self) -> str:
         """``volume``, ``hotend``, ``bed`` or ``number``: what sort of problem this is."""
+        if _NOT_FOLLOWED in self.problem:
+            return "unchecked"
         if "build volume" in self.problem:
             return "volume"
         if self.problem.startswith(("hotend", "bed")):
@@ -51,7 +53,10 @@ class Violation:
 _KIND_WORDS = {"volume": ("move outside the build volume", "moves outside the build volume"),
                "hotend": ("hotend temperature over the limit", "hotend temperatures over the limit"),
                "bed": ("bed temperature over the limit", "bed temperatures over the limit"),
-               "number": ("move without a valid number", "moves without a valid number")}
+               "number": ("move without a valid number", "moves without a valid number"),
+               "unchecked": ("command the scan cannot follow", "commands the scan cannot follow")}
+_NOT_FOLLOWED = "the safety scan does not follow"
+_QUOTE_CHARS = 80  # of a command quoted in a one-line message
 
 
 def safety_warnings(lines: Iterable[str], profile) -> list[str]:
@@ -101,12 +106,16 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
                     cmd = numbered
             code = cmd.code
             if code in _TEMPERATURES:
-                problem = _command_violation(machine, cmd, limits, bounds)
+                problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
                 if problem:
                     problems.append((i, cmd.text, problem))
             elif code in _MOVES_AND_MODES or not code:
                 if code != "G92" or any(a in cmd.params for a in "XYZ"):  # G92 E: not a volume axis
                     cutting.append((i, cmd))
+            else:
+                problem = _unfollowed(cmd)
+                if problem:
+                    problems.append((i, cmd.text, problem))
         start = 0
         for i, cmd in cutting + [(chunk.n_lines, None)]:
             plain = np.flatnonzero(chunk.code[start:i] >= 0) + start
@@ -119,14 +128,63 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
                     problems.append((i, cmd.text, problem))
             start = i + 1
         for no, text, problem in sorted(problems, key=lambda p: p[0]):
-            yield Violation(chunk.first + no + 1, text, problem)
+            yield Violation(chunk.first + no + 1, quoted(text), problem)
             found += 1
             if found >= max_violations:
                 return
 
 
-_TEMPERATURES = ("M104", "M109", "M140", "M190")
+_TEMPERATURES = ("M104", "M109", "M140", "M190", "M303", "G10", "M568")
 _MOVES_AND_MODES = (*MOVE_CODES, "G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
+# Codes whose X/Y/Z words set something other than where the nozzle goes (stepper flags, limits,
+# currents), or whose probing the firmware keeps inside its own probe limits (G29).
+_AXIS_SETTINGS = frozenset(("G29", "M17", "M18", "M84", "M122", "M201", "M203", "M205", "M350", "M351", "M425",
+                            "M569", "M593", "M906", "M907", "M913", "M914"))
+# Commands that change what a coordinate means, or move to where the scan cannot know, without X/Y/Z.
+_SHIFTS = frozenset(("G18", "G19", "G55", "G56", "G57", "G58", "G59", "G59.1", "G59.2", "G59.3", "G61",
+                     "G92.1", "G92.2", "G92.9", "M428"))
+_TAU = 2 * math.pi
+
+
+def quoted(text: str) -> str:
+    """A command as a one-line message quotes it: at most 80 characters."""
+    return text if len(text) <= _QUOTE_CHARS else text[:_QUOTE_CHARS - 3] + "..."
+
+
+def _unfollowed(cmd: Command) -> str | None:
+    """Why the scan refuses a G/M command it does not model but which may move the nozzle."""
+    code = cmd.code
+    if code[:1] not in ("G", "M") or code in _MOVES_AND_MODES or code in _AXIS_SETTINGS:
+        return None
+    if code in ("G18", "G19"):
+        return f"{code} puts arcs in another plane and {_NOT_FOLLOWED} arcs outside XY (G17)"
+    if code in _SHIFTS:
+        return f"{code} changes coordinates or moves the nozzle in a way {_NOT_FOLLOWED}"
+    axes = "/".join(a for a in "XYZ" if a in cmd.params)
+    if axes:
+        return f"{code} with {axes} may move the nozzle, and {_NOT_FOLLOWED} {code}"
+    return None
+
+
+def _temperature_violation(cmd: Command, limits: SafetyLimits) -> str | None:
+    """A heater target above the profile's limits: M104/M109 S (or R) and B (AUTOTEMP's
+    maximum), M140/M190 S (or R), M303 S (PID autotune heats to it; E-1 and below: the bed or
+    chamber, held to the bed's limit), G10 and M568 S and R (RepRapFirmware's tool temperatures)."""
+    code, p = cmd.code, cmd.params
+    if code in ("M104", "M109", "M140", "M190"):
+        temp = p.get("S", p.get("R"))
+        bed = code in ("M140", "M190")
+        checked = [temp] if temp is not None and math.isnan(temp) else [temp, None if bed else p.get("B")]
+    else:
+        e = p.get("E")
+        bed = code == "M303" and e is not None and e < 0
+        checked = [p.get("S")] + ([] if code == "M303" else [p.get("R")])
+        checked = [t for t in checked if t is not None and not math.isnan(t)]  # no number: the firmware's default
+    limit = limits.bed_max_c if bed else limits.hotend_max_c
+    for temp in checked:
+        if temp is not None and (math.isnan(temp) or temp > limit):
+            return f"{'bed' if bed else 'hotend'} temperature {temp:g} C is above the profile's limit {limit:g} C"
+    return None
 
 
 def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, tol: float) -> str | None:
@@ -138,19 +196,79 @@ def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, to
 def _run_violations(machine: Machine, chunk, lines: np.ndarray, bounds: dict, tol: float):
     """(chunk line, problem) for the plain moves of ``lines``, in order."""
     offsets = dict(machine.offset)
-    run = machine.run(chunk.words[lines])
+    start = (machine.pos["X"], machine.pos["Y"], machine.known["X"] and machine.known["Y"])
+    scale = machine.scale
+    words = chunk.words[lines]
+    run = machine.run(words)
     hits = []
     for col, axis in enumerate("XYZ"):
         known = run.known[axis]
         at = run.after[axis] + offsets[axis]
-        out = known & ~np.isnan(chunk.words[lines, col]) & ((at < -tol) | (at > bounds[axis] + tol))
+        out = known & ~np.isnan(words[:, col]) & ((at < -tol) | (at > bounds[axis] + tol))
         for k in np.flatnonzero(out).tolist():
             hits.append((k, "XYZ".index(axis), _out_of_bounds(axis, float(at[k]), offsets[axis], bounds[axis], tol)))
+    arcs = np.flatnonzero(chunk.code[lines] >= 2)
+    if len(arcs):
+        x0 = np.concatenate([[start[0]], run.after["X"][:-1]])[arcs]
+        y0 = np.concatenate([[start[1]], run.after["Y"][:-1]])[arcs]
+        known = (np.concatenate([[start[2]], (run.known["X"] & run.known["Y"])[:-1]]))[arcs]
+        box = arc_box(x0, y0, run.after["X"][arcs], run.after["Y"][arcs], words[arcs, 5:8] * scale,
+                      chunk.code[lines][arcs] == 2, np.zeros(len(arcs)))
+        for k, problem in _arc_problems(box, known, offsets, bounds, tol):
+            hits.append((int(arcs[k]), 3, problem))  # after an end point's problem on the same line
     seen = set()
     for k, _, problem in sorted(hits):
         if k not in seen:  # one problem a line, the first axis's
             seen.add(k)
             yield int(lines[k]), problem
+
+
+def arc_box(x0, y0, x1, y1, ijr, clockwise, turns):
+    """(x min, x max, y min, y max) of G2/G3 arcs from (x0, y0) to (x1, y1) (arrays, mm), as
+    Marlin draws them: the center I J from the start, or R's (which wins when given, a negative
+    R taking the long way round); the circle's points at 0, 90, 180 and 270 degrees that lie in
+    the sweep, and the end points. The same start and end (or P turns) make a full circle. An
+    arc of no radius is Marlin's error, no arc: its end points alone."""
+    i, j, r = (ijr[:, k] for k in range(3))
+    by_r = np.isfinite(r)
+    i, j, r = (np.where(np.isfinite(v), v, 0.0) for v in (i, j, r))
+    hx, hy = (x1 - x0) / 2, (y1 - y0) / 2
+    half = np.hypot(hx, hy)
+    with np.errstate(all="ignore"):  # R's center: on the chord's perpendicular bisector
+        side = np.where(clockwise ^ (r < 0), -1.0, 1.0)
+        h = np.sqrt(np.maximum((r - half) * (r + half), 0.0))
+        k = np.where((half > 0) & (r != 0), side * h / np.where(half > 0, half, 1.0), 0.0)
+    use_r = (half > 0) & (r != 0)
+    ci = np.where(by_r, np.where(use_r, hx - hy * k, 0.0), i)
+    cj = np.where(by_r, np.where(use_r, hy + hx * k, 0.0), j)
+    cx, cy, radius = x0 + ci, y0 + cj, np.hypot(ci, cj)
+    a0 = np.arctan2(-cj, -ci)
+    a1 = np.arctan2(y1 - cy, x1 - cx)
+    travel = np.where(clockwise, (a0 - a1) % _TAU, (a1 - a0) % _TAU)
+    full = ((np.abs(x1 - x0) < 1e-3) & (np.abs(y1 - y0) < 1e-3)) | (turns >= 1)
+    travel = np.where(full, _TAU, travel)
+    box = [np.minimum(x0, x1), np.maximum(x0, x1), np.minimum(y0, y1), np.maximum(y0, y1)]
+    for n, (dx, dy) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):
+        angle = n * math.pi / 2
+        along = np.where(clockwise, (a0 - angle) % _TAU, (angle - a0) % _TAU)
+        reached = (along <= travel + 1e-12) & (radius > 0)
+        if dx:
+            at = cx + dx * radius
+            box[0 if dx < 0 else 1] = np.where(reached, (np.minimum if dx < 0 else np.maximum)(box[0 if dx < 0 else 1], at), box[0 if dx < 0 else 1])
+        else:
+            at = cy + dy * radius
+            box[2 if dy < 0 else 3] = np.where(reached, (np.minimum if dy < 0 else np.maximum)(box[2 if dy < 0 else 3], at), box[2 if dy < 0 else 3])
+    return tuple(box)
+
+
+def _arc_problems(box, known, offsets: dict, bounds: dict, tol: float):
+    """(arc, problem) for arcs whose extent (:func:`arc_box`, logical mm) leaves the volume."""
+    for n, (axis, low) in enumerate((("X", True), ("X", False), ("Y", True), ("Y", False))):
+        at = box[n] + offsets[axis]
+        out = known & ((at < -tol) if low else (at > bounds[axis] + tol))
+        for k in np.flatnonzero(out).tolist():
+            yield k, (f"arc reaches {axis}{float(at[k]) - offsets[axis]:.6g} between its end points and leaves "
+                      f"the build volume (0..{bounds[axis]:g} mm)")
 
 
 def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bounds: dict) -> str | None:
@@ -160,6 +278,8 @@ def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bou
             value = p.get(axis)
             if value is not None and (math.isnan(value) or math.isinf(value)):
                 return f"{axis} has no valid number"
+        x0, y0 = machine.pos["X"], machine.pos["Y"]
+        known = machine.known["X"] and machine.known["Y"]
         machine.move(p)
         for axis in ("X", "Y", "Z"):
             at = machine.machine_mm(axis)
@@ -167,16 +287,15 @@ def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bou
                 problem = _out_of_bounds(axis, at, machine.offset[axis], bounds[axis], limits.tolerance_mm)
                 if problem:
                     return problem
+        if code in ("G2", "G3") and known:
+            ijr = np.array([[p.get(w, math.nan) * machine.scale for w in "IJR"]])
+            turns = p.get("P", 0.0)
+            box = arc_box(np.array([x0]), np.array([y0]), np.array([machine.pos["X"]]), np.array([machine.pos["Y"]]),
+                          ijr, np.array([code == "G2"]), np.array([turns if math.isfinite(turns) else 0.0]))
+            for _, problem in _arc_problems(box, np.array([True]), machine.offset, bounds, limits.tolerance_mm):
+                return problem
     elif machine.apply(code, p):
         pass
-    elif code in ("M104", "M109"):
-        temp = p.get("S", p.get("R"))
-        if temp is not None and (math.isnan(temp) or temp > limits.hotend_max_c):
-            return f"hotend temperature {temp:g} C is above the profile's limit {limits.hotend_max_c:g} C"
-    elif code in ("M140", "M190"):
-        temp = p.get("S", p.get("R"))
-        if temp is not None and (math.isnan(temp) or temp > limits.bed_max_c):
-            return f"bed temperature {temp:g} C is above the profile's limit {limits.bed_max_c:g} C"
     return None
 
 

@@ -23,7 +23,10 @@ import numpy as np
 
 # -- one line -------------------------------------------------------------------------------
 
-_WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)?")
+# A number is Marlin's: no exponent. Marlin's value_float() stops at 'E' and its parser starts a
+# new word there, so "X9000E-2" is X9000 and E-2 (an exponent read here would put the nozzle at X90
+# in the scan and at X9000 on the printer).
+_WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))?")
 _CODE = re.compile(r"([GMTgmt])\s*(\d+)(?:\.(\d+))?")
 _FREE_TEXT = ("M117", "M118", "M23", "M28", "M30", "M32")  # their words are text, not parameters
 
@@ -60,6 +63,8 @@ def parse_line(line: str) -> Command | None:
         if fast is not None:
             return fast
     text = strip_comment(line)
+    if "*" in text:  # a checksum ends the words: the job sends nothing after the first '*'
+        text = text.split("*", 1)[0].rstrip()
     if not text:
         return None
     m = _CODE.match(text)
@@ -72,7 +77,7 @@ def parse_line(line: str) -> Command | None:
     return Command(code, _params(text[m.end():]), text)
 
 
-_NUMBER_CHARS = frozenset("0123456789.-+eE")
+_NUMBER_CHARS = frozenset("0123456789.-+")  # no e/E: float() would read an exponent, Marlin a new word
 
 
 def _parse_plain(line: str) -> Command | None:

@@ -110,7 +110,7 @@ class ModalState:
 
 
 _MOVE_LETTERS = frozenset("XYZEF")
-_NUMBER_CHARS = frozenset("0123456789.-+eE")
+_NUMBER_CHARS = frozenset("0123456789.-+")  # no e/E: Marlin reads "X9000E-2" as X9000 E-2, float() as X90
 
 
 def _plain_move_words(text: str) -> dict[str, float] | None:
