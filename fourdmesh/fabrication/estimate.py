@@ -35,7 +35,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import GcodeError
-from .safety import open_gcode_text
+from .safety import open_gcode_text, quoted
 from .machine import CHUNK_LINES, COLUMNS, Chunk, Command, Machine, parse_line, read_program, strip_line_number
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
 
@@ -174,7 +174,7 @@ class _Reader:
         if c in ("G0", "G1", "G2", "G3"):  # a move the tokeniser left to the parser: a row after all
             for value in p.values():
                 if value != value or value in (math.inf, -math.inf):
-                    raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({cmd.text})")
+                    raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({quoted(cmd.text)})")
             code[i] = int(c[1])
             words[i] = [p.get(k, math.nan) for k in COLUMNS]
         elif c in _FOLLOWED or c in _IN_RUN:

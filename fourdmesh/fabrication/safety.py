@@ -226,9 +226,10 @@ def _run_violations(machine: Machine, chunk, lines: np.ndarray, bounds: dict, to
 def arc_box(x0, y0, x1, y1, ijr, clockwise, turns):
     """(x min, x max, y min, y max) of G2/G3 arcs from (x0, y0) to (x1, y1) (arrays, mm), as
     Marlin draws them: the center I J from the start, or R's (which wins when given, a negative
-    R taking the long way round); the circle's points at 0, 90, 180 and 270 degrees that lie in
-    the sweep, and the end points. The same start and end (or P turns) make a full circle. An
-    arc of no radius is Marlin's error, no arc: its end points alone."""
+    R taking the long way round); on the circle through the start, its points at 0, 90, 180 and
+    270 degrees that lie in the sweep and the point at the end's angle; and the end points. The
+    same start and end (or P turns) make a full circle. An arc of no radius is Marlin's error,
+    no arc: its end points alone."""
     i, j, r = (ijr[:, k] for k in range(3))
     by_r = np.isfinite(r)
     i, j, r = (np.where(np.isfinite(v), v, 0.0) for v in (i, j, r))
@@ -247,18 +248,17 @@ def arc_box(x0, y0, x1, y1, ijr, clockwise, turns):
     travel = np.where(clockwise, (a0 - a1) % _TAU, (a1 - a0) % _TAU)
     full = ((np.abs(x1 - x0) < 1e-3) & (np.abs(y1 - y0) < 1e-3)) | (turns >= 1)
     travel = np.where(full, _TAU, travel)
-    box = [np.minimum(x0, x1), np.maximum(x0, x1), np.minimum(y0, y1), np.maximum(y0, y1)]
-    for n, (dx, dy) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):
+    # Marlin draws the arc at the start's radius and ends with a straight segment to the end (which
+    # need not be on that circle): the circle's point at the end's angle is on the way.
+    xs = [x0, x1, cx + radius * np.cos(a1)]
+    ys = [y0, y1, cy + radius * np.sin(a1)]
+    for n, (dx, dy) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):  # the circle's extremes the sweep passes
         angle = n * math.pi / 2
         along = np.where(clockwise, (a0 - angle) % _TAU, (angle - a0) % _TAU)
         reached = (along <= travel + 1e-12) & (radius > 0)
-        if dx:
-            at = cx + dx * radius
-            box[0 if dx < 0 else 1] = np.where(reached, (np.minimum if dx < 0 else np.maximum)(box[0 if dx < 0 else 1], at), box[0 if dx < 0 else 1])
-        else:
-            at = cy + dy * radius
-            box[2 if dy < 0 else 3] = np.where(reached, (np.minimum if dy < 0 else np.maximum)(box[2 if dy < 0 else 3], at), box[2 if dy < 0 else 3])
-    return tuple(box)
+        xs.append(np.where(reached, cx + dx * radius, x0))
+        ys.append(np.where(reached, cy + dy * radius, y0))
+    return np.minimum.reduce(xs), np.maximum.reduce(xs), np.minimum.reduce(ys), np.maximum.reduce(ys)
 
 
 def _arc_problems(box, known, offsets: dict, bounds: dict, tol: float):

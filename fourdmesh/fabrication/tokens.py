@@ -197,6 +197,8 @@ def _chunks_of_text(lines) -> Iterator[bytes]:
                 text += "\n"
         else:
             text = "\n".join(part) + "\n"
+        if "\r" in text:  # a bare CR ends a line too (old Mac files; Marlin ends a line there), as a text file reads
+            text = text.replace("\r\n", "\n").replace("\r", "\n")
         yield text.encode("utf-8", "surrogateescape")
 
 
