@@ -35,7 +35,9 @@ def corpus(tmp_path_factory):
         "badindex.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",
         "noext": b"v 0 0 0\n", "mesh.xyz": b"0 0 0\n", "a_file": b"x",
         "empty.gcode": b"", "binary.gcode": rnd, "utf16.gcode": "G28\nG1 X10\n".encode("utf-16"),
-        "huge_xy.gcode": b"G21\nG90\nG28\nG1 X1e9 Y10 F3000\n",
+        "huge_xy.gcode": b"G21\nG90\nG28\nG1 X1000000000 Y10 F3000\n",
+        # Marlin reads no exponent: E starts a word, so this is X9000 with E-2 (the host read X90 once)
+        "exponent.gcode": b"G21\nG90\nG28\nG1 X9000E-2 Y10 F3000\n",
         "hot.gcode": b"M104 S999\nG28\nG1 X10 Y10\n", "hotbed.gcode": b"M140 S500\nG28\n",
         "m109hot.gcode": b"M109 R400\nG28\n",
         "g20.gcode": b"G20\nG90\nG28\nG1 X30 Y1 F100\n",  # 762 mm: issue 13's inch job
@@ -122,6 +124,7 @@ CASES = [
     ("print-empty", ["print", "{d}/empty.gcode", "--port", "fake"], "nothing was sent"),
     ("print-binary", ["print", "{d}/binary.gcode", "--port", "fake"], "binary"),
     ("print-huge-x", ["print", "{d}/huge_xy.gcode", "--port", "fake"], "leaves the build volume"),
+    ("print-exponent", ["print", "{d}/exponent.gcode", "--port", "fake"], "leaves the build volume"),
     ("print-hotend", ["print", "{d}/hot.gcode", "--port", "fake"], "above the profile's limit"),
     ("print-bed", ["print", "{d}/hotbed.gcode", "--port", "fake"], "above the profile's limit"),
     ("print-m109-r", ["print", "{d}/m109hot.gcode", "--port", "fake"], "above the profile's limit"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 
@@ -10,7 +11,18 @@ import pytest
 
 from fourdmesh.overlap import Background, can_fork
 
-needs_fork = pytest.mark.skipif(not can_fork(), reason="forking is off here (not Linux, one core or threads)")
+needs_fork = pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
+                                reason="forking is off here (not Linux, or one core)")
+
+
+@pytest.fixture(autouse=True)
+def only_this_tests_threads(monkeypatch):
+    """Threads the test runner had before the test (an xdist worker's) do not count: only the ones a
+    test starts should stop Background from forking, as in fourdmesh's own single-threaded design."""
+    from fourdmesh import overlap
+
+    real, before = threading.active_count, threading.active_count()
+    monkeypatch.setattr(overlap.threading, "active_count", lambda: real() - before + 1)
 
 
 def _pid_and(x):

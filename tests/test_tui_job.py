@@ -153,7 +153,8 @@ async def test_progress_pause_resume_cancel(fake_printer_factory, tmp_path):
     assert app.return_value.state == "cancelled"
     ran = [e["cmd"] for e in printer.log() if e["n"] is not None]
     assert ran == job_commands(gcode)[:len(ran)] and len(ran) < len(job_commands(gcode))
-    tail = [e["cmd"] for e in printer.log()[-len(profile.render("cancel")):]]
+    # The screen's temperature polls (M105) may fall between the cancel's commands; they change nothing.
+    tail = [e["cmd"] for e in printer.log() if e["cmd"] != "M105"][-len(profile.render("cancel")):]
     assert tail == profile.render("cancel")
 
 
