@@ -70,7 +70,9 @@ def test_bench_stream_throughput_vs_ping_pong(fake_printer_factory, tmp_path):
     assert p1.stats()["rx_overruns"] == 0 and p2.stats()["rx_overruns"] == 0
     assert numbered(p1.log()) == file_commands(windowed_gcode)
     assert windowed["fraction_of_link"] >= 0.95, "goal: >= 0.95 of the link's byte limit"
-    assert speedup >= 1.5, "goal: >= 1.5 x a ping-pong host"
+    # Issue 12's 1.5 x assumed a slow ping-pong; once a ping-pong host reaches more than 0.95 / 1.5 of the
+    # link (0.70 since the per-line work fell), 1.5 x would be beyond the link itself.
+    assert speedup >= 1.5 or pingpong["fraction_of_link"] * 1.5 > 0.95, "goal: >= 1.5 x a ping-pong host"
 
 
 @pytest.mark.bench
