@@ -6,9 +6,12 @@ words as Marlin's parser does), on random lines; arcs against Marlin's own way o
 
 from __future__ import annotations
 
+import gzip
+import json
 import math
 import random
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +22,8 @@ from fourdmesh.cli import main
 from fourdmesh.errors import GcodeError
 from fourdmesh.fabrication.machine import COLUMNS, Machine
 from fourdmesh.fabrication.safety import (
-    SafetyLimits, arc_box, check_gcode_file, parse_line, read_program, scan_safety, strip_line_number,
+    SafetyLimits, arc_box, check_gcode_file, limits_from_profile, parse_line, read_program, scan_safety,
+    strip_line_number,
 )
 from fourdmesh.printer.journal import _plain_move_words, clean_command
 
@@ -354,3 +358,25 @@ def test_a_long_line_is_quoted_short(tmp_path, capsys):
     assert main(["estimate", str(bad)]) == 2
     message = capsys.readouterr().err.strip().splitlines()
     assert len(message) == 1 and "invalid number" in message[0] and len(message[0]) < 400
+
+
+def test_the_estimate_warns_of_each_finding(tmp_path, capsys):
+    path = tmp_path / "review.gcode"
+    path.write_text("G28\nG90\nG1 X9000E-2 Y10 F3000\nM104 S2000e-1\nG5 X1000 Y1000 I1 J1 P1 Q1\nG53 G0 X1000\n"
+                    "M303 E0 S400 C3\nG10 P0 S400\nG1 X100 Y100\nG2 X10 Y10 I500 J0\n")
+    assert main(["estimate", str(path), "--json", "--profile", "generic_marlin"]) == 0
+    warnings = json.loads(capsys.readouterr().out)["warnings"]
+    assert len(warnings) == 3
+    volume, hotend, unchecked = warnings
+    assert volume.startswith("2 moves outside the build volume") and "line 3: move to X9000" in volume
+    assert hotend.startswith("3 hotend temperatures over the limit") and "line 4: hotend temperature 2000 C" in hotend
+    assert unchecked.startswith("2 commands the scan cannot follow") and "line 5: G5 with X/Y" in unchecked
+
+
+@pytest.mark.parametrize("name, profile_name", [("grid_stacker", "stacker_s4"), ("grid_marlin_hop", "generic_marlin")])
+def test_our_golden_gcode_still_passes_clean(name, profile_name):
+    from fourdmesh.profile import load_profile
+    path = Path(__file__).parent / "data_gcode" / f"{name}.gcode.gz"
+    profile = load_profile(profile_name)
+    with gzip.open(path, "rt") as fh:
+        assert list(scan_safety(fh, limits_from_profile(profile), max_violations=math.inf)) == []
