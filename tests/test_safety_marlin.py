@@ -218,7 +218,7 @@ def test_commands_the_scan_cannot_check_or_that_heat_are_refused(line, kind):
 def test_settings_and_codes_without_motion_pass():
     text = ("G28\nG90\nM201 X1000 Y1000 Z200 E5000\nM203 X200 Y200 Z12 E120\nM205 X8.00 Y8.00 Z0.40 E4.50\n"
             "M84 X Y\nM17 Z\nG29\nG17\nG53\nG10\nG11\nG10 S1\nM303 E0 S250 C8\nM303 E-1 S100 C8\nG10 P0 S275 R150\n"
-            "M568 P0 S260 R100\nM104 S200 B270\nG4 P500\nM117 G5 X1000\nG1 X220 Y220\nM84")
+            "M568 P0 S260 R100\nM104 S200 B270\nM104 S200 B\nG10 P0 S\nM303 E S\nG4 P500\nM117 G5 X1000\nG1 X220 Y220\nM84")
     assert violations(text) == []
 
 

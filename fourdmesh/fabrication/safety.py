@@ -40,7 +40,8 @@ class Violation:
 
     @property
     def kind(self) -> str:
-        """``volume``, ``hotend``, ``bed`` or ``number``: what sort of problem this is."""
+        """``volume``, ``hotend``, ``bed``, ``number`` or ``unchecked`` (a command the scan does
+        not follow): what sort of problem this is."""
         if _NOT_FOLLOWED in self.problem:
             return "unchecked"
         if "build volume" in self.problem:
@@ -89,7 +90,11 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     The position is the :class:`~fourdmesh.fabrication.machine.Machine`'s, in machine coordinates (after
     G92 offsets, in mm after G20). It starts unknown: a relative move before any absolute
     position or home is not checked against the volume, but its target is as soon as the
-    axis is known. Arcs are checked at their end points.
+    axis is known. Arcs (XY plane) are checked by their extent, as Marlin draws them
+    (:func:`arc_box`). Heater targets: M104/M109/M140/M190, M303's autotune, G10/M568 (RepRap).
+    A G/M command with X/Y/Z that the scan does not follow (G5, G53 G0, G6, G38, M206, M92, ...)
+    and commands that shift coordinates (G55-G59, G92.1, G18/G19) are violations: the scan
+    cannot tell where they put the nozzle.
     """
     machine = Machine(known=False)
     bounds = {"X": limits.x_mm, "Y": limits.y_mm, "Z": limits.z_mm}
@@ -171,15 +176,18 @@ def _temperature_violation(cmd: Command, limits: SafetyLimits) -> str | None:
     maximum), M140/M190 S (or R), M303 S (PID autotune heats to it; E-1 and below: the bed or
     chamber, held to the bed's limit), G10 and M568 S and R (RepRapFirmware's tool temperatures)."""
     code, p = cmd.code, cmd.params
+
+    def given(letter):  # a word without a number sets nothing: the firmware keeps its default
+        value = p.get(letter)
+        return None if value is None or math.isnan(value) else value
+
     if code in ("M104", "M109", "M140", "M190"):
-        temp = p.get("S", p.get("R"))
         bed = code in ("M140", "M190")
-        checked = [temp] if temp is not None and math.isnan(temp) else [temp, None if bed else p.get("B")]
+        checked = [p.get("S", p.get("R"))] + ([] if bed else [given("B")])  # "M104 S" (NaN) is refused
     else:
-        e = p.get("E")
+        e = given("E")
         bed = code == "M303" and e is not None and e < 0
-        checked = [p.get("S")] + ([] if code == "M303" else [p.get("R")])
-        checked = [t for t in checked if t is not None and not math.isnan(t)]  # no number: the firmware's default
+        checked = [given("S")] + ([] if code == "M303" else [given("R")])
     limit = limits.bed_max_c if bed else limits.hotend_max_c
     for temp in checked:
         if temp is not None and (math.isnan(temp) or temp > limit):
