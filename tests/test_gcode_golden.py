@@ -16,6 +16,7 @@ import pytest
 
 from fourdmesh import __version__
 from fourdmesh.fabrication import emit, gcode
+from fourdmesh.fabrication.tokens import fmt_num
 from fourdmesh.fabrication.estimate import EstimateStream, estimate_lines
 from fourdmesh.errors import GcodeError
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
@@ -164,4 +165,4 @@ def test_column_number_words_equal_num():
     special = [0.0, -0.0, -0.0004, 0.0004, 1e-9, -1e-9, 100.0, 0.1, -0.1, 5e-6, 519.9995]
     for digits in (3, 5):
         values = np.round(np.concatenate([rng.uniform(-500, 500, 5000), special]), digits)
-        assert list(emit.number_words(values, {}, digits)) == [emit.fmt_num(v, digits) for v in values.tolist()]
+        assert list(emit.number_words(values, {}, digits)) == [fmt_num(v, digits) for v in values.tolist()]

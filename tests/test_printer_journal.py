@@ -155,3 +155,21 @@ def test_the_plain_move_reader_reads_what_parse_line_reads(monkeypatch):
     for text in lines:
         slow.apply(text)
     assert fast.to_dict() == slow.to_dict() and fast.layer == 1
+
+
+def test_bare_cr_line_ends_are_lines_and_resume_mid_file(tmp_path):
+    """Review finding: a classic-Mac file was one line to the job (a traceback in `print`) but five to the scan."""
+    from fourdmesh.printer.journal import read_job_lines
+
+    path = tmp_path / "cr.gcode"
+    path.write_bytes(b"G21\rG90\r; comment\rG28\rG1 X10 Y10 F3000\rG1 X20 Y10\r")
+    lines = list(read_job_lines(path))
+    assert [j.text for j in lines] == ["G21", "G90", "G28", "G1 X10 Y10 F3000", "G1 X20 Y10"]
+    assert [j.file_line for j in lines] == [1, 2, 4, 5, 6]
+    data = path.read_bytes()
+    assert all(data[j.end_offset - 1:j.end_offset] == b"\r" for j in lines)  # each ends just after its CR
+    again = list(read_job_lines(path, start_index=4, start_offset=lines[2].end_offset, start_file_line=5))
+    assert [(j.index, j.text) for j in again] == [(4, "G1 X10 Y10 F3000"), (5, "G1 X20 Y10")]
+    crlf = tmp_path / "crlf.gcode"
+    crlf.write_bytes(b"G21\r\nG90\r\n")
+    assert [j.text for j in read_job_lines(crlf)] == ["G21", "G90"]

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..pattern.model import Layer, ToolPath, Toolpaths
+from .tokens import fmt_num
 
 
 @dataclass
@@ -59,12 +60,6 @@ def extrusion_per_mm(profile, layer_height_mm: float, width_mm: float) -> float:
     bead_mm2 = (max(w - h, 0.0) * h + math.pi * (h / 2) ** 2) * profile.process.extrusion_multiplier
     filament_mm2 = math.pi * profile.filament_diameter_mm ** 2 / 4
     return bead_mm2 / filament_mm2
-
-
-def fmt_num(value: float, digits: int = 3) -> str:
-    """A number as the program writes it: fixed digits, no trailing zeros or point, never -0."""
-    text = f"{value:.{digits}f}".rstrip("0").rstrip(".")
-    return "0" if text in ("-0", "") else text
 
 
 class _Emitter:

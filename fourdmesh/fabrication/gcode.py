@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, durations
-from .emit import Body, emit_body, extrusion_per_mm, fmt_num  # noqa: F401 - gcode.extrusion_per_mm
+from .emit import Body, emit_body, extrusion_per_mm  # noqa: F401 - gcode.extrusion_per_mm
+from .tokens import fmt_num
 from ..errors import GcodeError, UserError  # noqa: F401 - gcode.UserError
 from .estimate import Estimate, EstimateStream
 from ..fsutil import atomic_writer

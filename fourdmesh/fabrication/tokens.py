@@ -31,6 +31,15 @@ _CODE = re.compile(r"([GMTgmt])\s*(\d+)(?:\.(\d+))?")
 _FREE_TEXT = ("M117", "M118", "M23", "M28", "M30", "M32")  # their words are text, not parameters
 
 
+def fmt_num(value: float, digits: int = 3) -> str:
+    """A number as G-code is written here: fixed digits, no trailing zeros or point, never -0.
+
+    Never an exponent: Marlin reads none, so ``1e-05`` would be 1 followed by an E word.
+    """
+    text = f"{value:.{digits}f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
 def strip_comment(line: str) -> str:
     """The command part of a line: no ``;`` comment, no ``( )`` comment, no blanks."""
     if ";" in line:

@@ -167,12 +167,18 @@ def read_job_lines(path, *, start_index: int = 1, start_offset: int = 0,
         fh.seek(start_offset)
         offset = start_offset
         for raw in fh:
-            offset += len(raw)
-            text = clean_command(raw.decode("utf-8", "replace"))
-            if text:
-                yield JobLine(index, text, file_line, offset)
-                index += 1
-            file_line += 1
+            body = raw.rstrip(b"\r\n")
+            if b"\r" in body:  # bare CR line ends (classic Mac), as the safety scan reads them
+                parts, end = body.split(b"\r"), offset + len(raw)
+            else:
+                parts, end = [body], offset + len(raw)
+            for k, part in enumerate(parts):
+                offset = end if k == len(parts) - 1 else offset + len(part) + 1
+                text = clean_command(part.decode("utf-8", "replace"))
+                if text:
+                    yield JobLine(index, text, file_line, offset)
+                    index += 1
+                file_line += 1
 
 
 def file_sha256(path) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from ..fabrication.tokens import fmt_num
 from .events import JobState
 from .journal import ModalState
 from .resume import restore_lines
@@ -84,7 +85,7 @@ class PauseControl:
             self._host(line)
         standby = prof.temperatures.standby_c
         if standby is not None and self._modal.hotend_target_c > 0:
-            self._host(f"M104 S{standby:g}")
+            self._host(f"M104 S{fmt_num(standby)}")
         self.status.paused_at = p.position()
         self._finish_then = lambda: self._set_state(JobState.PAUSED)
 

@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from ..errors import PrinterError
+from ..fabrication.tokens import fmt_num
 from .journal import Journal, ModalState, read_job_lines
 
 
@@ -40,24 +41,24 @@ def restore_lines(profile, modal: ModalState, *, x_mm: float, y_mm: float, z_mm:
     lift_mm = max(0.0, min(profile.pause_z_lift_mm, profile.build_volume.z_mm - z_mm))
     lines: list[str] = []
     if modal.bed_target_c > 0:
-        lines.append(f"M140 S{modal.bed_target_c:g}")
+        lines.append(f"M140 S{fmt_num(modal.bed_target_c)}")
     if modal.hotend_target_c > 0:
-        lines.append(f"M104 S{modal.hotend_target_c:g}")
+        lines.append(f"M104 S{fmt_num(modal.hotend_target_c)}")
     if home_xy:
-        lines += ["G90", f"G92 Z{z_mm:.3f}", "G91", f"G1 Z{lift_mm:.3f} F{p.z_feed_mm_min:g}", "G90",
+        lines += ["G90", f"G92 Z{z_mm:.3f}", "G91", f"G1 Z{lift_mm:.3f} F{fmt_num(p.z_feed_mm_min)}", "G90",
                   "G28 X Y"]
     if modal.bed_target_c > 0:
-        lines.append(f"M190 S{modal.bed_target_c:g}")
+        lines.append(f"M190 S{fmt_num(modal.bed_target_c)}")
     if modal.hotend_target_c > 0:
         lines += profile.render("resume", hotend_c=modal.hotend_target_c) or [
-            f"M109 S{modal.hotend_target_c:g}"]
+            f"M109 S{fmt_num(modal.hotend_target_c)}"]
     lines += [
         "G90",
-        f"G1 X{x_mm:.3f} Y{y_mm:.3f} F{p.travel_feed_mm_min:g}",
-        f"G1 Z{z_mm:.3f} F{p.z_feed_mm_min:g}",
+        f"G1 X{x_mm:.3f} Y{y_mm:.3f} F{fmt_num(p.travel_feed_mm_min)}",
+        f"G1 Z{z_mm:.3f} F{fmt_num(p.z_feed_mm_min)}",
     ]
     if p.retract_mm > 0 and modal.hotend_target_c > 0:
-        lines += ["M83", f"G1 E{p.retract_mm:g} F{p.retract_feed_mm_min:g}"]
+        lines += ["M83", f"G1 E{fmt_num(p.retract_mm)} F{fmt_num(p.retract_feed_mm_min)}"]
     lines.append(f"G92 E{e_mm:.5f}")
     lines.append("M82" if modal.absolute_e else "M83")
     if not modal.absolute_xyz:
@@ -65,7 +66,7 @@ def restore_lines(profile, modal: ModalState, *, x_mm: float, y_mm: float, z_mm:
         if modal.absolute_e:
             lines.append("M82")
     if modal.feed_mm_min:
-        lines.append(f"G1 F{modal.feed_mm_min:g}")
+        lines.append(f"G1 F{fmt_num(modal.feed_mm_min)}")
     lines.append(f"M106 S{modal.fan_pwm}" if modal.fan_pwm else "M107")
     return lines
 
