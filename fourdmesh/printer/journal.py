@@ -239,12 +239,13 @@ class Journal:
 
 
 class AckMark:
-    """The last acknowledged line, overwritten in place at every ``ok`` (one ``pwrite``).
+    """The last acknowledged line, overwritten in place once per batch of ``ok``s (one ``pwrite``).
 
     The journal is rewritten and fsynced only every second or so; this side file
-    (``<journal>.ack``) survives a killed host (the page cache outlives the process) at the
-    cost of a syscall per line, so a resume on a printer that rebooted repeats at most the
-    lines that were in flight, not a second of printing. A CRC guards against a torn write.
+    (``<journal>.ack``) survives a killed host (the page cache outlives the process). The job
+    writes it after each read's oks and before it sends another line, so a resume on a printer
+    that rebooted repeats at most the lines that were in flight, not a second of printing. A CRC
+    guards against a torn write.
     """
 
     SIZE = 64

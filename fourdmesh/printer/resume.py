@@ -104,7 +104,8 @@ def plan_resume(journal: Journal, profile, *, printer_last_line: int | None, res
         last = acked
         window = profile.connection.command_buffer
         note = (f"the printer restarted and forgot its last line; continuing after line {acked}, the "
-                f"last one it acknowledged (up to {window} lines sent after it may print twice)")
+                f"last one it acknowledged (the lines in flight after it may print twice: {window}, the "
+                "profile's command buffer, or as many as the printer said it had room for)")
     modal = dataclasses.replace(journal.modal)
     # Replay from the journal's own point (its offset and modal state), up to the last line.
     index, offset, file_line = journal.acked_line + 1, journal.acked_offset, journal.acked_file_line + 1
