@@ -551,7 +551,7 @@ def test_bending_design_follows_the_new_theta(s4):
 
 def _extrusions(path) -> list[dict]:
     """Every extruding move of a G-code file: ends, z, layer height and ;TYPE."""
-    from fourdmesh.fabrication.safety import parse_line
+    from fourdmesh.fabrication.tokens import parse_line
 
     out, x, y, z, height, kind = [], None, None, 0.0, None, None
     for line in path.read_text().splitlines():
@@ -680,7 +680,7 @@ def test_coupons_print_straight_away_with_port(tmp_path, fake_printer_factory):
     assert r.returncode == 0, r.stderr
     assert "done" in r.stdout + r.stderr
     gcode = tmp_path / "state" / "calibration-bending-coupons.gcode"
-    from fourdmesh.fabrication.safety import strip_comment
+    from fourdmesh.fabrication.tokens import strip_comment
 
     sent = [strip_comment(line) for line in gcode.read_text().splitlines() if strip_comment(line)]
     ran = [entry for entry in printer.log() if entry["n"] is not None]

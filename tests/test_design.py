@@ -18,7 +18,7 @@ import pytest
 from fourdmesh.mesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outputs
-from fourdmesh.fabrication.safety import parse_line
+from fourdmesh.fabrication.tokens import parse_line
 from fourdmesh.pattern.model import BlockKind
 from fourdmesh.profile import load_profile
 from fourdmesh.mesh.io import load_surface

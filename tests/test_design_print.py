@@ -17,7 +17,7 @@ import pytest
 
 from fourdmesh import cli
 from fourdmesh.mesh import samples
-from fourdmesh.fabrication.safety import strip_comment
+from fourdmesh.fabrication.tokens import strip_comment
 
 # A small cap with thin beams: a design of about a second and a G-code of a few thousand lines.
 SMALL = ["--beam-height", "0.4", "--edge-length", "30"]

@@ -13,7 +13,8 @@ import pytest
 
 from fourdmesh.fabrication import tokens
 from fourdmesh.fabrication.estimate import estimate_lines
-from fourdmesh.fabrication.machine import COLUMNS, Machine, read_program
+from fourdmesh.fabrication.machine import Machine
+from fourdmesh.fabrication.tokens import COLUMNS, read_program
 from fourdmesh.fabrication.planner import MotionLimits, Planner
 from fourdmesh.profile import load_profile
 

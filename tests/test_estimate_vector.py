@@ -336,7 +336,7 @@ def test_text_in_any_batch_size_gives_the_same_estimate(profile, monkeypatch):
 def test_numeric_moves_in_any_slice_size_equal_the_text(profile, monkeypatch):
     from fourdmesh.fabrication import estimate
     from fourdmesh.fabrication.estimate import EstimateStream
-    from fourdmesh.fabrication.machine import parse_line
+    from fourdmesh.fabrication.tokens import parse_line
 
     rng = np.random.default_rng(12)
     body = []

@@ -12,7 +12,8 @@ from test_toolpath import beam_blocks, make_pattern, rect
 from fourdmesh.fabrication import gcode
 from fourdmesh.errors import GcodeError, UserError
 from fourdmesh.fabrication.estimate import estimate_lines
-from fourdmesh.fabrication.safety import limits_from_profile, parse_line, scan_safety
+from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
+from fourdmesh.fabrication.tokens import parse_line
 from fourdmesh.pattern.model import Block, BlockKind
 from fourdmesh.profile import load_profile
 from fourdmesh.fabrication.toolpath import plan_toolpaths

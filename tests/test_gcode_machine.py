@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, scan_safety
-from fourdmesh.fabrication.machine import COLUMNS, Machine, parse_line, read_program
+from fourdmesh.fabrication.machine import Machine
+from fourdmesh.fabrication.tokens import COLUMNS, parse_line, read_program
 from fourdmesh.printer.journal import ModalState
 from fourdmesh.profile import load_profile
 

@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fourdmesh.errors import GcodeError
-from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, parse_line, scan_safety, strip_comment
+from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, scan_safety
+from fourdmesh.fabrication.tokens import parse_line, strip_comment
 from fourdmesh.profile import load_profile
 
 LIMITS = SafetyLimits(x_mm=220, y_mm=220, z_mm=250, hotend_max_c=275, bed_max_c=110)

@@ -20,11 +20,10 @@ from fake_printer import commands as fake_commands
 from fake_printer.lines import _command_text, checksum
 from fourdmesh.cli import main
 from fourdmesh.errors import GcodeError
-from fourdmesh.fabrication.machine import COLUMNS, Machine
-from fourdmesh.fabrication.safety import (
-    SafetyLimits, arc_box, check_gcode_file, limits_from_profile, parse_line, read_program, scan_safety,
-    strip_line_number,
-)
+from fourdmesh.fabrication.machine import Machine
+from fourdmesh.fabrication.tokens import COLUMNS
+from fourdmesh.fabrication.safety import SafetyLimits, arc_box, check_gcode_file, limits_from_profile, scan_safety
+from fourdmesh.fabrication.tokens import parse_line, read_program, strip_line_number
 from fourdmesh.printer.journal import _plain_move_words, clean_command
 
 LIMITS = SafetyLimits(x_mm=220, y_mm=220, z_mm=250, hotend_max_c=275, bed_max_c=110)

@@ -36,7 +36,8 @@ import numpy as np
 
 from ..errors import GcodeError
 from .safety import open_gcode_text, quoted
-from .machine import CHUNK_LINES, COLUMNS, Chunk, Command, Machine, parse_line, read_program, strip_line_number
+from .machine import Machine
+from .tokens import CHUNK_LINES, COLUMNS, Chunk, Command, parse_line, read_program, strip_line_number
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
 
 _Limits = MotionLimits  # the name tests and older callers use

@@ -39,7 +39,8 @@ from ..errors import GcodeError, UserError  # noqa: F401 - gcode.UserError
 from .estimate import Estimate, EstimateStream
 from ..fsutil import atomic_writer
 from .safety import limits_from_profile, scan_safety
-from .machine import Machine, parse_line
+from .machine import Machine
+from .tokens import parse_line
 from ..pattern.model import Toolpaths
 from .placement import check_on_bed, part_extent, place_on_bed  # noqa: F401 - gcode.place_on_bed, .part_extent
 

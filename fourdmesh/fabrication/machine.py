@@ -23,8 +23,7 @@ Positions are logical millimetres. A :class:`Machine` made with ``known=False`` 
 does not assume where the nozzle starts: an axis becomes known on its first absolute move or
 its homing; before that a relative move cannot be checked.
 
-The words are read by the one tokeniser, :mod:`fourdmesh.fabrication.tokens` (its names are
-importable from here too).
+The words are read by the one tokeniser, :mod:`fourdmesh.fabrication.tokens`.
 """
 
 from __future__ import annotations
@@ -33,11 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from .tokens import (
-    CHUNK_BYTES, CHUNK_LINES, COLUMNS, Chunk, Command, parse_line, read_program, strip_comment, strip_line_number,
-    tokenise_chunk,
-)
 
 INCH_MM = 25.4
 AXES = "XYZE"

@@ -15,9 +15,8 @@ from typing import IO, Iterable, Iterator
 import numpy as np
 
 from ..errors import GcodeError
-from .machine import (  # noqa: F401
-    MOVE_CODES, Command, Machine, parse_line, read_program, strip_comment, strip_line_number,
-)
+from .machine import MOVE_CODES, Machine
+from .tokens import Command, parse_line, read_program, strip_line_number
 
 @dataclass
 class SafetyLimits:

@@ -325,7 +325,8 @@ class _TabPlacer:
 def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list[np.ndarray]:
     """Extruded segments printed at height z, grouped into marks (touching segments): each an (k, 2)
     array of segment end points in bed coordinates."""
-    from ..fabrication.machine import Machine, parse_line
+    from ..fabrication.machine import Machine
+    from ..fabrication.tokens import parse_line
 
     machine = Machine()  # the one model of G90/G91, M82/M83, G92, G20/G21 (issue 13)
     pos = machine.pos

@@ -24,7 +24,7 @@ from typing import Iterator
 
 from ..errors import UserError
 from ..fsutil import atomic_writer, state_dir
-from ..fabrication.safety import parse_line, strip_comment
+from ..fabrication.tokens import parse_line, strip_comment
 from ..fabrication.machine import INCH_MM, MOVE_CODES, Machine
 
 FORMAT = "fourdmesh-journal/1"

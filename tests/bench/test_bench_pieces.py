@@ -124,7 +124,7 @@ def test_bench_fine_bending_net_in_pieces():
 
 def test_bench_print_designed_pieces(fake_printer_factory, tmp_path):
     from fourdmesh.cli import main
-    from fourdmesh.fabrication.safety import strip_comment
+    from fourdmesh.fabrication.tokens import strip_comment
     from fourdmesh.pieces.outputs import write_pieces
 
     s4 = load_profile("stacker_s4")
