@@ -147,7 +147,7 @@ def _samples() -> dict[str, Callable]:
 
 def resolve_surface(surface_or_path, units: str = "mm"):
     """A Surface, a mesh file path, or ``sample:NAME`` for a built-in sample."""
-    from .mesh.io import load_surface
+    from .mesh.io import MESH_FORMATS, check_scale, load_surface
     from .mesh.surface import Surface
 
     if isinstance(surface_or_path, Surface):
@@ -162,26 +162,9 @@ def resolve_surface(surface_or_path, units: str = "mm"):
             raise UserError(f"--units {units} applies to mesh files; built-in samples are in mm (drop --units)")
         return makers[name]()
     surface = load_surface(text, units=units)
-    check_scale(surface, units)
+    mesh_file = Path(text).suffix.lower().lstrip(".") in MESH_FORMATS  # CAD files carry their own units
+    check_scale(surface.vertices, surface.source or text, units if mesh_file else None)
     return surface
-
-
-# A printable 4DMesh part is tens to hundreds of mm across (the paper's largest, a chair, ~0.5 m, in pieces).
-# Far outside these, the file is almost surely in other units than it was read in.
-SMALLEST_DIAGONAL_MM = 1.0
-LARGEST_DIAGONAL_MM = 100_000.0
-
-
-def check_scale(surface, units: str = "mm") -> None:
-    """Refuse a surface whose size says its units are wrong, before any work is spent on it."""
-    v = surface.vertices
-    diagonal = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
-    if SMALLEST_DIAGONAL_MM <= diagonal <= LARGEST_DIAGONAL_MM:
-        return
-    where = surface.source or "the surface"
-    size = "small" if diagonal < SMALLEST_DIAGONAL_MM else "large"
-    raise UserError(f"{where}: the surface is {diagonal:.3g} mm across (read in {units}), too {size} for a "
-                    "printed part: is the file in other units? give --units mm|cm|m|in")
 
 
 # -- calibration ----------------------------------------------------------------------

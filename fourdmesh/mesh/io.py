@@ -54,6 +54,28 @@ def load_surface(path, units: str = "mm") -> Surface:
     return _clean(vertices * UNITS_TO_MM[units], faces, str(p))
 
 
+# A printable 4DMesh part is tens to hundreds of mm across (the paper's largest, a chair, ~0.5 m, in pieces).
+# Far outside these, the file is almost surely in other units than it was read in.
+SMALLEST_DIAGONAL_MM = 1.0
+LARGEST_DIAGONAL_MM = 100_000.0
+
+
+def check_scale(vertices_mm: np.ndarray, source: str, units: str | None = None) -> None:
+    """Refuse a surface to design whose size says its units are wrong, before any work is spent
+    on it (a 1e30 mm mesh once ran 93 s into the pieces search). ``units``: those a mesh file was
+    read in (None: a CAD file, which carries its own)."""
+    v = np.asarray(vertices_mm, dtype=np.float64)
+    if len(v) == 0:
+        return
+    diagonal = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    if not np.isfinite(diagonal) or SMALLEST_DIAGONAL_MM <= diagonal <= LARGEST_DIAGONAL_MM:
+        return  # NaN and infinity have their own message (check_arrays)
+    size = "small" if diagonal < SMALLEST_DIAGONAL_MM else "large"
+    fix = (f"is the file in other units than {units}? give --units mm|cm|m|in" if units
+           else "are the model's units right? re-export it in mm")
+    raise SurfaceError(f"{source}: the surface is {diagonal:.3g} mm across, too {size} for a printed part: {fix}")
+
+
 _STL_RECORD = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
 
 
