@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -10,6 +11,12 @@ PKG = ROOT / "fourdmesh"
 
 FACES = ("cli", "tui")
 PRINTER = ("printer",)
+
+
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.AST:
+    """Each file parsed once for all the checks (nothing here modifies a tree)."""
+    return ast.parse(path.read_text(encoding="utf-8"))
 
 
 def _modules():
@@ -23,7 +30,7 @@ def _modules():
 
 def _imports(path: Path, parts: list[str]):
     """(absolute dotted module, imported names) for every import in the file."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     package = parts if path.name == "__init__.py" else parts[:-1]
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -99,9 +106,14 @@ def test_no_module_imports_another_modules_private_names():
     assert not bad, "\n".join(bad)
 
 
+@functools.lru_cache(maxsize=None)
+def _known_modules() -> frozenset[str]:
+    return frozenset(".".join(p) for _, p in _modules())
+
+
 def _module_aliases(tree: ast.AST, parts: list[str], path: Path) -> dict[str, str]:
     """Local name -> fourdmesh module, for ``import fourdmesh.x as y`` and ``from fourdmesh import x``."""
-    known = {".".join(p) for _, p in _modules()}
+    known = _known_modules()
     package = parts if path.name == "__init__.py" else parts[:-1]
     out = {}
     for node in ast.walk(tree):
@@ -122,7 +134,7 @@ def test_no_module_reaches_into_another_modules_private_names():
     """``from fourdmesh import calibrate as cal; cal._open_for_update(...)`` is the same breach as importing it."""
     bad = []
     for path, parts in _modules():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         aliases = _module_aliases(tree, parts, path)
         for node in ast.walk(tree):
             if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
@@ -135,7 +147,7 @@ def test_no_module_keeps_state_in_module_globals():
     """No memo decorators, no `global` rebinding, no module-level empty dict/list/set (a cache's start)."""
     bad = []
     for path, parts in _modules():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         rel = str(path.relative_to(ROOT))
         for node in ast.walk(tree):
             if isinstance(node, ast.Global):
@@ -164,7 +176,7 @@ def test_only_the_faces_print_or_read_the_keyboard():
         rel = str(path.relative_to(ROOT))
         if _top(parts) in FACES or parts[1:] in (["demo"], ["__main__"]):
             continue
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         # Flushing before a C library writes to the file descriptors (cad's OpenCASCADE) is not output.
         flushed = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Attribute) and n.attr == "flush"}
         for node in ast.walk(tree):
