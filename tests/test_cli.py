@@ -147,27 +147,34 @@ def test_verb_index_falls_back_to_importing_an_unreadable_module(tmp_path):
     assert cli._read_verb_module("helper", helper) is None
 
 
-def test_a_given_length_beyond_a_given_bound_is_refused_unless_allowed(tmp_path):
+def _main(argv, capsys):
+    """In-process, as the bad-input sweep runs the CLI (a subprocess costs its imports each time)."""
+    rc = cli.main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_a_given_length_beyond_a_given_bound_is_refused_unless_allowed(tmp_path, capsys):
     """--edge-length and --max-deviation that conflict: one line, exit 2, no G-code; --allow-infeasible prints."""
     import json
 
     base = ["design", "sample:saddle", "--edge-length", "40", "--max-deviation", "0.1%", "--no-simulate"]
-    refused = _run(*base, "-o", str(tmp_path / "a"))
-    assert refused.returncode == 2, refused.stderr
-    assert len(refused.stderr.strip().splitlines()) == 1 and "beyond --max-deviation" in refused.stderr
+    rc, _, err = _main([*base, "-o", str(tmp_path / "a")], capsys)
+    assert rc == 2, err
+    assert len(err.strip().splitlines()) == 1 and "beyond --max-deviation" in err
     assert not (tmp_path / "a" / "pattern.gcode").exists()
     fid = json.loads((tmp_path / "a" / "report.json").read_text())["fidelity"]
     assert fid["max_mm"] > fid["bound_mm"]  # the report says by how much
-    allowed = _run(*base, "--allow-infeasible", "-o", str(tmp_path / "b"))
-    assert allowed.returncode == 0, allowed.stderr
-    assert "BEYOND --max-deviation" in allowed.stdout
+    rc, out, err = _main([*base, "--allow-infeasible", "-o", str(tmp_path / "b")], capsys)
+    assert rc == 0, err
+    assert "BEYOND --max-deviation" in out
     assert (tmp_path / "b" / "pattern.gcode").stat().st_size > 0
 
 
-def test_a_design_in_pieces_beyond_a_given_bound_is_refused_too(tmp_path):
+def test_a_design_in_pieces_beyond_a_given_bound_is_refused_too(tmp_path, capsys):
     out = tmp_path / "p"
-    refused = _run("design", "sample:saddle", "--pieces", "2", "--edge-length", "40", "--max-deviation", "0.1%",
-                   "--no-simulate", "-o", str(out))
-    assert refused.returncode == 2 and "beyond --max-deviation" in refused.stderr, refused.stderr
-    assert len(refused.stderr.strip().splitlines()) == 1
+    rc, _, err = _main(["design", "sample:saddle", "--pieces", "2", "--edge-length", "40", "--max-deviation", "0.1%",
+                        "--no-simulate", "-o", str(out)], capsys)
+    assert rc == 2 and "beyond --max-deviation" in err, err
+    assert len(err.strip().splitlines()) == 1
     assert (out / "pieces.json").exists() and not list(out.rglob("*.gcode"))
