@@ -149,7 +149,7 @@ def _design(*jobs: tuple[Path, Path]) -> list[dict]:
     """`fourdmesh design FILE -o OUT` for each job, the processes run side by side."""
     # A fixed beam length (one density, not the search) keeps the test short; the path is the same.
     procs = [subprocess.Popen([sys.executable, "-m", "fourdmesh", "design", str(path), "-o", str(out),
-                               "--edge-length", "40"],
+                               "--edge-length", "40", "--no-simulate"],  # the prediction is tested elsewhere
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for path, out in jobs]
     reports = []
     for proc, (_, out) in zip(procs, jobs):
