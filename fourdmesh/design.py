@@ -260,15 +260,10 @@ def predict_morph(pattern: Pattern, profile, info: dict):
     """
     from .simulate.run import simulate_pattern
 
-    try:
-        return simulate_pattern(pattern, profile, load_test=True)
-    except UserError as exc:  # the default load test does not apply (e.g. every node is a support)
-        info["load_test_error"] = str(exc)
-    except Exception as exc:  # noqa: BLE001 - see the docstring
-        info["simulation_error"] = f"{type(exc).__name__}: {exc}"
-        return None
-    try:  # the predicted shape is still worth having without its load test
-        return simulate_pattern(pattern, profile, load_test=False)
+    try:  # the default load test is wanted, not required: one that cannot apply keeps the prediction
+        return simulate_pattern(pattern, profile, load_test=True, load_test_required=False)
+    except UserError:
+        raise
     except Exception as exc:  # noqa: BLE001 - see the docstring
         info["simulation_error"] = f"{type(exc).__name__}: {exc}"
         return None

@@ -143,7 +143,7 @@ def simulation_summary(result) -> dict | None:
     sim = getattr(result, "simulation", None)
     if sim is not None:
         summary = sim.summary()
-        skipped = result.stage_info.get("load_test_error")
+        skipped = sim.load_test_error
         return {**summary, "load_test": {"skipped": skipped}} if skipped and not summary.get("load_test") else summary
     error = result.stage_info.get("simulation_error")
     if error:

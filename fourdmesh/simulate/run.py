@@ -56,6 +56,7 @@ class SimulationResult:
     infeasible_edges: list[int] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    load_test_error: str | None = None  # why a load test that was only wanted (not required) did not run
 
     @property
     def deviation_mm(self) -> dict | None:
@@ -83,8 +84,14 @@ class SimulationResult:
 def simulate_input(pat: PatternInput, material: Material, *, gravity: bool = False,
                    bath_density_g_cm3: float = WATER_G_CM3, load_test: bool = True,
                    support: str = "corners", load_n: float = DEFAULT_LOAD_N, at: str = "center",
-                   steps=DEFAULT_RAMP, from_target: bool = False) -> SimulationResult:
-    """Morph prediction, deviation and (optionally) load test of one pattern."""
+                   steps=DEFAULT_RAMP, from_target: bool = False,
+                   load_test_required: bool = True) -> SimulationResult:
+    """Morph prediction, deviation and (optionally) load test of one pattern.
+
+    ``load_test_required=False`` (the design's default test): a load test that cannot apply to
+    this pattern (every node a support, say) is left out, its reason in ``load_test_error``,
+    and the prediction is kept.
+    """
     if support not in SUPPORTS:
         raise UserError(f"unknown support {support!r}; use one of: {', '.join(SUPPORTS)}")
     if at not in LOAD_AT:
@@ -118,8 +125,13 @@ def simulate_input(pat: PatternInput, material: Material, *, gravity: bool = Fal
                               timings=timings, notes=notes)
     if load_test:
         t1 = time.perf_counter()
-        result.load_test = run_load_test(model, pat, nodes, directors, material, support=support,
-                                         load_n=load_n, at=at)
+        try:
+            result.load_test = run_load_test(model, pat, nodes, directors, material, support=support,
+                                             load_n=load_n, at=at)
+        except UserError as exc:
+            if load_test_required:
+                raise
+            result.load_test_error = str(exc)
         timings["load_test"] = time.perf_counter() - t1
     return result
 
@@ -157,11 +169,13 @@ def run_load_test(model: RodModel, pat: PatternInput, nodes: np.ndarray, up: np.
 
 def simulate_pattern(pattern, profile=None, *, gravity: bool = False, load_test: bool = True,
                      support: str = "corners", load_n: float = DEFAULT_LOAD_N, at: str = "center",
-                     steps=DEFAULT_RAMP, from_target: bool = False) -> SimulationResult:
+                     steps=DEFAULT_RAMP, from_target: bool = False,
+                     load_test_required: bool = True) -> SimulationResult:
     """Simulate the in-memory Pattern of ``fourdmesh.design.run_design`` (``result.pattern``)."""
     return simulate_input(from_pattern(pattern), _material(profile), gravity=gravity,
                           bath_density_g_cm3=_bath(profile), load_test=load_test, support=support,
-                          load_n=load_n, at=at, steps=steps, from_target=from_target)
+                          load_n=load_n, at=at, steps=steps, from_target=from_target,
+                          load_test_required=load_test_required)
 
 
 def simulate_design_folder(outdir, profile=None, *, gravity: bool = False, load_test: bool = True,
