@@ -36,8 +36,9 @@ import numpy as np
 
 from ..errors import GcodeError
 from .safety import open_gcode_text, quoted
-from .machine import Machine
-from .tokens import CHUNK_LINES, COLUMNS, Chunk, Command, parse_line, read_program, strip_line_number
+from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents
+from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, parse_line, read_program,
+                     strip_line_number)
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
 
 _Limits = MotionLimits  # the name tests and older callers use
@@ -109,8 +110,15 @@ class _Heaters:
         return max(0.0, target - temp) / self.rate[name]
 
 
-_MODES = frozenset(("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28"))
-_STOP_CODES = frozenset(("G4", "M400", "G28", "G29", "M109", "M190"))
+_K = {c: code_key(c) for c in (*_FOLLOWED, *_IN_RUN)}
+_MOVE_KEYS = (_K["G0"], _K["G3"])
+_EVENT_KEYS = np.array(sorted(v for c, v in _K.items() if c not in MOVE_CODES), np.int64)
+_MODE_KEYS = np.array([_K[c] for c in MODAL_CODES], np.int64)
+_STOP_KEYS = np.array([_K[c] for c in ("G4", "M400", "G28", "G29", "M109", "M190")], np.int64)
+_HEAT_KEYS = np.array([_K[c] for c in ("M104", "M140", "M109", "M190")], np.int64)
+_SETTING_KEYS = np.array([_K[c] for c in _SETTINGS], np.int64)
+_COL = {c: LETTERS.index(c) for c in LETTERS}
+_MODE_ORDER = np.argsort(_MODE_KEYS)  # a mode key's rank among the sorted keys -> its MODAL_CODES index
 
 
 class _Reader:
@@ -118,8 +126,8 @@ class _Reader:
 
     Within a chunk the modal commands (G90/G91, M82/M83, G20/G21, G92, G28), the stops (G4,
     M400, G28, G29, M109, M190), M204/M220 and the heaters' commands travel with the moves
-    as arrays; only M201/M203/M205 that change a limit cut the chunk (the planner reads those
-    limits when it takes moves).
+    as arrays (the tokeniser's :class:`CommandTable`); only M201/M203/M205 that change a limit
+    cut the chunk (the planner reads those limits when it takes moves).
     """
 
     def __init__(self, profile, window: int | None):
@@ -129,7 +137,7 @@ class _Reader:
         self.heaters = _Heaters()
         self.heat_s = 0.0
         self.heat_waits = 0
-        self.heat_events: list[tuple] = []  # (code, target, clock key), in order, until their times are known
+        self.heat_events: list[tuple] = []  # (code key, target, clock key), in order, until their times are known
         self.clocks = 0
         self.dwell_s = 0.0
         self.filament = 0.0
@@ -143,43 +151,71 @@ class _Reader:
     # -- a chunk ------------------------------------------------------------------------
     def chunk(self, chunk: Chunk, marks: np.ndarray) -> None:
         """Follow the chunk's lines; ``marks``: chunk lines that get a checkpoint, sorted."""
-        n0 = chunk.first
+        n0, n = chunk.first, chunk.n_lines
         code, words = chunk.code, chunk.words
-        events: list[tuple[int, str, dict]] = []  # (chunk line, code, params) the run carries
-        self.commands += int(np.count_nonzero(code >= 0)) + int(np.count_nonzero(code == -4))
-        for i, cmd in chunk.commands:
-            self._classify(i, cmd, n0, code, words, events)
+        table = chunk.table
+        self.commands += int(np.count_nonzero(code >= 0)) + int(np.count_nonzero(code == -4)) + len(table)
+        texts = {}
+        if chunk.parsed:
+            table, texts = self._with_parsed(table, chunk.parsed)
+        # Moves in the table: a word the planner does not read ("G1 X1 S0"), or one without a number.
+        move = (table.key >= _MOVE_KEYS[0]) & (table.key <= _MOVE_KEYS[1])
+        if move.any():
+            rows = np.flatnonzero(move)
+            wrong = (table.has[rows] & ~np.isfinite(table.values[rows])).any(axis=1)
+            if wrong.any():
+                j = int(rows[np.argmax(wrong)])
+                i = int(table.line[j])
+                text = texts.get(i) or chunk.data[table.span[j, 0]:table.span[j, 1]].decode("latin-1").strip()
+                raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({quoted(text)})")
+            code[table.line[rows]] = table.key[rows] - _MOVE_KEYS[0]
+            words[table.line[rows]] = table.values[rows, :len(COLUMNS)]
+        ev = table.take(np.flatnonzero(np.isin(table.key, _EVENT_KEYS)))
         start = e0 = 0
-        for j, (i, c, p) in enumerate(events):
-            if c in _SETTINGS and self._changes(c, p):  # the moves before go with the limits before
-                self._segment(chunk, start, i, i + 1, marks, events[e0:j])
+        for j in np.flatnonzero(np.isin(ev.key, _SETTING_KEYS)).tolist():
+            c, p = ev.name(j), ev.params(j)
+            if self._changes(c, p):  # the moves before go with the limits before
+                i = int(ev.line[j])
+                self._segment(chunk, start, i, i + 1, marks, ev.take(slice(e0, j)))
                 self._setting(c, p)
                 start, e0 = i + 1, j + 1
-        self._segment(chunk, start, chunk.n_lines, chunk.n_lines, marks, events[e0:])
+        self._segment(chunk, start, n, n, marks, ev.take(slice(e0, None)))
         self._heat_resolved()
 
-    def _classify(self, i, cmd: Command, n0, code, words, events) -> None:
-        c, p = cmd.code, cmd.params
-        if not c:
-            if cmd.text[:1] in ("N", "n"):  # a numbered line from a host log
-                numbered = parse_line(strip_line_number(cmd.text))
-                if numbered is not None and numbered.text[:1] not in ("N", "n"):
-                    self._classify(i, numbered, n0, code, words, events)
-                return
-            # A bare modal move ("X10 Y5"); other words (host macros, text) are skipped.
-            if cmd.text[0] in "XYZEFxyzef" and all(math.isfinite(v) for v in p.values()):
+    def _with_parsed(self, table: CommandTable, parsed) -> tuple[CommandTable, dict]:
+        """The table with the commands the parser read (a host log's numbered lines, bare modal
+        moves, ...) as rows; and their texts."""
+        lines, keys, rows, texts = [], [], [], {}
+        for i, cmd in parsed:
+            if not cmd.code and cmd.text[:1] in ("N", "n"):  # a numbered line from a host log
+                cmd = parse_line(strip_line_number(cmd.text))
+                if cmd is None or cmd.text[:1] in ("N", "n"):
+                    continue
+            c, p = cmd.code, cmd.params
+            if not c:  # a bare modal move ("X10 Y5"); other words (host macros, text) are skipped
+                if cmd.text[0] not in "XYZEFxyzef" or not all(math.isfinite(v) for v in p.values()):
+                    continue
                 c = "G1"
-            else:
-                return
-        self.commands += 1
-        if c in ("G0", "G1", "G2", "G3"):  # a move the tokeniser left to the parser: a row after all
-            for value in p.values():
-                if value != value or value in (math.inf, -math.inf):
-                    raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({quoted(cmd.text)})")
-            code[i] = int(c[1])
-            words[i] = [p.get(k, math.nan) for k in COLUMNS]
-        elif c in _FOLLOWED or c in _IN_RUN:
-            events.append((i, c, p))
+            self.commands += 1
+            key = code_key(c)
+            if key >= 0:
+                row = [math.nan] * (2 * len(LETTERS))
+                for letter, value in p.items():
+                    row[_COL[letter]], row[len(LETTERS) + _COL[letter]] = value, 1.0
+                lines.append(i)
+                keys.append(key)
+                rows.append(row)
+                texts[i] = cmd.text
+        if not lines:
+            return table, texts
+        rows = np.array(rows, float).reshape(-1, 2 * len(LETTERS))
+        n_col = len(LETTERS)
+        line = np.concatenate([table.line, lines])
+        order = np.argsort(line, kind="stable")
+        merged = CommandTable(line, np.concatenate([table.key, keys]), np.concatenate([table.values, rows[:, :n_col]]),
+                              np.concatenate([table.has, rows[:, n_col:] == 1.0]),
+                              np.concatenate([table.span, np.zeros((len(lines), 2), np.int64)]))
+        return merged.take(order), texts
 
     def _changes(self, c: str, p: dict) -> bool:
         lim = self.limits
@@ -190,42 +226,45 @@ class _Reader:
         _apply_setting(probe, c, p)
         return before != (probe.max_accel, probe.max_feed, probe.junction_dev, dict(probe.jerk or {}))
 
-    def _segment(self, chunk: Chunk, lo: int, hi: int, mark_hi: int, marks: np.ndarray, events) -> None:
-        """The moves of chunk lines lo..hi-1, their ``events`` and the checkpoints of lines
-        lo..mark_hi-1, to the planner in one call."""
+    def _segment(self, chunk: Chunk, lo: int, hi: int, mark_hi: int, marks: np.ndarray, ev: CommandTable) -> None:
+        """The moves of chunk lines lo..hi-1, their commands ``ev`` (rows of the followed codes)
+        and the checkpoints of lines lo..mark_hi-1, to the planner in one call."""
         n0, code = chunk.first, chunk.code
         move_lines = np.flatnonzero(code[lo:hi] >= 0) + lo
         words, codes = chunk.words[move_lines], code[move_lines]
-        ev_lines = np.array([e[0] for e in events], np.int64)
-        ev_p = np.searchsorted(move_lines, ev_lines).tolist()  # moves before each event
-        modal, stops, clocks, settings_at = [], [], [], []
-        stop_lines = []
-        for (i, c, p), q in zip(events, ev_p):
-            if c in _MODES:
-                modal.append((q, c, p))
-            if c in _SETTINGS:
-                self._setting(c, p)  # changes nothing the planner has (else it cut the chunk)
-            heat = c in ("M104", "M140", "M109", "M190")
-            target = p.get("S", p.get("R")) if heat else None
-            if heat and (target is None or math.isnan(target)):
-                continue  # a heater command without a temperature does nothing
-            if c in _STOP_CODES:
-                dwell = 0.0
-                if c == "G4":
-                    dwell = max(0.0, p.get("S", 0.0) if "S" in p else p.get("P", 0.0) / 1000.0)
-                    self.dwell_s += dwell
-                stops.append((q, dwell))
-                stop_lines.append(i)
-            if heat:
-                self.clocks += 1
-                clocks.append((self.clocks, q, len(stops)))  # after its own stop, for M109/M190
-                self.heat_events.append((c, target, self.clocks))
-                self.heat_waits += c in ("M109", "M190")
-            elif c in ("M204", "M220"):
-                before = self._settings()
-                self._setting(c, p)
-                settings_at.append((q, before, self._settings()))
-        run = self.machine.program(words, modal)
+        key, val, has = ev.key, ev.values, ev.has
+        q = np.searchsorted(move_lines, ev.line)  # moves before each command
+        word = {c: (val[:, _COL[c]], has[:, _COL[c]]) for c in "SRPT"}
+        (s_val, s_has), (r_val, r_has) = word["S"], word["R"]
+        # Heater commands: a temperature (S, else R), or nothing done at all (no stop either).
+        heat = np.isin(key, _HEAT_KEYS)
+        target = np.where(s_has, s_val, np.where(r_has, r_val, np.nan))
+        heat_ok = heat & ~np.isnan(target)
+        stop = np.isin(key, _STOP_KEYS) & (heat_ok | ~heat)
+        dwell = np.zeros(len(key))
+        g4 = stop & (key == _K["G4"])
+        if g4.any():
+            p_val, p_has = word["P"]
+            d = np.where(s_has, s_val, np.where(p_has, p_val / 1000.0, 0.0))
+            dwell = np.where(g4 & (d > 0), d, 0.0)  # NaN and negative: no wait
+            self.dwell_s = float(np.cumsum(np.concatenate([[self.dwell_s], dwell[g4]]))[-1])  # in order, as +=
+        stop_q, stop_d, stop_lines = q[stop], dwell[stop], ev.line[stop]
+        clocks = []
+        hk = np.flatnonzero(heat_ok)
+        if len(hk):
+            clock_keys = (self.clocks + 1 + np.arange(len(hk))).tolist()
+            self.clocks += len(hk)
+            clocks = list(zip(clock_keys, q[hk].tolist(), np.cumsum(stop)[hk].tolist()))  # after its own stop
+            self.heat_events.extend(zip(key[hk].tolist(), target[hk].tolist(), clock_keys))
+            self.heat_waits += int(np.count_nonzero((key[hk] == _K["M109"]) | (key[hk] == _K["M190"])))
+        settings_at = self._settings_at(key, q, word)
+        modal = np.flatnonzero(np.isin(key, _MODE_KEYS))
+        homes = has[modal][:, [_COL[a] for a in "XYZ"]]
+        homes[~homes.any(axis=1)] = True
+        events = ModalEvents(q[modal], np.searchsorted(np.sort(_MODE_KEYS), key[modal]),
+                             val[modal][:, [_COL[a] for a in AXES]], homes)
+        events.kind = _MODE_ORDER[events.kind]
+        run = self.machine.program(words, events)
         feed = np.where(np.isnan(run.feed), DEFAULT_FEED_MM_MIN, run.feed)  # no F yet: Marlin's default
         dx, dy, dz, de = (run.delta[a] for a in "XYZE")
         arcs = (codes >= 2) & ~(np.isnan(words[:, 5]) & np.isnan(words[:, 6]) & np.isnan(words[:, 7]))
@@ -235,15 +274,14 @@ class _Reader:
             dx[arcs], dy[arcs] = _arcs_as_chords(codes[arcs], words[arcs], dx[arcs], dy[arcs], scale)
         feed, z = feed / 60.0, run.after["Z"]
         settings = None
-        if settings_at:  # the accelerations and feed percent in force at each move
-            at = np.array([q for q, _, _ in settings_at], np.int64)
-            table = np.array([settings_at[0][1]] + [after for _, _, after in settings_at])
+        if settings_at is not None:  # the accelerations and feed percent in force at each move
+            at, table = settings_at
             settings = list(table[np.searchsorted(at, np.arange(len(dx)), side="right")].T)
         # Checkpoints of these lines: before the line's command, after the stops of lines before it.
         m0, m1 = np.searchsorted(marks, [lo, mark_hi])
         here = marks[m0:m1]
         mark_p = np.searchsorted(move_lines, here)
-        mark_k = np.searchsorted(np.asarray(stop_lines, np.int64), here)  # stops on lines before the mark
+        mark_k = np.searchsorted(stop_lines, here)  # stops on lines before the mark
         # Moves that go nowhere are not the planner's.
         moving = (dx != 0) | (dy != 0) | (dz != 0) | (de != 0)
         kept = np.concatenate([[0], np.cumsum(moving)])
@@ -254,7 +292,33 @@ class _Reader:
         kept_l = kept.tolist()
         self.planner.add(dx, dy, dz, de, feed,
                          [(n0 + int(m), kept_l[p], int(k)) for m, p, k in zip(here, mark_p, mark_k)], settings,
-                         [(kept_l[q], d) for q, d in stops], [(key, kept_l[q], k) for key, q, k in clocks])
+                         np.column_stack([kept[stop_q], stop_d]), [(c, kept_l[p], k) for c, p, k in clocks])
+
+    def _settings_at(self, key, q, word):
+        """M204/M220 among the commands: (moves before each, the settings after each, row 0 the
+        ones before) -- print, travel, retract accel, feed percent, as :func:`_apply_setting`
+        sets them one by one -- and the limits left as the last sets them; None if there are none."""
+        st = np.flatnonzero((key == _K["M204"]) | (key == _K["M220"]))
+        if not len(st):
+            return None
+        start = self._settings()
+        m204 = key[st] == _K["M204"]
+        (s, hs), (p, hp), (t, ht), (r, hr) = ((v[st], h[st]) for v, h in (word[c] for c in "SPTR"))
+
+        def fill(sets, value, before):
+            idx = np.where(sets, np.arange(len(st)), -1)
+            np.maximum.accumulate(idx, out=idx)
+            return np.where(idx >= 0, value[np.maximum(idx, 0)], before)
+
+        table = np.empty((len(st) + 1, 4))
+        table[0] = start
+        table[1:, 0] = fill(m204 & (hp | hs), np.where(hp, p, s), start[0])
+        table[1:, 1] = fill(m204 & (ht | hs), np.where(ht, t, s), start[1])
+        table[1:, 2] = fill(m204 & hr, r, start[2])
+        table[1:, 3] = fill(~m204 & hs & (s > 0), s, start[3])
+        lim = self.limits
+        lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent = (float(v) for v in table[-1])
+        return q[st], table
 
     def _sums(self, dx, dy, dz, de, z) -> None:
         self.moves += int(len(dx))
@@ -280,8 +344,8 @@ class _Reader:
             if key not in times:
                 break
             now = times.pop(key) + self.heat_s
-            name = "hotend" if c in ("M104", "M109") else "bed"
-            if c in ("M104", "M140"):
+            name = "hotend" if c in (_K["M104"], _K["M109"]) else "bed"
+            if c in (_K["M104"], _K["M140"]):
                 self.heaters.set(name, target, now)
             else:
                 self.heat_s += self.heaters.wait(name, target, now)
@@ -372,7 +436,7 @@ class EstimateStream:
         self.n = 0  # lines read so far
 
     def lines(self, lines: Iterable[str]) -> None:
-        for chunk in read_program(lines, _WANTED):
+        for chunk in read_program(lines, _WANTED, as_run=True):
             chunk.first = self.n
             self._chunk(chunk)
             self.n += chunk.n_lines
@@ -413,7 +477,7 @@ class EstimateStream:
             a, b = np.searchsorted(move_lines, [lo, hi])
             here = move_lines[a:b] - lo
             chunk = Chunk(self.n, hi - lo, np.full(hi - lo, -2, np.int8), np.full((hi - lo, len(COLUMNS)), np.nan),
-                          [], change[(change >= lo) & (change < hi)] - lo, colon[(colon >= lo) & (colon < hi)] - lo)
+                          change[(change >= lo) & (change < hi)] - lo, colon[(colon >= lo) & (colon < hi)] - lo)
             chunk.code[here] = 1
             for k, c in enumerate(cols):
                 chunk.words[here, k] = c[a:b]

@@ -192,34 +192,26 @@ class Machine:
     def program(self, words: np.ndarray, events=()) -> "Run":
         """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
         params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
-        order -- followed where they stand without cutting the run.
+        order -- or the same as :class:`ModalEvents` arrays, followed where they stand without
+        cutting the run.
 
         Positions are sums from the last absolute position, so after relative moves they may
         differ from :meth:`move`'s one-by-one sums in the last bits; a relative move's delta
         is its word itself.
         """
-        if not events:
+        if not isinstance(events, ModalEvents):
+            events = ModalEvents.of(events)
+        if not len(events.at):
             return self.run(words)
-        n, k = len(words), len(events)
-        at = np.array([p for p, _, _ in events], np.int64)
-        # Modes after each event, followed in order (events are few: a Python loop).
-        a, ae, sc = float(self.absolute), float(self.absolute_e), self.scale
-        table = [(a, ae, sc)]  # absolute XYZ, absolute E, scale; row 0: before the run
-        for _, code, _ in events:
-            if code == "G90":
-                a = ae = 1.0
-            elif code == "G91":
-                a = ae = 0.0
-            elif code == "M82":
-                ae = 1.0
-            elif code == "M83":
-                ae = 0.0
-            elif code == "G20":
-                sc = INCH_MM
-            elif code == "G21":
-                sc = 1.0
-            table.append((a, ae, sc))
-        modes = np.array(table)
+        n, k = len(words), len(events.at)
+        at, kind = events.at, events.kind
+        # Modes after each event: each event sets some of them, the others carry on (row 0: before the run).
+        modes = np.full((k + 1, 3), np.nan)  # absolute XYZ, absolute E, scale
+        modes[0] = float(self.absolute), float(self.absolute_e), self.scale
+        for c, sets in enumerate(_MODE_SETS):
+            for code, value in sets.items():
+                modes[1:, c][kind == MODAL_CODES.index(code)] = value
+            modes[:, c] = _fill_forward(modes[:, c])
         seg = np.searchsorted(at, np.arange(n), side="right")  # events before each move
         absolute, absolute_e, scale = (modes[seg, c] for c in range(3))
         # Rows: the moves, and each event after its p moves; event j at row p_j + j.
@@ -229,20 +221,8 @@ class Machine:
         is_move[ev_row] = False
         move_row = np.flatnonzero(is_move)
         run = Run({}, {}, None, {}, scale)
-        # The events' words once: G92 values (NaN: not set) and G28's homed axes.
-        nan = math.nan
-        g92_rows, home_rows = [], []
-        for _, code, params in events:
-            if code == "G92":
-                g92_rows.append([params.get(axis, nan) for axis in AXES])
-                home_rows.append((False, False, False))
-            else:
-                g92_rows.append((nan, nan, nan, nan))
-                named = (("X" in params, "Y" in params, "Z" in params) if code == "G28" else (False, False, False))
-                home_rows.append(named if code != "G28" or any(named) else (True, True, True))
-        g92 = np.array(g92_rows, float).reshape(k, 4)
-        g92[~np.isfinite(g92)] = np.nan
-        homes = np.array(home_rows, bool).reshape(k, 3)
+        g92 = np.where(np.isfinite(events.g92) & (kind == MODAL_CODES.index("G92"))[:, None], events.g92, np.nan)
+        homes = events.homes & (kind == MODAL_CODES.index("G28"))[:, None]
         g92 *= modes[1:, 2:3]
         ev_index = 1 + ev_row
         for c, axis in enumerate(AXES):
@@ -301,6 +281,33 @@ class Machine:
         if n and not math.isnan(run.feed[-1]):
             self.feed_mm_min = float(run.feed[-1])
         return run
+
+
+MODAL_CODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")  # ModalEvents.kind indexes these
+_MODE_SETS = ({"G90": 1.0, "G91": 0.0}, {"G90": 1.0, "G91": 0.0, "M82": 1.0, "M83": 0.0},
+              {"G20": INCH_MM, "G21": 1.0})  # what each code sets: absolute XYZ, absolute E, scale
+
+
+@dataclass
+class ModalEvents:
+    """Modal commands among a run's moves, as arrays (:meth:`Machine.program`): event ``j`` comes
+    after the first ``at[j]`` moves; ``kind[j]`` indexes :data:`MODAL_CODES`; ``g92[j]`` a G92's
+    X Y Z E words (NaN: not set), ``homes[j]`` the X Y Z a G28 homes (all three when it names none)."""
+
+    at: np.ndarray
+    kind: np.ndarray
+    g92: np.ndarray
+    homes: np.ndarray
+
+    @classmethod
+    def of(cls, events) -> "ModalEvents":
+        """From ``(p, code, params)`` tuples."""
+        events = list(events)
+        g92 = [[p.get(a, math.nan) for a in AXES] if c == "G92" else [math.nan] * 4 for _, c, p in events]
+        named = [[a in p for a in "XYZ"] for _, c, p in events]
+        homes = [h if any(h) else [True] * 3 for h in named]
+        return cls(np.array([e[0] for e in events], np.int64), np.array([MODAL_CODES.index(e[1]) for e in events], np.int64),
+                   np.array(g92, float).reshape(-1, 4), np.array(homes, bool).reshape(-1, 3))
 
 
 @dataclass

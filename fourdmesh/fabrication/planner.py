@@ -128,16 +128,17 @@ class Planner:
         the first ``p`` of these moves and the first ``k`` stops (default: the stops before
         move ``p``). ``settings``: per-move (print, travel, retract accel, feed percent), see
         :func:`_blocks`. ``stops`` are ``(p, dwell s)``: a stop (as :meth:`flush`, then a
-        dwell) after the first ``p`` moves, in order -- planned inside the arrays, as a
+        dwell) after the first ``p`` moves, in order (or a (k, 2) array of them) -- planned inside the arrays, as a
         zero-length block that no speed crosses. ``clocks`` are ``(key, p, k)``: the time the
         firmware has executed when it reads a command there (:meth:`clock`), into
         :attr:`clock_times` once known.
         """
         moves = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (dx, dy, dz, de, feed_mm_s))
         keep, blk = _blocks(self.limits, *moves, settings=settings)
-        stops = list(stops)
+        stops = np.asarray(stops if len(stops) else np.zeros((0, 2)), dtype=float).reshape(-1, 2)
+        stop_p = stops[:, 0].astype(np.int64)
         before = np.concatenate([[0], np.cumsum(keep)])  # blocks made before move p
-        stop_at = [int(before[p]) for p, _ in stops]  # real blocks of this add before each stop
+        stop_at = before[stop_p]  # real blocks of this add before each stop
         n = len(blk["length"])
         lim = self.limits
         if n:
@@ -146,30 +147,28 @@ class Planner:
                 safe = None
             else:
                 blk["v_junction"], safe = _jerk_junctions(lim.jerk, blk, self.prev)
-            for b in stop_at:  # the block after a stop starts as after flush(): no previous block
-                if b < n:
-                    blk["v_junction"][b] = 0.0 if safe is None else safe[b]
+            after_stop = stop_at[stop_at < n]  # the block after a stop starts as after flush(): no previous block
+            blk["v_junction"][after_stop] = 0.0 if safe is None else safe[after_stop]
             last = n - 1
             self.prev = (tuple(float(blk[u][last]) for u in ("ux", "uy", "uz", "ue")), float(blk["v_nom"][last]),
                          float(safe[last]) if safe is not None else 0.0)
-        if stop_at and stop_at[-1] >= n:
+        if len(stop_at) and stop_at[-1] >= n:
             self.prev = None
         cols = {k: blk[k] for k in _COLS if n} if n else {k: np.zeros(0) for k in _COLS}
         cols["pad"] = np.zeros(n, bool)
         cols["dwell"] = np.zeros(n)
-        if stops:
-            at = np.asarray(stop_at, np.int64)
+        if len(stop_at):
             for k, value in _PAD.items():
-                cols[k] = np.insert(cols[k], at, value)
-            cols["pad"] = np.insert(cols["pad"], at, True)
-            cols["dwell"] = np.insert(cols["dwell"], at, [max(0.0, float(d)) for _, d in stops])
+                cols[k] = np.insert(cols[k], stop_at, value)
+            cols["pad"] = np.insert(cols["pad"], stop_at, True)
+            cols["dwell"] = np.insert(cols["dwell"], stop_at, np.where(stops[:, 1] > 0, stops[:, 1], 0.0))
         # Where marks and clocks fall among the blocks and pads of this add.
         base, base_real = self.added, self.added_real
-        stop_padded = [base + b + j + 1 for j, b in enumerate(stop_at)]  # just after each pad
-        stop_real = [base_real + b for b in stop_at]
+        stop_padded = (base + stop_at + np.arange(len(stop_at)) + 1).tolist()  # just after each pad
+        stop_real = (base_real + stop_at).tolist()
         for mark in marks:
             line, p = mark[0], mark[1]
-            k = mark[2] if len(mark) > 2 else sum(1 for q, _ in stops if q < p)
+            k = mark[2] if len(mark) > 2 else int(np.searchsorted(stop_p, p))
             self._mark_at(line, base + int(before[p]) + k)
         for key, p, k in clocks:
             q_real = base_real + int(before[p])
@@ -180,7 +179,7 @@ class Planner:
                 self.clock_times[key] = self._time_at(at)
             else:
                 self.pending_clocks.append((key, at))
-        if stops:
+        if len(stop_at):
             self.stop_real, self.stop_padded = stop_real[-1], stop_padded[-1]
         total = len(cols["length"])
         if not total:

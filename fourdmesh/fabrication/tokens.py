@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import islice
 from typing import Iterable, Iterator
 
@@ -141,15 +141,67 @@ _LETTER_COL = np.full(256, -1, np.int8)
 for _i, _c in enumerate(COLUMNS):
     _LETTER_COL[ord(_c)] = _i
 _LETTER_COL[ord("G")] = len(COLUMNS)
-_LETTERS = COLUMNS + "G" + "".join(c for c in "ABCDHKLMNOPQSTUVW" if c not in COLUMNS)  # by column
-for _i, _c in enumerate(_LETTERS[len(COLUMNS) + 1:], len(COLUMNS) + 1):
+LETTERS = COLUMNS + "G" + "".join(c for c in "ABCDHKLMNOPQSTUVW" if c not in COLUMNS)  # CommandTable's columns
+for _i, _c in enumerate(LETTERS[len(COLUMNS) + 1:], len(COLUMNS) + 1):
     _LETTER_COL[ord(_c)] = _i
-for _c in _LETTERS:  # the parser reads "g1 x5" as "G1 X5": so do the arrays
+for _c in LETTERS:  # the parser reads "g1 x5" as "G1 X5": so do the arrays
     _LETTER_COL[ord(_c.lower())] = _LETTER_COL[ord(_c)]
-_CODE_COLS = (_LETTERS.index("G"), _LETTERS.index("M"), _LETTERS.index("T"))
+_CODE_COLS = (LETTERS.index("G"), LETTERS.index("M"), LETTERS.index("T"))
+_N_COL = LETTERS.index("N")
+KEY_BASE = 100_000  # a code's key: its letter's column times this, plus its number
 _LAYER_COMMENT = re.compile(rb";[ \t]*LAYER(_CHANGE|:)")
 CHUNK_LINES = 65536  # lines of a chunk from an iterable of lines
 CHUNK_BYTES = 1 << 18  # bytes of a chunk from a file (cache-sized: the arrays of a chunk stay near the core)
+
+
+def code_key(code: str) -> int:
+    """The integer key of a G/M/T code with a whole number (``"M104"``); -1 for any other."""
+    if len(code) > 1 and code[0] in "GMT" and code[1:].isdigit():
+        return int(_LETTER_COL[ord(code[0])]) * KEY_BASE + int(code[1:])
+    return -1
+
+
+def _code_keys(codes) -> np.ndarray:
+    """The sorted keys of G/M/T codes such as ``"M104"``."""
+    return np.array(sorted(k for k in map(code_key, codes) if k >= 0), np.int64)
+
+
+_FREE_KEYS = _code_keys(_FREE_TEXT)
+
+
+@dataclass
+class CommandTable:
+    """A chunk's commands of an integer G/M/T code and plain words, as arrays (no per-line objects).
+
+    Row ``j`` is chunk line ``line[j]`` (increasing), its code's :func:`code_key` ``key[j]``; in
+    ``values[j]`` the number of each letter's word (columns: :data:`LETTERS`, NaN when the word
+    is absent or has no number, as ``G28 X``), in ``has[j]`` whether the word is there; its text
+    is ``data[span[j, 0]:span[j, 1]]`` (no comment, no checksum)."""
+
+    line: np.ndarray
+    key: np.ndarray
+    values: np.ndarray
+    has: np.ndarray
+    span: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.line)
+
+    @classmethod
+    def empty(cls) -> "CommandTable":
+        return cls(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, len(LETTERS))),
+                   np.zeros((0, len(LETTERS)), bool), np.zeros((0, 2), np.int64))
+
+    def take(self, rows) -> "CommandTable":
+        return CommandTable(self.line[rows], self.key[rows], self.values[rows], self.has[rows], self.span[rows])
+
+    def name(self, j: int) -> str:
+        key = int(self.key[j])
+        return LETTERS[key // KEY_BASE] + str(key % KEY_BASE)
+
+    def params(self, j: int) -> dict[str, float]:
+        row = self.values[j].tolist()
+        return {LETTERS[c]: math.nan if row[c] != row[c] else row[c] for c in np.flatnonzero(self.has[j]).tolist()}
 
 
 @dataclass
@@ -158,42 +210,47 @@ class Chunk:
 
     ``first`` is the 0-based index of the chunk's first line in the program. Line ``i`` of the
     chunk is one of: a plain move (``code[i]`` 0..3, its words in ``words[i]``, NaN for a word
-    left out), another command (``code[i]`` -1, parsed in ``commands``), nothing to do
-    (``code[i]`` -2: blank or comment only) or a command of a code the reader was not asked
-    for (``code[i]`` -4, not parsed).
+    left out), another command (``code[i]`` -1: a row of ``table``, or read by
+    :func:`parse_line` into ``parsed``), nothing to do (``code[i]`` -2: blank or comment only)
+    or a command of a code the reader was not asked for (``code[i]`` -4, not parsed).
+    :attr:`commands` has every -1 line as a :class:`Command`, made when asked for.
     """
 
     first: int
     n_lines: int
     code: np.ndarray  # (n,) int8
     words: np.ndarray  # (n, 8) float: COLUMNS
-    commands: list[tuple[int, Command]]  # (line in chunk, command), in order
     layer_change: np.ndarray  # chunk lines whose comment starts with LAYER_CHANGE
     layer_colon: np.ndarray  # ... with LAYER:
+    table: CommandTable = field(default_factory=CommandTable.empty)
+    parsed: list[tuple[int, Command]] = field(default_factory=list)  # (line in chunk, command), in order
     data: bytes = b""
     line_ends: np.ndarray | None = None  # offset of each line's newline in data
+    _commands: list | None = field(default=None, repr=False)
+
+    @property
+    def commands(self) -> list[tuple[int, Command]]:
+        """(line in chunk, command) of every -1 line, in order."""
+        if self._commands is None:
+            t = self.table
+            made = [(i, Command(t.name(j), t.params(j), self.data[a:b].decode("latin-1").strip()))
+                    for j, (i, a, b) in enumerate(zip(t.line.tolist(), t.span[:, 0].tolist(), t.span[:, 1].tolist()))]
+            self._commands = sorted(made + self.parsed, key=lambda c: c[0]) if self.parsed else made
+        return self._commands
 
     def text(self, i: int) -> str:
-        """Line ``i`` of the chunk as a command (comment stripped), for messages."""
+        """Line ``i`` of the chunk as a command (no comment, line number or checksum), for messages."""
         if self.line_ends is None:
             return ""
         start = int(self.line_ends[i - 1]) + 1 if i else 0
-        return strip_comment(self.data[start:int(self.line_ends[i])].decode("utf-8", "replace"))
+        return strip_line_number(strip_comment(self.data[start:int(self.line_ends[i])].decode("utf-8", "replace")))
 
 
 def _chunks_of_text(lines) -> Iterator[bytes]:
     """The program as byte chunks of whole lines, each ending in a newline."""
     read = getattr(lines, "read", None)
-    if read is not None:  # a text file: read big blocks, finish the last line
-        while True:
-            block = read(CHUNK_BYTES)
-            if not block:
-                return
-            if not block.endswith("\n"):
-                block += lines.readline()
-            if not block.endswith("\n"):
-                block += "\n"
-            yield block.encode("utf-8", "surrogateescape")
+    if read is not None:  # a file: read big blocks, finish the last line
+        yield from _chunks_of_file(lines)
         return
     it = iter(lines)
     while True:
@@ -211,16 +268,64 @@ def _chunks_of_text(lines) -> Iterator[bytes]:
         yield text.encode("utf-8", "surrogateescape")
 
 
-def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None) -> Iterator[Chunk]:
-    """Tokenise a program (a text file or an iterable of lines), a chunk at a time.
+def _chunks_of_file(fh) -> Iterator[bytes]:
+    """_chunks_of_text for a file, text or binary. A binary file's bytes are taken as they are
+    (no decoding), and checked to be UTF-8 as a text file would be read (GcodeError if not);
+    CR and CR LF end lines as in a text file."""
+    carry = b""
+    while True:
+        block = fh.read(CHUNK_BYTES)
+        if isinstance(block, str):
+            if block and not block.endswith("\n"):
+                block += fh.readline()
+            if block and not block.endswith("\n"):
+                block += "\n"
+            if not block:
+                return
+            yield block.encode("utf-8", "surrogateescape")
+            continue
+        if not block:
+            if carry:
+                yield _bytes_lines(carry + b"\n")
+            return
+        block = carry + block
+        end = block.rfind(b"\n") + 1
+        if not end:  # no LF in a whole block: a CR file (or one endless line)
+            end = block.rfind(b"\r", 0, len(block) - 1) + 1  # a last CR may be a CR LF's half
+        if not end:
+            carry = block
+            continue
+        carry = block[end:]
+        yield _bytes_lines(block[:end])
+
+
+def _bytes_lines(data: bytes) -> bytes:
+    """Whole lines of a binary file, checked and with LF line ends."""
+    if not data.isascii():
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            from ..errors import GcodeError
+
+            raise GcodeError("not UTF-8/ASCII text; G-code is plain text") from None
+    if b"\r" in data:
+        data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    if not data.endswith(b"\n"):
+        data += b"\n"
+    return data
+
+
+def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, as_run: bool = False) -> Iterator[Chunk]:
+    """Tokenise a program (a text file, a binary file, or an iterable of lines), a chunk at a time.
 
     ``wanted``: the codes (``"M104"``) the caller follows; lines of other G/M/T codes are
     not parsed (``code`` -4), which saves the per-line work on M73, M117, M106 and the like.
+    ``as_run``: read lines as the printer runs them (:func:`tokenise_chunk`).
     """
     first = 0
     keys = None if wanted is None else _code_keys(wanted)
     for data in _chunks_of_text(lines):
-        chunk = tokenise_chunk(data, first, keys)
+        chunk = tokenise_chunk(data, first, keys, as_run=as_run)
         first += chunk.n_lines
         yield chunk
 
@@ -282,38 +387,6 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
     return value, wrong, neg, dots > 0
 
 
-def _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs):
-    """Commands from the tokens already read -- an integer G/M/T code and good words
-    (``M204 P800``, ``G92 E0``), as :func:`parse_line` gives them (their ``code`` is -3 until
-    the parser has read the rest, the lines still at -1)."""
-    todo = np.flatnonzero(code == -1)
-    if not len(todo):
-        return []
-    first = ft[todo]
-    ok = _is_code(col[first]) & ~bad[first] & ~dotted[first] & ~negative[first]
-    line_bad_word = np.bincount(tl[word & bad], minlength=len(code)) > 0
-    ok &= ~line_bad_word[todo]
-    todo, first = todo[ok], first[ok]
-    if not len(todo):
-        return []
-    n_words = np.bincount(tl[word], minlength=len(code))[todo]
-    toks = np.repeat(first, n_words) + (np.arange(int(n_words.sum())) - np.repeat(np.cumsum(n_words) - n_words, n_words))
-    letters = [_LETTERS[c] for c in col[toks].tolist()]
-    nums = values[toks].tolist()
-    text = data.decode("latin-1")  # the command parts are ASCII (any other byte made a word bad)
-    out = []
-    done = []
-    k = 0
-    for i, n, a, b in zip(todo.tolist(), n_words.tolist(), line_starts[todo].tolist(),
-                          np.minimum(nl[todo], cs[todo]).tolist()):
-        name = letters[k] + str(int(nums[k]))
-        if name not in _FREE_TEXT:
-            out.append((i, Command(name, dict(zip(letters[k + 1:k + n], nums[k + 1:k + n])), text[a:b].strip())))
-            done.append(i)
-        k += n
-    code[done] = -3
-    return out
-
 
 def _is_code(col: np.ndarray) -> np.ndarray:
     """Whether each column is G, M or T's (np.isin costs more on these short arrays)."""
@@ -321,19 +394,25 @@ def _is_code(col: np.ndarray) -> np.ndarray:
     return (col == g) | (col == m) | (col == t)
 
 
-def _code_keys(codes) -> np.ndarray:
-    """Integer keys (letter column, number) of G/M/T codes such as ``"M104"``."""
-    out = []
-    for code in codes:
-        if len(code) > 1 and code[0] in "GMT" and code[1:].isdigit():
-            out.append(int(_LETTER_COL[ord(code[0])]) * 100_000 + int(code[1:]))
-    return np.array(sorted(out), np.int64)
+def _first_per_line(nl: np.ndarray, at: np.ndarray, n_lines: int) -> np.ndarray:
+    """The first of the byte offsets ``at`` (sorted) on each line; int64's max where none."""
+    first = np.full(n_lines + 1, np.iinfo(np.int64).max)
+    if len(at):
+        line = np.searchsorted(nl, at)
+        firsts = np.concatenate([[True], line[1:] != line[:-1]])
+        first[line[firsts]] = at[firsts]
+    return first
 
 
-def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
+def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = False) -> Chunk:
     """One chunk of newline-terminated lines (bytes) -> :class:`Chunk`.
 
     ``wanted``: as :func:`read_program`'s (a set of codes, or their :func:`_code_keys`).
+    ``as_run``: the lines as the printer runs them, for a reader that follows the motion (the
+    estimator): a host log's ``N123`` line number is not a word and ``*`` ends the words as
+    ``;`` does (``N5 G1 X1*71`` is the plain move ``G1 X1``), and a line of move words
+    without a code (``X10 Y5``, the last motion mode) is a ``G1``. Without it those lines are
+    left to :func:`parse_line`, as the safety scan reads them.
 
     Works on tokens -- runs of bytes that are not blanks -- so that no per-byte array wider
     than a bool is made: the machine is shared and a chunk is megabytes.
@@ -348,60 +427,66 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
     ts, te = edge[0::2], edge[1::2]  # token start, end (exclusive); the data ends in a newline
     n_tok = len(ts)
     tl = np.searchsorted(nl, ts)  # each token's line
-    # A comment runs from the first ';' of a line: tokens from there on are not words.
+    # A comment runs from the first ';' of a line (or a checksum's '*'): no words from there on.
     semis = np.flatnonzero(b == 59)
-    cs = np.full(n_lines + 1, np.iinfo(np.int64).max)
-    if len(semis):
-        sl = np.searchsorted(nl, semis)
-        firsts = np.concatenate([[True], sl[1:] != sl[:-1]])
-        cs[sl[firsts]] = semis[firsts]
-    cut = cs[tl]
+    cs = _first_per_line(nl, semis, n_lines)
+    cut_line = cs
+    if as_run and b"*" in data:
+        cut_line = np.minimum(cs, _first_per_line(nl, np.flatnonzero(b == 42), n_lines))
+    cut = cut_line[tl]
     word = ts < cut
-    split_by_comment = word & (te > cut)  # "X1;..." : the parser's business
     col = _LETTER_COL[b[ts]].astype(np.int64)
-    length = te - ts - 1  # of the number after the letter
-    values, bad, negative, dotted = _numbers(b, ts + 1, length, word & (col >= 0) & ~split_by_comment)
+    length = np.minimum(te, cut) - ts - 1  # of the number after the letter ("X1;c" is X1)
+    values, bad, negative, dotted = _numbers(b, ts + 1, length, word & (col >= 0))
+    whole = ~bad & ~dotted & ~negative  # a code's number, a line number's
     # Lines: plain when the first word is G0..G3 and the others good, known and not repeated.
     g = len(COLUMNS)
-    line_first = np.searchsorted(tl, np.arange(n_lines))
     has_word = np.bincount(tl[word], minlength=n_lines) > 0
-    ft = np.minimum(line_first, max(n_tok - 1, 0))
+    ft = np.minimum(np.searchsorted(tl, np.arange(n_lines)), max(n_tok - 1, 0))  # each line's first word
+    bare = np.zeros(n_lines, bool)
+    if as_run and n_tok:
+        numbered = has_word & (col[ft] == _N_COL) & whole[ft]
+        if numbered.any():
+            word[ft[numbered]] = False
+            ft = np.where(numbered, np.minimum(ft + 1, n_tok - 1), ft)
+            has_word = np.bincount(tl[word], minlength=n_lines) > 0
+        bare = has_word & (col[ft] >= 0) & (col[ft] <= 4)  # X Y Z E F: a G1 in the last motion mode
     is_g = has_word
     if n_tok:
-        is_g = has_word & (col[ft] == g) & ~dotted[ft] & ~negative[ft] & ~bad[ft] & (values[ft] <= 3)
+        is_g = has_word & (col[ft] == g) & whole[ft] & (values[ft] <= 3)
     tok_first = np.zeros(n_tok, bool)
-    tok_first[ft[has_word]] = True
+    tok_first[ft[has_word & ~bare]] = True
     other = word & ~tok_first
     line_bad = np.bincount(tl[other & (bad | (col >= g))], minlength=n_lines) > 0  # G or another letter
     pair = tl[other] * (g + 1) + np.clip(col[other], 0, g)
     line_bad[np.flatnonzero(np.bincount(pair) > 1) // (g + 1)] = True  # a letter twice
-    plain = is_g & ~line_bad
+    plain = (is_g | bare) & ~line_bad
     code = np.where(has_word, -1, -2).astype(np.int8)
-    code[plain] = values[ft[plain]].astype(np.int8)
+    code[plain] = np.where(bare[plain], 1.0, values[ft[plain]]).astype(np.int8)
     words = np.full(n_lines * g, np.nan)
     keep = other & plain[tl]
     words[tl[keep] * g + col[keep]] = values[keep]
     words = words.reshape(n_lines, g)
-    line_starts = np.concatenate([[0], nl[:-1] + 1])
     if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
         todo = np.flatnonzero(code == -1)
         first_tok = ft[todo]
-        good = (_is_code(col[first_tok]) & ~bad[first_tok] & ~dotted[first_tok] & ~negative[first_tok]
-                & (values[first_tok] < 100_000))
-        keys = col[first_tok] * 100_000 + np.where(good, values[first_tok], 0).astype(np.int64)
+        good = _is_code(col[first_tok]) & whole[first_tok] & (values[first_tok] < KEY_BASE)
+        keys = col[first_tok] * KEY_BASE + np.where(good, values[first_tok], 0).astype(np.int64)
         known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
         spot = np.minimum(np.searchsorted(known, keys), max(len(known) - 1, 0))
         asked = known[spot] == keys if len(known) else np.zeros(len(keys), bool)
         code[todo[good & ~asked]] = -4
-    commands = _simple_commands(data, code, tl, ft, word, col, values, bad, negative, dotted, line_starts, nl, cs)
-    for i in np.flatnonzero(code == -1).tolist():  # what the words above do not cover: the full parser
+    table = _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, cut_line)
+    rest = np.ones(n_lines, bool)
+    rest[table.line] = False
+    parsed = []
+    line_starts = np.concatenate([[0], nl[:-1] + 1])
+    for i in np.flatnonzero(rest & (code == -1)).tolist():  # what the arrays do not cover: the full parser
         cmd = parse_line(data[line_starts[i]:nl[i]].decode("utf-8", "replace"))
         if cmd is None:  # only a ( ) comment
             code[i] = -2
         else:
-            commands.append((i, cmd))
-    commands.sort(key=lambda c: c[0])
-    code[code == -3] = -1
+            parsed.append((i, cmd))
     change = colon = np.zeros(0, np.int64)
     if len(semis):  # a layer comment counts after the first ';' of its line only
         found = [(m.start(), m.group(1) == b"_CHANGE") for m in _LAYER_COMMENT.finditer(data)]
@@ -410,4 +495,38 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None) -> Chunk:
             line = np.searchsorted(nl, at)
             first_semi = cs[line] == at
             change, colon = line[first_semi & is_change], line[first_semi & ~is_change]
-    return Chunk(first, n_lines, code, words, commands, change, colon, data, nl)
+    return Chunk(first, n_lines, code, words, change, colon, table, parsed, data, nl)
+
+
+def _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, cut_line) -> CommandTable:
+    """The -1 lines of an integer G/M/T code and words of plain numbers (or none), each letter
+    once, as a :class:`CommandTable`; :func:`parse_line` reads the others."""
+    todo = np.flatnonzero(code == -1)
+    if not len(todo):
+        return CommandTable.empty()
+    lead = ft[todo]
+    empty = word & (col >= 0) & (length == 0)  # "G28 X": the word, without a number
+    line_wrong = np.bincount(tl[word & bad & ~empty], minlength=len(code)) > 0
+    ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE) & ~line_wrong[todo]
+    key = col[lead] * KEY_BASE + np.where(ok, values[lead], 0).astype(np.int64)
+    if len(_FREE_KEYS):
+        ok &= ~np.isin(key, _FREE_KEYS)  # their words are text
+    n_col = len(LETTERS)
+    for _ in range(2):  # once more without the lines that repeat a letter (the parser's: the last one counts)
+        lines = todo[ok]
+        row_of = np.full(len(code) + 1, -1)
+        row_of[lines] = np.arange(len(lines))
+        sel = word & (row_of[tl] >= 0)
+        sel[ft[lines]] = False  # the code
+        flat = row_of[tl[sel]] * n_col + col[sel]
+        twice = np.bincount(flat, minlength=len(lines) * n_col) > 1
+        if not twice.any():
+            break
+        ok[np.flatnonzero(ok)[np.unique(np.flatnonzero(twice) // n_col)]] = False
+    m = len(lines)
+    vals = np.full(m * n_col, np.nan)
+    vals[flat] = np.where(empty[sel], np.nan, values[sel])
+    has = np.zeros(m * n_col, bool)
+    has[flat] = True
+    span = np.stack([ts[ft[lines]], np.minimum(nl[lines], cut_line[lines])], axis=1)
+    return CommandTable(lines, key[ok], vals.reshape(m, n_col), has.reshape(m, n_col), span)
