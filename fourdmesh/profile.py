@@ -48,6 +48,9 @@ TEMPLATE_KEYS = frozenset(
     }
 )
 
+# libyaml's loader when PyYAML was built with it (the wheels are): the same documents, ~6x faster.
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
@@ -300,7 +303,7 @@ def _locate(name_or_path: str | Path) -> Path:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_SAFE_LOADER)
     except UnicodeDecodeError:
         raise ProfileError(f"{path}: not a text file; a profile is YAML") from None
     except yaml.YAMLError as exc:

@@ -22,6 +22,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from ..errors import ProfileError, UserError
 from ..fsutil import atomic_writer, data_dir
 
+# libyaml's loader when PyYAML was built with it (the wheels are): the same documents, ~6x faster.
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 
 ENV_CALIBRATION = "FOURDMESH_CALIBRATION"
 Kind = Literal["shrinkage", "bending"]
@@ -294,7 +297,7 @@ def load_calibration(path) -> CalibrationFile:
     """Read and validate a calibration file; any problem is one ProfileError line."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_SAFE_LOADER)
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such calibration file (run `fourdmesh calibrate record`)") from None
     except UnicodeDecodeError:
