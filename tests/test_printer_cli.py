@@ -232,7 +232,9 @@ def test_host_killed_on_a_printer_that_reboots_on_connect_repeats_at_most_the_wi
     host.stderr.close()
     time.sleep(0.3)  # what was in the pipe runs
     ran_before = len(numbered(printer.log()))
-    assert load_journal(journal).acked_line < ran_before  # the journal itself lags (synced each second)
+    # The journal lags (synced each second) -- or, killed just after a sync with nothing in
+    # flight, stands at what ran; never ahead of it.
+    assert load_journal(journal).acked_line <= ran_before
 
     resume = _fourdmesh("resume", str(journal), "--json")
     out, err = resume.communicate(timeout=120)

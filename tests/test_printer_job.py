@@ -249,11 +249,13 @@ def test_disconnect_mid_job_fails_with_a_remedy(fake_printer_factory, tmp_path, 
     job.start()
     assert finish(job) == JobState.FAILED
     assert "disconnected" in job.status.message
-    # The journal holds the last line the printer acknowledged: it acks a line as it runs it, so that
-    # is 699 if 699 ran before line 700 arrived and cut the link, else an earlier one still queued.
+    # The journal holds the last line whose ok the host read. The printer acks a line as it runs
+    # it, and line 700 cuts the link: the ok of the last line it ran may be lost with the link, so
+    # the journal may stand a line or so behind what ran (a resume repeats it), never ahead of it.
     ran = [e["n"] for e in printer.log() if e["n"] is not None]
-    assert load_journal(tmp_path / "j.json").acked_line == ran[-1]
-    assert 700 - profile.connection.command_buffer <= ran[-1] <= 699 and ran == list(range(1, ran[-1] + 1))
+    acked = load_journal(tmp_path / "j.json").acked_line
+    assert ran == list(range(1, ran[-1] + 1)) and 700 - profile.connection.command_buffer <= ran[-1] <= 699
+    assert ran[-1] - profile.connection.command_buffer <= acked <= ran[-1]
 
 
 def test_hung_printer_fails_after_busy_timeout(fake_printer_factory, tmp_path):
