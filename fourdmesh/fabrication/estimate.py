@@ -501,7 +501,7 @@ class EstimateStream:
 def estimate_file(path, profile, **kw) -> Estimate:
     """:func:`estimate_lines` over a file, streamed (constant memory)."""
     try:
-        with open_gcode_text(path) as fh:
+        with open_gcode_text(path, binary=True) as fh:
             return estimate_lines(fh, profile, source=str(path), **kw)
     except GcodeError as exc:
         msg = str(exc)

@@ -307,9 +307,12 @@ def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bou
 
 
 @contextlib.contextmanager
-def open_gcode_text(path) -> Iterator[IO[str]]:
+def open_gcode_text(path, *, binary: bool = False) -> Iterator[IO]:
     """Open a G-code file as text, refusing (GcodeError, one line) a missing file, a folder,
     a binary file, or text that is not UTF-8 -- also when the bad bytes come late in the file.
+
+    ``binary``: the file's bytes, undecoded, for :func:`~fourdmesh.fabrication.tokens.read_program`
+    (which checks them as it reads; its GcodeError has no path).
     """
     try:
         with open(path, "rb") as fh:
@@ -323,7 +326,7 @@ def open_gcode_text(path) -> Iterator[IO[str]]:
     if b"\0" in head:
         raise GcodeError(f"{path}: looks binary, not G-code text (a .bgcode or an image?)")
     try:
-        with open(path, encoding="utf-8", errors="strict") as fh:
+        with open(path, "rb") if binary else open(path, encoding="utf-8", errors="strict") as fh:
             yield fh
     except UnicodeDecodeError:
         raise GcodeError(f"{path}: not UTF-8/ASCII text; G-code is plain text") from None

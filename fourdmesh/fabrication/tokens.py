@@ -269,50 +269,45 @@ def _chunks_of_text(lines) -> Iterator[bytes]:
 
 
 def _chunks_of_file(fh) -> Iterator[bytes]:
-    """_chunks_of_text for a file, text or binary. A binary file's bytes are taken as they are
-    (no decoding), and checked to be UTF-8 as a text file would be read (GcodeError if not);
-    CR and CR LF end lines as in a text file."""
-    carry = b""
+    """_chunks_of_text for a file, text or binary: CHUNK_BYTES characters and the rest of the
+    line (as a text file reads them). A binary file's bytes are not decoded, only checked to be
+    UTF-8 (GcodeError if not); CR and CR LF end lines as in a text file."""
+    buf, eof = b"", False
     while True:
         block = fh.read(CHUNK_BYTES)
         if isinstance(block, str):
             if block and not block.endswith("\n"):
                 block += fh.readline()
-            if block and not block.endswith("\n"):
-                block += "\n"
             if not block:
                 return
-            yield block.encode("utf-8", "surrogateescape")
+            yield (block if block.endswith("\n") else block + "\n").encode("utf-8", "surrogateescape")
             continue
-        if not block:
-            if carry:
-                yield _bytes_lines(carry + b"\n")
+        eof = not block
+        buf = _lf(buf + block, eof)
+        while not eof and (len(buf) < CHUNK_BYTES or buf.find(b"\n", CHUNK_BYTES - 1) < 0):
+            block = fh.read(CHUNK_BYTES)
+            eof = not block
+            buf = _lf(buf + block, eof)
+        if not buf:
             return
-        block = carry + block
-        end = block.rfind(b"\n") + 1
-        if not end:  # no LF in a whole block: a CR file (or one endless line)
-            end = block.rfind(b"\r", 0, len(block) - 1) + 1  # a last CR may be a CR LF's half
-        if not end:
-            carry = block
-            continue
-        carry = block[end:]
-        yield _bytes_lines(block[:end])
+        end = buf.find(b"\n", min(CHUNK_BYTES, len(buf)) - 1) + 1 or len(buf)
+        data, buf = buf[:end], buf[end:]
+        if not data.isascii():
+            try:
+                data.decode("utf-8")
+            except UnicodeDecodeError:
+                from ..errors import GcodeError
+
+                raise GcodeError("not UTF-8/ASCII text; G-code is plain text") from None
+        yield data if data.endswith(b"\n") else data + b"\n"
 
 
-def _bytes_lines(data: bytes) -> bytes:
-    """Whole lines of a binary file, checked and with LF line ends."""
-    if not data.isascii():
-        try:
-            data.decode("utf-8")
-        except UnicodeDecodeError:
-            from ..errors import GcodeError
-
-            raise GcodeError("not UTF-8/ASCII text; G-code is plain text") from None
-    if b"\r" in data:
-        data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-    if not data.endswith(b"\n"):
-        data += b"\n"
-    return data
+def _lf(data: bytes, eof: bool) -> bytes:
+    """Line ends as LF; a last CR is kept back before the end of the file (it may be a CR LF's half)."""
+    if b"\r" not in data:
+        return data
+    last = b"\r" if data.endswith(b"\r") and not eof else b""
+    return data[:len(data) - len(last)].replace(b"\r\n", b"\n").replace(b"\r", b"\n") + last
 
 
 def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, as_run: bool = False) -> Iterator[Chunk]:
@@ -339,53 +334,51 @@ def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray
     Returns (values, bad, negative, has a point); ``bad`` also for every token not in
     ``todo``. A number is ``-?digits[.digits]`` (or ``.digits``), 1 to 15 digits: the digits
     form an integer below 2^53 and one division by an exact power of ten rounds it, as
-    ``float()`` does. The tokens are one byte matrix, as wide as the longest.
+    ``float()`` does. The tokens are one byte matrix, as wide as the longest of ``todo``
+    (every token is read -- fewer operations than picking them out and back -- and the others
+    are bad).
     """
-    n_tok = len(at)
-    values = np.zeros(n_tok)
-    bad = np.ones(n_tok, bool)
-    negative = np.zeros(n_tok, bool)
-    dotted = np.zeros(n_tok, bool)
     ok = todo & (length >= 1) & (length <= 17)
     if not ok.any():
-        return values, bad, negative, dotted
-    idx = np.flatnonzero(ok)
-    padded = np.concatenate([b, np.zeros(17, np.uint8)])  # a row may run past the chunk's end
-    values[idx], bad[idx], negative[idx], dotted[idx] = _read_numbers(padded, at[idx], length[idx])
-    return values, bad, negative, dotted
+        n_tok = len(at)
+        return np.zeros(n_tok), np.ones(n_tok, bool), np.zeros(n_tok, bool), np.zeros(n_tok, bool)
+    w = int(length[ok].max())
+    padded = np.concatenate([b, np.zeros(w + 1, np.uint8)])  # a row may run past the chunk's end
+    values, wrong, negative, dotted = _read_numbers(padded, at, np.minimum(length, w).astype(np.int8), w)
+    return values, wrong | ~ok, negative, dotted
 
 
-def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
-    """_numbers for the tokens at ``starts``: (value, wrong, negative, dotted)."""
-    w = int(lengths.max())
-    # (w, tokens): one row per character position, each a long contiguous array.
-    rows = np.empty((w, len(starts)), np.uint8)
+def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w: int):
+    """_numbers for the tokens at ``starts``, of ``lengths`` (0..w): (value, wrong, negative, dotted)."""
+    n = len(starts)
+    # (w, tokens): one row per character position, each a long contiguous array; NUL past a word.
+    rows = np.empty((w, n), np.uint8)
     for k in range(w):
-        np.take(padded, starts + k, out=rows[k])
-    inside = np.arange(w, dtype=np.int8)[:, None] < lengths.astype(np.int8)
+        np.take(padded[k:], starts, out=rows[k])
+    rows *= np.arange(w, dtype=np.int8)[:, None] < lengths
     d = rows - np.uint8(48)  # wraps around below '0'
-    is_digit = (d < 10) & inside
-    is_dot = (rows == 46) & inside
+    is_digit = d < 10
+    is_dot = rows == 46
     neg = rows[0] == 45
-    n_digits = is_digit.sum(axis=0, dtype=np.int16)
-    dots = is_dot.sum(axis=0, dtype=np.int16)
+    n_digits = is_digit.sum(axis=0, dtype=np.int8)
+    dots = is_dot.sum(axis=0, dtype=np.int8)
     # Every character a digit, the one point or a leading minus (counted, not searched).
     wrong = (n_digits + dots + neg != lengths) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
     # Horner over the characters (a digit: times ten plus it; anything else: times one plus
     # nothing): exact integers below 2^53.
-    step = is_digit * np.uint8(9) + np.uint8(1)  # small integers: a fraction of a float matrix's traffic
-    digit = d * is_digit
-    mantissa = np.zeros(len(starts))
+    step = is_digit * np.uint8(9)  # small integers: a fraction of a float matrix's traffic
+    step += np.uint8(1)
+    d *= is_digit
+    mantissa = np.zeros(n)
     for k in range(w):
         mantissa *= step[k]
-        mantissa += digit[k]
-    # Digits after the point: the characters after the dot's position (else the word is bad).
-    dot_at = (is_dot * np.arange(w, dtype=np.int16)[:, None]).sum(axis=0, dtype=np.int16)
-    frac = np.where(dots > 0, lengths - 1 - dot_at, 0)
-    value = mantissa / _POW10[np.clip(frac, 0, 22)]  # (out of range only for a bad word)
-    value[neg] *= -1.0
+        mantissa += d[k]
+    # Digits after the point: each power of ten of the divisor.
+    after = np.logical_or.accumulate(is_dot, axis=0)
+    after &= is_digit
+    value = mantissa / _POW10[after.sum(axis=0, dtype=np.int8)]
+    value *= 1.0 - 2.0 * neg
     return value, wrong, neg, dots > 0
-
 
 
 def _is_code(col: np.ndarray) -> np.ndarray:
@@ -426,7 +419,9 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
         edge = np.concatenate([[0], edge])
     ts, te = edge[0::2], edge[1::2]  # token start, end (exclusive); the data ends in a newline
     n_tok = len(ts)
-    tl = np.searchsorted(nl, ts)  # each token's line
+    line_starts = np.concatenate([[0], nl[:-1] + 1])
+    line_tok = np.searchsorted(ts, line_starts)  # each line's first token (n_tok: none)
+    tl = np.repeat(np.arange(n_lines), np.diff(np.append(line_tok, n_tok)))  # each token's line
     # A comment runs from the first ';' of a line (or a checksum's '*'): no words from there on.
     semis = np.flatnonzero(b == 59)
     cs = _first_per_line(nl, semis, n_lines)
@@ -442,7 +437,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     # Lines: plain when the first word is G0..G3 and the others good, known and not repeated.
     g = len(COLUMNS)
     has_word = np.bincount(tl[word], minlength=n_lines) > 0
-    ft = np.minimum(np.searchsorted(tl, np.arange(n_lines)), max(n_tok - 1, 0))  # each line's first word
+    ft = np.minimum(line_tok, max(n_tok - 1, 0))  # each line's first word
     bare = np.zeros(n_lines, bool)
     if as_run and n_tok:
         numbered = has_word & (col[ft] == _N_COL) & whole[ft]
@@ -480,7 +475,6 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     rest = np.ones(n_lines, bool)
     rest[table.line] = False
     parsed = []
-    line_starts = np.concatenate([[0], nl[:-1] + 1])
     for i in np.flatnonzero(rest & (code == -1)).tolist():  # what the arrays do not cover: the full parser
         cmd = parse_line(data[line_starts[i]:nl[i]].decode("utf-8", "replace"))
         if cmd is None:  # only a ( ) comment
