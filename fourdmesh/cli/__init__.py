@@ -21,6 +21,7 @@ import argparse
 import ast
 import importlib
 import pkgutil
+import re
 import sys
 import traceback
 from dataclasses import dataclass
@@ -90,21 +91,23 @@ def verb_index() -> list[VerbModule]:
     return sorted(out, key=lambda e: (e.order, f"{__name__}.{e.name}"))
 
 
+_TOP_LEVEL = re.compile(r"^(?:ORDER\s*=.*|def register\(.*)$", re.M)
+
+
 def _read_verb_module(name: str, path: Path) -> VerbModule | None:
+    # Only ORDER and register() are parsed: the whole module would cost every command ~5 ms a verb.
     try:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
-    except (OSError, SyntaxError, ValueError):
+        text = path.read_text(encoding="utf-8")
+        order, register = 100, None
+        for m in _TOP_LEVEL.finditer(text):
+            if m.group().startswith("ORDER"):
+                order = int(ast.literal_eval(ast.parse(m.group()).body[0].value))
+            else:  # the function runs to the next line that starts a top-level statement
+                end = re.compile(r"^[^\s#)]", re.M).search(text, m.end() + 1)
+                register = ast.parse(text[m.start():end.start() if end else len(text)]).body[0]
+    except (OSError, SyntaxError, ValueError, TypeError, IndexError, AttributeError):
         return VerbModule(name, 100, [], readable=False)
-    order, register = 100, None
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ORDER" for t in node.targets):
-            try:
-                order = int(ast.literal_eval(node.value))
-            except (ValueError, TypeError):
-                return VerbModule(name, 100, [], readable=False)
-        elif isinstance(node, ast.FunctionDef) and node.name == "register":
-            register = node
-    if register is None:
+    if not isinstance(register, ast.FunctionDef):
         return None  # a helper module, not a verb
     if not register.args.args:
         return VerbModule(name, order, [], readable=False)
