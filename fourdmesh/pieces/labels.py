@@ -253,7 +253,7 @@ class _TabPlacer:
     def place(self, e: int, marks: list[str], inward: np.ndarray):
         from shapely.geometry import Polygon
 
-        pat, g, n = self.pattern, self.g, self.n
+        pat, g = self.pattern, self.g
         flat = pat.flat
         p0 = flat.vertices[flat.edges[e, 0]]
         p1 = flat.vertices[flat.edges[e, 1]]
@@ -326,19 +326,21 @@ def top_layer_marks(lines: list[str], z_mm: float, tol_mm: float = 1e-3) -> list
     """Extruded segments printed at height z, grouped into marks (touching segments): each an (k, 2)
     array of segment end points in bed coordinates."""
     from ..fabrication.machine import Machine
-    from ..fabrication.tokens import parse_line
+    from ..fabrication.tokens import read_program
 
     machine = Machine()  # the one model of G90/G91, M82/M83, G92, G20/G21 (issue 13)
-    pos = machine.pos
+    modal = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
     segs = []
-    for raw in lines:
-        cmd = parse_line(raw)  # every line: a move off the layer still sets where the next one starts
-        if cmd is None or machine.apply(cmd.code, cmd.params) or cmd.code not in ("G0", "G1"):
-            continue
-        x, y = pos["X"], pos["Y"]
-        _, _, _, de = machine.move(cmd.params)
-        if de > 0 and abs(pos["Z"] - z_mm) < tol_mm and (pos["X"], pos["Y"]) != (x, y):
-            segs.append(((x, y), (pos["X"], pos["Y"])))
+    for chunk in read_program(lines):  # a chunk of lines at a time, as arrays: a program is ~10^5 lines
+        moving = (chunk.code == 0) | (chunk.code == 1)
+        before = np.cumsum(moving) - moving  # moves before each line of the chunk
+        events = [(int(before[i]), cmd.code, cmd.params) for i, cmd in chunk.commands if cmd.code in modal]
+        start = (machine.pos["X"], machine.pos["Y"])
+        run = machine.program(chunk.words[moving], events)
+        x, y, z = run.after["X"], run.after["Y"], run.after["Z"]
+        x0, y0 = np.r_[start[0], x[:-1]], np.r_[start[1], y[:-1]]
+        mark = (run.delta["E"] > 0) & (np.abs(z - z_mm) < tol_mm) & ((x != x0) | (y != y0))
+        segs += [((a, b), (c, d)) for a, b, c, d in zip(x0[mark], y0[mark], x[mark], y[mark])]
     return _group(segs)
 
 
