@@ -18,7 +18,7 @@ import pytest
 from fourdmesh.mesh import samples
 from fourdmesh.cli import main
 from fourdmesh.design import DesignOptions, pattern_json, run_design, write_outputs
-from fourdmesh.fabrication.tokens import parse_line
+from fourdmesh.fabrication.tokens import COLUMNS, read_program
 from fourdmesh.pattern.model import BlockKind
 from fourdmesh.profile import load_profile
 from fourdmesh.mesh.io import load_surface
@@ -77,26 +77,42 @@ SHRINK_CASES = {
 
 
 def gcode_moves(lines):
-    """(x, y, z, e_delta, is_print_move) per G0/G1 move, absolute XYZ, relative E."""
-    x = y = z = 0.0
-    relative_e = False
-    out = []
-    for line in lines:
-        cmd = parse_line(line)
-        if cmd is None:
-            continue
-        if cmd.code == "M83":
-            relative_e = True
-        elif cmd.code == "M82":
-            relative_e = False
-        elif cmd.code in ("G0", "G1"):
-            x0, y0 = x, y
-            x, y, z = cmd.get("X", x), cmd.get("Y", y), cmd.get("Z", z)
-            e = cmd.get("E", 0.0)
-            moved = math.hypot(x - x0, y - y0)
-            out.append((x, y, z, e, moved, x0, y0))
-    assert relative_e, "G-code must extrude in relative E (M83)"
-    return np.array(out)
+    """(x, y, z, e_delta, xy length, x0, y0) per G0/G1 move: XYZ where the nozzle is (G90/G91
+    followed), E as written (relative, M83).
+
+    Read with the tokeniser's arrays (half a million lines a design), a stretch of one mode at
+    a time; a command that would change what the words mean otherwise is refused, not misread.
+    """
+    cols = [COLUMNS.index(axis) for axis in "XYZE"]
+    rows, modes, n_moves = [], [], 0
+    for chunk in read_program(lines):
+        moving = (chunk.code == 0) | (chunk.code == 1)
+        before = np.cumsum(moving) - moving  # moves before each line of the chunk
+        rows.append(chunk.words[moving][:, cols])
+        modes += [(n_moves + int(before[i]), cmd.code) for i, cmd in chunk.commands
+                  if cmd.code in ("M82", "M83", "G90", "G91", "G20", "G2", "G3")
+                  or (cmd.code == "G92" and set(cmd.params) - {"E"})]
+        n_moves += int(moving.sum())
+    codes = [c for _, c in modes]
+    assert "M83" in codes and not set(codes) - {"M83", "G90", "G91"}, f"not absolute XYZ and relative E: {codes}"
+    w = np.concatenate(rows)
+    xyz, at = np.zeros((len(w) + 1, 3)), np.zeros(3)  # the machine starts at 0
+    cuts = [(p, c) for p, c in modes if c in ("G90", "G91")] + [(len(w), None)]
+    start, relative = 0, False
+    for p, code in cuts:
+        part = w[start:p, :3]
+        if relative:
+            part = at + np.cumsum(np.nan_to_num(part), axis=0)
+        else:
+            part = np.vstack([at, part])
+            idx = np.where(np.isnan(part), 0, np.arange(len(part))[:, None])
+            part = np.take_along_axis(part, np.maximum.accumulate(idx, axis=0), axis=0)[1:]
+        xyz[1 + start:1 + p] = part
+        at = xyz[p] if p > start else at
+        start, relative = p, code == "G91"
+    x0, y0 = xyz[:-1, 0], xyz[:-1, 1]
+    x, y, z = xyz[1:].T
+    return np.column_stack([x, y, z, np.nan_to_num(w[:, 3]), np.hypot(x - x0, y - y0), x0, y0])
 
 
 @pytest.mark.parametrize("case", list(SHRINK_CASES))
