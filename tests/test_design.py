@@ -35,9 +35,10 @@ _CACHE: dict = {}
 
 
 def design(name, surface, profile, **opts):
-    """One design per case for the whole module (the stages are the slow part)."""
+    """One design per case for the whole module (the stages are the slow part); no prediction
+    unless asked (test_design_simulate.py tests it)."""
     if name not in _CACHE:
-        _CACHE[name] = run_design(surface, DesignOptions(**opts), profile)
+        _CACHE[name] = run_design(surface, DesignOptions(**{"simulate": False, **opts}), profile)
     return _CACHE[name]
 
 
@@ -64,8 +65,8 @@ def real_patch(path, fraction=0.5):
 # picks) keep the G-code short, so the default run stays fast; the geometry is the same.
 BEAM_H = 2.0
 SHRINK_CASES = {
-    "cap": (lambda: samples.spherical_cap(radius_mm=80.0, half_angle_rad=0.6, n=24),
-            {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
+    "cap": (lambda: samples.spherical_cap(radius_mm=80.0, half_angle_rad=0.6, n=24),  # predicted: its files are checked
+            {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H, "simulate": True}),
     "dome": (lambda: samples.dome(radius_mm=50.0, height_mm=12.0, n=24),
              {"edge_length_mm": 30.0, "beam_height_mm": BEAM_H}),
     "saddle": (lambda: samples.saddle(size_mm=90.0, height_mm=8.0, n=24),
@@ -380,19 +381,19 @@ def test_infeasible_design_writes_the_report_but_no_gcode_unless_allowed(tmp_pat
     row = rep["feasibility"]["infeasible_edges"][0]
     assert row["required"] > row["available"]
     assert 'id="infeasible"' in (out / "preview.svg").read_text()
-    rc, stdout, err = run_cli([*args, str(out), "--allow-infeasible", "--json"], capsys)
+    rc, stdout, err = run_cli([*args, str(out), "--allow-infeasible", "--json", "--no-simulate"], capsys)
     assert rc == 0, err
     assert (out / "pattern.gcode").is_file()
     parsed = json.loads(stdout)
     assert parsed["report"]["feasibility"]["infeasible_count"] > 0
     # A rerun that is refused again removes the G-code it no longer describes.
-    rc, _, _ = run_cli([*args, str(out)], capsys)
+    rc, _, _ = run_cli([*args, str(out), "--no-simulate"], capsys)
     assert rc == 2 and not (out / "pattern.gcode").exists()
 
 
 def test_cli_design_of_a_sample_prints_a_summary(tmp_path, capsys):
     out = tmp_path / "dome"
-    rc, stdout, err = run_cli(["design", "sample:dome", "--beam-height", "1", "-o", str(out)], capsys)
+    rc, stdout, err = run_cli(["design", "sample:dome", "--beam-height", "1", "--no-simulate", "-o", str(out)], capsys)
     assert rc == 0, err
     assert "print time" in stdout and "wrote" in stdout
     assert (out / "pattern.gcode").stat().st_size > 1000
@@ -414,7 +415,7 @@ def test_bending_default_spacing_is_the_finest_feasible_net(profile, tmp_path, c
     # Without --net-spacing the search starts at the finest net the needed bend per mm of
     # actuator room allows and coarsens it until every edge is feasible (within the bound).
     out = tmp_path / "cap"
-    rc, stdout, err = run_cli(["design", "sample:cap", "--method", "bending", "-o", str(out)], capsys)
+    rc, stdout, err = run_cli(["design", "sample:cap", "--method", "bending", "--no-simulate", "-o", str(out)], capsys)
     assert rc == 0, err
     rep = json.loads((out / "report.json").read_text())
     tried = rep["stage_info"]["net_spacing_search"]
@@ -527,7 +528,7 @@ def test_a_recorded_calibration_drives_the_design_and_the_report(profile):
              for c in coupons.ordered()]
     cal.record_measurements(profile, "shrinkage", cal.parse_assignments(coupons, items), coupon_set=coupons)
     make, opts = SHRINK_CASES["dome"]
-    res = run_design(make(), DesignOptions(**opts), profile)
+    res = run_design(make(), DesignOptions(**opts, simulate=False), profile)
     choice = cal.shrinkage_choice(profile)
     assert choice.calibrated and choice.layer_height_mm == 0.15
     assert res.pattern.params["alpha"] == pytest.approx(choice.alpha)
@@ -637,7 +638,8 @@ def test_a_surface_beyond_the_bending_limit_is_flagged_in_the_report(profile):
 
     # R = 35 mm: curvature 0.029/mm, beyond the paper's 0.022/mm.
     res = run_design(samples.spherical_cap(35.0, 0.8, n=20),
-                     DesignOptions(method="bending", net_spacing_mm=12.0, beam_height_mm=BEAM_H), profile)
+                     DesignOptions(method="bending", net_spacing_mm=12.0, beam_height_mm=BEAM_H, simulate=False),
+                     profile)
     rep = res.report()
     assert rep["geometry"]["exceeds_curvature_limit"] is True
     assert rep["geometry"]["max_principal_curvature_per_mm"] == pytest.approx(1 / 35.0, rel=0.05)

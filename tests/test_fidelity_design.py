@@ -49,7 +49,7 @@ def test_a_dome_of_radius_40_is_refused_by_both_methods_naming_the_limit(method,
 
 def test_a_sixty_degree_cap_is_feasible_and_faithful_in_one_piece(profile):
     cap = samples.spherical_cap(100.0, math.radians(60), n=16)
-    res = run_design(cap, DesignOptions(beam_height_mm=1.0), profile)
+    res = run_design(cap, DesignOptions(beam_height_mm=1.0, simulate=False), profile)
     pat, flat = res.pattern, res.flat
     assert res.feasible and res.verdict.ok
     fid = res.stage_info["fidelity"]
@@ -79,12 +79,12 @@ def test_a_sixty_degree_cap_is_feasible_and_faithful_in_one_piece(profile):
 def test_the_deviation_a_refusal_asks_for_is_enough(profile):
     dome = samples.dome(n=10)
     with pytest.raises(DesignRefused) as exc:
-        run_design(dome, DesignOptions(beam_height_mm=1.0, max_deviation="0.5"), profile)
+        run_design(dome, DesignOptions(beam_height_mm=1.0, max_deviation="0.5", simulate=False), profile)
     verdict = exc.value.verdict
     assert not verdict.ok and verdict.decided_by == "fidelity bound"
     assert verdict.needed_deviation_mm > verdict.max_deviation_mm == 0.5
     asked = re.search(r"--max-deviation (\S+%)", str(exc.value)).group(1)
-    res = run_design(dome, DesignOptions(beam_height_mm=1.0, max_deviation=asked), profile)
+    res = run_design(dome, DesignOptions(beam_height_mm=1.0, max_deviation=asked, simulate=False), profile)
     assert res.feasible and res.stage_info["fidelity"]["max_mm"] <= res.stage_info["density"]["max_deviation_mm"]
     # The search never took a length whose deviation is beyond the bound.
     rows = res.stage_info["edge_length_search"]
@@ -93,7 +93,7 @@ def test_the_deviation_a_refusal_asks_for_is_enough(profile):
 
 def test_the_report_says_room_margin_fidelity_and_the_deciding_limit(profile, tmp_path, capsys):
     out = tmp_path / "out"
-    rc, _, err = run_cli(["design", "sample:saddle", "--beam-height", "1", "-o", str(out)], capsys)
+    rc, _, err = run_cli(["design", "sample:saddle", "--beam-height", "1", "--no-simulate", "-o", str(out)], capsys)
     assert rc == 0, err
     rep = json.loads((out / "report.json").read_text())
     room, fid = rep["room"], rep["fidelity"]
