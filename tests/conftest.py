@@ -17,6 +17,19 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (the README's command): a worker per core and as many again, up to 4 more.
+
+    Much of the suite waits rather than computes -- on a serial link, on a simulated printer's
+    scaled clock, on a child process -- and a waiting worker leaves its core idle: on 2 cores
+    4 workers run the suite in ~20 % less time than 2. PYTEST_XDIST_AUTO_NUM_WORKERS still wins.
+    """
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores + min(cores, 4)
+
+
 class FakePrinterProcess:
     """A running `python -m fake_printer`; `.port` is what to open with pyserial."""
 
