@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import GcodeError
 from .safety import open_gcode_text, quoted
 from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents
-from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, parse_line, read_program,
+from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, key_in, parse_line, read_program,
                      strip_line_number)
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
 
@@ -114,11 +114,12 @@ _K = {c: code_key(c) for c in (*_FOLLOWED, *_IN_RUN)}
 _MOVE_KEYS = (_K["G0"], _K["G3"])
 _EVENT_KEYS = np.array(sorted(v for c, v in _K.items() if c not in MOVE_CODES), np.int64)
 _MODE_KEYS = np.array([_K[c] for c in MODAL_CODES], np.int64)
-_STOP_KEYS = np.array([_K[c] for c in ("G4", "M400", "G28", "G29", "M109", "M190")], np.int64)
-_HEAT_KEYS = np.array([_K[c] for c in ("M104", "M140", "M109", "M190")], np.int64)
-_SETTING_KEYS = np.array([_K[c] for c in _SETTINGS], np.int64)
+_STOP_KEYS = np.array(sorted(_K[c] for c in ("G4", "M400", "G28", "G29", "M109", "M190")), np.int64)
+_HEAT_KEYS = np.array(sorted(_K[c] for c in ("M104", "M140", "M109", "M190")), np.int64)
+_SETTING_KEYS = np.array(sorted(_K[c] for c in _SETTINGS), np.int64)
 _COL = {c: LETTERS.index(c) for c in LETTERS}
 _MODE_ORDER = np.argsort(_MODE_KEYS)  # a mode key's rank among the sorted keys -> its MODAL_CODES index
+_MODE_SORTED = _MODE_KEYS[_MODE_ORDER]
 
 
 class _Reader:
@@ -170,9 +171,9 @@ class _Reader:
                 raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({quoted(text)})")
             code[table.line[rows]] = table.key[rows] - _MOVE_KEYS[0]
             words[table.line[rows]] = table.values[rows, :len(COLUMNS)]
-        ev = table.take(np.flatnonzero(np.isin(table.key, _EVENT_KEYS)))
+        ev = table.take(np.flatnonzero(key_in(table.key, _EVENT_KEYS)))
         start = e0 = 0
-        for j in np.flatnonzero(np.isin(ev.key, _SETTING_KEYS)).tolist():
+        for j in np.flatnonzero(key_in(ev.key, _SETTING_KEYS)).tolist():
             c, p = ev.name(j), ev.params(j)
             if self._changes(c, p):  # the moves before go with the limits before
                 i = int(ev.line[j])
@@ -237,10 +238,10 @@ class _Reader:
         word = {c: (val[:, _COL[c]], has[:, _COL[c]]) for c in "SRPT"}
         (s_val, s_has), (r_val, r_has) = word["S"], word["R"]
         # Heater commands: a temperature (S, else R), or nothing done at all (no stop either).
-        heat = np.isin(key, _HEAT_KEYS)
+        heat = key_in(key, _HEAT_KEYS)
         target = np.where(s_has, s_val, np.where(r_has, r_val, np.nan))
         heat_ok = heat & ~np.isnan(target)
-        stop = np.isin(key, _STOP_KEYS) & (heat_ok | ~heat)
+        stop = key_in(key, _STOP_KEYS) & (heat_ok | ~heat)
         dwell = np.zeros(len(key))
         g4 = stop & (key == _K["G4"])
         if g4.any():
@@ -258,12 +259,11 @@ class _Reader:
             self.heat_events.extend(zip(key[hk].tolist(), target[hk].tolist(), clock_keys))
             self.heat_waits += int(np.count_nonzero((key[hk] == _K["M109"]) | (key[hk] == _K["M190"])))
         settings_at = self._settings_at(key, q, word)
-        modal = np.flatnonzero(np.isin(key, _MODE_KEYS))
+        modal = np.flatnonzero(key_in(key, _MODE_SORTED))
         homes = has[modal][:, [_COL[a] for a in "XYZ"]]
         homes[~homes.any(axis=1)] = True
-        events = ModalEvents(q[modal], np.searchsorted(np.sort(_MODE_KEYS), key[modal]),
+        events = ModalEvents(q[modal], _MODE_ORDER[np.searchsorted(_MODE_SORTED, key[modal])],
                              val[modal][:, [_COL[a] for a in AXES]], homes)
-        events.kind = _MODE_ORDER[events.kind]
         run = self.machine.program(words, events)
         feed = np.where(np.isnan(run.feed), DEFAULT_FEED_MM_MIN, run.feed)  # no F yet: Marlin's default
         dx, dy, dz, de = (run.delta[a] for a in "XYZE")

@@ -169,6 +169,15 @@ def _code_keys(codes) -> np.ndarray:
 _FREE_KEYS = _code_keys(_FREE_TEXT)
 
 
+def key_in(keys: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Whether each key is one of ``known`` (sorted). np.isin would build a table as long as
+    the keys' range (G to M is 800000 apart) on every call."""
+    if not len(known):
+        return np.zeros(len(keys), bool)
+    spot = np.searchsorted(known, keys)
+    return known[np.minimum(spot, len(known) - 1)] == keys
+
+
 @dataclass
 class CommandTable:
     """A chunk's commands of an integer G/M/T code and plain words, as arrays (no per-line objects).
@@ -373,10 +382,14 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w
     for k in range(w):
         mantissa *= step[k]
         mantissa += d[k]
-    # Digits after the point: each power of ten of the divisor.
-    after = np.logical_or.accumulate(is_dot, axis=0)
-    after &= is_digit
-    value = mantissa / _POW10[after.sum(axis=0, dtype=np.int8)]
+    # Digits after the point: each a power of ten of the divisor (row by row: numpy accumulates
+    # along the short axis one token at a time).
+    seen = is_dot[0].copy()
+    frac = np.zeros(n, np.int8)
+    for k in range(1, w):
+        frac += seen & is_digit[k]
+        seen |= is_dot[k]
+    value = mantissa / _POW10[frac]
     value *= 1.0 - 2.0 * neg
     return value, wrong, neg, dots > 0
 
@@ -468,9 +481,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
         good = _is_code(col[first_tok]) & whole[first_tok] & (values[first_tok] < KEY_BASE)
         keys = col[first_tok] * KEY_BASE + np.where(good, values[first_tok], 0).astype(np.int64)
         known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
-        spot = np.minimum(np.searchsorted(known, keys), max(len(known) - 1, 0))
-        asked = known[spot] == keys if len(known) else np.zeros(len(keys), bool)
-        code[todo[good & ~asked]] = -4
+        code[todo[good & ~key_in(keys, known)]] = -4
     table = _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, cut_line)
     rest = np.ones(n_lines, bool)
     rest[table.line] = False
@@ -504,7 +515,7 @@ def _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, 
     ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE) & ~line_wrong[todo]
     key = col[lead] * KEY_BASE + np.where(ok, values[lead], 0).astype(np.int64)
     if len(_FREE_KEYS):
-        ok &= ~np.isin(key, _FREE_KEYS)  # their words are text
+        ok &= ~key_in(key, _FREE_KEYS)  # their words are text
     n_col = len(LETTERS)
     for _ in range(2):  # once more without the lines that repeat a letter (the parser's: the last one counts)
         lines = todo[ok]
