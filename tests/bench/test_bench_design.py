@@ -92,13 +92,7 @@ def _decimate_fresh(surface):
     return time.perf_counter() - t, out[1]
 
 
-# Found by the fourth input: a quality regression of the fast first pass, not of this bench's speed.
-KNOWN = {"lampshade 100k OBJ": "the fast first pass lets the wavy outline stray 3.8 mm where QECD alone "
-                               "keeps it within 1.9 mm (issue 14 closing note)"}
-
-
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN[n], strict=True))
-                                  if n in KNOWN else n for n in INPUTS])
+@pytest.mark.parametrize("name", list(INPUTS))
 def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     monkeypatch.setenv("FOURDMESH_DATA_DIR", str(tmp_path / "data"))
     path = INPUTS[name](tmp_path)
