@@ -335,6 +335,7 @@ def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, 
 
 
 _POW10 = 10.0 ** np.arange(23)  # exact powers of ten
+_DIVISORS = np.concatenate([_POW10, -_POW10])
 
 
 def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray):
@@ -389,9 +390,8 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w
     for k in range(1, w):
         frac += seen & is_digit[k]
         seen |= is_dot[k]
-    value = mantissa / _POW10[frac]
-    value *= 1.0 - 2.0 * neg
-    return value, wrong, neg, dots > 0
+    frac += neg * np.int8(len(_POW10))  # the minus: a negative divisor (-0 stays -0.0)
+    return mantissa / _DIVISORS[frac], wrong, neg, dots > 0
 
 
 def _is_code(col: np.ndarray) -> np.ndarray:
@@ -465,16 +465,26 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     tok_first = np.zeros(n_tok, bool)
     tok_first[ft[has_word & ~bare]] = True
     other = word & ~tok_first
-    line_bad = np.bincount(tl[other & (bad | (col >= g))], minlength=n_lines) > 0  # G or another letter
-    pair = tl[other] * (g + 1) + np.clip(col[other], 0, g)
-    line_bad[np.flatnonzero(np.bincount(pair) > 1) // (g + 1)] = True  # a letter twice
+    # A line is plain when its other words are good, of the move's letters, each once: a bit
+    # per letter (and 256 for a bad word), summed and or-ed over the line's tokens.
+    move_word = other & (col >= 0) & (col < g)
+    bits = np.where(move_word & ~bad, np.left_shift(1, np.where(move_word, col, 0)), 0) + (other & ~(move_word & ~bad)) * 256
+    line_bad = np.zeros(n_lines, bool)
+    some = np.flatnonzero(line_tok < n_tok)  # lines with tokens (reduceat's segments must not be empty)
+    if len(some):
+        starts = line_tok[some]
+        sums = np.add.reduceat(bits, starts)
+        ors = np.bitwise_or.reduceat(bits, starts)
+        nonempty = np.diff(np.append(starts, n_tok)) > 0
+        line_bad[some] = nonempty & ((sums != ors) | (ors >= 256))
     plain = (is_g | bare) & ~line_bad
     code = np.where(has_word, -1, -2).astype(np.int8)
     code[plain] = np.where(bare[plain], 1.0, values[ft[plain]]).astype(np.int8)
-    words = np.full(n_lines * g, np.nan)
-    keep = other & plain[tl]
-    words[tl[keep] * g + col[keep]] = values[keep]
-    words = words.reshape(n_lines, g)
+    # Every token to its line's row in one scatter: a plain line's move words to their columns,
+    # anything else to a spare column (dropped).
+    words = np.full((n_lines, g + 1), np.nan)
+    words.ravel()[tl * (g + 1) + np.where(move_word & plain[tl], col, g)] = values
+    words = words[:, :g]
     if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
         todo = np.flatnonzero(code == -1)
         first_tok = ft[todo]
