@@ -337,19 +337,27 @@ class _Reader:
                     self.z_layers += 1
 
     def _heat_resolved(self) -> None:
-        """Heater commands whose time the planner knows now, in order (each wait delays the next)."""
+        """Heater commands whose time the planner knows now, in order (each wait delays the next).
+
+        _Heaters.set and .wait inlined: a file may set a temperature every few lines."""
         times = self.planner.clock_times
-        done = 0
+        state, rate = self.heaters.state, self.heaters.rate
+        hotend, sets = (_K["M104"], _K["M109"]), (_K["M104"], _K["M140"])
+        heat_s, done = self.heat_s, 0
         for c, target, key in self.heat_events:
-            if key not in times:
+            at = times.pop(key, None)
+            if at is None:
                 break
-            now = times.pop(key) + self.heat_s
-            name = "hotend" if c in (_K["M104"], _K["M109"]) else "bed"
-            if c in (_K["M104"], _K["M140"]):
-                self.heaters.set(name, target, now)
-            else:
-                self.heat_s += self.heaters.wait(name, target, now)
+            now = at + heat_s
+            name = "hotend" if c in hotend else "bed"
+            temp, old, since = state[name]
+            step = rate[name] * max(0.0, now - since)
+            temp = min(old, temp + step) if old >= temp else max(old, temp - step)
+            state[name] = [temp, target, now]
+            if c not in sets:  # M109/M190: the wait to reach it (heating only)
+                heat_s += max(0.0, target - temp) / rate[name]
             done += 1
+        self.heat_s = heat_s
         del self.heat_events[:done]
 
     def finish(self) -> None:

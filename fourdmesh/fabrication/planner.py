@@ -170,15 +170,21 @@ class Planner:
             line, p = mark[0], mark[1]
             k = mark[2] if len(mark) > 2 else int(np.searchsorted(stop_p, p))
             self._mark_at(line, base + int(before[p]) + k)
-        for key, p, k in clocks:
-            q_real = base_real + int(before[p])
-            last_real, last_padded = (stop_real[k - 1], stop_padded[k - 1]) if k else (self.stop_real, self.stop_padded)
+        clocks = list(clocks)
+        if clocks:
+            keys, p, k = zip(*clocks)
+            k = np.asarray(k, np.int64)
+            q_real = base_real + before[np.asarray(p, np.int64)]
+            # After the last stop before each (its k-th), or the last one before this add.
+            last_real = np.asarray([self.stop_real] + stop_real, np.int64)[k]
+            last_padded = np.asarray([self.stop_padded] + stop_padded, np.int64)[k]
             run = q_real - self.window  # the firmware runs a block once `window` newer ones are queued
-            at = last_padded if run <= last_real else run + (last_padded - last_real)
-            if self.executed >= at:
-                self.clock_times[key] = self._time_at(at)
-            else:
-                self.pending_clocks.append((key, at))
+            at = np.where(run <= last_real, last_padded, run + (last_padded - last_real)).tolist()
+            for key, a in zip(keys, at):
+                if self.executed >= a:
+                    self.clock_times[key] = self._time_at(a)
+                else:
+                    self.pending_clocks.append((key, a))
         if len(stop_at):
             self.stop_real, self.stop_padded = stop_real[-1], stop_padded[-1]
         total = len(cols["length"])
