@@ -355,15 +355,16 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     exits = np.where(vn < y, vn, y)
     if any_pad:
         exits[pads] = math.inf
+    # A block's entry is kept from its last recomputation: that one saw its predecessor's final exit.
+    entry = np.empty(n_exec)
     idx = f
     while idx.size:
         prev_exit = np.where(idx == 0, v_exit_before, exits[np.maximum(idx - 1, 0)])
-        _, new = exit_of(idx, prev_exit)
+        entry[idx], new = exit_of(idx, prev_exit)
         changed = idx[new != exits[idx]]
         exits[idx] = new
         idx = changed + 1
         idx = idx[idx < n_exec]
-    entry, _ = exit_of(f, np.concatenate([[v_exit_before], exits[:-1]]))
     times = _trapezoid_times(length[:n_exec], entry, exits, vn, accel[:n_exec])
     if any_pad:
         times = np.where(pads, cols["dwell"][:n_exec], times)
