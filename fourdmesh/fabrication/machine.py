@@ -225,6 +225,9 @@ class Machine:
         homes = events.homes & (kind == MODAL_CODES.index("G28"))[:, None]
         g92 *= modes[1:, 2:3]
         ev_index = 1 + ev_row
+        move_index = 1 + move_row
+        row_numbers = np.arange(rows + 1)
+        unit = float(modes[0, 2]) if (modes[:, 2] == modes[0, 2]).all() else scale  # mm per program unit
         for c, axis in enumerate(AXES):
             mode = modes[:, 1 if axis == "E" else 0]
             if (np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
@@ -232,7 +235,7 @@ class Machine:
                 # No event touches this axis (a slicer's "G92 E0" leaves X, Y, Z alone).
                 self._plain_axis(run, axis, words[:, c], bool(mode[0]), float(modes[0, 2]))
                 continue
-            v = words[:, c] * scale
+            v = words[:, c] if np.ndim(unit) == 0 and unit == 1.0 else words[:, c] * unit
             has = ~np.isnan(v)
             absolute_axis = (absolute_e if axis == "E" else absolute) > 0
             is_set = np.zeros(rows + 1, bool)
@@ -241,14 +244,14 @@ class Machine:
             is_set[0], set_val[0] = True, self.pos[axis]
             sets = has & absolute_axis
             relative = has & ~absolute_axis
-            is_set[1 + move_row] = sets
-            set_val[1 + move_row] = np.where(sets, v, 0.0)
-            add[1 + move_row] = np.where(relative, v, 0.0)
+            is_set[move_index] = sets
+            set_val[move_index] = np.where(sets, v, 0.0)
+            add[move_index] = np.where(relative, v, 0.0)
             g92_set = ~np.isnan(g92[:, c])
             homed = homes[:, c] if axis != "E" else np.zeros(k, bool)
             is_set[ev_index] = g92_set | homed
             set_val[ev_index] = np.where(g92_set, g92[:, c], 0.0)
-            last = np.where(is_set, np.arange(rows + 1), 0)
+            last = np.where(is_set, row_numbers, 0)
             np.maximum.accumulate(last, out=last)
             total = np.cumsum(add)
             pos = set_val[last] + (total - total[last])
@@ -261,7 +264,7 @@ class Machine:
                 # Known after an absolute move or a homing; G92 shifts the offset only where known.
                 known_row = np.zeros(rows + 1, bool)
                 known_row[0] = self.known[axis]
-                known_row[1 + move_row] = sets
+                known_row[move_index] = sets
                 known_row[ev_index] |= homed
                 known_row = np.logical_or.accumulate(known_row)
                 run.known[axis] = known_row[1:][move_row]

@@ -503,7 +503,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
         else:
             parsed.append((i, cmd))
     change = colon = np.zeros(0, np.int64)
-    if len(semis):  # a layer comment counts after the first ';' of its line only
+    if len(semis) and b"LAYER" in data:  # a layer comment counts after the first ';' of its line only
         found = [(m.start(), m.group(1) == b"_CHANGE") for m in _LAYER_COMMENT.finditer(data)]
         if found:
             at, is_change = (np.array(c) for c in zip(*found))
