@@ -423,6 +423,7 @@ def test_every_mesh_name_is_imported_from_the_module_that_defines_it():
     # surface.py used to re-export decimation/io/topology names; a caller importing through a
     # module that merely imports a name ties itself to that module's imports, not its job.
     import ast
+    import re
 
     root = Path(__file__).parent.parent
     defined: dict[str, set[str]] = {}
@@ -437,8 +438,12 @@ def test_every_mesh_name_is_imported_from_the_module_that_defines_it():
         defined[mod.stem] = names
     assert defined["surface"] >= {"Surface"} and "load_surface" not in defined["surface"]
     wrong = []
+    importing = re.compile(r"^\s*from\s+[\w.]*mesh\.\w+\s+import", re.M)  # the files worth parsing
     for path in [*(root / "fourdmesh").rglob("*.py"), *(root / "tests").rglob("*.py")]:
-        for node in ast.walk(ast.parse(path.read_text())):
+        text = path.read_text()
+        if not importing.search(text):
+            continue
+        for node in ast.walk(ast.parse(text)):
             if not isinstance(node, ast.ImportFrom) or not node.module:
                 continue
             parts = node.module.split(".")
