@@ -20,7 +20,7 @@ from fourdmesh.mesh import samples
 from fourdmesh.fabrication.tokens import strip_comment
 
 # A small cap with thin beams: a design of about a second and a G-code of a few thousand lines.
-SMALL = ["--beam-height", "0.4", "--edge-length", "30"]
+SMALL = ["--beam-height", "0.4", "--edge-length", "30", "--no-simulate"]  # what is printed, not predicted
 # The same cap with beams too short for their actuators (joints take a fixed length at each end).
 # A cap of 74 degrees needs flat edges up to phi/sin(phi) = 1.35x their length on the surface: more
 # than the 1/alpha = 1.28 any layout can shrink back, at any beam length, in one piece (in pieces it
