@@ -407,12 +407,16 @@ def _arcs_as_chords(codes, words, dx, dy, scale: float):
     i, j, r_word = ijr.T
     with np.errstate(all="ignore"):
         r = np.where(by_r, np.abs(r_word), np.hypot(i, j))
-        sweep_r = np.where(r > 0, 2 * np.arcsin(np.minimum(1.0, chord / (2 * r))), 0.0)
+        sweep = np.empty(len(r))
+        rr, cr = r[by_r], chord[by_r]  # by R: the sweep of the chord at that radius
+        sweep[by_r] = np.where(rr > 0, 2 * np.arcsin(np.minimum(1.0, cr / (2 * rr))), 0.0)
+        ij = ~by_r  # by I J: from the start's angle about the center to the end's
+        i, j, ex, ey = i[ij], j[ij], dx[ij], dy[ij]
         a0 = np.arctan2(-j, -i)
-        a1 = np.arctan2(dy - j, dx - i)
-        sweep_ij = np.where(codes == 3, (a1 - a0) % (2 * math.pi), (a0 - a1) % (2 * math.pi))
-        sweep_ij = np.where(sweep_ij < 1e-9, 2 * math.pi, sweep_ij)  # start == end: a full circle
-        length = r * np.where(by_r, sweep_r, sweep_ij)
+        a1 = np.arctan2(ey - j, ex - i)
+        turn = np.where(codes[ij] == 3, (a1 - a0) % (2 * math.pi), (a0 - a1) % (2 * math.pi))
+        sweep[ij] = np.where(turn < 1e-9, 2 * math.pi, turn)  # start == end: a full circle
+        length = r * sweep
         short = chord < 1e-9
         safe = np.where(short, 1.0, chord)
         return np.where(short, length, dx / safe * length), np.where(short, 0.0, dy / safe * length)

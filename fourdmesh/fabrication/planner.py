@@ -157,11 +157,13 @@ class Planner:
         cols = {k: blk[k] for k in _COLS if n} if n else {k: np.zeros(0) for k in _COLS}
         cols["pad"] = np.zeros(n, bool)
         cols["dwell"] = np.zeros(n)
-        if len(stop_at):
-            for k, value in _PAD.items():
-                cols[k] = np.insert(cols[k], stop_at, value)
-            cols["pad"] = np.insert(cols["pad"], stop_at, True)
-            cols["dwell"] = np.insert(cols["dwell"], stop_at, np.where(stops[:, 1] > 0, stops[:, 1], 0.0))
+        if len(stop_at):  # the pads among the blocks: each block moves up by the stops before it
+            at = np.searchsorted(stop_at, np.arange(n), side="right") + np.arange(n)
+            for k, value in (*_PAD.items(), ("pad", True), ("dwell", 0.0)):
+                col = np.full(n + len(stop_at), value, dtype=cols[k].dtype)
+                col[at] = cols[k]
+                cols[k] = col
+            cols["dwell"][stop_at + np.arange(len(stop_at))] = np.where(stops[:, 1] > 0, stops[:, 1], 0.0)
         # Where marks and clocks fall among the blocks and pads of this add.
         base, base_real = self.added, self.added_real
         stop_padded = (base + stop_at + np.arange(len(stop_at)) + 1).tolist()  # just after each pad
