@@ -12,7 +12,7 @@ the two blocks' beads overlap by ``process.block_overlap_mm`` and fuse (the pape
 
 Inside a block the lines are joined boustrophedon-wise by short links along the edge;
 blocks are visited nearest-neighbour first, each enterable at any corner of its
-serpentine (a KD-tree keeps the tour O(n log n)). A block is rastered once per distinct
+serpentine (each step one array operation over the entry points left). A block is rastered once per distinct
 (neighbour set, raster angle) and the result reused on every layer it spans -- all of a
 pattern's rasters in one batch of array operations (:mod:`fourdmesh.fabrication.scanline` for the
 rows), not a dozen small calls per block; layers with
@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy.spatial import cKDTree
 
 from ..errors import UserError
 from ..pattern.model import Block, Layer, Pattern, ToolPath, Toolpaths
@@ -385,9 +384,10 @@ def _rings(geom) -> list[np.ndarray]:
 def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list[tuple[int, int, bool]]:
     """Greedy nearest-neighbour tour over the rasters; (index, variant, reversed) in print order.
 
-    Every variant of a raster may be entered at either end. Visited rasters' points are
-    dropped from the KD-tree by rebuilding it whenever half of it is dead, so a query
-    rarely scans dead points and the tour stays O(n log n).
+    Every variant of a raster may be entered at either end. A pattern has a few hundred
+    rasters, so each step measures every entry point still alive (one array operation; a
+    KD-tree query per step cost more in Python than the whole scan): ties go to the
+    lowest entry, i.e. the first raster in pattern order.
     """
     n = len(rasters)
     if n == 0:
@@ -397,44 +397,27 @@ def _nearest_neighbour_order(rasters: list[_Raster], origin: np.ndarray) -> list
         for v, (start, end) in enumerate(r.ends()):
             for rev, (a, b) in ((False, (start, end)), (True, (end, start))):
                 owner.append(i), variant.append(v), reverse.append(rev), entry.append(a), exit_.append(b)
-    owner = np.array(owner)
-    pts, exits = np.array(entry), np.array(exit_)
-    # A raster's entry points are contiguous: live (per point) is cleared a slice at a time.
+    pts, exits = np.array(entry, dtype=float), np.array(exit_, dtype=float)
+    px, py = pts[:, 0].copy(), pts[:, 1].copy()
+    # A raster's entry points are contiguous: a visited raster's are cleared a slice at a time.
     count = np.bincount(owner, minlength=n)
     first = (np.cumsum(count) - count).tolist()
     count = count.tolist()
-    live = np.ones(len(pts), dtype=bool)
-    exits = [tuple(e) for e in exits.tolist()]
-    ids = np.arange(len(pts))
-    tree = cKDTree(pts)
-    dead = 0
-    cur = tuple(np.asarray(origin, dtype=float).tolist())
+    dead = np.zeros(len(pts), dtype=bool)
+    d2 = np.empty(len(pts))
+    tmp = np.empty(len(pts))
+    cx, cy = (float(c) for c in np.asarray(origin, dtype=float))
     order: list[tuple[int, int, bool]] = []
-    for left in range(n - 1, -1, -1):
-        pick = _nearest_alive(tree, ids, live, cur)
-        b = int(owner[pick])
-        live[first[b]:first[b] + count[b]] = False
+    for _ in range(n):
+        np.subtract(px, cx, out=d2)
+        np.multiply(d2, d2, out=d2)
+        np.subtract(py, cy, out=tmp)
+        np.multiply(tmp, tmp, out=tmp)
+        d2 += tmp
+        d2[dead] = np.inf
+        pick = int(d2.argmin())
+        b = owner[pick]
+        dead[first[b]:first[b] + count[b]] = True
         order.append((b, variant[pick], reverse[pick]))
-        cur = exits[pick]
-        # Every point of b is in ids (ids keeps whole rasters); past 64 points, 4 is near enough.
-        dead += count[b] if len(ids) < 64 else 4
-        if left and dead > len(ids) // 2:
-            ids = ids[live[ids]]
-            tree = cKDTree(pts[ids])
-            dead = 0
+        cx, cy = exits[pick]
     return order
-
-
-def _nearest_alive(tree: cKDTree, ids: np.ndarray, live: np.ndarray, cur) -> int:
-    k = 8
-    while True:
-        kk = min(k, len(ids))
-        _, j = tree.query(cur, k=kk)
-        cand = ids[j] if kk > 1 else ids[[j]]
-        ok = live[cand]
-        at = int(ok.argmax())
-        if ok[at]:
-            return int(cand[at])
-        if kk == len(ids):
-            raise RuntimeError("nearest-neighbour tour ran out of blocks")  # cannot happen: n steps, n blocks
-        k *= 4
