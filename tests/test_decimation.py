@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fourdmesh.mesh import decimation, samples
+from fourdmesh.mesh import outline, samples
 from fourdmesh.mesh.decimation import _boundary_polyline, _points_to_segments, decimate, outline_deviation_mm
 from fourdmesh.mesh.topology import Topology, check_open_disk
 
@@ -21,7 +21,7 @@ def test_the_outline_fit_follows_a_wavy_outline_better_and_costs_no_angle(waves,
     s = samples.lampshade(waves=waves, wave_fraction=fraction, n=60)  # ~21k faces: an intermediate first
     fitted, info = decimate(s)
     assert info.intermediate_faces is not None and info.outline_fitted is not None
-    monkeypatch.setattr(decimation, "_FIT_SWEEPS", 0)  # the same decimation, outline left as collapsed
+    monkeypatch.setattr(outline, "_FIT_SWEEPS", 0)  # the same decimation, outline left as collapsed
     plain, info0 = decimate(s)
     assert info0.outline_fitted == 0
     check_open_disk(fitted)

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh.outline import fit_outline, min_angle_rad as _min_angle
 from fourdmesh.mesh.topology import Topology, check_open_disk
 
 # Shortest edge that still prints as a beam with a joint at each end and room for an
@@ -125,7 +126,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
         _, out, collapse["remeshed"], collapse["short_edges_collapsed"] = max(tries, key=lambda t: t[0])
         collapse.update(collapsed=True, final_tries=len(tries))
         if collapse["intermediate_faces"] is not None:
-            out, collapse["outline_fitted"] = _fit_outline(out, entry.outline[:, 0])
+            out, collapse["outline_fitted"] = fit_outline(out, entry.outline[:, 0])
     return out, DecimationStats(
         faces_before=int(len(surface.faces)), target_faces=target, edge_length_target_mm=length,
         faces_after=int(len(out.faces)), vertices_after=int(len(out.vertices)), quality=mesh_quality(out),
@@ -155,11 +156,13 @@ def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
 # those first collapses, and the final collapse from the intermediate gives the same outline
 # and triangle quality as a direct one (measured on the 100k-face leaf and cap).
 # A much denser input first goes through a faster collapse (:func:`_fast_collapse`) down to
-# _FAST_FACTOR times the intermediate: QECD's cost is in its first collapses, and from there
-# on its own boundary weight and quality test shape the intermediate as before.
+# _FAST_FACTOR times the intermediate: QECD's cost is in its first collapses. At 1 the fast
+# collapse makes the intermediate itself (QECD only tidies it): 0.05-0.2 s less on the 100k-face
+# inputs of tests/bench/test_bench_design.py, whose smallest angles stay within 5 degrees of
+# QECD's own and outlines within 1.5x (with the outline fit, 0.7-1.9 mm at 25-28 mm edges).
 _MID_FACTOR = 10
 _MID_MIN_FACES = 4000
-_FAST_FACTOR = 3
+_FAST_FACTOR = 1
 
 
 @dataclass
@@ -170,12 +173,15 @@ class DecimationInput:
     area_mm2: float
     outline: np.ndarray  # (k, 2, 3) boundary segments, to measure each result's outline against
     mid: Surface | None = None  # the intermediate mesh of the last call that needed one
+    loop: np.ndarray | None = None  # the outline's vertex indices, in order (the fast collapse fences it)
 
 
 def prepare_decimation(surface: Surface) -> DecimationInput:
     """Check ``surface`` once and measure it, for several :func:`decimate` calls on it."""
     check_open_disk(surface)
-    return DecimationInput(surface, surface_area_mm2(surface), _boundary_polyline(surface))
+    loop = Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
+    p = surface.vertices[loop]
+    return DecimationInput(surface, surface_area_mm2(surface), np.stack([p, np.roll(p, -1, axis=0)], axis=1), loop=loop)
 
 
 def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tuple[Surface, int | None]:
@@ -188,13 +194,13 @@ def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tupl
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
         v, f = surface.vertices, surface.faces
         if len(f) > 2 * _FAST_FACTOR * need:
-            v, f = _fast_collapse(surface, _FAST_FACTOR * need)
+            v, f = _fast_collapse(surface, _FAST_FACTOR * need, entry.loop)
         mid = Surface(*_qecd(v, f, need, entry.area_mm2, relax_iterations=0, preserve_normal=False)[:2])
         entry.mid = mid
     return mid, int(len(mid.faces))
 
 
-def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarray]:
+def _fast_collapse(surface: Surface, target: int, loop: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Collapse a dense disk to about ``target`` faces with fast-simplification, outline kept.
 
     fast-simplification (a quadric collapse without boundary weights) lets the outline slide
@@ -211,7 +217,8 @@ def _fast_collapse(surface: Surface, target: int) -> tuple[np.ndarray, np.ndarra
     from fourdmesh.mesh.surface import Surface
 
     v, f = surface.vertices, surface.faces
-    loop = Topology(f, len(v)).boundary_loops()[0]  # one disk: one loop, running as its faces do
+    if loop is None:  # one disk: one loop, running as its faces do
+        loop = Topology(f, len(v)).boundary_loops()[0]
     step = float(np.linalg.norm(v[np.roll(loop, -1)] - v[loop], axis=1).mean())
     normals = np.nan_to_num(igl.per_vertex_normals(v, f)[loop])
     top = v[loop] + 4.0 * step * normals
@@ -414,16 +421,6 @@ def _normals(v, f):
         return n / np.linalg.norm(n, axis=1)[:, None]
 
 
-def _min_angle(v, f) -> float:
-    tri = v[f]
-    worst = np.pi
-    for k in range(3):
-        p, q = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
-        cos = (p * q).sum(axis=1) / np.maximum(np.linalg.norm(p, axis=1) * np.linalg.norm(q, axis=1), 1e-300)
-        worst = min(worst, float(np.arccos(np.clip(cos, -1.0, 1.0)).min()))
-    return worst
-
-
 def _corner_angle(v, f, x) -> float:
     """Sum of the angles at boundary vertex ``x`` in its triangles: small at a sharp corner."""
     total = 0.0
@@ -432,75 +429,3 @@ def _corner_angle(v, f, x) -> float:
         p, q = v[face[(k + 1) % 3]] - v[x], v[face[(k + 2) % 3]] - v[x]
         total += float(np.arccos(np.clip(p @ q / max(np.linalg.norm(p) * np.linalg.norm(q), 1e-300), -1, 1)))
     return total
-
-
-# From an intermediate mesh the final collapse and its tidy pass see only a coarse outline: which
-# outline vertices survive, and where the remeshing slides them along their chords, shifts with
-# the intermediate (the lampshade's wavy outline strayed 1.9 or 3.8 mm from one intermediate to
-# the next, 0.03 mm apart). Each outline vertex is then slid along the input's own outline, between
-# its neighbours, to where the two chords through it follow that outline best: never turning a
-# triangle over, never below the mesh's smallest angle, never a worse local deviation.
-_FIT_SWEEPS = 3
-
-
-def _fit_outline(surface: Surface, ring: np.ndarray) -> tuple[Surface, int]:
-    """``surface`` with its outline vertices slid onto the input outline ``ring`` (k, 3, in loop
-    order, running as the faces do) where that brings the chords closer to it; and how many moved."""
-    from fourdmesh.mesh.surface import Surface
-
-    v, f = surface.vertices.copy(), surface.faces
-    loop = Topology(f, len(v)).boundary_loops()[0]
-    k, m = len(ring), len(loop)
-    at = np.empty(m, dtype=np.int64)  # the ring point each outline vertex stands on (or nearest)
-    for s in range(0, m, 256):
-        d = v[loop[s:s + 256], None, :] - ring[None]
-        at[s:s + 256] = (d * d).sum(axis=2).argmin(axis=1)
-    floor = _min_angle(v, f)
-    around = [np.flatnonzero((f == x).any(axis=1)) for x in loop.tolist()]
-    moved: set[int] = set()
-    for _ in range(_FIT_SWEEPS):
-        changed = False
-        for i in range(m):
-            a, here, c = int(at[i - 1]), int(at[i]), int(at[(i + 1) % m])
-            span = (c - a) % k
-            if span < 2 or span > k // 2 or not 0 < (here - a) % k < span:
-                continue  # neighbours adjacent on the ring, or out of order: leave it
-            pts = ring[(a + np.arange(span + 1)) % k]  # ring points from the one before to the one after
-            dev = _chord_deviations(pts, v[loop[i - 1]], v[loop[(i + 1) % m]])
-            j = int(np.argmin(dev[1:-1])) + 1
-            if not dev[j] < dev[(here - a) % k] - 1e-9:
-                continue
-            faces = f[around[i]]
-            old = v[loop[i]].copy()
-            n0 = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-            before = _min_angle(v, faces)
-            v[loop[i]] = pts[j]
-            n1 = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-            if (n0 * n1).sum(axis=1).min() > 0 and _min_angle(v, faces) >= min(before, floor):
-                at[i] = (a + j) % k
-                moved.add(i)
-                changed = True
-            else:
-                v[loop[i]] = old
-        if not changed:
-            break
-    return (Surface(v, f, surface.source) if moved else surface), len(moved)
-
-
-def _chord_deviations(pts: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """For each j, the farthest of ``pts`` from the two chords start-pts[j] (pts[:j+1]) and
-    pts[j]-end (pts[j:])."""
-    n = len(pts)
-    j = np.arange(n)[:, None]
-    p = np.arange(n)[None, :]
-
-    def far(a, b, use):  # a, b: (n, 3) chord ends per j; use: (n, n) which points count
-        ab = b - a
-        t = np.clip(np.einsum("jpd,jd->jp", pts[None] - a[:, None], ab) / np.maximum((ab * ab).sum(axis=1), 1e-300)[:, None],
-                    0.0, 1.0)
-        d = pts[None] - (a[:, None] + t[..., None] * ab[:, None])
-        return np.where(use, np.sqrt((d * d).sum(axis=2)), 0.0).max(axis=1)
-
-    first = far(np.broadcast_to(start, (n, 3)), pts, p <= j)
-    second = far(pts, np.broadcast_to(end, (n, 3)), p >= j)
-    return np.maximum(first, second)
