@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import GcodeError
 from .safety import open_gcode_text, quoted
-from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents
+from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents, at_or_before
 from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, key_in, parse_line, read_program,
                      strip_line_number)
 from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
@@ -276,7 +276,7 @@ class _Reader:
         settings = None
         if settings_at is not None:  # the accelerations and feed percent in force at each move
             at, table = settings_at
-            settings = list(table[np.searchsorted(at, np.arange(len(dx)), side="right")].T)
+            settings = list(table[at_or_before(at, len(dx))].T)
         # Checkpoints of these lines: before the line's command, after the stops of lines before it.
         m0, m1 = np.searchsorted(marks, [lo, mark_hi])
         here = marks[m0:m1]

@@ -212,7 +212,7 @@ class Machine:
             for code, value in sets.items():
                 modes[1:, c][kind == MODAL_CODES.index(code)] = value
             modes[:, c] = _fill_forward(modes[:, c])
-        seg = np.searchsorted(at, np.arange(n), side="right")  # events before each move
+        seg = at_or_before(at, n)  # events before each move
         absolute, absolute_e, scale = (modes[seg, c] for c in range(3))
         # Rows: the moves, and each event after its p moves; event j at row p_j + j.
         rows = n + k
@@ -324,6 +324,12 @@ class Run:
     feed: np.ndarray | None
     known: dict
     scale: float | np.ndarray = 1.0  # mm per program unit at each move (one number when it did not change)
+
+
+def at_or_before(at: np.ndarray, n: int) -> np.ndarray:
+    """For each m in range(n), how many of ``at`` (sorted, 0..n) are at most m: searchsorted(at,
+    arange(n), "right"), counted in one pass."""
+    return np.cumsum(np.bincount(at, minlength=n + 1)[:n])
 
 
 def _fill_forward(a: np.ndarray) -> np.ndarray:

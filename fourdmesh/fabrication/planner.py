@@ -158,7 +158,7 @@ class Planner:
         cols["pad"] = np.zeros(n, bool)
         cols["dwell"] = np.zeros(n)
         if len(stop_at):  # the pads among the blocks: each block moves up by the stops before it
-            at = np.searchsorted(stop_at, np.arange(n), side="right") + np.arange(n)
+            at = np.cumsum(np.bincount(stop_at, minlength=n + 1)[:n]) + np.arange(n)
             for k, value in (*_PAD.items(), ("pad", True), ("dwell", 0.0)):
                 col = np.full(n + len(stop_at), value, dtype=cols[k].dtype)
                 col[at] = cols[k]
