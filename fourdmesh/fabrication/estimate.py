@@ -282,17 +282,13 @@ class _Reader:
         here = marks[m0:m1]
         mark_p = np.searchsorted(move_lines, here)
         mark_k = np.searchsorted(stop_lines, here)  # stops on lines before the mark
-        # Moves that go nowhere are not the planner's.
-        moving = (dx != 0) | (dy != 0) | (dz != 0) | (de != 0)
-        kept = np.concatenate([[0], np.cumsum(moving)])
-        dx, dy, dz, de, z, feed = (a[moving] for a in (dx, dy, dz, de, z, feed))
-        if settings is not None:
-            settings = [a[moving] for a in settings]
+        # Moves that go nowhere are not counted (the planner leaves them out itself, and sums
+        # do not change by adding zeros).
+        self.moves += int(np.count_nonzero((dx != 0) | (dy != 0) | (dz != 0) | (de != 0)))
         self._sums(dx, dy, dz, de, z)
-        kept_l = kept.tolist()
         self.planner.add(dx, dy, dz, de, feed,
-                         [(n0 + int(m), kept_l[p], int(k)) for m, p, k in zip(here, mark_p, mark_k)], settings,
-                         np.column_stack([kept[stop_q], stop_d]), [(c, kept_l[p], k) for c, p, k in clocks])
+                         [(n0 + int(m), int(p), int(k)) for m, p, k in zip(here, mark_p, mark_k)], settings,
+                         np.column_stack([stop_q, stop_d]), clocks)
 
     def _settings_at(self, key, q, word):
         """M204/M220 among the commands: (moves before each, the settings after each, row 0 the
@@ -321,7 +317,6 @@ class _Reader:
         return q[st], table
 
     def _sums(self, dx, dy, dz, de, z) -> None:
-        self.moves += int(len(dx))
         # Running sums in order, as adding each move in turn would give.
         self.filament = float(np.cumsum(np.concatenate([[self.filament], de]))[-1])
         xyz = np.sqrt(dx * dx + dy * dy + dz * dz)
