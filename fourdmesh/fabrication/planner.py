@@ -250,25 +250,27 @@ def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s, settings=None):
     xyz2 = dx * dx + dy * dy + dz * dz
     move = xyz2 > 1e-18
     keep = move | (de > 1e-9) | (de < -1e-9)
-    dx, dy, dz, de, feed, xyz2, move = (a[keep] for a in (dx, dy, dz, de, feed, xyz2, move))
+    every = bool(keep.all())
+    if not every:
+        dx, dy, dz, de, feed, xyz2, move = (a[keep] for a in (dx, dy, dz, de, feed, xyz2, move))
     if settings is None:
         p_acc, t_acc, r_acc, percent = lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
     else:
-        p_acc, t_acc, r_acc, percent = (np.asarray(a, dtype=float)[keep] for a in settings)
+        p_acc, t_acc, r_acc, percent = (np.asarray(a, dtype=float) if every else np.asarray(a, dtype=float)[keep]
+                                        for a in settings)
     length = np.where(move, np.sqrt(xyz2), np.abs(de))
     accel = np.where(move, np.where(de > 1e-12, p_acc, t_acc), r_acc)
     inv = 1.0 / length
     unit = {"ux": dx * inv, "uy": dy * inv, "uz": dz * inv, "ue": de * inv}
-    v_nom = feed * percent * 0.01
-    v_nom = np.array(v_nom, dtype=float)  # own copies: capped in place below
-    accel = np.array(accel, dtype=float)
+    v_nom = np.array(feed * percent * 0.01, dtype=float)  # own arrays: capped in place below
+    accel = np.array(accel, dtype=float, copy=None)
     for axis, u in zip("XYZE", unit.values()):
         au = np.abs(u)
-        # An axis that does not move (au == 0) never caps: 0 > limit is false, as add() skips it.
-        over = (v_nom * au > lim.max_feed[axis]) & (au > 0)
+        # An axis that does not move (au == 0) never caps: 0 > limit is false (limits are positive).
+        over = v_nom * au > lim.max_feed[axis]
         if over.any():
             v_nom[over] = lim.max_feed[axis] / au[over]
-        over = (accel * au > lim.max_accel[axis]) & (au > 0)
+        over = accel * au > lim.max_accel[axis]
         if over.any():
             accel[over] = lim.max_accel[axis] / au[over]
     v_nom = np.where(v_nom > _MIN_PLANNER_SPEED, v_nom, _MIN_PLANNER_SPEED)
