@@ -43,7 +43,7 @@ def load_surface(path, units: str = "mm") -> Surface:
         from fourdmesh.mesh.cad import load_cad
 
         return _clean(*load_cad(p, units), str(p))
-    arrays = _read_stl(p) if ext == "stl" else None
+    arrays = _read_stl(p) if ext == "stl" else _read_obj(p) if ext == "obj" else None
     if arrays is None:
         try:
             loaded = trimesh.load(str(p), file_type=ext, process=False)
@@ -98,6 +98,35 @@ def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
     if not head.lstrip().lower().startswith(b"solid"):
         return None
     return _meshlab_stl(str(p))
+
+
+def _read_obj(p) -> tuple[np.ndarray, np.ndarray] | None:
+    """A plain OBJ -- ``v x y z`` lines, then triangle ``f i j k`` lines, and comments -- read by
+    numpy's C number parser (trimesh's reader is Python per line). Anything else (texture or
+    normal indices, polygons, groups, negative or missing indices, a number that does not
+    parse) returns None, and trimesh reads or refuses the file as before."""
+    import re
+    import warnings
+
+    data = p.read_bytes()
+    if b"#" in data:
+        data = re.sub(rb"#[^\n]*", b"", data)
+    tok = data.split()
+    n_v = tok.index(b"f") // 4 if b"f" in tok else 0
+    n_f = len(tok) // 4 - n_v
+    if n_v < 3 or n_f < 1 or len(tok) != 4 * (n_v + n_f) or tok[0:4 * n_v:4].count(b"v") != n_v or \
+            tok[4 * n_v::4].count(b"f") != n_f:
+        return None
+    try:
+        with warnings.catch_warnings():  # numpy warns (or raises) where it meets text that is not a number
+            warnings.simplefilter("ignore")
+            v = np.fromstring(b" ".join(tok[:4 * n_v]).replace(b"v", b" "), sep=" ")
+            f = np.fromstring(b" ".join(tok[4 * n_v:]).replace(b"f", b" "), dtype=np.int64, sep=" ")
+    except ValueError:
+        return None
+    if len(v) != 3 * n_v or len(f) != 3 * n_f or not np.isfinite(v).all() or f.min() < 1 or f.max() > n_v:
+        return None
+    return v.reshape(-1, 3), f.reshape(-1, 3) - 1
 
 
 def _meshlab_stl(path: str) -> tuple[np.ndarray, np.ndarray] | None:

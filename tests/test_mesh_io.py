@@ -1,0 +1,100 @@
+"""mesh.io's plain-OBJ reader against trimesh's (the reader it stands in for): the same Surface on
+varied files, None (trimesh reads it) on anything it does not take, the same one-line refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh import io, samples
+
+
+def _both(path, monkeypatch):
+    fast = io.load_surface(path)
+    with monkeypatch.context() as m:
+        m.setattr(io, "_read_obj", lambda p: None)  # the trimesh path, as before the reader
+        slow = io.load_surface(path)
+    return fast, slow
+
+
+def _obj_text(v, f, rng, tabs: bool = False) -> str:
+    """OBJ text in one of several spellings (exponents, comments, blank lines; tabs, CRLF and
+    comments after a vertex with ``tabs``)."""
+    style = int(rng.integers(4))
+    fmt = ["{:.8f}", "{:.6e}", "{!r}", "{:.3f}"][style]
+    sep = "\t" if tabs else " "
+    rows = ["# written by a test", ""] if style != 3 else []
+    rows += [f"v{sep}" + sep.join(fmt.format(float(x)) for x in p) + (" # a vertex" if tabs else "") for p in v]
+    rows += ([""] if style == 0 else []) + [f"f{sep}" + sep.join(str(int(i) + 1) for i in t) for t in f]
+    return ("\r\n" if tabs else "\n").join(rows) + "\n"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_plain_obj_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
+    rng = np.random.default_rng(seed)
+    s = [samples.saddle(100.0, 15.0, 8), samples.spherical_cap(n=12), samples.leaf_lampshade()][seed % 3]
+    v = s.vertices + rng.normal(0.0, 0.01, s.vertices.shape)
+    order = rng.permutation(len(v))  # vertices in any order, one unused
+    v = np.vstack([v[order], [[1e3, 1e3, 1e3]]])
+    f = np.argsort(order)[s.faces]
+    path = tmp_path / "part.obj"
+    path.write_text(_obj_text(v, f, rng))
+    assert io._read_obj(path) is not None  # the fast reader took it
+    fast, slow = _both(path, monkeypatch)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+    assert len(fast.faces) == len(s.faces)
+
+
+@pytest.mark.parametrize("text", [
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nf 1/1 2/1 3/1\nf 2/1 4/1 3/1\n",   # texture indices
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4 3\n",                          # a quad
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf -4 -3 -2\nf -3 -1 -2\n",             # relative indices
+    "o part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n",           # an object name
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nv 1 1 0\nf 2 4 3\n",                   # vertices after faces
+    "v 0 0 0 1\nv 1 0 0 1\nv 0 1 0 1\nv 1 1 0 1\nf 1 2 3\nf 2 4 3\n",           # a w coordinate
+])
+def test_what_the_plain_reader_does_not_take_goes_to_trimesh(text, tmp_path, monkeypatch):
+    path = tmp_path / "part.obj"
+    path.write_text(text)
+    assert io._read_obj(path) is None
+    fast, slow = _both(path, monkeypatch)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+
+
+@pytest.mark.parametrize("text", [
+    "v 0 0 0\nv 1 0 nan\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n",
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n",
+    "v 0 0 0\nv 1 0 x\nv 0 1 0\nf 1 2 3\n",
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
+    "v 0 0 0\nv 10 0 0\nv 20 0 0\nv 0 10 0\nf 1 2 3\nf 1 2 4\n",
+])
+def test_a_bad_obj_is_refused_with_the_same_line(text, tmp_path, monkeypatch):
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    messages = []
+    for reader in (io._read_obj, lambda p: None):
+        with monkeypatch.context() as m:
+            m.setattr(io, "_read_obj", reader)
+            try:
+                s = io.load_surface(path)
+                from fourdmesh.mesh.topology import check_open_disk
+
+                check_open_disk(s)
+                messages.append(None)
+            except SurfaceError as exc:
+                messages.append(str(exc))
+    assert messages[0] == messages[1]
+
+
+def test_tabs_crlf_and_trailing_comments_read_as_plain_text(tmp_path):
+    """trimesh refuses these ("no triangle mesh", or a number it cannot read); the plain reader takes them."""
+    rng = np.random.default_rng(7)
+    s = samples.saddle(100.0, 15.0, 8)
+    a, b = tmp_path / "tabs.obj", tmp_path / "spaces.obj"
+    a.write_text(_obj_text(s.vertices, s.faces, np.random.default_rng(1), tabs=True))
+    b.write_text(_obj_text(s.vertices, s.faces, np.random.default_rng(1)))
+    sa, sb = io.load_surface(a), io.load_surface(b)
+    assert np.array_equal(sa.vertices, sb.vertices) and np.array_equal(sa.faces, sb.faces)
+    assert rng is not None and len(sa.faces) == len(s.faces)
