@@ -224,7 +224,7 @@ class _Reader:
         probe = MotionLimits(dict(lim.max_feed), dict(lim.max_accel), lim.print_accel, lim.travel_accel,
                              lim.retract_accel, lim.junction_dev, dict(lim.jerk) if lim.jerk else None,
                              lim.feed_percent)
-        _apply_setting(probe, c, p)
+        probe.apply(c, p)
         return before != (probe.max_accel, probe.max_feed, probe.junction_dev, dict(probe.jerk or {}))
 
     def _segment(self, chunk: Chunk, lo: int, hi: int, mark_hi: int, marks: np.ndarray, ev: CommandTable) -> None:
@@ -292,7 +292,7 @@ class _Reader:
 
     def _settings_at(self, key, q, word):
         """M204/M220 among the commands: (moves before each, the settings after each, row 0 the
-        ones before) -- print, travel, retract accel, feed percent, as :func:`_apply_setting`
+        ones before) -- print, travel, retract accel, feed percent, as :meth:`MotionLimits.apply`
         sets them one by one -- and the limits left as the last sets them; None if there are none."""
         st = np.flatnonzero((key == _K["M204"]) | (key == _K["M220"]))
         if not len(st):
@@ -364,33 +364,7 @@ class _Reader:
         return lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
 
     def _setting(self, code: str, p: dict[str, float]) -> None:
-        _apply_setting(self.limits, code, p)
-
-
-def _apply_setting(lim: MotionLimits, code: str, p: dict[str, float]) -> None:
-    if code == "M204":
-        if "S" in p:
-            lim.print_accel = lim.travel_accel = p["S"]
-        lim.print_accel = p.get("P", lim.print_accel)
-        lim.travel_accel = p.get("T", lim.travel_accel)
-        lim.retract_accel = p.get("R", lim.retract_accel)
-    elif code == "M201":
-        for axis in "XYZE":
-            if axis in p and p[axis] > 0:
-                lim.max_accel[axis] = p[axis]
-    elif code == "M203":
-        for axis in "XYZE":
-            if axis in p and p[axis] > 0:
-                lim.max_feed[axis] = p[axis]
-    elif code == "M205":
-        if "J" in p and p["J"] > 0:
-            lim.junction_dev = p["J"]
-        if lim.jerk is not None:
-            for axis in "XYZE":
-                if axis in p and p[axis] > 0:
-                    lim.jerk[axis] = p[axis]
-    elif code == "M220" and "S" in p and p["S"] > 0:
-        lim.feed_percent = p["S"]
+        self.limits.apply(code, p)
 
 
 def _arcs_as_chords(codes, words, dx, dy, scale: float):

@@ -61,6 +61,32 @@ class MotionLimits:
         jd = float(m.junction_deviation_mm) if m.junction_deviation_mm is not None else None
         return cls(feed, accel, float(m.print_accel_mm_s2), float(m.travel_accel_mm_s2), accel["E"], jd, jerk)
 
+    def apply(self, code: str, p: dict[str, float]) -> None:
+        """Follow M201/M203/M204/M205/M220 with words ``p``; other codes change nothing."""
+        if code == "M204":
+            if "S" in p:
+                self.print_accel = self.travel_accel = p["S"]
+            self.print_accel = p.get("P", self.print_accel)
+            self.travel_accel = p.get("T", self.travel_accel)
+            self.retract_accel = p.get("R", self.retract_accel)
+        elif code == "M201":
+            for axis in "XYZE":
+                if axis in p and p[axis] > 0:
+                    self.max_accel[axis] = p[axis]
+        elif code == "M203":
+            for axis in "XYZE":
+                if axis in p and p[axis] > 0:
+                    self.max_feed[axis] = p[axis]
+        elif code == "M205":
+            if "J" in p and p["J"] > 0:
+                self.junction_dev = p["J"]
+            if self.jerk is not None:
+                for axis in "XYZE":
+                    if axis in p and p[axis] > 0:
+                        self.jerk[axis] = p[axis]
+        elif code == "M220" and "S" in p and p["S"] > 0:
+            self.feed_percent = p["S"]
+
 
 def trapezoid_time_s(length_mm: float, v_entry: float, v_exit: float, v_cruise: float, accel: float) -> float:
     """Time of one move: accelerate from v_entry, cruise, decelerate to v_exit (mm, mm/s)."""

@@ -21,6 +21,8 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from .wordnumbers import read_numbers
+
 # -- one line -------------------------------------------------------------------------------
 
 # A number is Marlin's: no exponent. Marlin's value_float() stops at 'E' and its parser starts a
@@ -334,66 +336,6 @@ def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, 
         yield chunk
 
 
-_POW10 = 10.0 ** np.arange(23)  # exact powers of ten
-_DIVISORS = np.concatenate([_POW10, -_POW10])
-
-
-def _numbers(b: np.ndarray, at: np.ndarray, length: np.ndarray, todo: np.ndarray):
-    """The numbers written at ``b[at:at + length]`` for the tokens in ``todo``.
-
-    Returns (values, bad, negative, has a point); ``bad`` also for every token not in
-    ``todo``. A number is ``-?digits[.digits]`` (or ``.digits``), 1 to 15 digits: the digits
-    form an integer below 2^53 and one division by an exact power of ten rounds it, as
-    ``float()`` does. The tokens are one byte matrix, as wide as the longest of ``todo``
-    (every token is read -- fewer operations than picking them out and back -- and the others
-    are bad).
-    """
-    ok = todo & (length >= 1) & (length <= 17)
-    if not ok.any():
-        n_tok = len(at)
-        return np.zeros(n_tok), np.ones(n_tok, bool), np.zeros(n_tok, bool), np.zeros(n_tok, bool)
-    w = int(length[ok].max())
-    padded = np.concatenate([b, np.zeros(w + 1, np.uint8)])  # a row may run past the chunk's end
-    values, wrong, negative, dotted = _read_numbers(padded, at, np.minimum(length, w).astype(np.int8), w)
-    return values, wrong | ~ok, negative, dotted
-
-
-def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w: int):
-    """_numbers for the tokens at ``starts``, of ``lengths`` (0..w): (value, wrong, negative, dotted)."""
-    n = len(starts)
-    # (w, tokens): one row per character position, each a long contiguous array; NUL past a word.
-    rows = np.empty((w, n), np.uint8)
-    for k in range(w):
-        np.take(padded[k:], starts, out=rows[k])
-    rows *= np.arange(w, dtype=np.int8)[:, None] < lengths
-    d = rows - np.uint8(48)  # wraps around below '0'
-    is_digit = d < 10
-    is_dot = rows == 46
-    neg = rows[0] == 45
-    n_digits = is_digit.sum(axis=0, dtype=np.int8)
-    dots = is_dot.sum(axis=0, dtype=np.int8)
-    # Every character a digit, the one point or a leading minus (counted, not searched).
-    wrong = (n_digits + dots + neg != lengths) | (dots > 1) | (n_digits == 0) | (n_digits > 15)
-    # Horner over the characters (a digit: times ten plus it; anything else: times one plus
-    # nothing): exact integers below 2^53.
-    step = is_digit * np.uint8(9)  # small integers: a fraction of a float matrix's traffic
-    step += np.uint8(1)
-    d *= is_digit
-    mantissa = np.zeros(n)
-    for k in range(w):
-        mantissa *= step[k]
-        mantissa += d[k]
-    # Digits after the point: each a power of ten of the divisor (row by row: numpy accumulates
-    # along the short axis one token at a time).
-    seen = is_dot[0].copy()
-    frac = np.zeros(n, np.int8)
-    for k in range(1, w):
-        frac += seen & is_digit[k]
-        seen |= is_dot[k]
-    frac += neg * np.int8(len(_POW10))  # the minus: a negative divisor (-0 stays -0.0)
-    return mantissa / _DIVISORS[frac], wrong, neg, dots > 0
-
-
 def _is_code(col: np.ndarray) -> np.ndarray:
     """Whether each column is G, M or T's (np.isin costs more on these short arrays)."""
     g, m, t = _CODE_COLS
@@ -445,7 +387,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     word = ts < cut
     col = _LETTER_COL[b[ts]].astype(np.int64)
     length = np.minimum(te, cut) - ts - 1  # of the number after the letter ("X1;c" is X1)
-    values, bad, negative, dotted = _numbers(b, ts + 1, length, word & (col >= 0))
+    values, bad, negative, dotted = read_numbers(b, ts + 1, length, word & (col >= 0))
     whole = ~bad & ~dotted & ~negative  # a code's number, a line number's
     # Lines: plain when the first word is G0..G3 and the others good, known and not repeated.
     g = len(COLUMNS)
