@@ -212,6 +212,13 @@ def stage_names(method: str) -> list[str]:
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
     """Design the flat pattern for a surface and its G-code; nothing is written to disk."""
+    from .overlap import paused_gc
+
+    with paused_gc():
+        return _run_design(surface_or_path, options, profile, progress)
+
+
+def _run_design(surface_or_path, options: DesignOptions, profile, progress: Progress | None) -> DesignResult:
     from .mesh.topology import check_open_disk
 
     options.check(profile)

@@ -90,10 +90,16 @@ def write_outputs(result: DesignResult, outdir, *, gcode: bool | None = None) ->
 
     ``gcode`` defaults to: the pattern is feasible, or infeasible edges are allowed.
     """
+    from .overlap import paused_gc
+
+    with paused_gc():
+        return _write_outputs(result, Path(outdir), gcode)
+
+
+def _write_outputs(result: DesignResult, outdir: Path, gcode: bool | None) -> dict[str, Path]:
     from .pattern.preview import svg_text
     from .report import format_report
 
-    outdir = Path(outdir)
     check_outdir(outdir)
     with_gcode = (result.feasible or result.options.allow_infeasible) if gcode is None else gcode
     rep = result.report()

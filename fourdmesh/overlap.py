@@ -17,6 +17,7 @@ would have raised it.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import pickle
 import signal
@@ -160,3 +161,20 @@ class Background:
     def __exit__(self, *exc) -> None:
         if not self._done:
             self.cancel()
+
+
+@contextlib.contextmanager
+def paused_gc():
+    """The cyclic garbage collector paused for a design's stages (then as it was).
+
+    A design allocates a few hundred thousand small objects (G-code lines, toolpaths, rows) and
+    makes almost no reference cycles; the collector's passes over them cost 0.1-0.25 s of a 100k-face
+    design's ~2 s. Reference counting still frees everything as usual; cycles wait for the next pass.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
