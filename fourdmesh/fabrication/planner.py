@@ -372,12 +372,14 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     any_pad = bool(pads.any())
 
     def exit_of(idx, prev_exit):
-        entry = np.where(prev_exit < vb[idx], prev_exit, vb[idx])
-        reach = np.sqrt(entry * entry + r2[idx])
-        out = np.where(reach < y[idx], reach, y[idx])
-        out = np.where(vn[idx] < out, vn[idx], out)
+        every = idx is f  # all blocks: the columns themselves, not picked
+        b, yi, ni = (vb, y, vn) if every else (vb[idx], y[idx], vn[idx])
+        entry = np.where(prev_exit < b, prev_exit, b)
+        reach = np.sqrt(entry * entry + (r2 if every else r2[idx]))
+        out = np.where(reach < yi, reach, yi)
+        out = np.where(ni < out, ni, out)
         if any_pad:  # after a stop's pad the next block may start at its own limit, as after flush()
-            out = np.where(pads[idx], math.inf, out)
+            out = np.where(pads if every else pads[idx], math.inf, out)
         return entry, out
 
     # Each exit depends on the one before (through the entry); iterate from the upper bound
@@ -386,8 +388,10 @@ def _execute_window(cols: dict, n_exec: int, window: int, v_exit_before: float) 
     if any_pad:
         exits[pads] = math.inf
     # A block's entry is kept from its last recomputation: that one saw its predecessor's final exit.
-    entry = np.empty(n_exec)
-    idx = f
+    entry, new = exit_of(f, np.concatenate([[v_exit_before], exits[:-1]]))  # the first round: every block
+    idx = np.flatnonzero(new != exits) + 1
+    exits = new
+    idx = idx[idx < n_exec]
     while idx.size:
         prev_exit = np.where(idx == 0, v_exit_before, exits[np.maximum(idx - 1, 0)])
         entry[idx], new = exit_of(idx, prev_exit)

@@ -61,9 +61,9 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w
     # Digits after the point: each a power of ten of the divisor (row by row: numpy accumulates
     # along the short axis one token at a time).
     seen = is_dot[0].copy()
-    frac = np.zeros(n, np.int8)
+    frac = np.zeros(n, np.intp)  # an index: no conversion when it picks the divisor
     for k in range(1, w):
         frac += seen & is_digit[k]
         seen |= is_dot[k]
-    frac += neg * np.int8(len(_POW10))  # the minus: a negative divisor (-0 stays -0.0)
+    frac += neg * len(_POW10)  # the minus: a negative divisor (-0 stays -0.0)
     return mantissa / _DIVISORS[frac], wrong, neg, dots > 0
