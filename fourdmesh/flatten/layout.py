@@ -140,19 +140,21 @@ class _Solver:
 
 
 def _iterate(solver: _Solver, z: np.ndarray, edges, F, tri3, l1, upper, iters: int) -> np.ndarray:
+    # A few hundred tiny solves: what does not change from one to the next is made once.
+    conj3, norm3 = np.conj(tri3), (np.abs(tri3) ** 2).sum(axis=1)
+    head, tail = edges[:, 1], edges[:, 0]
     for _ in range(iters):
-        d = z[edges[:, 1]] - z[edges[:, 0]]
+        d = z[head] - z[tail]
         length = np.abs(d)
         want = np.clip(length, l1, upper)
         t_edge = d / np.maximum(length, 1e-300) * want
         # Similarity closest to the current flat triangle: a = sum conj(p) x / sum |p|^2.
         x = z[F]
         xc = x - x.mean(axis=1, keepdims=True)
-        a = (np.conj(tri3) * xc).sum(axis=1) / (np.abs(tri3) ** 2).sum(axis=1)
+        a = (conj3 * xc).sum(axis=1) / norm3
         shaped = a[:, None] * tri3
-        t_tri = np.concatenate([shaped[:, 1] - shaped[:, 0], shaped[:, 2] - shaped[:, 1],
-                                shaped[:, 0] - shaped[:, 2]])
-        z = solver.step(np.r_[t_edge, t_tri], z)
+        z = solver.step(np.concatenate([t_edge, shaped[:, 1] - shaped[:, 0], shaped[:, 2] - shaped[:, 1],
+                                        shaped[:, 0] - shaped[:, 2]]), z)
     return z
 
 
