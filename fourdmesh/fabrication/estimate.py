@@ -232,7 +232,7 @@ class _Reader:
         and the checkpoints of lines lo..mark_hi-1, to the planner in one call."""
         n0, code = chunk.first, chunk.code
         move_lines = np.flatnonzero(code[lo:hi] >= 0) + lo
-        words, codes = chunk.words[move_lines], code[move_lines]
+        words, codes = chunk.words.T[:, move_lines].T, code[move_lines]  # each letter's column contiguous
         key, val, has = ev.key, ev.values, ev.has
         q = np.searchsorted(move_lines, ev.line)  # moves before each command
         word = {c: (val[:, _COL[c]], has[:, _COL[c]]) for c in "SRPT"}

@@ -423,10 +423,11 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     code = np.where(has_word, -1, -2).astype(np.int8)
     code[plain] = np.where(bare[plain], 1.0, values[ft[plain]]).astype(np.int8)
     # Every token to its line's row in one scatter: a plain line's move words to their columns,
-    # anything else to a spare column (dropped).
-    words = np.full((n_lines, g + 1), np.nan)
-    words.ravel()[tl * (g + 1) + np.where(move_word & plain[tl], col, g)] = values
-    words = words[:, :g]
+    # anything else to a spare column (dropped). Column by column in memory: who follows the
+    # moves reads a letter's column at a time.
+    words = np.full((g + 1, n_lines), np.nan)
+    words.ravel()[np.where(move_word & plain[tl], col, g) * n_lines + tl] = values
+    words = words[:g].T
     if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
         todo = np.flatnonzero(code == -1)
         first_tok = ft[todo]
