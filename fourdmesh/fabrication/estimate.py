@@ -276,7 +276,7 @@ class _Reader:
         settings = None
         if settings_at is not None:  # the accelerations and feed percent in force at each move
             at, table = settings_at
-            settings = list(table[at_or_before(at, len(dx))].T)
+            settings = list(table.T[:, at_or_before(at, len(dx))])  # four contiguous rows
         # Checkpoints of these lines: before the line's command, after the stops of lines before it.
         m0, m1 = np.searchsorted(marks, [lo, mark_hi])
         here = marks[m0:m1]
