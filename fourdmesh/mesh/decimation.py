@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
-from fourdmesh.mesh.outline import fit_outline, min_angle_rad as _min_angle
+from fourdmesh.mesh.outline import fit_outline, min_angle_rad
 from fourdmesh.mesh.topology import Topology, check_open_disk
 
 # Shortest edge that still prints as a beam with a joint at each end and room for an
@@ -419,6 +419,10 @@ def _normals(v, f):
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     with np.errstate(invalid="ignore", divide="ignore"):
         return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def _min_angle(v, f) -> float:
+    return min_angle_rad(v, f)
 
 
 def _corner_angle(v, f, x) -> float:
