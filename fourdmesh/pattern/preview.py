@@ -69,7 +69,7 @@ class _Frame:
     def pts(self, xy: np.ndarray) -> str:
         x = self.x0 + (xy[:, 0] - self.lo[0]) * self.scale
         y = MARGIN_PX + (self.hi[1] - xy[:, 1]) * self.scale
-        return " ".join(f"{a:.2f},{b:.2f}" for a, b in zip(x, y))
+        return " ".join(f"{a:.2f},{b:.2f}" for a, b in zip(x.tolist(), y.tolist()))  # floats format faster
 
 
 def edge_values(pattern: Pattern) -> tuple[np.ndarray, str, bool]:
