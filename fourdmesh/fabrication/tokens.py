@@ -391,7 +391,8 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     whole = ~bad & ~dotted & ~negative  # a code's number, a line number's
     # Lines: plain when the first word is G0..G3 and the others good, known and not repeated.
     g = len(COLUMNS)
-    has_word = np.bincount(tl[word], minlength=n_lines) > 0
+    n_words = np.bincount(tl[word], minlength=n_lines)
+    has_word = n_words > 0
     ft = np.minimum(line_tok, max(n_tok - 1, 0))  # each line's first word
     bare = np.zeros(n_lines, bool)
     if as_run and n_tok:
@@ -399,7 +400,8 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
         if numbered.any():
             word[ft[numbered]] = False
             ft = np.where(numbered, np.minimum(ft + 1, n_tok - 1), ft)
-            has_word = np.bincount(tl[word], minlength=n_lines) > 0
+            n_words = np.bincount(tl[word], minlength=n_lines)
+            has_word = n_words > 0
         bare = has_word & (col[ft] >= 0) & (col[ft] <= 4)  # X Y Z E F: a G1 in the last motion mode
     is_g = has_word
     if n_tok:
@@ -435,7 +437,7 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
         keys = col[first_tok] * KEY_BASE + np.where(good, values[first_tok], 0).astype(np.int64)
         known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
         code[todo[good & ~key_in(keys, known)]] = -4
-    table = _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, cut_line)
+    table = _command_table(code, ft, n_words, col, values, bad, whole, length, ts, nl, cut_line)
     rest = np.ones(n_lines, bool)
     rest[table.line] = False
     parsed = []
@@ -456,35 +458,39 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     return Chunk(first, n_lines, code, words, change, colon, table, parsed, data, nl)
 
 
-def _command_table(code, tl, ft, word, col, values, bad, whole, length, ts, nl, cut_line) -> CommandTable:
+def _command_table(code, ft, n_words, col, values, bad, whole, length, ts, nl, cut_line) -> CommandTable:
     """The -1 lines of an integer G/M/T code and words of plain numbers (or none), each letter
-    once, as a :class:`CommandTable`; :func:`parse_line` reads the others."""
+    once, as a :class:`CommandTable`; :func:`parse_line` reads the others. A line's words are
+    the tokens after its first word (``ft``), ``n_words`` of them with it: only those are read."""
     todo = np.flatnonzero(code == -1)
-    if not len(todo):
-        return CommandTable.empty()
     lead = ft[todo]
-    empty = word & (col >= 0) & (length == 0)  # "G28 X": the word, without a number
-    line_wrong = np.bincount(tl[word & bad & ~empty], minlength=len(code)) > 0
-    ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE) & ~line_wrong[todo]
+    ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE)
     key = col[lead] * KEY_BASE + np.where(ok, values[lead], 0).astype(np.int64)
     if len(_FREE_KEYS):
         ok &= ~key_in(key, _FREE_KEYS)  # their words are text
+    lines, key = todo[ok], key[ok]
+    if not len(lines):
+        return CommandTable.empty()
     n_col = len(LETTERS)
-    for _ in range(2):  # once more without the lines that repeat a letter (the parser's: the last one counts)
-        lines = todo[ok]
-        row_of = np.full(len(code) + 1, -1)
-        row_of[lines] = np.arange(len(lines))
-        sel = word & (row_of[tl] >= 0)
-        sel[ft[lines]] = False  # the code
-        flat = row_of[tl[sel]] * n_col + col[sel]
-        twice = np.bincount(flat, minlength=len(lines) * n_col) > 1
-        if not twice.any():
-            break
-        ok[np.flatnonzero(ok)[np.unique(np.flatnonzero(twice) // n_col)]] = False
+    count = n_words[lines] - 1  # the words after the code
+    row = np.repeat(np.arange(len(lines)), count)
+    tok = np.repeat(ft[lines] + 1, count) + (np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count))
+    c = col[tok]
+    empty = (length[tok] == 0) & (c >= 0)  # "G28 X": the word, without a number
+    flat = row * n_col + np.maximum(c, 0)
+    # A bad word, or a letter twice (the parser's: the last one counts): the parser's line.
+    wrong = np.bincount(row[bad[tok] & ~empty], minlength=len(lines)) > 0
+    wrong[np.flatnonzero(np.bincount(flat, minlength=len(lines) * n_col) > 1) // n_col] = True
+    if wrong.any():
+        keep = ~wrong
+        new_row = np.cumsum(keep) - 1
+        picked = keep[row]
+        lines, key, row, c, empty, tok = lines[keep], key[keep], new_row[row[picked]], c[picked], empty[picked], tok[picked]
+        flat = row * n_col + c
     m = len(lines)
     vals = np.full(m * n_col, np.nan)
-    vals[flat] = np.where(empty[sel], np.nan, values[sel])
+    vals[flat] = np.where(empty, np.nan, values[tok])
     has = np.zeros(m * n_col, bool)
     has[flat] = True
     span = np.stack([ts[ft[lines]], np.minimum(nl[lines], cut_line[lines])], axis=1)
-    return CommandTable(lines, key[ok], vals.reshape(m, n_col), has.reshape(m, n_col), span)
+    return CommandTable(lines, key, vals.reshape(m, n_col), has.reshape(m, n_col), span)
