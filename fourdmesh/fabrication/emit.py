@@ -296,23 +296,19 @@ class _Emitter:
         to, de = pts[1:][keep], e[keep]
         sx, sy, se = number_words(to[:, 0], self.fmt3, 3), number_words(to[:, 1], self.fmt3, 3), \
             number_words(de, self.fmt5, 5)
-        mx, my = moved_x[keep], moved_y[keep]
-        words = np.empty(len(de), dtype=object)
-        words[:] = " E"
-        words = words + se
-        both = mx & my
-        words[both] = "G1 X" + sx[both] + " Y" + sy[both] + words[both]
-        words[~mx] = "G1 Y" + sy[~mx] + words[~mx]
-        words[~my] = "G1 X" + sx[~my] + words[~my]
-        lines = words.tolist()
+        # One f-string per line (an object array's string additions took three passes).
+        lines = [f"G1 X{x} Y{y} E{w}" if a and b else f"G1 Y{y} E{w}" if b else f"G1 X{x} E{w}"
+                 for x, y, w, a, b in zip(sx.tolist(), sy.tolist(), se.tolist(), moved_x[keep].tolist(),
+                                          moved_y[keep].tolist())]
         rows = np.column_stack([to, de])
-        kept_before = np.concatenate([[0], np.cumsum(keep)])
+        kept_before = np.concatenate([[0], np.cumsum(keep)]).tolist()
+        filament = np.concatenate([[0.0], np.cumsum(e)]).tolist()  # bookkeeping only: not written
+        ends = starts + sizes - 1
+        firsts, lasts = pts[starts].tolist(), pts[ends].tolist()
         out = []
-        for s, n in zip(starts.tolist(), sizes.tolist()):
-            a, b = int(kept_before[s]), int(kept_before[s + n - 1])
-            first, last = pts[s], pts[s + n - 1]
-            out.append(((float(first[0]), float(first[1])), lines[a:b], (float(last[0]), float(last[1])),
-                        float(e[s:s + n - 1].sum()), rows[a:b]))
+        for s, t, first, last in zip(starts.tolist(), ends.tolist(), firsts, lasts):
+            a, b = kept_before[s], kept_before[t]
+            out.append(((first[0], first[1]), lines[a:b], (last[0], last[1]), filament[t] - filament[s], rows[a:b]))
         return out
 
     def moves(self):
@@ -332,12 +328,13 @@ def number_words(values: np.ndarray, memo: dict[float, str], digits: int) -> np.
     """The text of each number (memoised: raster rows repeat the same few values)."""
     uniq, inverse = np.unique(values, return_inverse=True)
     texts = np.empty(len(uniq), dtype=object)
-    known = [memo.get(v) for v in uniq.tolist()]
-    new = [i for i, t in enumerate(known) if t is None]
-    if new:  # _num, column-wise: fixed digits, trailing zeros and point stripped, "-0" -> "0"
-        fixed = np.char.mod(f"%.{digits}f", uniq[new])
-        stripped = np.char.rstrip(np.char.rstrip(fixed, "0"), ".").tolist()
-        for i, text in zip(new, stripped):
-            known[i] = memo[float(uniq[i])] = "0" if text in ("-0", "") else text
+    floats = uniq.tolist()
+    known = [memo.get(v) for v in floats]
+    fmt = f"%.{digits}f"
+    for i, text in enumerate(known):
+        if text is None:  # _num: fixed digits, trailing zeros and point stripped, "-0" -> "0"
+            v = floats[i]
+            text = (fmt % v).rstrip("0").rstrip(".")  # Python's % on floats: 2.5x numpy's char functions
+            known[i] = memo[v] = "0" if text in ("-0", "") else text
     texts[:] = known
     return texts[inverse.reshape(-1)]
