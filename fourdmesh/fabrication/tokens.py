@@ -153,7 +153,7 @@ _N_COL = LETTERS.index("N")
 KEY_BASE = 100_000  # a code's key: its letter's column times this, plus its number
 _LAYER_COMMENT = re.compile(rb";[ \t]*LAYER(_CHANGE|:)")
 CHUNK_LINES = 65536  # lines of a chunk from an iterable of lines
-CHUNK_BYTES = 1 << 18  # bytes of a chunk from a file (cache-sized: the arrays of a chunk stay near the core)
+CHUNK_BYTES = 3 << 17  # bytes of a chunk from a file: its arrays stay near the core, and its ~1000 numpy calls are few per line
 
 
 def code_key(code: str) -> int:
