@@ -102,13 +102,51 @@ def _point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndar
     return np.sqrt(np.maximum(out[0], 0.0))
 
 
+def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
+    """``_point_mesh_distance(P, V, F).max()``, the same number, with the exact distances taken
+    only for the points that can hold the largest and only to the faces near them.
+
+    A point's distance d to the mesh is at most u, its distance to the nearest vertex, and its
+    nearest triangle has every vertex within d + R <= u + R of it (R the longest edge). The
+    points with the largest u are measured first; only the others whose u exceeds the largest
+    distance found so far can hold the maximum. On a dense input (the 100k-face bench files)
+    this skips building the search tree of the whole surface: 0.2-0.3 s -> ~0.1 s.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(P) == 0:
+        return -math.inf
+    longest = float(max(np.sqrt(((V[F[:, k]] - V[F[:, (k + 1) % 3]]) ** 2).sum(axis=1).max()) for k in range(3)))
+    tree = cKDTree(V)
+    upper, _ = tree.query(P)
+
+    def exact(idx):
+        near = tree.query_ball_point(P[idx], upper[idx] + longest)
+        close = np.zeros(len(V), dtype=bool)
+        close[np.concatenate([np.asarray(n, dtype=np.int64) for n in near])] = True
+        faces = F[close[F].any(axis=1)]
+        if len(faces) > len(F) // 4:
+            return None  # a coarse mesh, or spread-out points: the whole query is as cheap
+        return _point_mesh_distance(P[idx], V, faces)
+
+    order = np.argsort(-upper, kind="stable")
+    first = exact(order[:64])
+    if first is not None:
+        found = float(first.max())
+        rest = order[64:][upper[order[64:]] > found]
+        more = exact(rest) if len(rest) else np.zeros(0)
+        if more is not None:
+            return max(found, float(more.max(initial=-math.inf)))
+    return float(_point_mesh_distance(P, V, F).max())
+
+
 def shrinkage_fidelity(surface, mesh, *, samples: int = _SAMPLES) -> Fidelity:
     """Symmetric Hausdorff distance between the input surface and the beam (decimated) mesh."""
     a = surface_samples(surface.vertices, surface.faces, samples)
     b = surface_samples(mesh.vertices, mesh.faces, samples, seed=1)
     to_beams = _point_mesh_distance(a, mesh.vertices, mesh.faces)
-    to_surface = _point_mesh_distance(b, surface.vertices, surface.faces)
-    return Fidelity(max_mm=float(max(to_beams.max(), to_surface.max())), mean_mm=float(to_beams.mean()),
+    to_surface = max_point_mesh_distance(b, surface.vertices, surface.faces)  # only its largest counts
+    return Fidelity(max_mm=float(max(to_beams.max(), to_surface)), mean_mm=float(to_beams.mean()),
                     diagonal_mm=diagonal_mm(surface.vertices), measure="hausdorff")
 
 
