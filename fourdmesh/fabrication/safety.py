@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import GcodeError
 from .machine import MOVE_CODES, Machine
-from .tokens import Command, parse_line, read_program, strip_line_number
+from .tokens import COLUMNS, Command, parse_line, read_program, strip_line_number
 
 @dataclass
 class SafetyLimits:
@@ -123,9 +123,14 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
         start = 0
         for i, cmd in cutting + [(chunk.n_lines, None)]:
             plain = np.flatnonzero(chunk.code[start:i] >= 0) + start
-            if len(plain):
+            if len(plain) > _SHORT_RUN:
                 problems.extend((no, chunk.text(no), problem)
                                 for no, problem in _run_violations(machine, chunk, plain, bounds, tol))
+            else:  # a few moves between commands: one by one (numpy's cost per call is more)
+                for no in plain.tolist():
+                    problem = _command_violation(machine, _row_command(chunk, no), limits, bounds)
+                    if problem:
+                        problems.append((no, chunk.text(no), problem))
             if cmd is not None:
                 problem = _command_violation(machine, cmd, limits, bounds)
                 if problem:
@@ -138,6 +143,7 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
                 return
 
 
+_SHORT_RUN = 16  # plain moves between two commands followed one by one rather than as arrays
 _TEMPERATURES = ("M104", "M109", "M140", "M190", "M303", "G10", "M568")
 _MOVES_AND_MODES = (*MOVE_CODES, "G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
 # Codes whose X/Y/Z words set something other than where the nozzle goes (stepper flags, limits,
@@ -276,6 +282,12 @@ def _arc_problems(box, known, offsets: dict, bounds: dict, tol: float):
         for k in np.flatnonzero(out).tolist():
             yield k, (f"arc reaches {axis}{float(at[k]) - offsets[axis]:.6g} between its end points and leaves "
                       f"the build volume (0..{bounds[axis]:g} mm)")
+
+
+def _row_command(chunk, i: int) -> Command:
+    """Plain move ``i`` of a chunk as a command (its text is the chunk's, for messages)."""
+    row = chunk.words[i].tolist()
+    return Command(f"G{int(chunk.code[i])}", {c: v for c, v in zip(COLUMNS, row) if v == v}, "")
 
 
 def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bounds: dict) -> str | None:
