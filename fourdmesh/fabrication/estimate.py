@@ -12,12 +12,14 @@ the planner (M400, M109, M190, G28, G29) force a stop. Heating (M109/M190) is es
 apart from the motion time from assumed heating rates, because it depends on the machine
 and the room more than on the file.
 
-A chunk goes to the planner in one call, whatever commands it holds: the modal commands
-travel inside the machine's run (:meth:`Machine.program`), a stop is a zero-length block in
-the planner's arrays, M204/M220 are per-move settings, and a heater command reads the
-planner's clock where it stands (resolved once those blocks run). Only an M201/M203/M205
-that changes a limit cuts the chunk. So the per-line work is numpy's, not Python's, on any
-mix of commands (tests hold it to one command at a time).
+A chunk goes to the planner in one call, whatever commands it holds: the tokeniser gives the
+commands as arrays (:class:`~fourdmesh.fabrication.tokens.CommandTable`: code keys, a words
+matrix, which words are there); the modal commands travel inside the machine's run
+(:meth:`Machine.program`, as :class:`ModalEvents` arrays), a stop is a zero-length block in
+the planner's arrays, M204/M220 are per-move settings filled forward, and a heater command
+reads the planner's clock where it stands (resolved once those blocks run). Only an
+M201/M203/M205 that changes a limit cuts the chunk. So the per-line work is numpy's, not
+Python's, on any mix of commands (tests hold it to a reader of one line at a time).
 
 Streams: memory is bounded by a chunk and the planner's batch, whatever the file's length.
 

@@ -2,13 +2,16 @@
 
 :mod:`fourdmesh.fabrication.machine` follows what the words mean (the modal state).
 
-:func:`read_program` tokenises text in chunks with numpy: a plain move line -- ``G0``..``G3``
-with X Y Z E F I J R words of plain numbers -- becomes a row of numbers without any
-per-line Python; a command of plain words (``M204 P800``) is built from the same tokens;
-every other line goes through :func:`parse_line`, the grammar all of them follow (tests hold
-the two to the same results). The numbers are exact: a word's digits form an integer
-mantissa divided by a power of ten, which is how ``float()`` rounds too (up to 15 digits;
-longer words are read by :func:`parse_line`).
+:func:`read_program` tokenises text (or a file's bytes) in chunks with numpy: a plain move
+line -- ``G0``..``G3`` with X Y Z E F I J R words of plain numbers -- becomes a row of numbers
+without any per-line Python; a command of an integer code and plain words (``M204 P800``,
+``G28 X``) a row of the chunk's :class:`CommandTable` (a :class:`Command` is made only when
+someone asks for ``Chunk.commands``); every other line goes through :func:`parse_line`, the
+grammar all of them follow (tests hold them to the same results). The numbers are exact
+(:mod:`fourdmesh.fabrication.wordnumbers`): a word's digits form an integer mantissa divided
+by a power of ten, which is how ``float()`` rounds too (up to 15 digits; longer words are
+read by :func:`parse_line`). ``as_run`` reads host-log lines (``N5 ... *71``) and bare modal
+moves as the printer runs them, for the estimator.
 """
 
 from __future__ import annotations
