@@ -88,9 +88,13 @@ def plan_toolpaths(pattern: Pattern, profile) -> Toolpaths:
     # a dozen small ones per block.
     candidates = [planner.candidate_keys(k) for k in range(n_layers)]
     planner.build([key for keys in candidates for key in keys])
+    printed: dict[tuple, tuple] = {}  # layers with the same candidates print the same rasters
     for k in range(n_layers):
-        keys = [key for key in candidates[k] if planner.raster(key) is not None]  # empty blocks skipped
-        sig = tuple(keys)
+        cand = tuple(candidates[k])
+        sig = printed.get(cand)
+        if sig is None:
+            sig = printed[cand] = tuple(key for key in cand if planner.raster(key) is not None)  # empty skipped
+        keys = list(sig)
         if sig not in orders:
             orders[sig] = _nearest_neighbour_order([planner.raster(key) for key in keys], here)
             ends[sig] = _tour_ends(planner, keys, orders[sig])
