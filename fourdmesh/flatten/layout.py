@@ -130,12 +130,13 @@ class _Solver:
                            (np.r_[rows, rows], np.r_[pairs[:, 0], pairs[:, 1]])), shape=(len(pairs), n))
         self.DtW = (D.T @ sp.diags(w)).tocsr()
         A = (self.DtW @ D).tocsc()
+        self.DtW_c = self.DtW.astype(complex)  # the targets are complex: made once, not per step
         # The positions are defined up to a translation: a tiny pull to the start fixes it.
         self.reg = 1e-9 * float(A.diagonal().max())
         self.solve = spla.factorized((A + self.reg * sp.identity(n, format="csc")).tocsc())
 
     def step(self, targets: np.ndarray, anchor: np.ndarray) -> np.ndarray:
-        rhs = self.DtW @ targets + self.reg * anchor
+        rhs = self.DtW_c @ targets + self.reg * anchor
         return self.solve(rhs.real) + 1j * self.solve(rhs.imag)
 
 
