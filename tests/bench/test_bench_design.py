@@ -13,7 +13,9 @@ binary STL, ~100k faces each. For each, in the same run and interleaved:
   cores are all busy the wall ratio follows the CPU ratio; on a quiet one it is lower;
 - the loader and the decimation alone, and the same decimation without the fast first
   pass (``_FAST_FACTOR`` out of reach: QECD does all the collapsing, as before) to quote
-  quality before/after: smallest triangle angle and outline deviation.
+  quality before/after: smallest triangle angle and outline deviation (both after the outline
+  fit, ``fourdmesh.mesh.outline.fit_outline``, without which the lampshade's wavy outline
+  strayed 3.8 mm after the fast pass where QECD alone kept 1.9 mm).
 """
 
 from __future__ import annotations
