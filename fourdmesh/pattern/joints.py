@@ -141,13 +141,15 @@ def clip_convex(poly: np.ndarray, nx: float, ny: float, c: float) -> np.ndarray:
         return np.zeros((0, 2))
     out = []
     n = len(poly)
+    pts, dl, ins = poly.tolist(), d.tolist(), inside.tolist()  # Python floats: a few vertices, no numpy per step
     for i in range(n):
         j = (i + 1) % n
-        if inside[i]:
-            out.append(poly[i])
-        if inside[i] != inside[j]:
-            s = d[i] / (d[i] - d[j])
-            out.append(poly[i] + s * (poly[j] - poly[i]))
+        if ins[i]:
+            out.append(pts[i])
+        if ins[i] != ins[j]:
+            s = dl[i] / (dl[i] - dl[j])
+            (xi, yi), (xj, yj) = pts[i], pts[j]
+            out.append([xi + s * (xj - xi), yi + s * (yj - yi)])
     out = np.array(out)
     keep = np.linalg.norm(out - _prev(out), axis=1) > 1e-10
     return out[keep] if keep.sum() >= 3 else np.zeros((0, 2))
