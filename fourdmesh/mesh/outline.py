@@ -33,10 +33,22 @@ def fit_outline(surface: Surface, ring: np.ndarray) -> tuple[Surface, int]:
         at[s:s + 256] = (d * d).sum(axis=2).argmin(axis=1)
     floor = min_angle_rad(v, f)
     around = [np.flatnonzero((f == x).any(axis=1)) for x in loop.tolist()]
+    # What a vertex's move depends on: its two neighbours along the outline and the outline
+    # vertices of its triangles. A vertex none of whose depends moved since it was last looked at
+    # would decide as it did then, so it is not looked at again (the same result, fewer steps).
+    position = np.full(len(v), -1, dtype=np.int64)
+    position[loop] = np.arange(m)
+    depends = [{(i - 1) % m, (i + 1) % m} | {int(q) for q in position[f[around[i]]].ravel() if q >= 0} - {i}
+               for i in range(m)]
+    looked, last_move, step = [-1] * m, [-1] * m, 0
     moved: set[int] = set()
     for _ in range(_FIT_SWEEPS):
         changed = False
         for i in range(m):
+            if looked[i] >= 0 and all(last_move[q] < looked[i] for q in depends[i]):
+                continue
+            step += 1
+            looked[i] = step
             a, here, c = int(at[i - 1]), int(at[i]), int(at[(i + 1) % m])
             span = (c - a) % k
             if span < 2 or span > k // 2 or not 0 < (here - a) % k < span:
@@ -55,6 +67,7 @@ def fit_outline(surface: Surface, ring: np.ndarray) -> tuple[Surface, int]:
             if (n0 * n1).sum(axis=1).min() > 0 and min_angle_rad(v, faces) >= min(before, floor):
                 at[i] = (a + j) % k
                 moved.add(i)
+                last_move[i] = step
                 changed = True
             else:
                 v[loop[i]] = old
