@@ -169,3 +169,38 @@ def test_scan_reports_moves_and_temperatures_in_line_order():
         "3:move to X500 leaves the build volume (0..220 mm)",
         "7:bed temperature 999 C is above the profile's limit 110 C"]
     assert [v.line_no for v in scan_safety(["G28"] + ["G1 X300"] * 5, LIMITS, max_violations=2)] == [2, 3]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_program_with_g92_e_resets_in_absolute_e_follows_move_and_apply(seed):
+    """A slicer's absolute E reset by G92 E0 every layer (the run's shortcut for E): the same
+    positions and deltas as following the commands one by one."""
+    import random
+
+    rng = random.Random(seed)
+    steps = [("G20", {})] if seed == 2 else []
+    for _ in range(300):
+        if rng.random() < 0.1:
+            steps.append(("G92", rng.choice([{"E": 0.0}, {"E": round(rng.uniform(-2, 2), 3)}, {"X": 5.0}])))
+        else:
+            steps.append(("G1", {a: round(rng.uniform(0, 50), 4) for a in rng.sample("XYEF", rng.randint(0, 3))}))
+    one, many = Machine(), Machine()
+    moves = [p for code, p in steps if code == "G1"]
+    words = np.array([[p.get(c, math.nan) for c in COLUMNS] for p in moves]).reshape(-1, len(COLUMNS))
+    events, k = [], 0
+    for code, p in steps:
+        if code == "G1":
+            k += 1
+        else:
+            events.append((k, code, p))
+    run = many.program(words, events)
+    k = 0
+    for code, p in steps:
+        if code != "G1":
+            one.apply(code, p)
+            continue
+        delta = one.move(p)
+        assert run.delta["E"][k] == delta[3] and run.after["E"][k] == one.pos["E"]
+        assert run.after["X"][k] == pytest.approx(one.pos["X"], abs=1e-9)
+        k += 1
+    assert many.pos == pytest.approx(one.pos) and many.offset == pytest.approx(one.offset)

@@ -235,6 +235,18 @@ class Machine:
                 # No event touches this axis (a slicer's "G92 E0" leaves X, Y, Z alone).
                 self._plain_axis(run, axis, words[:, c], bool(mode[0]), float(modes[0, 2]))
                 continue
+            if axis == "E" and mode[0] == 1 and (mode == 1).all() and np.ndim(unit) == 0:
+                # Absolute E reset by G92 (a slicer's every layer): each G92 a row of the run,
+                # filled forward and dropped (no known position, no offset for E).
+                sel = ~np.isnan(g92[:, c])
+                cuts = at[sel]
+                v = words[:, c] if unit == 1.0 else words[:, c] * unit
+                a = _fill_forward(np.concatenate([[self.pos[axis]], np.insert(v, cuts, g92[sel, c])]))
+                keep = np.ones(len(a) - 1, bool)
+                keep[cuts + np.arange(len(cuts))] = False
+                run.after[axis], run.delta[axis] = a[1:][keep], np.diff(a)[keep]
+                self.pos[axis] = float(a[-1])
+                continue
             v = words[:, c] if np.ndim(unit) == 0 and unit == 1.0 else words[:, c] * unit
             has = ~np.isnan(v)
             absolute_axis = (absolute_e if axis == "E" else absolute) > 0
