@@ -170,7 +170,12 @@ def paused_gc():
     A design allocates a few hundred thousand small objects (G-code lines, toolpaths, rows) and
     makes almost no reference cycles; the collector's passes over them cost 0.1-0.25 s of a 100k-face
     design's ~2 s. Reference counting still frees everything as usual; cycles wait for the next pass.
+    Only in the main thread (the CLI's): the switch is the whole process's, and two designs in
+    threads (the TUI's workers) could otherwise leave it off when they overlap.
     """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
     was = gc.isenabled()
     gc.disable()
     try:
