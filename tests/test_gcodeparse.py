@@ -92,32 +92,3 @@ def test_scan_reads_the_command_of_a_host_logs_numbered_line():
     found = [str(v) for v in scan_safety(["G28", "N5 M104 S999*7", "N6 G1 X9999*3", "N7 M140 S60*9"], limits)]
     assert len(found) == 2 and found[0].startswith("line 2: hotend temperature 999 C")
     assert found[1].startswith("line 3: move to X9999 leaves the build volume")
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_the_scan_finds_the_same_violations_run_by_run_or_move_by_move(monkeypatch, seed):
-    """The scan follows the plain moves between two commands as arrays (Machine.run) or, when
-    they are few, one by one (Machine.move): both ways give the same violations, on random
-    programs that leave the volume, swing arcs out, shift with G92 and start unknown."""
-    import random
-
-    from fourdmesh.fabrication import safety
-
-    rng = random.Random(seed)
-    lines = [] if seed == 2 else ["G28", "G90"]
-    for _ in range(800):
-        r = rng.random()
-        if r < 0.6:
-            lines.append(f"G1 X{rng.uniform(-20, 240):.2f} Y{rng.uniform(-20, 240):.2f}"
-                         + (f" Z{rng.uniform(0, 260):.1f}" if rng.random() < 0.1 else ""))
-        else:
-            lines.append(rng.choice(["G91", "G90", "G92 X-30", "G92 X0 Y0", "G28 X", "G20", "G21", "M104 S999",
-                                     "G2 X10 Y10 I-200 J0", "G3 X200 Y200 R-150", "X5 Y5", "N7 G1 X300*5",
-                                     "G1 X1 Y1 ; c", "M400", "G1 E5"]))
-
-    def found(short):
-        monkeypatch.setattr(safety, "_SHORT_RUN", short)
-        return [(v.line_no, v.text, v.problem) for v in scan_safety(lines, LIMITS, max_violations=math.inf)]
-
-    by_moves, by_runs = found(10 ** 9), found(0)
-    assert by_moves == by_runs and len(by_runs) > 30

@@ -29,7 +29,7 @@ The words are read by the one tokeniser, :mod:`fourdmesh.fabrication.tokens`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -189,7 +189,7 @@ class Machine:
                 self.known[axis] = bool(run.known[axis][-1])
         self.pos[axis] = float(a[-1])
 
-    def program(self, words: np.ndarray, events=()) -> "Run":
+    def program(self, words: np.ndarray, events=(), *, detail: bool = False) -> "Run":
         """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
         params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
         order -- or the same as :class:`ModalEvents` arrays, followed where they stand without
@@ -198,11 +198,20 @@ class Machine:
         Positions are sums from the last absolute position, so after relative moves they may
         differ from :meth:`move`'s one-by-one sums in the last bits; a relative move's delta
         is its word itself.
+
+        ``detail``: also :attr:`Run.before`, :attr:`Run.known_before` and :attr:`Run.offset`
+        for X/Y/Z (what the safety scan checks: machine = logical + the offset at that move).
         """
         if not isinstance(events, ModalEvents):
             events = ModalEvents.of(events)
         if not len(events.at):
-            return self.run(words)
+            if not detail:
+                return self.run(words)
+            start = {a: (self.pos[a], self.known[a], self.offset[a]) for a in "XYZ"}
+            run = self.run(words)
+            for a, (pos, known, offset) in start.items():
+                _plain_detail(run, a, pos, known, offset)
+            return run
         n, k = len(words), len(events.at)
         at, kind = events.at, events.kind
         # Modes after each event: each event sets some of them, the others carry on (row 0: before the run).
@@ -233,7 +242,10 @@ class Machine:
             if (np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
                     and (mode == mode[0]).all() and (modes[:, 2] == modes[0, 2]).all()):
                 # No event touches this axis (a slicer's "G92 E0" leaves X, Y, Z alone).
+                before = (self.pos[axis], self.known[axis], self.offset[axis]) if axis != "E" else None
                 self._plain_axis(run, axis, words[:, c], bool(mode[0]), float(modes[0, 2]))
+                if detail and before is not None:
+                    _plain_detail(run, axis, *before)
                 continue
             if axis == "E" and mode[0] == 1 and (mode == 1).all() and np.ndim(unit) == 0:
                 # Absolute E reset by G92 (a slicer's every layer): each G92 a row of the run,
@@ -283,6 +295,10 @@ class Machine:
                 shift = np.where(g92_set & ~homed & known_row[ev_index - 1],
                                  pos[ev_index - 1] - set_val[ev_index], 0.0)
                 last_home = np.flatnonzero(homed)
+                if detail:
+                    run.before[axis] = pos[:-1][move_row]
+                    run.known_before[axis] = known_row[:-1][move_row]
+                    run.offset[axis] = _offsets(self.offset[axis], shift, last_home)[seg]
                 offset = 0.0 if len(last_home) else self.offset[axis]
                 rest = shift[last_home[-1] + 1:] if len(last_home) else shift
                 self.offset[axis] = float(np.cumsum(np.concatenate([[offset], rest]))[-1])  # in order, as += would
@@ -336,6 +352,31 @@ class Run:
     feed: np.ndarray | None
     known: dict
     scale: float | np.ndarray = 1.0  # mm per program unit at each move (one number when it did not change)
+    # Machine.program(detail=True), X/Y/Z: the logical position and known-ness before each move,
+    # and the G92 offset in force at it (machine = logical + offset).
+    before: dict = field(default_factory=dict)
+    known_before: dict = field(default_factory=dict)
+    offset: dict = field(default_factory=dict)
+
+
+def _plain_detail(run: Run, axis: str, pos: float, known: bool, offset: float) -> None:
+    """Run.before/known_before/offset of an axis no event touched, from where it started."""
+    after, k = run.after[axis], run.known[axis]
+    run.before[axis] = np.concatenate([[pos], after[:-1]])
+    run.known_before[axis] = np.concatenate([[known], k[:-1]])
+    run.offset[axis] = np.full(len(after), offset)
+
+
+def _offsets(base: float, shift: np.ndarray, homes: np.ndarray) -> np.ndarray:
+    """The offset before the events (row 0) and after each: ``base`` plus the G92 shifts in
+    order (as += adds them), back to 0 at each homing."""
+    out = np.empty(len(shift) + 1)
+    out[0] = base
+    cuts = [0, *homes.tolist(), len(shift)]
+    for n, (lo, hi) in enumerate(zip(cuts[:-1], cuts[1:])):
+        start = base if n == 0 else 0.0
+        out[lo + 1:hi + 1] = np.cumsum(np.concatenate([[start], shift[lo:hi]]))[1:]
+    return out
 
 
 def at_or_before(at: np.ndarray, n: int) -> np.ndarray:

@@ -15,8 +15,8 @@ from typing import IO, Iterable, Iterator
 import numpy as np
 
 from ..errors import GcodeError
-from .machine import MOVE_CODES, Machine
-from .tokens import COLUMNS, Command, parse_line, read_program, strip_line_number
+from .machine import MODAL_CODES, MOVE_CODES, Machine, ModalEvents
+from .tokens import COLUMNS, KEY_BASE, LETTERS, Command, code_key, key_in, parse_line, read_program, strip_line_number
 
 @dataclass
 class SafetyLimits:
@@ -96,54 +96,155 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     cannot tell where they put the nozzle.
     """
     machine = Machine(known=False)
-    bounds = {"X": limits.x_mm, "Y": limits.y_mm, "Z": limits.z_mm}
-    tol = limits.tolerance_mm
+    bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
     found = 0
-    for chunk in read_program(lines):
-        # Moves the tokeniser left to the parser and modal commands cut the plain moves into
-        # runs; temperatures are checked in place; anything else cannot leave the volume.
-        cutting, problems = [], []
-        for i, cmd in chunk.commands:
-            if not cmd.code and cmd.text[:1] in ("N", "n"):  # a host log's "N5 M104 S999*7": its command
-                numbered = parse_line(strip_line_number(cmd.text))
-                if numbered is not None and numbered.text[:1] not in ("N", "n"):
-                    cmd = numbered
-            code = cmd.code
-            if code in _TEMPERATURES:
-                problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
-                if problem:
-                    problems.append((i, cmd.text, problem))
-            elif code in _MOVES_AND_MODES or not code:
-                if code != "G92" or any(a in cmd.params for a in "XYZ"):  # G92 E: not a volume axis
-                    cutting.append((i, cmd))
-            else:
-                problem = _unfollowed(cmd)
-                if problem:
-                    problems.append((i, cmd.text, problem))
-        start = 0
-        for i, cmd in cutting + [(chunk.n_lines, None)]:
-            plain = np.flatnonzero(chunk.code[start:i] >= 0) + start
-            if len(plain) > _SHORT_RUN:
-                problems.extend((no, chunk.text(no), problem)
-                                for no, problem in _run_violations(machine, chunk, plain, bounds, tol))
-            else:  # a few moves between commands: one by one (numpy's cost per call is more)
-                for no in plain.tolist():
-                    problem = _command_violation(machine, _row_command(chunk, no), limits, bounds)
-                    if problem:
-                        problems.append((no, chunk.text(no), problem))
-            if cmd is not None:
-                problem = _command_violation(machine, cmd, limits, bounds)
-                if problem:
-                    problems.append((i, cmd.text, problem))
-            start = i + 1
-        for no, text, problem in sorted(problems, key=lambda p: p[0]):
+    # As the printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1):
+    # the tokeniser's arrays then hold nearly every line.
+    for chunk in read_program(lines, as_run=True):
+        for no, text, problem in _chunk_violations(machine, chunk, limits, bounds):
             yield Violation(chunk.first + no + 1, quoted(text), problem)
             found += 1
             if found >= max_violations:
                 return
 
 
-_SHORT_RUN = 16  # plain moves between two commands followed one by one rather than as arrays
+def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple) -> list[tuple[int, str, str]]:
+    """(chunk line, text, problem), in line order: the chunk's moves and modal commands through
+    one :meth:`Machine.program`, the bounds checked as arrays; Python only for the commands
+    that may be a problem (temperatures, codes the scan does not follow) and for the hits."""
+    t = chunk.table
+    key, has, values = t.key, t.has, t.values
+    problems = []
+
+    def table_text(j):
+        return chunk.data[t.span[j, 0]:t.span[j, 1]].decode("latin-1").strip()
+
+    tmove = (key >= _K_MOVES[0]) & (key <= _K_MOVES[1])
+    tmode = key_in(key, _MODE_KEYS)
+    ttemp = key_in(key, _TEMP_KEYS)
+    xyz = has[:, :3].any(axis=1)
+    gm = ((key // KEY_BASE) == _G_COL) | ((key // KEY_BASE) == _M_COL)
+    tother = gm & ~tmove & ~tmode & ~ttemp & ~key_in(key, _QUIET_KEYS) & (xyz | key_in(key, _SHIFT_KEYS))
+    for j in np.flatnonzero(ttemp | tother).tolist():
+        cmd = Command(t.name(j), t.params(j), table_text(j))
+        problem = (_temperature_violation(cmd, limits) if ttemp[j] else None) or _unfollowed(cmd)
+        if problem:
+            problems.append((int(t.line[j]), cmd.text, problem))
+    # The moves: the tokeniser's plain lines, the table's (words it does not read: "G1 X1 S0",
+    # "G2 ... P2", a word without a number) and the parser's (a bare "I5", "G1X5").
+    plain = np.flatnonzero(chunk.code >= 0)
+    m_line, m_words, m_code, m_turns, m_present = [plain], [chunk.words[plain]], [chunk.code[plain].astype(np.int64)], \
+        [np.zeros(len(plain))], [~np.isnan(chunk.words[plain][:, :3])]
+    texts = {}
+    rows = np.flatnonzero(tmove)
+    if len(rows):
+        m_line.append(t.line[rows])
+        m_words.append(values[rows, :len(COLUMNS)])
+        m_code.append(key[rows] - _K_MOVES[0])
+        turns = values[rows, _P_COL]
+        m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
+        m_present.append(has[rows, :3])
+        texts.update((int(t.line[j]), table_text(j)) for j in rows.tolist())
+    e_line, e_kind, e_g92, e_homes = [t.line[tmode]], [_MODE_ORDER[np.searchsorted(_MODE_KEYS, key[tmode])]], \
+        [values[tmode][:, _XYZE_COLS]], [has[tmode][:, :3]]
+    if chunk.parsed:
+        parsed_moves, parsed_events = [], []
+        for i, cmd in chunk.parsed:
+            if not cmd.code and cmd.text[:1] in ("N", "n"):  # "N5.5 M104 S999": its command
+                numbered = parse_line(strip_line_number(cmd.text))
+                if numbered is not None and numbered.text[:1] not in ("N", "n"):
+                    cmd = numbered
+            code, p = cmd.code, cmd.params
+            if code in _TEMPERATURES:
+                problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
+            elif code in MOVE_CODES or not code:
+                parsed_moves.append((i, cmd))
+                problem = None
+            elif code in _MODES:
+                parsed_events.append((i, code, p))
+                problem = None
+            else:
+                problem = _unfollowed(cmd)
+            if problem:
+                problems.append((i, cmd.text, problem))
+        if parsed_moves:
+            m_line.append(np.array([i for i, _ in parsed_moves], np.int64))
+            m_words.append(np.array([[c.params.get(w, math.nan) for w in COLUMNS] for _, c in parsed_moves]))
+            m_code.append(np.array([MOVE_CODES.index(c.code) if c.code else 1 for _, c in parsed_moves], np.int64))
+            turns = np.array([c.params.get("P", 0.0) for _, c in parsed_moves])
+            m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
+            m_present.append(np.array([[w in c.params for w in "XYZ"] for _, c in parsed_moves], bool))
+            texts.update((i, c.text) for i, c in parsed_moves)
+        if parsed_events:
+            ev = ModalEvents.of((0, c, p) for _, c, p in parsed_events)
+            e_line.append(np.array([i for i, _, _ in parsed_events], np.int64))
+            e_kind.append(ev.kind)
+            e_g92.append(ev.g92)
+            e_homes.append(ev.homes)
+    line, words, code, turns, present = (np.concatenate(a) if len(a) > 1 else a[0]
+                                         for a in (m_line, m_words, m_code, m_turns, m_present))
+    if len(m_line) > 1:
+        order = np.argsort(line, kind="stable")
+        line, words, code, turns, present = line[order], words[order], code[order], turns[order], present[order]
+    # A move with an X/Y/Z word that is not a number is refused, and not followed.
+    bad = present & ~np.isfinite(words[:, :3])
+    if bad.any():
+        wrong = bad.any(axis=1)
+        for k in np.flatnonzero(wrong).tolist():
+            axis = "XYZ"[int(np.argmax(bad[k]))]
+            i = int(line[k])
+            problems.append((i, texts.get(i) or chunk.text(i), f"{axis} has no valid number"))
+        keep = ~wrong
+        line, words, code, turns = line[keep], words[keep], code[keep], turns[keep]
+    e_line = np.concatenate(e_line) if len(e_line) > 1 else e_line[0]
+    if len(e_line):
+        e_order = np.argsort(e_line, kind="stable")
+        homes = np.concatenate(e_homes)[e_order]
+        homes[~homes.any(axis=1)] = True  # a G28 that names no axis homes all three
+        events = ModalEvents(np.searchsorted(line, e_line[e_order]), np.concatenate(e_kind)[e_order],
+                             np.concatenate(e_g92)[e_order], homes)
+    else:
+        events = ()
+    run = machine.program(words, events, detail=True)
+    problems.extend(_move_violations(run, line, words, code, turns, bounds, limits.tolerance_mm,
+                                     lambda i: texts.get(i) or chunk.text(i)))
+    problems.sort(key=lambda p: p[0])
+    return problems
+
+
+def _move_violations(run, line, words, code, turns, bounds, tol, text):
+    """(chunk line, text, problem) of the moves that leave the volume: the first axis's end
+    point, else the arc's extent."""
+    first = {}
+    for c, axis in enumerate("XYZ"):
+        at = run.after[axis] + run.offset[axis]
+        out = run.known[axis] & ~np.isnan(words[:, c]) & ((at < -tol) | (at > bounds[c] + tol))
+        for k in np.flatnonzero(out).tolist():
+            if k not in first:
+                first[k] = _out_of_bounds(axis, float(at[k]), float(run.offset[axis][k]), bounds[c], tol)
+    arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"])
+    if len(arcs):
+        scale = run.scale if np.ndim(run.scale) == 0 else run.scale[arcs][:, None]
+        box = arc_box(run.before["X"][arcs], run.before["Y"][arcs], run.after["X"][arcs], run.after["Y"][arcs],
+                      words[arcs, 5:8] * scale, code[arcs] == 2, turns[arcs])
+        offsets = (run.offset["X"][arcs], run.offset["X"][arcs], run.offset["Y"][arcs], run.offset["Y"][arcs])
+        for n, (axis, low) in enumerate((("X", True), ("X", False), ("Y", True), ("Y", False))):
+            at = box[n] + offsets[n]
+            bound = bounds["XY".index(axis)]
+            for a in np.flatnonzero((at < -tol) if low else (at > bound + tol)).tolist():
+                k = int(arcs[a])
+                if k not in first:
+                    first[k] = (f"arc reaches {axis}{float(at[a]) - float(offsets[n][a]):.6g} between its end points "
+                                f"and leaves the build volume (0..{bound:g} mm)")
+    return [(int(line[k]), text(int(line[k])), problem) for k, problem in first.items()]
+
+
+_K_MOVES = (code_key("G0"), code_key("G3"))
+_MODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
+_MODE_KEYS = np.sort(np.array([code_key(c) for c in _MODES], np.int64))
+_MODE_ORDER = np.array([MODAL_CODES.index(_MODES[[code_key(c) for c in _MODES].index(k)]) for k in _MODE_KEYS], np.int64)
+_G_COL, _M_COL, _P_COL = code_key("G0") // KEY_BASE, code_key("M0") // KEY_BASE, LETTERS.index("P")
+_XYZE_COLS = [LETTERS.index(a) for a in "XYZE"]
 _TEMPERATURES = ("M104", "M109", "M140", "M190", "M303", "G10", "M568")
 _MOVES_AND_MODES = (*MOVE_CODES, "G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
 # Codes whose X/Y/Z words set something other than where the nozzle goes (stepper flags, limits,
@@ -154,6 +255,9 @@ _AXIS_SETTINGS = frozenset(("G29", "M17", "M18", "M84", "M122", "M201", "M203", 
 _SHIFTS = frozenset(("G18", "G19", "G55", "G56", "G57", "G58", "G59", "G59.1", "G59.2", "G59.3", "G61",
                      "G92.1", "G92.2", "G92.9", "M428"))
 _TAU = 2 * math.pi
+_TEMP_KEYS = np.sort(np.array([code_key(c) for c in _TEMPERATURES], np.int64))
+_QUIET_KEYS = np.sort(np.array([code_key(c) for c in (*_MOVES_AND_MODES, *_AXIS_SETTINGS)], np.int64))
+_SHIFT_KEYS = np.sort(np.array([k for k in (code_key(c) for c in ("G18", "G19", *_SHIFTS)) if k >= 0], np.int64))
 
 
 def quoted(text: str) -> str:
@@ -206,36 +310,6 @@ def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, to
     return None
 
 
-def _run_violations(machine: Machine, chunk, lines: np.ndarray, bounds: dict, tol: float):
-    """(chunk line, problem) for the plain moves of ``lines``, in order."""
-    offsets = dict(machine.offset)
-    start = (machine.pos["X"], machine.pos["Y"], machine.known["X"] and machine.known["Y"])
-    scale = machine.scale
-    words = chunk.words[lines]
-    run = machine.run(words)
-    hits = []
-    for col, axis in enumerate("XYZ"):
-        known = run.known[axis]
-        at = run.after[axis] + offsets[axis]
-        out = known & ~np.isnan(words[:, col]) & ((at < -tol) | (at > bounds[axis] + tol))
-        for k in np.flatnonzero(out).tolist():
-            hits.append((k, "XYZ".index(axis), _out_of_bounds(axis, float(at[k]), offsets[axis], bounds[axis], tol)))
-    arcs = np.flatnonzero(chunk.code[lines] >= 2)
-    if len(arcs):
-        x0 = np.concatenate([[start[0]], run.after["X"][:-1]])[arcs]
-        y0 = np.concatenate([[start[1]], run.after["Y"][:-1]])[arcs]
-        known = (np.concatenate([[start[2]], (run.known["X"] & run.known["Y"])[:-1]]))[arcs]
-        box = arc_box(x0, y0, run.after["X"][arcs], run.after["Y"][arcs], words[arcs, 5:8] * scale,
-                      chunk.code[lines][arcs] == 2, np.zeros(len(arcs)))
-        for k, problem in _arc_problems(box, known, offsets, bounds, tol):
-            hits.append((int(arcs[k]), 3, problem))  # after an end point's problem on the same line
-    seen = set()
-    for k, _, problem in sorted(hits):
-        if k not in seen:  # one problem a line, the first axis's
-            seen.add(k)
-            yield int(lines[k]), problem
-
-
 def arc_box(x0, y0, x1, y1, ijr, clockwise, turns):
     """(x min, x max, y min, y max) of G2/G3 arcs from (x0, y0) to (x1, y1) (arrays, mm), as
     Marlin draws them: the center I J from the start, or R's (which wins when given, a negative
@@ -272,50 +346,6 @@ def arc_box(x0, y0, x1, y1, ijr, clockwise, turns):
         xs.append(np.where(reached, cx + dx * radius, x0))
         ys.append(np.where(reached, cy + dy * radius, y0))
     return np.minimum.reduce(xs), np.maximum.reduce(xs), np.minimum.reduce(ys), np.maximum.reduce(ys)
-
-
-def _arc_problems(box, known, offsets: dict, bounds: dict, tol: float):
-    """(arc, problem) for arcs whose extent (:func:`arc_box`, logical mm) leaves the volume."""
-    for n, (axis, low) in enumerate((("X", True), ("X", False), ("Y", True), ("Y", False))):
-        at = box[n] + offsets[axis]
-        out = known & ((at < -tol) if low else (at > bounds[axis] + tol))
-        for k in np.flatnonzero(out).tolist():
-            yield k, (f"arc reaches {axis}{float(at[k]) - offsets[axis]:.6g} between its end points and leaves "
-                      f"the build volume (0..{bounds[axis]:g} mm)")
-
-
-def _row_command(chunk, i: int) -> Command:
-    """Plain move ``i`` of a chunk as a command (its text is the chunk's, for messages)."""
-    row = chunk.words[i].tolist()
-    return Command(f"G{int(chunk.code[i])}", {c: v for c, v in zip(COLUMNS, row) if v == v}, "")
-
-
-def _command_violation(machine: Machine, cmd: Command, limits: SafetyLimits, bounds: dict) -> str | None:
-    code, p = cmd.code, cmd.params
-    if code in MOVE_CODES or code == "":
-        for axis in ("X", "Y", "Z"):
-            value = p.get(axis)
-            if value is not None and (math.isnan(value) or math.isinf(value)):
-                return f"{axis} has no valid number"
-        x0, y0 = machine.pos["X"], machine.pos["Y"]
-        known = machine.known["X"] and machine.known["Y"]
-        machine.move(p)
-        for axis in ("X", "Y", "Z"):
-            at = machine.machine_mm(axis)
-            if axis in p and at is not None:
-                problem = _out_of_bounds(axis, at, machine.offset[axis], bounds[axis], limits.tolerance_mm)
-                if problem:
-                    return problem
-        if code in ("G2", "G3") and known:
-            ijr = np.array([[p.get(w, math.nan) * machine.scale for w in "IJR"]])
-            turns = p.get("P", 0.0)
-            box = arc_box(np.array([x0]), np.array([y0]), np.array([machine.pos["X"]]), np.array([machine.pos["Y"]]),
-                          ijr, np.array([code == "G2"]), np.array([turns if math.isfinite(turns) else 0.0]))
-            for _, problem in _arc_problems(box, np.array([True]), machine.offset, bounds, limits.tolerance_mm):
-                return problem
-    elif machine.apply(code, p):
-        pass
-    return None
 
 
 @contextlib.contextmanager

@@ -1,0 +1,156 @@
+"""The pre-send scan, which follows a chunk's moves and modal commands as arrays, against a
+reference that reads one line at a time (parse_line, Machine.apply / Machine.move): the same
+violations -- lines, texts, messages, order -- on random programs."""
+
+from __future__ import annotations
+
+import math
+import random
+import re
+
+import numpy as np
+import pytest
+
+from fourdmesh.fabrication import safety
+from fourdmesh.fabrication.machine import MOVE_CODES, Machine
+from fourdmesh.fabrication.safety import SafetyLimits, arc_box, quoted, scan_safety
+from fourdmesh.fabrication.tokens import parse_line, strip_line_number
+
+LIMITS = SafetyLimits(x_mm=220, y_mm=200, z_mm=250, hotend_max_c=275, bed_max_c=110)
+MODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
+
+
+def _reference(lines, limits):
+    """(line number, text, problem) of every violation, a line at a time."""
+    machine = Machine(known=False)
+    bounds = {"X": limits.x_mm, "Y": limits.y_mm, "Z": limits.z_mm}
+    tol = limits.tolerance_mm
+    out = []
+    for no, line in enumerate(lines, 1):
+        cmd = parse_line(line)
+        if cmd is None:
+            continue
+        if cmd.text[:1] in ("N", "n"):  # a host log's numbered line: its command
+            numbered = parse_line(strip_line_number(cmd.text))
+            if numbered is None:
+                continue
+            cmd = numbered
+        code, p = cmd.code, cmd.params
+        problem = None
+        if code in safety._TEMPERATURES:
+            problem = safety._temperature_violation(cmd, limits) or safety._unfollowed(cmd)
+        elif code in MOVE_CODES or not code:
+            problem = _move(machine, code, p, bounds, tol)
+        elif code in MODES:
+            machine.apply(code, p)
+        else:
+            problem = safety._unfollowed(cmd)
+        if problem:
+            out.append((no, quoted(cmd.text), problem))
+    return out
+
+
+def _move(machine, code, p, bounds, tol):
+    for axis in "XYZ":
+        value = p.get(axis)
+        if value is not None and not math.isfinite(value):
+            return f"{axis} has no valid number"
+    x0, y0 = machine.pos["X"], machine.pos["Y"]
+    known = machine.known["X"] and machine.known["Y"]
+    machine.move(p)
+    for axis in "XYZ":
+        at = machine.machine_mm(axis)
+        if axis in p and at is not None and (at < -tol or at > bounds[axis] + tol):
+            return f"move to {axis}{at - machine.offset[axis]:g} leaves the build volume (0..{bounds[axis]:g} mm)"
+    if code in ("G2", "G3") and known:
+        turns = p.get("P", 0.0)
+        box = arc_box(np.array([x0]), np.array([y0]), np.array([machine.pos["X"]]), np.array([machine.pos["Y"]]),
+                      np.array([[p.get(w, math.nan) * machine.scale for w in "IJR"]]), np.array([code == "G2"]),
+                      np.array([turns if math.isfinite(turns) else 0.0]))
+        for n, (axis, low) in enumerate((("X", True), ("X", False), ("Y", True), ("Y", False))):
+            at = float(box[n][0]) + machine.offset[axis]
+            if (at < -tol) if low else (at > bounds[axis] + tol):
+                return (f"arc reaches {axis}{at - machine.offset[axis]:.6g} between its end points and leaves "
+                        f"the build volume (0..{bounds[axis]:g} mm)")
+    return None
+
+
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def assert_same(got, want):
+    """The same violations; a position in a message may differ in its last printed digit, as
+    sums of relative moves in arrays differ from one-by-one sums in the last bits
+    (Machine.program), which the 6 digits of a message can show."""
+    assert [(n, t, _NUMBER.sub("#", p)) for n, t, p in got] == [(n, t, _NUMBER.sub("#", p)) for n, t, p in want]
+    for (_, _, a), (_, _, b) in zip(got, want):
+        for x, y in zip(_NUMBER.findall(a), _NUMBER.findall(b)):
+            assert math.isclose(float(x), float(y), rel_tol=1e-5, abs_tol=1e-9), (a, b)
+
+
+def _coord(rng, bound):
+    r = rng.random()
+    if r < 0.15:  # just inside or outside an edge
+        edge = rng.choice([0.0, bound])
+        return edge + rng.choice([-0.5, -0.01, 0.0, 0.01, 0.5])
+    return round(rng.uniform(-15, bound + 15), 2)
+
+
+def _program(rng, n):
+    out = [] if rng.random() < 0.4 else ["G28", "G90"]
+    for _ in range(n):
+        r = rng.random()
+        x, y, z = _coord(rng, 220), _coord(rng, 200), round(rng.uniform(-1, 255), 1)
+        if r < 0.35:
+            out.append(f"G1 X{x} Y{y}" + (f" Z{z}" if rng.random() < 0.15 else "")
+                       + (f" E{rng.uniform(0, 3):.3f}" if rng.random() < 0.5 else ""))
+        elif r < 0.45:  # relative steps
+            out.append(f"G1 X{rng.uniform(-30, 30):.2f} Y{rng.uniform(-30, 30):.2f}")
+        elif r < 0.55:
+            centre = rng.choice([f"I{rng.uniform(-60, 60):.2f} J{rng.uniform(-60, 60):.2f}",
+                                 f"R{rng.choice([-1, 1]) * rng.uniform(5, 120):.2f}", "I0 J0", "R0"])
+            out.append(f"{rng.choice(['G2', 'G3'])} X{x} Y{y} {centre}" + (" P1" if rng.random() < 0.1 else ""))
+        else:
+            out.append(rng.choice([
+                "G91", "G90", "G91", "G90", "M82", "M83", "G20", "G21", "G21", "G92 X-30", "G92 X0 Y0", "G92 Z5",
+                f"G92 X{x} Y{y} E0", "G92 E0", "G92 X", "G28 X", "G28 Y", "G28", "G28 Z", f"X{x} Y{y}", f"x{x} y{y}",
+                f"g1 x{x}", f"N{rng.randrange(100)} G1 X{x} Y{y}*{rng.randrange(256)}", f"N7 M104 S{rng.choice([200, 300])}*3",
+                f"G1 X{x} Y{y} ; a comment", f"G1 X{x} (inline) Y{y}", "; only a comment", "", "M400", "G1 E5 F3000",
+                "G1 X", "G1 Y Z3", "G1 X1 S0", f"G1X{x}Y{y}", "M104 S999", "M140 S120", "M109 R280", "M190 S60",
+                "M104 S", "G10 S300", "M303 E-1 S130", "M106 S255", "M106 X1", "G5 X1", "G55", "G18", "G92.1",
+                "M117 X999 hello", "T1", "M84 X", "G29", "G4 P100", "I5", f"G0 F9000 Z{z}",
+            ]))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_array_scan_finds_what_a_line_at_a_time_reference_finds(seed):
+    rng = random.Random(seed)
+    lines = _program(rng, 3000)
+    want = _reference(lines, LIMITS)
+    got = [(v.line_no, v.text, v.problem) for v in scan_safety(lines, LIMITS, max_violations=math.inf)]
+    assert_same(got, want)
+    kinds = {p.split()[0] for _, _, p in want}
+    assert {"move", "arc", "hotend", "bed"} <= kinds and len(want) > 100
+
+
+def test_chunks_and_the_violation_limit_as_the_reference(monkeypatch):
+    """Across chunks (the machine carries on) and stopping at max_violations, in line order."""
+    from fourdmesh.fabrication import tokens
+
+    monkeypatch.setattr(tokens, "CHUNK_LINES", 97)
+    lines = _program(random.Random(11), 2000)
+    want = _reference(lines, LIMITS)
+    got = [(v.line_no, v.text, v.problem) for v in scan_safety(lines, LIMITS, max_violations=math.inf)]
+    assert_same(got, want)
+    first = [(v.line_no, v.text, v.problem) for v in scan_safety(lines, LIMITS, max_violations=7)]
+    assert_same(first, want[:7])
+
+
+def test_a_file_read_as_bytes_scans_as_its_lines(tmp_path):
+    lines = _program(random.Random(5), 2000)
+    path = tmp_path / "p.gcode"
+    path.write_bytes(("\r\n".join(lines) + "\r\n").encode())
+    with open(path, "rb") as fh:
+        got = [(v.line_no, v.text, v.problem) for v in scan_safety(fh, LIMITS, max_violations=math.inf)]
+    assert_same(got, _reference(lines, LIMITS))
