@@ -154,3 +154,23 @@ def test_a_file_read_as_bytes_scans_as_its_lines(tmp_path):
     with open(path, "rb") as fh:
         got = [(v.line_no, v.text, v.problem) for v in scan_safety(fh, LIMITS, max_violations=math.inf)]
     assert_same(got, _reference(lines, LIMITS))
+
+
+def test_the_warnings_count_every_violation_and_quote_the_first_of_each_kind():
+    """safety_warnings counts the moves out of the volume without a message each: its counts
+    and first lines are scan_safety's."""
+    from fourdmesh.fabrication.safety import Violation, safety_warnings
+    from fourdmesh.profile import load_profile
+
+    profile = load_profile("stacker_s4")
+    limits = safety.limits_from_profile(profile)
+    lines = _program(random.Random(3), 3000)
+    lines = [ln.replace("220", "520") for ln in lines]
+    every = list(scan_safety(lines, limits, max_violations=math.inf))
+    kinds: dict[str, list[Violation]] = {}
+    for v in every:
+        kinds.setdefault(v.kind, []).append(v)
+    warnings = safety_warnings(lines, profile)
+    assert len(warnings) == len(kinds) >= 4
+    for (kind, found), line in zip(sorted(kinds.items(), key=lambda kv: list(safety._KIND_WORDS).index(kv[0])), warnings):
+        assert line.startswith(f"{len(found)} ") and f"the first at {found[0]};" in line

@@ -31,7 +31,9 @@ def run(args) -> int:
     profile = load_profile(args.profile)
     est = estimate_file(args.file, profile)
     grams = weight_g(profile, est.filament_mm)
-    with open_gcode_text(args.file) as fh:  # an estimate still answers; it says what print would refuse
+    # An estimate still answers; it says what print would refuse. The bytes, undecoded: the
+    # estimate above has already refused a file that is not UTF-8.
+    with open_gcode_text(args.file, binary=True) as fh:
         warnings = safety_warnings(fh, profile)
     for line in warnings:
         print(f"fourdmesh: warning: {args.file}: {line}", file=sys.stderr)

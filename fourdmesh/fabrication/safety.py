@@ -64,9 +64,16 @@ def safety_warnings(lines: Iterable[str], profile) -> list[str]:
     with how many and the first: what ``print`` would refuse, for commands that only read."""
     first: dict[str, Violation] = {}
     count: dict[str, int] = {}
-    for v in scan_safety(lines, limits_from_profile(profile), max_violations=math.inf):
-        first.setdefault(v.kind, v)
-        count[v.kind] = count.get(v.kind, 0) + 1
+    # Counted without a message for each move out of the volume (a file may have 100,000s).
+    for chunk, problems, hits in _scan(lines, limits_from_profile(profile)):
+        for no, text, problem in problems:
+            v = Violation(chunk.first + no + 1, quoted(text), problem)
+            first.setdefault(v.kind, v)
+            count[v.kind] = count.get(v.kind, 0) + 1
+        if len(hits.line):
+            if "volume" not in first:
+                first["volume"] = Violation(chunk.first + int(hits.line[0]) + 1, quoted(hits.text(0)), hits.problem(0))
+            count["volume"] = count.get("volume", 0) + len(hits.line)
     out = []
     for kind, (one, many) in _KIND_WORDS.items():
         if kind in count:
@@ -95,21 +102,38 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     and commands that shift coordinates (G55-G59, G92.1, G18/G19) are violations: the scan
     cannot tell where they put the nozzle.
     """
-    machine = Machine(known=False)
-    bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
     found = 0
-    # As the printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1):
-    # the tokeniser's arrays then hold nearly every line.
-    for chunk in read_program(lines, as_run=True):
-        for no, text, problem in _chunk_violations(machine, chunk, limits, bounds):
+    for chunk, problems, hits in _scan(lines, limits):
+        k, lines_hit = 0, hits.line.tolist()
+        for no, text, problem in problems + [(math.inf, "", "")]:  # the two lists merged in line order
+            while k < len(lines_hit) and lines_hit[k] < no:
+                yield Violation(chunk.first + lines_hit[k] + 1, quoted(hits.text(k)), hits.problem(k))
+                k, found = k + 1, found + 1
+                if found >= max_violations:
+                    return
+            if no == math.inf:
+                break
             yield Violation(chunk.first + no + 1, quoted(text), problem)
             found += 1
             if found >= max_violations:
                 return
 
 
-def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple) -> list[tuple[int, str, str]]:
-    """(chunk line, text, problem), in line order: the chunk's moves and modal commands through
+def _scan(lines: Iterable[str], limits: SafetyLimits):
+    """(chunk, its command problems as (chunk line, text, problem) in line order, its moves'
+    :class:`_Hits`) for each chunk of the program."""
+    machine = Machine(known=False)
+    bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
+    # As the printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1):
+    # the tokeniser's arrays then hold nearly every line.
+    for chunk in read_program(lines, as_run=True):
+        problems, hits = _chunk_violations(machine, chunk, limits, bounds)
+        yield chunk, problems, hits
+
+
+def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple):
+    """The command problems as (chunk line, text, problem), in line order, and the moves'
+    :class:`_Hits`: the chunk's moves and modal commands through
     one :meth:`Machine.program`, the bounds checked as arrays; Python only for the commands
     that may be a problem (temperatures, codes the scan does not follow) and for the hits."""
     t = chunk.table
@@ -206,37 +230,51 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
     else:
         events = ()
     run = machine.program(words, events, detail=True)
-    problems.extend(_move_violations(run, line, words, code, turns, bounds, limits.tolerance_mm,
-                                     lambda i: texts.get(i) or chunk.text(i)))
     problems.sort(key=lambda p: p[0])
-    return problems
+    return problems, _Hits(run, line, words, code, turns, bounds, limits.tolerance_mm,
+                           lambda i: texts.get(i) or chunk.text(i))
 
 
-def _move_violations(run, line, words, code, turns, bounds, tol, text):
-    """(chunk line, text, problem) of the moves that leave the volume: the first axis's end
-    point, else the arc's extent."""
-    first = {}
-    for c, axis in enumerate("XYZ"):
-        at = run.after[axis] + run.offset[axis]
-        out = run.known[axis] & ~np.isnan(words[:, c]) & ((at < -tol) | (at > bounds[c] + tol))
-        for k in np.flatnonzero(out).tolist():
-            if k not in first:
-                first[k] = _out_of_bounds(axis, float(at[k]), float(run.offset[axis][k]), bounds[c], tol)
-    arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"])
-    if len(arcs):
-        scale = run.scale if np.ndim(run.scale) == 0 else run.scale[arcs][:, None]
-        box = arc_box(run.before["X"][arcs], run.before["Y"][arcs], run.after["X"][arcs], run.after["Y"][arcs],
-                      words[arcs, 5:8] * scale, code[arcs] == 2, turns[arcs])
-        offsets = (run.offset["X"][arcs], run.offset["X"][arcs], run.offset["Y"][arcs], run.offset["Y"][arcs])
-        for n, (axis, low) in enumerate((("X", True), ("X", False), ("Y", True), ("Y", False))):
-            at = box[n] + offsets[n]
-            bound = bounds["XY".index(axis)]
-            for a in np.flatnonzero((at < -tol) if low else (at > bound + tol)).tolist():
-                k = int(arcs[a])
-                if k not in first:
-                    first[k] = (f"arc reaches {axis}{float(at[a]) - float(offsets[n][a]):.6g} between its end points "
-                                f"and leaves the build volume (0..{bound:g} mm)")
-    return [(int(line[k]), text(int(line[k])), problem) for k, problem in first.items()]
+class _Hits:
+    """A chunk's moves that leave the volume (their end point on an axis, else an arc's extent),
+    as arrays: ``line`` their chunk lines in order; the message of the k-th made when asked."""
+
+    def __init__(self, run, line, words, code, turns, bounds, tol, text):
+        self.at = np.stack([run.after[a] + run.offset[a] for a in "XYZ"], axis=1)
+        known = np.stack([run.known[a] for a in "XYZ"], axis=1)
+        self.out = known & ~np.isnan(words[:, :3]) & ((self.at < -tol) | (self.at > np.asarray(bounds) + tol))
+        self.run, self.bounds, self._text = run, bounds, text
+        hit = self.out.any(axis=1)
+        self.arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"] & ~hit)
+        self.arc_at = self.arc_out = None
+        if len(self.arcs):
+            a = self.arcs
+            scale = run.scale if np.ndim(run.scale) == 0 else run.scale[a][:, None]
+            box = arc_box(run.before["X"][a], run.before["Y"][a], run.after["X"][a], run.after["Y"][a],
+                          words[a, 5:8] * scale, code[a] == 2, turns[a])
+            ox, oy = run.offset["X"][a], run.offset["Y"][a]
+            self.arc_at = np.stack([box[0] + ox, box[1] + ox, box[2] + oy, box[3] + oy], axis=1)
+            self.arc_out = np.stack([self.arc_at[:, 0] < -tol, self.arc_at[:, 1] > bounds[0] + tol,
+                                     self.arc_at[:, 2] < -tol, self.arc_at[:, 3] > bounds[1] + tol], axis=1)
+            hit[a] |= self.arc_out.any(axis=1)
+        self.rows = np.flatnonzero(hit)
+        self.line = line[self.rows]
+
+    def text(self, k: int) -> str:
+        return self._text(int(self.line[k]))
+
+    def problem(self, k: int) -> str:
+        row = int(self.rows[k])
+        if self.out[row].any():
+            c = int(np.argmax(self.out[row]))
+            axis, at, offset = "XYZ"[c], float(self.at[row, c]), float(self.run.offset["XYZ"[c]][row])
+            return f"move to {axis}{at - offset:g} leaves the build volume (0..{self.bounds[c]:g} mm)"
+        a = int(np.searchsorted(self.arcs, row))
+        n = int(np.argmax(self.arc_out[a]))
+        axis = "XXYY"[n]
+        at, offset = float(self.arc_at[a, n]), float(self.run.offset[axis][row])
+        return (f"arc reaches {axis}{at - offset:.6g} between its end points and leaves the build volume "
+                f"(0..{self.bounds['XY'.index(axis)]:g} mm)")
 
 
 _K_MOVES = (code_key("G0"), code_key("G3"))
