@@ -16,7 +16,8 @@ import numpy as np
 
 from ..errors import GcodeError
 from .machine import MODAL_CODES, MOVE_CODES, Machine, ModalEvents
-from .tokens import COLUMNS, KEY_BASE, LETTERS, Command, code_key, key_in, parse_line, read_program, strip_line_number
+from .tokens import (_FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, _chunks_of_text, code_key, key_in, parse_line,
+                     strip_line_number, tokenise_chunk)
 
 @dataclass
 class SafetyLimits:
@@ -126,7 +127,10 @@ def _scan(lines: Iterable[str], limits: SafetyLimits):
     bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
     # As the printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1):
     # the tokeniser's arrays then hold nearly every line.
-    for chunk in read_program(lines, as_run=True):
+    first = 0
+    for data in _chunks_of_text(lines):  # read_program's loop, with the codes as keys already
+        chunk = tokenise_chunk(data, first, _SCANNED_KEYS, as_run=True)
+        first += chunk.n_lines
         problems, hits = _chunk_violations(machine, chunk, limits, bounds)
         yield chunk, problems, hits
 
@@ -149,7 +153,7 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
     xyz = has[:, :3].any(axis=1)
     gm = ((key // KEY_BASE) == _G_COL) | ((key // KEY_BASE) == _M_COL)
     tother = gm & ~tmove & ~tmode & ~ttemp & ~key_in(key, _QUIET_KEYS) & (xyz | key_in(key, _SHIFT_KEYS))
-    for j in np.flatnonzero(ttemp | tother).tolist():
+    for j in np.flatnonzero(_maybe_too_hot(key, values, has, ttemp, xyz, limits) | tother).tolist():
         cmd = Command(t.name(j), t.params(j), table_text(j))
         problem = (_temperature_violation(cmd, limits) if ttemp[j] else None) or _unfollowed(cmd)
         if problem:
@@ -187,8 +191,10 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
             elif code in _MODES:
                 parsed_events.append((i, code, p))
                 problem = None
-            else:
+            elif code in _SHIFTS or "X" in p or "Y" in p or "Z" in p:  # else nothing to refuse (M117 text)
                 problem = _unfollowed(cmd)
+            else:
+                problem = None
             if problem:
                 problems.append((i, cmd.text, problem))
         if parsed_moves:
@@ -235,6 +241,22 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
                            lambda i: texts.get(i) or chunk.text(i))
 
 
+def _maybe_too_hot(key, values, has, temp, xyz, limits: SafetyLimits) -> np.ndarray:
+    """The table's temperature rows :func:`_temperature_violation` or :func:`_unfollowed` may
+    refuse: M104/M109/M140/M190 whose S (else R) is not a number or over the limit, or whose B
+    is, or with X/Y/Z; every M303/G10/M568 (rare: the functions decide)."""
+    heat = key_in(key, _HEAT_KEYS)
+    bed = (key == _K_M140) | (key == _K_M190)
+    s, r, b = (values[:, LETTERS.index(c)] for c in "SRB")
+    has_s, has_r, has_b = (has[:, LETTERS.index(c)] for c in "SRB")
+    target = np.where(has_s, s, r)
+    limit = np.where(bed, limits.bed_max_c, limits.hotend_max_c)
+    with np.errstate(invalid="ignore"):
+        hot = (has_s | has_r) & (np.isnan(target) | (target > limit))
+        hot |= ~bed & has_b & (b > limits.hotend_max_c)
+    return (temp & ~heat) | (heat & (hot | xyz))
+
+
 class _Hits:
     """A chunk's moves that leave the volume (their end point on an axis, else an arc's extent),
     as arrays: ``line`` their chunk lines in order; the message of the k-th made when asked."""
@@ -278,6 +300,11 @@ class _Hits:
 
 
 _K_MOVES = (code_key("G0"), code_key("G3"))
+_HEAT_KEYS = np.sort(np.array([code_key(c) for c in ("M104", "M109", "M140", "M190")], np.int64))
+_K_M140, _K_M190 = code_key("M140"), code_key("M190")
+# Every G/M/T code but those of free text (M117 X99 is a message): their lines are not parsed.
+_SCANNED_KEYS = np.setdiff1d(np.concatenate([code_key(c) + np.arange(KEY_BASE) for c in ("G0", "M0", "T0")]),
+                             [code_key(c) for c in _FREE_TEXT])
 _MODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
 _MODE_KEYS = np.sort(np.array([code_key(c) for c in _MODES], np.int64))
 _MODE_ORDER = np.array([MODAL_CODES.index(_MODES[[code_key(c) for c in _MODES].index(k)]) for k in _MODE_KEYS], np.int64)
