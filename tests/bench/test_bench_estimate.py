@@ -371,3 +371,36 @@ def test_bench_estimate_agrees_with_klippers_planner(tmp_path):
         theirs = _klipper_s(klipper, python, cfg, head + body, tmp_path, name.split()[0]) - start
         print(f"\n{name}: {len(body)} lines; ours {ours:.1f} s, Klipper {theirs:.1f} s, ours / Klipper {ours / theirs:.4f}")
         assert ours == pytest.approx(theirs, rel=0.02)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_bench_the_estimate_verb_against_a_split_loop(tmp_path, kind, capsys):
+    """The whole ``fourdmesh estimate FILE`` in-process -- the estimate and the pre-send safety
+    scan ``print`` would run (issue 14: the verb on any file within 3x the split loop)."""
+    import contextlib
+    import io
+
+    from fourdmesh.cli import main
+
+    path = tmp_path / f"{kind}.gcode"
+    KINDS[kind](path)
+
+    def verb():
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["estimate", str(path)])
+        return code, out.getvalue(), err.getvalue()
+
+    t_ref = t_verb = math.inf
+    for _ in range(8):
+        t, _ = best_of(1, lambda: split_loop(path))
+        t_ref = min(t_ref, t)
+        t, (code, out, err) = best_of(1, verb)
+        t_verb = min(t_verb, t)
+    ratio = t_verb / t_ref
+    load = os.getloadavg()[0]
+    warned = err.count("warning:")
+    print(f"\n{kind}: {path.stat().st_size / 1e6:.1f} MB; estimate verb {t_verb:.3f} s, split loop {t_ref:.3f} s: "
+          f"ratio {ratio:.2f} (target <= 3), load {load:.1f}; {warned} safety warnings")
+    assert code in (0, None) and "time:" in out and "moves:" in out
+    assert ratio <= 3.0
