@@ -175,3 +175,33 @@ def test_the_warnings_count_every_violation_and_quote_the_first_of_each_kind():
     assert len(warnings) == len(kinds) >= 4
     for (kind, found), line in zip(sorted(kinds.items(), key=lambda kv: list(safety._KIND_WORDS).index(kv[0])), warnings):
         assert line.startswith(f"{len(found)} ") and f"the first at {found[0]};" in line
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_estimate_verb_reads_once_what_estimate_and_scan_read_apart(tmp_path, seed):
+    """``fourdmesh estimate`` tokenises the file once for the estimator and the scan: the same
+    estimate (every figure and checkpoint) and the same warnings as estimate_file and
+    safety_warnings apart -- and the same refusal of a move without a number."""
+    from fourdmesh.cli import main
+    from fourdmesh.cli.estimate import estimate_and_warnings
+    from fourdmesh.errors import GcodeError
+    from fourdmesh.fabrication.estimate import estimate_file
+    from fourdmesh.fabrication.safety import safety_warnings
+    from fourdmesh.profile import load_profile
+
+    profile = load_profile("stacker_s4")
+    lines = [ln for ln in _program(random.Random(20 + seed), 4000) if ln not in ("G1 X", "G1 Y Z3")]
+    lines += [";LAYER_CHANGE", "M109 S215", "G4 P200", "M204 S800", "M201 X500", "G1 X10 Y10 F3000"] * 3
+    path = tmp_path / "p.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    est, warnings = estimate_and_warnings(path, profile)
+    assert est == estimate_file(path, profile) and est.moves > 1000
+    assert warnings == safety_warnings(lines, profile) and len(warnings) >= 4
+    assert main(["estimate", str(path)]) == 0
+    bad = tmp_path / "bad.gcode"
+    bad.write_text("\n".join(lines[:500] + ["G1 X"] + lines[500:]) + "\n")
+    with pytest.raises(GcodeError) as apart:
+        estimate_file(bad, profile)
+    with pytest.raises(GcodeError) as together:
+        estimate_and_warnings(bad, profile)
+    assert str(together.value) == str(apart.value) and "line 501" in str(apart.value)

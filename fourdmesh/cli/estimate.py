@@ -22,19 +22,14 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..fabrication.estimate import estimate_file
-    from ..fabrication.safety import open_gcode_text, safety_warnings
     from ..report import hms
     from ..fabrication.gcode import weight_g
     from ..profile import load_profile
 
     profile = load_profile(args.profile)
-    est = estimate_file(args.file, profile)
+    # An estimate still answers; it says what print would refuse.
+    est, warnings = estimate_and_warnings(args.file, profile)
     grams = weight_g(profile, est.filament_mm)
-    # An estimate still answers; it says what print would refuse. The bytes, undecoded: the
-    # estimate above has already refused a file that is not UTF-8.
-    with open_gcode_text(args.file, binary=True) as fh:
-        warnings = safety_warnings(fh, profile)
     for line in warnings:
         print(f"fourdmesh: warning: {args.file}: {line}", file=sys.stderr)
     if args.json:
@@ -50,3 +45,27 @@ def run(args) -> int:
     print(f"moves:     {est.moves} ({est.extrude_mm / 1000:.2f} m extruding, {est.travel_mm / 1000:.2f} m travel)")
     print(f"layers:    {est.layers}")
     return 0
+
+
+def estimate_and_warnings(path, profile):
+    """``estimate_file(path, profile)`` and ``safety_warnings`` of the file, from one reading and
+    tokenising of it: each chunk the safety scan reads (:func:`scan_chunks`: every code's words)
+    goes to the scan's tally first, then to the estimator (which ignores the codes it does not
+    follow). The same results as the two apart (tests/test_safety_vector.py)."""
+    from ..errors import GcodeError
+    from ..fabrication.estimate import EstimateStream
+    from ..fabrication.safety import SafetyTally, open_gcode_text, scan_chunks
+
+    stream, tally = EstimateStream(profile, source=str(path)), SafetyTally(profile)
+    try:
+        with open_gcode_text(path, binary=True) as fh:
+            for chunk in scan_chunks(fh):
+                tally.chunk(chunk)  # before the estimator writes its moves into the chunk's arrays
+                chunk.first = stream.n
+                stream._chunk(chunk)  # EstimateStream.lines' step, on a chunk already read
+                stream.n += chunk.n_lines
+        est = stream.finish()
+    except GcodeError as exc:  # as estimate_file says it
+        msg = str(exc)
+        raise GcodeError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+    return est, tally.warnings()

@@ -63,25 +63,55 @@ _QUOTE_CHARS = 80  # of a command quoted in a one-line message
 def safety_warnings(lines: Iterable[str], profile) -> list[str]:
     """One line per kind of problem the pre-send scan finds in ``lines`` (a file's text),
     with how many and the first: what ``print`` would refuse, for commands that only read."""
-    first: dict[str, Violation] = {}
-    count: dict[str, int] = {}
-    # Counted without a message for each move out of the volume (a file may have 100,000s).
-    for chunk, problems, hits in _scan(lines, limits_from_profile(profile)):
+    tally = SafetyTally(profile)
+    for chunk in scan_chunks(lines):
+        tally.chunk(chunk)
+    return tally.warnings()
+
+
+class SafetyTally:
+    """:func:`safety_warnings` a chunk at a time (chunks of :func:`scan_chunks`, in order), for a
+    reader that has the chunks anyway (``fourdmesh estimate`` tokenises the file once for both)."""
+
+    def __init__(self, profile):
+        self.profile, self.limits = profile, limits_from_profile(profile)
+        self.machine = Machine(known=False)
+        self.first: dict[str, Violation] = {}
+        self.count: dict[str, int] = {}
+
+    def chunk(self, chunk) -> None:
+        """Follow one chunk; call it before anyone changes the chunk's arrays."""
+        limits = self.limits
+        problems, hits = _chunk_violations(self.machine, chunk, limits, (limits.x_mm, limits.y_mm, limits.z_mm))
+        first, count = self.first, self.count
         for no, text, problem in problems:
             v = Violation(chunk.first + no + 1, quoted(text), problem)
             first.setdefault(v.kind, v)
             count[v.kind] = count.get(v.kind, 0) + 1
-        if len(hits.line):
+        if len(hits.line):  # counted without a message each (a file may have 100,000s)
             if "volume" not in first:
                 first["volume"] = Violation(chunk.first + int(hits.line[0]) + 1, quoted(hits.text(0)), hits.problem(0))
             count["volume"] = count.get("volume", 0) + len(hits.line)
-    out = []
-    for kind, (one, many) in _KIND_WORDS.items():
-        if kind in count:
-            n = count[kind]
-            out.append(f"{n} {one if n == 1 else many} for '{profile.name}', the first at {first[kind]}; "
-                       f"fourdmesh print would refuse this file")
-    return out
+
+    def warnings(self) -> list[str]:
+        out = []
+        for kind, (one, many) in _KIND_WORDS.items():
+            if kind in self.count:
+                n = self.count[kind]
+                out.append(f"{n} {one if n == 1 else many} for '{self.profile.name}', the first at {self.first[kind]}; "
+                           f"fourdmesh print would refuse this file")
+        return out
+
+
+def scan_chunks(lines: Iterable[str]):
+    """The program's :class:`~fourdmesh.fabrication.tokens.Chunk` s as the scan reads them: as the
+    printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1), so that
+    the tokeniser's arrays hold nearly every line, and free text (M117 ...) not parsed."""
+    first = 0
+    for data in _chunks_of_text(lines):  # read_program's loop, with the codes as keys already
+        chunk = tokenise_chunk(data, first, _SCANNED_KEYS, as_run=True)
+        first += chunk.n_lines
+        yield chunk
 
 
 def limits_from_profile(profile) -> SafetyLimits:
@@ -125,12 +155,7 @@ def _scan(lines: Iterable[str], limits: SafetyLimits):
     :class:`_Hits`) for each chunk of the program."""
     machine = Machine(known=False)
     bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
-    # As the printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1):
-    # the tokeniser's arrays then hold nearly every line.
-    first = 0
-    for data in _chunks_of_text(lines):  # read_program's loop, with the codes as keys already
-        chunk = tokenise_chunk(data, first, _SCANNED_KEYS, as_run=True)
-        first += chunk.n_lines
+    for chunk in scan_chunks(lines):
         problems, hits = _chunk_violations(machine, chunk, limits, bounds)
         yield chunk, problems, hits
 
