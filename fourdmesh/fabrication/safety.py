@@ -282,6 +282,22 @@ def _maybe_too_hot(key, values, has, temp, xyz, limits: SafetyLimits) -> np.ndar
     return (temp & ~heat) | (heat & (hot | xyz))
 
 
+def _may_leave(arcs, run, words, bounds, tol) -> np.ndarray:
+    """Which ``arcs`` may reach outside the volume: those whose whole circle's box is not inside it
+    (I/J: the center and radius; R: a circle through the start of radius |R| or half the chord,
+    the larger, lies within twice that of the start). Marlin's arc ends on that circle and then
+    straight to the end point, which is checked as one; :func:`arc_box` then says where."""
+    s = run.scale if np.ndim(run.scale) == 0 else run.scale[arcs]
+    x0, y0 = run.before["X"][arcs] + run.offset["X"][arcs], run.before["Y"][arcs] + run.offset["Y"][arcs]
+    i, j, r = (words[arcs, c] * s for c in (5, 6, 7))
+    by_r = np.isfinite(r)
+    i, j = np.where(np.isfinite(i) & ~by_r, i, 0.0), np.where(np.isfinite(j) & ~by_r, j, 0.0)
+    half = np.hypot(run.after["X"][arcs] - run.before["X"][arcs], run.after["Y"][arcs] - run.before["Y"][arcs]) / 2
+    reach = np.where(by_r, 2 * np.maximum(np.abs(np.where(by_r, r, 0.0)), half), np.hypot(i, j)) * (1 + 1e-9) + 1e-9
+    cx, cy = x0 + i, y0 + j
+    return ((cx - reach < -tol) | (cx + reach > bounds[0] + tol) | (cy - reach < -tol) | (cy + reach > bounds[1] + tol))
+
+
 class _Hits:
     """A chunk's moves that leave the volume (their end point on an axis, else an arc's extent),
     as arrays: ``line`` their chunk lines in order; the message of the k-th made when asked."""
@@ -294,6 +310,8 @@ class _Hits:
         hit = self.out.any(axis=1)
         self.arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"] & ~hit)
         self.arc_at = self.arc_out = None
+        if len(self.arcs):
+            self.arcs = self.arcs[_may_leave(self.arcs, run, words, bounds, tol)]
         if len(self.arcs):
             a = self.arcs
             scale = run.scale if np.ndim(run.scale) == 0 else run.scale[a][:, None]
