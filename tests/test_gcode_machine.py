@@ -204,3 +204,46 @@ def test_program_with_g92_e_resets_in_absolute_e_follows_move_and_apply(seed):
         assert run.after["X"][k] == pytest.approx(one.pos["X"], abs=1e-9)
         k += 1
     assert many.pos == pytest.approx(one.pos) and many.offset == pytest.approx(one.offset)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_program_detail_gives_each_moves_offset_start_and_knowness_as_move_by_move(seed):
+    """Machine.program(detail=True): per move the G92 offset in force (machine = logical +
+    offset), the logical position and whether the axis was known before it -- as Machine.move
+    and Machine.apply give them one command at a time, from an unknown start."""
+    import random
+
+    rng = random.Random(seed)
+    modal = ["G90", "G91", "G20", "G21", "G92 X5", "G92 X-3 Y2 Z1", "G92 E0", "G28 X", "G28", "G28 Y Z", "M83"]
+    program = [parse_line("G1 X1"), parse_line("G1 X2")]  # Y not known yet
+    for _ in range(400):
+        if rng.random() < 0.3:
+            program.append(parse_line(rng.choice(modal)))
+        else:
+            program.append(parse_line(f"G1 X{rng.uniform(-9, 9):.2f}" + (f" Y{rng.uniform(0, 9):.2f}" if rng.random() < 0.7 else "")
+                                      + (" Z1.5" if rng.random() < 0.2 else "")))
+    one, words, events = Machine(known=False), [], []
+    want = {k: {a: [] for a in "XYZ"} for k in ("offset", "before", "known_before", "after")}
+    for cmd in program:
+        if cmd.code == "G1":
+            for a in "XYZ":
+                want["offset"][a].append(one.offset[a])
+                want["before"][a].append(one.pos[a])
+                want["known_before"][a].append(one.known[a])
+            one.move(cmd.params)
+            for a in "XYZ":
+                want["after"][a].append(one.pos[a])
+            words.append([cmd.params.get(c, math.nan) for c in COLUMNS])
+        else:
+            one.apply(cmd.code, cmd.params)
+            events.append((len(words), cmd.code, cmd.params))
+    for axes in ("XYZE", "XYZ"):
+        many = Machine(known=False)
+        run = many.program(np.array(words), events, detail=True, axes=axes)
+        for a in "XYZ":
+            np.testing.assert_allclose(run.offset[a], want["offset"][a], atol=1e-9)
+            np.testing.assert_allclose(run.before[a], want["before"][a], atol=1e-9)
+            np.testing.assert_allclose(run.after[a], want["after"][a], atol=1e-9)
+            assert run.known_before[a].tolist() == want["known_before"][a]
+            assert many.offset[a] == pytest.approx(one.offset[a], abs=1e-9) and many.known[a] == one.known[a]
+    assert len(set(want["offset"]["X"])) > 3 and not all(want["known_before"]["Y"])

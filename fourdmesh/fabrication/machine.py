@@ -189,7 +189,7 @@ class Machine:
                 self.known[axis] = bool(run.known[axis][-1])
         self.pos[axis] = float(a[-1])
 
-    def program(self, words: np.ndarray, events=(), *, detail: bool = False) -> "Run":
+    def program(self, words: np.ndarray, events=(), *, detail: bool = False, axes: str = AXES) -> "Run":
         """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
         params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
         order -- or the same as :class:`ModalEvents` arrays, followed where they stand without
@@ -201,6 +201,8 @@ class Machine:
 
         ``detail``: also :attr:`Run.before`, :attr:`Run.known_before` and :attr:`Run.offset`
         for X/Y/Z (what the safety scan checks: machine = logical + the offset at that move).
+        ``axes``: the axes followed when there are events ("XYZ": the scan, which never reads E;
+        the others are then left as they were).
         """
         if not isinstance(events, ModalEvents):
             events = ModalEvents.of(events)
@@ -238,6 +240,8 @@ class Machine:
         row_numbers = np.arange(rows + 1)
         unit = float(modes[0, 2]) if (modes[:, 2] == modes[0, 2]).all() else scale  # mm per program unit
         for c, axis in enumerate(AXES):
+            if axis not in axes:
+                continue
             mode = modes[:, 1 if axis == "E" else 0]
             if (np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
                     and (mode == mode[0]).all() and (modes[:, 2] == modes[0, 2]).all()):

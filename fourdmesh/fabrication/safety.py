@@ -260,7 +260,7 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
                              np.concatenate(e_g92)[e_order], homes)
     else:
         events = ()
-    run = machine.program(words, events, detail=True)
+    run = machine.program(words, events, detail=True, axes="XYZ")
     problems.sort(key=lambda p: p[0])
     return problems, _Hits(run, line, words, code, turns, bounds, limits.tolerance_mm,
                            lambda i: texts.get(i) or chunk.text(i))
