@@ -118,7 +118,7 @@ def _program(rng, n):
                 f"G1 X{x} Y{y} ; a comment", f"G1 X{x} (inline) Y{y}", "; only a comment", "", "M400", "G1 E5 F3000",
                 "G1 X", "G1 Y Z3", "G1 X1 S0", f"G1X{x}Y{y}", "M104 S999", "M140 S120", "M109 R280", "M190 S60",
                 "M104 S", "G10 S300", "M303 E-1 S130", "M106 S255", "M106 X1", "G5 X1", "G55", "G18", "G92.1",
-                "M117 X999 hello", "M118 Z5", "M104 S200 B300", "M104 S200 B", "M109 R", "M140 R150", "M190 S", "M104 X5 S100",
+                "M117 X999 hello", "G1 Y" + "9" * 400, "M118 Z5", "M104 S200 B300", "M104 S200 B", "M109 R", "M140 R150", "M190 S", "M104 X5 S100",
                 "M140 S60 Z1", "M109 S250 B260", "M568 P0 R300", "M303 E0 S300", "T1", "M84 X", "G29", "G4 P100", "I5", f"G0 F9000 Z{z}",
             ]))
     return out
@@ -190,7 +190,7 @@ def test_the_estimate_verb_reads_once_what_estimate_and_scan_read_apart(tmp_path
     from fourdmesh.profile import load_profile
 
     profile = load_profile("stacker_s4")
-    lines = [ln for ln in _program(random.Random(20 + seed), 4000) if ln not in ("G1 X", "G1 Y Z3")]
+    lines = [ln for ln in _program(random.Random(20 + seed), 4000) if ln not in ("G1 X", "G1 Y Z3", "G1 Y" + "9" * 400)]
     lines += [";LAYER_CHANGE", "M109 S215", "G4 P200", "M204 S800", "M201 X500", "G1 X10 Y10 F3000"] * 3
     path = tmp_path / "p.gcode"
     path.write_text("\n".join(lines) + "\n")

@@ -186,8 +186,10 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
     # The moves: the tokeniser's plain lines, the table's (words it does not read: "G1 X1 S0",
     # "G2 ... P2", a word without a number) and the parser's (a bare "I5", "G1X5").
     plain = np.flatnonzero(chunk.code >= 0)
-    m_line, m_words, m_code, m_turns, m_present = [plain], [chunk.words[plain]], [chunk.code[plain].astype(np.int64)], \
-        [np.zeros(len(plain))], [~np.isnan(chunk.words[plain][:, :3])]
+    plain_words = chunk.words[plain]
+    # A word there but not a number: a plain line's can only be too long a number (inf).
+    m_line, m_words, m_code, m_turns, m_bad = [plain], [plain_words], [chunk.code[plain].astype(np.int64)], \
+        [np.zeros(len(plain))], [np.isinf(plain_words[:, :3])]
     texts = {}
     rows = np.flatnonzero(tmove)
     if len(rows):
@@ -196,7 +198,7 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
         m_code.append(key[rows] - _K_MOVES[0])
         turns = values[rows, _P_COL]
         m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
-        m_present.append(has[rows, :3])
+        m_bad.append(has[rows, :3] & ~np.isfinite(values[rows, :3]))
         texts.update((int(t.line[j]), table_text(j)) for j in rows.tolist())
     e_line, e_kind, e_g92, e_homes = [t.line[tmode]], [_MODE_ORDER[np.searchsorted(_MODE_KEYS, key[tmode])]], \
         [values[tmode][:, _XYZE_COLS]], [has[tmode][:, :3]]
@@ -228,7 +230,8 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
             m_code.append(np.array([MOVE_CODES.index(c.code) if c.code else 1 for _, c in parsed_moves], np.int64))
             turns = np.array([c.params.get("P", 0.0) for _, c in parsed_moves])
             m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
-            m_present.append(np.array([[w in c.params for w in "XYZ"] for _, c in parsed_moves], bool))
+            present = np.array([[w in c.params for w in "XYZ"] for _, c in parsed_moves], bool)
+            m_bad.append(present & ~np.isfinite(m_words[-1][:, :3]))
             texts.update((i, c.text) for i, c in parsed_moves)
         if parsed_events:
             ev = ModalEvents.of((0, c, p) for _, c, p in parsed_events)
@@ -236,13 +239,12 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
             e_kind.append(ev.kind)
             e_g92.append(ev.g92)
             e_homes.append(ev.homes)
-    line, words, code, turns, present = (np.concatenate(a) if len(a) > 1 else a[0]
-                                         for a in (m_line, m_words, m_code, m_turns, m_present))
+    line, words, code, turns, bad = (np.concatenate(a) if len(a) > 1 else a[0]
+                                     for a in (m_line, m_words, m_code, m_turns, m_bad))
     if len(m_line) > 1:
         order = np.argsort(line, kind="stable")
-        line, words, code, turns, present = line[order], words[order], code[order], turns[order], present[order]
+        line, words, code, turns, bad = line[order], words[order], code[order], turns[order], bad[order]
     # A move with an X/Y/Z word that is not a number is refused, and not followed.
-    bad = present & ~np.isfinite(words[:, :3])
     if bad.any():
         wrong = bad.any(axis=1)
         for k in np.flatnonzero(wrong).tolist():
