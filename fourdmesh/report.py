@@ -60,7 +60,7 @@ def build_report(result) -> dict:
     kinds = Counter(b.kind.value for b in pattern.blocks)
     placed = result.stage_info.get("placement", {}).get("bed_extent_mm")
     if placed is None:
-        from .fabrication.gcode import part_extent
+        from .fabrication.placement import part_extent
 
         placed = part_extent(result.toolpaths)
     x0, y0, x1, y1 = placed[:4]  # bead edges, as the G-code header says

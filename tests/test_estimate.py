@@ -10,8 +10,9 @@ import pytest
 
 from fourdmesh.cli import main
 from fourdmesh.errors import GcodeError
+from fourdmesh.fabrication.planner import trapezoid_time_s
 from fourdmesh.fabrication.estimate import (
-    AMBIENT_C, BED_HEAT_C_PER_S, HOTEND_HEAT_C_PER_S, estimate_file, estimate_lines, trapezoid_time_s,
+    AMBIENT_C, BED_HEAT_C_PER_S, HOTEND_HEAT_C_PER_S, estimate_file, estimate_lines,
 )
 from fourdmesh.profile import load_profile
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_toolpath import beam_blocks, make_pattern, rect
 
-from fourdmesh.fabrication import gcode
+from fourdmesh.fabrication import emit, gcode, placement
 from fourdmesh.errors import GcodeError, UserError
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
@@ -29,7 +29,7 @@ def with_process(profile, **changes):
 
 
 def program(pattern, profile, **kw):
-    tp = gcode.place_on_bed(plan_toolpaths(pattern, profile), profile)
+    tp = placement.place_on_bed(plan_toolpaths(pattern, profile), profile)
     return gcode.build_gcode(tp, profile, title=kw.pop("title", "test"), **kw).lines
 
 
@@ -111,12 +111,12 @@ def test_extrusion_per_mm_matches_the_bead_cross_section(beam_read, profile):
     rows = np.array([(math.hypot(r[4] - r[2], r[5] - r[3]), r[7]) for r in beam_read.extrusions])
     long = rows[rows[:, 0] > 1.0]
     np.testing.assert_allclose(long[:, 1] / long[:, 0], expected, rtol=2e-3)
-    assert gcode.extrusion_per_mm(profile, h, w) == pytest.approx(expected, rel=1e-12)
+    assert emit.extrusion_per_mm(profile, h, w) == pytest.approx(expected, rel=1e-12)
 
 
 def test_extrusion_multiplier_scales_e(profile):
     prof = with_process(profile, extrusion_multiplier=1.1)
-    assert gcode.extrusion_per_mm(prof, 0.2, 0.9) == pytest.approx(1.1 * gcode.extrusion_per_mm(profile, 0.2, 0.9))
+    assert emit.extrusion_per_mm(prof, 0.2, 0.9) == pytest.approx(1.1 * emit.extrusion_per_mm(profile, 0.2, 0.9))
 
 
 def test_layers_and_z_values(beam_gcode, beam_read):
@@ -242,7 +242,7 @@ def test_z_hop_lifts_on_retracted_travels(profile):
 def test_too_big_pattern_is_refused_with_both_sizes(profile):
     big = make_pattern(beam_blocks(ends=(0.0, 100.0, 500.0, 600.0)))
     with pytest.raises(UserError) as err:
-        gcode.place_on_bed(plan_toolpaths(big, profile), profile)
+        placement.place_on_bed(plan_toolpaths(big, profile), profile)
     msg = str(err.value)
     assert "600.0 x 7.3 mm" in msg and "500 x 300 mm" in msg and "into pieces" in msg
     assert "\n" not in msg
@@ -258,7 +258,7 @@ def test_unsafe_profile_template_never_reaches_a_file(profile, tmp_path):
     bad = profile.model_copy(update={"gcode": profile.gcode.model_copy(update={"end": "G1 X9999 F3000\n"})})
     out = tmp_path / "p.gcode"
     out.write_text("old\n")
-    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), bad), bad)
+    tp = placement.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), bad), bad)
     with pytest.raises(GcodeError, match="leaves the build volume"):
         gcode.write_gcode(out, tp, bad, title="x")
     assert out.read_text() == "old\n"
@@ -266,7 +266,7 @@ def test_unsafe_profile_template_never_reaches_a_file(profile, tmp_path):
 
 
 def test_write_gcode_returns_the_summary(profile, tmp_path, beam_gcode):
-    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
+    tp = placement.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
     out = tmp_path / "sub" / "pattern.gcode"
     summary = gcode.write_gcode(out, tp, profile, title="test", meta={"method": "shrinkage", "alpha": 0.78})
     assert out.read_text().splitlines() == beam_gcode
@@ -294,7 +294,7 @@ def test_joint_and_porous_blocks_print_at_half_density(profile):
 
 
 def test_build_gcode_estimate_indexes_the_final_lines(profile):
-    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
+    tp = placement.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
     prog = gcode.build_gcode(tp, profile, title="t")
     again = estimate_lines(prog.lines, profile)
     assert prog.estimate.time_s == pytest.approx(again.time_s, rel=1e-12)
@@ -311,9 +311,9 @@ def test_too_tall_and_empty_patterns_are_refused(profile):
     short_printer = profile.model_copy(update={"build_volume": profile.build_volume.model_copy(update={"z_mm": 3.0})})
     tp = plan_toolpaths(make_pattern(beam_blocks()), short_printer)
     with pytest.raises(UserError, match="4.00 mm high .* reaches only 3 mm"):
-        gcode.place_on_bed(tp, short_printer)
+        placement.place_on_bed(tp, short_printer)
     with pytest.raises(UserError, match="nothing to print"):
-        gcode.place_on_bed(plan_toolpaths(make_pattern([]), profile), profile)
+        placement.place_on_bed(plan_toolpaths(make_pattern([]), profile), profile)
 
 
 def test_constraint_layers_on_top_or_bottom_read_back(profile):
@@ -342,7 +342,7 @@ def test_the_body_is_a_pure_function_of_the_toolpaths(profile):
     the program (header, templates, M73) comes from it."""
     from fourdmesh.fabrication.emit import emit_body
 
-    tp = gcode.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
+    tp = placement.place_on_bed(plan_toolpaths(make_pattern(beam_blocks()), profile), profile)
     first, again = emit_body(tp, profile), emit_body(tp, profile)
     assert first.lines == again.lines and first.layer_lines == again.layer_lines
     for a, b in zip(first.moves, again.moves):

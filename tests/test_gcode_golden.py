@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from fourdmesh import __version__
-from fourdmesh.fabrication import emit, gcode
+from fourdmesh.fabrication import emit, gcode, placement
 from fourdmesh.fabrication.tokens import fmt_num
 from fourdmesh.fabrication.estimate import EstimateStream, estimate_lines
-from fourdmesh.errors import GcodeError
+from fourdmesh.errors import GcodeError, UserError
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
 from fourdmesh.pattern.model import BlockKind, Layer, ToolPath, Toolpaths
 
@@ -43,7 +43,7 @@ CASES = [(name, prof, changes) for name, prof, changes, _, _ in golden.CASES]
 def case(request):
     name, prof, changes = request.param
     profile = golden.case_profile(prof, changes)
-    placed = gcode.place_on_bed(golden.load_toolpaths(DATA / f"{name}.npz"), profile)
+    placed = placement.place_on_bed(golden.load_toolpaths(DATA / f"{name}.npz"), profile)
     return name, profile, placed, gcode.build_gcode(placed, profile, title=name, meta=golden.META)
 
 
@@ -120,7 +120,7 @@ def test_part_extent_and_placement_match_a_walk_over_every_path(case):
     half = max(r[1] for r in rows) / 2
     expect = (pts[:, 0].min() - half, pts[:, 1].min() - half, pts[:, 0].max() + half, pts[:, 1].max() + half,
               max(r[2] for r in rows))
-    assert gcode.part_extent(local) == expect
+    assert placement.part_extent(local) == expect
     shift = placed.layers[0].paths[0].points[0] - local.layers[0].paths[0].points[0]
     for a, b in zip(local.layers, placed.layers):
         assert (a.index, a.z_mm, a.height_mm, len(a.paths)) == (b.index, b.z_mm, b.height_mm, len(b.paths))
@@ -130,7 +130,7 @@ def test_part_extent_and_placement_match_a_walk_over_every_path(case):
     # Shared before, shared after: one moved object per distinct path.
     ids = lambda tp: len({id(p) for l in tp.layers for p in l.paths})  # noqa: E731
     assert ids(placed) == ids(local)
-    x0, y0, x1, y1, _ = gcode.part_extent(placed)
+    x0, y0, x1, y1, _ = placement.part_extent(placed)
     px0, py0, px1, py1 = profile.printable_xy_mm
     assert (x0 + x1) / 2 == pytest.approx((px0 + px1) / 2) and (y0 + y1) / 2 == pytest.approx((py0 + py1) / 2)
 
@@ -140,7 +140,7 @@ def test_non_finite_toolpath_is_refused_in_one_line(case):
     bad = ToolPath(np.array([[10.0, 10.0], [np.nan, 12.0]]), BlockKind.PASSIVE, 0.9)
     layer = placed.layers[0]
     broken = Toolpaths([Layer(layer.index, layer.z_mm, layer.height_mm, [bad, *layer.paths])] + placed.layers[1:])
-    with pytest.raises(gcode.UserError, match="not a finite number") as err:
+    with pytest.raises(UserError, match="not a finite number") as err:
         gcode.build_gcode(broken, profile, title=name)
     assert "\n" not in str(err.value)
 

@@ -7,7 +7,7 @@ import pytest
 from test_toolpath import beam_blocks, make_pattern
 
 from fourdmesh import design
-from fourdmesh.fabrication import gcode, placement
+from fourdmesh.fabrication import placement
 from fourdmesh.errors import UserError
 from fourdmesh.pattern.model import Toolpaths
 from fourdmesh.profile import load_profile
@@ -20,10 +20,9 @@ def profile():
 
 
 def test_design_and_gcode_use_the_placement_functions():
-    # One copy: the names design.py and gcode.py's callers use are placement's own objects.
+    # One copy: the names design.py uses are placement's own objects.
     assert design.orient_for_bed is placement.orient_for_bed
     assert design.refuse_oversize is placement.refuse_oversize
-    assert gcode.place_on_bed is placement.place_on_bed and gcode.part_extent is placement.part_extent
 
 
 @pytest.mark.parametrize("length_mm", [100.0, 300.0, 480.0, 495.0, 560.0])

@@ -291,7 +291,8 @@ def write_coupons(path, patterns: list[Pattern], coupon_set: CouponSet, profile)
     Returns (G-code summary, (dx, dy)): the shift from the pattern frame to the bed, which
     :func:`coupon_map_text` turns into bed positions.
     """
-    from ..fabrication.gcode import part_extent, place_on_bed, write_gcode
+    from ..fabrication.gcode import write_gcode
+    from ..fabrication.placement import part_extent, place_on_bed
 
     planned = coupon_toolpaths(patterns, profile)
     toolpaths = place_on_bed(planned, profile)

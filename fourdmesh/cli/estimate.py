@@ -61,9 +61,7 @@ def estimate_and_warnings(path, profile):
         with open_gcode_text(path, binary=True) as fh:
             for chunk in scan_chunks(fh):
                 tally.chunk(chunk)  # before the estimator writes its moves into the chunk's arrays
-                chunk.first = stream.n
-                stream._chunk(chunk)  # EstimateStream.lines' step, on a chunk already read
-                stream.n += chunk.n_lines
+                stream.chunk(chunk)
         est = stream.finish()
     except GcodeError as exc:  # as estimate_file says it
         msg = str(exc)

@@ -41,9 +41,8 @@ from .safety import open_gcode_text, quoted
 from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents, at_or_before
 from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, key_in, parse_line, read_program,
                      strip_line_number)
-from .planner import MotionLimits, Planner, trapezoid_time_s  # noqa: F401 - estimate.trapezoid_time_s
+from .planner import MotionLimits, Planner
 
-_Limits = MotionLimits  # the name tests and older callers use
 
 # Marlin's feedrate before the first F word (``feedrate_mm_s`` = 1500 mm/min).
 DEFAULT_FEED_MM_MIN = 1500.0
@@ -420,9 +419,15 @@ class EstimateStream:
 
     def lines(self, lines: Iterable[str]) -> None:
         for chunk in read_program(lines, _WANTED, as_run=True):
-            chunk.first = self.n
-            self._chunk(chunk)
-            self.n += chunk.n_lines
+            self.chunk(chunk)
+
+    def chunk(self, chunk: Chunk) -> None:
+        """The next lines of the program, as a chunk another reader has tokenised already (as
+        :func:`read_program` with ``as_run=True`` does; codes the estimator does not follow may
+        be parsed or not)."""
+        chunk.first = self.n
+        self._chunk(chunk)
+        self.n += chunk.n_lines
 
     def _every(self, n0: int, n_lines: int) -> list[int]:
         """Chunk lines that get a checkpoint for being every ``every``-th line (not line 0)."""

@@ -33,16 +33,16 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, durations
-from .emit import Body, emit_body, extrusion_per_mm  # noqa: F401 - gcode.extrusion_per_mm
+from .emit import Body, emit_body
 from .tokens import fmt_num
-from ..errors import GcodeError, UserError  # noqa: F401 - gcode.UserError
+from ..errors import GcodeError
 from .estimate import Estimate, EstimateStream
 from ..fsutil import atomic_writer
 from .safety import limits_from_profile, scan_safety
 from .machine import Machine
 from .tokens import parse_line
 from ..pattern.model import Toolpaths
-from .placement import check_on_bed, part_extent, place_on_bed  # noqa: F401 - gcode.place_on_bed, .part_extent
+from .placement import check_on_bed, part_extent
 
 
 @dataclass

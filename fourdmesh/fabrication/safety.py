@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import GcodeError
 from .machine import MODAL_CODES, MOVE_CODES, Machine, ModalEvents
-from .tokens import (_FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, _chunks_of_text, code_key, key_in, parse_line,
+from .tokens import (FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, chunks_of_text, code_key, key_in, parse_line,
                      strip_line_number, tokenise_chunk)
 
 @dataclass
@@ -108,7 +108,7 @@ def scan_chunks(lines: Iterable[str]):
     printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1), so that
     the tokeniser's arrays hold nearly every line, and free text (M117 ...) not parsed."""
     first = 0
-    for data in _chunks_of_text(lines):  # read_program's loop, with the codes as keys already
+    for data in chunks_of_text(lines):  # read_program's loop, with the codes as keys already
         chunk = tokenise_chunk(data, first, _SCANNED_KEYS, as_run=True)
         first += chunk.n_lines
         yield chunk
@@ -349,7 +349,7 @@ _HEAT_KEYS = np.sort(np.array([code_key(c) for c in ("M104", "M109", "M140", "M1
 _K_M140, _K_M190 = code_key("M140"), code_key("M190")
 # Every G/M/T code but those of free text (M117 X99 is a message): their lines are not parsed.
 _SCANNED_KEYS = np.setdiff1d(np.concatenate([code_key(c) + np.arange(KEY_BASE) for c in ("G0", "M0", "T0")]),
-                             [code_key(c) for c in _FREE_TEXT])
+                             [code_key(c) for c in FREE_TEXT])
 _MODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
 _MODE_KEYS = np.sort(np.array([code_key(c) for c in _MODES], np.int64))
 _MODE_ORDER = np.array([MODAL_CODES.index(_MODES[[code_key(c) for c in _MODES].index(k)]) for k in _MODE_KEYS], np.int64)

@@ -33,7 +33,7 @@ from .wordnumbers import read_numbers
 # in the scan and at X9000 on the printer).
 _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))?")
 _CODE = re.compile(r"([GMTgmt])\s*(\d+)(?:\.(\d+))?")
-_FREE_TEXT = ("M117", "M118", "M23", "M28", "M30", "M32")  # their words are text, not parameters
+FREE_TEXT = ("M117", "M118", "M23", "M28", "M30", "M32")  # their words are text, not parameters
 
 
 def fmt_num(value: float, digits: int = 3) -> str:
@@ -86,7 +86,7 @@ def parse_line(line: str) -> Command | None:
         # Words such as a bare "X10" (modal move): keep the text, no code.
         return Command("", _params(text), text)
     code = m.group(1).upper() + str(int(m.group(2))) + (f".{m.group(3)}" if m.group(3) else "")
-    if code in _FREE_TEXT:
+    if code in FREE_TEXT:
         return Command(code, {}, text)
     return Command(code, _params(text[m.end():]), text)
 
@@ -105,7 +105,7 @@ def _parse_plain(line: str) -> Command | None:
     if len(head) < 2 or head[0] not in "GMT" or not head[1:].isdigit() or not head.isascii():
         return None
     code = head[0] + str(int(head[1:]))
-    if code in _FREE_TEXT:
+    if code in FREE_TEXT:
         return None
     params: dict[str, float] = {}
     for w in words[1:]:
@@ -171,7 +171,7 @@ def _code_keys(codes) -> np.ndarray:
     return np.array(sorted(k for k in map(code_key, codes) if k >= 0), np.int64)
 
 
-_FREE_KEYS = _code_keys(_FREE_TEXT)
+_FREE_KEYS = _code_keys(FREE_TEXT)
 
 
 def key_in(keys: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -260,7 +260,7 @@ class Chunk:
         return strip_line_number(strip_comment(self.data[start:int(self.line_ends[i])].decode("utf-8", "replace")))
 
 
-def _chunks_of_text(lines) -> Iterator[bytes]:
+def chunks_of_text(lines) -> Iterator[bytes]:
     """The program as byte chunks of whole lines, each ending in a newline."""
     read = getattr(lines, "read", None)
     if read is not None:  # a file: read big blocks, finish the last line
@@ -283,7 +283,7 @@ def _chunks_of_text(lines) -> Iterator[bytes]:
 
 
 def _chunks_of_file(fh) -> Iterator[bytes]:
-    """_chunks_of_text for a file, text or binary: CHUNK_BYTES characters and the rest of the
+    """chunks_of_text for a file, text or binary: CHUNK_BYTES characters and the rest of the
     line (as a text file reads them). A binary file's bytes are not decoded, only checked to be
     UTF-8 (GcodeError if not); CR and CR LF end lines as in a text file."""
     buf, eof = b"", False
@@ -333,7 +333,7 @@ def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, 
     """
     first = 0
     keys = None if wanted is None else _code_keys(wanted)
-    for data in _chunks_of_text(lines):
+    for data in chunks_of_text(lines):
         chunk = tokenise_chunk(data, first, keys, as_run=as_run)
         first += chunk.n_lines
         yield chunk

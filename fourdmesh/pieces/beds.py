@@ -20,7 +20,8 @@ class BedPlan:
 
 def back_end(pattern, profile, title: str, info: dict):
     """Toolpaths, placement and G-code of one piece (as design's one-piece back end)."""
-    from ..fabrication.gcode import build_gcode, part_extent, place_on_bed
+    from ..fabrication.gcode import build_gcode
+    from ..fabrication.placement import part_extent, place_on_bed
     from ..fabrication.toolpath import plan_toolpaths
 
     local = plan_toolpaths(pattern, profile)

@@ -16,7 +16,7 @@ import time
 import pytest
 from test_bench_toolpath import grid_pattern
 
-from fourdmesh.fabrication import gcode
+from fourdmesh.fabrication import gcode, placement
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
 from fourdmesh.profile import load_profile
@@ -37,7 +37,7 @@ def best_of(n, fn):
 def test_bench_place_and_build_gcode():
     profile = load_profile("stacker_s4")
     local = plan_toolpaths(grid_pattern(profile, nx=20, ny=14), profile)
-    t_place, placed = best_of(3, lambda: gcode.place_on_bed(local, profile))
+    t_place, placed = best_of(3, lambda: placement.place_on_bed(local, profile))
     t_build, program = best_of(3, lambda: gcode.build_gcode(placed, profile, title="bench"))
     lines = program.lines
     t_scan, _ = best_of(3, lambda: list(scan_safety(lines, limits_from_profile(profile))))

@@ -18,7 +18,7 @@ import pytest
 import shapely
 
 from fourdmesh.pattern import actuate
-from fourdmesh.fabrication import gcode
+from fourdmesh.fabrication import gcode, placement
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import limits_from_profile, scan_safety
 from fourdmesh.pattern.model import FlatMesh
@@ -82,7 +82,7 @@ def test_bench_plan_2000_blocks():
 
 def test_bench_gcode_and_estimate():
     profile = load_profile("stacker_s4")
-    tp = gcode.place_on_bed(plan_toolpaths(grid_pattern(profile, nx=12, ny=10), profile), profile)
+    tp = placement.place_on_bed(plan_toolpaths(grid_pattern(profile, nx=12, ny=10), profile), profile)
     t0 = time.perf_counter()
     program = gcode.build_gcode(tp, profile, title="bench")
     build = time.perf_counter() - t0

@@ -18,7 +18,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "bench"))
 
-from fourdmesh.fabrication import gcode  # noqa: E402
+from fourdmesh.fabrication import gcode, placement  # noqa: E402
 from fourdmesh.pattern.model import BlockKind, Layer, ToolPath, Toolpaths  # noqa: E402
 from fourdmesh.profile import load_profile  # noqa: E402
 from fourdmesh.fabrication.toolpath import plan_toolpaths  # noqa: E402
@@ -74,7 +74,7 @@ def main() -> None:
         local = plan_toolpaths(grid_pattern(profile, nx=nx, ny=ny), profile)
         save_toolpaths(HERE / f"{name}.npz", local)
         local = load_toolpaths(HERE / f"{name}.npz")
-        lines = gcode.build_gcode(gcode.place_on_bed(local, profile), profile, title=name, meta=META).lines
+        lines = gcode.build_gcode(placement.place_on_bed(local, profile), profile, title=name, meta=META).lines
         with gzip.open(HERE / f"{name}.gcode.gz", "wt", encoding="utf-8") as fh:
             fh.write("\n".join(lines) + "\n")
         print(name, len(lines), "lines")
