@@ -8,6 +8,7 @@ import numpy as np
 
 from fourdmesh.errors import SurfaceError
 from fourdmesh.mesh.outline import fit_outline, min_angle_rad
+from fourdmesh.mesh.surface import Surface
 from fourdmesh.mesh.topology import Topology, check_open_disk
 
 # Shortest edge that still prints as a beam with a joint at each end and room for an
@@ -138,8 +139,6 @@ _GOOD_ANGLE = 30.0  # degrees; the paper's meshes and QECD's good runs reach it
 
 def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
     """(smallest angle, mesh, remeshed, short edges collapsed) of one final collapse to ``aim`` faces."""
-    from fourdmesh.mesh.surface import Surface
-
     v, f, remeshed = _qecd(start.vertices, start.faces, aim, area_mm2)
     length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
     v, f, collapsed = _collapse_short_edges(v, f, _SHORT_EDGE * length)
@@ -185,8 +184,6 @@ def prepare_decimation(surface: Surface) -> DecimationInput:
 
 
 def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tuple[Surface, int | None]:
-    from fourdmesh.mesh.surface import Surface
-
     need = max(_MID_FACTOR * target, _MID_MIN_FACES)
     if len(surface.faces) <= 3 * need:
         return surface, None
@@ -213,8 +210,6 @@ def _fast_collapse(surface: Surface, target: int, loop: np.ndarray | None = None
     """
     import fast_simplification
     import igl
-
-    from fourdmesh.mesh.surface import Surface
 
     v, f = surface.vertices, surface.faces
     if loop is None:  # one disk: one loop, running as its faces do
@@ -296,8 +291,6 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
     ms.meshing_isotropic_explicit_remeshing(
         iterations=int(relax_iterations), adaptive=False, targetlen=pymeshlab.PureValue(length),
         featuredeg=60.0, checksurfdist=True, maxsurfdist=pymeshlab.PureValue(0.1 * length), reprojectflag=True)
-    from fourdmesh.mesh.surface import Surface
-
     m = ms.current_mesh()
     relaxed = (np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
     try:
@@ -352,8 +345,6 @@ def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple
     smallest angle of the triangles around it. A boundary vertex stays where it is; of two,
     the sharper corner. Meshes here have a few hundred faces, so plain loops are fine.
     """
-    from fourdmesh.mesh.surface import Surface
-
     v0, f0 = v, f
     v, f, done = v.copy(), f.copy(), 0
     while True:

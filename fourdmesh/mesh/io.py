@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh.surface import Surface
 from fourdmesh.mesh.topology import check_arrays, Topology
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
@@ -169,8 +170,6 @@ def _mesh_arrays(loaded, p) -> tuple[np.ndarray, np.ndarray]:
 
 def _clean(vertices: np.ndarray, faces: np.ndarray, source: str) -> Surface:
     """Merge coincident vertices, drop unused ones, orient faces consistently."""
-    from fourdmesh.mesh.surface import Surface
-
     if len(faces) == 0:
         raise SurfaceError(f"{source}: the mesh is empty (no triangles)")
     check_arrays(source, vertices, faces)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fourdmesh.mesh.surface import Surface
 from fourdmesh.mesh.topology import Topology
 
 # From an intermediate mesh the final collapse and its tidy pass see only a coarse outline: which
@@ -19,8 +20,6 @@ _FIT_POINTS_PER_CHORD = 16
 def fit_outline(surface: Surface, ring: np.ndarray) -> tuple[Surface, int]:
     """``surface`` with its outline vertices slid onto the input outline ``ring`` (k, 3, in loop
     order, running as the faces do) where that brings the chords closer to it; and how many moved."""
-    from fourdmesh.mesh.surface import Surface
-
     v, f = surface.vertices.copy(), surface.faces
     loop = Topology(f, len(v)).boundary_loops()[0]
     # A dense input's outline has a hundred points per chord; every few of them (16 per chord)

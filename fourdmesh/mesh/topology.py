@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh.surface import Surface
 
 
 def check_arrays(where: str, v: np.ndarray, f: np.ndarray) -> None:

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
 
 ONE_PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "simulation.json", "predicted.obj")
 PIECE_FILES = ("pattern.gcode", "pattern.json", "preview.svg", "report.txt", "report.json", "simulation.json",
