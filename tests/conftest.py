@@ -17,6 +17,7 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.hookimpl(optionalhook=True)  # xdist's hook: without xdist (-p no:xdist) it is not an error
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the README's command): a worker per core and as many again, up to 4 more.
 
