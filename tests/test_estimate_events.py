@@ -84,6 +84,19 @@ def test_stops_inside_the_arrays_equal_flush_and_dwell_bit_for_bit(profile, seed
     assert sorted(batch.checkpoints) == sorted(one.checkpoints)
 
 
+def program_inputs(steps) -> tuple[np.ndarray, list]:
+    """``Machine.program``'s arguments for ``(code, words)`` steps: the G1 words as rows, the
+    other commands as ``(moves before it, code, words)`` events."""
+    words = np.array([[p.get(c, math.nan) for c in COLUMNS] for code, p in steps if code == "G1"])
+    events, k = [], 0
+    for code, p in steps:
+        if code == "G1":
+            k += 1
+        else:
+            events.append((k, code, p))
+    return words.reshape(-1, len(COLUMNS)), events
+
+
 def random_program(rng: random.Random, n: int) -> list:
     steps = []
     for _ in range(n):
@@ -107,14 +120,7 @@ def test_machine_program_follows_the_commands_as_move_and_apply_do(known):
     for _ in range(150):
         steps = random_program(rng, rng.randint(0, 40))
         one, many = Machine(known=known), Machine(known=known)
-        words = np.array([[p.get(c, math.nan) for c in COLUMNS] for code, p in steps if code == "G1"]).reshape(-1, 8)
-        events, k = [], 0
-        for code, p in steps:
-            if code == "G1":
-                k += 1
-            else:
-                events.append((k, code, p))
-        run = many.program(words, events)
+        run = many.program(*program_inputs(steps))
         k = 0
         for code, p in steps:
             if code != "G1":

@@ -13,8 +13,8 @@ import math
 import random
 import re
 
-import numpy as np
 import pytest
+from test_estimate_events import jerk_profile
 
 from fourdmesh.errors import GcodeError
 from fourdmesh.fabrication.estimate import (AMBIENT_C, BED_HEAT_C_PER_S, DEFAULT_FEED_MM_MIN, HOTEND_HEAT_C_PER_S,
@@ -28,12 +28,6 @@ from fourdmesh.profile import load_profile
 @pytest.fixture(scope="module")
 def profile():
     return load_profile("stacker_s4")
-
-
-def jerk_profile(profile):
-    jerk = profile.motion.max_feedrate_mm_s.model_copy(update={"x": 10, "y": 10, "z": 0.4, "e": 5})
-    return profile.model_copy(update={"motion": profile.motion.model_copy(
-        update={"junction_deviation_mm": None, "jerk_mm_s": jerk})})
 
 
 # -- the one-line-at-a-time reader ---------------------------------------------------------

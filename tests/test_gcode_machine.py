@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_estimate_events import program_inputs
 
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, scan_safety
@@ -185,15 +186,7 @@ def test_program_with_g92_e_resets_in_absolute_e_follows_move_and_apply(seed):
         else:
             steps.append(("G1", {a: round(rng.uniform(0, 50), 4) for a in rng.sample("XYEF", rng.randint(0, 3))}))
     one, many = Machine(), Machine()
-    moves = [p for code, p in steps if code == "G1"]
-    words = np.array([[p.get(c, math.nan) for c in COLUMNS] for p in moves]).reshape(-1, len(COLUMNS))
-    events, k = [], 0
-    for code, p in steps:
-        if code == "G1":
-            k += 1
-        else:
-            events.append((k, code, p))
-    run = many.program(words, events)
+    run = many.program(*program_inputs(steps))
     k = 0
     for code, p in steps:
         if code != "G1":
