@@ -399,18 +399,19 @@ def test_odd_stl_files_fall_back_to_trimesh_or_one_line(tmp_path):
 
 
 def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
-    from fourdmesh.mesh.decimation import _collapse_short_edges, _min_angle
+    from fourdmesh.mesh.decimation import _collapse_short_edges
+    from fourdmesh.mesh.outline import min_angle_rad
 
     plate = samples.plane(100.0, 4)  # 25 mm grid, corners at (+-50, +-50)
     v = plate.vertices.copy()
     corner = int(np.argmin(v[:, 0] + v[:, 1]))  # (-50, -50)
     nxt = int(np.argmin(np.linalg.norm(v - [-25.0, -50.0, 0.0], axis=1)))
     v[nxt] = [-47.0, -50.0, 0.0]  # a boundary vertex 3 mm from the corner: a sliver beside it
-    before = _min_angle(v, plate.faces)
+    before = min_angle_rad(v, plate.faces)
     v2, f2, n = _collapse_short_edges(v, plate.faces, 0.3 * 25.0)
     assert n >= 1
     check_open_disk(Surface(v2, f2))
-    assert _min_angle(v2, f2) > before
+    assert min_angle_rad(v2, f2) > before
     assert np.linalg.norm(v2 - [-50.0, -50.0, 0.0], axis=1).min() < 1e-12  # the corner stayed put
     lengths = np.linalg.norm(np.diff(v2[Topology(f2, len(v2)).edges], axis=1)[:, 0], axis=1)
     assert lengths.min() > 0.3 * 25.0

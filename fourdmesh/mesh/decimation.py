@@ -144,7 +144,7 @@ def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
     v, f, collapsed = _collapse_short_edges(v, f, _SHORT_EDGE * length)
     out = Surface(v, f, source)
     check_open_disk(out)
-    return np.degrees(_min_angle(v, f)), out, remeshed, collapsed
+    return np.degrees(min_angle_rad(v, f)), out, remeshed, collapsed
 
 
 # `design` decimates the same input several times (it tries longer beams until the actuators
@@ -179,8 +179,7 @@ def prepare_decimation(surface: Surface) -> DecimationInput:
     """Check ``surface`` once and measure it, for several :func:`decimate` calls on it."""
     check_open_disk(surface)
     loop = Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
-    p = surface.vertices[loop]
-    return DecimationInput(surface, surface_area_mm2(surface), np.stack([p, np.roll(p, -1, axis=0)], axis=1), loop=loop)
+    return DecimationInput(surface, surface_area_mm2(surface), _loop_segments(surface.vertices, loop), loop=loop)
 
 
 def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tuple[Surface, int | None]:
@@ -302,8 +301,11 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
 
 def _boundary_polyline(surface: Surface) -> np.ndarray:
     """(k, 2, 3) segments of the boundary (one disk: one loop)."""
-    loop = Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
-    p = surface.vertices[loop]
+    return _loop_segments(surface.vertices, Topology(surface.faces, len(surface.vertices)).boundary_loops()[0])
+
+
+def _loop_segments(vertices: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    p = vertices[loop]
     return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
 
 
@@ -399,7 +401,7 @@ def _try_collapse(v, f, a, b, on_boundary, boundary_edge: bool):
     before_n, after_n = _normals(v, f[keep]), _normals(new_v, new_faces)
     if not np.isfinite(after_n).all() or ((before_n * after_n).sum(axis=1) < 0.2).any():
         return None
-    if _min_angle(new_v, new_faces) <= _min_angle(v, f[around]):
+    if min_angle_rad(new_v, new_faces) <= min_angle_rad(v, f[around]):
         return None
     out = f.copy()
     out[keep] = new_faces
@@ -410,10 +412,6 @@ def _normals(v, f):
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     with np.errstate(invalid="ignore", divide="ignore"):
         return n / np.linalg.norm(n, axis=1)[:, None]
-
-
-def _min_angle(v, f) -> float:
-    return min_angle_rad(v, f)
 
 
 def _corner_angle(v, f, x) -> float:
