@@ -52,18 +52,14 @@ def estimate_and_warnings(path, profile):
     tokenising of it: each chunk the safety scan reads (:func:`scan_chunks`: every code's words)
     goes to the scan's tally first, then to the estimator (which ignores the codes it does not
     follow). The same results as the two apart (tests/test_safety_vector.py)."""
-    from ..errors import GcodeError
-    from ..fabrication.estimate import EstimateStream
+    from ..fabrication.estimate import EstimateStream, file_errors
     from ..fabrication.safety import SafetyTally, open_gcode_text, scan_chunks
 
     stream, tally = EstimateStream(profile, source=str(path)), SafetyTally(profile)
-    try:
+    with file_errors(path):  # as estimate_file says them
         with open_gcode_text(path, binary=True) as fh:
             for chunk in scan_chunks(fh):
                 tally.chunk(chunk)  # before the estimator writes its moves into the chunk's arrays
                 stream.chunk(chunk)
         est = stream.finish()
-    except GcodeError as exc:  # as estimate_file says it
-        msg = str(exc)
-        raise GcodeError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
     return est, tally.warnings()

@@ -30,6 +30,7 @@ the text, so the result is the one :func:`estimate_lines` gives on the text.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 from typing import Iterable
@@ -95,20 +96,6 @@ class _Heaters:
     def __init__(self):
         self.state = {"hotend": [AMBIENT_C, AMBIENT_C, 0.0], "bed": [AMBIENT_C, AMBIENT_C, 0.0]}  # temp, target, since
         self.rate = {"hotend": HOTEND_HEAT_C_PER_S, "bed": BED_HEAT_C_PER_S}
-
-    def _temp(self, name: str, now: float) -> float:
-        temp, target, since = self.state[name]
-        step = self.rate[name] * max(0.0, now - since)
-        return min(target, temp + step) if target >= temp else max(target, temp - step)
-
-    def set(self, name: str, target: float, now: float) -> None:
-        self.state[name] = [self._temp(name, now), target, now]
-
-    def wait(self, name: str, target: float, now: float) -> float:
-        """Seconds an M109/M190 waits from ``now``; heating only (cooling waits are not modelled)."""
-        self.set(name, target, now)
-        temp = self.state[name][0]
-        return max(0.0, target - temp) / self.rate[name]
 
 
 _K = {c: code_key(c) for c in (*_FOLLOWED, *_IN_RUN)}
@@ -335,7 +322,7 @@ class _Reader:
     def _heat_resolved(self) -> None:
         """Heater commands whose time the planner knows now, in order (each wait delays the next).
 
-        _Heaters.set and .wait inlined: a file may set a temperature every few lines."""
+        The ramps are followed in one loop: a file may set a temperature every few lines."""
         times = self.planner.clock_times
         state, rate = self.heaters.state, self.heaters.rate
         hotend, sets = (_K["M104"], _K["M109"]), (_K["M104"], _K["M140"])
@@ -488,9 +475,15 @@ class EstimateStream:
 
 def estimate_file(path, profile, **kw) -> Estimate:
     """:func:`estimate_lines` over a file, streamed (constant memory)."""
+    with file_errors(path), open_gcode_text(path, binary=True) as fh:
+        return estimate_lines(fh, profile, source=str(path), **kw)
+
+
+@contextlib.contextmanager
+def file_errors(path):
+    """A :class:`GcodeError` raised inside says which file, once, at its start."""
     try:
-        with open_gcode_text(path, binary=True) as fh:
-            return estimate_lines(fh, profile, source=str(path), **kw)
+        yield
     except GcodeError as exc:
         msg = str(exc)
         raise GcodeError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None

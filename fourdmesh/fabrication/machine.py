@@ -115,64 +115,25 @@ class Machine:
             deltas.append(delta)
         return deltas[0], deltas[1], deltas[2], deltas[3]
 
-    def run(self, words: np.ndarray, resets=()) -> "Run":
-        """Follow a run of moves given as word rows (:data:`COLUMNS`, NaN: no such word).
-
-        ``resets``: ``(p, G92 words)`` -- a G92 after the first ``p`` moves, in order (the
-        estimator's shortcut for slicers' per-layer ``G92 E0``; it does not interrupt the run).
-        """
-        s = self.scale
-        n = len(words)
-        run = Run({}, {}, None, {}, s)
+    def run(self, words: np.ndarray) -> "Run":
+        """Follow a run of moves given as word rows (:data:`COLUMNS`, NaN: no such word), in
+        the modes in force (no modal command among them: :meth:`program`)."""
+        run = Run({}, {}, None, {}, self.scale)
         for k, axis in enumerate(AXES):
-            v = words[:, k] * s if s != 1.0 else words[:, k]
-            absolute = self.absolute_e if axis == "E" else self.absolute
-            cuts = [(p, g[axis] * s) for p, g in resets if axis in g and math.isfinite(g[axis])]
-            start = self.pos[axis]
-            if absolute:
-                if cuts:  # a G92 is an absolute position with no motion: a row, then dropped
-                    at = [p for p, _ in cuts]
-                    a = _fill_forward(np.concatenate([[start], np.insert(v, at, [c for _, c in cuts])]))
-                    rows = np.ones(len(a) - 1, bool)
-                    rows[np.asarray(at) + np.arange(len(at))] = False
-                    run.after[axis], run.delta[axis] = a[1:][rows], np.diff(a)[rows]
-                    before = a[:-1][~rows]
-                else:
-                    a = _fill_forward(np.concatenate([[start], v]))
-                    run.after[axis], run.delta[axis] = a[1:], np.diff(a)
-                end = float(a[-1])
-            else:
-                step = np.where(np.isnan(v), 0.0, v)
-                afters, deltas, before, prev = [], [], [], 0
-                for p, c in cuts + [(n, None)]:  # sums restart at each G92, as the printer's
-                    a = np.cumsum(np.concatenate([[start], step[prev:p]]))
-                    afters.append(a[1:])
-                    deltas.append(step[prev:p])  # a relative move moves by its word, whatever the sum
-                    if c is not None:
-                        before.append(a[-1])
-                    start, prev = (a[-1] if c is None else c), p
-                run.after[axis] = np.concatenate(afters) if len(afters) > 1 else afters[0]
-                run.delta[axis] = np.concatenate(deltas) if len(deltas) > 1 else deltas[0]
-                end = float(start)
-            if axis != "E":
-                seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(n, bool)
-                run.known[axis] = seen | self.known[axis]
-                if n:
-                    self.known[axis] = bool(run.known[axis][-1])
-                if cuts and self.known[axis]:
-                    for (_, c), b in zip(cuts, np.asarray(before).tolist()):
-                        self.offset[axis] += b - c
-            self.pos[axis] = end
-        f = words[:, 4]
-        f = np.where(f > 0, f * s if s != 1.0 else f, np.nan)
-        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
-        if n and not math.isnan(run.feed[-1]):
-            self.feed_mm_min = float(run.feed[-1])
+            self._plain_axis(run, axis, words[:, k], self.absolute_e if axis == "E" else self.absolute, self.scale)
+        self._follow_feed(run, words, self.scale)
         return run
 
+    def _follow_feed(self, run: "Run", words: np.ndarray, scale) -> None:
+        """The feedrate at each move (mm/min; Marlin ignores F that is not positive), into ``run``."""
+        f = words[:, 4]
+        f = np.where(f > 0, f * scale, np.nan)
+        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
+        if len(words) and not math.isnan(run.feed[-1]):
+            self.feed_mm_min = float(run.feed[-1])
 
     def _plain_axis(self, run: "Run", axis: str, words: np.ndarray, absolute: bool, s: float) -> None:
-        """One axis of a run no event touches: run()'s sums, into ``run``."""
+        """One axis of a run no event touches: the positions and deltas of its moves, into ``run``."""
         v = words * s if s != 1.0 else words
         start = self.pos[axis]
         if absolute:
@@ -310,11 +271,7 @@ class Machine:
             self.pos[axis] = float(pos[-1])
         self.absolute, self.absolute_e = bool(modes[-1, 0]), bool(modes[-1, 1])
         self.scale = float(modes[-1, 2])
-        f = words[:, 4]
-        f = np.where(f > 0, f * scale, np.nan)
-        run.feed = _fill_forward(np.concatenate([[np.nan if self.feed_mm_min is None else self.feed_mm_min], f]))[1:]
-        if n and not math.isnan(run.feed[-1]):
-            self.feed_mm_min = float(run.feed[-1])
+        self._follow_feed(run, words, scale)
         return run
 
 

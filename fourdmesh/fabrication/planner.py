@@ -30,6 +30,8 @@ from typing import Iterable
 
 import numpy as np
 
+from .machine import at_or_before
+
 _MIN_PLANNER_SPEED = 0.05  # mm/s (Marlin MINIMUM_PLANNER_SPEED)
 _BATCH = 1 << 15  # blocks queued before a run: big enough that numpy's per-call cost vanishes
 _NEAR = 4  # blocks the backward pass looks at first (most chains meet a junction cap by then)
@@ -184,7 +186,7 @@ class Planner:
         cols["pad"] = np.zeros(n, bool)
         cols["dwell"] = np.zeros(n)
         if len(stop_at):  # the pads among the blocks: each block moves up by the stops before it
-            at = np.cumsum(np.bincount(stop_at, minlength=n + 1)[:n]) + np.arange(n)
+            at = at_or_before(stop_at, n) + np.arange(n)
             for k, value in (*_PAD.items(), ("pad", True), ("dwell", 0.0)):
                 col = np.full(n + len(stop_at), value, dtype=cols[k].dtype)
                 col[at] = cols[k]

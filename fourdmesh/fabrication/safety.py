@@ -16,8 +16,8 @@ import numpy as np
 
 from ..errors import GcodeError
 from .machine import MODAL_CODES, MOVE_CODES, Machine, ModalEvents
-from .tokens import (FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, chunks_of_text, code_key, key_in, parse_line,
-                     strip_line_number, tokenise_chunk)
+from .tokens import (FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, code_key, key_in, parse_line, read_program,
+                     strip_line_number)
 
 @dataclass
 class SafetyLimits:
@@ -107,11 +107,7 @@ def scan_chunks(lines: Iterable[str]):
     """The program's :class:`~fourdmesh.fabrication.tokens.Chunk` s as the scan reads them: as the
     printer runs the lines (a host log's "N5 G1 X1*71" is G1 X1, a bare "X10 Y5" a G1), so that
     the tokeniser's arrays hold nearly every line, and free text (M117 ...) not parsed."""
-    first = 0
-    for data in chunks_of_text(lines):  # read_program's loop, with the codes as keys already
-        chunk = tokenise_chunk(data, first, _SCANNED_KEYS, as_run=True)
-        first += chunk.n_lines
-        yield chunk
+    return read_program(lines, _SCANNED_KEYS, as_run=True)
 
 
 def limits_from_profile(profile) -> SafetyLimits:
@@ -411,12 +407,6 @@ def _temperature_violation(cmd: Command, limits: SafetyLimits) -> str | None:
     for temp in checked:
         if temp is not None and (math.isnan(temp) or temp > limit):
             return f"{'bed' if bed else 'hotend'} temperature {temp:g} C is above the profile's limit {limit:g} C"
-    return None
-
-
-def _out_of_bounds(axis: str, machine_mm: float, offset: float, bound: float, tol: float) -> str | None:
-    if machine_mm < -tol or machine_mm > bound + tol:
-        return f"move to {axis}{machine_mm - offset:g} leaves the build volume (0..{bound:g} mm)"
     return None
 
 

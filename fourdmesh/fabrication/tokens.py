@@ -260,7 +260,7 @@ class Chunk:
         return strip_line_number(strip_comment(self.data[start:int(self.line_ends[i])].decode("utf-8", "replace")))
 
 
-def chunks_of_text(lines) -> Iterator[bytes]:
+def _chunks_of_text(lines) -> Iterator[bytes]:
     """The program as byte chunks of whole lines, each ending in a newline."""
     read = getattr(lines, "read", None)
     if read is not None:  # a file: read big blocks, finish the last line
@@ -283,7 +283,7 @@ def chunks_of_text(lines) -> Iterator[bytes]:
 
 
 def _chunks_of_file(fh) -> Iterator[bytes]:
-    """chunks_of_text for a file, text or binary: CHUNK_BYTES characters and the rest of the
+    """_chunks_of_text for a file, text or binary: CHUNK_BYTES characters and the rest of the
     line (as a text file reads them). A binary file's bytes are not decoded, only checked to be
     UTF-8 (GcodeError if not); CR and CR LF end lines as in a text file."""
     buf, eof = b"", False
@@ -324,16 +324,17 @@ def _lf(data: bytes, eof: bool) -> bytes:
     return data[:len(data) - len(last)].replace(b"\r\n", b"\n").replace(b"\r", b"\n") + last
 
 
-def read_program(lines: Iterable[str], wanted: frozenset[str] | None = None, *, as_run: bool = False) -> Iterator[Chunk]:
+def read_program(lines: Iterable[str], wanted=None, *, as_run: bool = False) -> Iterator[Chunk]:
     """Tokenise a program (a text file, a binary file, or an iterable of lines), a chunk at a time.
 
-    ``wanted``: the codes (``"M104"``) the caller follows; lines of other G/M/T codes are
-    not parsed (``code`` -4), which saves the per-line work on M73, M117, M106 and the like.
-    ``as_run``: read lines as the printer runs them (:func:`tokenise_chunk`).
+    ``wanted``: the codes (``"M104"``, or their :func:`code_key` s sorted in an array) the caller
+    follows; lines of other G/M/T codes are not parsed (``code`` -4), which saves the per-line
+    work on M73, M117, M106 and the like. ``as_run``: read lines as the printer runs them
+    (:func:`tokenise_chunk`).
     """
     first = 0
-    keys = None if wanted is None else _code_keys(wanted)
-    for data in chunks_of_text(lines):
+    keys = None if wanted is None else wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
+    for data in _chunks_of_text(lines):
         chunk = tokenise_chunk(data, first, keys, as_run=as_run)
         first += chunk.n_lines
         yield chunk
@@ -469,8 +470,7 @@ def _command_table(code, ft, n_words, col, values, bad, whole, length, ts, nl, c
     lead = ft[todo]
     ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE)
     key = col[lead] * KEY_BASE + np.where(ok, values[lead], 0).astype(np.int64)
-    if len(_FREE_KEYS):
-        ok &= ~key_in(key, _FREE_KEYS)  # their words are text
+    ok &= ~key_in(key, _FREE_KEYS)  # their words are text
     lines, key = todo[ok], key[ok]
     if not len(lines):
         return CommandTable.empty()
