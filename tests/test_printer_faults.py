@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from fourdmesh.printer.handshake import connect
-from fourdmesh.printer.job import JobManager, JobState
+from fourdmesh.printer.events import JobState
+from fourdmesh.printer.job import JobManager
 from fourdmesh.profile import load_profile
 from test_printer_job import file_commands, write_profile
 

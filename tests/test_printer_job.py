@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 
 from fourdmesh.printer import job as jobmod
-from fourdmesh.printer.job import JobManager, JobState
+from fourdmesh.printer.events import Event, JobState
+from fourdmesh.printer.job import JobManager
+from fourdmesh.printer.resume import plan_resume
 from fourdmesh.printer.journal import load_journal, new_journal, read_job_lines
 from fourdmesh.printer.handshake import connect
 from fourdmesh.profile import load_profile
@@ -57,7 +59,7 @@ def numbered(log: list[dict]) -> list[str]:
 
 class Recorder:
     def __init__(self):
-        self.events: list[jobmod.Event] = []
+        self.events: list[Event] = []
 
     def __call__(self, event):
         self.events.append(event)
@@ -232,7 +234,7 @@ def test_firmware_reset_mid_job_fails_clearly_and_the_journal_resumes(fake_print
 
     # Resume on the same (rebooted) printer: the rest of the job, from line 1500.
     link, info = connect(printer.port, profile, restart_numbering=False)
-    plan = jobmod.plan_resume(saved, profile, printer_last_line=None, reset_seen=info.reset_seen)
+    plan = plan_resume(saved, profile, printer_last_line=None, reset_seen=info.reset_seen)
     assert plan.start.index == 1500
     resumed = JobManager(link, info, profile, gcode, journal=saved, start=plan.start)
     resumed.start()

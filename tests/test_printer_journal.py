@@ -7,7 +7,7 @@ import json
 import pytest
 
 from fourdmesh.errors import UserError
-from fourdmesh.printer.job import plan_resume, restore_lines
+from fourdmesh.printer.resume import plan_resume, restore_lines
 from fourdmesh.printer.journal import ModalState, clean_command, load_journal, new_journal, read_job_lines
 from fourdmesh.profile import load_profile
 

@@ -289,7 +289,7 @@ def test_the_turned_shrinkage_saddle_is_the_one_equilibrium_not_a_branch_choice(
     """Newton started on the target itself, and on the target saddle turned by 45 deg in the net,
     ends in the equilibrium the ramp found: the turned saddle is what the net forms, not a
     branch the ramp happened to take."""
-    from fourdmesh.simulate.morph import state_on_target
+    from fourdmesh.simulate.start import state_on_target
     from fourdmesh.simulate.newton import Problem, clamp_nodes, newton
 
     res = simulated("saddle", profile)

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from fourdmesh.printer.session import open_print
-from fourdmesh.printer.job import JobState
+from fourdmesh.printer.events import JobState
 from fourdmesh.printer.journal import read_job_lines
 from fourdmesh.profile import load_profile
 from fourdmesh.tui.dialogs import ConfirmScreen, LeaveScreen

@@ -15,8 +15,9 @@ import time
 from ..durations import clock
 from ..errors import GcodeError, PrinterError, UserError
 from ..fabrication.safety import limits_from_profile, scan_safety
-from ..printer import job as jobmod
+from ..printer.events import Event, JobState, PrinterMessage, Progress, StateChanged, Temperatures
 from ..printer.handshake import connect
+from ..printer.job import JobManager
 from ..printer.journal import load_journal
 from ..printer.link import Link
 from ..printer.session import PrintSession, open_print, open_resume
@@ -128,20 +129,20 @@ class PlainDisplay:
         self.state = ""
         self._last_len = 0
 
-    def __call__(self, event: jobmod.Event) -> None:
-        if isinstance(event, jobmod.Progress):
+    def __call__(self, event: Event) -> None:
+        if isinstance(event, Progress):
             if self.tty:
                 self._status(self._progress_text(event))
-        elif isinstance(event, jobmod.Temperatures):
+        elif isinstance(event, Temperatures):
             self.temps = _temps_text(event)
-        elif isinstance(event, jobmod.StateChanged):
+        elif isinstance(event, StateChanged):
             self.state = event.state.value
-            if event.state not in (jobmod.JobState.HEATING, jobmod.JobState.PRINTING) or event.message:
+            if event.state not in (JobState.HEATING, JobState.PRINTING) or event.message:
                 self._line(f"{event.state.value}" + (f": {event.message}" if event.message else ""))
-        elif isinstance(event, jobmod.PrinterMessage) and event.level != "info":
+        elif isinstance(event, PrinterMessage) and event.level != "info":
             self._line(f"printer {event.level}: {event.text}")
 
-    def _progress_text(self, e: jobmod.Progress) -> str:
+    def _progress_text(self, e: Progress) -> str:
         total = f"/{e.lines_total}" if e.lines_total else ""
         layers = f"/{e.layers_total}" if e.layers_total else ""
         eta = f"  ETA {clock(e.eta_s)}" if e.eta_s is not None else ""
@@ -164,7 +165,7 @@ class PlainDisplay:
         self.stream.flush()
 
 
-def _temps_text(e: jobmod.Temperatures) -> str:
+def _temps_text(e: Temperatures) -> str:
     def one(name, actual, target):
         if actual is None:
             return ""
@@ -172,7 +173,7 @@ def _temps_text(e: jobmod.Temperatures) -> str:
     return " ".join(t for t in (one("hotend", e.hotend_c, e.hotend_target_c), one("bed", e.bed_c, e.bed_target_c)) if t)
 
 
-def json_display(event: jobmod.Event) -> None:
+def json_display(event: Event) -> None:
     sys.stdout.write(json.dumps(event.to_dict()) + "\n")
     sys.stdout.flush()
 
@@ -200,14 +201,14 @@ def run_job(prepared: PrintSession, *, as_json: bool) -> int:
     return _exit_status(job)
 
 
-def _interrupted(job: jobmod.JobManager) -> None:
+def _interrupted(job: JobManager) -> None:
     if job.state.final:
         return
     print("\npausing (finishing queued moves, parking)...", file=sys.stderr)
     job.pause()
-    while job.state != jobmod.JobState.PAUSED and not job.finished.is_set():
+    while job.state != JobState.PAUSED and not job.finished.is_set():
         job.finished.wait(0.1)
-    if job.state != jobmod.JobState.PAUSED:
+    if job.state != JobState.PAUSED:
         return
     where = job.status.paused_at or {}
     pos = " ".join(f"{k[0].upper()}{v:.2f}" for k, v in where.items() if k != "e_mm")
@@ -225,11 +226,11 @@ def _interrupted(job: jobmod.JobManager) -> None:
             return
 
 
-def _exit_status(job: jobmod.JobManager) -> int:
+def _exit_status(job: JobManager) -> int:
     st = job.state
-    if st == jobmod.JobState.DONE:
+    if st == JobState.DONE:
         return 0
-    if st == jobmod.JobState.CANCELLED:
+    if st == JobState.CANCELLED:
         return 130
     journal = f" (journal: {job.journal.path})" if job.journal is not None else ""
     raise PrinterError(f"{job.status.message or st.value}{journal}")

@@ -34,14 +34,13 @@ from typing import Callable, Iterator
 
 from ..errors import PrinterError
 from . import protocol
-from .events import (Event, EtaFunction, JobState, JobStatus, OkTimeout, PrinterMessage, Progress,  # noqa: F401
-                     ResendRequested, StateChanged, Subscriber, Temperatures)
+from .events import JobState, JobStatus, OkTimeout, PrinterMessage, ResendRequested, Subscriber
 from .handshake import PrinterInfo
 from .journal import AckMark, Journal, JobLine, read_job_lines
 from .link import Link
 from .pausing import PauseControl, PauseState
 from .reporting import JobReporting
-from .resume import ResumePlan, ResumePoint, count_job, plan_resume, restore_lines  # noqa: F401
+from .resume import ResumePoint
 from .window import Outgoing, SendWindow, WindowError
 
 HISTORY_LINES = 512          # sent lines kept for Resend (Marlin asks for recent ones)

@@ -34,9 +34,8 @@ import numpy as np
 
 from .buckling import buckle, is_flat, oop_block
 from .model import RodModel
-from .newton import GTOL, RAMP_GTOL, Problem, State, clamp_node, clamp_nodes, newton  # noqa: F401
+from .newton import RAMP_GTOL, Problem, State, clamp_nodes, newton
 from .rods import matrix_to_rotvec
-from .start import state_on_target  # noqa: F401  (re-exported)
 
 
 @dataclass

@@ -14,7 +14,8 @@ from .frame import FrameModel, FrameResult, solve_frame
 from .inputs import from_pattern, read_pattern_json
 from .loadcase import LOAD_AT, SUPPORTS, choose_loads, choose_supports
 from .model import Material, PatternInput, RodModel, build_model, material_from_profile
-from .morph import DEFAULT_RAMP, MorphResult, gravity_forces, solve_morph, state_on_target
+from .morph import DEFAULT_RAMP, MorphResult, gravity_forces, solve_morph
+from .start import state_on_target
 
 FORMULATION = ("corotational Euler-Bernoulli rod elements with nodal frames (exact Hessian in "
                "exponential-map coordinates; Crisfield 1997 vol. 2 ch. 17, Battini & Pacoste 2002)")

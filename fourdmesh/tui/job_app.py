@@ -29,8 +29,9 @@ from textual.widgets import Footer, Header, ProgressBar, RichLog, Static
 
 from ..durations import clock
 from ..errors import UserError
-from ..printer.job import (Event, JobManager, JobState, OkTimeout, PrinterMessage, Progress,
-                           ResendRequested, StateChanged, Temperatures)
+from ..printer.events import (Event, JobState, OkTimeout, PrinterMessage, Progress, ResendRequested, StateChanged,
+                              Temperatures)
+from ..printer.job import JobManager
 from .dialogs import ConfirmScreen, LeaveScreen
 from .plot import spark_rows
 

@@ -28,7 +28,8 @@ from test_printer_eta import demo_like_job, eta_errors, report  # noqa: E402
 from test_printer_faults import FAULTS, run_case  # noqa: E402
 from test_printer_job import file_commands, numbered, write_gcode, write_profile  # noqa: E402
 
-from fourdmesh.printer.job import JobManager, JobState  # noqa: E402
+from fourdmesh.printer.events import JobState  # noqa: E402
+from fourdmesh.printer.job import JobManager  # noqa: E402
 from fourdmesh.printer.handshake import connect  # noqa: E402
 from fourdmesh.profile import load_profile  # noqa: E402
 
@@ -138,7 +139,9 @@ def test_bench_stream_no_planner_starvation(fake_printer_factory, tmp_path):
 
 _RSS_SCRIPT = textwrap.dedent("""
     import json, resource, sys
-    from fourdmesh.printer.job import JobManager, JobState, count_job
+    from fourdmesh.printer.events import JobState
+    from fourdmesh.printer.job import JobManager
+    from fourdmesh.printer.resume import count_job
     from fourdmesh.printer.journal import new_journal
     from fourdmesh.printer.handshake import connect
     from fourdmesh.profile import load_profile
