@@ -409,7 +409,7 @@ def test_dropped_oks_are_deterministic_for_a_seed(fake_printer_factory):
 
     (stats_a, seen_a, log_a), (stats_b, seen_b, log_b) = run(), run()
     assert stats_a["oks_dropped"] > 0
-    assert seen_a["timeouts"] == stats_a["oks_dropped"] == stats_b["oks_dropped"]
+    assert seen_a["timeouts"] == stats_a["oks_dropped"] == stats_b["oks_dropped"] == seen_b["timeouts"]
     assert seen_a["oks"] == 16 - stats_a["oks_dropped"]
     assert log_a == log_b == list(range(1, 17))
 

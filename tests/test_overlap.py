@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from fourdmesh.overlap import Background, can_fork
+from fourdmesh.overlap import Background
 
 needs_fork = pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
                                 reason="forking is off here (not Linux, or one core)")

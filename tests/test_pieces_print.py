@@ -3,8 +3,6 @@
 import io
 import json
 
-import pytest
-
 from fourdmesh.cli import main
 from fourdmesh.cli._farm import prompt_clear
 from fourdmesh.printer.farm import Farm, load_beds

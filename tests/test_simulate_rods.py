@@ -226,8 +226,9 @@ def test_derivatives_are_exact_for_stepped_elements_too():
 def test_a_cantilever_with_a_soft_root_zone_in_one_element_deflects_as_the_stepped_beam(rho, zone):
     """A porous joint zone at the clamped end, merged into one element with the passive beam:
     tip deflection P/E int (L - s)^2 / I(s) ds of the stepped beam, out of plane and in plane,
-    and the twist T/G int ds / J(s), within 0.5 % (the smeared mean compliance is off by more)."""
-    L, P, T = 30.0, 1e-3, 1e-3
+    within 0.5 % (the smeared mean compliance is off by more); the element's axial and twist stiffnesses
+    are the zones' compliances in series."""
+    L, P = 30.0, 1e-3
     pat = PatternInput(method="shrinkage", vertices=np.array([[0.0, 0.0], [L, 0.0]]), edges=np.array([[0, 1]]),
                        segments=[[Segment("joint", 0.0, zone, rho), Segment("passive", zone, L)]],
                        beam_width_mm=W, beam_height_mm=H, alpha=0.78)

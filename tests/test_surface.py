@@ -404,7 +404,6 @@ def test_short_edges_are_collapsed_only_when_that_improves_the_mesh():
 
     plate = samples.plane(100.0, 4)  # 25 mm grid, corners at (+-50, +-50)
     v = plate.vertices.copy()
-    corner = int(np.argmin(v[:, 0] + v[:, 1]))  # (-50, -50)
     nxt = int(np.argmin(np.linalg.norm(v - [-25.0, -50.0, 0.0], axis=1)))
     v[nxt] = [-47.0, -50.0, 0.0]  # a boundary vertex 3 mm from the corner: a sliver beside it
     before = min_angle_rad(v, plate.faces)
