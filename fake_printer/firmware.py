@@ -82,6 +82,10 @@ class Stats:
     corrupted_lines: int = 0
     resets: int = 0
     disconnects: int = 0
+    # Writes to the host holding several replies (a real USB printer packs them alike), and those
+    # in which a Resend follows oks of earlier lines: the host must read them as one batch.
+    writes_of_several_replies: int = 0
+    writes_with_oks_then_resend: int = 0
     hung: bool = False
     halted: bool = False
     last_line: int = 0
@@ -177,6 +181,11 @@ class Firmware(LinesMixin, CommandsMixin, FaultsMixin):
     def take_output(self) -> bytes:
         if not self._out:
             return b""
+        if len(self._out) > 1:
+            self.stats.writes_of_several_replies += 1
+            first_resend = next((i for i, line in enumerate(self._out) if line.startswith("Resend")), 0)
+            if any(line.startswith("ok") for line in self._out[:first_resend]):
+                self.stats.writes_with_oks_then_resend += 1
         data = "".join(line + "\n" for line in self._out).encode("latin-1", "replace")
         self._out.clear()
         return data

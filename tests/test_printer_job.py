@@ -107,6 +107,9 @@ def test_ten_thousand_lines_over_a_bad_link_run_exactly_once_in_order(fake_print
     assert stats["duplicates_ignored"] == 0          # never sent a line twice for one request
     assert job.status.resends == stats["checksum_errors"]
     assert len(rec.of("resend")) == job.status.resends
+    # The job thread takes each read's replies as one batch: here dozens of reads held oks of
+    # earlier lines and then a Resend (`ok ok Error Resend: n ok`), and none lost or repeated a line.
+    assert stats["writes_with_oks_then_resend"] >= 10 and stats["writes_of_several_replies"] > 1000
     assert rec.of("temperatures"), "temperatures reported"
     assert rec.of("progress")[-1].lines_acked == len(file_commands(gcode))
 
