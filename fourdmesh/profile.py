@@ -64,6 +64,8 @@ class Connection(_Strict):
     ok_timeout_s: float = Field(5.0, gt=0, description="no reply for this long: poke with M105")
     busy_timeout_s: float = Field(120.0, gt=0, description="blocking command (M109, G28) may take this long")
     reset_on_open: bool = Field(True, description="opening the port resets the board (DTR)")
+    max_line_chars: int = Field(95, ge=20, description="longest line the firmware reads whole, N and checksum "
+                                "included (Marlin: MAX_CMD_SIZE - 1)")
 
 
 class Volume(_Strict):

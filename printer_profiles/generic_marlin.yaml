@@ -11,6 +11,7 @@ connection:
   ok_timeout_s: 5
   busy_timeout_s: 300
   reset_on_open: true
+  max_line_chars: 95          # Marlin MAX_CMD_SIZE - 1: longer lines are refused before sending
 build_volume: {x_mm: 220, y_mm: 220, z_mm: 250}
 bed_margin_mm: 5
 nozzle_diameter_mm: 0.4

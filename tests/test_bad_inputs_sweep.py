@@ -43,7 +43,9 @@ def corpus(tmp_path_factory):
         "g20.gcode": b"G20\nG90\nG28\nG1 X30 Y1 F100\n",  # 762 mm: issue 13's inch job
         "nan.gcode": b"G21\nG90\nG28\nG1 Xnan Y10 F3000\n", "inf.gcode": b"G21\nG90\nG28\nG1 Xinf Y10 F3000\n",
         "relative.gcode": b"G21\nG28\nG91\n" + b"G1 X100\n" * 10, "zhuge.gcode": b"G21\nG90\nG28\nG1 Z10000\n",
-        "g92.gcode": b"G21\nG90\nG28\nG92 X-600\nG1 X10\n", "ok.gcode": b"G21\nG90\nM104 S200\nG28\nG1 X10 Y10 F3000\n",
+        "g92.gcode": b"G21\nG90\nG28\nG92 X-600\nG1 X10\n",
+        # Marlin reads 95 characters of a line: this one would be asked for again for ever
+        "longline.gcode": b"G21\nG90\nG28\nM117 " + b"too long a message " * 6 + b"\nG1 X10\n", "ok.gcode": b"G21\nG90\nM104 S200\nG28\nG1 X10 Y10 F3000\n",
         "empty.yaml": b"", "garbage.yaml": rnd[:300], "bad.yaml": b"name: [unclosed\n", "list.yaml": b"- a\n- b\n",
         "wrongkeys.yaml": b"foo: 1\nbar: 2\n",
         "journal_garbage.json": rnd[:400], "journal_empty.json": b"", "journal_list.json": b"[1,2,3]",
@@ -133,6 +135,8 @@ CASES = [
     ("print-relative", ["print", "{d}/relative.gcode", "--port", "fake"], "leaves the build volume"),
     ("print-z", ["print", "{d}/zhuge.gcode", "--port", "fake"], "leaves the build volume"),
     ("print-g92", ["print", "{d}/g92.gcode", "--port", "fake"], "leaves the build volume"),
+    ("print-long-line", ["print", "{d}/longline.gcode", "--port", "fake"], "longline.gcode:4: this line is 124 characters"),
+    ("send-long-line", ["send", "M117 " + "x" * 100, "--port", "fake"], "longer than the 95"),
     ("print-no-such-port", ["print", "{d}/ok.gcode", "--port", "/dev/fourdmesh-no-such-tty"], "no such port"),
     ("print-profile", ["print", "{d}/ok.gcode", "--port", "fake", "--profile", "{d}/bad.yaml"], "YAML"),
     # resume, send

@@ -273,6 +273,11 @@ def _run_tui(name: str, args) -> int:
 
 def run_send(args) -> int:
     profile = load_profile(args.profile)
+    limit = profile.connection.max_line_chars
+    for k, command in enumerate(args.commands, 1):
+        if len(command) > limit:
+            raise GcodeError(f"command {k}: {len(command)} characters, longer than the {limit} the firmware "
+                             f"reads ({command[:37]}...); it would be cut short: shorten it")
     if not args.force:
         for violation in scan_safety(args.commands, limits_from_profile(profile), max_violations=1):
             raise GcodeError(f"command {violation.line_no}: {violation.problem} ({violation.text}); "

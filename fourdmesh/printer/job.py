@@ -79,6 +79,7 @@ class JobManager(PauseControl, JobReporting):
                                  max_lines=1 if ping_pong else conn.command_buffer,
                                  history_lines=HISTORY_LINES, number_all=number_all,
                                  max_stall_s=conn.ok_timeout_s, next_n=first_n)
+        self._max_line_chars = conn.max_line_chars
         self.status = JobStatus(lines_total=lines_total)
         self.layers_total = layers_total
         self._subscribers: list[Subscriber] = []
@@ -288,6 +289,8 @@ class JobManager(PauseControl, JobReporting):
                 if item is None:
                     self._maybe_finish()
                     return
+                if len(item.text) > self._max_line_chars - 5 and self._too_long(item):
+                    return
                 data = win.offer(item, now)
                 if data is None:
                     return
@@ -305,6 +308,16 @@ class JobManager(PauseControl, JobReporting):
             data = b"".join(out)
             if data:
                 self.link.write(data)
+
+    def _too_long(self, item: Outgoing) -> bool:
+        """Fail at a line the firmware would cut short and ask for again for ever (the pre-send
+        check refuses most such files; this one also sees the numbers host lines took)."""
+        chars = len(self.window.frame(item)) - 1
+        if chars <= self._max_line_chars:
+            return False
+        self._fail(f"{self.gcode_path}:{item.payload.file_line}: this line is {chars} characters as sent, longer "
+                   f"than the {self._max_line_chars} the firmware reads; shorten it, then resume from the journal")
+        return True
 
     def _peek_job_line(self) -> Outgoing | None:
         if self._peeked is None and not self._source_done:

@@ -27,6 +27,7 @@ from .events import JobState
 from .handshake import ask_last_line, connect
 from .job import JobManager
 from .journal import Journal, default_journal_path, file_sha256, load_journal, new_journal, read_job_lines
+from .linelength import check_line_lengths
 from .link import Link
 from .resume import count_job, plan_resume
 
@@ -67,6 +68,7 @@ def check_sendable(path, profile, *, force: bool = False) -> None:
     if next(iter(read_job_lines(path)), None) is None:
         raise UserError(f"{path}: no commands to send (the file is empty or only comments); "
                         f"nothing was sent and the port was not opened")
+    check_line_lengths(path, profile.connection.max_line_chars)
 
 
 def open_print(path, *, port: str, profile=None, baud: int | None = None, fake_args="",
