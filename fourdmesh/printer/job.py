@@ -316,7 +316,7 @@ class JobManager(PauseControl, JobReporting):
         if chars <= self._max_line_chars:
             return False
         self._fail(f"{self.gcode_path}:{item.payload.file_line}: this line is {chars} characters as sent, longer "
-                   f"than the {self._max_line_chars} the firmware reads; shorten it, then resume from the journal")
+                   f"than the {self._max_line_chars} the firmware reads (it would be resent for ever): shorten it")
         return True
 
     def _peek_job_line(self) -> Outgoing | None:
