@@ -368,8 +368,8 @@ def _shrinkage_front(surface, options, profile, st, info):
                 laid, layout = budget_layout(flatten_shrinkage(mesh), mesh.faces, cal.alpha, options.beam_width_mm,
                                              profile)
                 flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
-            with st.stage("actuate"):
-                pattern = actuate_with_calibration(flat, cal, options, profile)
+            with st.stage("actuate"):  # the figures only: the chosen try's blocks are cut after the search
+                pattern = actuate_with_calibration(flat, cal, options, profile, blocks=False)
             with st.stage("fidelity"):  # what the design waits for it
                 fid = fidelity.result()
         return pattern, dec, turn, mesh, layout, fid
@@ -382,7 +382,9 @@ def _shrinkage_front(surface, options, profile, st, info):
     finer = [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
     out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
                                        diagonal_mm=diagonal_mm(surface.vertices), given=not auto, finer=finer)
-    pattern, dec, info["turned_on_bed_rad"], _, layout, _ = out
+    light, dec, info["turned_on_bed_rad"], _, layout, _ = out
+    with st.stage("actuate"):
+        pattern = actuate_with_calibration(light.flat, cal, options, profile)
     info["decimate"] = dec.as_report()
     flat = pattern.flat
     info["flatten"] = flat.info.as_report()  # flat.info: the flattening's ShrinkageStats
@@ -395,13 +397,14 @@ def _shrinkage_front(surface, options, profile, st, info):
     return flat, cal, pattern, verdict
 
 
-def actuate_with_calibration(flat, cal, options, profile) -> Pattern:
-    """Shrinkage actuators for ``flat`` with the calibration's alpha; its source and warnings on the pattern."""
+def actuate_with_calibration(flat, cal, options, profile, *, blocks: bool = True) -> Pattern:
+    """Shrinkage actuators for ``flat`` with the calibration's alpha; its source and warnings on the pattern.
+    ``blocks`` False: the per-edge figures only (``actuate_shrinkage``'s)."""
     from .pattern.actuate import actuate_shrinkage
 
     pattern = actuate_shrinkage(flat, alpha=cal.alpha, layer_height_mm=cal.layer_height_mm,
                                 beam_width_mm=options.beam_width_mm, beam_height_mm=options.beam_height_mm,
-                                profile=profile)
+                                profile=profile, blocks=blocks)
     pattern.params.update(source=cal.source, calibrated=cal.calibrated)
     pattern.notes.extend(getattr(cal, "warnings", ()))
     return pattern

@@ -161,8 +161,14 @@ def _order_along(blocks: list[Block], p0, u) -> list[Block]:
 # -- shrinkage ----------------------------------------------------------------------
 
 def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, beam_width_mm: float,
-                      beam_height_mm: float, profile) -> Pattern:
-    """Shrinkage actuators on every edge of a flat mesh (paper, Eq. for l)."""
+                      beam_height_mm: float, profile, blocks: bool = True) -> Pattern:
+    """Shrinkage actuators on every edge of a flat mesh (paper, Eq. for l).
+
+    ``blocks`` False leaves ``Pattern.blocks`` empty and gives every other field as with them:
+    the per-edge figures (lengths, feasibility) are all a density search needs to judge a try,
+    and cutting each beam into blocks is most of this function's time. The same call with
+    blocks then gives the same figures.
+    """
     if not 0.0 < alpha < 1.0:
         from ..errors import UserError
 
@@ -171,20 +177,20 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
     p0, u, l0 = _edge_frames(flat)
     l1 = np.asarray(flat.target_length_mm, dtype=float)
     act = np.maximum(l0 - l1, 0.0) / (1.0 - alpha)
-    geo, room = beam_room(flat, beam_width_mm, profile)
+    geo, room = beam_room(flat, beam_width_mm, profile, blocks=blocks)
     p_end = passive_end_mm(profile)
     required = l0 - l1
     available = (1.0 - alpha) * room
     stub = stub_edges(flat, beam_width_mm)
     feasible = ((required <= available + 1e-9) & (l1 > 0)) | stub
     act[stub] = 0.0  # nothing is printed there
-    blocks: list[Block] = []
-    for e in range(len(flat.edges)):
+    out: list[Block] = []
+    for e in range(len(flat.edges) if blocks else 0):
         beam, act_poly = segment_beam(e, p0[e], u[e], geo.regions[e], act[e], beam_width_mm, (0, n), p_end)
         if act_poly is not None:
             beam.append(Block(BlockKind.ACTUATOR, act_poly, (0, n), math.atan2(u[e, 1], u[e, 0]), 1.0, e))
-        blocks.extend(_order_along(beam, p0[e], u[e]))
-    blocks.extend(vertex_blocks(geo, n, profile.process.joint_density, flat))
+        out.extend(_order_along(beam, p0[e], u[e]))
+    out.extend(vertex_blocks(geo, n, profile.process.joint_density, flat))
     notes = []
     with np.errstate(divide="ignore", invalid="ignore"):
         worst = float(np.max(l0 / l1, initial=1.0))
@@ -197,7 +203,7 @@ def actuate_shrinkage(flat: FlatMesh, *, alpha: float, layer_height_mm: float, b
         notes.append(f"{len(grow)} edges are shorter flat than on the surface: shrinkage cannot lengthen them")
     notes.extend(_stub_note(stub, beam_width_mm))
     return Pattern(
-        flat=flat, blocks=blocks, beam_width_mm=beam_width_mm, beam_height_mm=beam_height_mm,
+        flat=flat, blocks=out, beam_width_mm=beam_width_mm, beam_height_mm=beam_height_mm,
         layer_height_mm=layer_height_mm, n_layers=n, actuator_length_mm=act,
         required_mm=required, available_mm=available, feasible=feasible,
         params={"method": "shrinkage", "alpha": alpha, "layer_height_mm": layer_height_mm,
