@@ -205,3 +205,76 @@ def test_the_estimate_verb_reads_once_what_estimate_and_scan_read_apart(tmp_path
     with pytest.raises(GcodeError) as together:
         estimate_and_warnings(bad, profile)
     assert str(together.value) == str(apart.value) and "line 501" in str(apart.value)
+
+
+def _verb_program(rng, n):
+    """_program without the moves the estimator refuses, with bare lines that move the scan's
+    nozzle and not the estimator's ("I5 X300": the estimator follows a bare line only when it
+    starts with a move word and all its numbers are there), M201 cuts and layer comments."""
+    out = [ln for ln in _program(rng, n) if ln not in ("G1 X", "G1 Y Z3", "G1 Y" + "9" * 400)]
+    for _ in range(n // 40):
+        x, y = _coord(rng, 220), _coord(rng, 200)
+        out.insert(rng.randrange(len(out)), rng.choice([
+            f"I5 X{x}", f"J2 Y{y} X{x}", f"X{x} E", "M201 X500", "M201 X800", ";LAYER_CHANGE",
+            "G1 X10 Y10 F3000", "M204 S800", "G4 P20", "G91", f"G1 X{rng.uniform(-9, 9):.2f}", "G90"]))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_verb_scan_on_the_estimators_run_warns_as_the_scan_alone(tmp_path, monkeypatch, seed):
+    """The verb's scan takes its positions from the estimator's machine run where it would follow
+    the same moves from the same state, and runs its own machine where not: over many chunks
+    (the state carried on, lost to a bare line the estimator skips, found again), the same
+    warnings as the scan alone and the same estimate as estimate_file; and a file of plain
+    moves and modes never needs the scan's own run."""
+    from fourdmesh.cli.estimate import estimate_and_warnings
+    from fourdmesh.fabrication import tokens
+    from fourdmesh.fabrication.estimate import estimate_file
+    from fourdmesh.fabrication.safety import safety_warnings, scan_safety
+    from fourdmesh.profile import load_profile
+
+    own = []
+    real = safety._own_run
+    monkeypatch.setattr(safety, "_own_run", lambda *a: own.append(1) or real(*a))
+    monkeypatch.setattr(tokens, "CHUNK_BYTES", 1500 + 500 * seed)
+    profile = load_profile("stacker_s4")
+    lines = _verb_program(random.Random(40 + seed), 3000)
+    path = tmp_path / "p.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    est, warnings = estimate_and_warnings(path, profile)
+    chunks = len(own)
+    assert est == estimate_file(path, profile)
+    alone = safety_warnings(lines, profile)
+    assert warnings == alone and len(warnings) >= 4
+    # Every violation of the scan alone, against the line-at-a-time reference, on these lines too.
+    got = [(v.line_no, v.text, v.problem) for v in scan_safety(lines, safety.limits_from_profile(profile),
+                                                                max_violations=math.inf)]
+    assert_same(got, _reference(lines, safety.limits_from_profile(profile)))
+    with open(path, "rb") as fh:
+        n_chunks = sum(1 for _ in tokens.read_program(fh))
+    assert 0 < chunks < n_chunks  # some chunks on the estimator's run, some on the scan's own
+    del own[:]
+    plain = [ln for ln in lines if ln[:2] in ("G0", "G1", "G9", "G2", "G3", "M1") or ln.startswith(("G28", "M8"))]
+    path.write_text("\n".join(plain) + "\n")
+    est, warnings = estimate_and_warnings(path, profile)
+    assert not own  # the estimator's run every time
+    assert warnings == safety_warnings(plain, profile) and len(warnings) >= 2
+
+
+def test_the_verb_scan_follows_its_own_nozzle_once_it_has_left_the_estimators(tmp_path, monkeypatch):
+    """A bare "I5 X510" moves the scan's nozzle (the estimator skips the line): the relative move
+    two chunks later leaves the volume for the scan alone, and so for the verb."""
+    from fourdmesh.cli.estimate import estimate_and_warnings
+    from fourdmesh.fabrication import tokens
+    from fourdmesh.fabrication.safety import safety_warnings
+    from fourdmesh.profile import load_profile
+
+    monkeypatch.setattr(tokens, "CHUNK_BYTES", 1000)
+    profile = load_profile("stacker_s4")
+    pad = ["; " + "padding " * 10] * 20  # a chunk and more of comments
+    lines = ["G28", "G90", "G1 X100 Y100", "I5 X510", *pad, "G1 Y50", *pad, "G91", "G1 X20", "G90", "G1 X10 Y10"]
+    path = tmp_path / "p.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    alone = safety_warnings(lines, profile)
+    assert len(alone) == 1 and f"line {lines.index('G1 X20') + 1}: move to X530" in alone[0]
+    assert estimate_and_warnings(path, profile)[1] == alone

@@ -50,8 +50,9 @@ def run(args) -> int:
 def estimate_and_warnings(path, profile):
     """``estimate_file(path, profile)`` and ``safety_warnings`` of the file, from one reading and
     tokenising of it: each chunk the safety scan reads (:func:`scan_chunks`: every code's words)
-    goes to the scan's tally first, then to the estimator (which ignores the codes it does not
-    follow). The same results as the two apart (tests/test_safety_vector.py)."""
+    goes to the estimator (which ignores the codes it does not follow), then to the scan's tally,
+    which takes the positions from the estimator's machine run. The same results as the two apart
+    (tests/test_safety_vector.py)."""
     from ..fabrication.estimate import EstimateStream, file_errors
     from ..fabrication.safety import SafetyTally, open_gcode_text, scan_chunks
 
@@ -59,7 +60,6 @@ def estimate_and_warnings(path, profile):
     with file_errors(path):  # as estimate_file says them
         with open_gcode_text(path, binary=True) as fh:
             for chunk in scan_chunks(fh):
-                tally.chunk(chunk)  # before the estimator writes its moves into the chunk's arrays
-                stream.chunk(chunk)
+                tally.chunk(chunk, stream.chunk(chunk, share=True))  # one machine run for both
         est = stream.finish()
     return est, tally.warnings()

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..errors import GcodeError
 from .safety import open_gcode_text, quoted
-from .machine import AXES, MODAL_CODES, MOVE_CODES, Machine, ModalEvents, at_or_before
+from .machine import MOVE_CODES, ChunkRun, Machine, ModalEvents, at_or_before, joined_runs
 from .tokens import (CHUNK_LINES, COLUMNS, LETTERS, Chunk, CommandTable, code_key, key_in, parse_line, read_program,
                      strip_line_number)
 from .planner import MotionLimits, Planner
@@ -101,13 +101,10 @@ class _Heaters:
 _K = {c: code_key(c) for c in (*_FOLLOWED, *_IN_RUN)}
 _MOVE_KEYS = (_K["G0"], _K["G3"])
 _EVENT_KEYS = np.array(sorted(v for c, v in _K.items() if c not in MOVE_CODES), np.int64)
-_MODE_KEYS = np.array([_K[c] for c in MODAL_CODES], np.int64)
 _STOP_KEYS = np.array(sorted(_K[c] for c in ("G4", "M400", "G28", "G29", "M109", "M190")), np.int64)
 _HEAT_KEYS = np.array(sorted(_K[c] for c in ("M104", "M140", "M109", "M190")), np.int64)
 _SETTING_KEYS = np.array(sorted(_K[c] for c in _SETTINGS), np.int64)
 _COL = {c: LETTERS.index(c) for c in LETTERS}
-_MODE_ORDER = np.argsort(_MODE_KEYS)  # a mode key's rank among the sorted keys -> its MODAL_CODES index
-_MODE_SORTED = _MODE_KEYS[_MODE_ORDER]
 
 
 class _Reader:
@@ -122,7 +119,11 @@ class _Reader:
     def __init__(self, profile, window: int | None):
         self.limits = MotionLimits.from_profile(profile)
         self.planner = Planner(self.limits, window or profile.motion.planner_moves)
-        self.machine = Machine()
+        # Known-ness and offsets as the safety scan follows them (no axis known before a home or
+        # an absolute move): the positions and deltas do not depend on them, and a reader of the
+        # same chunk (the estimate verb's scan) can take the run (``runs``) as its own.
+        self.machine = Machine(known=False)
+        self.runs: list | None = None  # (move lines, words, Machine.program(detail=True)) of each segment, when kept
         self.heaters = _Heaters()
         self.heat_s = 0.0
         self.heat_waits = 0
@@ -247,12 +248,9 @@ class _Reader:
             self.heat_events.extend(zip(key[hk].tolist(), target[hk].tolist(), clock_keys))
             self.heat_waits += int(np.count_nonzero((key[hk] == _K["M109"]) | (key[hk] == _K["M190"])))
         settings_at = self._settings_at(key, q, word)
-        modal = np.flatnonzero(key_in(key, _MODE_SORTED))
-        homes = has[modal][:, [_COL[a] for a in "XYZ"]]
-        homes[~homes.any(axis=1)] = True
-        events = ModalEvents(q[modal], _MODE_ORDER[np.searchsorted(_MODE_SORTED, key[modal])],
-                             val[modal][:, [_COL[a] for a in AXES]], homes)
-        run = self.machine.program(words, events)
+        run = self.machine.program(words, ModalEvents.from_table(ev, q), detail=self.runs is not None)
+        if self.runs is not None:
+            self.runs.append((move_lines, words, run))
         feed = np.where(np.isnan(run.feed), DEFAULT_FEED_MM_MIN, run.feed)  # no F yet: Marlin's default
         dx, dy, dz, de = (run.delta[a] for a in "XYZE")
         arcs = (codes >= 2) & ~(np.isnan(words[:, 5]) & np.isnan(words[:, 6]) & np.isnan(words[:, 7]))
@@ -408,13 +406,28 @@ class EstimateStream:
         for chunk in read_program(lines, _WANTED, as_run=True):
             self.chunk(chunk)
 
-    def chunk(self, chunk: Chunk) -> None:
+    def chunk(self, chunk: Chunk, *, share: bool = False) -> ChunkRun | None:
         """The next lines of the program, as a chunk another reader has tokenised already (as
         :func:`read_program` with ``as_run=True`` does; codes the estimator does not follow may
-        be parsed or not)."""
+        be parsed or not). It writes the chunk's table moves into ``chunk.code`` and ``chunk.words``.
+
+        ``share``: return the machine's run over the chunk's moves (:class:`ChunkRun`), for the
+        safety scan of the same chunk (:meth:`SafetyTally.chunk`)."""
         chunk.first = self.n
-        self._chunk(chunk)
+        reader = self.reader
+        start = reader.machine.xyz_state() if share else None
+        reader.runs = [] if share else None
+        try:
+            self._chunk(chunk)
+            runs = reader.runs
+        finally:
+            reader.runs = None
         self.n += chunk.n_lines
+        if not share:
+            return None
+        one = len(runs) == 1
+        lines, words = (runs[0][k] if one else np.concatenate([r[k] for r in runs]) for k in (0, 1))
+        return ChunkRun(lines, words, joined_runs([r for _, _, r in runs]), start, reader.machine)
 
     def _every(self, n0: int, n_lines: int) -> list[int]:
         """Chunk lines that get a checkpoint for being every ``every``-th line (not line 0)."""

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .tokens import code_key, key_in
+
 INCH_MM = 25.4
 AXES = "XYZE"
 MOVE_CODES = ("G0", "G1", "G2", "G3")
@@ -52,6 +54,17 @@ class Machine:
         self.absolute_e = True  # M82 / M83; Marlin boots in M82
         self.scale = 1.0  # mm per program unit: 25.4 after G20
         self.feed_mm_min: float | None = None
+
+    def xyz_state(self) -> tuple:
+        """What a run's X, Y and Z follow from besides its words and events."""
+        return (self.pos["X"], self.pos["Y"], self.pos["Z"], *self.offset.values(), *self.known.values(),
+                self.absolute, self.scale)
+
+    def take_state(self, other: "Machine") -> None:
+        """Become where ``other`` is: position, offsets, known-ness, modes and feedrate."""
+        self.pos, self.offset, self.known = dict(other.pos), dict(other.offset), dict(other.known)
+        self.absolute, self.absolute_e, self.scale = other.absolute, other.absolute_e, other.scale
+        self.feed_mm_min = other.feed_mm_min
 
     @property
     def inches(self) -> bool:
@@ -276,6 +289,8 @@ class Machine:
 
 
 MODAL_CODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")  # ModalEvents.kind indexes these
+MODAL_KEYS = np.sort(np.array([code_key(c) for c in MODAL_CODES], np.int64))  # their code keys, sorted (key_in)
+_MODAL_KIND = np.array([MODAL_CODES.index(c) for c in sorted(MODAL_CODES, key=code_key)], np.int64)  # of a sorted key
 _MODE_SETS = ({"G90": 1.0, "G91": 0.0}, {"G90": 1.0, "G91": 0.0, "M82": 1.0, "M83": 0.0},
               {"G20": INCH_MM, "G21": 1.0})  # what each code sets: absolute XYZ, absolute E, scale
 
@@ -301,6 +316,23 @@ class ModalEvents:
         return cls(np.array([e[0] for e in events], np.int64), np.array([MODAL_CODES.index(e[1]) for e in events], np.int64),
                    np.array(g92, float).reshape(-1, 4), np.array(homes, bool).reshape(-1, 3))
 
+    @classmethod
+    def from_table(cls, table, at) -> "ModalEvents":
+        """The modal commands among the rows of a :class:`~fourdmesh.fabrication.tokens.CommandTable`
+        (the others left out), row ``j`` after the first ``at[j]`` moves (its columns: X Y Z E first)."""
+        modal = np.flatnonzero(key_in(table.key, MODAL_KEYS))
+        homes = table.has[modal, :3]
+        homes[~homes.any(axis=1)] = True
+        return cls(np.asarray(at)[modal], _MODAL_KIND[np.searchsorted(MODAL_KEYS, table.key[modal])],
+                   table.values[modal, :4], homes)
+
+    @classmethod
+    def merged(cls, *parts: "ModalEvents") -> "ModalEvents":
+        """Events of several sources as one, in the order of their ``at`` (a stable sort)."""
+        at = np.concatenate([p.at for p in parts])
+        order = np.argsort(at, kind="stable")
+        return cls(at[order], *(np.concatenate([getattr(p, f) for p in parts])[order] for f in ("kind", "g92", "homes")))
+
 
 @dataclass
 class Run:
@@ -320,11 +352,43 @@ class Run:
     offset: dict = field(default_factory=dict)
 
 
+@dataclass
+class ChunkRun:
+    """One reader's machine run over a chunk's moves, for another reader of the same chunk (the
+    estimate verb's scan takes its positions from the estimator's, :class:`~fourdmesh.fabrication.safety.SafetyTally`):
+    ``lines`` the moves' chunk lines, ``words`` theirs (:data:`~fourdmesh.fabrication.tokens.COLUMNS`),
+    ``run`` their :meth:`Machine.program` with ``detail``, ``start`` the machine's
+    :meth:`Machine.xyz_state` before them, ``machine`` the machine after."""
+
+    lines: np.ndarray
+    words: np.ndarray
+    run: Run
+    start: tuple
+    machine: Machine
+
+
+def joined_runs(runs: list) -> Run:
+    """Consecutive :class:`Run` s (of :meth:`Machine.program`, alike in detail) as one."""
+    if len(runs) == 1:
+        return runs[0]
+
+    def cat(name):
+        return {a: np.concatenate([getattr(r, name)[a] for r in runs]) for a in getattr(runs[0], name)}
+
+    scales = [r.scale for r in runs]
+    if all(np.ndim(s) == 0 for s in scales) and len({float(s) for s in scales}) == 1:
+        scale = scales[0]
+    else:
+        scale = np.concatenate([np.broadcast_to(s, len(r.feed)) for s, r in zip(scales, runs)])
+    return Run(cat("after"), cat("delta"), np.concatenate([r.feed for r in runs]), cat("known"), scale,
+               cat("before"), cat("known_before"), cat("offset"))
+
+
 def _plain_detail(run: Run, axis: str, pos: float, known: bool, offset: float) -> None:
     """Run.before/known_before/offset of an axis no event touched, from where it started."""
     after, k = run.after[axis], run.known[axis]
-    run.before[axis] = np.concatenate([[pos], after[:-1]])
-    run.known_before[axis] = np.concatenate([[known], k[:-1]])
+    run.before[axis] = np.concatenate([[pos], after[:-1]])[:len(after)]  # a run of no moves: none
+    run.known_before[axis] = np.concatenate([[known], k[:-1]])[:len(after)]
     run.offset[axis] = np.full(len(after), offset)
 
 

@@ -15,7 +15,7 @@ from typing import IO, Iterable, Iterator
 import numpy as np
 
 from ..errors import GcodeError
-from .machine import MODAL_CODES, MOVE_CODES, Machine, ModalEvents
+from .machine import MODAL_CODES, MODAL_KEYS, MOVE_CODES, ChunkRun, Machine, ModalEvents
 from .tokens import (FREE_TEXT, COLUMNS, KEY_BASE, LETTERS, Command, code_key, key_in, parse_line, read_program,
                      strip_line_number)
 
@@ -79,10 +79,14 @@ class SafetyTally:
         self.first: dict[str, Violation] = {}
         self.count: dict[str, int] = {}
 
-    def chunk(self, chunk) -> None:
-        """Follow one chunk; call it before anyone changes the chunk's arrays."""
+    def chunk(self, chunk, shared: ChunkRun | None = None) -> None:
+        """Follow one chunk. ``shared``: an estimator's run over it (``EstimateStream.chunk(chunk,
+        share=True)``, called first), whose positions the scan takes as its own when it follows
+        the same moves from the same state; else (a bare "I5 X10", which the estimator skips, or
+        an X too long a number) the scan runs its own machine."""
         limits = self.limits
-        problems, hits = _chunk_violations(self.machine, chunk, limits, (limits.x_mm, limits.y_mm, limits.z_mm))
+        problems, hits = _chunk_violations(self.machine, chunk, limits, (limits.x_mm, limits.y_mm, limits.z_mm),
+                                           shared)
         first, count = self.first, self.count
         for no, text, problem in problems:
             v = Violation(chunk.first + no + 1, quoted(text), problem)
@@ -156,11 +160,12 @@ def _scan(lines: Iterable[str], limits: SafetyLimits):
         yield chunk, problems, hits
 
 
-def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple):
+def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple, shared: ChunkRun | None = None):
     """The command problems as (chunk line, text, problem), in line order, and the moves'
     :class:`_Hits`: the chunk's moves and modal commands through
-    one :meth:`Machine.program`, the bounds checked as arrays; Python only for the commands
-    that may be a problem (temperatures, codes the scan does not follow) and for the hits."""
+    one :meth:`Machine.program` (or ``shared``'s, see :meth:`SafetyTally.chunk`), the bounds checked
+    as arrays; Python only for the commands that may be a problem (temperatures, codes the scan
+    does not follow) and for the hits."""
     t = chunk.table
     key, has, values = t.key, t.has, t.values
     problems = []
@@ -169,7 +174,7 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
         return chunk.data[t.span[j, 0]:t.span[j, 1]].decode("latin-1").strip()
 
     tmove = (key >= _K_MOVES[0]) & (key <= _K_MOVES[1])
-    tmode = key_in(key, _MODE_KEYS)
+    tmode = key_in(key, MODAL_KEYS)
     ttemp = key_in(key, _TEMP_KEYS)
     xyz = has[:, :3].any(axis=1)
     gm = ((key // KEY_BASE) == _G_COL) | ((key // KEY_BASE) == _M_COL)
@@ -179,89 +184,118 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
         problem = (_temperature_violation(cmd, limits) if ttemp[j] else None) or _unfollowed(cmd)
         if problem:
             problems.append((int(t.line[j]), cmd.text, problem))
+    parsed_moves, parsed_events = [], []
+    for i, cmd in chunk.parsed:
+        if not cmd.code and cmd.text[:1] in ("N", "n"):  # "N5.5 M104 S999": its command
+            numbered = parse_line(strip_line_number(cmd.text))
+            if numbered is not None and numbered.text[:1] not in ("N", "n"):
+                cmd = numbered
+        code, p = cmd.code, cmd.params
+        if code in _TEMPERATURES:
+            problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
+        elif code in MOVE_CODES or not code:
+            parsed_moves.append((i, cmd))
+            problem = None
+        elif code in MODAL_CODES:
+            parsed_events.append((i, code, p))
+            problem = None
+        elif code in _SHIFTS or "X" in p or "Y" in p or "Z" in p:  # else nothing to refuse (M117 text)
+            problem = _unfollowed(cmd)
+        else:
+            problem = None
+        if problem:
+            problems.append((i, cmd.text, problem))
     # The moves: the tokeniser's plain lines, the table's (words it does not read: "G1 X1 S0",
-    # "G2 ... P2", a word without a number) and the parser's (a bare "I5", "G1X5").
-    plain = np.flatnonzero(chunk.code >= 0)
-    plain_words = chunk.words[plain]
-    # A word there but not a number: a plain line's can only be too long a number (inf).
-    m_line, m_words, m_code, m_turns, m_bad = [plain], [plain_words], [chunk.code[plain].astype(np.int64)], \
-        [np.zeros(len(plain))], [np.isinf(plain_words[:, :3])]
-    texts = {}
+    # "G2 ... P2", a word without a number) and the parser's (a bare "I5", "G1X5"). A word there
+    # but not a number is refused, and the move not followed.
     rows = np.flatnonzero(tmove)
-    if len(rows):
-        m_line.append(t.line[rows])
-        m_words.append(values[rows, :len(COLUMNS)])
-        m_code.append(key[rows] - _K_MOVES[0])
-        turns = values[rows, _P_COL]
-        m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
-        m_bad.append(has[rows, :3] & ~np.isfinite(values[rows, :3]))
-        texts.update((int(t.line[j]), table_text(j)) for j in rows.tolist())
-    e_line, e_kind, e_g92, e_homes = [t.line[tmode]], [_MODE_ORDER[np.searchsorted(_MODE_KEYS, key[tmode])]], \
-        [values[tmode][:, _XYZE_COLS]], [has[tmode][:, :3]]
-    if chunk.parsed:
-        parsed_moves, parsed_events = [], []
-        for i, cmd in chunk.parsed:
-            if not cmd.code and cmd.text[:1] in ("N", "n"):  # "N5.5 M104 S999": its command
-                numbered = parse_line(strip_line_number(cmd.text))
-                if numbered is not None and numbered.text[:1] not in ("N", "n"):
-                    cmd = numbered
-            code, p = cmd.code, cmd.params
-            if code in _TEMPERATURES:
-                problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
-            elif code in MOVE_CODES or not code:
-                parsed_moves.append((i, cmd))
-                problem = None
-            elif code in _MODES:
-                parsed_events.append((i, code, p))
-                problem = None
-            elif code in _SHIFTS or "X" in p or "Y" in p or "Z" in p:  # else nothing to refuse (M117 text)
-                problem = _unfollowed(cmd)
-            else:
-                problem = None
-            if problem:
-                problems.append((i, cmd.text, problem))
-        if parsed_moves:
-            m_line.append(np.array([i for i, _ in parsed_moves], np.int64))
-            m_words.append(np.array([[c.params.get(w, math.nan) for w in COLUMNS] for _, c in parsed_moves]))
-            m_code.append(np.array([MOVE_CODES.index(c.code) if c.code else 1 for _, c in parsed_moves], np.int64))
-            turns = np.array([c.params.get("P", 0.0) for _, c in parsed_moves])
-            m_turns.append(np.where(np.isfinite(turns), turns, 0.0))
-            present = np.array([[w in c.params for w in "XYZ"] for _, c in parsed_moves], bool)
-            m_bad.append(present & ~np.isfinite(m_words[-1][:, :3]))
-            texts.update((i, c.text) for i, c in parsed_moves)
-        if parsed_events:
-            ev = ModalEvents.of((0, c, p) for _, c, p in parsed_events)
-            e_line.append(np.array([i for i, _, _ in parsed_events], np.int64))
-            e_kind.append(ev.kind)
-            e_g92.append(ev.g92)
-            e_homes.append(ev.homes)
+    m_line, m_words, m_code, m_turns = [t.line[rows]], [values[rows, :len(COLUMNS)]], [key[rows] - _K_MOVES[0]], \
+        [values[rows, _P_COL]]
+    m_bad = [has[rows, :3] & ~np.isfinite(values[rows, :3])]
+    if parsed_moves:
+        m_line.append(np.array([i for i, _ in parsed_moves], np.int64))
+        m_words.append(np.array([[c.params.get(w, math.nan) for w in COLUMNS] for _, c in parsed_moves]))
+        m_code.append(np.array([MOVE_CODES.index(c.code) if c.code else 1 for _, c in parsed_moves], np.int64))
+        m_turns.append(np.array([c.params.get("P", 0.0) for _, c in parsed_moves]))
+        present = np.array([[w in c.params for w in "XYZ"] for _, c in parsed_moves], bool)
+        m_bad.append(present & ~np.isfinite(m_words[-1][:, :3]))
+    parsed_text = {i: c.text for i, c in parsed_moves}
+
+    def text(i):  # of a move, for a message
+        j = int(np.searchsorted(t.line, i))
+        found = j < len(t) and t.line[j] == i and tmove[j] and table_text(j)
+        return found or parsed_text.get(i) or chunk.text(i)
+
+    shared_words = _shared_words(machine, chunk, shared, m_line, m_bad)
+    if shared_words is not None:
+        # The same moves from the same state: the estimator's run is this one's.
+        line, words, run = shared.lines, shared_words, shared.run
+        code = chunk.code[line].astype(np.int64)
+        turns = np.zeros(len(line))
+        turns[np.searchsorted(line, m_line[0])] = m_turns[0]
+        if len(m_line) > 1:  # the parser's moves; those refused are not followed
+            followed = ~m_bad[1].any(axis=1)
+            turns[np.searchsorted(line, m_line[1][followed])] = m_turns[1][followed]
+            _bad_numbers(problems, m_line[1], m_bad[1], text)
+        machine.take_state(shared.machine)
+    else:
+        line, words, code, turns, run = _own_run(machine, chunk, t, parsed_events, m_line, m_words, m_code,
+                                                 m_turns, m_bad, problems, text)
+    turns = np.where(np.isfinite(turns), turns, 0.0)
+    problems.sort(key=lambda p: p[0])
+    return problems, _Hits(run, line, words, code, turns, bounds, limits.tolerance_mm, text)
+
+
+def _shared_words(machine: Machine, chunk, shared: ChunkRun | None, m_line, m_bad):
+    """The words of ``shared``'s moves if they are the moves the scan follows, from where its
+    ``machine`` stands; else None. The estimator took the plain lines, the table's moves (it
+    refuses a file where one has a word without a number) and the parser's but the bare lines
+    it skips ("I5 X10", "X5 E"): the scan's are the same when each of the parser's it follows
+    is one the estimator took, and no plain line has too long a number (the scan's refusal)."""
+    if shared is None or m_bad[0].any() or machine.xyz_state() != shared.start:
+        return None
+    if len(m_line) > 1 and ((chunk.code[m_line[1]] >= 0) == m_bad[1].any(axis=1)).any():
+        return None
+    if np.isinf(shared.words[:, :3]).any():
+        return None
+    return shared.words
+
+
+def _bad_numbers(problems: list, line, bad, text) -> None:
+    """A problem for each move with an X/Y/Z word that is not a number."""
+    for k in np.flatnonzero(bad[:, 0] | bad[:, 1] | bad[:, 2]).tolist():
+        i = int(line[k])
+        problems.append((i, text(i), f"{'XYZ'[int(np.argmax(bad[k]))]} has no valid number"))
+
+
+def _own_run(machine: Machine, chunk, t, parsed_events, m_line, m_words, m_code, m_turns, m_bad, problems, text):
+    """The chunk's moves (line, words, code, turns) and their run through the scan's own machine:
+    the plain lines' with the table's and the parser's (``m_*``), those refused for a word that is
+    not a number left out (their problems into ``problems``)."""
+    # Plain lines: not the table's or the parser's moves, which an estimator that read the chunk
+    # first wrote into chunk.code and chunk.words too.
+    plain = chunk.code >= 0
+    for g in range(len(m_line)):
+        plain[m_line[g]] = False
+    plain = np.flatnonzero(plain)
+    plain_words = chunk.words[plain]
+    groups = [g for g in range(len(m_line)) if len(m_line[g])]
+    m_line, m_words, m_code, m_turns, m_bad = ([a] + [b[g] for g in groups] for a, b in (
+        (plain, m_line), (plain_words, m_words), (chunk.code[plain].astype(np.int64), m_code),
+        (np.zeros(len(plain)), m_turns), (np.isinf(plain_words[:, :3]), m_bad)))  # a plain word: too long a number
     line, words, code, turns, bad = (np.concatenate(a) if len(a) > 1 else a[0]
                                      for a in (m_line, m_words, m_code, m_turns, m_bad))
     if len(m_line) > 1:
         order = np.argsort(line, kind="stable")
         line, words, code, turns, bad = line[order], words[order], code[order], turns[order], bad[order]
-    # A move with an X/Y/Z word that is not a number is refused, and not followed.
-    if bad.any():
-        wrong = bad.any(axis=1)
-        for k in np.flatnonzero(wrong).tolist():
-            axis = "XYZ"[int(np.argmax(bad[k]))]
-            i = int(line[k])
-            problems.append((i, texts.get(i) or chunk.text(i), f"{axis} has no valid number"))
+    _bad_numbers(problems, line, bad, text)
+    wrong = bad[:, 0] | bad[:, 1] | bad[:, 2]
+    if wrong.any():
         keep = ~wrong
         line, words, code, turns = line[keep], words[keep], code[keep], turns[keep]
-    e_line = np.concatenate(e_line) if len(e_line) > 1 else e_line[0]
-    if len(e_line):
-        e_order = np.argsort(e_line, kind="stable")
-        homes = np.concatenate(e_homes)[e_order]
-        homes[~homes.any(axis=1)] = True  # a G28 that names no axis homes all three
-        events = ModalEvents(np.searchsorted(line, e_line[e_order]), np.concatenate(e_kind)[e_order],
-                             np.concatenate(e_g92)[e_order], homes)
-    else:
-        events = ()
-    run = machine.program(words, events, detail=True, axes="XYZ")
-    problems.sort(key=lambda p: p[0])
-    return problems, _Hits(run, line, words, code, turns, bounds, limits.tolerance_mm,
-                           lambda i: texts.get(i) or chunk.text(i))
+    events = ModalEvents.merged(ModalEvents.from_table(t, t.line), ModalEvents.of(parsed_events))  # at: their lines
+    events.at = np.searchsorted(line, events.at)
+    return line, words, code, turns, machine.program(words, events, detail=True, axes="XYZ")
 
 
 def _maybe_too_hot(key, values, has, temp, xyz, limits: SafetyLimits) -> np.ndarray:
@@ -305,7 +339,7 @@ class _Hits:
         known = np.stack([run.known[a] for a in "XYZ"], axis=1)
         self.out = known & ~np.isnan(words[:, :3]) & ((self.at < -tol) | (self.at > np.asarray(bounds) + tol))
         self.run, self.bounds, self._text = run, bounds, text
-        hit = self.out.any(axis=1)
+        hit = self.out[:, 0] | self.out[:, 1] | self.out[:, 2]
         self.arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"] & ~hit)
         self.arc_at = self.arc_out = None
         if len(self.arcs):
@@ -346,13 +380,9 @@ _K_M140, _K_M190 = code_key("M140"), code_key("M190")
 # Every G/M/T code but those of free text (M117 X99 is a message): their lines are not parsed.
 _SCANNED_KEYS = np.setdiff1d(np.concatenate([code_key(c) + np.arange(KEY_BASE) for c in ("G0", "M0", "T0")]),
                              [code_key(c) for c in FREE_TEXT])
-_MODES = ("G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
-_MODE_KEYS = np.sort(np.array([code_key(c) for c in _MODES], np.int64))
-_MODE_ORDER = np.array([MODAL_CODES.index(_MODES[[code_key(c) for c in _MODES].index(k)]) for k in _MODE_KEYS], np.int64)
 _G_COL, _M_COL, _P_COL = code_key("G0") // KEY_BASE, code_key("M0") // KEY_BASE, LETTERS.index("P")
-_XYZE_COLS = [LETTERS.index(a) for a in "XYZE"]
 _TEMPERATURES = ("M104", "M109", "M140", "M190", "M303", "G10", "M568")
-_MOVES_AND_MODES = (*MOVE_CODES, "G90", "G91", "M82", "M83", "G20", "G21", "G92", "G28")
+_MOVES_AND_MODES = (*MOVE_CODES, *MODAL_CODES)
 # Codes whose X/Y/Z words set something other than where the nozzle goes (stepper flags, limits,
 # currents), or whose probing the firmware keeps inside its own probe limits (G29).
 _AXIS_SETTINGS = frozenset(("G29", "M17", "M18", "M84", "M122", "M201", "M203", "M205", "M350", "M351", "M425",
