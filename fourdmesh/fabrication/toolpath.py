@@ -175,6 +175,7 @@ class _BlockRasterizer:
         self.first = np.array([b.layers[0] for b in blocks], dtype=int)
         self.stop = np.array([b.layers[1] for b in blocks], dtype=int)
         self.porous = [b.density < 1 for b in blocks]
+        self.keys_of_kind: dict[tuple, list[tuple]] = {}
         self.cache: dict[tuple, _Raster | None] = {}
         self.regions: dict[tuple, object] = {}
 
@@ -189,13 +190,20 @@ class _BlockRasterizer:
 
     def candidate_keys(self, k: int) -> list[tuple]:
         """Keys of the rasters of the blocks on layer k, in pattern order (empty rasters included)."""
-        keys = []
-        for i in np.flatnonzero((self.first <= k) & (k < self.stop)).tolist():
-            nbrs = self.steady[i]
-            if nbrs is None:  # some neighbour covers only part of this block's layers
-                nbrs = tuple(j for j in self.neighbours[i] if self.first[j] <= k < self.stop[j])
-            keys.append((i, nbrs, k % 2 if self.porous[i] else 0))
-        return keys
+        here = (self.first <= k) & (k < self.stop)
+        # A layer's keys depend on it only through which blocks it holds and its parity: a
+        # pattern's layers are a few kinds, each made once (a Python loop over every block of
+        # every layer was a third of this stage).
+        kind = (here.tobytes(), k % 2)
+        keys = self.keys_of_kind.get(kind)
+        if keys is None:
+            keys = self.keys_of_kind[kind] = []
+            for i in np.flatnonzero(here).tolist():
+                nbrs = self.steady[i]
+                if nbrs is None:  # some neighbour covers only part of this block's layers
+                    nbrs = tuple(j for j in self.neighbours[i] if here[j])
+                keys.append((i, nbrs, k % 2 if self.porous[i] else 0))
+        return list(keys)
 
     def raster(self, key: tuple) -> _Raster | None:
         if key not in self.cache:
