@@ -92,3 +92,39 @@ def test_scan_reads_the_command_of_a_host_logs_numbered_line():
     found = [str(v) for v in scan_safety(["G28", "N5 M104 S999*7", "N6 G1 X9999*3", "N7 M140 S60*9"], limits)]
     assert len(found) == 2 and found[0].startswith("line 2: hotend temperature 999 C")
     assert found[1].startswith("line 3: move to X9999 leaves the build volume")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_array_number_reader_reads_as_float_does(seed):
+    """wordnumbers.read_numbers (digits two at a time in bytes, then a division by a power of
+    ten) against float() on random words of 1 to 16 digits, a point anywhere or none, a minus,
+    and some that are not numbers: the same value, bit for bit and sign of zero, or refused."""
+    import random
+    import re
+
+    import numpy as np
+
+    from fourdmesh.fabrication.wordnumbers import read_numbers
+
+    rng = random.Random(seed)
+    words = []
+    for _ in range(20000):
+        digits = "".join(rng.choice("0123456789") for _ in range(rng.randint(1, 16)))
+        at = rng.randint(0, len(digits))
+        t = digits if rng.random() < 0.2 else digits[:at] + "." + digits[at:]
+        t = ("-" if rng.random() < 0.4 else "") + t + (rng.choice(["-", ".", "x", "e5"]) if rng.random() < 0.03 else "")
+        words.append("X" + t)
+    data = (" ".join(words) + "\n").encode()
+    b = np.frombuffer(data, np.uint8)
+    starts = np.concatenate([[0], np.flatnonzero(b == 32) + 1])
+    values, bad, _, _ = read_numbers(b, starts + 1, np.array([len(w) - 1 for w in words]), np.ones(len(words), bool))
+    number = re.compile(r"-?(?:\d+\.?\d*|\.\d+)$")
+    read = 0
+    for k, w in enumerate(words):
+        t = w[1:]
+        good = bool(number.match(t)) and sum(c.isdigit() for c in t) <= 15
+        assert good == (not bad[k]), w
+        if good:
+            assert values[k] == float(t) and math.copysign(1, values[k]) == math.copysign(1, float(t)), w
+            read += 1
+    assert read > 10000

@@ -54,16 +54,23 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w
     step = is_digit * np.uint8(9)  # small integers: a fraction of a float matrix's traffic
     step += np.uint8(1)
     d *= is_digit
-    mantissa = np.zeros(n)
-    for k in range(w):
-        mantissa *= step[k]
-        mantissa += d[k]
+    # Two characters at a time in bytes (d0 * s1 + d1 <= 99 times s0 * s1 <= 100), then Horner
+    # over the pairs in floats: half the float passes.
+    mantissa = d[0].astype(float) if w % 2 else np.zeros(n)
+    pair, scale = np.empty(n, np.uint8), np.empty(n, np.uint8)
+    for k in range(w % 2, w, 2):
+        np.multiply(d[k], step[k + 1], out=pair)
+        pair += d[k + 1]
+        np.multiply(step[k], step[k + 1], out=scale)
+        mantissa *= scale
+        mantissa += pair
     # Digits after the point: each a power of ten of the divisor (row by row: numpy accumulates
-    # along the short axis one token at a time).
+    # along the short axis one token at a time), counted in bytes (at most 17).
     seen = is_dot[0].copy()
-    frac = np.zeros(n, np.intp)  # an index: no conversion when it picks the divisor
+    frac = np.zeros(n, np.int8)
     for k in range(1, w):
         frac += seen & is_digit[k]
         seen |= is_dot[k]
-    frac += neg * len(_POW10)  # the minus: a negative divisor (-0 stays -0.0)
-    return mantissa / _DIVISORS[frac], wrong, neg, dots > 0
+    index = frac.astype(np.intp)
+    index += neg * len(_POW10)  # the minus: a negative divisor (-0 stays -0.0)
+    return mantissa / _DIVISORS[index], wrong, neg, dots > 0
