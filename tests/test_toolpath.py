@@ -402,3 +402,31 @@ def test_batched_scanline_matches_one_job_at_a_time_and_a_shapely_clip():
         # Serpentine: consecutive rows run in opposite directions.
         dirs = [np.sign(segs[segs[:, 0, 1] == y][0, 1, 0] - segs[segs[:, 0, 1] == y][0, 0, 0]) for y in ys]
         assert all(a != b for a, b in zip(dirs, dirs[1:]))
+
+
+def test_batched_ring_orientation_and_convexity_match_one_ring_at_a_time():
+    """_ccw_rings / _convex_rings (rings of a size together) against _ccw / _is_convex, on random
+    convex and star-shaped rings of 3-9 corners, either way round, some closed, some slivers."""
+    from fourdmesh.fabrication.toolpath import _ccw, _ccw_rings, _convex_rings, _is_convex
+
+    rng = np.random.default_rng(11)
+    rings = []
+    for _ in range(400):
+        n = int(rng.integers(3, 10))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        radius = rng.uniform(0.2, 1.0, n) if rng.random() < 0.5 else np.ones(n)
+        ring = np.column_stack([np.cos(ang), np.sin(ang)]) * radius[:, None] * rng.uniform(1, 50)
+        ring = ring + rng.uniform(-200, 200, 2)
+        if rng.random() < 0.3:
+            ring[:, 1] = ring[0, 1] + (ring[:, 1] - ring[0, 1]) * 1e-13  # a sliver: area near round-off
+        if rng.random() < 0.5:
+            ring = ring[::-1]
+        if rng.random() < 0.3:
+            ring = np.vstack([ring, ring[:1]])
+        rings.append(ring)
+    batched = _ccw_rings(rings)
+    for ring, got in zip(rings, batched):
+        np.testing.assert_array_equal(got, _ccw(ring))
+    one = np.array([_is_convex(r) for r in batched])
+    np.testing.assert_array_equal(_convex_rings(batched), one)
+    assert 0 < one.sum() < len(one)  # both kinds were tried

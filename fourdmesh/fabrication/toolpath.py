@@ -159,16 +159,18 @@ class _BlockRasterizer:
         self.blocks = blocks
         self.width = width_mm
         self.grow = overlap_mm / 2  # each side of an interface runs half the overlap into the other
-        self.rings = [_ccw(np.asarray(b.outline, dtype=float)) for b in blocks]
+        self.rings = _ccw_rings([np.asarray(b.outline, dtype=float) for b in blocks])
         sizes = np.array([len(r) for r in self.rings], dtype=int)
         if len(sizes):
             coords, owner = np.vstack(self.rings), np.repeat(np.arange(len(sizes)), sizes)
             self.polys = shapely.polygons(shapely.linearrings(coords, indices=owner))
         else:
             self.polys = np.empty(0, dtype=object)
-        self.polys = np.where(shapely.is_valid(self.polys), self.polys, shapely.make_valid(self.polys))
+        bad = ~shapely.is_valid(self.polys)
+        if bad.any():
+            self.polys[bad] = shapely.make_valid(self.polys[bad])
         self.fused = shapely.buffer(self.polys, _TOUCH_MM, join_style="mitre")
-        self.convex = np.array([_is_convex(r) for r in self.rings])
+        self.convex = _convex_rings(self.rings)
         self.neighbours = self._find_neighbours()
         self.steady = [tuple(n) if all(_covers(blocks[j], blocks[i]) for j in n) else None
                        for i, n in enumerate(self.neighbours)]
@@ -326,6 +328,53 @@ def _ccw(ring: np.ndarray) -> np.ndarray:
     nxt = _NEXT(len(ring))
     area2 = float(x @ y[nxt] - x[nxt] @ y)
     return ring[::-1].copy() if area2 < 0 else ring
+
+
+def _by_size(rings: list[np.ndarray]) -> dict[int, list[int]]:
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rings):
+        groups.setdefault(len(r), []).append(i)
+    return groups
+
+
+def _ccw_rings(rings: list[np.ndarray]) -> list[np.ndarray]:
+    """:func:`_ccw` of each ring, rings of a size together (a pattern has hundreds of blocks).
+
+    A ring whose orientation the batched sums could misjudge (area next to round-off) is left
+    to :func:`_ccw` itself.
+    """
+    out: list[np.ndarray | None] = [None] * len(rings)
+    for n, idx in _by_size(rings).items():
+        R = np.stack([rings[i] for i in idx])
+        if n > 3:
+            closed = np.all(R[:, 0] == R[:, -1], axis=1)
+            for i in np.asarray(idx)[closed].tolist():
+                out[i] = _ccw(rings[i])
+            idx, R = np.asarray(idx)[~closed].tolist(), R[~closed]
+        if not len(idx):
+            continue
+        nxt = _NEXT(n)
+        x, y = R[..., 0], R[..., 1]
+        area2 = np.einsum("ij,ij->i", x, y[:, nxt]) - np.einsum("ij,ij->i", x[:, nxt], y)
+        size = np.einsum("ij,ij->i", np.abs(x), np.abs(y[:, nxt])) + np.einsum("ij,ij->i", np.abs(x[:, nxt]), np.abs(y))
+        sure = np.abs(area2) > 1e-9 * size
+        for k, i in enumerate(idx):
+            out[i] = (R[k, ::-1].copy() if area2[k] < 0 else R[k]) if sure[k] else _ccw(rings[i])
+    return out  # type: ignore[return-value]
+
+
+def _convex_rings(rings: list[np.ndarray]) -> np.ndarray:
+    """:func:`_is_convex` of each ring, rings of a size together."""
+    out = np.zeros(len(rings), dtype=bool)
+    for n, idx in _by_size(rings).items():
+        R = np.stack([rings[i] for i in idx])
+        nxt = _NEXT(n)
+        d = R[:, nxt] - R
+        dn = d[:, nxt]
+        cross = d[..., 0] * dn[..., 1] - d[..., 1] * dn[..., 0]
+        scale = np.abs(d).max(axis=(1, 2)) if n else np.zeros(len(idx))
+        out[idx] = np.all(cross >= (-1e-9 * scale ** 2)[:, None], axis=1)
+    return out
 
 
 def _is_convex(ring: np.ndarray) -> bool:
