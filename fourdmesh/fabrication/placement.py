@@ -88,7 +88,10 @@ def part_extent(toolpaths: Toolpaths) -> Extent:
     Each distinct path is measured once. Refuses (UserError) a pattern with nothing to print
     or with a point that is not a finite number.
     """
-    unique, top = _distinct_paths(toolpaths)
+    return _extent_of(*_distinct_paths(toolpaths))
+
+
+def _extent_of(unique: dict[int, ToolPath], top: float) -> Extent:
     if not unique:
         raise UserError("the pattern has nothing to print (no extrusion paths)")
     paths = list(unique.values())
@@ -102,9 +105,10 @@ def part_extent(toolpaths: Toolpaths) -> Extent:
 
 def bed_extent(toolpaths: Toolpaths) -> list[float]:
     """[xmin, ymin, xmax, ymax] of :func:`part_extent` as plain floats; zeros for nothing printed."""
-    if not _distinct_paths(toolpaths)[0]:
+    unique, top = _distinct_paths(toolpaths)
+    if not unique:
         return [0.0, 0.0, 0.0, 0.0]
-    return [float(v) for v in part_extent(toolpaths)[:4]]
+    return [float(v) for v in _extent_of(unique, top)[:4]]
 
 
 def _too_large(size_x: float, size_y: float, profile, *, about: bool) -> UserError:
@@ -183,7 +187,9 @@ def translate(toolpaths: Toolpaths, shift) -> Toolpaths:
     olds = list(unique.values())
     sizes = np.fromiter((len(p.points) for p in olds), np.int64, len(olds))
     flat = np.concatenate([np.asarray(p.points, dtype=float).reshape(-1, 2) for p in olds] or [np.zeros((0, 2))])
-    pieces = np.split(flat + shift, np.cumsum(sizes)[:-1])  # one addition for all paths
+    moved_points = flat + shift  # one addition for all paths
+    ends = np.cumsum(sizes).tolist()
+    pieces = [moved_points[a:b] for a, b in zip([0] + ends[:-1], ends)]  # np.split's views, without its overhead
     moved = {i: ToolPath(pts, p.kind, p.width_mm, p.extrude) for i, p, pts in zip(unique, olds, pieces)}
     lists = {key: [moved[i] for i in key] for key in first}
     return Toolpaths([Layer(l.index, l.z_mm, l.height_mm, list(lists[key])) for key, l in zip(keys, toolpaths.layers)])
