@@ -427,7 +427,9 @@ class EstimateStream:
             return None
         one = len(runs) == 1
         lines, words = (runs[0][k] if one else np.concatenate([r[k] for r in runs]) for k in (0, 1))
-        return ChunkRun(lines, words, joined_runs([r for _, _, r in runs]), start, reader.machine)
+        end = Machine()
+        end.take_state(reader.machine)
+        return ChunkRun(lines, words, joined_runs([r for _, _, r in runs]), start, end)
 
     def _every(self, n0: int, n_lines: int) -> list[int]:
         """Chunk lines that get a checkpoint for being every ``every``-th line (not line 0)."""

@@ -163,6 +163,32 @@ class Machine:
                 self.known[axis] = bool(run.known[axis][-1])
         self.pos[axis] = float(a[-1])
 
+    def _axis_in_modes(self, run: "Run", axis: str, v: np.ndarray, absolute: np.ndarray, detail: bool) -> None:
+        """An axis whose position no event sets, in modes that change (``absolute`` at each
+        move; ``v`` its words in mm): :meth:`program`'s sums over the moves alone. The events'
+        rows there add +0.0 to sums that are never -0.0, so the numbers are the same."""
+        has = ~np.isnan(v)
+        sets, relative = has & absolute, has & ~absolute
+        n = len(v)
+        set_val, add = np.empty(n + 1), np.empty(n + 1)
+        set_val[0], add[0] = self.pos[axis], 0.0
+        set_val[1:], add[1:] = np.where(sets, v, 0.0), np.where(relative, v, 0.0)
+        last = np.arange(n + 1)
+        last[1:][~sets] = 0
+        np.maximum.accumulate(last, out=last)
+        total = np.cumsum(add)
+        pos = set_val[last] + (total - total[last])
+        run.after[axis], before = pos[1:], pos[:-1]
+        run.delta[axis] = np.where(relative, v, run.after[axis] - before)
+        if axis != "E":
+            known = np.logical_or.accumulate(np.concatenate([[self.known[axis]], sets]))
+            run.known[axis] = known[1:]
+            if detail:
+                run.before[axis], run.known_before[axis] = before, known[:-1]
+                run.offset[axis] = np.full(n, self.offset[axis])
+            self.known[axis] = bool(known[-1])
+        self.pos[axis] = float(pos[-1])
+
     def program(self, words: np.ndarray, events=(), *, detail: bool = False, axes: str = AXES) -> "Run":
         """:meth:`run` with modal commands among the moves: ``events`` are ``(p, code,
         params)`` -- G90, G91, M82, M83, G20, G21, G92 or G28 after the first ``p`` moves, in
@@ -217,8 +243,8 @@ class Machine:
             if axis not in axes:
                 continue
             mode = modes[:, 1 if axis == "E" else 0]
-            if (np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
-                    and (mode == mode[0]).all() and (modes[:, 2] == modes[0, 2]).all()):
+            untouched = np.isnan(g92[:, c]).all() and (axis == "E" or not homes[:, c].any())
+            if untouched and (mode == mode[0]).all() and (modes[:, 2] == modes[0, 2]).all():
                 # No event touches this axis (a slicer's "G92 E0" leaves X, Y, Z alone).
                 before = (self.pos[axis], self.known[axis], self.offset[axis]) if axis != "E" else None
                 self._plain_axis(run, axis, words[:, c], bool(mode[0]), float(modes[0, 2]))
@@ -238,8 +264,11 @@ class Machine:
                 self.pos[axis] = float(a[-1])
                 continue
             v = words[:, c] if np.ndim(unit) == 0 and unit == 1.0 else words[:, c] * unit
-            has = ~np.isnan(v)
             absolute_axis = (absolute_e if axis == "E" else absolute) > 0
+            if untouched:  # only the modes change under it (Z among G90/G91 and G92 X Y)
+                self._axis_in_modes(run, axis, v, absolute_axis, detail)
+                continue
+            has = ~np.isnan(v)
             is_set = np.zeros(rows + 1, bool)
             set_val = np.zeros(rows + 1)
             add = np.zeros(rows + 1)
@@ -261,7 +290,8 @@ class Machine:
             # A relative move moves by its word (not by a difference of sums, which would depend
             # on where the run began).
             run.after[axis] = after
-            run.delta[axis] = np.where(relative, v, after - pos[:-1][move_row])
+            before = pos[:-1][move_row]
+            run.delta[axis] = np.where(relative, v, after - before)
             if axis != "E":
                 # Known after an absolute move or a homing; G92 shifts the offset only where known.
                 known_row = np.zeros(rows + 1, bool)
@@ -274,7 +304,7 @@ class Machine:
                                  pos[ev_index - 1] - set_val[ev_index], 0.0)
                 last_home = np.flatnonzero(homed)
                 if detail:
-                    run.before[axis] = pos[:-1][move_row]
+                    run.before[axis] = before
                     run.known_before[axis] = known_row[:-1][move_row]
                     run.offset[axis] = _offsets(self.offset[axis], shift, last_home)[seg]
                 offset = 0.0 if len(last_home) else self.offset[axis]
@@ -358,7 +388,7 @@ class ChunkRun:
     estimate verb's scan takes its positions from the estimator's, :class:`~fourdmesh.fabrication.safety.SafetyTally`):
     ``lines`` the moves' chunk lines, ``words`` theirs (:data:`~fourdmesh.fabrication.tokens.COLUMNS`),
     ``run`` their :meth:`Machine.program` with ``detail``, ``start`` the machine's
-    :meth:`Machine.xyz_state` before them, ``machine`` the machine after."""
+    :meth:`Machine.xyz_state` before them, ``machine`` where the machine was after them (a copy)."""
 
     lines: np.ndarray
     words: np.ndarray

@@ -230,7 +230,7 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
     if shared_words is not None:
         # The same moves from the same state: the estimator's run is this one's.
         line, words, run = shared.lines, shared_words, shared.run
-        code = chunk.code[line].astype(np.int64)
+        code = chunk.code[line]
         turns = np.zeros(len(line))
         turns[np.searchsorted(line, m_line[0])] = m_turns[0]
         if len(m_line) > 1:  # the parser's moves; those refused are not followed
@@ -251,12 +251,10 @@ def _shared_words(machine: Machine, chunk, shared: ChunkRun | None, m_line, m_ba
     ``machine`` stands; else None. The estimator took the plain lines, the table's moves (it
     refuses a file where one has a word without a number) and the parser's but the bare lines
     it skips ("I5 X10", "X5 E"): the scan's are the same when each of the parser's it follows
-    is one the estimator took, and no plain line has too long a number (the scan's refusal)."""
+    is one the estimator took (a plain line's numbers have at most 15 digits: none is refused)."""
     if shared is None or m_bad[0].any() or machine.xyz_state() != shared.start:
         return None
     if len(m_line) > 1 and ((chunk.code[m_line[1]] >= 0) == m_bad[1].any(axis=1)).any():
-        return None
-    if np.isinf(shared.words[:, :3]).any():
         return None
     return shared.words
 
@@ -335,11 +333,13 @@ class _Hits:
     as arrays: ``line`` their chunk lines in order; the message of the k-th made when asked."""
 
     def __init__(self, run, line, words, code, turns, bounds, tol, text):
-        self.at = np.stack([run.after[a] + run.offset[a] for a in "XYZ"], axis=1)
-        known = np.stack([run.known[a] for a in "XYZ"], axis=1)
-        self.out = known & ~np.isnan(words[:, :3]) & ((self.at < -tol) | (self.at > np.asarray(bounds) + tol))
+        self.at = [run.after[a] + run.offset[a] for a in "XYZ"]  # machine coordinates, an axis at a time
+        self.out = [(at < -tol) | (at > bound + tol) for at, bound in zip(self.at, bounds)]
+        for c, a in enumerate("XYZ"):
+            if self.out[c].any():  # most chunks have none: only then the known axes' words
+                self.out[c] &= run.known[a] & ~np.isnan(words[:, c])
         self.run, self.bounds, self._text = run, bounds, text
-        hit = self.out[:, 0] | self.out[:, 1] | self.out[:, 2]
+        hit = self.out[0] | self.out[1] | self.out[2]
         self.arcs = np.flatnonzero((code >= 2) & run.known_before["X"] & run.known_before["Y"] & ~hit)
         self.arc_at = self.arc_out = None
         if len(self.arcs):
@@ -362,9 +362,10 @@ class _Hits:
 
     def problem(self, k: int) -> str:
         row = int(self.rows[k])
-        if self.out[row].any():
-            c = int(np.argmax(self.out[row]))
-            axis, at, offset = "XYZ"[c], float(self.at[row, c]), float(self.run.offset["XYZ"[c]][row])
+        out = [bool(o[row]) for o in self.out]
+        if any(out):
+            c = out.index(True)
+            axis, at, offset = "XYZ"[c], float(self.at[c][row]), float(self.run.offset["XYZ"[c]][row])
             return f"move to {axis}{at - offset:g} leaves the build volume (0..{self.bounds[c]:g} mm)"
         a = int(np.searchsorted(self.arcs, row))
         n = int(np.argmax(self.arc_out[a]))
