@@ -372,10 +372,10 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     b = np.frombuffer(data, np.uint8)
     nl = np.flatnonzero(b == 10)
     n_lines = len(nl)
-    blank = b <= 32  # space, tab, CR, LF (and other control bytes)
-    edge = np.flatnonzero(blank[1:] != blank[:-1]) + 1
-    if not blank[0]:
-        edge = np.concatenate([[0], edge])
+    blank = np.empty(len(b) + 1, bool)  # space, tab, CR, LF (and other control bytes)
+    blank[0] = True  # as if a blank came before: a token at the start has its edge there
+    np.less_equal(b, 32, out=blank[1:])
+    edge = np.flatnonzero(blank[1:] != blank[:-1])
     ts, te = edge[0::2], edge[1::2]  # token start, end (exclusive); the data ends in a newline
     n_tok = len(ts)
     line_starts = np.concatenate([[0], nl[:-1] + 1])

@@ -71,6 +71,5 @@ def _read_numbers(padded: np.ndarray, starts: np.ndarray, lengths: np.ndarray, w
     for k in range(1, w):
         frac += seen & is_digit[k]
         seen |= is_dot[k]
-    index = frac.astype(np.intp)
-    index += neg * len(_POW10)  # the minus: a negative divisor (-0 stays -0.0)
-    return mantissa / _DIVISORS[index], wrong, neg, dots > 0
+    frac += neg.view(np.int8) * np.int8(len(_POW10))  # the minus: a negative divisor (-0 stays -0.0)
+    return mantissa / np.take(_DIVISORS, frac), wrong, neg, dots > 0
