@@ -141,21 +141,27 @@ class _Solver:
 
 
 def _iterate(solver: _Solver, z: np.ndarray, edges, F, tri3, l1, upper, iters: int) -> np.ndarray:
-    # A few hundred tiny solves: what does not change from one to the next is made once.
+    # A few hundred tiny solves: what does not change from one to the next is made once, and each
+    # step writes its targets into one buffer (the same numbers as concatenating them).
     conj3, norm3 = np.conj(tri3), (np.abs(tri3) ** 2).sum(axis=1)
     head, tail = edges[:, 1], edges[:, 0]
+    m, f = len(edges), len(F)
+    targets = np.empty(m + 3 * f, dtype=complex)
+    t_edge, t01, t12, t20 = targets[:m], targets[m:m + f], targets[m + f:m + 2 * f], targets[m + 2 * f:]
     for _ in range(iters):
         d = z[head] - z[tail]
         length = np.abs(d)
-        want = np.clip(length, l1, upper)
-        t_edge = d / np.maximum(length, 1e-300) * want
+        want = np.minimum(np.maximum(length, l1), upper)  # np.clip's numbers, without its overhead
+        np.multiply(d / np.maximum(length, 1e-300), want, out=t_edge)
         # Similarity closest to the current flat triangle: a = sum conj(p) x / sum |p|^2.
         x = z[F]
         xc = x - x.mean(axis=1, keepdims=True)
         a = (conj3 * xc).sum(axis=1) / norm3
         shaped = a[:, None] * tri3
-        z = solver.step(np.concatenate([t_edge, shaped[:, 1] - shaped[:, 0], shaped[:, 2] - shaped[:, 1],
-                                        shaped[:, 0] - shaped[:, 2]]), z)
+        np.subtract(shaped[:, 1], shaped[:, 0], out=t01)
+        np.subtract(shaped[:, 2], shaped[:, 1], out=t12)
+        np.subtract(shaped[:, 0], shaped[:, 2], out=t20)
+        z = solver.step(targets, z)
     return z
 
 
@@ -184,9 +190,10 @@ def optimise_layout(uv: np.ndarray, V3: np.ndarray, F: np.ndarray, edges: np.nda
     # Where SCP itself is further off than the bound (coarse meshes), its own error is the bound.
     allowed = np.maximum(bound, np.abs(corner_angles(xy0, F) - ang3)).max(axis=1)
     weight = np.full(len(F), _START_WEIGHT)
-    z, total = z0, 0
+    z, total, solver = z0, 0, None
     for rho in _TARGETS:
-        solver = _Solver(len(uv), edges, F, weight)
+        if solver is None:  # the same weights make the same system: factorised again only when they change
+            solver = _Solver(len(uv), edges, F, weight)
         z = _iterate(solver, z, edges, F, tri3, l1, upper_length(l1, lost_mm, alpha, rho), iterations)
         total += iterations
         xy, l0, worst, _ = measure(z)
@@ -195,7 +202,9 @@ def optimise_layout(uv: np.ndarray, V3: np.ndarray, F: np.ndarray, edges: np.nda
         if not (over.any() or flipped.any()) and worst < best[0] - 1e-9:
             best = (worst, xy, float(weight.mean()))
         # Triangles that turned too far hold their shape harder from here on.
-        weight[over | flipped] *= 4.0
+        if (over | flipped).any():
+            weight[over | flipped] *= 4.0
+            solver = None
     worst, xy, mean_weight = best
     l0 = np.linalg.norm(xy[edges[:, 1]] - xy[edges[:, 0]], axis=1)
     ratio0 = edge_ratio(l00, l1, lost_mm, alpha)
