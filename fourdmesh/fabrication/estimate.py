@@ -262,7 +262,9 @@ class _Reader:
         settings = None
         if settings_at is not None:  # the accelerations and feed percent in force at each move
             at, table = settings_at
-            settings = list(table.T[:, at_or_before(at, len(dx))])  # four contiguous rows
+            seg = at_or_before(at, len(dx))
+            # A setting no command here changes is one number (M204 P per feature leaves R and M220's alone).
+            settings = [float(col[0]) if (col == col[0]).all() else col[seg] for col in table.T]
         # Checkpoints of these lines: before the line's command, after the stops of lines before it.
         m0, m1 = np.searchsorted(marks, [lo, mark_hi])
         here = marks[m0:m1]

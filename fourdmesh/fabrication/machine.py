@@ -157,8 +157,10 @@ class Machine:
             a = np.cumsum(np.concatenate([[start], step]))
             run.after[axis], run.delta[axis] = a[1:], step
         if axis != "E":
-            seen = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(len(v), bool)
-            run.known[axis] = seen | self.known[axis]
+            if self.known[axis]:  # known stays known (after the first home, always)
+                run.known[axis] = np.ones(len(v), bool)
+            else:
+                run.known[axis] = np.logical_or.accumulate(~np.isnan(v)) if absolute else np.zeros(len(v), bool)
             if len(v):
                 self.known[axis] = bool(run.known[axis][-1])
         self.pos[axis] = float(a[-1])
@@ -181,7 +183,8 @@ class Machine:
         run.after[axis], before = pos[1:], pos[:-1]
         run.delta[axis] = np.where(relative, v, run.after[axis] - before)
         if axis != "E":
-            known = np.logical_or.accumulate(np.concatenate([[self.known[axis]], sets]))
+            known = np.concatenate([[self.known[axis]], sets])
+            known = np.ones(n + 1, bool) if known[0] else np.logical_or.accumulate(known)
             run.known[axis] = known[1:]
             if detail:
                 run.before[axis], run.known_before[axis] = before, known[:-1]
@@ -294,11 +297,13 @@ class Machine:
             run.delta[axis] = np.where(relative, v, after - before)
             if axis != "E":
                 # Known after an absolute move or a homing; G92 shifts the offset only where known.
-                known_row = np.zeros(rows + 1, bool)
-                known_row[0] = self.known[axis]
-                known_row[move_index] = sets
-                known_row[ev_index] |= homed
-                known_row = np.logical_or.accumulate(known_row)
+                if self.known[axis]:
+                    known_row = np.ones(rows + 1, bool)
+                else:
+                    known_row = np.zeros(rows + 1, bool)
+                    known_row[move_index] = sets
+                    known_row[ev_index] |= homed
+                    known_row = np.logical_or.accumulate(known_row)
                 run.known[axis] = known_row[1:][move_row]
                 shift = np.where(g92_set & ~homed & known_row[ev_index - 1],
                                  pos[ev_index - 1] - set_val[ev_index], 0.0)

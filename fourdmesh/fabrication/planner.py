@@ -271,8 +271,9 @@ class Planner:
 def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s, settings=None):
     """Planner.add's block parameters for arrays of moves: (moves kept, columns).
 
-    ``settings``: (print, travel, retract accel, feed percent) per move (arrays), when M204 or
-    M220 changed them among these moves; else the limits' own.
+    ``settings``: (print, travel, retract accel, feed percent) per move (arrays, or a number for
+    one that is the same for all), when M204 or M220 changed them among these moves; else the
+    limits' own.
     """
     dx, dy, dz, de, feed = (np.asarray(a, dtype=float) for a in (dx, dy, dz, de, feed_mm_s))
     xyz2 = dx * dx + dy * dy + dz * dz
@@ -284,7 +285,7 @@ def _blocks(lim: MotionLimits, dx, dy, dz, de, feed_mm_s, settings=None):
     if settings is None:
         p_acc, t_acc, r_acc, percent = lim.print_accel, lim.travel_accel, lim.retract_accel, lim.feed_percent
     else:
-        p_acc, t_acc, r_acc, percent = (np.asarray(a, dtype=float) if every else np.asarray(a, dtype=float)[keep]
+        p_acc, t_acc, r_acc, percent = (a if np.ndim(a) == 0 or every else np.asarray(a, dtype=float)[keep]
                                         for a in settings)
     length = np.where(move, np.sqrt(xyz2), np.abs(de))
     accel = np.where(move, np.where(de > 1e-12, p_acc, t_acc), r_acc)
