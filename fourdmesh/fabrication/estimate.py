@@ -160,7 +160,8 @@ class _Reader:
                 raise GcodeError(f"line {n0 + i + 1}: a move with a missing or invalid number ({quoted(text)})")
             code[table.line[rows]] = table.key[rows] - _MOVE_KEYS[0]
             words[table.line[rows]] = table.values[rows, :len(COLUMNS)]
-        ev = table.take(np.flatnonzero(key_in(table.key, _EVENT_KEYS)))
+        followed = key_in(table.key, _EVENT_KEYS)
+        ev = table if followed.all() else table.take(np.flatnonzero(followed))  # a copy of its (m, 26) words
         start = e0 = 0
         for j in np.flatnonzero(key_in(ev.key, _SETTING_KEYS)).tolist():
             c, p = ev.name(j), ev.params(j)

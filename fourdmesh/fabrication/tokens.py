@@ -434,14 +434,17 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     words = np.full((g + 1, n_lines), np.nan)
     words.ravel()[np.where(move_word & plain[tl], col, g) * n_lines + tl] = values
     words = words[:g].T
+    # The other lines' codes: their keys, once for the lines nobody follows and for the table.
+    todo = np.flatnonzero(code == -1)
+    lead = ft[todo]
+    good = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE)
+    keys = col[lead] * KEY_BASE + np.where(good, values[lead], 0).astype(np.int64)
     if wanted is not None and n_tok:  # lines of codes nobody follows: not parsed at all
-        todo = np.flatnonzero(code == -1)
-        first_tok = ft[todo]
-        good = _is_code(col[first_tok]) & whole[first_tok] & (values[first_tok] < KEY_BASE)
-        keys = col[first_tok] * KEY_BASE + np.where(good, values[first_tok], 0).astype(np.int64)
         known = wanted if isinstance(wanted, np.ndarray) else _code_keys(wanted)
-        code[todo[good & ~key_in(keys, known)]] = -4
-    table = _command_table(code, ft, n_words, col, values, bad, whole, length, ts, nl, cut_line)
+        unfollowed = good & ~key_in(keys, known)
+        code[todo[unfollowed]] = -4
+        todo, good, keys = todo[~unfollowed], good[~unfollowed], keys[~unfollowed]
+    table = _command_table(todo, good, keys, ft, n_words, col, values, bad, length, ts, nl, cut_line)
     rest = np.ones(n_lines, bool)
     rest[table.line] = False
     parsed = []
@@ -462,15 +465,12 @@ def tokenise_chunk(data: bytes, first: int = 0, wanted=None, *, as_run: bool = F
     return Chunk(first, n_lines, code, words, change, colon, table, parsed, data, nl)
 
 
-def _command_table(code, ft, n_words, col, values, bad, whole, length, ts, nl, cut_line) -> CommandTable:
-    """The -1 lines of an integer G/M/T code and words of plain numbers (or none), each letter
-    once, as a :class:`CommandTable`; :func:`parse_line` reads the others. A line's words are
-    the tokens after its first word (``ft``), ``n_words`` of them with it: only those are read."""
-    todo = np.flatnonzero(code == -1)
-    lead = ft[todo]
-    ok = _is_code(col[lead]) & whole[lead] & (values[lead] < KEY_BASE)
-    key = col[lead] * KEY_BASE + np.where(ok, values[lead], 0).astype(np.int64)
-    ok &= ~key_in(key, _FREE_KEYS)  # their words are text
+def _command_table(todo, ok, key, ft, n_words, col, values, bad, length, ts, nl, cut_line) -> CommandTable:
+    """The -1 lines (``todo``) of an integer G/M/T code (``ok``; ``key`` its :func:`code_key`) and
+    words of plain numbers (or none), each letter once, as a :class:`CommandTable`; :func:`parse_line`
+    reads the others. A line's words are the tokens after its first word (``ft``), ``n_words`` of
+    them with it: only those are read."""
+    ok = ok & ~key_in(key, _FREE_KEYS)  # their words are text
     lines, key = todo[ok], key[ok]
     if not len(lines):
         return CommandTable.empty()
