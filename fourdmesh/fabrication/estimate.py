@@ -420,16 +420,12 @@ class EstimateStream:
         reader = self.reader
         start = reader.machine.xyz_state() if share else None
         reader.runs = [] if share else None
-        try:
-            self._chunk(chunk)
-            runs = reader.runs
-        finally:
-            reader.runs = None
+        self._chunk(chunk)
+        runs, reader.runs = reader.runs, None
         self.n += chunk.n_lines
         if not share:
             return None
-        one = len(runs) == 1
-        lines, words = (runs[0][k] if one else np.concatenate([r[k] for r in runs]) for k in (0, 1))
+        lines, words = (runs[0][k] if len(runs) == 1 else np.concatenate([r[k] for r in runs]) for k in (0, 1))
         end = Machine()
         end.take_state(reader.machine)
         return ChunkRun(lines, words, joined_runs([r for _, _, r in runs]), start, end)

@@ -82,8 +82,8 @@ class SafetyTally:
     def chunk(self, chunk, shared: ChunkRun | None = None) -> None:
         """Follow one chunk. ``shared``: an estimator's run over it (``EstimateStream.chunk(chunk,
         share=True)``, called first), whose positions the scan takes as its own when it follows
-        the same moves from the same state; else (a bare "I5 X10", which the estimator skips, or
-        an X too long a number) the scan runs its own machine."""
+        the same moves from the same state; else (after a bare "I5 X10", which the estimator
+        skips) the scan runs its own machine."""
         limits = self.limits
         problems, hits = _chunk_violations(self.machine, chunk, limits, (limits.x_mm, limits.y_mm, limits.z_mm),
                                            shared)
@@ -133,8 +133,9 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
     and commands that shift coordinates (G55-G59, G92.1, G18/G19) are violations: the scan
     cannot tell where they put the nozzle.
     """
-    found = 0
-    for chunk, problems, hits in _scan(lines, limits):
+    found, machine, bounds = 0, Machine(known=False), (limits.x_mm, limits.y_mm, limits.z_mm)
+    for chunk in scan_chunks(lines):
+        problems, hits = _chunk_violations(machine, chunk, limits, bounds)
         k, lines_hit = 0, hits.line.tolist()
         for no, text, problem in problems + [(math.inf, "", "")]:  # the two lists merged in line order
             while k < len(lines_hit) and lines_hit[k] < no:
@@ -150,22 +151,10 @@ def scan_safety(lines: Iterable[str], limits: SafetyLimits, *, max_violations: i
                 return
 
 
-def _scan(lines: Iterable[str], limits: SafetyLimits):
-    """(chunk, its command problems as (chunk line, text, problem) in line order, its moves'
-    :class:`_Hits`) for each chunk of the program."""
-    machine = Machine(known=False)
-    bounds = (limits.x_mm, limits.y_mm, limits.z_mm)
-    for chunk in scan_chunks(lines):
-        problems, hits = _chunk_violations(machine, chunk, limits, bounds)
-        yield chunk, problems, hits
-
-
 def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tuple, shared: ChunkRun | None = None):
-    """The command problems as (chunk line, text, problem), in line order, and the moves'
-    :class:`_Hits`: the chunk's moves and modal commands through
-    one :meth:`Machine.program` (or ``shared``'s, see :meth:`SafetyTally.chunk`), the bounds checked
-    as arrays; Python only for the commands that may be a problem (temperatures, codes the scan
-    does not follow) and for the hits."""
+    """The command problems as (chunk line, text, problem), in line order, and the moves' :class:`_Hits`:
+    the moves and modal commands through one :meth:`Machine.program` (or ``shared``'s), the bounds as
+    arrays; Python only for commands that may be a problem (temperatures, unfollowed codes) and hits."""
     t = chunk.table
     key, has, values = t.key, t.has, t.values
     problems = []
@@ -190,19 +179,15 @@ def _chunk_violations(machine: Machine, chunk, limits: SafetyLimits, bounds: tup
             numbered = parse_line(strip_line_number(cmd.text))
             if numbered is not None and numbered.text[:1] not in ("N", "n"):
                 cmd = numbered
-        code, p = cmd.code, cmd.params
+        code, p, problem = cmd.code, cmd.params, None
         if code in _TEMPERATURES:
             problem = _temperature_violation(cmd, limits) or _unfollowed(cmd)
         elif code in MOVE_CODES or not code:
             parsed_moves.append((i, cmd))
-            problem = None
         elif code in MODAL_CODES:
             parsed_events.append((i, code, p))
-            problem = None
         elif code in _SHIFTS or "X" in p or "Y" in p or "Z" in p:  # else nothing to refuse (M117 text)
             problem = _unfollowed(cmd)
-        else:
-            problem = None
         if problem:
             problems.append((i, cmd.text, problem))
     # The moves: the tokeniser's plain lines, the table's (words it does not read: "G1 X1 S0",
