@@ -372,7 +372,7 @@ def _arcs_as_chords(codes, words, dx, dy, scale: float):
         i, j, ex, ey = i[ij], j[ij], dx[ij], dy[ij]
         a0 = np.arctan2(-j, -i)
         a1 = np.arctan2(ey - j, ex - i)
-        turn = np.where(codes[ij] == 3, (a1 - a0) % (2 * math.pi), (a0 - a1) % (2 * math.pi))
+        turn = np.where(codes[ij] == 3, a1 - a0, a0 - a1) % (2 * math.pi)  # x - y is -(y - x) exactly
         sweep[ij] = np.where(turn < 1e-9, 2 * math.pi, turn)  # start == end: a full circle
         length = r * sweep
         short = chord < 1e-9

@@ -304,11 +304,16 @@ def _may_leave(arcs, run, words, bounds, tol) -> np.ndarray:
     straight to the end point, which is checked as one; :func:`arc_box` then says where."""
     s = run.scale if np.ndim(run.scale) == 0 else run.scale[arcs]
     x0, y0 = run.before["X"][arcs] + run.offset["X"][arcs], run.before["Y"][arcs] + run.offset["Y"][arcs]
-    i, j, r = (words[arcs, c] * s for c in (5, 6, 7))
+    i, j, r = (words[arcs, c] if np.ndim(s) == 0 and s == 1.0 else words[arcs, c] * s for c in (5, 6, 7))
     by_r = np.isfinite(r)
-    i, j = np.where(np.isfinite(i) & ~by_r, i, 0.0), np.where(np.isfinite(j) & ~by_r, j, 0.0)
-    half = np.hypot(run.after["X"][arcs] - run.before["X"][arcs], run.after["Y"][arcs] - run.before["Y"][arcs]) / 2
-    reach = np.where(by_r, 2 * np.maximum(np.abs(np.where(by_r, r, 0.0)), half), np.hypot(i, j)) * (1 + 1e-9) + 1e-9
+    if by_r.any():
+        i, j = np.where(np.isfinite(i) & ~by_r, i, 0.0), np.where(np.isfinite(j) & ~by_r, j, 0.0)
+        half = np.hypot(run.after["X"][arcs] - run.before["X"][arcs], run.after["Y"][arcs] - run.before["Y"][arcs]) / 2
+        reach = np.where(by_r, 2 * np.maximum(np.abs(np.where(by_r, r, 0.0)), half), np.hypot(i, j))
+    else:  # I/J only (a slicer's arc fitting)
+        i, j = np.where(np.isfinite(i), i, 0.0), np.where(np.isfinite(j), j, 0.0)
+        reach = np.hypot(i, j)
+    reach = reach * (1 + 1e-9) + 1e-9
     cx, cy = x0 + i, y0 + j
     return ((cx - reach < -tol) | (cx + reach > bounds[0] + tol) | (cy - reach < -tol) | (cy + reach > bounds[1] + tol))
 
