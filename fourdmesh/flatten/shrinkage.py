@@ -263,12 +263,20 @@ def single_blas_thread():
     Its supernodes are small blocks that threading does not speed up; on a busy 2-core
     machine the idle threads' spin-waiting made the factorization 5-10x slower and erratic
     (measured: 0.6 s to 9.6 s for the same 100k-face disk). threadpoolctl finds every BLAS
-    loaded in the process (numpy's and scipy's own OpenBLAS copies alike).
+    loaded in the process (numpy's and scipy's own OpenBLAS copies alike). Its search of the
+    loaded libraries (5 ms, four times a flattening) is made once, when scipy's are loaded.
     """
-    from threadpoolctl import threadpool_limits
+    global _BLAS
+    if _BLAS is None:
+        import scipy.sparse.linalg  # noqa: F401 - its BLAS loaded before the libraries are listed
+        from threadpoolctl import ThreadpoolController
 
-    with threadpool_limits(limits=1, user_api="blas"):
+        _BLAS = ThreadpoolController()
+    with _BLAS.limit(limits=1, user_api="blas"):
         yield
+
+
+_BLAS = None  # threadpoolctl's controller of the BLAS libraries loaded (single_blas_thread)
 
 
 def _start_block(V: np.ndarray, F: np.ndarray, b: np.ndarray) -> np.ndarray:
