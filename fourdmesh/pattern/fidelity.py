@@ -116,7 +116,8 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
 
     if len(P) == 0:
         return -math.inf
-    longest = float(max(np.sqrt(((V[F[:, k]] - V[F[:, (k + 1) % 3]]) ** 2).sum(axis=1).max()) for k in range(3)))
+    tri = V[F]  # each corner gathered once (not twice per edge); sqrt of the largest square, not of each
+    longest = float(np.sqrt(max(((tri[:, k] - tri[:, (k + 1) % 3]) ** 2).sum(axis=1).max() for k in range(3))))
     tree = cKDTree(V)
     upper, _ = tree.query(P)
 
