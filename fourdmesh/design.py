@@ -359,7 +359,8 @@ def _shrinkage_front(surface, options, profile, st, info):
             if not first:
                 first.extend((mesh, dec.faces_before, length))
             elif coarser:  # DecimationStats of the input, not of the first try's mesh
-                dec = replace(dec, faces_before=first[1], outline_deviation_mm=outline_deviation_mm(surface, mesh))
+                dec = replace(dec, faces_before=first[1],
+                              outline_deviation_mm=outline_deviation_mm(surface, mesh, prepared.get(False)))
         # The fidelity of this mesh needs nothing of what follows: on the second core meanwhile.
         fidelity = Background(shrinkage_fidelity, surface, mesh)
         with fidelity:  # cancelled if flattening or actuating fails

@@ -321,9 +321,13 @@ def _points_to_segments(points: np.ndarray, segs: np.ndarray, chunk: int = 2048)
     return out
 
 
-def outline_deviation_mm(original: Surface, decimated: Surface) -> float:
-    """Symmetric Hausdorff distance between the two boundary polylines (vertices and midpoints)."""
-    return _polyline_deviation(_boundary_polyline(original), _boundary_polyline(decimated))
+def outline_deviation_mm(original: Surface, decimated: Surface, prepared: DecimationInput | None = None) -> float:
+    """Symmetric Hausdorff distance between the two boundary polylines (vertices and midpoints).
+    ``prepared``: :func:`prepare_decimation` of ``original``, whose outline it already holds."""
+    if prepared is not None and prepared.surface is not original:
+        raise ValueError("outline_deviation_mm: `prepared` was made for another surface")
+    outline = prepared.outline if prepared is not None else _boundary_polyline(original)
+    return _polyline_deviation(outline, _boundary_polyline(decimated))
 
 
 def _polyline_deviation(s0: np.ndarray, s1: np.ndarray) -> float:
