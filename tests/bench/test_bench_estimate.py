@@ -391,16 +391,19 @@ def test_bench_the_estimate_verb_against_a_split_loop(tmp_path, kind, capsys):
             code = main(["estimate", str(path)])
         return code, out.getvalue(), err.getvalue()
 
-    t_ref = t_verb = math.inf
+    t_ref = t_verb = cpu_ref = cpu_verb = math.inf
     for _ in range(8):
+        c0 = time.process_time()
         t, _ = best_of(1, lambda: split_loop(path))
-        t_ref = min(t_ref, t)
+        c1 = time.process_time()
+        t_ref, cpu_ref = min(t_ref, t), min(cpu_ref, c1 - c0)
         t, (code, out, err) = best_of(1, verb)
-        t_verb = min(t_verb, t)
+        t_verb, cpu_verb = min(t_verb, t), min(cpu_verb, time.process_time() - c1)
     ratio = t_verb / t_ref
     load = os.getloadavg()[0]
     warned = err.count("warning:")
+    # The CPU-time ratio beside it: the machine is shared, and the wall clock counts others' turns.
     print(f"\n{kind}: {path.stat().st_size / 1e6:.1f} MB; estimate verb {t_verb:.3f} s, split loop {t_ref:.3f} s: "
-          f"ratio {ratio:.2f} (target <= 3), load {load:.1f}; {warned} safety warnings")
+          f"ratio {ratio:.2f} (target <= 3; CPU time {cpu_verb / cpu_ref:.2f}), load {load:.1f}; {warned} safety warnings")
     assert code in (0, None) and "time:" in out and "moves:" in out
     assert ratio <= 3.0
