@@ -98,3 +98,95 @@ def test_tabs_crlf_and_trailing_comments_read_as_plain_text(tmp_path):
     sa, sb = io.load_surface(a), io.load_surface(b)
     assert np.array_equal(sa.vertices, sb.vertices) and np.array_equal(sa.faces, sb.faces)
     assert rng is not None and len(sa.faces) == len(s.faces)
+
+
+# -- ASCII STL ----------------------------------------------------------------------------------
+
+
+def _stl_text(v, f, rng, *, indent: str = "  ", newline: str = "\n", name: str = "part") -> str:
+    """ASCII STL as exporters write it: one of several number spellings, indented or not."""
+    fmt = ["{:.8f}", "{:.6e}", "{!r}", "{:.3f}"][int(rng.integers(4))]
+    rows = [f"solid {name}"]
+    for t in f:
+        a, b, c = v[t]
+        nrm = np.cross(b - a, c - a)
+        nrm = nrm / (np.linalg.norm(nrm) or 1.0)
+        rows.append(f"{indent}facet normal " + " ".join(fmt.format(float(x)) for x in nrm))
+        rows.append(f"{indent * 2}outer loop")
+        rows += [f"{indent * 3}vertex " + " ".join(fmt.format(float(x)) for x in p) for p in (a, b, c)]
+        rows += [f"{indent * 2}endloop", f"{indent}endfacet"]
+    rows.append(f"endsolid {name}")
+    return newline.join(rows) + newline
+
+
+def _stl_both(path, monkeypatch):
+    fast = io.load_surface(path)
+    with monkeypatch.context() as m:
+        m.setattr(io, "_read_stl", lambda p: None)  # trimesh's reader, independent of both of ours
+        slow = io.load_surface(path)
+    return fast, slow
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_an_ascii_stl_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
+    rng = np.random.default_rng(seed)
+    s = [samples.saddle(100.0, 15.0, 8), samples.spherical_cap(n=12), samples.leaf_lampshade()][seed % 3]
+    v = s.vertices + rng.normal(0.0, 0.01, s.vertices.shape)
+    indent, newline = [("  ", "\n"), ("", "\n"), ("\t", "\r\n"), (" ", "\n")][seed % 4]
+    path = tmp_path / "part.stl"
+    path.write_text(_stl_text(v, s.faces, rng, indent=indent, newline=newline), newline="")
+    assert io._read_ascii_stl(path.read_bytes()) is not None  # the fast reader took it
+    fast, slow = _stl_both(path, monkeypatch)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+    assert len(fast.faces) == len(s.faces) and len(fast.vertices) == len(s.vertices)
+
+
+def test_trimesh_s_own_ascii_export_is_taken_and_matches_meshlab_to_float32(tmp_path, monkeypatch):
+    import trimesh
+
+    s = samples.spherical_cap(n=20)
+    path = tmp_path / "cap.stl"
+    trimesh.Trimesh(s.vertices, s.faces, process=False).export(path, file_type="stl_ascii")
+    assert io._read_ascii_stl(path.read_bytes()) is not None
+    fast = io.load_surface(path)
+    with monkeypatch.context() as m:
+        m.setattr(io, "_read_ascii_stl", lambda data: None)  # MeshLab's reader (float32), as before
+        meshlab = io.load_surface(path)
+    assert np.array_equal(fast.faces, meshlab.faces)
+    assert np.allclose(fast.vertices, meshlab.vertices, rtol=0, atol=1e-5)
+
+
+def _two_solids(v, f, rng):
+    half = len(f) // 2
+    return _stl_text(v, f[:half], rng, name="a") + _stl_text(v, f[half:], rng, name="b")
+
+
+@pytest.mark.parametrize("make", [
+    _two_solids,                                                                    # two solids in one file
+    lambda v, f, rng: _stl_text(v, f, rng).replace("outer loop\n", "", 1),         # a facet of six lines
+    lambda v, f, rng: _stl_text(v, f, rng).replace("vertex 0", "vertex 0 0", 1),   # a corner of four numbers
+    lambda v, f, rng: _stl_text(v, f, rng).upper(),                                # keywords in capitals
+], ids=["two-solids", "six-line-facet", "four-numbers", "capitals"])
+def test_what_the_ascii_reader_does_not_take_goes_to_the_other_readers(make, tmp_path, monkeypatch):
+    """None from the fast reader; the file then reads (or is refused) exactly as it was before it."""
+    rng = np.random.default_rng(3)
+    s = samples.saddle(100.0, 15.0, 6)
+    text = make(np.round(s.vertices, 3), s.faces, rng)
+    path = tmp_path / "odd.stl"
+    path.write_text(text)
+    assert io._read_ascii_stl(path.read_bytes()) is None
+
+    def load(p):
+        try:
+            return io.load_surface(p)
+        except SurfaceError as exc:
+            return str(exc)
+
+    now = load(path)
+    with monkeypatch.context() as m:
+        m.setattr(io, "_read_ascii_stl", lambda data: None)
+        before = load(path)
+    if isinstance(now, str) or isinstance(before, str):
+        assert now == before
+    else:
+        assert np.array_equal(now.vertices, before.vertices) and np.array_equal(now.faces, before.faces)

@@ -83,9 +83,10 @@ _STL_RECORD = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr
 def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
     """STL as a triangle soup, read in C rather than trimesh's Python (None: let trimesh try).
 
-    Binary STL is a fixed record layout (numpy reads it in place); ASCII STL goes through
-    MeshLab's reader, about 4x faster than trimesh's on a 100k-face file. Anything odd
-    (truncated, not really STL) returns None so that trimesh's reader gives the message.
+    Binary STL is a fixed record layout (numpy reads it in place); ASCII STL is read by
+    :func:`_read_ascii_stl` where its facets are laid out as usual, else by MeshLab's reader
+    (4x faster than trimesh's on a 100k-face file). Anything odd (truncated, not really STL)
+    returns None so that trimesh's reader gives the message.
     """
     size = p.stat().st_size
     with open(p, "rb") as fh:
@@ -98,7 +99,48 @@ def _read_stl(p) -> tuple[np.ndarray, np.ndarray] | None:
         return corners, np.arange(len(corners), dtype=np.int64).reshape(-1, 3)
     if not head.lstrip().lower().startswith(b"solid"):
         return None
-    return _meshlab_stl(str(p))
+    return _read_ascii_stl(p.read_bytes()) or _meshlab_stl(str(p))
+
+
+def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
+    """ASCII STL whose facets take the usual seven lines each (``facet normal``, ``outer loop``,
+    three ``vertex``, ``endloop``, ``endfacet``), or None (MeshLab's reader takes the rest).
+
+    Each corner is written out again by every triangle around it (six times on a closed mesh):
+    equal lines are one vertex, so that a dict of the lines' bytes replaces five number parses
+    in six, and numpy's C parser reads the distinct ones. The numbers are read as float64 (MeshLab
+    reads float32, trimesh float64).
+    """
+    import itertools
+    import warnings
+
+    lines = data.split(b"\n")
+    start = next((i for i, line in enumerate(lines[:64]) if line.lstrip().startswith(b"facet")), None)
+    if start is None:
+        return None
+    n = (len(lines) - start) // 7
+    body = lines[start:start + 7 * n]
+    if n == 0 or any(b"facet" in line for line in lines[start + 7 * n:]):
+        return None  # an odd layout, or several solids: not seven lines a facet throughout
+    # Every vertex line of the file in the three corner rows, and seven lines to each facet.
+    if data.count(b"vertex") != 3 * n or data.count(b"endfacet") != n:
+        return None
+    corner_lines = body[2::7] + body[3::7] + body[4::7]
+    index = dict(zip(dict.fromkeys(corner_lines), itertools.count()))  # first-seen order, in C
+    corners = np.fromiter(map(index.__getitem__, corner_lines), dtype=np.int64, count=3 * n)
+    words = b" ".join(index).split()
+    if len(words) != 4 * len(index) or words[0::4].count(b"vertex") != len(index):
+        return None  # each distinct corner line "vertex x y z", nothing more or less
+    del words[0::4]
+    try:
+        with warnings.catch_warnings():  # numpy warns (or raises) where it meets text that is not a number
+            warnings.simplefilter("ignore")
+            v = np.fromstring(b" ".join(words), sep=" ")
+    except ValueError:
+        return None
+    if len(v) != len(words) or not np.isfinite(v).all():
+        return None
+    return v.reshape(-1, 3), corners.reshape(3, n).T.copy()
 
 
 def _read_obj(p) -> tuple[np.ndarray, np.ndarray] | None:
