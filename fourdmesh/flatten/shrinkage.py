@@ -174,11 +174,12 @@ def _factor(M: sp.csc_matrix, V: np.ndarray, edges: np.ndarray):
         Mp, spec = M[p][:, p].tocsc(), "NATURAL"
     else:
         p, Mp, spec = None, M, "MMD_AT_PLUS_A"
-    with single_blas_thread():
+    blas = blas_controller()  # once for the factorization and every solve with it
+    with single_blas_thread(blas):
         lu = spla.splu(Mp, permc_spec=spec, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
     def solve(rhs):
-        with single_blas_thread():
+        with single_blas_thread(blas):
             if p is None:
                 return lu.solve(rhs)
             x = np.empty_like(rhs)
@@ -257,26 +258,25 @@ def _postorder(node: np.ndarray) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def single_blas_thread():
+def single_blas_thread(controller=None):
     """Run SuperLU's dense kernels on one BLAS thread.
 
     Its supernodes are small blocks that threading does not speed up; on a busy 2-core
     machine the idle threads' spin-waiting made the factorization 5-10x slower and erratic
     (measured: 0.6 s to 9.6 s for the same 100k-face disk). threadpoolctl finds every BLAS
-    loaded in the process (numpy's and scipy's own OpenBLAS copies alike). Its search of the
-    loaded libraries (5 ms, four times a flattening) is made once, when scipy's are loaded.
+    loaded in the process (numpy's and scipy's own OpenBLAS copies alike). ``controller``:
+    one :func:`blas_controller` for several uses (its search of the loaded libraries is 5 ms).
     """
-    global _BLAS
-    if _BLAS is None:
-        import scipy.sparse.linalg  # noqa: F401 - its BLAS loaded before the libraries are listed
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS = ThreadpoolController()
-    with _BLAS.limit(limits=1, user_api="blas"):
+    with (controller or blas_controller()).limit(limits=1, user_api="blas"):
         yield
 
 
-_BLAS = None  # threadpoolctl's controller of the BLAS libraries loaded (single_blas_thread)
+def blas_controller():
+    """threadpoolctl's controller of the BLAS libraries loaded, scipy's among them."""
+    import scipy.sparse.linalg  # noqa: F401 - its BLAS loaded before the libraries are listed
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def _start_block(V: np.ndarray, F: np.ndarray, b: np.ndarray) -> np.ndarray:
