@@ -177,8 +177,7 @@ class DecimationInput:
 
 def prepare_decimation(surface: Surface) -> DecimationInput:
     """Check ``surface`` once and measure it, for several :func:`decimate` calls on it."""
-    check_open_disk(surface)
-    loop = Topology(surface.faces, len(surface.vertices)).boundary_loops()[0]
+    loop = check_open_disk(surface).boundary_loops()[0]
     return DecimationInput(surface, surface_area_mm2(surface), _loop_segments(surface.vertices, loop), loop=loop)
 
 

@@ -128,8 +128,9 @@ class Topology:
 _DISK = "a 4DMesh design needs an open surface that is one disk"
 
 
-def check_open_disk(surface: Surface) -> None:
-    """Refuse, with one line naming the problem, anything but one manifold open disk."""
+def check_open_disk(surface: Surface) -> Topology:
+    """Refuse, with one line naming the problem, anything but one manifold open disk; the
+    disk's :class:`Topology` (its outline, for one) for the caller that wants more of it."""
     where = surface.source or "surface"
     v, f = surface.vertices, surface.faces
     if len(f) == 0:
@@ -159,6 +160,7 @@ def check_open_disk(surface: Surface) -> None:
         raise SurfaceError(f"{where}: the triangles cannot be oriented consistently (a Moebius-like "
                            f"surface); {_DISK}")
     _check_disk_topology(where, v, topo)
+    return topo
 
 
 def _check_degenerate(where: str, v: np.ndarray, f: np.ndarray) -> None:
