@@ -444,11 +444,6 @@ class EstimateStream:
                                         np.asarray(self._every(chunk.first, chunk.n_lines), np.int64)]), kind="stable")
         self.reader.chunk(chunk, marks)
 
-    @property
-    def takes_moves(self) -> bool:
-        """Whether :meth:`moves` may be used now: always (the machine reads the words in its modes)."""
-        return True
-
     def moves(self, n_lines: int, move_lines, x, y, z, e, f, *, layer_change=(), layer_colon=()) -> None:
         """``n_lines`` lines of plain ``G0``/``G1`` moves and comments, as numbers.
 
