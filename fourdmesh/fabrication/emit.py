@@ -228,10 +228,10 @@ class _Emitter:
         self.filament_mm += filament
 
     def _layer_body(self, layer: Layer, feed: float, z: float) -> None:
-        prints = [p for p in layer.paths if p.extrude and len(p.points)]
-        if not prints:
+        first = next((p for p in layer.paths if p.extrude and len(p.points)), None)  # not a list of all
+        if first is None:
             return
-        x, y = prints[0].points[0]
+        x, y = first.points[0]
         if self.x is not None and math.hypot(x - self.x, y - self.y) > self.profile.process.retract_min_travel_mm:
             self.retract()
         self.z_to(z)  # up first, then across: the nozzle never drags over the layer below

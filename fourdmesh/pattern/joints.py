@@ -150,9 +150,15 @@ def clip_convex(poly: np.ndarray, nx: float, ny: float, c: float) -> np.ndarray:
             s = dl[i] / (dl[i] - dl[j])
             (xi, yi), (xj, yj) = pts[i], pts[j]
             out.append([xi + s * (xj - xi), yi + s * (yj - yi)])
-    out = np.array(out)
-    keep = np.linalg.norm(out - _prev(out), axis=1) > 1e-10
-    return out[keep] if keep.sum() >= 3 else np.zeros((0, 2))
+    # A vertex closer than 1e-10 to the one before it goes: np.linalg.norm's sqrt(dx*dx + dy*dy)
+    # in Python floats (the same numbers; numpy per call cost more than the clip).
+    kept, (px, py) = [], out[-1]
+    for q in out:
+        dx, dy = q[0] - px, q[1] - py
+        if math.sqrt(dx * dx + dy * dy) > 1e-10:
+            kept.append(q)
+        px, py = q
+    return np.array(kept) if len(kept) >= 3 else np.zeros((0, 2))
 
 
 def _next(a: np.ndarray) -> np.ndarray:  # np.roll(a, -1, axis=0) without its overhead (small arrays, hot loop)
@@ -164,10 +170,21 @@ def _prev(a: np.ndarray) -> np.ndarray:
 
 
 def polygon_area(poly: np.ndarray) -> float:
-    if len(poly) < 3:
+    n = len(poly)
+    if n < 3:
         return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.sum(x * _next(y) - _next(x) * y))
+    if n >= 8:
+        x, y = poly[:, 0], poly[:, 1]
+        return 0.5 * float(np.sum(x * _next(y) - _next(x) * y))
+    # Fewer than 8 terms: numpy sums them one after the other, as this loop does (the same
+    # number; numpy's calls cost more than the sum of a block's few corners).
+    pts = poly.tolist()
+    (xa, ya), (xb, yb) = pts[0], pts[1]
+    total = xa * yb - xb * ya
+    for xa, ya in pts[2:] + pts[:1]:
+        total += xb * ya - xa * yb
+        xb, yb = xa, ya
+    return 0.5 * total
 
 
 def _end_profile(t: float, gap_l: float, gap_r: float, half: float) -> tuple[list, float]:
