@@ -208,11 +208,15 @@ def _check_safe_moves(before: list[str], moves, after: list[str], lines: list[st
     _, *xyz, _, _ = moves
     stand_in = []
     if len(xyz[0]):
-        given = [a[~np.isnan(a)] for a in xyz]  # the numbers the moves write, per axis
-        if not all(np.isfinite(g).all() for g in given):
+        # The numbers the moves write, per axis (NaN: no word): fmin/fmax pass over NaN, and an
+        # infinity among them is their extreme -- one pass each, no copy of the column.
+        lows, highs = [float(np.fmin.reduce(a)) for a in xyz], [float(np.fmax.reduce(a)) for a in xyz]
+        given = [not math.isnan(v) for v in lows]
+        if not all(math.isfinite(v) for v, g in zip(lows + highs, given + given) if g):
             _check_safe(lines, profile, title)
-        for pick in (np.min, np.max, _last):
-            words = [f"{axis}{float(pick(g))!r}" for axis, g in zip("XYZ", given) if len(g)]
+        lasts = [_last(a) if g else math.nan for a, g in zip(xyz, given)]
+        for picked in (lows, highs, lasts):
+            words = [f"{axis}{v!r}" for axis, v, g in zip("XYZ", picked, given) if g]
             stand_in.append("G1 " + " ".join(words))
     if next(iter(scan_safety(before + stand_in + after, limits_from_profile(profile), max_violations=1)), None):
         _check_safe(lines, profile, title)
@@ -220,7 +224,15 @@ def _check_safe_moves(before: list[str], moves, after: list[str], lines: list[st
 
 
 def _last(a: np.ndarray) -> float:
-    return a[-1]
+    """The last number that is not NaN (searched from the end a block at a time)."""
+    stop = len(a)
+    while stop > 0:
+        block = a[max(stop - 4096, 0):stop]
+        hit = np.flatnonzero(~np.isnan(block))
+        if len(hit):
+            return float(block[hit[-1]])
+        stop -= len(block)
+    return math.nan
 
 
 def _check_safe(lines: list[str], profile, title: str) -> None:
