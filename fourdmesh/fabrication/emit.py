@@ -328,13 +328,50 @@ def number_words(values: np.ndarray, memo: dict[float, str], digits: int) -> np.
     """The text of each number (memoised: raster rows repeat the same few values)."""
     uniq, inverse = np.unique(values, return_inverse=True)
     texts = np.empty(len(uniq), dtype=object)
-    floats = uniq.tolist()
-    known = [memo.get(v) for v in floats]
-    fmt = f"%.{digits}f"
-    for i, text in enumerate(known):
-        if text is None:  # _num: fixed digits, trailing zeros and point stripped, "-0" -> "0"
-            v = floats[i]
-            text = (fmt % v).rstrip("0").rstrip(".")  # Python's % on floats: 2.5x numpy's char functions
-            known[i] = memo[v] = "0" if text in ("-0", "") else text
-    texts[:] = known
+    scale = 10.0 ** digits
+    with np.errstate(invalid="ignore"):
+        k = np.rint(uniq * scale)
+        # Numbers already rounded to ``digits`` (the body's all are): spelled from their integer
+        # k = v * 10^digits at once. %.{digits}f of such a number is k's digits, for it lies
+        # within half an ulp of k / 10^digits.
+        whole = (k / scale == uniq) & (np.abs(k) < 1e12) & (digits > 0)  # 0 digits: fmt_num strips 10 to 1
+    if whole.any():
+        texts[whole] = _decimal_texts(k[whole].astype(np.int64), digits)
+    rest = np.flatnonzero(~whole)
+    if len(rest):
+        floats = uniq[rest].tolist()
+        known = [memo.get(v) for v in floats]
+        fmt = f"%.{digits}f"
+        for i, text in enumerate(known):
+            if text is None:  # _num: fixed digits, trailing zeros and point stripped, "-0" -> "0"
+                v = floats[i]
+                text = (fmt % v).rstrip("0").rstrip(".")  # Python's % on floats: 2.5x numpy's char functions
+                known[i] = memo[v] = "0" if text in ("-0", "") else text
+        texts[rest] = known
     return texts[inverse.reshape(-1)]
+
+
+def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
+    """``fmt_num(k / 10**digits, digits)`` of each integer k, spelled in a character table.
+
+    Fixed columns -- sign, whole digits, point, fraction digits, a comma after each number --
+    NUL where a character is left out (leading zeros, trailing zeros, the point of a whole
+    number); dropping the NULs from the table's bytes leaves the texts one after the other.
+    """
+    a = np.abs(k)
+    unit = 10 ** digits
+    q, r = a // unit, a % unit
+    n_frac = np.zeros(len(k), dtype=np.int64)  # fraction digits before the trailing zeros
+    for p in range(digits):
+        n_frac += r % 10 ** (digits - p) != 0
+    n_int = len(str(int(q.max(initial=0))))
+    table = np.zeros((len(k), 1 + n_int + 1 + digits + 1), dtype=np.uint8)
+    table[:, 0] = np.where(k < 0, ord("-"), 0)
+    for i in range(n_int):
+        place = 10 ** (n_int - 1 - i)
+        table[:, 1 + i] = np.where((q >= place) | (place == 1), ord("0") + q // place % 10, 0)
+    table[:, 1 + n_int] = np.where(n_frac > 0, ord("."), 0)
+    for j in range(digits):
+        table[:, 2 + n_int + j] = np.where(j < n_frac, ord("0") + r // 10 ** (digits - 1 - j) % 10, 0)
+    table[:, -1] = ord(",")
+    return table.tobytes().translate(None, b"\0").decode("ascii").split(",")[:-1]

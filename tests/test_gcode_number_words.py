@@ -1,0 +1,33 @@
+"""emit.number_words spells rounded numbers from a character table: the same text as fmt_num
+(what the G-code has always been written with), for the widths and signs the body meets and
+beyond, and numbers not rounded to the digits still spelled by fmt_num's rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fourdmesh.fabrication import emit
+from fourdmesh.fabrication.tokens import fmt_num
+
+EDGES = [0.0, -0.0, 0.0004, -0.0004, 1e-9, -1e-9, 0.1, -0.1, 9.99999, -9.99999, 10.0, -10.0, 100.0, 519.9995,
+         0.00001, -0.001, 123456.789, 1000000.5, 999999999.999, 1e11 + 0.5, 1e13, -1e13, np.nan, np.inf, -np.inf]
+
+
+@pytest.mark.parametrize("digits", [1, 2, 3, 5, 6])
+def test_rounded_and_raw_numbers_read_as_fmt_num(digits):
+    rng = np.random.default_rng(digits)
+    raw = np.concatenate([rng.uniform(-500, 500, 20000), rng.uniform(-1, 1, 3000),
+                          rng.uniform(-1e7, 1e7, 3000), 10.0 ** rng.uniform(-7, 9, 3000), EDGES])
+    for values in (np.round(raw, digits), raw, np.array(EDGES), np.zeros(0), np.array([-0.0, 5.0])):
+        memo: dict[float, str] = {}
+        got = emit.number_words(values, memo, digits).tolist()
+        assert got == [fmt_num(v, digits) for v in values.tolist()]
+        assert all(memo[v] == fmt_num(v, digits) for v in memo)  # what it remembers is right too
+
+
+def test_decimal_table_spells_integers():
+    k = np.array([0, 5, -5, 10, -10, 1000, 123450, -123456, 99999, 100000, 7], dtype=np.int64)
+    assert emit._decimal_texts(k, 3) == ["0", "0.005", "-0.005", "0.01", "-0.01", "1", "123.45", "-123.456",
+                                         "99.999", "100", "0.007"]
+    assert emit._decimal_texts(np.zeros(0, dtype=np.int64), 3) == []
