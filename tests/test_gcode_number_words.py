@@ -31,3 +31,23 @@ def test_decimal_table_spells_integers():
     assert emit._decimal_texts(k, 3) == ["0", "0.005", "-0.005", "0.01", "-0.01", "1", "123.45", "-123.456",
                                          "99.999", "100", "0.007"]
     assert emit._decimal_texts(np.zeros(0, dtype=np.int64), 3) == []
+
+
+def _g1_by_words(x, y, e, with_x, with_y):
+    sx, sy, se = (emit.number_words(v, {}, d).tolist() for v, d in ((x, 3), (y, 3), (e, 5)))
+    return [f"G1 X{a} Y{b} E{c}" if p and q else f"G1 Y{b} E{c}" if q else f"G1 X{a} E{c}"
+            for a, b, c, p, q in zip(sx, sy, se, with_x.tolist(), with_y.tolist())]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_g1_lines_equal_the_lines_spelled_word_by_word(seed):
+    rng = np.random.default_rng(seed)
+    n = 20000
+    x = np.round(rng.uniform(-10, 600, n), 3)
+    y = np.round(rng.choice([0.0, 1.5, 100.0, 250.125]) + rng.uniform(0, 300, n) * (rng.random(n) < 0.7), 3)
+    e = np.round(rng.exponential(0.05, n) * rng.choice([1, -1], n, p=[0.95, 0.05]), 5)
+    with_x = rng.random(n) < 0.8
+    with_y = ~with_x | (rng.random(n) < 0.5)
+    assert emit.g1_lines(x, y, e, with_x, with_y) == _g1_by_words(x, y, e, with_x, with_y)
+    assert emit.g1_lines(x + 1e-7, y, e, with_x, with_y) is None  # not rounded: the caller spells them
+    assert emit.g1_lines(x[:0], y[:0], e[:0], with_x[:0], with_y[:0]) == []

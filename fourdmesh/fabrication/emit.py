@@ -294,12 +294,13 @@ class _Emitter:
         moved_x, moved_y = d[:, 0] != 0, d[:, 1] != 0
         keep = inside & (moved_x | moved_y)
         to, de = pts[1:][keep], e[keep]
-        sx, sy, se = number_words(to[:, 0], self.fmt3, 3), number_words(to[:, 1], self.fmt3, 3), \
-            number_words(de, self.fmt5, 5)
-        # One f-string per line (an object array's string additions took three passes).
-        lines = [f"G1 X{x} Y{y} E{w}" if a and b else f"G1 Y{y} E{w}" if b else f"G1 X{x} E{w}"
-                 for x, y, w, a, b in zip(sx.tolist(), sy.tolist(), se.tolist(), moved_x[keep].tolist(),
-                                          moved_y[keep].tolist())]
+        lines = g1_lines(to[:, 0], to[:, 1], de, moved_x[keep], moved_y[keep])
+        if lines is None:  # a number not rounded to its digits (none is): spelled one by one
+            sx, sy, se = number_words(to[:, 0], self.fmt3, 3), number_words(to[:, 1], self.fmt3, 3), \
+                number_words(de, self.fmt5, 5)
+            lines = [f"G1 X{x} Y{y} E{w}" if a and b else f"G1 Y{y} E{w}" if b else f"G1 X{x} E{w}"
+                     for x, y, w, a, b in zip(sx.tolist(), sy.tolist(), se.tolist(), moved_x[keep].tolist(),
+                                              moved_y[keep].tolist())]
         rows = np.column_stack([to, de])
         kept_before = np.concatenate([[0], np.cumsum(keep)]).tolist()
         filament = np.concatenate([[0.0], np.cumsum(e)]).tolist()  # bookkeeping only: not written
@@ -351,12 +352,47 @@ def number_words(values: np.ndarray, memo: dict[float, str], digits: int) -> np.
     return texts[inverse.reshape(-1)]
 
 
-def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
-    """``fmt_num(k / 10**digits, digits)`` of each integer k, spelled in a character table.
+def g1_lines(x: np.ndarray, y: np.ndarray, e: np.ndarray, with_x: np.ndarray, with_y: np.ndarray) -> list[str] | None:
+    """``G1 X<x> Y<y> E<e>`` per row (X or Y left out where not ``with_``), numbers as fmt_num
+    writes them with 3, 3 and 5 digits: one character table for all the lines. None when a
+    number is not already rounded to its digits (then spell them with :func:`number_words`)."""
+    fields = [_rounded_table(x, 3), _rounded_table(y, 3), _rounded_table(e, 5)]
+    if any(f is None for f in fields):
+        return None
+    tx, ty, te = fields
+    tx[~with_x] = 0
+    ty[~with_y] = 0
+    n = len(x)
+    tag = lambda text: np.broadcast_to(np.frombuffer(text.encode(), np.uint8), (n, len(text)))  # noqa: E731
+    prefix_x, prefix_y = tag(" X").copy(), tag(" Y").copy()
+    prefix_x[~with_x] = 0
+    prefix_y[~with_y] = 0
+    table = np.hstack([tag("G1"), prefix_x, tx, prefix_y, ty, tag(" E"), te, tag("\n")])
+    return table.tobytes().translate(None, b"\0").decode("ascii").split("\n")[:-1]
 
-    Fixed columns -- sign, whole digits, point, fraction digits, a comma after each number --
-    NUL where a character is left out (leading zeros, trailing zeros, the point of a whole
-    number); dropping the NULs from the table's bytes leaves the texts one after the other.
+
+def _rounded_table(values: np.ndarray, digits: int) -> np.ndarray | None:
+    """:func:`_decimal_table` of values already rounded to ``digits``; None if one is not."""
+    scale = 10.0 ** digits
+    with np.errstate(invalid="ignore"):
+        k = np.rint(values * scale)
+        if not ((k / scale == values) & (np.abs(k) < 1e12)).all():
+            return None
+    return _decimal_table(k.astype(np.int64), digits)
+
+
+def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
+    """``fmt_num(k / 10**digits, digits)`` of each integer k (see :func:`_decimal_table`)."""
+    table = np.hstack([_decimal_table(k, digits), np.full((len(k), 1), ord(","), np.uint8)])
+    return table.tobytes().translate(None, b"\0").decode("ascii").split(",")[:-1]
+
+
+def _decimal_table(k: np.ndarray, digits: int) -> np.ndarray:
+    """The characters of ``fmt_num(k / 10**digits, digits)`` of each integer k, a row each.
+
+    Fixed columns -- sign, whole digits, point, fraction digits -- NUL where a character is
+    left out (leading zeros, trailing zeros, the point of a whole number): dropping the NULs
+    from the table's bytes leaves the texts, for a separator column after each row.
     """
     a = np.abs(k)
     unit = 10 ** digits
@@ -365,7 +401,7 @@ def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
     for p in range(digits):
         n_frac += r % 10 ** (digits - p) != 0
     n_int = len(str(int(q.max(initial=0))))
-    table = np.zeros((len(k), 1 + n_int + 1 + digits + 1), dtype=np.uint8)
+    table = np.zeros((len(k), 1 + n_int + 1 + digits), dtype=np.uint8)
     table[:, 0] = np.where(k < 0, ord("-"), 0)
     for i in range(n_int):
         place = 10 ** (n_int - 1 - i)
@@ -373,5 +409,4 @@ def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
     table[:, 1 + n_int] = np.where(n_frac > 0, ord("."), 0)
     for j in range(digits):
         table[:, 2 + n_int + j] = np.where(j < n_frac, ord("0") + r // 10 ** (digits - 1 - j) % 10, 0)
-    table[:, -1] = ord(",")
-    return table.tobytes().translate(None, b"\0").decode("ascii").split(",")[:-1]
+    return table
