@@ -116,3 +116,16 @@ def test_a_job_fails_at_a_too_long_line_instead_of_resending_it_for_ever(fake_pr
     assert f"{path}:5: this line is 96 characters" in job.status.message
     assert numbered(printer.log()) == HEADER
     assert printer.stats()["checksum_errors"] == 0
+
+
+@pytest.mark.parametrize("golden", ["grid_stacker.gcode.gz", "grid_marlin_hop.gcode.gz"])
+def test_the_g_code_fourdmesh_writes_fits_the_line_buffer_with_room(golden, tmp_path):
+    """The emitter's golden outputs (tests/test_gcode_golden.py holds them to the emitter): every
+    command fits Marlin's buffer even numbered as line 9,999,999."""
+    import gzip
+    from pathlib import Path
+
+    path = tmp_path / "golden.gcode"
+    path.write_bytes(gzip.decompress((Path(__file__).parent / "data_gcode" / golden).read_bytes()))
+    assert len(file_commands(path)) > 1000
+    assert first_long_line(path, 95, start_index=9_999_999 - len(file_commands(path))) is None
