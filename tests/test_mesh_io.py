@@ -166,7 +166,10 @@ def _two_solids(v, f, rng):
     lambda v, f, rng: _stl_text(v, f, rng).replace("outer loop\n", "", 1),         # a facet of six lines
     lambda v, f, rng: _stl_text(v, f, rng).replace("vertex 0", "vertex 0 0", 1),   # a corner of four numbers
     lambda v, f, rng: _stl_text(v, f, rng).upper(),                                # keywords in capitals
-], ids=["two-solids", "six-line-facet", "four-numbers", "capitals"])
+    # two bad corners whose words add up to two good ones: "vertex 0 0", "0 vertex 10 0 0"
+    lambda v, f, rng: _stl_text(v, f, rng).replace("000\n      vertex ", "000\n      0 vertex ", 1).replace(
+        " 0.000\n      0 vertex", "\n      0 vertex", 1),
+], ids=["two-solids", "six-line-facet", "four-numbers", "capitals", "words-that-cancel"])
 def test_what_the_ascii_reader_does_not_take_goes_to_the_other_readers(make, tmp_path, monkeypatch):
     """None from the fast reader; the file then reads (or is refused) exactly as it was before it."""
     rng = np.random.default_rng(3)

@@ -128,10 +128,10 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     corner_lines = body[2::7] + body[3::7] + body[4::7]
     index = dict(zip(dict.fromkeys(corner_lines), itertools.count()))  # first-seen order, in C
     corners = np.fromiter(map(index.__getitem__, corner_lines), dtype=np.int64, count=3 * n)
-    words = b" ".join(index).split()
-    if len(words) != 4 * len(index) or words[0::4].count(b"vertex") != len(index):
+    parts = list(map(bytes.split, index))
+    if set(map(len, parts)) != {4} or [p[0] for p in parts].count(b"vertex") != len(parts):
         return None  # each distinct corner line "vertex x y z", nothing more or less
-    del words[0::4]
+    words = [w for p in parts for w in p[1:]]
     try:
         with warnings.catch_warnings():  # numpy warns (or raises) where it meets text that is not a number
             warnings.simplefilter("ignore")
