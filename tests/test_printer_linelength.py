@@ -78,8 +78,8 @@ def test_a_long_line_far_into_a_big_file_is_found_across_read_blocks(tmp_path):
     lines = HEADER + [f"G1 X{10 + i % 100} Y10 ; move {i}" for i in range(30_000)]
     lines.append(message_sent_as(97, len(lines) + 1))
     path = write_job(tmp_path / "job.gcode", lines)
-    found = linelength._raw_lines_longer_than(path, 80, block_bytes=4096)  # lines straddle blocks
-    assert found == [lines[-1]]
+    found, n_ends = linelength._raw_lines_longer_than(path, 80, block_bytes=4096)  # lines straddle blocks
+    assert found == [lines[-1]] and n_ends == len(lines) + 2  # the last line's end, the file's end
     assert first_long_line(path, 95).file_line == len(lines)
 
 

@@ -18,7 +18,7 @@ from ..fabrication.safety import limits_from_profile, scan_safety
 from ..printer.events import Event, JobState, PrinterMessage, Progress, StateChanged, Temperatures
 from ..printer.handshake import connect
 from ..printer.job import JobManager
-from ..printer.journal import load_journal
+from ..printer.journal import clean_command, load_journal
 from ..printer.link import Link
 from ..printer.session import PrintSession, open_print, open_resume
 from ..profile import load_profile
@@ -275,7 +275,7 @@ def run_send(args) -> int:
     profile = load_profile(args.profile)
     limit = profile.connection.max_line_chars
     for k, command in enumerate(args.commands, 1):
-        if len(command) > limit:
+        if len(clean_command(command)) > limit:  # the firmware keeps no comment
             raise GcodeError(f"command {k}: {len(command)} characters, longer than the {limit} the firmware "
                              f"reads ({command[:37]}...); it would be cut short: shorten it")
     if not args.force:

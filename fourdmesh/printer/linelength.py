@@ -16,8 +16,8 @@ from ..errors import GcodeError
 from . import protocol
 from .journal import clean_command, read_job_lines
 
-# The numbering adds "N" + the number + " " before the command and "*" + up to 3 digits after it.
-_MAX_NUMBER_DIGITS = 12
+# The numbering adds "N", the number and " " before the command, "*" and the checksum (0-255) after it.
+_FRAMING_WITHOUT_NUMBER = 6  # at most: "N", " ", "*", three checksum digits
 
 
 @dataclass(frozen=True)
@@ -36,16 +36,15 @@ def framed_chars(line_no: int, command: str) -> int:
 def first_long_line(path, max_chars: int, *, start_index: int = 1) -> LongLine | None:
     """The first command of ``path`` longer than ``max_chars`` once numbered, or None.
 
-    A line whose raw bytes could not reach the limit with any line number is never looked at,
-    so a file with no long lines costs one pass of numpy over its bytes. Only the long ones are
-    cleaned, and only when one of them could be too long is the file read command by command to
-    learn the number it is sent as."""
-    shortest_suspect = max_chars - 3 - _MAX_NUMBER_DIGITS   # "N" + digits + " " ... "*" + cs >= 5
-    suspects = _raw_lines_longer_than(path, shortest_suspect)
-    if not suspects:
-        return None
+    A command that could not reach the limit even as the file's last possible line number
+    (``start_index`` + its line count) is never looked at, so a file with no long commands costs
+    one pass of numpy over its bytes; only when one could be too long is the file read command by
+    command to learn the number it is sent as."""
+    suspects, n_lines = _raw_lines_longer_than(path, max_chars - _FRAMING_WITHOUT_NUMBER - 20)
+    number_digits = len(str(start_index + n_lines))
+    shortest_suspect = max_chars - _FRAMING_WITHOUT_NUMBER - number_digits
     if not any(len(clean_command(raw)) > shortest_suspect for raw in suspects):
-        return None   # long comments only: comments are not sent
+        return None   # no long commands (comments are not sent)
     for line in read_job_lines(path, start_index=start_index):
         if len(line.text) > shortest_suspect:
             chars = framed_chars(line.index, line.text)
@@ -67,15 +66,18 @@ def check_line_lengths(path, max_chars: int, *, start_index: int = 1) -> None:
         f"connection.max_line_chars in the profile; nothing was sent")
 
 
-def _raw_lines_longer_than(path, limit: int, block_bytes: int = 1 << 22) -> list[str]:
-    """The raw text of every line (CR, LF or CR LF ended) over ``limit`` bytes."""
+def _raw_lines_longer_than(path, limit: int, block_bytes: int = 1 << 22) -> tuple[list[str], int]:
+    """The raw text of every line (CR, LF or CR LF ended) over ``limit`` bytes, and how many
+    line ends the file has (at least its lines: a CR LF counts twice)."""
     found: list[str] = []
+    n_ends = 0
     tail = b""
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(block_bytes), b""):
             data = tail + block
             arr = np.frombuffer(data, dtype=np.uint8)
             ends = np.flatnonzero((arr == 10) | (arr == 13))
+            n_ends += len(ends)
             starts = np.concatenate(([0], ends + 1))
             lengths = ends - starts[:-1]
             for k in np.flatnonzero(lengths > limit):
@@ -86,4 +88,4 @@ def _raw_lines_longer_than(path, limit: int, block_bytes: int = 1 << 22) -> list
                 tail = b""
     if len(tail) > limit:
         found.append(tail.decode("utf-8", "replace"))
-    return found
+    return found, n_ends + 1
