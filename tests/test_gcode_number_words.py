@@ -1,6 +1,6 @@
-"""emit.number_words spells rounded numbers from a character table: the same text as fmt_num
-(what the G-code has always been written with), for the widths and signs the body meets and
-beyond, and numbers not rounded to the digits still spelled by fmt_num's rule."""
+"""emit.g1_lines spells a stroke's rounded numbers from a character table: the same text as
+fmt_num (what the G-code has always been written with), for the widths and signs the body meets
+and beyond; number_words, which spells them one by one, is fmt_num's rule."""
 
 from __future__ import annotations
 
@@ -26,11 +26,25 @@ def test_rounded_and_raw_numbers_read_as_fmt_num(digits):
         assert all(memo[v] == fmt_num(v, digits) for v in memo)  # what it remembers is right too
 
 
+def _table_texts(k, digits):
+    return [bytes(row).replace(b"\0", b"").decode() for row in emit._decimal_table(k, digits)]
+
+
 def test_decimal_table_spells_integers():
     k = np.array([0, 5, -5, 10, -10, 1000, 123450, -123456, 99999, 100000, 7], dtype=np.int64)
-    assert emit._decimal_texts(k, 3) == ["0", "0.005", "-0.005", "0.01", "-0.01", "1", "123.45", "-123.456",
-                                         "99.999", "100", "0.007"]
-    assert emit._decimal_texts(np.zeros(0, dtype=np.int64), 3) == []
+    assert _table_texts(k, 3) == ["0", "0.005", "-0.005", "0.01", "-0.01", "1", "123.45", "-123.456",
+                                  "99.999", "100", "0.007"]
+    assert _table_texts(np.zeros(0, dtype=np.int64), 3) == []
+
+
+@pytest.mark.parametrize("digits", [1, 2, 3, 5, 6])
+def test_the_table_spells_rounded_numbers_as_fmt_num(digits):
+    rng = np.random.default_rng(digits)
+    raw = np.concatenate([rng.uniform(-500, 500, 20000), rng.uniform(-1, 1, 3000), rng.uniform(-1e7, 1e7, 3000),
+                          10.0 ** rng.uniform(-7, 9, 3000), [v for v in EDGES if np.isfinite(v) and abs(v) < 1e9]])
+    values = np.round(raw, digits)
+    k = np.rint(values * 10.0 ** digits).astype(np.int64)
+    assert _table_texts(k, digits) == [fmt_num(v, digits) for v in values.tolist()]
 
 
 def _g1_by_words(x, y, e, with_x, with_y):

@@ -328,27 +328,16 @@ class _Emitter:
 def number_words(values: np.ndarray, memo: dict[float, str], digits: int) -> np.ndarray:
     """The text of each number (memoised: raster rows repeat the same few values)."""
     uniq, inverse = np.unique(values, return_inverse=True)
+    floats = uniq.tolist()
+    known = [memo.get(v) for v in floats]
+    fmt = f"%.{digits}f"
+    for i, text in enumerate(known):
+        if text is None:  # _num: fixed digits, trailing zeros and point stripped, "-0" -> "0"
+            v = floats[i]
+            text = (fmt % v).rstrip("0").rstrip(".")  # Python's % on floats: 2.5x numpy's char functions
+            known[i] = memo[v] = "0" if text in ("-0", "") else text
     texts = np.empty(len(uniq), dtype=object)
-    scale = 10.0 ** digits
-    with np.errstate(invalid="ignore"):
-        k = np.rint(uniq * scale)
-        # Numbers already rounded to ``digits`` (the body's all are): spelled from their integer
-        # k = v * 10^digits at once. %.{digits}f of such a number is k's digits, for it lies
-        # within half an ulp of k / 10^digits.
-        whole = (k / scale == uniq) & (np.abs(k) < 1e12) & (digits > 0)  # 0 digits: fmt_num strips 10 to 1
-    if whole.any():
-        texts[whole] = _decimal_texts(k[whole].astype(np.int64), digits)
-    rest = np.flatnonzero(~whole)
-    if len(rest):
-        floats = uniq[rest].tolist()
-        known = [memo.get(v) for v in floats]
-        fmt = f"%.{digits}f"
-        for i, text in enumerate(known):
-            if text is None:  # _num: fixed digits, trailing zeros and point stripped, "-0" -> "0"
-                v = floats[i]
-                text = (fmt % v).rstrip("0").rstrip(".")  # Python's % on floats: 2.5x numpy's char functions
-                known[i] = memo[v] = "0" if text in ("-0", "") else text
-        texts[rest] = known
+    texts[:] = known
     return texts[inverse.reshape(-1)]
 
 
@@ -363,7 +352,10 @@ def g1_lines(x: np.ndarray, y: np.ndarray, e: np.ndarray, with_x: np.ndarray, wi
     tx[~with_x] = 0
     ty[~with_y] = 0
     n = len(x)
-    tag = lambda text: np.broadcast_to(np.frombuffer(text.encode(), np.uint8), (n, len(text)))  # noqa: E731
+
+    def tag(text: str) -> np.ndarray:  # the same characters on every row
+        return np.broadcast_to(np.frombuffer(text.encode(), np.uint8), (n, len(text)))
+
     prefix_x, prefix_y = tag(" X").copy(), tag(" Y").copy()
     prefix_x[~with_x] = 0
     prefix_y[~with_y] = 0
@@ -379,12 +371,6 @@ def _rounded_table(values: np.ndarray, digits: int) -> np.ndarray | None:
         if not ((k / scale == values) & (np.abs(k) < 1e12)).all():
             return None
     return _decimal_table(k.astype(np.int64), digits)
-
-
-def _decimal_texts(k: np.ndarray, digits: int) -> list[str]:
-    """``fmt_num(k / 10**digits, digits)`` of each integer k (see :func:`_decimal_table`)."""
-    table = np.hstack([_decimal_table(k, digits), np.full((len(k), 1), ord(","), np.uint8)])
-    return table.tobytes().translate(None, b"\0").decode("ascii").split(",")[:-1]
 
 
 def _decimal_table(k: np.ndarray, digits: int) -> np.ndarray:
