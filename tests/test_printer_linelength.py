@@ -129,3 +129,13 @@ def test_the_g_code_fourdmesh_writes_fits_the_line_buffer_with_room(golden, tmp_
     path.write_bytes(gzip.decompress((Path(__file__).parent / "data_gcode" / golden).read_bytes()))
     assert len(file_commands(path)) > 1000
     assert first_long_line(path, 95, start_index=9_999_999 - len(file_commands(path))) is None
+
+
+def test_send_measures_a_command_without_its_comment(capsys):
+    """The firmware keeps no comment, so a short command with a long comment is sent; a long command is not."""
+    from fourdmesh.cli import main
+
+    assert main(["send", "--port", "fake", "M105 ; " + "c" * 120]) == 0
+    assert capsys.readouterr().out.startswith("ok T:")
+    assert main(["send", "--port", "fake", "M117 " + "m" * 100 + " ; short"]) == 2
+    assert "105 characters, longer than the 95" in capsys.readouterr().err

@@ -275,8 +275,9 @@ def run_send(args) -> int:
     profile = load_profile(args.profile)
     limit = profile.connection.max_line_chars
     for k, command in enumerate(args.commands, 1):
-        if len(clean_command(command)) > limit:  # the firmware keeps no comment
-            raise GcodeError(f"command {k}: {len(command)} characters, longer than the {limit} the firmware "
+        kept = len(clean_command(command))  # the firmware keeps no comment
+        if kept > limit:
+            raise GcodeError(f"command {k}: {kept} characters, longer than the {limit} the firmware "
                              f"reads ({command[:37]}...); it would be cut short: shorten it")
     if not args.force:
         for violation in scan_safety(args.commands, limits_from_profile(profile), max_violations=1):
