@@ -97,6 +97,18 @@ def program_inputs(steps) -> tuple[np.ndarray, list]:
     return words.reshape(-1, len(COLUMNS)), events
 
 
+def moves_one_by_one(machine, steps):
+    """Follow ``steps`` with ``Machine.apply`` / ``Machine.move``: ``(k, delta)`` after the k-th move,
+    the machine then standing where that move left it (the reference for ``Machine.program``)."""
+    k = 0
+    for code, p in steps:
+        if code != "G1":
+            machine.apply(code, p)
+            continue
+        yield k, machine.move(p)
+        k += 1
+
+
 def random_program(rng: random.Random, n: int) -> list:
     steps = []
     for _ in range(n):
@@ -121,19 +133,13 @@ def test_machine_program_follows_the_commands_as_move_and_apply_do(known):
         steps = random_program(rng, rng.randint(0, 40))
         one, many = Machine(known=known), Machine(known=known)
         run = many.program(*program_inputs(steps))
-        k = 0
-        for code, p in steps:
-            if code != "G1":
-                one.apply(code, p)
-                continue
-            delta = one.move(p)
+        for k, delta in moves_one_by_one(one, steps):
             for axis, d in zip("XYZE", delta):
                 assert run.delta[axis][k] == pytest.approx(d, abs=1e-9)
                 assert run.after[axis][k] == pytest.approx(one.pos[axis], abs=1e-9)
                 if axis != "E":
                     assert run.known[axis][k] == one.known[axis]
             assert (one.feed_mm_min is None and math.isnan(run.feed[k])) or run.feed[k] == one.feed_mm_min
-            k += 1
         assert many.pos == pytest.approx(one.pos, abs=1e-9) and many.offset == pytest.approx(one.offset, abs=1e-9)
         assert (many.known, many.absolute, many.absolute_e, many.scale) == \
             (one.known, one.absolute, one.absolute_e, one.scale)

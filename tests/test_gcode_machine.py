@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_estimate_events import program_inputs
+from test_estimate_events import moves_one_by_one, program_inputs
 
 from fourdmesh.fabrication.estimate import estimate_lines
 from fourdmesh.fabrication.safety import SafetyLimits, check_gcode_file, scan_safety
@@ -187,15 +187,9 @@ def test_program_with_g92_e_resets_in_absolute_e_follows_move_and_apply(seed):
             steps.append(("G1", {a: round(rng.uniform(0, 50), 4) for a in rng.sample("XYEF", rng.randint(0, 3))}))
     one, many = Machine(), Machine()
     run = many.program(*program_inputs(steps))
-    k = 0
-    for code, p in steps:
-        if code != "G1":
-            one.apply(code, p)
-            continue
-        delta = one.move(p)
+    for k, delta in moves_one_by_one(one, steps):
         assert run.delta["E"][k] == delta[3] and run.after["E"][k] == one.pos["E"]
         assert run.after["X"][k] == pytest.approx(one.pos["X"], abs=1e-9)
-        k += 1
     assert many.pos == pytest.approx(one.pos) and many.offset == pytest.approx(one.offset)
 
 
