@@ -48,6 +48,7 @@ def corpus(tmp_path_factory):
         "longline.gcode": b"G21\nG90\nG28\nM117 " + b"too long a message " * 6 + b"\nG1 X10\n", "ok.gcode": b"G21\nG90\nM104 S200\nG28\nG1 X10 Y10 F3000\n",
         "empty.yaml": b"", "garbage.yaml": rnd[:300], "bad.yaml": b"name: [unclosed\n", "list.yaml": b"- a\n- b\n",
         "wrongkeys.yaml": b"foo: 1\nbar: 2\n",
+        "short_lines.yaml": b"name: t\ninherits: generic_marlin\nconnection: {max_line_chars: 5}\n",
         "journal_garbage.json": rnd[:400], "journal_empty.json": b"", "journal_list.json": b"[1,2,3]",
         "journal_nokeys.json": b'{"format": 1}',
     }
@@ -139,6 +140,8 @@ CASES = [
     ("send-long-line", ["send", "M117 " + "x" * 100, "--port", "fake"], "longer than the 95"),
     ("print-no-such-port", ["print", "{d}/ok.gcode", "--port", "/dev/fourdmesh-no-such-tty"], "no such port"),
     ("print-profile", ["print", "{d}/ok.gcode", "--port", "fake", "--profile", "{d}/bad.yaml"], "YAML"),
+    ("print-profile-line-buffer", ["print", "{d}/ok.gcode", "--port", "fake", "--profile", "{d}/short_lines.yaml"],
+     "connection.max_line_chars': input should be greater than or equal to 20"),
     # resume, send
     *[(f"resume-{n}", ["resume", f"{{d}}/{n}", "--port", "fake"], "journal")
       for n in ("missing.json", "journal_garbage.json", "journal_empty.json", "journal_list.json",
