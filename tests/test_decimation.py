@@ -45,3 +45,35 @@ def test_a_coarse_input_is_decimated_as_before_without_the_fit():
     s = samples.lampshade(n=30)  # no intermediate: the final collapse starts from the input
     out, info = decimate(s)
     assert info.collapsed and info.intermediate_faces is None and info.outline_fitted is None
+
+
+@pytest.mark.parametrize("make", [lambda: samples.lampshade(n=60), lambda: samples.saddle(150.0, 30.0, 90),
+                                  lambda: samples.spherical_cap(150.0, 0.5, 70)])
+def test_below_a_good_angle_the_collapse_goes_on_an_edge_a_try_and_the_best_is_kept(make, monkeypatch):
+    from fourdmesh.mesh import decimation
+
+    s = make()
+    monkeypatch.setattr(decimation, "_GOOD_ANGLE", 0.0)  # every first try is good enough
+    one, info1 = decimate(s)
+    assert info1.final_tries == 1
+    seen = []  # (faces QECD stopped at, smallest angle of the tidied copy)
+    tidied = decimation._tidied
+
+    def spy(ms, length):
+        faces = ms.current_mesh().face_number()
+        v, f, kept = tidied(ms, length)
+        assert ms.current_mesh().face_number() == faces  # the tidy pass worked on a copy
+        seen.append(faces)
+        return v, f, kept
+
+    monkeypatch.setattr(decimation, "_tidied", spy)
+    monkeypatch.setattr(decimation, "_GOOD_ANGLE", 90.0)  # never good enough: every try is made
+    best, info3 = decimate(s)
+    assert info3.final_tries == decimation._FINAL_TRIES == len(seen)
+    # Each try is one collapse more than the last (one face on the outline, two inside).
+    assert all(1 <= a - b <= 2 for a, b in zip(seen, seen[1:])), seen
+    assert seen[0] <= info3.target_faces
+    # The first try is the one-try run's, so the best of them is never worse than it.
+    assert info3.quality.min_angle_deg >= info1.quality.min_angle_deg - 1e-9
+    check_open_disk(best)
+    assert info3.outline_deviation_mm < 0.1 * info3.edge_length_target_mm

@@ -58,7 +58,7 @@ class DecimationStats:
     intermediate_faces: int | None = None  # after the fast first pass (None: no fast pass)
     remeshed: bool | None = None  # the isotropic tidy pass kept (False: it would have broken the disk)
     short_edges_collapsed: int | None = None
-    final_tries: int | None = None  # face counts QECD aimed at before the best was kept
+    final_tries: int | None = None  # final QECD results (one more collapse each) tidied, the best kept
     outline_fitted: int | None = None  # outline vertices slid along the input's outline (dense inputs)
 
     def as_report(self) -> dict:
@@ -110,16 +110,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
         out = surface
     else:
         start, collapse["intermediate_faces"] = _intermediate(surface, entry, target)
-        tries, failure = [], None
-        # QECD's result shifts with the exact face count it aims at: a sliver at one count is often
-        # gone at the next. Below _GOOD_ANGLE the neighbouring counts are tried too, the best kept.
-        for aim in (target, target - 1, target + 1):
-            if aim < 2 or (tries and tries[0][0] >= _GOOD_ANGLE):
-                continue
-            try:
-                tries.append(_final(start, aim, target, entry.area_mm2, surface.source))
-            except SurfaceError as exc:
-                failure = failure or exc
+        tries, failure = _final_tries(start, target, entry.area_mm2, surface.source)
         if not tries:
             raise SurfaceError(f"{where}: decimating to {target} faces broke the surface "
                                f"({str(failure).split(': ', 1)[-1].split(';')[0]}); ask for more faces "
@@ -137,14 +128,47 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
 _GOOD_ANGLE = 30.0  # degrees; the paper's meshes and QECD's good runs reach it
 
 
-def _final(start: Surface, aim: int, target: int, area_mm2: float, source: str):
-    """(smallest angle, mesh, remeshed, short edges collapsed) of one final collapse to ``aim`` faces."""
-    v, f, remeshed = _qecd(start.vertices, start.faces, aim, area_mm2)
+def _final_tries(start: Surface, target: int, area_mm2: float, source: str):
+    """The final collapses to about ``target`` faces: ([(smallest angle, mesh, remeshed, short edges
+    collapsed)], the first SurfaceError met or None).
+
+    QECD's result shifts with the exact face count it stops at: a sliver at one count is often
+    gone one collapse later, once the tidy pass has run over it. So when the first result's
+    smallest angle is below _GOOD_ANGLE, the same collapse goes on, one edge at a time, and each
+    of _FINAL_TRIES results is tidied on its own copy; the best is kept. Going on from the
+    first result, rather than collapsing the intermediate afresh to each neighbouring count,
+    costs a millisecond a try instead of the whole collapse again (0.05 s from 4000 faces).
+    """
+    import pymeshlab
+
     length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
-    v, f, collapsed = _collapse_short_edges(v, f, _SHORT_EDGE * length)
-    out = Surface(v, f, source)
-    check_open_disk(out)
-    return np.degrees(min_angle_rad(v, f)), out, remeshed, collapsed
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=start.vertices, face_matrix=start.faces.astype(np.int32)))
+    _collapse(ms, target)
+    tries, failure = [], None
+    for k in range(_FINAL_TRIES):
+        if k:
+            if tries and tries[0][0] >= _GOOD_ANGLE:
+                break
+            faces = ms.current_mesh().face_number()
+            if faces <= 2:
+                break
+            _collapse(ms, faces - 1)  # one more edge (one face on the outline, two inside)
+            if ms.current_mesh().face_number() >= faces:
+                break  # nothing left that QECD may collapse
+        v, f, remeshed = _tidied(ms, length)
+        v, f, collapsed = _collapse_short_edges(v, f, _SHORT_EDGE * length)
+        out = Surface(v, f, source)
+        try:
+            check_open_disk(out)
+        except SurfaceError as exc:
+            failure = failure or exc
+            continue
+        tries.append((np.degrees(min_angle_rad(v, f)), out, remeshed, collapsed))
+    return tries, failure
+
+
+_FINAL_TRIES = 3
 
 
 # `design` decimates the same input several times (it tries longer beams until the actuators
@@ -190,7 +214,7 @@ def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tupl
         v, f = surface.vertices, surface.faces
         if len(f) > 2 * _FAST_FACTOR * need:
             v, f = _fast_collapse(surface, _FAST_FACTOR * need, entry.loop)
-        mid = Surface(*_qecd(v, f, need, entry.area_mm2, relax_iterations=0, preserve_normal=False)[:2])
+        mid = Surface(*_qecd(v, f, need, preserve_normal=False))
         entry.mid = mid
     return mid, int(len(mid.faces))
 
@@ -259,12 +283,9 @@ _BOUNDARY_WEIGHT = 30.0
 _RELAX_ITERATIONS = 8
 
 
-def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
-          relax_iterations: int = _RELAX_ITERATIONS, preserve_normal: bool = True,
-          ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """QECD to ``target`` faces, then (when it keeps the disk) isotropic remeshing passes.
+def _qecd(v: np.ndarray, f: np.ndarray, target: int, *, preserve_normal: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """QECD of (v, f) to ``target`` faces.
 
-    The flag says whether the remeshed mesh was kept (False: the plain QECD result).
     ``preserve_normal=False`` is for the intermediate pass only: at ten times the final
     density no face turned by more than 60 degrees without the normal test (leaf, cap and
     saddle of 80k-150k faces), and skipping it saves a third of that pass; the final
@@ -274,27 +295,41 @@ def _qecd(v: np.ndarray, f: np.ndarray, target: int, area_mm2: float,
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
+    _collapse(ms, target, preserve_normal=preserve_normal)
+    return _arrays(ms.current_mesh())
+
+
+def _collapse(ms, target: int, *, preserve_normal: bool = True) -> None:
+    """QECD of the MeshSet's current mesh to ``target`` faces, in place."""
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target), qualitythr=0.6, preserveboundary=False, boundaryweight=_BOUNDARY_WEIGHT,
         preservenormal=preserve_normal, preservetopology=True, optimalplacement=True, planarquadric=True,
         planarweight=0.002, qualityweight=False, autoclean=True)
-    qecd = ms.current_mesh()
-    out = (np.asarray(qecd.vertex_matrix(), dtype=np.float64), np.asarray(qecd.face_matrix(), dtype=np.int64))
-    if relax_iterations <= 0:
-        return (*out, False)
+
+
+def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(mesh.vertex_matrix(), dtype=np.float64), np.asarray(mesh.face_matrix(), dtype=np.int64)
+
+
+def _tidied(ms, length: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The current mesh after isotropic remeshing passes, done on a copy (the current mesh is
+    left as it was), and whether they were kept (False: the plain QECD result)."""
+    import pymeshlab
+
+    plain, collapsed = _arrays(ms.current_mesh()), ms.current_mesh_id()
+    ms.generate_copy_of_current_mesh()
     # QECD leaves some short edges and thin triangles (unprintable beams); a few isotropic
     # remeshing passes at the same density even them out, projected back onto the input and
     # kept within a tenth of an edge of it. Boundary corners sharper than 60 degrees stay.
-    length = float(np.sqrt(area_mm2 / (np.sqrt(3) / 4 * target)))
     ms.meshing_isotropic_explicit_remeshing(
-        iterations=int(relax_iterations), adaptive=False, targetlen=pymeshlab.PureValue(length),
+        iterations=_RELAX_ITERATIONS, adaptive=False, targetlen=pymeshlab.PureValue(length),
         featuredeg=60.0, checksurfdist=True, maxsurfdist=pymeshlab.PureValue(0.1 * length), reprojectflag=True)
-    m = ms.current_mesh()
-    relaxed = (np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
+    relaxed = _arrays(ms.current_mesh())
+    ms.set_current_mesh(collapsed)
     try:
         check_open_disk(Surface(*relaxed))
     except SurfaceError:
-        return (*out, False)  # the tidy pass must never cost the disk: keep the plain QECD result
+        return (*plain, False)  # the tidy pass must never cost the disk: keep the plain QECD result
     return (*relaxed, True)
 
 
