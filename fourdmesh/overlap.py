@@ -12,6 +12,9 @@ alive (the TUI's workers: a child of a threaded process may inherit a held lock)
 ``FOURDMESH_NO_FORK`` set. A child that dies without an answer is also replaced by a call in
 the caller. An exception in the child is raised by :meth:`Background.result`, as the call
 would have raised it.
+
+Sharing the cores also means not fighting over them: :func:`single_blas_thread` keeps BLAS
+to one thread per process for a design, and :func:`paused_gc` keeps the collector out of it.
 """
 
 from __future__ import annotations
@@ -183,3 +186,29 @@ def paused_gc():
     finally:
         if was:
             gc.enable()
+
+
+@contextlib.contextmanager
+def single_blas_thread(controller=None):
+    """numpy's and scipy's BLAS on one thread (then as they were).
+
+    Two cases measured on this 2-core machine. SuperLU's supernodes are small blocks that
+    threading does not speed up, and on a busy machine the idle threads' spin-waiting made the
+    factorization 5-10x slower and erratic (0.6 s to 9.6 s for the same 100k-face disk). And a
+    design's other BLAS calls are small products (rasters turned into the pattern frame, the
+    layout's fits): while a :class:`Background` child holds the other core, a second BLAS thread
+    only spins against it (the lampshade's flatten 0.10 -> 0.17 s, toolpaths 0.23 -> 0.28 s).
+    threadpoolctl finds every BLAS loaded in the process (numpy's and scipy's own OpenBLAS
+    copies alike); a child forked inside inherits the setting. ``controller``: one
+    :func:`blas_controller` for several uses (its search of the loaded libraries takes 2 ms).
+    """
+    with (controller or blas_controller()).limit(limits=1, user_api="blas"):
+        yield
+
+
+def blas_controller():
+    """threadpoolctl's controller of the BLAS libraries loaded, scipy's among them."""
+    import scipy.sparse.linalg  # noqa: F401 - its BLAS loaded before the libraries are listed
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()

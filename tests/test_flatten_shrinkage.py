@@ -310,7 +310,7 @@ def test_flatten_refuses_a_non_disk():
 def test_single_blas_thread_restores_the_thread_count():
     from threadpoolctl import threadpool_info
 
-    from fourdmesh.flatten import shrinkage as sh
+    from fourdmesh.overlap import single_blas_thread
 
     import scipy.sparse.linalg  # noqa: F401  (scipy's own OpenBLAS copy is loaded with it)
 
@@ -319,7 +319,7 @@ def test_single_blas_thread_restores_the_thread_count():
 
     before = blas()
     assert before, "numpy/scipy ship OpenBLAS here; the guard must find it"
-    with sh.single_blas_thread():
+    with single_blas_thread():
         assert all(n == 1 for _, n in blas())
     assert blas() == before
 

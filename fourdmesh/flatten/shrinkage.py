@@ -32,7 +32,6 @@ Rayleigh-Ritz on it, starting from the projection on the best-fit plane.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -40,6 +39,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from fourdmesh.errors import SurfaceError
+from fourdmesh.overlap import blas_controller, single_blas_thread
 from fourdmesh.pattern.model import FlatMesh
 from fourdmesh.mesh.surface import Surface
 from fourdmesh.mesh.topology import Topology, check_open_disk
@@ -255,28 +255,6 @@ def _postorder(node: np.ndarray) -> np.ndarray:
             if child < size and present[child]:
                 stack.append((child, False))
     return post
-
-
-@contextlib.contextmanager
-def single_blas_thread(controller=None):
-    """Run SuperLU's dense kernels on one BLAS thread.
-
-    Its supernodes are small blocks that threading does not speed up; on a busy 2-core
-    machine the idle threads' spin-waiting made the factorization 5-10x slower and erratic
-    (measured: 0.6 s to 9.6 s for the same 100k-face disk). threadpoolctl finds every BLAS
-    loaded in the process (numpy's and scipy's own OpenBLAS copies alike). ``controller``:
-    one :func:`blas_controller` for several uses (its search of the loaded libraries is 5 ms).
-    """
-    with (controller or blas_controller()).limit(limits=1, user_api="blas"):
-        yield
-
-
-def blas_controller():
-    """threadpoolctl's controller of the BLAS libraries loaded, scipy's among them."""
-    import scipy.sparse.linalg  # noqa: F401 - its BLAS loaded before the libraries are listed
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
 
 
 def _start_block(V: np.ndarray, F: np.ndarray, b: np.ndarray) -> np.ndarray:
