@@ -141,6 +141,18 @@ def test_an_ascii_stl_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
     assert len(fast.faces) == len(s.faces) and len(fast.vertices) == len(s.vertices)
 
 
+def test_indents_that_change_from_facet_to_facet_are_taken(tmp_path, monkeypatch):
+    rng = np.random.default_rng(11)
+    s = samples.spherical_cap(n=10)
+    rows = _stl_text(s.vertices, s.faces, rng).split("\n")
+    text = "\n".join(" " * int(rng.integers(0, 4)) + row.strip() for row in rows)
+    path = tmp_path / "indents.stl"
+    path.write_text(text)
+    assert io._read_ascii_stl(path.read_bytes()) is not None
+    fast, slow = _stl_both(path, monkeypatch)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+
+
 def test_trimesh_s_own_ascii_export_is_taken_and_matches_meshlab_to_float32(tmp_path, monkeypatch):
     import trimesh
 
@@ -169,7 +181,11 @@ def _two_solids(v, f, rng):
     # two bad corners whose words add up to two good ones: "vertex 0 0", "0 vertex 10 0 0"
     lambda v, f, rng: _stl_text(v, f, rng).replace("000\n      vertex ", "000\n      0 vertex ", 1).replace(
         " 0.000\n      0 vertex", "\n      0 vertex", 1),
-], ids=["two-solids", "six-line-facet", "four-numbers", "capitals", "words-that-cancel"])
+    lambda v, f, rng: _stl_text(v, f, rng).replace("solid part\n", "solid part\n  vertex 1 2 3\n", 1),  # a corner before
+    lambda v, f, rng: _stl_text(v, f, rng).replace("endloop\n", "endloop 7\n", 1),      # a word after endloop
+    lambda v, f, rng: _stl_text(v, f, rng).replace("facet normal", "facet vertex", 1),   # a facet line with a corner
+], ids=["two-solids", "six-line-facet", "four-numbers", "capitals", "words-that-cancel", "corner-before-facets",
+        "endloop-and-a-word", "facet-line-with-vertex"])
 def test_what_the_ascii_reader_does_not_take_goes_to_the_other_readers(make, tmp_path, monkeypatch):
     """None from the fast reader; the file then reads (or is refused) exactly as it was before it."""
     rng = np.random.default_rng(3)

@@ -109,7 +109,9 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     Each corner is written out again by every triangle around it (six times on a closed mesh):
     equal lines are one vertex, so that a dict of the lines' bytes replaces five number parses
     in six, and numpy's C parser reads the distinct ones. The numbers are read as float64 (MeshLab
-    reads float32, trimesh float64).
+    reads float32, trimesh float64). The layout is checked row by row of the facets rather than
+    by counting words in the whole file, and the distinct corner lines' words are split in one
+    call: two passes over 29 MB and 50,000 small splits cost more than the parse itself.
     """
     import itertools
     import warnings
@@ -122,16 +124,33 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     body = lines[start:start + 7 * n]
     if n == 0 or any(b"facet" in line for line in lines[start + 7 * n:]):
         return None  # an odd layout, or several solids: not seven lines a facet throughout
-    # Every vertex line of the file in the three corner rows, and seven lines to each facet.
-    if data.count(b"vertex") != 3 * n or data.count(b"endfacet") != n:
+    before = b"\n".join(lines[:start])
+    if b"vertex" in before or b"loop" in before:
+        return None  # a corner or a loop before the first facet
+    # Seven lines to every facet: the fixed rows exactly, the first a facet line with no corner.
+    for row, words in ((1, [b"outer", b"loop"]), (5, [b"endloop"]), (6, [b"endfacet"])):
+        lines_of_row = body[row::7]
+        if lines_of_row.count(body[row]) == n:  # one spelling throughout, as exporters write it
+            spellings = [body[row]]
+        else:
+            spellings = dict.fromkeys(lines_of_row)
+        if any(line.split() != words for line in spellings):
+            return None
+    heads = b"\n".join(body[0::7])
+    if heads.count(b"facet") != n or b"endfacet" in heads or b"vertex" in heads or b"loop" in heads:
         return None
     corner_lines = body[2::7] + body[3::7] + body[4::7]
     index = dict(zip(dict.fromkeys(corner_lines), itertools.count()))  # first-seen order, in C
     corners = np.fromiter(map(index.__getitem__, corner_lines), dtype=np.int64, count=3 * n)
-    parts = list(map(bytes.split, index))
-    if set(map(len, parts)) != {4} or [p[0] for p in parts].count(b"vertex") != len(parts):
-        return None  # each distinct corner line "vertex x y z", nothing more or less
-    words = [w for p in parts for w in p[1:]]
+    # Each distinct corner line "vertex x y z", nothing more or less: each begins with the word,
+    # which is in the lines no more often than there are lines, and falls on every fourth word
+    # of them all -- so that every line holds exactly four words.
+    m, text = len(index), b"\n".join(index)
+    words = text.split()
+    if len(words) != 4 * m or text.count(b"vertex") != m or words[0::4].count(b"vertex") != m or \
+            not all(map(_starts_with_vertex, index)):
+        return None
+    del words[0::4]
     try:
         with warnings.catch_warnings():  # numpy warns (or raises) where it meets text that is not a number
             warnings.simplefilter("ignore")
@@ -141,6 +160,10 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     if len(v) != len(words) or not np.isfinite(v).all():
         return None
     return v.reshape(-1, 3), corners.reshape(3, n).T.copy()
+
+
+def _starts_with_vertex(line: bytes) -> bool:
+    return line.lstrip().startswith(b"vertex")
 
 
 def _read_obj(p) -> tuple[np.ndarray, np.ndarray] | None:
