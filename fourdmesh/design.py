@@ -371,9 +371,15 @@ def _shrinkage_front(surface, options, profile, st, info):
                 flat, turn = orient_for_bed(laid, profile, options.beam_width_mm)
             with st.stage("actuate"):  # the figures only: the chosen try's blocks are cut after the search
                 pattern = actuate_with_calibration(flat, cal, options, profile, blocks=False)
+                # A try whose every edge is feasible (or a length the user gave) is the one the search
+                # keeps unless it strays beyond the bound: its blocks are cut now, while the other core
+                # is still measuring that, rather than after the search.
+                cut = fidelity.forked and bool(len(flat.edges)) and (not auto or bool(pattern.feasible.all()))
+                if cut:
+                    pattern = actuate_with_calibration(flat, cal, options, profile)
             with st.stage("fidelity"):  # what the design waits for it
                 fid = fidelity.result()
-        return pattern, dec, turn, mesh, layout, fid
+        return pattern, dec, turn, mesh, layout, fid, cut
 
     def measure(out):
         return out[5]
@@ -383,9 +389,10 @@ def _shrinkage_front(surface, options, profile, st, info):
     finer = [base * f for f in FINER_FACTORS if base * f >= 2 * options.beam_width_mm]
     out, fid, verdict = search_density(lengths, try_one, measure, bound, method="shrinkage",
                                        diagonal_mm=diagonal_mm(surface.vertices), given=not auto, finer=finer)
-    light, dec, info["turned_on_bed_rad"], _, layout, _ = out
-    with st.stage("actuate"):
-        pattern = actuate_with_calibration(light.flat, cal, options, profile)
+    pattern, dec, info["turned_on_bed_rad"], _, layout, _, cut = out
+    if not cut:
+        with st.stage("actuate"):
+            pattern = actuate_with_calibration(pattern.flat, cal, options, profile)
     info["decimate"] = dec.as_report()
     flat = pattern.flat
     info["flatten"] = flat.info.as_report()  # flat.info: the flattening's ShrinkageStats

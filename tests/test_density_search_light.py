@@ -24,8 +24,8 @@ from fourdmesh.profile import load_profile
 PROFILE = load_profile("stacker_s4")
 
 SURFACES = {
-    "cap r90 1.0 rad": lambda: samples.spherical_cap(90.0, 1.0, 16),  # 25 mm infeasible, 27.5 not
-    "cap r80 1.05 rad": lambda: samples.spherical_cap(80.0, 1.05, 14),  # three tries
+    "cap r80 1.05 rad": lambda: samples.spherical_cap(80.0, 1.05, 14),  # 25 mm infeasible, 27.5 not
+    "cap r90 1.05 rad": lambda: samples.spherical_cap(90.0, 1.05, 16),  # three tries
     "dome 110x35": lambda: samples.dome(110.0, 35.0, 16),
     "saddle 150x30": lambda: samples.saddle(150.0, 30.0, 16),
     "lampshade": lambda: samples.lampshade(n=24),
