@@ -3,11 +3,15 @@ slide along the input's own outline where that brings the chords closer to it.""
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 import pytest
 
 from fourdmesh.mesh import outline, samples
 from fourdmesh.mesh.decimation import _boundary_polyline, _points_to_segments, decimate, outline_deviation_mm
+from fourdmesh.mesh.surface import Surface
 from fourdmesh.mesh.topology import Topology, check_open_disk
 
 
@@ -77,3 +81,73 @@ def test_below_a_good_angle_the_collapse_goes_on_an_edge_a_try_and_the_best_is_k
     assert info3.quality.min_angle_deg >= info1.quality.min_angle_deg - 1e-9
     check_open_disk(best)
     assert info3.outline_deviation_mm < 0.1 * info3.edge_length_target_mm
+
+
+# In a fresh process, where Background forks (a test worker may have threads alive, and then the
+# check rightly runs in turn): the open-disk check of a dense input beside its fast collapse.
+_BESIDE = r"""
+import pickle, sys
+import numpy as np
+from fourdmesh.errors import SurfaceError
+from fourdmesh.mesh import samples
+from fourdmesh.mesh.decimation import decimate
+from fourdmesh.mesh.surface import Surface
+from fourdmesh.overlap import Background
+
+forks, init = [], Background.__init__
+
+def counted(self, fn, *args):
+    init(self, fn, *args)
+    forks.append((fn.__name__, self.forked))
+
+Background.__init__ = counted
+out = {}
+for name, s in pickle.loads(open(sys.argv[1], "rb").read()).items():
+    try:
+        mesh, info = decimate(s)
+        out[name] = (mesh.vertices, mesh.faces)
+    except SurfaceError as exc:
+        out[name] = str(exc)
+pickle.dump({"out": out, "forks": forks}, open(sys.argv[2], "wb"))
+"""
+
+
+def _dense_bad_surfaces():
+    cap = samples.spherical_cap(100.0, 0.8, 60)  # 21,600 faces: dense enough for the fast collapse
+    v, f = cap.vertices.copy(), cap.faces
+    a, b, c = f[len(f) // 2]
+    v[c] = 0.5 * (v[a] + v[b])  # one triangle of zero area
+    tet_v = np.array([[500.0, 0, 0], [510, 0, 0], [500, 10, 0], [500, 0, 10]])
+    tet_f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]) + len(cap.vertices)
+    return {
+        "good": cap,
+        "zero-area triangle": Surface(v, f, "flat.stl"),
+        "a closed piece beside": Surface(np.vstack([cap.vertices, tet_v]), np.vstack([cap.faces, tet_f]), "two.stl"),
+        "an unused vertex": Surface(np.vstack([cap.vertices, [[0.0, 0.0, 500.0]]]), cap.faces, "extra.stl"),
+    }
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
+                    reason="a fresh process does not fork here")
+def test_a_dense_input_is_checked_beside_its_fast_collapse_with_the_check_s_own_refusals(tmp_path):
+    import pickle
+    import subprocess
+
+    from fourdmesh.errors import SurfaceError
+
+    surfaces = _dense_bad_surfaces()
+    (tmp_path / "in.pickle").write_bytes(pickle.dumps(surfaces))
+    env = {k: v for k, v in os.environ.items() if k != "FOURDMESH_NO_FORK"}
+    subprocess.run([sys.executable, "-c", _BESIDE, str(tmp_path / "in.pickle"), str(tmp_path / "out.pickle")],
+                   env=env, check=True, timeout=240)
+    got = pickle.loads((tmp_path / "out.pickle").read_bytes())
+    assert got["forks"] == [("_checked", True)] * len(surfaces), got["forks"]  # each checked on the other core
+    for name, s in surfaces.items():
+        if name == "good":
+            mesh, _ = decimate(s)  # the check in turn (FOURDMESH_NO_FORK in this process, or threads)
+            assert np.array_equal(got["out"][name][0], mesh.vertices)
+            assert np.array_equal(got["out"][name][1], mesh.faces)
+            continue
+        with pytest.raises(SurfaceError) as refusal:
+            check_open_disk(s)
+        assert got["out"][name] == str(refusal.value), name

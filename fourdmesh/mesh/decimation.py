@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -107,6 +108,7 @@ def decimate(surface: Surface, *, edge_length_mm: float | None = None, faces: in
         float(edge_length_mm if edge_length_mm is not None else default_edge_length_mm(surface))
     collapse = {}  # DecimationStats' fields of the collapse, when there is one
     if target >= len(surface.faces):
+        _confirm(entry)
         out = surface
     else:
         start, collapse["intermediate_faces"] = _intermediate(surface, entry, target)
@@ -197,23 +199,76 @@ class DecimationInput:
     outline: np.ndarray  # (k, 2, 3) boundary segments, to measure each result's outline against
     mid: Surface | None = None  # the intermediate mesh of the last call that needed one
     loop: np.ndarray | None = None  # the outline's vertex indices, in order (the fast collapse fences it)
+    checked: bool = True  # False: check_open_disk has yet to pass (the first decimate runs it)
 
 
 def prepare_decimation(surface: Surface) -> DecimationInput:
-    """Check ``surface`` once and measure it, for several :func:`decimate` calls on it."""
-    loop = check_open_disk(surface).boundary_loops()[0]
-    return DecimationInput(surface, surface_area_mm2(surface), _loop_segments(surface.vertices, loop), loop=loop)
+    """Measure ``surface`` once for several :func:`decimate` calls on it, and check that it is one
+    disk: here, or -- for a dense input that looks like one -- in the first :func:`decimate`,
+    on the other core beside its fast collapse. Either way no decimation of a surface that is not
+    one disk is returned, and the refusal is :func:`check_open_disk`'s own line."""
+    loop = _plain_disk_outline(surface) if len(surface.faces) > _CHECK_BESIDE_FACES else None
+    checked = loop is None
+    if checked:
+        loop = check_open_disk(surface).boundary_loops()[0]
+    return DecimationInput(surface, surface_area_mm2(surface), _loop_segments(surface.vertices, loop), loop=loop,
+                           checked=checked)
+
+
+# From this many faces the open-disk check (0.08 s at 100k) runs beside the fast collapse.
+_CHECK_BESIDE_FACES = 20_000
+
+
+def _plain_disk_outline(surface: Surface) -> np.ndarray | None:
+    """The outline loop of a surface that passes the cheap parts of the open-disk check --
+    finite, every edge in one or two triangles, consistently oriented, and one boundary loop
+    through vertices of two boundary edges each -- else None (then the whole check runs first)."""
+    v, f = surface.vertices, surface.faces
+    if not len(f) or not np.isfinite(v).all() or f.min() < 0 or f.max() >= len(v):
+        return None
+    topo = Topology(f, len(v))
+    be = topo.boundary_edges
+    if topo.non_manifold_edges or not topo.consistent or not len(be):
+        return None
+    if (np.bincount(be.ravel(), minlength=len(v))[np.unique(be)] != 2).any():
+        return None
+    loops = topo.boundary_loops()
+    return loops[0] if len(loops) == 1 and len(loops[0]) == len(be) else None
+
+
+def _checked(surface: Surface) -> None:
+    check_open_disk(surface)  # its Topology stays in the child: only the verdict comes back
+
+
+def _confirm(entry: DecimationInput, check=None) -> None:
+    """Raise check_open_disk's refusal of the input, if it has one (``check``: that check, running)."""
+    if not entry.checked:
+        check.result() if check is not None else check_open_disk(entry.surface)
+        entry.checked = True
 
 
 def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tuple[Surface, int | None]:
+    """The mesh the final collapse starts from (and its face count, None: the input itself), the
+    input checked to be one disk before it is returned."""
+    from fourdmesh.overlap import Background
+
     need = max(_MID_FACTOR * target, _MID_MIN_FACES)
     if len(surface.faces) <= 3 * need:
+        _confirm(entry)
         return surface, None
     mid = entry.mid
     if mid is None or not 0.9 * need <= len(mid.faces) <= 3 * need:  # QECD lands near, not on, its target
         v, f = surface.vertices, surface.faces
         if len(f) > 2 * _FAST_FACTOR * need:
-            v, f = _fast_collapse(surface, _FAST_FACTOR * need, entry.loop)
+            # The fast collapse takes any triangles; the outline it fences passed the cheap checks.
+            with Background(_checked, surface) if not entry.checked else contextlib.nullcontext() as check:
+                try:
+                    v, f = _fast_collapse(surface, _FAST_FACTOR * need, entry.loop)
+                except Exception:
+                    _confirm(entry, check)  # the check's refusal, if it has one, says more than this
+                    raise
+                _confirm(entry, check)
+        _confirm(entry)
         mid = Surface(*_qecd(v, f, need, preserve_normal=False))
         entry.mid = mid
     return mid, int(len(mid.faces))
