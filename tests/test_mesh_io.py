@@ -127,8 +127,11 @@ def _stl_both(path, monkeypatch):
     return fast, slow
 
 
+@pytest.mark.parametrize("halves", [False, True], ids=["one-pass", "halves"])
 @pytest.mark.parametrize("seed", range(6))
-def test_an_ascii_stl_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
+def test_an_ascii_stl_reads_as_trimesh_reads_it(seed, halves, tmp_path, monkeypatch):
+    if halves:  # every file read in two halves, as a large one is (the second on the other core)
+        monkeypatch.setattr(io, "_HALVES_BYTES", 0)
     rng = np.random.default_rng(seed)
     s = [samples.saddle(100.0, 15.0, 8), samples.spherical_cap(n=12), samples.leaf_lampshade()][seed % 3]
     v = s.vertices + rng.normal(0.0, 0.01, s.vertices.shape)
@@ -139,6 +142,36 @@ def test_an_ascii_stl_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
     fast, slow = _stl_both(path, monkeypatch)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
     assert len(fast.faces) == len(s.faces) and len(fast.vertices) == len(s.vertices)
+
+
+def test_a_file_read_in_halves_is_the_file_read_in_one_pass(tmp_path, monkeypatch):
+    """Every place the halves could meet: the same surface as one pass, vertices, order and faces."""
+    rng = np.random.default_rng(5)
+    s = samples.spherical_cap(n=9)
+    text = _stl_text(s.vertices + rng.normal(0.0, 0.01, s.vertices.shape), s.faces, rng)
+    data = text.encode()
+    path = tmp_path / "cap.stl"
+    path.write_bytes(data)
+    one = io.load_surface(path)
+    monkeypatch.setattr(io, "_HALVES_BYTES", 0)
+    halfway, read, cuts, whole = io._halfway_at, io._read_facets, set(), []
+
+    def spy(d, lo, hi, *flags):  # in this process only: the second half may be read in a child
+        whole.append((lo, hi) == (0, len(d)))
+        return read(d, lo, hi, *flags)
+
+    monkeypatch.setattr(io, "_read_facets", spy)
+    # Where the middle falls moves the cut from facet to facet, up to after the last one (a second
+    # half with no facet, which the one pass then reads).
+    for mid in np.linspace(0, len(data) - 1, 40).astype(int).tolist():
+        monkeypatch.setattr(io, "_halfway", lambda d, mid=mid: halfway(d, mid))
+        cuts.add(halfway(data, mid))
+        whole.clear()
+        two = io.load_surface(path)
+        assert np.array_equal(one.vertices, two.vertices) and np.array_equal(one.faces, two.faces)
+        if mid < len(data) * 0.95:
+            assert not any(whole), mid  # read in halves, not again in one pass
+    assert len(cuts) >= 35
 
 
 def test_indents_that_change_from_facet_to_facet_are_taken(tmp_path, monkeypatch):
@@ -186,8 +219,11 @@ def _two_solids(v, f, rng):
     lambda v, f, rng: _stl_text(v, f, rng).replace("facet normal", "facet vertex", 1),   # a facet line with a corner
 ], ids=["two-solids", "six-line-facet", "four-numbers", "capitals", "words-that-cancel", "corner-before-facets",
         "endloop-and-a-word", "facet-line-with-vertex"])
-def test_what_the_ascii_reader_does_not_take_goes_to_the_other_readers(make, tmp_path, monkeypatch):
+@pytest.mark.parametrize("halves", [False, True], ids=["one-pass", "halves"])
+def test_what_the_ascii_reader_does_not_take_goes_to_the_other_readers(make, halves, tmp_path, monkeypatch):
     """None from the fast reader; the file then reads (or is refused) exactly as it was before it."""
+    if halves:
+        monkeypatch.setattr(io, "_HALVES_BYTES", 0)
     rng = np.random.default_rng(3)
     s = samples.saddle(100.0, 15.0, 6)
     text = make(np.round(s.vertices, 3), s.faces, rng)

@@ -109,20 +109,57 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     Each corner is written out again by every triangle around it (six times on a closed mesh):
     equal lines are one vertex, so that a dict of the lines' bytes replaces five number parses
     in six, and numpy's C parser reads the distinct ones. The numbers are read as float64 (MeshLab
-    reads float32, trimesh float64). The layout is checked row by row of the facets rather than
-    by counting words in the whole file, and the distinct corner lines' words are split in one
-    call: two passes over 29 MB and 50,000 small splits cost more than the parse itself.
+    reads float32, trimesh float64). A large file is read in two halves, split after a facet,
+    the second on the other core (:class:`~fourdmesh.overlap.Background`); a corner in both is
+    a vertex of each, which the loader's merge of coincident vertices makes one again, in the
+    order and with the numbers a single pass gives. Where either half is not seven-line facets,
+    the whole file is read again in one pass, which takes it or not as before.
     """
+    cut = _halfway(data) if len(data) >= _HALVES_BYTES else None
+    if cut is None:
+        return _read_facets(data, 0, len(data), True, True)
+    from fourdmesh.overlap import Background
+
+    with Background(_read_facets, data, cut, len(data), False, True) as second:
+        first = _read_facets(data, 0, cut, True, False)
+        rest = second.result() if first is not None else None  # else the with block stops it
+    if first is None or rest is None:  # an odd file, or an odd place to cut it: one pass decides
+        return _read_facets(data, 0, len(data), True, True)
+    return np.vstack([first[0], rest[0]]), np.vstack([first[1], rest[1] + len(first[0])])
+
+
+# From this size an ASCII STL is read in two halves (a 100k-face file is about 29 MB).
+_HALVES_BYTES = 4 << 20
+
+
+def _halfway(data: bytes) -> int | None:
+    """Where the line after the first ``endfacet`` past the middle starts (None: there is none)."""
+    return _halfway_at(data, len(data) // 2)
+
+
+def _halfway_at(data: bytes, mid: int) -> int | None:
+    at = data.find(b"endfacet", mid)
+    line_end = data.find(b"\n", at) if at >= 0 else -1
+    return line_end + 1 if 0 <= line_end < len(data) - 1 else None
+
+
+def _read_facets(data: bytes, lo: int, hi: int, first: bool, last: bool) -> tuple[np.ndarray, np.ndarray] | None:
+    """The facets of ``data[lo:hi]``, seven lines each (see :func:`_read_ascii_stl`), or None.
+
+    ``first``: the part holds the file's start (a header may come before its first facet; else
+    it must start with one). ``last``: it holds the end (lines after its last facet may close the
+    solid; else nothing but the line break the part ends on)."""
     import itertools
     import warnings
 
-    lines = data.split(b"\n")
+    lines = (data if lo == 0 and hi == len(data) else data[lo:hi]).split(b"\n")
     start = next((i for i, line in enumerate(lines[:64]) if line.lstrip().startswith(b"facet")), None)
-    if start is None:
+    if start is None or (start and not first):
         return None
     n = (len(lines) - start) // 7
     body = lines[start:start + 7 * n]
-    if n == 0 or any(b"facet" in line for line in lines[start + 7 * n:]):
+    tail = lines[start + 7 * n:]
+    if n == 0 or any(b"facet" in line for line in tail) or (not last and tail != [b""]):
         return None  # an odd layout, or several solids: not seven lines a facet throughout
     before = b"\n".join(lines[:start])
     if b"vertex" in before or b"loop" in before:
@@ -140,8 +177,12 @@ def _read_ascii_stl(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     if heads.count(b"facet") != n or b"endfacet" in heads or b"vertex" in heads or b"loop" in heads:
         return None
     corner_lines = body[2::7] + body[3::7] + body[4::7]
-    index = dict(zip(dict.fromkeys(corner_lines), itertools.count()))  # first-seen order, in C
-    corners = np.fromiter(map(index.__getitem__, corner_lines), dtype=np.int64, count=3 * n)
+    # One pass in C: each line's first position (a new line's own), the distinct lines in that order.
+    index: dict[bytes, int] = {}
+    first_at = np.fromiter(map(index.setdefault, corner_lines, itertools.count()), dtype=np.int64, count=3 * n)
+    vertex_of = np.empty(3 * n, dtype=np.int64)
+    vertex_of[np.fromiter(index.values(), dtype=np.int64, count=len(index))] = np.arange(len(index))
+    corners = vertex_of[first_at]
     # Each distinct corner line "vertex x y z", nothing more or less: each begins with the word,
     # which is in the lines no more often than there are lines, and falls on every fourth word
     # of them all -- so that every line holds exactly four words.
