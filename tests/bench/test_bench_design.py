@@ -8,8 +8,9 @@ binary STL, ~100k faces each. For each, in the same run and interleaved:
 - reference: ``pymeshlab.MeshSet().load_new_mesh`` + one
   ``meshing_decimation_quadric_edge_collapse`` straight to the design's face count;
 - ``run_design`` + ``write_outputs`` (the whole verb, minus interpreter start-up), on the clock
-  and in CPU seconds (the process's and its children's: the fidelity, the prediction and half of
-  an ASCII STL run in a child on the second core, ``fourdmesh.overlap``). On a machine whose
+  and in CPU seconds (the process's and its children's: half of an ASCII STL, the open-disk
+  check, the fidelity and the prediction run in a child on the second core,
+  ``fourdmesh.overlap``). On a machine whose
   cores are all busy the wall ratio follows the CPU ratio; on a quiet one it is lower;
 - the loader and the decimation alone, and the same decimation without the fast first
   pass (``_FAST_FACTOR`` out of reach: QECD does all the collapsing, as before) to quote
