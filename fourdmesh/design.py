@@ -212,9 +212,9 @@ def stage_names(method: str) -> list[str]:
 
 def run_design(surface_or_path, options: DesignOptions, profile, *, progress: Progress | None = None) -> DesignResult:
     """Design the flat pattern for a surface and its G-code; nothing is written to disk."""
-    from .overlap import paused_gc, single_blas_thread
+    from .overlap import design_quiet
 
-    with paused_gc(), single_blas_thread():
+    with design_quiet():
         return _run_design(surface_or_path, options, profile, progress)
 
 

@@ -13,8 +13,8 @@ alive (the TUI's workers: a child of a threaded process may inherit a held lock)
 the caller. An exception in the child is raised by :meth:`Background.result`, as the call
 would have raised it.
 
-Sharing the cores also means not fighting over them: :func:`single_blas_thread` keeps BLAS
-to one thread per process for a design, and :func:`paused_gc` keeps the collector out of it.
+Sharing the cores also means not fighting over them: :func:`design_quiet` keeps BLAS to one
+thread per process for a design, and the cyclic collector out of it.
 """
 
 from __future__ import annotations
@@ -196,13 +196,26 @@ def single_blas_thread(controller=None):
     threading does not speed up, and on a busy machine the idle threads' spin-waiting made the
     factorization 5-10x slower and erratic (0.6 s to 9.6 s for the same 100k-face disk). And a
     design's other BLAS calls are small products (rasters turned into the pattern frame, the
-    layout's fits): while a :class:`Background` child holds the other core, a second BLAS thread
-    only spins against it (the lampshade's flatten 0.10 -> 0.17 s, toolpaths 0.23 -> 0.28 s).
-    threadpoolctl finds every BLAS loaded in the process (numpy's and scipy's own OpenBLAS
-    copies alike); a child forked inside inherits the setting. ``controller``: one
-    :func:`blas_controller` for several uses (its search of the loaded libraries takes 2 ms).
+    layout's fits) that a second thread does not speed up either, while a :class:`Background`
+    child holds the other core: the 100k-face lampshade's whole design took 1.38 s against
+    1.47 s with two BLAS threads (best of three, interleaved). threadpoolctl finds every BLAS
+    loaded in the process (numpy's and scipy's own OpenBLAS copies alike); a child forked
+    inside inherits the setting. ``controller``: one :func:`blas_controller` for several uses
+    (its search of the loaded libraries takes 2 ms).
     """
     with (controller or blas_controller()).limit(limits=1, user_api="blas"):
+        yield
+
+
+@contextlib.contextmanager
+def design_quiet():
+    """A design's stages with the collector paused and BLAS on one thread (:func:`paused_gc`,
+    :func:`single_blas_thread`), in the main thread only: both are the whole process's, and two
+    designs in threads (the TUI's workers, which never fork) could leave them as the other set them."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    with paused_gc(), single_blas_thread():
         yield
 
 
