@@ -42,3 +42,20 @@ def test_on_a_dense_surface_only_the_faces_near_the_farthest_points_are_searched
     got = max_point_mesh_distance(P, s.vertices, s.faces)
     assert seen and max(seen) < len(s.faces) // 4
     assert got == real(P, s.vertices, s.faces).max()
+
+
+def test_beams_within_a_vertex_spacing_of_a_dense_surface_search_only_near_faces(monkeypatch):
+    """The leaf's case: its beam mesh strays less from it than its vertices lie apart, so the
+    distance to the nearest vertex leaves most points as candidates; the centroids rule them out."""
+    from fourdmesh.mesh.decimation import decimate
+    from fourdmesh.pattern import fidelity
+
+    s = samples.leaf_lampshade(spacing_mm=0.9)  # 58k faces
+    mesh, _ = decimate(s)
+    P = surface_samples(mesh.vertices, mesh.faces, 20000, seed=1)
+    seen = []
+    real = fidelity._point_mesh_distance
+    monkeypatch.setattr(fidelity, "_point_mesh_distance", lambda p, v, f: seen.append(len(f)) or real(p, v, f))
+    got = max_point_mesh_distance(P, s.vertices, s.faces)
+    assert seen and max(seen) < len(s.faces) // 4, seen  # the whole surface was never searched
+    assert got == real(P, s.vertices, s.faces).max()

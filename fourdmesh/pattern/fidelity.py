@@ -106,11 +106,15 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
     """``_point_mesh_distance(P, V, F).max()``, the same number, with the exact distances taken
     only for the points that can hold the largest and only to the faces near them.
 
-    A point's distance d to the mesh is at most u, its distance to the nearest vertex, and its
-    nearest triangle has every vertex within d + R <= u + R of it (R the longest edge). The
-    points with the largest u are measured first; only the others whose u exceeds the largest
-    distance found so far can hold the maximum. On a dense input (the 100k-face bench files)
-    this skips building the search tree of the whole surface: 0.2-0.3 s -> ~0.1 s.
+    A point's distance d to the mesh is at most u, its distance to the nearest vertex (a point
+    of the mesh). Every point of a triangle whose edges are at most R long is within R / sqrt(3)
+    of one of its corners (its circumradius when it is acute, half its longest edge otherwise),
+    so the nearest triangle has a corner within u + R / sqrt(3) of the point. The points with
+    the largest u are measured first; only the others whose u exceeds the largest distance found
+    so far can hold the maximum. Where those are too many (a mesh whose distance to the points
+    is below its vertex spacing, as the bench's leaf), u is taken again to the nearest vertex or
+    face centroid, which lies on the mesh too. On a dense input (the 100k-face bench files) this
+    skips building the search tree of the whole surface: 0.2-0.3 s -> 0.06-0.1 s.
     """
     from scipy.spatial import cKDTree
 
@@ -118,25 +122,30 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
         return -math.inf
     tri = V[F]  # each corner gathered once (not twice per edge); sqrt of the largest square, not of each
     longest = float(np.sqrt(max(((tri[:, k] - tri[:, (k + 1) % 3]) ** 2).sum(axis=1).max() for k in range(3))))
+    reach = longest / math.sqrt(3.0) * (1.0 + 1e-9) + 1e-12  # a hair over, for round-off
     tree = cKDTree(V)
     upper, _ = tree.query(P)
 
-    def exact(idx):
-        near = tree.query_ball_point(P[idx], upper[idx] + longest)
+    def near_faces(idx):
+        near = tree.query_ball_point(P[idx], upper[idx] + reach)
         close = np.zeros(len(V), dtype=bool)
         close[np.concatenate([np.asarray(n, dtype=np.int64) for n in near])] = True
         faces = F[close[F].any(axis=1)]
-        if len(faces) > len(F) // 4:
-            return None  # a coarse mesh, or spread-out points: the whole query is as cheap
-        return _point_mesh_distance(P[idx], V, faces)
+        return faces if len(faces) <= len(F) // 4 else None  # else the whole query is as cheap
 
     order = np.argsort(-upper, kind="stable")
-    first = exact(order[:64])
-    if first is not None:
-        found = float(first.max())
+    faces = near_faces(order[:64])
+    if faces is not None:
+        found = float(_point_mesh_distance(P[order[:64]], V, faces).max())
         rest = order[64:][upper[order[64:]] > found]
-        more = exact(rest) if len(rest) else np.zeros(0)
-        if more is not None:
+        faces = near_faces(rest) if len(rest) else F[:0]
+        if faces is None:
+            centroids, _ = cKDTree(tri.mean(axis=1)).query(P[rest])
+            upper[rest] = np.minimum(upper[rest], centroids)
+            rest = rest[upper[rest] > found]
+            faces = near_faces(rest) if len(rest) else F[:0]
+        if faces is not None:
+            more = _point_mesh_distance(P[rest], V, faces) if len(rest) else np.zeros(0)
             return max(found, float(more.max(initial=-math.inf)))
     return float(_point_mesh_distance(P, V, F).max())
 
