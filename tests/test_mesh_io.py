@@ -30,8 +30,20 @@ def _obj_text(v, f, rng, tabs: bool = False) -> str:
     return ("\r\n" if tabs else "\n").join(rows) + "\n"
 
 
+def _in_parts(monkeypatch, parts: bool) -> list:
+    """Every OBJ read in two parts (as a large one is), if ``parts``; the one-pass reads it made."""
+    passes = []
+    if parts:
+        one_pass = io._obj_one_pass
+        monkeypatch.setattr(io, "_OBJ_PARTS_BYTES", 0)
+        monkeypatch.setattr(io, "_obj_one_pass", lambda data: passes.append(1) or one_pass(data))
+    return passes
+
+
+@pytest.mark.parametrize("parts", [False, True], ids=["one-pass", "parts"])
 @pytest.mark.parametrize("seed", range(6))
-def test_a_plain_obj_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
+def test_a_plain_obj_reads_as_trimesh_reads_it(seed, parts, tmp_path, monkeypatch):
+    passes = _in_parts(monkeypatch, parts)
     rng = np.random.default_rng(seed)
     s = [samples.saddle(100.0, 15.0, 8), samples.spherical_cap(n=12), samples.leaf_lampshade()][seed % 3]
     v = s.vertices + rng.normal(0.0, 0.01, s.vertices.shape)
@@ -41,6 +53,7 @@ def test_a_plain_obj_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
     path = tmp_path / "part.obj"
     path.write_text(_obj_text(v, f, rng))
     assert io._read_obj(path) is not None  # the fast reader took it
+    assert not passes  # in two parts, not again in one pass
     fast, slow = _both(path, monkeypatch)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
     assert len(fast.faces) == len(s.faces)
@@ -54,7 +67,9 @@ def test_a_plain_obj_reads_as_trimesh_reads_it(seed, tmp_path, monkeypatch):
     "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nv 1 1 0\nf 2 4 3\n",                   # vertices after faces
     "v 0 0 0 1\nv 1 0 0 1\nv 0 1 0 1\nv 1 1 0 1\nf 1 2 3\nf 2 4 3\n",           # a w coordinate
 ])
-def test_what_the_plain_reader_does_not_take_goes_to_trimesh(text, tmp_path, monkeypatch):
+@pytest.mark.parametrize("parts", [False, True], ids=["one-pass", "parts"])
+def test_what_the_plain_reader_does_not_take_goes_to_trimesh(text, parts, tmp_path, monkeypatch):
+    _in_parts(monkeypatch, parts)
     path = tmp_path / "part.obj"
     path.write_text(text)
     assert io._read_obj(path) is None
@@ -70,7 +85,9 @@ def test_what_the_plain_reader_does_not_take_goes_to_trimesh(text, tmp_path, mon
     "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
     "v 0 0 0\nv 10 0 0\nv 20 0 0\nv 0 10 0\nf 1 2 3\nf 1 2 4\n",
 ])
-def test_a_bad_obj_is_refused_with_the_same_line(text, tmp_path, monkeypatch):
+@pytest.mark.parametrize("parts", [False, True], ids=["one-pass", "parts"])
+def test_a_bad_obj_is_refused_with_the_same_line(text, parts, tmp_path, monkeypatch):
+    _in_parts(monkeypatch, parts)
     path = tmp_path / "bad.obj"
     path.write_text(text)
     messages = []

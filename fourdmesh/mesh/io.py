@@ -211,13 +211,55 @@ def _read_obj(p) -> tuple[np.ndarray, np.ndarray] | None:
     """A plain OBJ -- ``v x y z`` lines, then triangle ``f i j k`` lines, and comments -- read by
     numpy's C number parser (trimesh's reader is Python per line). Anything else (texture or
     normal indices, polygons, groups, negative or missing indices, a number that does not
-    parse) returns None, and trimesh reads or refuses the file as before."""
+    parse) returns None, and trimesh reads or refuses the file as before.
+
+    A large file is read in two parts, its vertices here and its faces on the other core
+    (:class:`~fourdmesh.overlap.Background`), cut at its first face line; where either part is
+    not what a plain OBJ holds there, the whole file is read in one pass, which decides."""
     import re
-    import warnings
 
     data = p.read_bytes()
     if b"#" in data:
         data = re.sub(rb"#[^\n]*", b"", data)
+    cut = data.find(b"\nf") + 1 if len(data) >= _OBJ_PARTS_BYTES else 0
+    if cut > 0:
+        from fourdmesh.overlap import Background
+
+        with Background(_obj_rows, data, cut, len(data), b"f", np.int64) as faces:
+            v = _obj_rows(data, 0, cut, b"v", np.float64)
+            f = faces.result() if v is not None else None  # else the with block stops it
+        if v is not None and f is not None and len(v) >= 3 and f.min() >= 1 and f.max() <= len(v):
+            return v, f - 1
+    return _obj_one_pass(data)
+
+
+# From this size an OBJ's vertices and faces are read apart (a 100k-face file is about 4 MB).
+_OBJ_PARTS_BYTES = 1 << 20
+
+
+def _obj_rows(data: bytes, lo: int, hi: int, word: bytes, dtype) -> np.ndarray | None:
+    """``data[lo:hi]`` as rows of ``word a b c``, the three numbers of each (None: anything else)."""
+    import warnings
+
+    tok = data[lo:hi].split()
+    n = len(tok) // 4
+    if n < 1 or len(tok) != 4 * n or tok[0::4].count(word) != n:
+        return None
+    del tok[0::4]
+    try:
+        with warnings.catch_warnings():  # numpy warns (or raises) where it meets text that is not a number
+            warnings.simplefilter("ignore")
+            out = np.fromstring(b" ".join(tok), dtype=dtype, sep=" ")
+    except ValueError:
+        return None
+    if len(out) != 3 * n or (dtype is np.float64 and not np.isfinite(out).all()):
+        return None
+    return out.reshape(-1, 3)
+
+
+def _obj_one_pass(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
+    import warnings
+
     tok = data.split()
     n_v = tok.index(b"f") // 4 if b"f" in tok else 0
     n_f = len(tok) // 4 - n_v
