@@ -151,3 +151,55 @@ def test_a_dense_input_is_checked_beside_its_fast_collapse_with_the_check_s_own_
         with pytest.raises(SurfaceError) as refusal:
             check_open_disk(s)
         assert got["out"][name] == str(refusal.value), name
+
+
+def _collapse_one_at_a_time(v, f, min_len):
+    """The short-edge pass as it was: every short edge tried again, shortest first, after every collapse."""
+    from fourdmesh.mesh import decimation
+
+    v, f, done = v.copy(), f.copy(), 0
+    while True:
+        topo = Topology(f, len(v))
+        e = topo.edges
+        lengths = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+        on_boundary = np.zeros(len(v), dtype=bool)
+        on_boundary[topo.boundary_edges.ravel()] = True
+        step = None
+        for k in np.argsort(lengths):
+            if lengths[k] >= min_len:
+                break
+            step = decimation._try_collapse(v, f, int(e[k, 0]), int(e[k, 1]), on_boundary, topo.edge_face_count[k] == 1)
+            if step is not None:
+                break
+        if step is None:
+            return v, f, done
+        v, f, _ = step
+        done += 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_refused_short_edges_are_not_tried_again_and_the_collapses_are_the_same(seed, monkeypatch):
+    from fourdmesh.mesh import decimation
+
+    tries, real = [], decimation._try_collapse
+    monkeypatch.setattr(decimation, "_try_collapse", lambda *a: tries.append(1) or real(*a))
+
+    rng = np.random.default_rng(seed)
+    s = [samples.plane(100.0, 14), samples.spherical_cap(80.0, 0.8, 10), samples.saddle(100.0, 20.0, 14),
+         samples.lampshade(n=14)][seed]
+    # A ragged mesh, as a scan decimated: corners moved up to 0.35 of an edge, many short edges.
+    spacing = float(np.median(np.linalg.norm(s.vertices[s.faces[:, 1]] - s.vertices[s.faces[:, 0]], axis=1)))
+    loop = Topology(s.faces, len(s.vertices)).boundary_loops()[0]
+    inside = np.setdiff1d(np.arange(len(s.vertices)), loop)
+    v = s.vertices.copy()
+    v[inside] += rng.uniform(-0.35, 0.35, (len(inside), 3)) * spacing * np.array([1.0, 1.0, 0.2])
+    ref_v, ref_f, done = _collapse_one_at_a_time(v, s.faces, 0.6 * spacing)
+    before = len(tries)
+    got = decimation._collapse_short_edges(v, s.faces, 0.6 * spacing)
+    assert done >= 5 and len(tries) - before < before / 2, (done, before, len(tries) - before)  # refusals not retried
+    # _collapse_short_edges drops the vertices the collapses left unused, then checks the disk.
+    used = np.flatnonzero(np.bincount(ref_f.ravel(), minlength=len(ref_v)))
+    remap = np.full(len(ref_v), -1)
+    remap[used] = np.arange(len(used))
+    assert got[2] == done
+    assert np.array_equal(got[0], ref_v[used]) and np.array_equal(got[1], remap[ref_f])

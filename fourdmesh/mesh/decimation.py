@@ -439,9 +439,15 @@ def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple
     outline vertices joined across the inside), turns no triangle over, and raises the
     smallest angle of the triangles around it. A boundary vertex stays where it is; of two,
     the sharper corner. Meshes here have a few hundred faces, so plain loops are fine.
+
+    An edge refused stays refused until a collapse changes what its test reads -- the faces,
+    rings and positions around its two ends, all within the kept vertex's ring -- so each pass
+    tries only the others (the same collapses, in the same order: a scanned face's ragged mesh
+    had thousands of short edges refused again after every collapse, 0.5-2.4 s a decimation).
     """
     v0, f0 = v, f
     v, f, done = v.copy(), f.copy(), 0
+    refused: set[tuple[int, int]] = set()
     while True:
         topo = Topology(f, len(v))
         e = topo.edges
@@ -452,12 +458,18 @@ def _collapse_short_edges(v: np.ndarray, f: np.ndarray, min_len: float) -> tuple
         for k in np.argsort(lengths):  # shortest first; one collapse, then the topology anew
             if lengths[k] >= min_len:
                 break
-            step = _try_collapse(v, f, int(e[k, 0]), int(e[k, 1]), on_boundary, topo.edge_face_count[k] == 1)
+            pair = (int(e[k, 0]), int(e[k, 1]))
+            if pair in refused:
+                continue
+            step = _try_collapse(v, f, *pair, on_boundary, topo.edge_face_count[k] == 1)
             if step is not None:
                 break
+            refused.add(pair)
         if step is None:
             break
-        v, f = step
+        v, f, kept = step
+        touched = set(f[(f == kept).any(axis=1)].ravel().tolist()) | {kept}
+        refused = {pair for pair in refused if pair[0] not in touched and pair[1] not in touched}
         done += 1
     if not done:
         return v0, f0, 0
@@ -498,7 +510,7 @@ def _try_collapse(v, f, a, b, on_boundary, boundary_edge: bool):
         return None
     out = f.copy()
     out[keep] = new_faces
-    return new_v, np.delete(out, shared, axis=0)
+    return new_v, np.delete(out, shared, axis=0), a
 
 
 def _normals(v, f):
