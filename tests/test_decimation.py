@@ -203,3 +203,31 @@ def test_refused_short_edges_are_not_tried_again_and_the_collapses_are_the_same(
     remap[used] = np.arange(len(used))
     assert got[2] == done
     assert np.array_equal(got[0], ref_v[used]) and np.array_equal(got[1], remap[ref_f])
+
+
+@pytest.mark.parametrize("pinched", [1, 2])
+def test_a_fast_collapse_that_pinches_the_disk_is_collapsed_less_before_qecd_takes_it_all(pinched, monkeypatch):
+    """A scanned face's ragged outline pinched at the intermediate count (two bow-tie vertices)
+    and kept one disk at three times it; when both pinch, QECD collapses the input itself."""
+    from fourdmesh.mesh import decimation
+
+    s = samples.spherical_cap(100.0, 0.8, 70)  # 29,400 faces: more than twice the retry's count
+    seen, real, qecd_inputs, real_qecd = [], decimation._fast_collapse, [], decimation._qecd
+
+    def fast(surface, target, loop=None):
+        seen.append(target)
+        if len(seen) <= pinched:  # as _fast_collapse answers when its result is not one disk
+            return surface.vertices, surface.faces
+        return real(surface, target, loop)
+
+    monkeypatch.setattr(decimation, "_fast_collapse", fast)
+    monkeypatch.setattr(decimation, "_qecd", lambda v, f, *a, **k: qecd_inputs.append(len(f)) or real_qecd(v, f, *a, **k))
+    out, info = decimate(s, edge_length_mm=25.0)
+    need = info.intermediate_faces
+    assert seen[1] == decimation._FAST_RETRY * seen[0] and len(seen) == 2
+    if pinched == 1:
+        assert qecd_inputs[0] < len(s.faces) // 2  # QECD started from the gentler fast collapse
+    else:
+        assert qecd_inputs[0] == len(s.faces)  # from the input itself, as before the fast pass
+    assert 0.9 * seen[0] <= need <= 1.1 * seen[0]
+    check_open_disk(out)

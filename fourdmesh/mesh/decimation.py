@@ -263,7 +263,7 @@ def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tupl
             # The fast collapse takes any triangles; the outline it fences passed the cheap checks.
             with Background(_checked, surface) if not entry.checked else contextlib.nullcontext() as check:
                 try:
-                    v, f = _fast_collapse(surface, _FAST_FACTOR * need, entry.loop)
+                    v, f = _fast_collapse_disk(surface, _FAST_FACTOR * need, entry.loop)
                 except Exception:
                     _confirm(entry, check)  # the check's refusal, if it has one, says more than this
                     raise
@@ -272,6 +272,20 @@ def _intermediate(surface: Surface, entry: DecimationInput, target: int) -> tupl
         mid = Surface(*_qecd(v, f, need, preserve_normal=False))
         entry.mid = mid
     return mid, int(len(mid.faces))
+
+
+# Where the fast collapse to the intermediate count pinches the disk (a scanned face's ragged
+# outline: two vertices left where two fans meet), it is collapsed less, to this many times the
+# count (0.23 s) -- which kept the face one disk -- rather than QECD collapsing all of it (2.4 s).
+_FAST_RETRY = 3
+
+
+def _fast_collapse_disk(surface: Surface, target: int, loop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_fast_collapse` to ``target`` faces, else to _FAST_RETRY times as many, else the input."""
+    v, f = _fast_collapse(surface, target, loop)
+    if len(f) == len(surface.faces) and len(surface.faces) > 2 * _FAST_RETRY * target:
+        v, f = _fast_collapse(surface, _FAST_RETRY * target, loop)
+    return v, f
 
 
 def _fast_collapse(surface: Surface, target: int, loop: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
