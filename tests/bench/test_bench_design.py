@@ -3,7 +3,8 @@
     python -m pytest -m bench -s tests/bench/test_bench_design.py
 
 Inputs (written here): a spherical cap as ASCII STL, the leaf lampshade and a saddle as
-binary STL, ~100k faces each. For each, in the same run and interleaved:
+binary STL, ~100k faces each, the wavy lampshade panel as OBJ; and, held to no goal, a real
+scan (pymeshlab's test scan of a face, made one disk). For each, in the same run and interleaved:
 
 - reference: ``pymeshlab.MeshSet().load_new_mesh`` + one
   ``meshing_decimation_quadric_edge_collapse`` straight to the design's face count;
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -53,7 +55,46 @@ INPUTS = {
     "saddle 100k binary STL": lambda d: _write(d, "saddle.stl", samples.saddle(120.0, 20.0, 224), False),
     # Not one of the issue's three: the issue-15 lampshade panel (wavy outline), as OBJ text.
     "lampshade 100k OBJ": lambda d: _write_obj(d, "lampshade.obj", samples.lampshade(n=129)),
+    # Nor this: a real scan, not one of our surfaces (printed, not held to the goal; see _scanned_face).
+    "scanned face 160k binary STL": lambda d: _scanned_face(d / "face.stl"),
 }
+GENERATED = ("cap 100k ASCII STL", "leaf 100k binary STL", "saddle 100k binary STL", "lampshade 100k OBJ")
+
+
+def _scanned_face(path):
+    """pymeshlab's own test scan of a face (rangemaps/face000.ply, 166k faces, 17 pieces, 21 holes)
+    made one disk: small pieces dropped, holes closed, the few bow-tie vertices' triangles removed.
+    Strongly curved (115 x 179 x 74 mm) with a ragged scanned outline: no beam length is both
+    feasible and within the fidelity bound, so the density search makes five tries."""
+    import pymeshlab
+    import trimesh
+
+    from fourdmesh.mesh.io import merge_vertices
+    from fourdmesh.mesh.topology import Topology
+
+    src = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "rangemaps" / "face000.ply"
+    if not src.is_file():
+        pytest.skip(f"{src} is not in this pymeshlab")
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(src))
+    ms.meshing_remove_connected_component_by_face_number(mincomponentsize=20000)
+    for _ in range(2):
+        ms.meshing_repair_non_manifold_vertices()
+        ms.meshing_repair_non_manifold_edges()
+        ms.meshing_close_holes(maxholesize=2000, newfaceselected=False, selfintersection=False)
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    # Coincident vertices merged first, as load_surface will: a bow-tie may only show then.
+    v, f = merge_vertices(np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
+    for _ in range(5):
+        bad = Topology(f, len(v)).non_manifold_vertices()
+        if not len(bad):
+            break
+        mesh = trimesh.Trimesh(v, f[~np.isin(f, bad).any(axis=1)], process=False)
+        piece = max(mesh.split(only_watertight=False), key=lambda q: len(q.faces))
+        v, f = np.asarray(piece.vertices), np.asarray(piece.faces)
+    trimesh.Trimesh(v, f, process=False).export(path)
+    return path
 
 
 def _write_obj(folder, name, surface):
@@ -102,7 +143,7 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
     profile = load_profile("stacker_s4")
     options = DesignOptions(method="shrinkage", allow_infeasible=True)
     surface = load_surface(path)
-    assert 90_000 <= len(surface.faces) <= 110_000, len(surface.faces)
+    assert 90_000 <= len(surface.faces) <= 110_000 or name not in GENERATED, len(surface.faces)
     target = decimation.target_faces(surface, None, None)
     _reference(path, target)  # warm-up: imports, file cache
     t_ref, t_design, t_load, result = np.inf, np.inf, np.inf, None
@@ -155,7 +196,13 @@ def test_bench_design_vs_pymeshlab_load_and_qecd(name, tmp_path, monkeypatch):
         print(f"  quality {label}: {_stat(info, 'faces_after')} faces, min angle {_stat(info, 'min_angle_deg'):.1f} "
               f"deg, outline deviation {_stat(info, 'outline_deviation_mm'):.2f} mm, shortest edge "
               f"{_stat(info, 'min_edge_length_mm'):.1f} mm")
+    tries = result.verdict.tries
+    print(f"  density search: {len(tries)} tr{'y' if len(tries) == 1 else 'ies'} "
+          f"({', '.join(f'{t.length_mm:.1f} mm: {t.infeasible} infeasible' for t in tries)}); "
+          f"verdict {'feasible' if result.verdict.ok else 'not feasible'}")
     assert result.gcode and result.estimate.time_s > 0
+    if name not in GENERATED:
+        return  # a real scan's figures are printed, not held to what our own surfaces reach
     # Loading and decimating (this bench's code) must beat the reference outright; the whole
     # verb's ratio is printed against its goal (the later stages belong to other modules).
     assert front / t_ref <= GOAL
