@@ -59,3 +59,34 @@ def test_beams_within_a_vertex_spacing_of_a_dense_surface_search_only_near_faces
     got = max_point_mesh_distance(P, s.vertices, s.faces)
     assert seen and max(seen) < len(s.faces) // 4, seen  # the whole surface was never searched
     assert got == real(P, s.vertices, s.faces).max()
+
+
+def test_a_filled_hole_s_long_triangles_are_searched_for_every_point(monkeypatch):
+    """A scan's closed hole: a fan of triangles far longer than the rest. The farthest points lie
+    over it; the ball around them reaches only short triangles' corners, the fan is searched always."""
+    from fourdmesh.pattern import fidelity
+
+    s = samples.plane(120.0, 100)  # 20,000 faces, 1.2 mm apart
+    v, f = s.vertices.copy(), s.faces
+    c = v[f].mean(axis=1)
+    hole = np.hypot(c[:, 0], c[:, 1]) < 30.0  # a fan of 30 mm triangles among 1.7 mm ones
+    keep = f[~hole]
+    from fourdmesh.mesh.topology import Topology
+
+    loops = Topology(keep, len(v)).boundary_loops()
+    inner = min(loops, key=len)  # the hole's rim
+    centre = len(v)
+    v = np.vstack([v, [[0.0, 0.0, 0.0]]])
+    fan = np.column_stack([inner, np.roll(inner, -1), np.full(len(inner), centre)])
+    faces = np.vstack([keep, fan])
+    rng = np.random.default_rng(4)
+    # Points over the hole (up to 9 mm off the fan) and near the rest of the plate. With the
+    # longest edge's reach for every triangle (17 mm), the search took the whole surface.
+    P = np.vstack([np.column_stack([rng.uniform(-25, 25, (400, 2)), rng.uniform(-9, 9, 400)]),
+                   np.column_stack([rng.uniform(-55, 55, (4000, 2)), rng.uniform(-1, 1, 4000)])])
+    seen = []
+    real = fidelity._point_mesh_distance
+    monkeypatch.setattr(fidelity, "_point_mesh_distance", lambda p, vv, ff: seen.append(len(ff)) or real(p, vv, ff))
+    got = max_point_mesh_distance(P, v, faces)
+    assert seen and max(seen) < len(faces) // 4, seen
+    assert got == real(P, v, faces).max()

@@ -109,7 +109,8 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
     A point's distance d to the mesh is at most u, its distance to the nearest vertex (a point
     of the mesh). Every point of a triangle whose edges are at most R long is within R / sqrt(3)
     of one of its corners (its circumradius when it is acute, half its longest edge otherwise),
-    so the nearest triangle has a corner within u + R / sqrt(3) of the point. The points with
+    so the nearest triangle has a corner within u + R / sqrt(3) of the point -- or is one of the
+    few longer than R (twice the median longest edge), which are searched for every point. The points with
     the largest u are measured first; only the others whose u exceeds the largest distance found
     so far can hold the maximum. Where those are too many (a mesh whose distance to the points
     is below its vertex spacing, as the bench's leaf), u is taken again to the nearest vertex or
@@ -120,9 +121,13 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
 
     if len(P) == 0:
         return -math.inf
-    tri = V[F]  # each corner gathered once (not twice per edge); sqrt of the largest square, not of each
-    longest = float(np.sqrt(max(((tri[:, k] - tri[:, (k + 1) % 3]) ** 2).sum(axis=1).max() for k in range(3))))
-    reach = longest / math.sqrt(3.0) * (1.0 + 1e-9) + 1e-12  # a hair over, for round-off
+    tri = V[F]  # each corner gathered once (not twice per edge)
+    longest2 = np.max([((tri[:, k] - tri[:, (k + 1) % 3]) ** 2).sum(axis=1) for k in range(3)], axis=0)
+    # The few long triangles (a scan's filled holes, its outline) are always searched, so that the
+    # ball around a point need only reach the corners of the others.
+    short2 = min(float(longest2.max()), 4.0 * float(np.median(longest2)))
+    always = longest2 > short2
+    reach = math.sqrt(short2 / 3.0) * (1.0 + 1e-9) + 1e-12  # a hair over, for round-off
     tree = cKDTree(V)
     upper, _ = tree.query(P)
 
@@ -130,7 +135,7 @@ def max_point_mesh_distance(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> floa
         near = tree.query_ball_point(P[idx], upper[idx] + reach)
         close = np.zeros(len(V), dtype=bool)
         close[np.concatenate([np.asarray(n, dtype=np.int64) for n in near])] = True
-        faces = F[close[F].any(axis=1)]
+        faces = F[close[F].any(axis=1) | always]
         return faces if len(faces) <= len(F) // 4 else None  # else the whole query is as cheap
 
     order = np.argsort(-upper, kind="stable")
